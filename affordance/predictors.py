@@ -1,0 +1,45 @@
+"""Affordance predictors: learned estimates of the consequences y^pi_hat(s, a).
+
+``AffordancePredictor`` is the protocol the rest of the library (filters, calibration, checks)
+relies on. Any object with these members plugs in: a scikit-learn pipeline wrapped to name its
+measurements, an ensemble, a lookup table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from affordance.measurements import Measurement
+
+__all__ = ["AffordancePredictor", "DistributionalPredictor"]
+
+
+@runtime_checkable
+class AffordancePredictor(Protocol):
+    """Predicts the expected measurement values of (state, action) features.
+
+    ``measurements`` names the columns of ``predict``'s output, in order.
+    ``predict(X)`` takes features ``(n, d)`` and returns ``(n, len(measurements))`` floats:
+    for a probability measurement the predicted probability, for a value measurement its
+    predicted mean.
+    """
+
+    @property
+    def measurements(self) -> Sequence[Measurement]: ...
+
+    def predict(self, X: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class DistributionalPredictor(AffordancePredictor, Protocol):
+    """A predictor that also returns samples of its uncertainty about the consequence.
+
+    ``predict_samples(X)`` returns ``(k, n, len(measurements))``: k draws of the predicted
+    consequence per row (an ensemble's members, MC-dropout passes, posterior samples).
+    Distance metrics such as the violation probability use them.
+    """
+
+    def predict_samples(self, X: np.ndarray) -> np.ndarray: ...
