@@ -1,0 +1,219 @@
+"""The ``Intent`` base class: a desired set Y+ of measurement values (paper, Definition 1).
+
+A general intent names the consequences that are wanted, for example "success probability at
+least 0.9". Concrete intents live in :mod:`affordance.intents.sets` (thresholds and intervals),
+:mod:`affordance.intents.compose` (conjunction and disjunction) and
+:mod:`affordance.intents.distribution` (a target distribution). Satisfaction (Definition 2),
+
+    I satisfied at (s, a)  <=>  d(Y+, y_hat(s, a)) <= epsilon,
+
+is computed by :meth:`Intent.distance` / :meth:`Intent.satisfied` with a metric ``d`` from
+:mod:`affordance.intents.metrics`.
+
+Every set intent describes Y+ as a finite union of axis-aligned closed boxes
+(:meth:`Intent.boxes`); a box maps each measurement it constrains to a closed interval
+``[low, high]`` (``-inf``/``inf`` for an open side), and leaves the others free.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from numbers import Real
+from typing import TYPE_CHECKING, Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
+
+from affordance.errors import InvalidIntentError
+from affordance.measurements import Measurement, check_measurement_names, measurement_index
+
+if TYPE_CHECKING:
+    from affordance.intents.metrics import Metric
+
+__all__ = ["Box", "Intent", "Interval", "Number", "check_epsilon", "format_validation_error"]
+
+Interval = tuple[float, float]
+Box = Mapping[str, Interval]
+
+
+def _as_real(value: Any) -> Any:
+    """Accept any real number (int, float, numpy scalar) but not a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ValueError(f"expected a real number, got {type(value).__name__} {value!r}")
+    return float(value)
+
+
+Number = Annotated[float, BeforeValidator(_as_real)]
+"""A float field that takes ints and numpy scalars but rejects bools and strings."""
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """A one-line, readable summary of a pydantic ``ValidationError``."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)
+
+
+def check_epsilon(epsilon: float) -> float:
+    """Return ``epsilon`` as a float, raising ``InvalidIntentError`` unless it is >= 0 and not NaN.
+
+    ``epsilon = inf`` is allowed: every intent is then satisfied (paper, section 3).
+    """
+    if isinstance(epsilon, bool) or not isinstance(epsilon, Real):
+        raise InvalidIntentError(f"epsilon must be a real number >= 0, got {epsilon!r}")
+    eps = float(epsilon)
+    if math.isnan(eps) or eps < 0.0:
+        raise InvalidIntentError(f"epsilon must be >= 0, got {eps!r}")
+    return eps
+
+
+class Intent(BaseModel, ABC):
+    """A general intent: the desired set Y+ over one or more named measurements.
+
+    Intents are frozen pydantic models: they compare by value, hash, and round-trip through
+    JSON (the ``type`` field tags the subclass; see :func:`affordance.intents.intent_from_json`).
+    Invalid arguments raise :class:`~affordance.errors.InvalidIntentError` (a ``ValueError``).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    def _init_checked(self, data: dict[str, Any]) -> None:
+        """Run pydantic's ``__init__`` and turn a ``ValidationError`` into ``InvalidIntentError``."""
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            shown = ", ".join(f"{k}={v!r}" for k, v in data.items())
+            raise InvalidIntentError(
+                f"invalid {type(self).__name__}({shown}): {format_validation_error(exc)}"
+            ) from None
+
+    @classmethod
+    def model_validate_json(
+        cls,
+        json_data: str | bytes | bytearray,
+        *,
+        strict: bool | None = None,
+        extra: Any = None,
+        context: Any | None = None,
+        by_alias: bool | None = None,
+        by_name: bool | None = None,
+    ) -> Any:
+        """Parse JSON; on ``Intent`` itself, restore whichever subclass the ``type`` tag names.
+
+        Raises:
+            InvalidIntentError: the JSON is malformed or describes an invalid intent.
+        """
+        if cls is Intent:
+            from affordance.intents.compose import intent_from_json
+
+            return intent_from_json(json_data)
+        try:
+            return super().model_validate_json(
+                json_data, strict=strict, extra=extra, context=context, by_alias=by_alias,
+                by_name=by_name,
+            )
+        except ValidationError as exc:
+            raise InvalidIntentError(
+                f"invalid {cls.__name__} JSON: {format_validation_error(exc)}"
+            ) from None
+
+    # -- the desired set ---------------------------------------------------------------------
+
+    @property
+    @abstractmethod
+    def measurement_names(self) -> tuple[str, ...]:
+        """Names of the measurements this intent constrains, without repeats, in first-use order."""
+
+    @abstractmethod
+    def boxes(self) -> tuple[Box, ...]:
+        """Y+ as a union of closed axis-aligned boxes (empty boxes already removed).
+
+        Raises:
+            InvalidIntentError: the intent is not a set (it names a target distribution).
+        """
+
+    @abstractmethod
+    def _check_against(self, measurements: Sequence[Measurement]) -> None:
+        """Raise if this intent is invalid for these measurements (names, probability range)."""
+
+    def check_measurements(self, measurements: Sequence[Measurement]) -> tuple[Measurement, ...]:
+        """Validate the intent against a predictor's measurements; return them as a tuple.
+
+        Raises:
+            UnknownMeasurementError: the intent names a measurement not in ``measurements``
+                (the message lists the known names).
+            InvalidIntentError: a threshold on a probability measurement lies outside [0, 1],
+                or a target distribution lies outside the measurement's bounds.
+            MeasurementMismatchError: ``measurements`` is empty or repeats a name.
+        """
+        ms = check_measurement_names(measurements)
+        for name in self.measurement_names:
+            measurement_index(ms, name)
+        self._check_against(ms)
+        return ms
+
+    def contains(self, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        """Whether each row of ``Y`` (n, m) lies in Y+ (closed boxes): ``(n,)`` bool."""
+        from affordance.intents.metrics import validate_points
+
+        ms = self.check_measurements(measurements)
+        Y = validate_points(Y, ms)
+        return boxes_contain(self.boxes(), Y, ms)
+
+    # -- satisfaction ------------------------------------------------------------------------
+
+    def distance(
+        self, Y: np.ndarray, measurements: Sequence[Measurement], metric: Metric | None = None
+    ) -> np.ndarray:
+        """``d(Y+, y_hat)`` for every row: ``(n,)`` floats >= 0.
+
+        Args:
+            Y: predicted consequences, ``(n, m)`` point predictions, or ``(k, n, m)`` samples for
+                a metric that takes samples.
+            measurements: the ``m`` measurements naming the columns of ``Y``.
+            metric: the distance d; :class:`~affordance.intents.metrics.SetDistance` if None.
+        """
+        from affordance.intents.metrics import SetDistance
+
+        return (metric if metric is not None else SetDistance()).distance(self, Y, measurements)
+
+    def satisfied(
+        self,
+        Y: np.ndarray,
+        measurements: Sequence[Measurement],
+        epsilon: float = 0.0,
+        metric: Metric | None = None,
+    ) -> np.ndarray:
+        """Definition 2: ``d(Y+, y_hat) <= epsilon`` for every row, ``(n,)`` bool."""
+        eps = check_epsilon(epsilon)
+        return self.distance(Y, measurements, metric) <= eps
+
+
+def intersect_boxes(a: Box, b: Box) -> Box | None:
+    """The intersection of two boxes, or None when it is empty."""
+    out = dict(a)
+    for name, (lo, hi) in b.items():
+        if name in out:
+            lo = max(lo, out[name][0])
+            hi = min(hi, out[name][1])
+        if lo > hi:
+            return None
+        out[name] = (lo, hi)
+    return out
+
+
+def boxes_contain(boxes: Sequence[Box], Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+    """Whether each row of ``Y`` (N, m) is inside at least one box: ``(N,)`` bool."""
+    inside = np.zeros(Y.shape[0], dtype=bool)  # (N,)
+    for box in boxes:
+        in_box = np.ones(Y.shape[0], dtype=bool)
+        for name, (lo, hi) in box.items():
+            col = Y[:, measurement_index(measurements, name)]  # (N,)
+            in_box &= (col >= lo) & (col <= hi)
+        inside |= in_box
+    return inside

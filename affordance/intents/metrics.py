@@ -1,0 +1,381 @@
+"""Distance metrics d for intent satisfaction, ``d(Y+, y_hat) <= epsilon`` (paper, Definition 2).
+
+Four metrics, each a frozen pydantic model (so it can be written in an experiment's config):
+
+- :class:`SetDistance` (default): distance from the point prediction to the desired set Y+.
+  With epsilon = 0 it accepts exactly the predictions inside Y+, i.e. the paper's strategies.
+- :class:`ViolationProbability`: the probability that the consequence falls outside Y+, from a
+  predictor's samples (and optionally treating probability measurements as Bernoulli outcomes).
+- :class:`TotalVariation` and :class:`Wasserstein1`: distances between the predicted
+  distribution of a measurement and a target distribution
+  (:class:`~affordance.intents.distribution.MatchesDistribution`), or, for a set intent, the
+  distance to the closest distribution supported inside the set.
+
+``metric.distance(intent, Y, measurements)`` returns ``(n,)`` floats >= 0. A metric whose
+``uses_samples`` is True wants the ``(k, n, m)`` output of ``predict_samples`` (an ``(n, m)``
+array is read as k = 1); the others want ``(n, m)`` point predictions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from affordance.errors import InvalidIntentError, NonFiniteError, ShapeError
+from affordance.intents.base import Box, Intent, boxes_contain, format_validation_error
+from affordance.intents.compose import AllOf, AnyOf
+from affordance.intents.distribution import MatchesDistribution
+from affordance.intents.sets import SingleMeasurementIntent
+from affordance.measurements import Measurement, measurement_index
+
+__all__ = [
+    "MAX_BERNOULLI_MEASUREMENTS",
+    "Metric",
+    "SetDistance",
+    "TotalVariation",
+    "ViolationProbability",
+    "Wasserstein1",
+    "validate_points",
+    "validate_samples",
+]
+
+MAX_BERNOULLI_MEASUREMENTS = 12
+"""ViolationProbability(bernoulli=True) enumerates 2^q outcomes of q probability measurements."""
+
+
+def validate_points(Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+    """``Y`` as a finite float ``(n, m)`` array with one column per measurement."""
+    arr = np.asarray(Y, dtype=float)
+    m = len(measurements)
+    if arr.ndim != 2 or arr.shape[1] != m:
+        raise ShapeError(
+            f"expected predictions of shape (n, {m}) for measurements "
+            f"{[x.name for x in measurements]}, got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteError(f"predictions hold {int(np.sum(~np.isfinite(arr)))} NaN/inf values")
+    return arr
+
+
+def validate_samples(Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+    """``Y`` as a finite ``(k, n, m)`` array; an ``(n, m)`` array becomes ``(1, n, m)``."""
+    arr = np.asarray(Y, dtype=float)
+    m = len(measurements)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[2] != m or arr.shape[0] < 1:
+        raise ShapeError(
+            f"expected samples of shape (k, n, {m}) (k >= 1) or predictions (n, {m}) for "
+            f"measurements {[x.name for x in measurements]}, got shape {np.shape(Y)}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteError(f"samples hold {int(np.sum(~np.isfinite(arr)))} NaN/inf values")
+    return arr
+
+
+def _interval_distance(y: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """dist(y, [lo, hi]) = max(lo - y, 0, y - hi), elementwise; lo/hi may be -inf/inf."""
+    return np.maximum(np.maximum(lo - y, 0.0), y - hi)
+
+
+class Metric(BaseModel, ABC):
+    """A distance d between an intent's desired outcome and a predicted consequence."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    sample_input: ClassVar[bool] = True
+    """True if ``distance`` reads ``(k, n, m)`` samples (and ``(n, m)`` as k = 1)."""
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            shown = ", ".join(f"{k}={v!r}" for k, v in data.items())
+            raise InvalidIntentError(
+                f"invalid {type(self).__name__}({shown}): {format_validation_error(exc)}"
+            ) from None
+
+    @property
+    @abstractmethod
+    def uses_samples(self) -> bool:
+        """True if the metric wants ``predict_samples`` output ``(k, n, m)``."""
+
+    def distance(
+        self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]
+    ) -> np.ndarray:
+        """``d`` for each of the n predictions: ``(n,)`` floats >= 0.
+
+        Raises:
+            ShapeError, NonFiniteError: ``Y`` has the wrong shape or holds NaN/inf.
+            UnknownMeasurementError, InvalidIntentError: the intent does not fit the measurements,
+                or this metric cannot measure this kind of intent.
+        """
+        ms = intent.check_measurements(measurements)
+        arr = validate_samples(Y, ms) if self.sample_input else validate_points(Y, ms)
+        return self._distance(intent, arr, ms)
+
+    @abstractmethod
+    def _distance(
+        self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]
+    ) -> np.ndarray: ...
+
+
+class SetDistance(Metric):
+    r"""Distance from the point prediction to the desired set (0 inside it).
+
+    With Y+ a union of axis-aligned boxes B = prod_j [lo_j, hi_j],
+
+        d(Y+, y) = min_B || ( dist(y_j, [lo_j, hi_j]) / s_j )_j ||,
+        dist(y, [lo, hi]) = max(lo - y, 0, y - hi),
+
+    where j runs over the measurements B constrains and s_j is ``scale[name_j]`` (default 1).
+    ``norm="max"`` (default) takes the largest per-measurement shortfall: for ``AllOf`` this is the
+    max over its components' distances, for ``AnyOf`` the min, and ``epsilon`` then reads "no
+    measurement may miss its bound by more than epsilon (in its unit / scale)".
+    ``norm="euclidean"`` is the Euclidean distance to Y+ (exact for boxes: the nearest point of a
+    box is the per-axis clip). Both are exactly 0 on the closed set Y+, so with epsilon = 0 they
+    accept the same points: the paper's strategies I-IV with their inclusive comparisons.
+    """
+
+    sample_input: ClassVar[bool] = False
+    kind: Literal["set_distance"] = "set_distance"
+    norm: Literal["max", "euclidean"] = "max"
+    scale: dict[str, float] | None = None
+
+    @model_validator(mode="after")
+    def _check_scale(self) -> SetDistance:
+        for name, s in (self.scale or {}).items():
+            if not (math.isfinite(s) and s > 0.0):
+                raise ValueError(f"scale[{name!r}] must be finite and > 0, got {s!r}")
+        return self
+
+    @property
+    def uses_samples(self) -> bool:
+        return False
+
+    def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        scale = dict(self.scale or {})
+        for name in scale:
+            measurement_index(measurements, name)
+        best = np.full(Y.shape[0], np.inf)  # (n,)
+        for box in intent.boxes():
+            per_axis = [
+                _interval_distance(Y[:, measurement_index(measurements, name)], lo, hi) / scale.get(name, 1.0)
+                for name, (lo, hi) in box.items()
+            ]
+            if not per_axis:
+                return np.zeros(Y.shape[0])
+            stacked = np.stack(per_axis)  # (axes, n)
+            d = stacked.max(axis=0) if self.norm == "max" else np.sqrt(np.sum(stacked**2, axis=0))
+            best = np.minimum(best, d)
+        return best
+
+
+class ViolationProbability(Metric):
+    r"""Probability that the consequence lands outside Y+.
+
+    From k samples y^(1..k) of the prediction (``predict_samples``),
+
+        d(Y+, y) = 1 - (1/k) sum_i P(Z^(i) in Y+),
+
+    where, with ``bernoulli=False``, Z^(i) = y^(i) (so P is 0 or 1: the fraction of samples
+    outside Y+); with ``bernoulli=True`` every probability measurement j the intent names is an
+    independent Bernoulli outcome Z_j ~ Bern(y_j^(i)) (value measurements stay y_j^(i)), and
+    P(Z in Y+) = sum_{z in {0,1}^q} prod_j y_j^{z_j} (1 - y_j)^{1 - z_j} 1[z in Y+].
+    Satisfied when P(violation) <= epsilon. With ``samples=False`` (filters call ``predict``)
+    the point prediction is the single sample; e.g. ``AtLeast("success", t)`` with
+    ``bernoulli=True`` gives d = 1 - p_success.
+    """
+
+    kind: Literal["violation_probability"] = "violation_probability"
+    bernoulli: bool = False
+    samples: bool = True
+
+    @property
+    def uses_samples(self) -> bool:
+        return self.samples
+
+    def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        k, n, m = Y.shape
+        flat = Y.reshape(k * n, m)  # (k n, m)
+        boxes: tuple[Box, ...] = intent.boxes()
+        cols = (
+            [measurement_index(measurements, nm) for nm in intent.measurement_names
+             if measurements[measurement_index(measurements, nm)].kind == "probability"]
+            if self.bernoulli
+            else []
+        )
+        if len(cols) > MAX_BERNOULLI_MEASUREMENTS:
+            raise InvalidIntentError(
+                f"ViolationProbability(bernoulli=True) supports at most "
+                f"{MAX_BERNOULLI_MEASUREMENTS} probability measurements, the intent names {len(cols)}"
+            )
+        if not cols:
+            p_in = boxes_contain(boxes, flat, measurements).astype(float)  # (k n,)
+        else:
+            p = np.clip(flat[:, cols], 0.0, 1.0)  # (k n, q)
+            p_in = np.zeros(k * n)
+            for z in itertools.product((0.0, 1.0), repeat=len(cols)):
+                zs = np.asarray(z)  # (q,)
+                weight = np.prod(np.where(zs == 1.0, p, 1.0 - p), axis=1)  # (k n,)
+                outcome = flat.copy()
+                outcome[:, cols] = zs
+                p_in += weight * boxes_contain(boxes, outcome, measurements)
+        return np.clip(1.0 - p_in.reshape(k, n).mean(axis=0), 0.0, 1.0)
+
+
+def _combine_leaves(
+    intent: Intent, leaf: Callable[[SingleMeasurementIntent], np.ndarray]
+) -> np.ndarray:
+    """Evaluate ``leaf`` on each single-measurement intent; AllOf -> max, AnyOf -> min."""
+    if isinstance(intent, AllOf | AnyOf):
+        parts = np.stack([_combine_leaves(c, leaf) for c in intent.intents])  # (r, n)
+        return parts.max(axis=0) if isinstance(intent, AllOf) else parts.min(axis=0)
+    if isinstance(intent, SingleMeasurementIntent):
+        return leaf(intent)
+    raise InvalidIntentError(
+        f"distribution metrics measure AllOf/AnyOf trees of single-measurement intents, got "
+        f"{type(intent).__name__}"
+    )
+
+
+def _bernoulli_gap(col: np.ndarray, q: float) -> np.ndarray:
+    """|p_bar - q| with p_bar the mean predicted probability over samples: TV = W1 for Bernoullis."""
+    return np.abs(np.clip(col, 0.0, 1.0).mean(axis=0) - q)
+
+
+class TotalVariation(Metric):
+    r"""Total-variation distance of one measurement's predicted distribution to a target.
+
+    Per ``MatchesDistribution`` leaf on measurement j, with the k samples of row n as the
+    predicted empirical distribution P and the target Q:
+
+    - Bernoulli target q: TV = |p_bar - q|, p_bar the mean predicted probability (the predicted
+      outcome is Bern(p_bar), a mixture of Bernoullis being a Bernoulli);
+    - discrete target: both are binned on shared edges, ``bins`` equal bins over the
+      measurement's bounds when finite, else over the range of that row's samples and the
+      target, and TV = 1/2 sum_b |P(b) - Q(b)|.
+
+    Per set leaf (AtLeast/AtMost/Within), TV to the closest distribution supported on the
+    interval is the predicted mass outside it. ``AllOf`` takes the max over components and
+    ``AnyOf`` the min (each component on its own measurement's marginal).
+    """
+
+    kind: Literal["total_variation"] = "total_variation"
+    bins: int = Field(default=10, ge=1)
+    samples: bool = True
+
+    @property
+    def uses_samples(self) -> bool:
+        return self.samples
+
+    def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        def leaf_tv(leaf: SingleMeasurementIntent) -> np.ndarray:
+            j = measurement_index(measurements, leaf.measurement)
+            col = Y[:, :, j]  # (k, n)
+            if not isinstance(leaf, MatchesDistribution):
+                lo, hi = leaf.interval
+                return ((col < lo) | (col > hi)).mean(axis=0)
+            if leaf.bernoulli is not None:
+                return _bernoulli_gap(col, leaf.bernoulli)
+            values, probs = leaf.target()
+            return _binned_tv(col, values, probs, measurements[j].resolved_bounds, self.bins)
+
+        return _combine_leaves(intent, leaf_tv)
+
+
+def _binned_tv(
+    col: np.ndarray, values: np.ndarray, probs: np.ndarray, bounds: tuple[float, float], bins: int
+) -> np.ndarray:
+    """TV between each row's empirical samples ``col`` (k, n) and a discrete target on shared bins."""
+    k, n = col.shape
+    if math.isfinite(bounds[0]) and math.isfinite(bounds[1]):
+        lo = np.full(n, bounds[0])
+        hi = np.full(n, bounds[1])
+    else:
+        lo = np.minimum(col.min(axis=0), values.min())  # (n,)
+        hi = np.maximum(col.max(axis=0), values.max())  # (n,)
+    width = hi - lo
+    safe = np.where(width > 0.0, width, 1.0)
+
+    def index(x: np.ndarray) -> np.ndarray:  # x (..., n) -> bin index in [0, bins)
+        return np.clip(np.floor((x - lo) / safe * bins), 0, bins - 1).astype(int)
+
+    rows = np.arange(n)
+    pred = np.zeros((n, bins))
+    np.add.at(pred, (np.broadcast_to(rows, (k, n)), index(col)), 1.0 / k)
+    target = np.zeros((n, bins))
+    tv_idx = index(np.broadcast_to(values[:, None], (values.size, n)))  # (T, n)
+    np.add.at(target, (np.broadcast_to(rows, tv_idx.shape), tv_idx), np.broadcast_to(probs[:, None], tv_idx.shape))
+    return 0.5 * np.abs(pred - target).sum(axis=1)
+
+
+class Wasserstein1(Metric):
+    r"""1-Wasserstein (earth mover's) distance of one measurement's prediction to a target.
+
+    In one dimension W1(P, Q) = integral |F_P(x) - F_Q(x)| dx. With P the empirical distribution
+    of row n's k samples and Q the discrete target (points x_t, probabilities w_t), both CDFs are
+    step functions; sorting the merged support x_(1) <= ... <= x_(L),
+
+        W1 = sum_i |F_P(x_(i)) - F_Q(x_(i))| (x_(i+1) - x_(i)),
+
+    which is exact. A Bernoulli target q gives |p_bar - q| (as for TV). For a set leaf, W1 to the
+    closest distribution supported on the interval is the mean distance of the samples to it,
+    (1/k) sum_i dist(y^(i), [lo, hi]). ``AllOf`` takes the max over components, ``AnyOf`` the min.
+    """
+
+    kind: Literal["wasserstein1"] = "wasserstein1"
+    samples: bool = True
+
+    @property
+    def uses_samples(self) -> bool:
+        return self.samples
+
+    def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        def leaf_w1(leaf: SingleMeasurementIntent) -> np.ndarray:
+            col = Y[:, :, measurement_index(measurements, leaf.measurement)]  # (k, n)
+            if not isinstance(leaf, MatchesDistribution):
+                lo, hi = leaf.interval
+                return _interval_distance(col, lo, hi).mean(axis=0)
+            if leaf.bernoulli is not None:
+                return _bernoulli_gap(col, leaf.bernoulli)
+            values, probs = leaf.target()
+            return empirical_w1(col, values, probs)
+
+        return _combine_leaves(intent, leaf_w1)
+
+
+def empirical_w1(col: np.ndarray, values: np.ndarray, probs: np.ndarray) -> np.ndarray:
+    """Exact W1 between each row's k samples ``col`` (k, n) and the target (values, probs) (T,)."""
+    k, n = col.shape
+    t = values.size
+    x = np.concatenate([col.T, np.broadcast_to(values, (n, t))], axis=1)  # (n, k + T)
+    mass_p = np.concatenate([np.full((n, k), 1.0 / k), np.zeros((n, t))], axis=1)
+    mass_q = np.concatenate([np.zeros((n, k)), np.broadcast_to(probs, (n, t))], axis=1)
+    order = np.argsort(x, axis=1, kind="stable")
+    xs = np.take_along_axis(x, order, axis=1)
+    gap = np.abs(
+        np.cumsum(np.take_along_axis(mass_p, order, axis=1), axis=1)
+        - np.cumsum(np.take_along_axis(mass_q, order, axis=1), axis=1)
+    )  # (n, k + T)
+    return np.sum(gap[:, :-1] * np.diff(xs, axis=1), axis=1)
+
+
+def metric_from_dict(data: Mapping[str, object]) -> Metric:
+    """Restore a metric from ``metric.model_dump()`` by its ``kind`` tag."""
+    kinds: dict[str, type[Metric]] = {
+        "set_distance": SetDistance,
+        "violation_probability": ViolationProbability,
+        "total_variation": TotalVariation,
+        "wasserstein1": Wasserstein1,
+    }
+    kind = data.get("kind")
+    if kind not in kinds:
+        raise InvalidIntentError(f"unknown metric kind {kind!r}; known kinds: {sorted(kinds)}")
+    return kinds[str(kind)](**{k: v for k, v in data.items() if k != "kind"})
