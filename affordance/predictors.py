@@ -43,3 +43,20 @@ class DistributionalPredictor(AffordancePredictor, Protocol):
     """
 
     def predict_samples(self, X: np.ndarray) -> np.ndarray: ...
+
+
+# The concrete predictors need torch; load them on first use so that importing the protocols
+# (as filters and checks do) stays light.
+_LAZY = {
+    "MLPAffordancePredictor": "affordance.mlp",
+    "EnsembleAffordancePredictor": "affordance.ensemble",
+}
+__all__ += list(_LAZY)
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,310 @@
+"""Calibration of probability heads, and acceptance thresholds with a statistical guarantee.
+
+Reliability and scores, for predicted probabilities p_i and outcomes y_i (0/1, or observed
+rates in [0, 1]) over n rows, with equal-width bins B_1..B_K of [0, 1]:
+
+    reliability:  for each bin b, mean p_i and mean y_i over i in B_b, and |B_b|
+    ECE   = sum_b (|B_b| / n) * | mean_{B_b} y - mean_{B_b} p |
+    Brier = (1 / n) * sum_i (p_i - y_i)^2
+
+Threshold choice (:func:`choose_threshold`). For ``direction="at_least"`` (a success-type
+intent, accept when p_hat >= t) we want the smallest t whose *accepted* actions succeed at a
+rate of at least ``target_rate``:
+
+    r(t) = P(Y = 1 | p_hat(X) >= t) >= target_rate.
+
+On held-out data, let n_t be the number of rows with p_hat >= t and k_t their successes. The
+one-sided Clopper-Pearson lower bound at level alpha = 1 - confidence,
+
+    L(k, n) = Beta.ppf(alpha; k, n - k + 1)      (L = 0 when k = 0),
+
+satisfies P(L(k_t, n_t) > r(t)) <= alpha for k_t ~ Binomial(n_t, r(t)). We test
+H_t: r(t) < target_rate by rejecting when L(k_t, n_t) >= target_rate.
+
+Choosing t over a grid would normally need a union bound over the grid. Fixed-sequence
+testing avoids it: the thresholds are tested in an order fixed before seeing the outcomes
+(from the highest, most conservative, downwards), each at level alpha, and testing stops at the
+first H_t that is not rejected. The family-wise error is then at most alpha (a false rejection
+can only happen at the first true null reached), so the returned t (the last rejected one)
+satisfies r(t) >= target_rate with probability >= confidence. ``direction="at_most"`` is the
+mirror image for violation-type intents (drop, NGOM over a limit): accept when score <= t,
+outcomes are 1 for a violation, the upper bound U(k, n) = Beta.ppf(1 - alpha; k + 1, n - k)
+(U = 1 when k = n) must be <= target_rate, and thresholds are tested from the lowest upwards;
+the largest passing t is returned.
+
+Assumptions: the held-out rows are exchangeable with (drawn from the same distribution as) the
+rows the threshold will be used on, and were not used to fit the predictor. The grid and the
+starting point (the first grid threshold with at least ``min_accepted`` accepted rows) depend
+only on the predictions, never on the outcomes. Given the features, the accepted outcomes are
+independent Bernoulli with possibly different means; the binomial test stays valid for their
+average in the tail it uses (Hoeffding, 1956: a Poisson-binomial sum is no more spread out than
+the binomial with the same mean).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+from scipy.stats import beta as beta_dist
+
+from affordance.data import AffordanceDataset
+from affordance.errors import InvalidInputError, MeasurementMismatchError, NonFiniteError, ShapeError
+from affordance.predictors import AffordancePredictor
+
+__all__ = [
+    "CalibrationRow",
+    "ReliabilityCurve",
+    "ThresholdResult",
+    "brier_score",
+    "calibration_report",
+    "choose_threshold",
+    "clopper_pearson_lower",
+    "clopper_pearson_upper",
+    "expected_calibration_error",
+    "format_calibration_report",
+    "reliability_curve",
+]
+
+
+class ReliabilityCurve(NamedTuple):
+    """Per-bin summary; empty bins have ``count`` 0 and NaN means."""
+
+    bin_edges: np.ndarray  # (K + 1,)
+    mean_predicted: np.ndarray  # (K,)
+    observed_rate: np.ndarray  # (K,)
+    counts: np.ndarray  # (K,) int
+
+
+def _pair(y_true: Any, p_hat: Any) -> tuple[np.ndarray, np.ndarray]:
+    y = np.asarray(y_true, dtype=np.float64)
+    p = np.asarray(p_hat, dtype=np.float64)
+    if y.ndim != 1 or p.ndim != 1 or y.shape != p.shape:
+        raise ShapeError(f"y_true and p_hat must be 1-D of equal length, got {np.shape(y_true)} and {np.shape(p_hat)}")
+    if y.size == 0:
+        raise InvalidInputError("y_true and p_hat are empty")
+    for name, a in (("y_true", y), ("p_hat", p)):
+        if not np.isfinite(a).all():
+            raise NonFiniteError(f"{name} holds NaN or infinite values")
+        if (a < 0).any() or (a > 1).any():
+            raise InvalidInputError(f"{name} must lie in [0, 1], got values in [{a.min()}, {a.max()}]")
+    return y, p
+
+
+def _check_bins(n_bins: int) -> None:
+    if isinstance(n_bins, bool) or not isinstance(n_bins, int) or n_bins < 1:
+        raise InvalidInputError(f"n_bins must be an integer >= 1, got {n_bins!r}")
+
+
+def reliability_curve(y_true: Any, p_hat: Any, n_bins: int = 10) -> ReliabilityCurve:
+    """Equal-width reliability diagram data over [0, 1]; p = 1 falls in the last bin."""
+    _check_bins(n_bins)
+    y, p = _pair(y_true, p_hat)
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    b = np.minimum((p * n_bins).astype(np.int64), n_bins - 1)  # (n,) bin of each row
+    counts = np.bincount(b, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_p = np.bincount(b, weights=p, minlength=n_bins) / counts
+        obs = np.bincount(b, weights=y, minlength=n_bins) / counts
+    return ReliabilityCurve(edges, mean_p, obs, counts)
+
+
+def expected_calibration_error(y_true: Any, p_hat: Any, n_bins: int = 10) -> float:
+    """ECE = sum_b (|B_b| / n) |observed_b - predicted_b| over equal-width bins."""
+    curve = reliability_curve(y_true, p_hat, n_bins)
+    nz = curve.counts > 0
+    w = curve.counts[nz] / curve.counts.sum()
+    return float(np.sum(w * np.abs(curve.observed_rate[nz] - curve.mean_predicted[nz])))
+
+
+def brier_score(y_true: Any, p_hat: Any) -> float:
+    """Mean squared difference between predicted probability and outcome (or observed rate)."""
+    y, p = _pair(y_true, p_hat)
+    return float(np.mean((p - y) ** 2))
+
+
+@dataclass(frozen=True)
+class CalibrationRow:
+    """One measurement's scores. ``ece``/``brier`` only for probability measurements."""
+
+    measurement: str
+    kind: str
+    n: int
+    mean_predicted: float
+    mean_observed: float
+    mae: float
+    rmse: float
+    ece: float | None
+    brier: float | None
+
+
+def calibration_report(
+    predictor: AffordancePredictor, dataset: AffordanceDataset, n_bins: int = 10
+) -> dict[str, CalibrationRow]:
+    """Score ``predictor`` on ``dataset`` (held-out rows): one row per measurement."""
+    pred_names = [m.name for m in predictor.measurements]
+    if pred_names != dataset.measurement_names:
+        raise MeasurementMismatchError(
+            f"predictor measurements {pred_names} differ from the dataset's {dataset.measurement_names}"
+        )
+    Y_hat = np.asarray(predictor.predict(dataset.X), dtype=np.float64)  # (n, m)
+    if Y_hat.shape != dataset.Y.shape:
+        raise ShapeError(f"predictor returned shape {Y_hat.shape}, expected {dataset.Y.shape}")
+    rows = {}
+    for j, m in enumerate(dataset.measurements):
+        y, p = dataset.Y[:, j], Y_hat[:, j]
+        err = p - y
+        prob = m.is_probability
+        rows[m.name] = CalibrationRow(
+            measurement=m.name, kind=m.kind, n=len(dataset),
+            mean_predicted=float(p.mean()), mean_observed=float(y.mean()),
+            mae=float(np.mean(np.abs(err))), rmse=float(np.sqrt(np.mean(err ** 2))),
+            ece=expected_calibration_error(y, np.clip(p, 0, 1), n_bins) if prob else None,
+            brier=brier_score(y, np.clip(p, 0, 1)) if prob else None,
+        )
+    return rows
+
+
+def format_calibration_report(rows: Mapping[str, CalibrationRow]) -> str:
+    """A plain-text table of :func:`calibration_report`'s rows."""
+    head = f"{'measurement':<16}{'kind':<12}{'n':>8}{'pred':>9}{'obs':>9}{'MAE':>9}{'RMSE':>9}{'ECE':>9}{'Brier':>9}"
+    lines = [head, "-" * len(head)]
+    for r in rows.values():
+        ece = "-" if r.ece is None else f"{r.ece:.4f}"
+        brier = "-" if r.brier is None else f"{r.brier:.4f}"
+        lines.append(f"{r.measurement:<16}{r.kind:<12}{r.n:>8}{r.mean_predicted:>9.4f}{r.mean_observed:>9.4f}"
+                     f"{r.mae:>9.4f}{r.rmse:>9.4f}{ece:>9}{brier:>9}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- thresholds
+def clopper_pearson_lower(k: Any, n: Any, confidence: float) -> np.ndarray:
+    """One-sided exact lower bound on a binomial rate: Beta.ppf(1 - confidence; k, n - k + 1)."""
+    k, n = np.asarray(k, dtype=np.float64), np.asarray(n, dtype=np.float64)
+    alpha = 1.0 - confidence
+    with np.errstate(invalid="ignore"):
+        out = beta_dist.ppf(alpha, np.maximum(k, 1e-300), n - k + 1)
+    return np.where(k > 0, out, 0.0)
+
+
+def clopper_pearson_upper(k: Any, n: Any, confidence: float) -> np.ndarray:
+    """One-sided exact upper bound on a binomial rate: Beta.ppf(confidence; k + 1, n - k)."""
+    k, n = np.asarray(k, dtype=np.float64), np.asarray(n, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        out = beta_dist.ppf(confidence, k + 1, np.maximum(n - k, 1e-300))
+    return np.where(k < n, out, 1.0)
+
+
+@dataclass(frozen=True)
+class ThresholdResult:
+    """Outcome of :func:`choose_threshold`.
+
+    ``threshold`` is None when no grid threshold passed (then accept nothing). ``n_events``
+    counts successes (at_least) or violations (at_most) among the ``n_accepted`` held-out rows
+    the threshold accepts; ``bound`` is the Clopper-Pearson bound on their rate.
+    """
+
+    threshold: float | None
+    direction: str
+    target_rate: float
+    confidence: float
+    n_accepted: int
+    n_events: int
+    empirical_rate: float
+    bound: float
+    n_heldout: int
+    n_tested: int
+
+    def accept(self, scores: Any) -> np.ndarray:
+        """Boolean mask of the rows ``scores`` the threshold accepts."""
+        s = np.asarray(scores, dtype=np.float64)
+        if self.threshold is None:
+            return np.zeros(s.shape, dtype=bool)
+        return s >= self.threshold if self.direction == "at_least" else s <= self.threshold
+
+
+def choose_threshold(
+    p_hat_heldout: Any,
+    outcomes_heldout: Any,
+    target_rate: float,
+    confidence: float = 0.95,
+    direction: Literal["at_least", "at_most"] = "at_least",
+    thresholds: Sequence[float] | np.ndarray | None = None,
+    min_accepted: int = 50,
+) -> ThresholdResult:
+    """Acceptance threshold with a Clopper-Pearson guarantee, by fixed-sequence testing.
+
+    Args:
+        p_hat_heldout: ``(n,)`` held-out scores (predicted probability of success for
+            ``"at_least"``; predicted violation probability or value for ``"at_most"``).
+        outcomes_heldout: ``(n,)`` 0/1 outcomes: 1 = success (at_least) or violation (at_most).
+        target_rate: required success rate (at_least) or allowed violation rate (at_most).
+        confidence: 1 - alpha, in (0, 1).
+        direction: ``"at_least"`` accepts score >= t and returns the smallest passing t;
+            ``"at_most"`` accepts score <= t and returns the largest passing t.
+        thresholds: the grid, fixed before looking at outcomes. Default: 1001 equally spaced
+            points over [0, 1] when the scores lie in [0, 1], else over [min, max] of the scores.
+        min_accepted: the sequence starts at the first grid threshold (in testing order)
+            accepting at least this many held-out rows (a few rows cannot pass the bound, and a
+            failed first test would end the sequence).
+
+    Returns:
+        A :class:`ThresholdResult`; the maths and assumptions are in the module docstring.
+    """
+    s = np.asarray(p_hat_heldout, dtype=np.float64).reshape(-1)
+    y = np.asarray(outcomes_heldout, dtype=np.float64).reshape(-1)
+    if s.shape != y.shape or s.size == 0:
+        raise ShapeError(f"scores and outcomes must be non-empty 1-D of equal length, got {np.shape(p_hat_heldout)} and {np.shape(outcomes_heldout)}")
+    if not np.isfinite(s).all():
+        raise NonFiniteError("p_hat_heldout holds NaN or infinite values")
+    if not np.isin(y, (0.0, 1.0)).all():
+        raise InvalidInputError("outcomes_heldout must be 0/1 (the exact binomial bound needs binary outcomes)")
+    if direction not in ("at_least", "at_most"):
+        raise InvalidInputError(f"direction must be 'at_least' or 'at_most', got {direction!r}")
+    if not (isinstance(target_rate, float | int) and 0.0 < target_rate < 1.0):
+        raise InvalidInputError(f"target_rate must be in (0, 1), got {target_rate!r}")
+    if not (isinstance(confidence, float | int) and 0.0 < confidence < 1.0):
+        raise InvalidInputError(f"confidence must be in (0, 1), got {confidence!r}")
+    if isinstance(min_accepted, bool) or not isinstance(min_accepted, int) or min_accepted < 1:
+        raise InvalidInputError(f"min_accepted must be an integer >= 1, got {min_accepted!r}")
+    if thresholds is None:
+        lo, hi = (0.0, 1.0) if (s.min() >= 0 and s.max() <= 1) else (float(s.min()), float(s.max()))
+        grid = np.linspace(lo, hi, 1001)
+    else:
+        grid = np.unique(np.asarray(thresholds, dtype=np.float64).reshape(-1))
+        if grid.size == 0 or not np.isfinite(grid).all():
+            raise InvalidInputError("thresholds must be a non-empty sequence of finite numbers")
+    at_least = direction == "at_least"
+    # Testing order: most conservative first.
+    grid = grid[::-1] if at_least else grid
+    order = np.argsort(-s if at_least else s, kind="stable")
+    s_sorted, y_sorted = s[order], y[order]
+    cum = np.concatenate([[0.0], np.cumsum(y_sorted)])  # (n + 1,)
+    if at_least:  # rows with s >= t are a prefix of the descending order
+        n_t = np.searchsorted(-s_sorted, -grid, side="right")
+    else:  # rows with s <= t are a prefix of the ascending order
+        n_t = np.searchsorted(s_sorted, grid, side="right")
+    k_t = cum[n_t]
+    if at_least:
+        bound = clopper_pearson_lower(k_t, n_t, confidence)
+        passed = bound >= target_rate
+    else:
+        bound = clopper_pearson_upper(k_t, n_t, confidence)
+        passed = bound <= target_rate
+    start = int(np.argmax(n_t >= min_accepted)) if (n_t >= min_accepted).any() else grid.size
+    chosen = None
+    n_tested = 0
+    for i in range(start, grid.size):
+        n_tested += 1
+        if not passed[i]:
+            break
+        chosen = i
+    if chosen is None:
+        return ThresholdResult(None, direction, float(target_rate), float(confidence), 0, 0,
+                               math.nan, math.nan, int(s.size), n_tested)
+    n_acc, k_acc = int(n_t[chosen]), int(k_t[chosen])
+    return ThresholdResult(float(grid[chosen]), direction, float(target_rate), float(confidence),
+                           n_acc, k_acc, k_acc / n_acc, float(bound[chosen]), int(s.size), n_tested)

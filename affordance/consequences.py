@@ -1,0 +1,182 @@
+"""Monte-Carlo estimation of the consequences y^pi_hat(s, a) by rollouts.
+
+For each state-action pair (s_i, a_i) and rollout r = 1..R:
+restore s_i, apply a_i, follow the baseline policy pi_hat until the simulator says the episode
+is over, and read the measurements. The estimate is the mean over rollouts,
+
+    y_hat_j(s_i, a_i) = (1 / R) * sum_r o_j^(r),
+
+where o_j^(r) is rollout r's outcome for measurement j. For a probability measurement the
+outcome is 0/1 (the event happened or not) or a probability, and y_hat_j is the estimated
+probability; for a value measurement y_hat_j is the sample mean. The per-row sample standard
+deviation over rollouts is kept as ``extras["Y_std"]``.
+
+Randomness: rollout (i, r) uses its own generator, ``SeedSequence(seed, spawn_key=(i, r))``,
+the same stream that ``SeedSequence(seed).spawn`` would hand out per (row, rollout), so the
+result does not depend on the order rows are processed in (or how they are split across
+workers). The root seed and the policy name are recorded in the dataset metadata.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from affordance.data import AffordanceDataset
+from affordance.errors import InvalidInputError, ShapeError, UnknownMeasurementError
+from affordance.measurements import Measurement, check_measurement_names
+from affordance.policies import BaselinePolicy
+
+__all__ = ["RolloutSimulator", "estimate_consequences", "rollout_outcome"]
+
+
+@runtime_checkable
+class RolloutSimulator(Protocol):
+    """What :func:`estimate_consequences` needs from a simulator. Three methods:
+
+    - ``reset_to(state, rng) -> observation``: restore the simulator exactly to ``state`` (a
+      value the caller recorded earlier) and reseed any randomness of its own from ``rng``;
+      return the observation the policy sees in that state.
+    - ``step(action) -> (observation, done)``: apply one action; ``done`` is True once the
+      episode is over (success, failure, time limit), after which no more actions are applied.
+    - ``measure() -> Mapping[str, float]``: the outcome of the episode just finished, one
+      entry per measurement name (0/1 or a probability for probability measurements, a finite
+      number within bounds for value measurements). Extra entries are ignored.
+    """
+
+    def reset_to(self, state: Any, rng: np.random.Generator) -> Any: ...
+
+    def step(self, action: Any) -> tuple[Any, bool]: ...
+
+    def measure(self) -> Mapping[str, float]: ...
+
+
+def _check_outcome(outcome: Mapping[str, Any], measurements: Sequence[Measurement], where: str) -> np.ndarray:
+    if not isinstance(outcome, Mapping):
+        raise InvalidInputError(f"{where}: measure() must return a mapping name -> float, got {type(outcome).__name__}")
+    row = np.empty(len(measurements))  # (m,)
+    for j, m in enumerate(measurements):
+        if m.name not in outcome:
+            raise UnknownMeasurementError(
+                f"{where}: measure() returned no value for measurement {m.name!r}; it returned {sorted(outcome)}"
+            )
+        try:
+            v = float(outcome[m.name])
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"{where}: measurement {m.name!r} is not a number: {outcome[m.name]!r}") from None
+        lo, hi = m.resolved_bounds
+        if not math.isfinite(v):
+            raise InvalidInputError(f"{where}: measurement {m.name!r} is {v}; outcomes must be finite")
+        if not lo <= v <= hi:
+            expected = "a 0/1 outcome or a probability in [0, 1]" if m.is_probability else f"a value in [{lo}, {hi}]"
+            raise InvalidInputError(f"{where}: measurement {m.name!r} is {v}, expected {expected}")
+        row[j] = v
+    return row
+
+
+def rollout_outcome(
+    simulator: RolloutSimulator,
+    policy: BaselinePolicy,
+    state: Any,
+    action: Any,
+    measurements: Sequence[Measurement],
+    rng: np.random.Generator,
+    max_policy_steps: int = 10_000,
+    where: str = "rollout",
+) -> np.ndarray:
+    """One rollout: restore ``state``, apply ``action``, follow ``policy`` until done; ``(m,)`` outcomes."""
+    obs = simulator.reset_to(state, rng)
+    obs, done = simulator.step(action)
+    steps = 0
+    while not done:
+        if steps >= max_policy_steps:
+            raise InvalidInputError(
+                f"{where}: the episode did not end within max_policy_steps={max_policy_steps} policy actions"
+            )
+        obs, done = simulator.step(policy.act(obs, rng))
+        steps += 1
+    return _check_outcome(simulator.measure(), measurements, where)
+
+
+def estimate_consequences(
+    simulator: RolloutSimulator,
+    policy: BaselinePolicy,
+    states: Sequence[Any],
+    actions: Sequence[Any],
+    featurize: Callable[[Any, Any], Any],
+    measurements: Sequence[Measurement],
+    n_rollouts: int,
+    seed: int | None,
+    groups: Sequence[Any] | None = None,
+    progress: bool = True,
+    max_policy_steps: int = 10_000,
+    metadata: Mapping[str, Any] | None = None,
+) -> AffordanceDataset:
+    """Estimate y^pi_hat(s_i, a_i) for every pair by ``n_rollouts`` rollouts each.
+
+    Args:
+        simulator: a :class:`RolloutSimulator`.
+        policy: the baseline policy followed after the first action.
+        states, actions: equal-length sequences; row i is (states[i], actions[i]).
+        featurize: ``featurize(state, action) -> (d,)`` feature vector, X's row i.
+        measurements: the measurements to record (Y's columns).
+        n_rollouts: R >= 1 rollouts per row.
+        seed: root seed (an int); ``None`` draws fresh entropy, which is recorded.
+        groups: optional ``(n,)`` group labels (e.g. scene ids) for grouped splits.
+        progress: show a tqdm bar over rollouts.
+        max_policy_steps: a rollout that is not done after this many policy actions is an error.
+        metadata: extra JSON-able metadata merged into the dataset's.
+
+    Returns:
+        An :class:`AffordanceDataset` with X (n, d), Y (n, m) = mean outcomes,
+        ``extras["Y_std"]`` (n, m) = per-row standard deviation over rollouts (ddof=0) and
+        ``extras["n_rollouts"]`` (n,), metadata ``{"policy", "seed", "n_rollouts", ...}``.
+    """
+    ms = check_measurement_names(measurements)
+    if len(states) != len(actions):
+        raise ShapeError(f"states and actions must have the same length, got {len(states)} and {len(actions)}")
+    if len(states) == 0:
+        raise InvalidInputError("estimate_consequences needs at least one (state, action) pair")
+    if isinstance(n_rollouts, bool) or not isinstance(n_rollouts, int) or n_rollouts < 1:
+        raise InvalidInputError(f"n_rollouts must be an integer >= 1, got {n_rollouts!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
+        raise InvalidInputError(f"seed must be a non-negative int or None, got {seed!r}")
+    root = int(np.random.SeedSequence().entropy) if seed is None else int(seed)  # type: ignore[arg-type]
+    n, m = len(states), len(ms)
+    rows: list[np.ndarray] = []
+    for i in range(n):
+        x = np.asarray(featurize(states[i], actions[i]), dtype=np.float64).reshape(-1)
+        if rows and x.shape != rows[0].shape:
+            raise ShapeError(f"featurize returned {x.shape[0]} features for row {i}, {rows[0].shape[0]} for row 0")
+        rows.append(x)
+    X = np.stack(rows)  # (n, d)
+    total = np.zeros((n, m))  # (n, m) sum of outcomes
+    total_sq = np.zeros((n, m))  # (n, m) sum of squared outcomes
+    bar = tqdm(total=n * n_rollouts, disable=not progress, desc=f"rollouts ({policy.name})", unit="rollout")
+    try:
+        for i in range(n):
+            for r in range(n_rollouts):
+                rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(i, r)))
+                o = rollout_outcome(simulator, policy, states[i], actions[i], ms, rng,
+                                    max_policy_steps=max_policy_steps, where=f"row {i}, rollout {r}")
+                total[i] += o
+                total_sq[i] += o * o
+                bar.update(1)
+    finally:
+        bar.close()
+    mean = total / n_rollouts
+    var = np.maximum(total_sq / n_rollouts - mean * mean, 0.0)
+    for j, mm in enumerate(ms):  # rounding may step an average a hair outside the bounds
+        lo, hi = mm.resolved_bounds
+        mean[:, j] = np.clip(mean[:, j], lo, hi)
+    meta: dict[str, Any] = {"policy": policy.name, "seed": root, "n_rollouts": n_rollouts,
+                            "estimator": "monte_carlo_mean"}
+    meta.update(dict(metadata or {}))
+    return AffordanceDataset(
+        X, mean, ms, groups=groups, metadata=meta,
+        extras={"Y_std": np.sqrt(var), "n_rollouts": np.full(n, n_rollouts, dtype=np.int64)},
+    )

@@ -1,0 +1,350 @@
+"""AffordanceDataset: features X, measured consequences Y, groups and metadata.
+
+Row i is one (state, action) pair: ``X[i]`` its features, ``Y[i, j]`` the estimated value of
+measurement ``j`` under the baseline policy (for a probability measurement, the fraction of
+rollouts where the event happened). ``groups[i]`` names the unit that must never be split across
+train and test (in the hook domain: the scene the grasp came from), so that evaluation is on
+unseen states. ``extras`` holds further per-row arrays (rollout counts, standard deviations).
+
+Y has no missing values: every entry is finite and within its measurement's bounds. A row
+whose consequence could not be measured is left out of the dataset, not stored as NaN.
+
+On disk a dataset is one pickle-free archive (see :mod:`affordance._persist`): a zip holding
+``X.npy``, ``Y.npy``, optionally ``groups.npy`` and ``extras.<name>.npy``, and ``manifest.json``
+with the format version, the measurement definitions, the metadata and a SHA-256 per array.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance._persist import (
+    measurements_from_json,
+    measurements_to_json,
+    read_archive,
+    write_archive,
+)
+from affordance.errors import (
+    DatasetIntegrityError,
+    InvalidInputError,
+    MeasurementMismatchError,
+    NonFiniteError,
+    ShapeError,
+)
+from affordance.measurements import Measurement, check_measurement_names, measurement_index
+
+__all__ = ["DATASET_FORMAT", "DATASET_FORMAT_VERSION", "AffordanceDataset", "validate_targets"]
+
+DATASET_FORMAT = "gam.affordance_dataset"
+DATASET_FORMAT_VERSION = 1
+
+
+def validate_targets(Y: np.ndarray, measurements: Sequence[Measurement], what: str = "Y") -> None:
+    """Raise unless ``Y`` (n, m) is finite and each column lies within its measurement's bounds."""
+    if Y.ndim != 2 or Y.shape[1] != len(measurements):
+        raise ShapeError(
+            f"{what} must have shape (n, {len(measurements)}) for measurements "
+            f"{[m.name for m in measurements]}, got {Y.shape}"
+        )
+    bad = ~np.isfinite(Y)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise NonFiniteError(
+            f"{what} holds {int(bad.sum())} non-finite values (first: row {r}, measurement "
+            f"{measurements[c].name!r} = {Y[r, c]}); missing consequences are not stored, drop the row"
+        )
+    for j, m in enumerate(measurements):
+        lo, hi = m.resolved_bounds
+        col = Y[:, j]
+        out = (col < lo) | (col > hi)
+        if out.any():
+            r = int(np.flatnonzero(out)[0])
+            raise InvalidInputError(
+                f"{what}[:, {j}] (measurement {m.name!r}, kind {m.kind}) must lie in "
+                f"[{lo}, {hi}]; row {r} is {col[r]} ({int(out.sum())} rows out of bounds)"
+            )
+
+
+def _as_groups(groups: Any, n: int) -> np.ndarray | None:
+    if groups is None:
+        return None
+    g = np.asarray(groups)
+    if g.ndim != 1 or g.shape[0] != n:
+        raise ShapeError(f"groups must have shape ({n},), got {g.shape}")
+    if g.dtype.kind in "iu":
+        return g.astype(np.int64)
+    if g.dtype.kind in "UO" or g.dtype.kind == "S":
+        try:
+            return np.asarray([str(v) for v in g.tolist()], dtype=np.str_)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"groups must be integers or strings: {exc}") from None
+    raise InvalidInputError(f"groups must be integers or strings, got dtype {g.dtype}")
+
+
+def _check_metadata(metadata: Mapping[str, Any]) -> dict[str, Any]:
+    if not isinstance(metadata, Mapping):
+        raise InvalidInputError(f"metadata must be a dict, got {type(metadata).__name__}")
+    try:
+        return dict(json.loads(json.dumps(dict(metadata), allow_nan=False)))
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(
+            f"metadata must be JSON-serialisable (str/int/float/bool/None/list/dict, no NaN): {exc}"
+        ) from None
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+class AffordanceDataset:
+    """Rows of (features, measured consequences) with groups and JSON metadata.
+
+    Args:
+        X: features, shape ``(n, d)``, finite.
+        Y: consequences, shape ``(n, m)``, finite, column j within ``measurements[j]``'s bounds.
+        measurements: the m measurements naming Y's columns.
+        groups: ``(n,)`` integer or string group labels, or ``None`` (every row its own group).
+        metadata: JSON-serialisable dict (policy name, seeds, provenance).
+        extras: per-row arrays, each with first dimension n (e.g. ``"Y_std"`` (n, m)).
+
+    The arrays are stored as read-only copies (X, Y as float64).
+    """
+
+    def __init__(
+        self,
+        X: Any,
+        Y: Any,
+        measurements: Sequence[Measurement],
+        groups: Any = None,
+        metadata: Mapping[str, Any] | None = None,
+        extras: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.measurements: tuple[Measurement, ...] = check_measurement_names(measurements)
+        try:
+            X_arr = np.array(X, dtype=np.float64)
+            Y_arr = np.array(Y, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"X and Y must be numeric arrays: {exc}") from None
+        if X_arr.ndim != 2:
+            raise ShapeError(f"X must be 2-D (n, d), got shape {X_arr.shape}")
+        if Y_arr.ndim == 1 and len(self.measurements) == 1:
+            Y_arr = Y_arr[:, None]
+        if Y_arr.ndim != 2 or Y_arr.shape[0] != X_arr.shape[0]:
+            raise ShapeError(
+                f"Y must have shape ({X_arr.shape[0]}, {len(self.measurements)}) to match X "
+                f"{X_arr.shape}, got {Y_arr.shape}"
+            )
+        if not np.isfinite(X_arr).all():
+            r = int(np.argwhere(~np.isfinite(X_arr))[0][0])
+            raise NonFiniteError(f"X holds non-finite values (first in row {r})")
+        validate_targets(Y_arr, self.measurements)
+        n = X_arr.shape[0]
+        self.X: np.ndarray = _readonly(X_arr)  # (n, d)
+        self.Y: np.ndarray = _readonly(Y_arr)  # (n, m)
+        g = _as_groups(groups, n)
+        self.groups: np.ndarray | None = None if g is None else _readonly(g)  # (n,)
+        self.metadata: dict[str, Any] = _check_metadata(metadata or {})
+        self.extras: dict[str, np.ndarray] = {}
+        for name, value in (extras or {}).items():
+            a = np.array(value)
+            if a.ndim < 1 or a.shape[0] != n:
+                raise ShapeError(f"extras[{name!r}] must have first dimension {n}, got shape {a.shape}")
+            if a.dtype.kind not in "biuf":
+                raise InvalidInputError(f"extras[{name!r}] must be numeric or bool, got dtype {a.dtype}")
+            self.extras[str(name)] = _readonly(a)
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self) -> int:
+        return int(self.X.shape[0])
+
+    def __repr__(self) -> str:
+        ng = "none" if self.groups is None else str(len(np.unique(self.groups)))
+        return (f"AffordanceDataset(n={len(self)}, d={self.n_features}, "
+                f"measurements={self.measurement_names}, groups={ng})")
+
+    @property
+    def n_features(self) -> int:
+        return int(self.X.shape[1])
+
+    @property
+    def measurement_names(self) -> list[str]:
+        return [m.name for m in self.measurements]
+
+    def column(self, name: str) -> np.ndarray:
+        """Y's column for measurement ``name``, shape ``(n,)``."""
+        return self.Y[:, measurement_index(self.measurements, name)]
+
+    def subset(self, idx: Any) -> AffordanceDataset:
+        """Rows ``idx`` (integer indices or a boolean mask of length n) as a new dataset."""
+        index = np.asarray(idx)
+        if index.dtype == bool:
+            if index.shape != (len(self),):
+                raise ShapeError(f"boolean mask must have shape ({len(self)},), got {index.shape}")
+            index = np.flatnonzero(index)
+        elif index.dtype.kind not in "iu":
+            raise InvalidInputError(f"subset index must be integers or a boolean mask, got dtype {index.dtype}")
+        index = index.reshape(-1)
+        if index.size and (index.min() < -len(self) or index.max() >= len(self)):
+            raise InvalidInputError(f"subset index out of range for a dataset of {len(self)} rows")
+        return AffordanceDataset(
+            self.X[index], self.Y[index], self.measurements,
+            groups=None if self.groups is None else self.groups[index],
+            metadata=self.metadata,
+            extras={k: v[index] for k, v in self.extras.items()},
+        )
+
+    @staticmethod
+    def concat(
+        datasets: Sequence[AffordanceDataset], metadata: Mapping[str, Any] | None = None
+    ) -> AffordanceDataset:
+        """Stack datasets row-wise. They must share measurements, feature width, whether they
+        have groups, and extras names. ``metadata`` defaults to ``{"sources": [each metadata]}``."""
+        parts = list(datasets)
+        if not parts:
+            raise InvalidInputError("concat needs at least one dataset")
+        first = parts[0]
+        for k, d in enumerate(parts[1:], start=1):
+            if d.measurements != first.measurements:
+                raise MeasurementMismatchError(
+                    f"dataset {k} has measurements {d.measurement_names}, dataset 0 has "
+                    f"{first.measurement_names} (names, kinds and bounds must agree)"
+                )
+            if d.n_features != first.n_features:
+                raise ShapeError(f"dataset {k} has {d.n_features} features, dataset 0 has {first.n_features}")
+            if (d.groups is None) != (first.groups is None):
+                raise InvalidInputError("either all datasets have groups or none do")
+            if set(d.extras) != set(first.extras):
+                raise InvalidInputError(
+                    f"dataset {k} has extras {sorted(d.extras)}, dataset 0 has {sorted(first.extras)}"
+                )
+        groups = None
+        if first.groups is not None:
+            gs = [d.groups for d in parts if d.groups is not None]
+            kinds = {g.dtype.kind for g in gs}
+            if len(kinds) > 1:
+                raise InvalidInputError("cannot concatenate integer groups with string groups")
+            groups = np.concatenate(gs)
+        return AffordanceDataset(
+            np.concatenate([d.X for d in parts]), np.concatenate([d.Y for d in parts]),
+            first.measurements, groups=groups,
+            metadata={"sources": [d.metadata for d in parts]} if metadata is None else metadata,
+            extras={k: np.concatenate([d.extras[k] for d in parts]) for k in first.extras},
+        )
+
+    # ------------------------------------------------------------------ grouped splits
+    def _group_codes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(codes (n,), sizes (n_groups,)): each row's group index and each group's row count."""
+        if self.groups is None:
+            return np.arange(len(self)), np.ones(len(self), dtype=np.int64)
+        _, codes = np.unique(self.groups, return_inverse=True)
+        return codes.reshape(-1), np.bincount(codes.reshape(-1))
+
+    def train_test_indices(self, test_size: float, seed: int | np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Row indices (train, test) with no group on both sides.
+
+        Groups are visited in a random order (from ``seed``) and moved to the test side until it
+        holds at least ``round(test_size * n)`` rows; each side keeps at least one group.
+        """
+        if not (isinstance(test_size, float | int) and 0.0 < float(test_size) < 1.0):
+            raise InvalidInputError(f"test_size must be a fraction in (0, 1), got {test_size!r}")
+        codes, sizes = self._group_codes()
+        n_groups = sizes.shape[0]
+        if n_groups < 2:
+            raise InvalidInputError(f"a grouped split needs at least 2 groups, the dataset has {n_groups}")
+        rng = np.random.default_rng(seed)
+        order = rng.permutation(n_groups)
+        want = max(1, round(float(test_size) * len(self)))
+        cum = np.cumsum(sizes[order])
+        n_test_groups = int(np.searchsorted(cum, want) + 1)
+        n_test_groups = min(max(n_test_groups, 1), n_groups - 1)
+        is_test = np.zeros(n_groups, dtype=bool)
+        is_test[order[:n_test_groups]] = True
+        test_rows = is_test[codes]
+        return np.flatnonzero(~test_rows), np.flatnonzero(test_rows)
+
+    def train_test_split(
+        self, test_size: float, seed: int | np.random.Generator
+    ) -> tuple[AffordanceDataset, AffordanceDataset]:
+        """(train, test) datasets; see :meth:`train_test_indices`."""
+        tr, te = self.train_test_indices(test_size, seed)
+        return self.subset(tr), self.subset(te)
+
+    def group_kfold(self, k: int, seed: int | np.random.Generator) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Yield k (train_idx, test_idx) pairs; each group is in exactly one test fold.
+
+        Groups are shuffled by ``seed`` and then assigned, largest first, to the fold with the
+        fewest rows so far, which balances fold sizes.
+        """
+        if not isinstance(k, int) or k < 2:
+            raise InvalidInputError(f"k must be an integer >= 2, got {k!r}")
+        codes, sizes = self._group_codes()
+        n_groups = sizes.shape[0]
+        if n_groups < k:
+            raise InvalidInputError(f"group_kfold(k={k}) needs at least {k} groups, the dataset has {n_groups}")
+        rng = np.random.default_rng(seed)
+        order = rng.permutation(n_groups)
+        order = order[np.argsort(-sizes[order], kind="stable")]
+        fold_of_group = np.empty(n_groups, dtype=np.int64)
+        load = np.zeros(k, dtype=np.int64)
+        for g in order:
+            f = int(np.argmin(load))
+            fold_of_group[g] = f
+            load[f] += sizes[g]
+        fold_of_row = fold_of_group[codes]
+        for f in range(k):
+            yield np.flatnonzero(fold_of_row != f), np.flatnonzero(fold_of_row == f)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike[str], *, compress: bool = False) -> Path:
+        """Write the dataset to one archive at ``path`` (atomic; see module docstring)."""
+        arrays: dict[str, np.ndarray] = {"X": self.X, "Y": self.Y}
+        if self.groups is not None:
+            arrays["groups"] = self.groups
+        for name, a in self.extras.items():
+            arrays[f"extras.{name}"] = a
+        manifest = {
+            "format": DATASET_FORMAT,
+            "format_version": DATASET_FORMAT_VERSION,
+            "n_rows": len(self),
+            "n_features": self.n_features,
+            "measurements": measurements_to_json(self.measurements),
+            "metadata": self.metadata,
+        }
+        return write_archive(path, manifest, arrays, compress=compress)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> AffordanceDataset:
+        """Read a dataset written by :meth:`save`, verifying checksums, shapes and contents.
+
+        Raises:
+            DatasetError: missing file, another format, an unsupported version.
+            DatasetIntegrityError: truncated/corrupted/tampered archive, or contents that are
+                inconsistent with the manifest or invalid for the measurements.
+        """
+        manifest, arrays = read_archive(
+            path, expected_format=DATASET_FORMAT, supported_versions=[DATASET_FORMAT_VERSION]
+        )
+        where = repr(str(path))
+        for key in ("X", "Y"):
+            if key not in arrays:
+                raise DatasetIntegrityError(f"{where}: array {key!r} is missing")
+        n, d = manifest.get("n_rows"), manifest.get("n_features")
+        if arrays["X"].shape != (n, d):
+            raise DatasetIntegrityError(
+                f"{where}: X has shape {arrays['X'].shape}, manifest says ({n}, {d})"
+            )
+        try:
+            measurements = measurements_from_json(manifest["measurements"])
+            extras = {k.removeprefix("extras."): v for k, v in arrays.items() if k.startswith("extras.")}
+            return cls(arrays["X"], arrays["Y"], measurements, groups=arrays.get("groups"),
+                       metadata=manifest.get("metadata", {}), extras=extras)
+        except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
+            raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
+

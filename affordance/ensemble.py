@@ -1,0 +1,147 @@
+"""EnsembleAffordancePredictor: k independently seeded MLP predictors, a distributional predictor.
+
+Each member is a clone of ``base`` with its own ``random_state`` (drawn from
+``SeedSequence(random_state)``), optionally fitted on a bootstrap resample of the rows (of
+the groups when groups are given). The ensemble's prediction is the member mean,
+
+    y_hat(x) = (1 / k) * sum_i f_i(x),
+
+and ``predict_samples(x)`` returns the k member predictions ``(k, n, m)``, which distance
+metrics such as the violation probability P(f(x) not in the desired set) use as samples.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator, clone
+
+from affordance._persist import read_archive, write_archive
+from affordance.data import AffordanceDataset
+from affordance.errors import DatasetIntegrityError, InvalidInputError, NotFittedError, ShapeError
+from affordance.measurements import Measurement
+from affordance.mlp import MLPAffordancePredictor
+
+__all__ = ["EnsembleAffordancePredictor"]
+
+ENSEMBLE_FORMAT = "gam.ensemble_affordance_predictor"
+ENSEMBLE_FORMAT_VERSION = 1
+
+
+class EnsembleAffordancePredictor(BaseEstimator):
+    """Deep ensemble of :class:`MLPAffordancePredictor` members.
+
+    Args:
+        base: an unfitted MLPAffordancePredictor whose parameters every member copies.
+        n_members: k >= 2 members.
+        bootstrap: fit each member on a bootstrap resample (of groups when given).
+        random_state: int seed for the member seeds and resamples; None draws one.
+
+    Fitted attributes: ``members_`` (list of fitted predictors), ``member_seeds_``,
+    ``n_features_in_``.
+    """
+
+    def __init__(self, base: MLPAffordancePredictor, n_members: int = 5, bootstrap: bool = False,
+                 random_state: int | None = None) -> None:
+        self.base = base
+        self.n_members = n_members
+        self.bootstrap = bootstrap
+        self.random_state = random_state
+
+    @property
+    def measurements(self) -> Sequence[Measurement]:
+        return self.base.measurements
+
+    def fit(self, X: Any, Y: Any = None, groups: Any = None) -> EnsembleAffordancePredictor:
+        """Fit every member on ``(X, Y)`` (or an AffordanceDataset); returns ``self``."""
+        if not isinstance(self.base, MLPAffordancePredictor):
+            raise InvalidInputError(f"base must be an MLPAffordancePredictor, got {type(self.base).__name__}")
+        if isinstance(self.n_members, bool) or not isinstance(self.n_members, int) or self.n_members < 2:
+            raise InvalidInputError(f"n_members must be an integer >= 2, got {self.n_members!r}")
+        if isinstance(X, AffordanceDataset):
+            if Y is not None:
+                raise InvalidInputError("fit(dataset) takes Y from the dataset; do not pass Y as well")
+            groups = X.groups if groups is None else groups
+            X, Y = X.X, X.Y
+        X = np.asarray(X)
+        Y = np.asarray(Y) if Y is not None else None
+        if X.ndim != 2:
+            raise ShapeError(f"X must be 2-D (n, d), got shape {X.shape}")
+        seq = np.random.SeedSequence(self.random_state)
+        seeds = [int(s) for s in seq.generate_state(self.n_members)]
+        rng = np.random.default_rng(seq.spawn(1)[0])
+        n = X.shape[0]
+        members = []
+        for seed in seeds:
+            idx = np.arange(n)
+            if self.bootstrap:
+                if groups is None:
+                    idx = rng.integers(0, n, size=n)
+                else:
+                    g = np.asarray(groups)
+                    uniq = np.unique(g)
+                    chosen = rng.choice(uniq, size=uniq.shape[0], replace=True)
+                    idx = np.concatenate([np.flatnonzero(g == c) for c in chosen])
+            member = clone(self.base).set_params(random_state=seed)
+            member.fit(X[idx], None if Y is None else Y[idx],
+                       groups=None if groups is None else np.asarray(groups)[idx])
+            members.append(member)
+        self.members_ = members
+        self.member_seeds_ = seeds
+        self.n_features_in_ = members[0].n_features_in_
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "members_"):
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(X, Y) first")
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "members_")
+
+    def predict_samples(self, X: Any) -> np.ndarray:
+        """Member predictions, shape ``(k, n, m)``."""
+        self._check_fitted()
+        return np.stack([m.predict(X) for m in self.members_])
+
+    def predict(self, X: Any) -> np.ndarray:
+        """Mean of the members' predictions, shape ``(n, m)``."""
+        return self.predict_samples(X).mean(axis=0)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write all members to one pickle-free archive at ``path`` (atomic)."""
+        self._check_fitted()
+        arrays: dict[str, np.ndarray] = {}
+        members = []
+        for i, m in enumerate(self.members_):
+            arrays.update(m._state_arrays(prefix=f"member{i}."))
+            members.append({"params": m._params_json(), "fitted": m._fitted_json()})
+        manifest = {"format": ENSEMBLE_FORMAT, "format_version": ENSEMBLE_FORMAT_VERSION,
+                    "n_members": self.n_members, "bootstrap": bool(self.bootstrap),
+                    "random_state": self.random_state, "member_seeds": self.member_seeds_,
+                    "base_params": self.base._params_json(), "members": members}
+        return write_archive(path, manifest, arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> EnsembleAffordancePredictor:
+        """Read an ensemble written by :meth:`save`, verifying checksums and shapes."""
+        manifest, arrays = read_archive(path, expected_format=ENSEMBLE_FORMAT,
+                                        supported_versions=[ENSEMBLE_FORMAT_VERSION])
+        where = repr(str(path))
+        try:
+            members = [MLPAffordancePredictor._from_parts(e["params"], e["fitted"], arrays, f"member{i}.", where)
+                       for i, e in enumerate(manifest["members"])]
+            base = MLPAffordancePredictor._from_params_json(manifest["base_params"])
+        except (KeyError, TypeError, IndexError, InvalidInputError) as exc:
+            raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
+        if not members:
+            raise DatasetIntegrityError(f"{where}: the archive holds no members")
+        ens = cls(base, n_members=int(manifest["n_members"]), bootstrap=bool(manifest["bootstrap"]),
+                  random_state=manifest["random_state"])
+        ens.members_ = members
+        ens.member_seeds_ = [int(s) for s in manifest["member_seeds"]]
+        ens.n_features_in_ = members[0].n_features_in_
+        return ens

@@ -1,0 +1,502 @@
+"""MLPAffordancePredictor: the paper's MAP network, for any list of measurements.
+
+Network (REFERENCE.md section 4): input BatchNorm, then an MLP with ReLU (512-512-256 by
+default), then one linear output unit per measurement (the "heads", sharing the trunk):
+
+    z = W_out * relu(... relu(W_1 * BN(x) + b_1) ...) + b_out          # (m,)
+    y_hat_j = sigmoid(z_j)                 for a probability measurement j
+    y_hat_j = mu_j + sigma_j * z_j         for a value measurement j
+
+Loss, summed over heads, each averaged over the batch:
+- probability head: binary cross-entropy on the logits, BCE(z, y) = softplus(z) - y * z
+  (targets may be rates in [0, 1], e.g. averages of several rollouts);
+- value head: smooth L1 (Huber with ``value_loss_beta``) on the standardised target
+  (y - mu_j) / sigma_j, where mu_j, sigma_j are the training mean and std (if
+  ``standardize_values``; otherwise mu = 0, sigma = 1).
+
+Training: Adam, minibatches drawn by a ``torch.Generator`` seeded from ``random_state`` (no
+global seeding), ``max_steps`` steps. With ``early_stopping`` a validation split
+(``validation_fraction``, grouped when ``groups`` are given) is scored every ``eval_every``
+steps; training stops after ``patience`` evaluations without improvement and the best weights
+are restored.
+
+Persistence: :meth:`save` writes a pickle-free archive (``.npy`` tensors + JSON manifest with
+parameters, normalisation and SHA-256 checksums, see :mod:`affordance._persist`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator
+from torch import nn
+
+from affordance._persist import (
+    measurements_from_json,
+    measurements_to_json,
+    read_archive,
+    write_archive,
+)
+from affordance.data import AffordanceDataset, validate_targets
+from affordance.errors import (
+    DatasetIntegrityError,
+    InvalidInputError,
+    MeasurementMismatchError,
+    NonFiniteError,
+    NotFittedError,
+    ShapeError,
+)
+from affordance.measurements import Measurement, check_measurement_names
+
+__all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_features"]
+
+PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
+PREDICTOR_FORMAT_VERSION = 1
+_PREDICT_CHUNK = 65_536
+
+
+def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np.ndarray:
+    """``X`` as a finite float64 ``(n, d)`` array; ``d`` must equal ``n_features`` when given."""
+    try:
+        arr = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{what} must be a numeric array: {exc}") from None
+    if arr.ndim != 2:
+        raise ShapeError(f"{what} must be 2-D (n_samples, n_features), got shape {arr.shape}")
+    if n_features is not None and arr.shape[1] != n_features:
+        raise ShapeError(f"{what} has {arr.shape[1]} features, but the predictor was fitted with {n_features}")
+    if not np.isfinite(arr).all():
+        r = int(np.argwhere(~np.isfinite(arr))[0][0])
+        raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
+    return arr
+
+
+class MAPNetwork(nn.Module):
+    """BatchNorm1d(d) -> [Linear -> ReLU] * len(hidden) -> Linear(m): raw head outputs ``(n, m)``."""
+
+    def __init__(self, n_features: int, hidden_sizes: Sequence[int], n_outputs: int) -> None:
+        super().__init__()
+        self.input_norm = nn.BatchNorm1d(n_features)
+        layers: list[nn.Module] = []
+        width = n_features
+        for h in hidden_sizes:
+            layers += [nn.utils.skip_init(nn.Linear, width, int(h)), nn.ReLU()]
+            width = int(h)
+        self.trunk = nn.Sequential(*layers)
+        self.heads = nn.utils.skip_init(nn.Linear, width, n_outputs)
+
+    def reset_parameters(self, generator: torch.Generator) -> None:
+        """PyTorch's default Linear init, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), from ``generator``."""
+        for module in [*self.trunk, self.heads]:
+            if isinstance(module, nn.Linear):
+                bound = 1.0 / math.sqrt(module.in_features)
+                with torch.no_grad():
+                    module.weight.uniform_(-bound, bound, generator=generator)
+                    module.bias.uniform_(-bound, bound, generator=generator)
+        self.input_norm.reset_parameters()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.heads(self.trunk(self.input_norm(x)))
+
+
+def _split_validation(
+    n: int, fraction: float, groups: np.ndarray | None, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(train_idx, val_idx); grouped (no group on both sides) when ``groups`` is given."""
+    if groups is None:
+        perm = rng.permutation(n)
+        n_val = max(1, round(fraction * n))
+        return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    uniq, codes = np.unique(groups, return_inverse=True)
+    codes = codes.reshape(-1)
+    if uniq.shape[0] < 2:
+        raise InvalidInputError("a grouped validation split needs at least 2 distinct groups")
+    sizes = np.bincount(codes)
+    order = rng.permutation(uniq.shape[0])
+    cum = np.cumsum(sizes[order])
+    n_val_groups = min(max(int(np.searchsorted(cum, max(1, round(fraction * n))) + 1), 1), uniq.shape[0] - 1)
+    is_val = np.zeros(uniq.shape[0], dtype=bool)
+    is_val[order[:n_val_groups]] = True
+    val_rows = is_val[codes]
+    return np.flatnonzero(~val_rows), np.flatnonzero(val_rows)
+
+
+class MLPAffordancePredictor(BaseEstimator):
+    """The MAP network as a scikit-learn style estimator with one head per measurement.
+
+    Args:
+        measurements: the m measurements, in the order of Y's columns and of ``predict``'s output.
+        hidden_sizes: widths of the ReLU layers.
+        learning_rate: Adam step size.
+        batch_size: minibatch size (capped at the number of training rows).
+        max_steps: number of Adam steps (the paper: 10_000 at batch 1024).
+        weight_decay: Adam L2 weight decay.
+        validation_fraction: fraction of rows held out to score early stopping (0 disables).
+        early_stopping: stop after ``patience`` evaluations without a better validation loss
+            and restore the best weights. Needs ``validation_fraction > 0``.
+        patience: evaluations without improvement before stopping.
+        eval_every: steps between evaluations (history entries).
+        value_loss_beta: the smooth-L1 beta (transition from quadratic to linear), in
+            standardised units when ``standardize_values``.
+        standardize_values: fit value heads on (y - mean) / std of the training targets.
+        n_threads: torch intra-op threads during fit/predict (restored afterwards); None keeps
+            the current setting.
+        random_state: int seed for the weights, minibatches and the validation split; None
+            draws one (recorded in ``random_state_``).
+        device: torch device string ("cpu").
+        verbose: print the losses at each evaluation.
+
+    Fitted attributes: ``n_features_in_``, ``model_``, ``history_`` (dict of lists ``step``,
+    ``train_loss``, ``val_loss``), ``best_step_``, ``n_steps_``, ``value_mean_``,
+    ``value_scale_`` (m,), ``random_state_``, ``fit_seconds_``.
+    """
+
+    def __init__(
+        self,
+        measurements: Sequence[Measurement],
+        hidden_sizes: Sequence[int] = (512, 512, 256),
+        learning_rate: float = 1e-3,
+        batch_size: int = 1024,
+        max_steps: int = 10_000,
+        weight_decay: float = 0.0,
+        validation_fraction: float = 0.1,
+        early_stopping: bool = True,
+        patience: int = 10,
+        eval_every: int = 200,
+        value_loss_beta: float = 1.0,
+        standardize_values: bool = True,
+        n_threads: int | None = None,
+        random_state: int | None = None,
+        device: str = "cpu",
+        verbose: bool = False,
+    ) -> None:
+        self.measurements = measurements
+        self.hidden_sizes = hidden_sizes
+        self.learning_rate = learning_rate
+        self.batch_size = batch_size
+        self.max_steps = max_steps
+        self.weight_decay = weight_decay
+        self.validation_fraction = validation_fraction
+        self.early_stopping = early_stopping
+        self.patience = patience
+        self.eval_every = eval_every
+        self.value_loss_beta = value_loss_beta
+        self.standardize_values = standardize_values
+        self.n_threads = n_threads
+        self.random_state = random_state
+        self.device = device
+        self.verbose = verbose
+
+    # ------------------------------------------------------------------ validation
+    def _validate_params(self) -> tuple[Measurement, ...]:
+        ms = check_measurement_names(self.measurements)
+
+        def positive_int(name: str, minimum: int = 1) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < minimum:
+                raise InvalidInputError(f"{name} must be an integer >= {minimum}, got {v!r}")
+
+        for name in ("batch_size", "max_steps", "patience", "eval_every"):
+            positive_int(name)
+        if not self.hidden_sizes or any(
+            isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1 for h in self.hidden_sizes
+        ):
+            raise InvalidInputError(f"hidden_sizes must be a non-empty sequence of positive ints, got {self.hidden_sizes!r}")
+        for name, lo_open in (("learning_rate", True), ("value_loss_beta", True), ("weight_decay", False)):
+            v = getattr(self, name)
+            if not isinstance(v, float | int) or not math.isfinite(v) or (v <= 0 if lo_open else v < 0):
+                bound = "> 0" if lo_open else ">= 0"
+                raise InvalidInputError(f"{name} must be a finite number {bound}, got {v!r}")
+        if not isinstance(self.validation_fraction, float | int) or not 0.0 <= self.validation_fraction < 1.0:
+            raise InvalidInputError(f"validation_fraction must be in [0, 1), got {self.validation_fraction!r}")
+        if self.early_stopping and self.validation_fraction == 0:
+            raise InvalidInputError("early_stopping=True needs validation_fraction > 0")
+        if self.random_state is not None and (
+            isinstance(self.random_state, bool) or not isinstance(self.random_state, int | np.integer)
+            or self.random_state < 0
+        ):
+            raise InvalidInputError(f"random_state must be a non-negative int or None, got {self.random_state!r}")
+        if self.n_threads is not None:
+            positive_int("n_threads")
+        return ms
+
+    def _targets(self, Y: Any, ms: Sequence[Measurement], n: int) -> np.ndarray:
+        if Y is None:
+            raise InvalidInputError("fit(X, Y) needs Y (n, m), or pass an AffordanceDataset as X")
+        try:
+            arr = np.asarray(Y, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"Y must be a numeric array: {exc}") from None
+        if arr.ndim == 1 and len(ms) == 1:
+            arr = arr[:, None]
+        if arr.ndim != 2 or arr.shape[0] != n:
+            raise ShapeError(f"Y must have shape ({n}, {len(ms)}), got {arr.shape}")
+        validate_targets(arr, ms)
+        return arr
+
+    # ------------------------------------------------------------------ fit / predict
+    def fit(self, X: Any, Y: Any = None, groups: Any = None) -> MLPAffordancePredictor:
+        """Fit on features ``X`` (n, d) and targets ``Y`` (n, m), or on an AffordanceDataset.
+
+        ``groups`` (n,) makes the validation split grouped. Returns ``self``.
+        """
+        ms = self._validate_params()
+        if isinstance(X, AffordanceDataset):
+            if Y is not None:
+                raise InvalidInputError("fit(dataset) takes Y from the dataset; do not pass Y as well")
+            if tuple(X.measurements) != ms:
+                raise MeasurementMismatchError(
+                    f"dataset measurements {X.measurement_names} differ from the predictor's {[m.name for m in ms]}"
+                )
+            groups = X.groups if groups is None else groups
+            X, Y = X.X, X.Y
+        Xa = check_features(X)
+        Ya = self._targets(Y, ms, Xa.shape[0])
+        n = Xa.shape[0]
+        g = None
+        if groups is not None:
+            g = np.asarray(groups)
+            if g.shape != (n,):
+                raise ShapeError(f"groups must have shape ({n},), got {g.shape}")
+        seed = (int(np.random.SeedSequence().generate_state(1)[0]) if self.random_state is None
+                else int(self.random_state))
+        old_threads = torch.get_num_threads()
+        if self.n_threads is not None:
+            torch.set_num_threads(int(self.n_threads))
+        try:
+            self._fit(Xa, Ya, g, ms, seed)
+        finally:
+            if self.n_threads is not None:
+                torch.set_num_threads(old_threads)
+        return self
+
+    def _fit(self, X: np.ndarray, Y: np.ndarray, groups: np.ndarray | None,
+             ms: tuple[Measurement, ...], seed: int) -> None:
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        n, m = X.shape[0], len(ms)
+        use_val = self.validation_fraction > 0
+        if use_val:
+            tr, va = _split_validation(n, float(self.validation_fraction), groups, rng)
+        else:
+            tr, va = np.arange(n), np.arange(0)
+        if tr.shape[0] < 2:
+            raise InvalidInputError(f"need at least 2 training rows after the validation split, got {tr.shape[0]}")
+        is_prob = np.array([mm.is_probability for mm in ms])  # (m,)
+        mean = np.zeros(m)
+        scale = np.ones(m)
+        if self.standardize_values and (~is_prob).any():
+            vals = Y[tr][:, ~is_prob]
+            mean[~is_prob] = vals.mean(axis=0)
+            sd = vals.std(axis=0)
+            scale[~is_prob] = np.where(sd > 1e-12, sd, 1.0)
+        Yt = (Y - mean) / scale  # (n, m): probabilities unchanged, values standardised
+
+        dev = torch.device(self.device)
+        gen = torch.Generator(device="cpu").manual_seed(seed)
+        net = MAPNetwork(X.shape[1], list(self.hidden_sizes), m).to(dev)
+        net.reset_parameters(gen)
+        opt = torch.optim.Adam(net.parameters(), lr=float(self.learning_rate),
+                               weight_decay=float(self.weight_decay), foreach=True)
+        x_tr = torch.as_tensor(X[tr], dtype=torch.float32, device=dev)  # (n_tr, d)
+        y_tr = torch.as_tensor(Yt[tr], dtype=torch.float32, device=dev)  # (n_tr, m)
+        x_va = torch.as_tensor(X[va], dtype=torch.float32, device=dev)
+        y_va = torch.as_tensor(Yt[va], dtype=torch.float32, device=dev)
+        prob_cols = torch.as_tensor(np.flatnonzero(is_prob), device=dev)
+        val_cols = torch.as_tensor(np.flatnonzero(~is_prob), device=dev)
+        beta = float(self.value_loss_beta)
+
+        def loss_fn(z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+            loss = z.new_zeros(())
+            if prob_cols.numel():
+                per_head = nn.functional.binary_cross_entropy_with_logits(
+                    z[:, prob_cols], y[:, prob_cols], reduction="none").mean(dim=0)
+                loss = loss + per_head.sum()
+            if val_cols.numel():
+                per_head = nn.functional.smooth_l1_loss(
+                    z[:, val_cols], y[:, val_cols], reduction="none", beta=beta).mean(dim=0)
+                loss = loss + per_head.sum()
+            return loss
+
+        n_tr = x_tr.shape[0]
+        bs = min(int(self.batch_size), n_tr)
+        history: dict[str, list[float]] = {"step": [], "train_loss": [], "val_loss": []}
+        best_val, best_step, best_state, bad_evals = math.inf, 0, None, 0
+        running = torch.zeros((), device=dev)  # summed train loss since the last evaluation (no sync)
+        count = 0
+        perm = torch.randperm(n_tr, generator=gen).to(dev)
+        pos = 0
+        step = 0
+        for step in range(1, int(self.max_steps) + 1):
+            if pos + bs > n_tr:  # new epoch; the short tail is dropped (BatchNorm needs > 1 row)
+                perm = torch.randperm(n_tr, generator=gen).to(dev)
+                pos = 0
+            idx = perm[pos:pos + bs]
+            pos += bs
+            net.train()
+            loss = loss_fn(net(x_tr[idx]), y_tr[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            running += loss.detach()
+            count += 1
+            if step % int(self.eval_every) == 0 or step == int(self.max_steps):
+                train_loss = float(running) / count
+                running.zero_()
+                count = 0
+                val_loss = math.nan
+                if use_val:
+                    net.eval()
+                    with torch.no_grad():
+                        val_loss = float(loss_fn(net(x_va), y_va))
+                history["step"].append(float(step))
+                history["train_loss"].append(train_loss)
+                history["val_loss"].append(val_loss)
+                if self.verbose:
+                    print(f"step {step:6d}  train {train_loss:.5f}  val {val_loss:.5f}")
+                if self.early_stopping:
+                    if val_loss < best_val:
+                        best_val, best_step, bad_evals = val_loss, step, 0
+                        best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+                    else:
+                        bad_evals += 1
+                        if bad_evals >= int(self.patience):
+                            break
+        if self.early_stopping and best_state is not None:
+            net.load_state_dict(best_state)
+        else:
+            best_step = step
+        net.eval()
+        self.model_ = net
+        self.n_features_in_ = int(X.shape[1])
+        self.history_ = history
+        self.best_step_ = int(best_step)
+        self.n_steps_ = int(step)
+        self.value_mean_ = mean
+        self.value_scale_ = scale
+        self.random_state_ = seed
+        self.fit_seconds_ = time.perf_counter() - t0
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "model_")
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise NotFittedError(
+                f"this {type(self).__name__} is not fitted yet; call fit(X, Y) before predict"
+            )
+
+    def predict(self, X: Any) -> np.ndarray:
+        """Predicted consequences ``(n, m)`` float64: probabilities for probability heads,
+        values in the measurement's units for value heads."""
+        self._check_fitted()
+        Xa = check_features(X, self.n_features_in_)
+        ms = check_measurement_names(self.measurements)
+        is_prob = np.array([mm.is_probability for mm in ms])
+        net = self.model_
+        net.eval()
+        dev = torch.device(self.device)
+        old_threads = torch.get_num_threads()
+        if self.n_threads is not None:
+            torch.set_num_threads(int(self.n_threads))
+        try:
+            outs = []
+            with torch.no_grad():
+                for start in range(0, Xa.shape[0], _PREDICT_CHUNK):
+                    xb = torch.as_tensor(Xa[start:start + _PREDICT_CHUNK], dtype=torch.float32, device=dev)
+                    outs.append(net(xb).cpu().numpy().astype(np.float64))
+        finally:
+            if self.n_threads is not None:
+                torch.set_num_threads(old_threads)
+        z = np.concatenate(outs) if outs else np.zeros((0, len(ms)))  # (n, m)
+        out = z * self.value_scale_ + self.value_mean_
+        out[:, is_prob] = 1.0 / (1.0 + np.exp(-z[:, is_prob]))
+        for j, mm in enumerate(ms):
+            if not mm.is_probability:
+                lo, hi = mm.resolved_bounds
+                out[:, j] = np.clip(out[:, j], lo, hi)
+        return out
+
+    # ------------------------------------------------------------------ persistence
+    def _params_json(self) -> dict[str, Any]:
+        params = self.get_params(deep=False)
+        params["measurements"] = measurements_to_json(check_measurement_names(self.measurements))
+        params["hidden_sizes"] = [int(h) for h in self.hidden_sizes]
+        return params
+
+    def _state_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        self._check_fitted()
+        arrays = {f"{prefix}state.{k}": v.detach().cpu().numpy() for k, v in self.model_.state_dict().items()}
+        arrays[f"{prefix}value_mean"] = np.asarray(self.value_mean_, dtype=np.float64)
+        arrays[f"{prefix}value_scale"] = np.asarray(self.value_scale_, dtype=np.float64)
+        return arrays
+
+    def _fitted_json(self) -> dict[str, Any]:
+        return {
+            "n_features_in": self.n_features_in_,
+            "best_step": self.best_step_,
+            "n_steps": self.n_steps_,
+            "random_state_used": self.random_state_,
+            "history": {k: [None if math.isnan(v) else v for v in vs] for k, vs in self.history_.items()},
+        }
+
+    @classmethod
+    def _from_params_json(cls, params: dict[str, Any]) -> MLPAffordancePredictor:
+        """An unfitted estimator from :meth:`_params_json`'s output."""
+        p = dict(params)
+        p["measurements"] = list(measurements_from_json(p["measurements"]))
+        p["hidden_sizes"] = tuple(p["hidden_sizes"])
+        est = cls(**p)
+        est._validate_params()
+        return est
+
+    @classmethod
+    def _from_parts(cls, params: dict[str, Any], fitted: dict[str, Any],
+                    arrays: dict[str, np.ndarray], prefix: str, where: str) -> MLPAffordancePredictor:
+        est = cls._from_params_json(params)
+        ms = check_measurement_names(est.measurements)
+        net = MAPNetwork(int(fitted["n_features_in"]), list(est.hidden_sizes), len(ms))
+        state = {k.removeprefix(f"{prefix}state."): torch.from_numpy(np.array(v))
+                 for k, v in arrays.items() if k.startswith(f"{prefix}state.")}
+        try:
+            net.load_state_dict(state, strict=True)
+        except RuntimeError as exc:
+            raise DatasetIntegrityError(f"{where}: stored weights do not fit the network: {exc}") from None
+        net.to(torch.device(est.device)).eval()
+        est.model_ = net
+        est.n_features_in_ = int(fitted["n_features_in"])
+        est.best_step_ = int(fitted["best_step"])
+        est.n_steps_ = int(fitted["n_steps"])
+        est.random_state_ = int(fitted["random_state_used"])
+        est.history_ = {k: [math.nan if v is None else float(v) for v in vs] for k, vs in fitted["history"].items()}
+        est.value_mean_ = np.asarray(arrays[f"{prefix}value_mean"], dtype=np.float64)
+        est.value_scale_ = np.asarray(arrays[f"{prefix}value_scale"], dtype=np.float64)
+        if est.value_mean_.shape != (len(ms),) or est.value_scale_.shape != (len(ms),):
+            raise DatasetIntegrityError(f"{where}: normalisation arrays do not match {len(ms)} measurements")
+        return est
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the fitted predictor to one pickle-free archive at ``path`` (atomic)."""
+        self._check_fitted()
+        manifest = {"format": PREDICTOR_FORMAT, "format_version": PREDICTOR_FORMAT_VERSION,
+                    "class": type(self).__name__, "params": self._params_json(),
+                    "fitted": self._fitted_json()}
+        return write_archive(path, manifest, self._state_arrays())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> MLPAffordancePredictor:
+        """Read a predictor written by :meth:`save`, verifying checksums and shapes."""
+        manifest, arrays = read_archive(path, expected_format=PREDICTOR_FORMAT,
+                                        supported_versions=[PREDICTOR_FORMAT_VERSION])
+        where = repr(str(path))
+        try:
+            return cls._from_parts(manifest["params"], manifest["fitted"], arrays, "", where)
+        except (KeyError, TypeError, InvalidInputError) as exc:
+            raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
