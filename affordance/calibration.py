@@ -52,7 +52,12 @@ import numpy as np
 from scipy.stats import beta as beta_dist
 
 from affordance.data import AffordanceDataset
-from affordance.errors import InvalidInputError, MeasurementMismatchError, NonFiniteError, ShapeError
+from affordance.errors import (
+    InvalidInputError,
+    MeasurementMismatchError,
+    NonFiniteError,
+    ShapeError,
+)
 from affordance.predictors import AffordancePredictor
 
 __all__ = [
