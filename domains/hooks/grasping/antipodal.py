@@ -1,0 +1,375 @@
+"""The default TAG generator: antipodal contact pairs on a top-view point cloud (CPU).
+
+Pipeline (world frame, z up; the camera pose maps the cloud there):
+
+1. Table removal: points with ``z <= table_z + table_tolerance`` are the table; they are kept
+   for edge detection and collision checks but never used as contacts.
+2. Contact candidates: object points get k-NN PCA normals oriented towards the camera; depth-edge
+   points (:func:`~domains.hooks.grasping.cloud.edge_normals`) get a horizontal outward normal
+   and a contact placed ``min(contact_depth, face_drop / 2)`` below the rim, on the unobserved
+   side face. Upward-facing normals (``n_z > max_normal_z``) cannot be antipodal and are dropped.
+3. Pairs ``(i, j)`` within the stroke, ``min_width <= |c_j - c_i| <= max_width``, pass the
+   friction-cone test: with ``u = (c_j - c_i) / |c_j - c_i|``,
+   ``-n_i . u >= cos(theta)`` and ``n_j . u >= cos(theta)``; and the gap test: the cloud between
+   the contacts (top view) is not lower than the contacts (otherwise the fingers would close on
+   two objects, or on nothing). At most ``max_pairs`` pairs are kept (random, from ``rng``).
+4. Approach directions: ``a_0`` = world down projected orthogonal to the closing axis ``x = u``,
+   then tilted about ``x`` by each of ``tilt_deg``: ``a = cos t a_0 + sin t (x x a_0)``. Grasp
+   rotation ``R = [x, a x x, a]`` (see :mod:`~domains.hooks.grasping.protocol`), canonicalised so
+   that ``x`` points towards +world-x (the 180 degree twin is the same grasp).
+5. Collision: the fingers (opened ``open_clearance`` beyond each contact) and the palm, swept
+   back along the approach by ``approach_distance``, must contain no cloud point (table
+   included), inflated by ``collision_margin``; at least ``min_points_between`` points must lie
+   between the pads.
+6. Score in [0, 1], a weighted mean of: antipodality ``(-n_i . u + n_j . u) / 2``; centring
+   ``1 - |mean y| / centring_half_extent`` of the object points between the pads (y along the
+   pads); clearance ``min(1, d_min / clearance_scale)`` with ``d_min`` the distance from the
+   nearest other point to the fingers; verticality ``max(0, -a_z)``.
+7. Greedy non-maximum suppression: a grasp is dropped when a better one lies within
+   ``nms_distance`` and ``nms_angle_deg`` (rotation angle, the 180 degree twin counted as equal);
+   the best ``k`` survive, and get :class:`~domains.hooks.grasping.features.HeightMapFeatures`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import Field
+from scipy.spatial import cKDTree
+
+from affordance.errors import ShapeError
+from domains.hooks.grasping._config import FrozenConfig
+from domains.hooks.grasping.cloud import (
+    check_cloud,
+    edge_normals,
+    estimate_normals,
+    transform_points,
+    voxel_downsample,
+)
+from domains.hooks.grasping.features import HeightMapConfig, HeightMapFeatures
+from domains.hooks.grasping.protocol import GraspSet, as_pose_matrix
+from domains.hooks.sim.geometry import PLATE_TOP_Z
+
+__all__ = [
+    "AntipodalConfig",
+    "AntipodalGenerator",
+    "GenerationStats",
+    "GripperGeometry",
+]
+
+
+class GripperGeometry(FrozenConfig):
+    """The parallel-jaw gripper as the generator sees it, in the grasp frame (x closing,
+    y along the pads, z approach; origin at the centre between the pads).
+
+    Each finger is a pad of half-size ``pad_half_size`` = (closing, lateral, along approach)
+    centred on the closing axis, with a link of length ``link_length`` above it; the palm box
+    (half-size in the same axes) sits on the links. The defaults are
+    :class:`domains.hooks.sim.gripper.GripperConfig`'s. The contact stroke is
+    ``[min_width, max_width]``: the pad-centre distance ``width + 2 pad_half_size[0]`` must stay
+    inside the simulator's "held" range (0.0163, 0.036) m.
+    """
+
+    max_width: float = Field(0.026, gt=0.0, description="largest contact distance (m)")
+    min_width: float = Field(0.009, ge=0.0, description="smallest contact distance (m)")
+    max_opening: float = Field(0.04, gt=0.0, description="largest gap between the pads (m)")
+    pad_half_size: tuple[float, float, float] = (0.004, 0.004, 0.0185)
+    link_length: float = Field(0.04, ge=0.0, description="finger link above the pad (m)")
+    palm_half_size: tuple[float, float, float] = (0.045, 0.02, 0.02)
+    open_clearance: float = Field(0.004, ge=0.0, description="pre-grasp opening beyond each contact (m)")
+    approach_distance: float = Field(0.05, ge=0.0, description="pre-grasp back-off along -approach (m)")
+    min_pad_overlap: float = Field(0.003, ge=0.0, description="contacts at least this far inside the pad end (m)")
+
+
+class AntipodalConfig(FrozenConfig):
+    """Parameters of :class:`AntipodalGenerator` (metres, degrees)."""
+
+    table_z: float = PLATE_TOP_Z
+    table_tolerance: float = Field(0.002, ge=0.0)
+    normal_k: int = Field(12, ge=3)
+    edge_radius: float = Field(0.004, gt=0.0)
+    edge_drop: float = Field(0.004, gt=0.0)
+    contact_depth: float = Field(0.007, ge=0.0)
+    max_normal_z: float = Field(0.8, ge=-1.0, le=1.0)
+    voxel: float = Field(0.002, gt=0.0, description="contact candidates: one per voxel")
+    collision_voxel: float = Field(0.002, gt=0.0, description="collision cloud: one per voxel")
+    friction_half_angle_deg: float = Field(20.0, gt=0.0, lt=90.0)
+    gap_tolerance: float = Field(0.003, ge=0.0)
+    max_pairs: int = Field(300, ge=1)
+    tilt_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0)
+    collision_margin: float = Field(0.001, ge=0.0)
+    min_points_between: int = Field(3, ge=0)
+    clearance_scale: float = Field(0.01, gt=0.0)
+    centring_half_extent: float = Field(0.012, gt=0.0)
+    weight_antipodality: float = Field(1.0, ge=0.0)
+    weight_centring: float = Field(1.0, ge=0.0)
+    weight_clearance: float = Field(1.0, ge=0.0)
+    weight_verticality: float = Field(1.0, ge=0.0)
+    nms_distance: float = Field(0.01, ge=0.0)
+    nms_angle_deg: float = Field(20.0, ge=0.0)
+    gripper: GripperGeometry = GripperGeometry()
+    features: HeightMapConfig = HeightMapConfig()
+
+
+@dataclass(frozen=True)
+class GenerationStats:
+    """Counts from one :meth:`AntipodalGenerator.generate_with_stats` call."""
+
+    n_points: int
+    n_table: int
+    n_edges: int
+    n_contacts: int
+    n_pairs: int
+    n_antipodal: int
+    n_candidates: int
+    n_collision_free: int
+    n_returned: int
+
+
+def _box_distance(q: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Euclidean distance (m,) from points ``q`` (m, 3) to an axis-aligned box (0 inside)."""
+    return np.linalg.norm(np.maximum(np.abs(q - centre) - half, 0.0), axis=1)
+
+
+def _inside(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.all((q > lo) & (q < hi), axis=1)
+
+
+def _rotation_angle(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Angles (m,) between rotation ``r1`` (3, 3) and each of ``r2`` (m, 3, 3), with a grasp's
+    180 degree turn about its approach axis counted as the same rotation."""
+    rel = np.einsum("ji,njk->nik", r1, r2)  # (m, 3, 3)
+    tr = np.trace(rel, axis1=1, axis2=2)
+    tr_flip = -rel[:, 0, 0] - rel[:, 1, 1] + rel[:, 2, 2]  # trace of rel @ diag(-1, -1, 1)
+    best = np.maximum(tr, tr_flip)
+    return np.arccos(np.clip((best - 1.0) / 2.0, -1.0, 1.0))
+
+
+class AntipodalGenerator:
+    """CPU antipodal TAG generator for top-view clouds; see the module docstring."""
+
+    name = "antipodal"
+
+    def __init__(self, config: AntipodalConfig | None = None) -> None:
+        self.config = config or AntipodalConfig()
+        self.featurizer = HeightMapFeatures(self.config.features)
+
+    @property
+    def feature_dim(self) -> int:
+        return self.featurizer.feature_dim
+
+    def generate(
+        self,
+        cloud: np.ndarray,
+        camera_pose: np.ndarray,
+        *,
+        k: int = 10,
+        rng: np.random.Generator | None = None,
+        normals: np.ndarray | None = None,
+    ) -> GraspSet:
+        """The best ``k`` grasps on ``cloud`` (N, 3, camera frame); see :class:`TAGGenerator`."""
+        return self.generate_with_stats(cloud, camera_pose, k=k, rng=rng, normals=normals)[0]
+
+    def generate_with_stats(
+        self,
+        cloud: np.ndarray,
+        camera_pose: np.ndarray,
+        *,
+        k: int = 10,
+        rng: np.random.Generator | None = None,
+        normals: np.ndarray | None = None,
+    ) -> tuple[GraspSet, GenerationStats]:
+        """:meth:`generate` plus the counts of each stage. ``rng`` None means seed 0."""
+        cfg, grip = self.config, self.config.gripper
+        if k < 0:
+            raise ShapeError(f"k must be >= 0, got {k}")
+        rng = np.random.default_rng(0) if rng is None else rng
+        t_wc = as_pose_matrix(camera_pose)
+        pw = transform_points(t_wc, check_cloud(cloud))  # (N, 3) world
+        table = pw[:, 2] <= cfg.table_z + cfg.table_tolerance
+        obj_idx = np.flatnonzero(~table)
+        obj = pw[obj_idx]  # (n, 3)
+        if normals is not None:
+            nrm = np.asarray(normals, dtype=np.float64)
+            if nrm.shape != pw.shape:
+                raise ShapeError(f"normals must match the cloud's shape {pw.shape}, got {nrm.shape}")
+            obj_n = nrm[obj_idx] @ t_wc[:3, :3].T
+            obj_n /= np.maximum(np.linalg.norm(obj_n, axis=1, keepdims=True), 1e-12)
+        else:
+            obj_n = estimate_normals(obj, t_wc[:3, 3], k=cfg.normal_k)
+        edges = edge_normals(obj, pw, radius=cfg.edge_radius, drop=cfg.edge_drop)
+        contact = obj.copy()
+        contact[edges.is_edge, 2] -= np.minimum(cfg.contact_depth, edges.face_drop[edges.is_edge] / 2.0)
+        normal = np.where(edges.is_edge[:, None], edges.normal, obj_n)
+        usable = normal[:, 2] <= cfg.max_normal_z
+        keep = np.flatnonzero(usable)
+        keep = keep[voxel_downsample(contact[keep], cfg.voxel)]
+        contact, normal = contact[keep], normal[keep]  # (c, 3)
+        counts = dict(
+            n_points=int(pw.shape[0]), n_table=int(table.sum()), n_edges=int(edges.is_edge.sum()),
+            n_contacts=int(contact.shape[0]),
+        )
+
+        def _empty(**more: int) -> tuple[GraspSet, GenerationStats]:
+            base = dict(n_pairs=0, n_antipodal=0, n_candidates=0, n_collision_free=0, n_returned=0)
+            base.update(more)
+            return GraspSet.empty(self.feature_dim), GenerationStats(**counts, **base)
+
+        if contact.shape[0] < 2 or k == 0:
+            return _empty()
+        pairs = cKDTree(contact).query_pairs(grip.max_width, output_type="ndarray")  # (p, 2)
+        n_pairs = int(pairs.shape[0])
+        if n_pairs == 0:
+            return _empty()
+        d = contact[pairs[:, 1]] - contact[pairs[:, 0]]
+        dist = np.linalg.norm(d, axis=1)
+        ok = dist >= max(grip.min_width, 1e-6)
+        u = d / np.maximum(dist, 1e-12)[:, None]
+        cos_i = -np.einsum("pi,pi->p", normal[pairs[:, 0]], u)
+        cos_j = np.einsum("pi,pi->p", normal[pairs[:, 1]], u)
+        cos_fc = np.cos(np.deg2rad(cfg.friction_half_angle_deg))
+        ok &= (cos_i >= cos_fc) & (cos_j >= cos_fc)
+        # gap test: cloud heights along the segment (top view) must not fall below the contacts
+        xy_tree = cKDTree(pw[:, :2])
+        sel = np.flatnonzero(ok)
+        if sel.size:
+            ts = np.linspace(0.2, 0.8, 5)
+            ci, cj = contact[pairs[sel, 0]], contact[pairs[sel, 1]]
+            samples = ci[:, None, :] + ts[None, :, None] * (cj - ci)[:, None, :]  # (s, 5, 3)
+            _, near = xy_tree.query(samples[:, :, :2].reshape(-1, 2))
+            z_near = pw[np.asarray(near), 2].reshape(-1, ts.size)
+            floor = np.minimum(ci[:, 2], cj[:, 2]) - cfg.gap_tolerance
+            ok[sel[~np.all(z_near >= floor[:, None], axis=1)]] = False
+        sel = np.flatnonzero(ok)
+        n_antipodal = int(sel.size)
+        if n_antipodal == 0:
+            return _empty(n_pairs=n_pairs)
+        if sel.size > cfg.max_pairs:
+            sel = np.sort(rng.permutation(sel)[: cfg.max_pairs])
+        ci, cj = contact[pairs[sel, 0]], contact[pairs[sel, 1]]
+        x = u[sel]  # (s, 3)
+        antipodality = (cos_i[sel] + cos_j[sel]) / 2.0
+        width = dist[sel]
+        down = np.array([0.0, 0.0, -1.0])
+        a0 = down - (x @ down)[:, None] * x
+        a0_norm = np.linalg.norm(a0, axis=1)
+        good = a0_norm > 1e-3
+        a0 = a0 / np.maximum(a0_norm, 1e-12)[:, None]
+        # candidates = pairs x tilts
+        tilts = np.deg2rad(np.asarray(cfg.tilt_deg, dtype=np.float64))
+        s, t = x.shape[0], tilts.size
+        xx = np.repeat(x, t, axis=0)
+        aa0 = np.repeat(a0, t, axis=0)
+        tt = np.tile(tilts, s)
+        approach = np.cos(tt)[:, None] * aa0 + np.sin(tt)[:, None] * np.cross(xx, aa0)
+        yy = np.cross(approach, xx)
+        rot = np.stack([xx, yy, approach], axis=2)  # (s t, 3, 3)
+        c0 = np.repeat(ci, t, axis=0)
+        c1 = np.repeat(cj, t, axis=0)
+        flip = (xx[:, 0] < -1e-9) | ((np.abs(xx[:, 0]) <= 1e-9) & (xx[:, 1] < 0.0))
+        rot[flip] = rot[flip] @ np.diag([-1.0, -1.0, 1.0])
+        c0[flip], c1[flip] = c1[flip].copy(), c0[flip].copy()
+        mid = (c0 + c1) / 2.0  # (s t, 3) contact midpoints
+        cand_w = np.repeat(width, t)
+        cand_anti = np.repeat(antipodality, t)
+        valid = np.repeat(good, t)
+        n_candidates = int(valid.sum())
+        # The gripper in the grasp frame: pads centred on the origin, links and palm behind.
+        fx, fy, fz = grip.pad_half_size
+        px, py, pz = grip.palm_half_size
+        z_tip, z_link = fz, -fz - grip.link_length  # pad ends, top of the finger links
+        z_palm = z_link - 2.0 * pz  # top of the palm
+        inner = np.minimum(cand_w / 2.0 + grip.open_clearance, grip.max_opening / 2.0)  # (s t,)
+        outer = inner + 2.0 * fx
+        # Table, analytically: the pad centre goes to p = mid - shift a, with the smallest
+        # shift >= 0 that lifts the lowest gripper corner above the table; contacts must stay
+        # min_pad_overlap inside the pads (shift <= fz - min_pad_overlap).
+        r20, r21, a_z = np.abs(rot[:, 2, 0]), np.abs(rot[:, 2, 1]), rot[:, 2, 2]
+        finger_low = -r20 * outer - r21 * fy + np.minimum(a_z * z_link, a_z * z_tip)
+        palm_low = -r20 * px - r21 * py + np.minimum(a_z * z_palm, a_z * z_link)
+        need = cfg.table_z + cfg.collision_margin - mid[:, 2] - np.minimum(finger_low, palm_low)
+        shift = np.where(need <= 0.0, 0.0, need / np.maximum(-a_z, 1e-9))
+        valid &= (shift <= fz - grip.min_pad_overlap) & ((need <= 0.0) | (a_z < -1e-3))
+        centre = mid - shift[:, None] * rot[:, :, 2]  # (s t, 3) grasp positions
+        # Object points, one candidate at a time on a downsampled cloud.
+        obj_cloud = pw[~table]
+        coll_pts = obj_cloud[voxel_downsample(obj_cloud, cfg.collision_voxel)]
+        coll_tree = cKDTree(coll_pts)
+        reach = float(np.sqrt(
+            max(grip.max_opening / 2.0 + 2.0 * fx, px) ** 2 + max(fy, py) ** 2
+            + max(z_tip, grip.approach_distance - z_palm) ** 2
+        )) + cfg.collision_margin
+        centring = np.zeros(s * t)
+        clearance = np.zeros(s * t)
+        free = np.zeros(s * t, dtype=bool)
+        m = cfg.collision_margin
+        sweep = grip.approach_distance
+        pad_half = np.array([fx, fy, (z_tip - z_link) / 2.0])
+        near_lists = coll_tree.query_ball_point(centre, r=reach)
+        for c in np.flatnonzero(valid):
+            q = (coll_pts[np.asarray(near_lists[c], dtype=np.int64)] - centre[c]) @ rot[c]  # (m, 3)
+            lo_x, hi_x = inner[c], outer[c]
+            hit = False
+            for lo, hi in (
+                ((lo_x, -fy, z_link - sweep), (hi_x, fy, z_tip)),  # finger +x, swept
+                ((-hi_x, -fy, z_link - sweep), (-lo_x, fy, z_tip)),  # finger -x, swept
+                ((-px, -py, z_palm - sweep), (px, py, z_link)),  # palm, swept
+            ):
+                if np.any(_inside(q, np.asarray(lo) - m, np.asarray(hi) + m)):
+                    hit = True
+                    break
+            if hit:
+                continue
+            between = (np.abs(q[:, 0]) <= lo_x) & (q[:, 2] >= -fz) & (q[:, 2] <= z_tip)
+            if int((between & (np.abs(q[:, 1]) <= fy)).sum()) < cfg.min_points_between:
+                continue
+            free[c] = True
+            lateral = between & (np.abs(q[:, 1]) <= cfg.centring_half_extent)
+            centring[c] = max(0.0, 1.0 - abs(float(q[lateral, 1].mean())) / cfg.centring_half_extent)
+            others = q[~between]
+            if others.shape[0]:
+                fc = np.array([lo_x + fx, 0.0, (z_tip + z_link) / 2.0])
+                dmin = min(
+                    _box_distance(others, fc, pad_half).min(),
+                    _box_distance(others, fc * np.array([-1.0, 1.0, 1.0]), pad_half).min(),
+                )
+                clearance[c] = min(1.0, float(dmin) / cfg.clearance_scale)
+            else:
+                clearance[c] = 1.0
+        n_free = int(free.sum())
+        if n_free == 0:
+            return _empty(n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=n_candidates)
+        verticality = np.maximum(0.0, -rot[:, 2, 2])
+        weights = np.array([cfg.weight_antipodality, cfg.weight_centring, cfg.weight_clearance, cfg.weight_verticality])
+        terms = np.stack([cand_anti, centring, clearance, verticality], axis=1)  # (s t, 4)
+        score = terms @ weights / max(weights.sum(), 1e-12)
+        idx = np.flatnonzero(free)
+        order = idx[np.lexsort((idx, -score[idx]))]  # best first, ties by index: deterministic
+        chosen: list[int] = []
+        max_angle = np.deg2rad(cfg.nms_angle_deg)
+        for c in order:
+            if chosen:
+                ch = np.asarray(chosen)
+                close = np.linalg.norm(centre[ch] - centre[c], axis=1) <= cfg.nms_distance
+                if np.any(close & (_rotation_angle(rot[c], rot[ch]) <= max_angle)):
+                    continue
+            chosen.append(int(c))
+            if len(chosen) == k:
+                break
+        ch = np.asarray(chosen, dtype=np.int64)
+        feats = self.featurizer(pw, centre[ch], rot[ch], tree=xy_tree)
+        grasps = GraspSet.from_world(
+            position_world=centre[ch],
+            rotation_world=rot[ch],
+            width=cand_w[ch],
+            score=score[ch],
+            features=feats,
+            camera_pose=t_wc,
+            contacts_world=np.stack([c0[ch], c1[ch]], axis=1),
+        )
+        stats = GenerationStats(
+            **counts, n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=n_candidates,
+            n_collision_free=n_free, n_returned=len(grasps),
+        )
+        return grasps, stats
