@@ -90,7 +90,7 @@ def _npy_bytes(array: np.ndarray) -> bytes:
             "use numeric or fixed-width string dtypes"
         )
     buf = io.BytesIO()
-    np.lib.format.write_array(buf, np.ascontiguousarray(array), allow_pickle=False)
+    np.lib.format.write_array(buf, np.asarray(array), allow_pickle=False)
     return buf.getvalue()
 
 

@@ -11,10 +11,11 @@ outcome is 0/1 (the event happened or not) or a probability, and y_hat_j is the 
 probability; for a value measurement y_hat_j is the sample mean. The per-row sample standard
 deviation over rollouts is kept as ``extras["Y_std"]``.
 
-Randomness: rollout (i, r) uses its own generator, ``SeedSequence(seed, spawn_key=(i, r))``,
-the same stream that ``SeedSequence(seed).spawn`` would hand out per (row, rollout), so the
-result does not depend on the order rows are processed in (or how they are split across
-workers). The root seed and the policy name are recorded in the dataset metadata.
+Randomness: rollout r of the row with id i uses its own generator,
+``SeedSequence(seed, spawn_key=(i, r))`` (the stream ``SeedSequence(seed).spawn`` hands out
+per (row, rollout)). Row ids default to positions 0..n-1; passing ``row_ids`` lets a large job
+be split into shards (or reordered) and still give each row exactly the values the single run
+would. The root seed and the policy name are recorded in the dataset metadata.
 """
 
 from __future__ import annotations
@@ -115,6 +116,7 @@ def estimate_consequences(
     progress: bool = True,
     max_policy_steps: int = 10_000,
     metadata: Mapping[str, Any] | None = None,
+    row_ids: Sequence[int] | None = None,
 ) -> AffordanceDataset:
     """Estimate y^pi_hat(s_i, a_i) for every pair by ``n_rollouts`` rollouts each.
 
@@ -130,6 +132,8 @@ def estimate_consequences(
         progress: show a tqdm bar over rollouts.
         max_policy_steps: a rollout that is not done after this many policy actions is an error.
         metadata: extra JSON-able metadata merged into the dataset's.
+        row_ids: ``(n,)`` distinct non-negative ints naming each row's random streams
+            (default ``0..n-1``); a shard of rows 100..199 passes ``range(100, 200)``.
 
     Returns:
         An :class:`AffordanceDataset` with X (n, d), Y (n, m) = mean outcomes,
@@ -147,6 +151,9 @@ def estimate_consequences(
         raise InvalidInputError(f"seed must be a non-negative int or None, got {seed!r}")
     root = int(np.random.SeedSequence().entropy) if seed is None else int(seed)  # type: ignore[arg-type]
     n, m = len(states), len(ms)
+    ids = list(range(n)) if row_ids is None else [int(i) for i in row_ids]
+    if len(ids) != n or len(set(ids)) != n or min(ids) < 0:
+        raise InvalidInputError(f"row_ids must be {n} distinct non-negative ints, got {list(row_ids or [])[:10]}...")
     rows: list[np.ndarray] = []
     for i in range(n):
         x = np.asarray(featurize(states[i], actions[i]), dtype=np.float64).reshape(-1)
@@ -160,7 +167,7 @@ def estimate_consequences(
     try:
         for i in range(n):
             for r in range(n_rollouts):
-                rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(i, r)))
+                rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(ids[i], r)))
                 o = rollout_outcome(simulator, policy, states[i], actions[i], ms, rng,
                                     max_policy_steps=max_policy_steps, where=f"row {i}, rollout {r}")
                 total[i] += o

@@ -236,8 +236,10 @@ class MLPAffordancePredictor(BaseEstimator):
             raise InvalidInputError(f"Y must be a numeric array: {exc}") from None
         if arr.ndim == 1 and len(ms) == 1:
             arr = arr[:, None]
-        if arr.ndim != 2 or arr.shape[0] != n:
-            raise ShapeError(f"Y must have shape ({n}, {len(ms)}), got {arr.shape}")
+        if arr.ndim != 2 or arr.shape != (n, len(ms)):
+            raise ShapeError(
+                f"Y must have shape ({n}, {len(ms)}) for measurements {[m.name for m in ms]}, got {arr.shape}"
+            )
         validate_targets(arr, ms)
         return arr
 

@@ -1,0 +1,55 @@
+"""Baseline policies: random (int / gymnasium space / sampler) and callable."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from affordance.errors import InvalidInputError
+from affordance.policies import BaselinePolicy, CallablePolicy, RandomPolicy
+
+
+def draws(policy: RandomPolicy, seed: int, k: int = 50) -> list:
+    rng = np.random.default_rng(seed)
+    return [policy.act(None, rng) for _ in range(k)]
+
+
+def test_random_int_policy_covers_actions_and_is_seeded() -> None:
+    p = RandomPolicy(4)
+    a = draws(p, 0)
+    assert set(a) == {0, 1, 2, 3}
+    assert a == draws(p, 0)
+    assert a != draws(p, 1)
+    assert isinstance(p, BaselinePolicy) and p.name == "random"
+
+
+def test_random_policy_gymnasium_space_depends_only_on_rng() -> None:
+    space = gym.spaces.Box(low=-1.0, high=1.0, shape=(2,))
+    p = RandomPolicy(space, name="box-random")
+    a = draws(p, 7, 5)
+    space.seed(123)  # the space's own state does not matter
+    b = draws(p, 7, 5)
+    np.testing.assert_array_equal(np.stack(a), np.stack(b))
+    assert all(space.contains(x) for x in a)
+    d = RandomPolicy(gym.spaces.Discrete(3))
+    assert set(draws(d, 0, 60)) == {0, 1, 2}
+
+
+def test_random_policy_sampler_and_bad_input() -> None:
+    p = RandomPolicy(lambda rng: float(rng.uniform(5, 6)))
+    assert all(5 <= x <= 6 for x in draws(p, 0, 10))
+    with pytest.raises(InvalidInputError, match="n_actions >= 1"):
+        RandomPolicy(0)
+    with pytest.raises(InvalidInputError, match="expects an int"):
+        RandomPolicy("left")
+
+
+def test_callable_policy() -> None:
+    p = CallablePolicy(lambda obs, rng: obs * 2, name="double")
+    assert p.act(3, np.random.default_rng(0)) == 6 and p.name == "double"
+    assert isinstance(p, BaselinePolicy)
+    with pytest.raises(InvalidInputError, match="non-empty name"):
+        CallablePolicy(lambda o, r: 0, name="")
+    with pytest.raises(InvalidInputError, match="callable"):
+        CallablePolicy(3, name="x")  # type: ignore[arg-type]

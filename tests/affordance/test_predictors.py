@@ -1,0 +1,189 @@
+"""MLPAffordancePredictor and EnsembleAffordancePredictor: learning, conventions, persistence."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from affordance.data import AffordanceDataset
+from affordance.errors import (
+    DatasetIntegrityError,
+    InvalidInputError,
+    MeasurementMismatchError,
+    NonFiniteError,
+    NotFittedError,
+    ShapeError,
+)
+from affordance.measurements import Measurement
+from affordance.predictors import (
+    AffordancePredictor,
+    DistributionalPredictor,
+    EnsembleAffordancePredictor,
+    MLPAffordancePredictor,
+)
+
+MS = [Measurement("success", kind="probability"), Measurement("ngom", kind="value", unit="m")]
+FAST = dict(hidden_sizes=(32, 32), batch_size=128, max_steps=300, eval_every=50, patience=4)
+
+
+def synthetic(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """X (n, 4); true P(success) = sigmoid(3 x0 - 2 x1); ngom = 0.3 + 0.2 x2^2 + noise."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 4))
+    p = 1.0 / (1.0 + np.exp(-(3 * X[:, 0] - 2 * X[:, 1])))
+    ngom = 0.3 + 0.2 * X[:, 2] ** 2 + 0.01 * rng.normal(size=n)
+    Y = np.stack([(rng.random(n) < p).astype(float), ngom], axis=1)
+    groups = rng.integers(0, 30, size=n)
+    return X, Y, p, groups
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple[MLPAffordancePredictor, np.ndarray]:
+    X, Y, _, groups = synthetic(2000, 0)
+    est = MLPAffordancePredictor(MS, random_state=0, **FAST).fit(X, Y, groups=groups)
+    return est, X
+
+
+def test_learns_synthetic_function() -> None:
+    X, Y, _, groups = synthetic(2000, 0)
+    Xt, Yt, pt, _ = synthetic(1000, 1)
+    est = MLPAffordancePredictor(MS, random_state=0, **FAST).fit(X, Y, groups=groups)
+    P = est.predict(Xt)
+    assert P.shape == (1000, 2) and P.dtype == np.float64
+    assert ((P[:, 0] >= 0) & (P[:, 0] <= 1)).all()
+    eps = 1e-6
+    bce = -np.mean(Yt[:, 0] * np.log(P[:, 0] + eps) + (1 - Yt[:, 0]) * np.log(1 - P[:, 0] + eps))
+    base = Y[:, 0].mean()
+    bce_const = -np.mean(Yt[:, 0] * np.log(base) + (1 - Yt[:, 0]) * np.log(1 - base))
+    assert bce < 0.75 * bce_const
+    assert np.mean(np.abs(P[:, 0] - pt)) < 0.1
+    mae = np.mean(np.abs(P[:, 1] - Yt[:, 1]))
+    mae_const = np.mean(np.abs(Yt[:, 1] - np.median(Y[:, 1])))
+    assert mae < 0.5 * mae_const
+    assert set(est.history_) == {"step", "train_loss", "val_loss"}
+    assert est.history_["train_loss"][-1] < est.history_["train_loss"][0]
+
+
+def test_protocol_and_fitted_attributes(fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
+    est, X = fitted
+    assert isinstance(est, AffordancePredictor)
+    assert [m.name for m in est.measurements] == ["success", "ngom"]
+    assert est.n_features_in_ == 4 and 1 <= est.best_step_ <= est.n_steps_ <= 300
+    assert est.random_state_ == 0
+
+
+def test_sklearn_conventions() -> None:
+    est = MLPAffordancePredictor(MS, hidden_sizes=(8,), random_state=3)
+    params = est.get_params()
+    assert params["hidden_sizes"] == (8,) and params["random_state"] == 3 and params["max_steps"] == 10_000
+    c = clone(est)
+    assert c.get_params()["hidden_sizes"] == (8,) and not hasattr(c, "model_")
+    c.set_params(learning_rate=0.01)
+    assert c.learning_rate == 0.01 and est.learning_rate == 1e-3
+
+
+def test_not_fitted() -> None:
+    with pytest.raises(NotFittedError, match="not fitted"):
+        MLPAffordancePredictor(MS).predict(np.zeros((2, 4)))
+
+
+def test_input_validation(fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
+    est, _ = fitted
+    with pytest.raises(ShapeError, match="fitted with 4"):
+        est.predict(np.zeros((2, 5)))
+    with pytest.raises(NonFiniteError, match="NaN or infinite"):
+        est.predict(np.array([[0.0, np.nan, 0, 0]]))
+    with pytest.raises(NonFiniteError):
+        est.predict(np.array([[0.0, np.inf, 0, 0]]))
+    new = MLPAffordancePredictor(MS, **FAST)
+    X = np.zeros((10, 4))
+    with pytest.raises(NonFiniteError):
+        new.fit(np.full((10, 4), np.inf), np.zeros((10, 2)))
+    with pytest.raises(ShapeError, match=r"\(10, 2\)"):
+        new.fit(X, np.zeros((10, 3)))
+    with pytest.raises(ShapeError, match="2-D"):
+        new.fit(np.zeros(10), np.zeros((10, 2)))
+    with pytest.raises(InvalidInputError, match="'success'"):
+        new.fit(X, np.tile([1.5, 0.0], (10, 1)))
+    with pytest.raises(InvalidInputError, match="hidden_sizes"):
+        MLPAffordancePredictor(MS, hidden_sizes=()).fit(X, np.zeros((10, 2)))
+    with pytest.raises(InvalidInputError, match="validation_fraction > 0"):
+        MLPAffordancePredictor(MS, validation_fraction=0.0).fit(X, np.zeros((10, 2)))
+
+
+def test_determinism_same_seed_identical() -> None:
+    X, Y, _, _ = synthetic(500, 2)
+    kw = dict(FAST, max_steps=60, early_stopping=False)
+    a = MLPAffordancePredictor(MS, random_state=5, **kw).fit(X, Y).predict(X)
+    b = MLPAffordancePredictor(MS, random_state=5, **kw).fit(X, Y).predict(X)
+    c = MLPAffordancePredictor(MS, random_state=6, **kw).fit(X, Y).predict(X)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_fit_accepts_dataset() -> None:
+    X, Y, _, groups = synthetic(400, 3)
+    ds = AffordanceDataset(X, Y, MS, groups=groups)
+    kw = dict(FAST, max_steps=40)
+    a = MLPAffordancePredictor(MS, random_state=1, **kw).fit(ds).predict(X)
+    b = MLPAffordancePredictor(MS, random_state=1, **kw).fit(X, Y, groups=groups).predict(X)
+    np.testing.assert_array_equal(a, b)
+    other = [Measurement("success", kind="probability"), Measurement("drop", kind="probability")]
+    with pytest.raises(MeasurementMismatchError, match="differ"):
+        MLPAffordancePredictor(other, **kw).fit(ds)
+
+
+def test_save_load_round_trip(tmp_path: Path, fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
+    est, X = fitted
+    path = est.save(tmp_path / "map.gam")
+    back = MLPAffordancePredictor.load(path)
+    np.testing.assert_array_equal(back.predict(X), est.predict(X))
+    assert back.get_params()["hidden_sizes"] == (32, 32)
+    assert back.history_["train_loss"] == est.history_["train_loss"]
+    with np.load(path, allow_pickle=False) as npz:
+        assert "state.heads.weight" in npz.files
+
+
+def test_load_detects_tampering(tmp_path: Path, fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
+    est, _ = fitted
+    path = est.save(tmp_path / "map.gam")
+    with zipfile.ZipFile(path) as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    manifest = json.loads(entries["manifest.json"])
+    manifest["arrays"]["state.heads.bias"]["sha256"] = "0" * 64
+    entries["manifest.json"] = json.dumps(manifest).encode()
+    with zipfile.ZipFile(path, "w") as zf:
+        for n, b in entries.items():
+            zf.writestr(n, b)
+    with pytest.raises(DatasetIntegrityError, match="checksum mismatch for 'state.heads.bias.npy'"):
+        MLPAffordancePredictor.load(path)
+
+
+def test_probability_only_and_value_only_heads() -> None:
+    X, Y, _, _ = synthetic(300, 4)
+    p = MLPAffordancePredictor([MS[0]], **dict(FAST, max_steps=30)).fit(X, Y[:, :1]).predict(X)
+    v = MLPAffordancePredictor([MS[1]], **dict(FAST, max_steps=30)).fit(X, Y[:, 1]).predict(X)
+    assert p.shape == (300, 1) and v.shape == (300, 1)
+
+
+def test_ensemble_is_distributional_and_round_trips(tmp_path: Path) -> None:
+    X, Y, _, groups = synthetic(600, 5)
+    base = MLPAffordancePredictor(MS, **dict(FAST, max_steps=60))
+    ens = EnsembleAffordancePredictor(base, n_members=3, bootstrap=True, random_state=0).fit(X, Y, groups=groups)
+    assert isinstance(ens, DistributionalPredictor)
+    S = ens.predict_samples(X[:50])
+    assert S.shape == (3, 50, 2)
+    np.testing.assert_allclose(ens.predict(X[:50]), S.mean(axis=0))
+    assert S[:, :, 0].std(axis=0).mean() > 0  # members disagree
+    back = EnsembleAffordancePredictor.load(ens.save(tmp_path / "ens.gam"))
+    np.testing.assert_array_equal(back.predict_samples(X[:50]), S)
+    assert back.member_seeds_ == ens.member_seeds_
+    with pytest.raises(NotFittedError):
+        EnsembleAffordancePredictor(base, n_members=2).predict(X)
+    with pytest.raises(InvalidInputError, match="n_members"):
+        EnsembleAffordancePredictor(base, n_members=1).fit(X, Y)
