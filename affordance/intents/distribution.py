@@ -119,6 +119,6 @@ class MatchesDistribution(SingleMeasurementIntent):
         values, _ = self.target()
         if values.min() < lo or values.max() > hi:
             raise InvalidIntentError(
-                f"{self!r}: target samples span [{values.min()!r}, {values.max()!r}] but "
+                f"{self!r}: target samples span [{float(values.min())!r}, {float(values.max())!r}] but "
                 f"{m.name!r} takes values in [{lo!r}, {hi!r}]"
             )
