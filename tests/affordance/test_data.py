@@ -193,7 +193,7 @@ def test_tampered_array_checksum_mismatch(tmp_path: Path) -> None:
     buf = io.BytesIO()
     np.save(buf, ds.X + 1.0)  # a valid array, consistent zip, but not what the manifest hashed
     _rewrite(path, {"X.npy": buf.getvalue()})
-    with pytest.raises(DatasetIntegrityError, match="checksum mismatch for 'X.npy'"):
+    with pytest.raises(DatasetIntegrityError, match=r"checksum mismatch for 'X\.npy'"):
         AffordanceDataset.load(path)
 
 
@@ -207,7 +207,7 @@ def test_wrong_version_and_format(tmp_path: Path) -> None:
         AffordanceDataset.load(path)
     manifest["format_version"], manifest["format"] = 1, "something.else"
     _rewrite(path, {"manifest.json": json.dumps(manifest).encode()})
-    with pytest.raises(DatasetError, match="something.else"):
+    with pytest.raises(DatasetError, match=r"something\.else"):
         AffordanceDataset.load(path)
 
 

@@ -70,7 +70,7 @@ def test_learns_synthetic_function() -> None:
 
 
 def test_protocol_and_fitted_attributes(fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
-    est, X = fitted
+    est, _ = fitted
     assert isinstance(est, AffordancePredictor)
     assert [m.name for m in est.measurements] == ["success", "ngom"]
     assert est.n_features_in_ == 4 and 1 <= est.best_step_ <= est.n_steps_ <= 300
@@ -160,7 +160,7 @@ def test_load_detects_tampering(tmp_path: Path, fitted: tuple[MLPAffordancePredi
     with zipfile.ZipFile(path, "w") as zf:
         for n, b in entries.items():
             zf.writestr(n, b)
-    with pytest.raises(DatasetIntegrityError, match="checksum mismatch for 'state.heads.bias.npy'"):
+    with pytest.raises(DatasetIntegrityError, match=r"checksum mismatch for 'state\.heads\.bias\.npy'"):
         MLPAffordancePredictor.load(path)
 
 

@@ -1,0 +1,157 @@
+"""Calibration scores and the threshold chooser's statistical guarantee."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affordance.calibration import (
+    brier_score,
+    calibration_report,
+    choose_threshold,
+    clopper_pearson_lower,
+    clopper_pearson_upper,
+    expected_calibration_error,
+    format_calibration_report,
+    reliability_curve,
+)
+from affordance.data import AffordanceDataset
+from affordance.errors import InvalidInputError, MeasurementMismatchError, ShapeError
+from affordance.measurements import Measurement
+
+
+def test_perfectly_calibrated_has_small_ece() -> None:
+    rng = np.random.default_rng(0)
+    p = rng.random(40_000)
+    y = (rng.random(40_000) < p).astype(float)
+    assert expected_calibration_error(y, p, n_bins=10) < 0.015
+    y_bad = (rng.random(40_000) < p**2).astype(float)  # overconfident predictor
+    assert expected_calibration_error(y_bad, p, n_bins=10) > 0.1
+
+
+def test_reliability_curve_bins() -> None:
+    p = np.array([0.05, 0.15, 0.15, 1.0, 0.95])
+    y = np.array([0.0, 1.0, 0.0, 1.0, 1.0])
+    c = reliability_curve(y, p, n_bins=10)
+    np.testing.assert_allclose(c.bin_edges, np.linspace(0, 1, 11))
+    assert c.counts.tolist() == [1, 2, 0, 0, 0, 0, 0, 0, 0, 2]
+    assert c.observed_rate[1] == 0.5 and np.isnan(c.observed_rate[2])
+    np.testing.assert_allclose(c.mean_predicted[9], 0.975)
+
+
+def test_brier_and_validation() -> None:
+    assert brier_score([1, 0], [0.5, 0.5]) == 0.25
+    assert brier_score([0.3], [0.3]) == 0.0  # rates are accepted as targets
+    with pytest.raises(InvalidInputError, match=r"p_hat must lie in \[0, 1\]"):
+        brier_score([1], [1.2])
+    with pytest.raises(ShapeError, match="equal length"):
+        brier_score([1, 0], [0.5])
+    with pytest.raises(InvalidInputError, match="n_bins"):
+        reliability_curve([1], [0.5], n_bins=0)
+
+
+class Table:
+    """A minimal AffordancePredictor: column 0 = x0 clipped to [0, 1], column 1 = 2 * x1."""
+
+    measurements = (Measurement("success", kind="probability"), Measurement("cost", kind="value"))
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return np.stack([np.clip(X[:, 0], 0, 1), 2 * X[:, 1]], axis=1)
+
+
+def test_calibration_report() -> None:
+    rng = np.random.default_rng(1)
+    X = np.stack([rng.random(5000), rng.random(5000)], axis=1)
+    Y = np.stack([(rng.random(5000) < X[:, 0]).astype(float), 2 * X[:, 1] + 0.1], axis=1)
+    ds = AffordanceDataset(X, Y, Table.measurements)
+    rows = calibration_report(Table(), ds)
+    assert rows["success"].ece is not None and rows["success"].ece < 0.04
+    assert rows["success"].brier is not None and 0.1 < rows["success"].brier < 0.25
+    assert rows["cost"].ece is None and rows["cost"].mae == pytest.approx(0.1)
+    text = format_calibration_report(rows)
+    assert "success" in text and "cost" in text
+    other = AffordanceDataset(X, Y[:, :1], Table.measurements[:1])
+    with pytest.raises(MeasurementMismatchError):
+        calibration_report(Table(), other)
+
+
+def test_clopper_pearson_closed_forms() -> None:
+    n, conf = 20, 0.9
+    assert clopper_pearson_lower(n, n, conf) == pytest.approx(0.1 ** (1 / n))
+    assert clopper_pearson_lower(0, n, conf) == 0.0
+    assert clopper_pearson_upper(0, n, conf) == pytest.approx(1 - 0.1 ** (1 / n))
+    assert clopper_pearson_upper(n, n, conf) == 1.0
+    lo, hi = clopper_pearson_lower(30, 100, conf), clopper_pearson_upper(30, 100, conf)
+    assert lo < 0.3 < hi
+
+
+def test_at_least_guarantee_holds_in_simulation() -> None:
+    """Overconfident predictor: true P(success | p) = p^2, scores p ~ U(0, 1).
+
+    Then r(t) = E[p^2 | p >= t] = (1 + t + t^2) / 3; the oracle threshold for r >= 0.8 is
+    t* = (sqrt(6.6) - 1) / 2 ~ 0.785. The returned t must satisfy r(t) >= 0.8 in at least
+    ~confidence of the repetitions (binomial slack allowed).
+    """
+    rng = np.random.default_rng(2)
+    target, conf, reps = 0.8, 0.9, 200
+    ok = found = 0
+    for _ in range(reps):
+        p = rng.random(1500)
+        y = (rng.random(1500) < p**2).astype(float)
+        res = choose_threshold(p, y, target_rate=target, confidence=conf)
+        if res.threshold is None:
+            ok += 1  # accepting nothing never violates the target
+            continue
+        found += 1
+        t = res.threshold
+        ok += (1 + t + t * t) / 3 >= target
+        assert res.bound >= target and res.n_accepted >= 50
+    assert ok / reps >= 0.86
+    assert found / reps >= 0.9  # and it is not vacuous: a threshold is found almost always
+
+
+def test_at_least_meets_target_on_fresh_data() -> None:
+    rng = np.random.default_rng(3)
+    p = rng.random(2000)
+    y = (rng.random(2000) < p**2).astype(float)
+    res = choose_threshold(p, y, target_rate=0.8, confidence=0.95)
+    assert res.threshold is not None and 0.78 < res.threshold < 0.95
+    fresh_p = rng.random(200_000)
+    fresh_y = rng.random(200_000) < fresh_p**2
+    acc = res.accept(fresh_p)
+    assert fresh_y[acc].mean() >= 0.8
+
+
+def test_at_most_guarantee_holds_in_simulation() -> None:
+    """Violation probability s^2 for score s ~ U(0, 1); accept s <= t: rate E[s^2 | s <= t] = t^2 / 3."""
+    rng = np.random.default_rng(4)
+    target, conf, reps = 0.1, 0.9, 200
+    ok = 0
+    for _ in range(reps):
+        s = rng.random(1500)
+        v = (rng.random(1500) < s**2).astype(float)
+        res = choose_threshold(s, v, target_rate=target, confidence=conf, direction="at_most")
+        ok += res.threshold is None or res.threshold**2 / 3 <= target
+        if res.threshold is not None:
+            assert res.bound <= target
+            np.testing.assert_array_equal(res.accept(s), s <= res.threshold)
+    assert ok / reps >= 0.86
+
+
+def test_no_threshold_when_target_unreachable() -> None:
+    rng = np.random.default_rng(5)
+    p = rng.random(500)
+    y = (rng.random(500) < 0.3).astype(float)  # uninformative scores, 30 % success
+    res = choose_threshold(p, y, target_rate=0.9)
+    assert res.threshold is None and not res.accept(p).any()
+
+
+def test_threshold_validation() -> None:
+    with pytest.raises(InvalidInputError, match="0/1"):
+        choose_threshold([0.5, 0.6], [0.5, 1.0], 0.8)
+    with pytest.raises(InvalidInputError, match="direction"):
+        choose_threshold([0.5], [1], 0.8, direction="above")  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError, match="target_rate"):
+        choose_threshold([0.5], [1], 1.5)
+    with pytest.raises(ShapeError):
+        choose_threshold([0.5, 0.2], [1], 0.5)
