@@ -1,0 +1,370 @@
+"""The parallel-jaw gripper: its model (added to an ``MjSpec``), a handle, and its controller.
+
+A Rethink-style electric parallel-jaw gripper floating free (the arm is not modelled). Its
+base is a free body welded to a mocap body ``gripper/target``: moving the mocap target moves
+the gripper through a soft weld, so contact forces stay bounded and the gripper yields when it
+is pushed, as a compliant arm would. Gravity is compensated on every gripper body, so the weld
+only carries contact loads.
+
+Frames. The base body's frame *is* the tool-centre frame ("tip"): its origin is the centre
+between the two fingertip pads, ``+z`` points out of the gripper along the approach direction
+(palm -> fingertips), ``+y`` is the finger closing axis (the left finger sits at ``+y``), and
+``x = y x z``. A top-down grasp has tip quaternion (0, 1, 0, 0) (w, x, y, z): tip z = world -z.
+
+Fingers. Each finger slides along the tip's y axis; joint value ``q`` is its opening from the
+closed position where the two pads' inner faces meet at y = 0. With pad half-thickness
+``t = pad_half_size[1]``::
+
+    inner gap         g = q_left + q_right
+    fingertip distance w = g + 2 t        (pad centre to pad centre)
+
+``w`` is the paper's "finger width" (:meth:`Gripper.finger_width`): a 14 mm bar held square
+gives w = 0.022 m; a fully open gripper w = 2 (stroke + t); an empty closed one w = 2 t.
+Each finger is driven by a position actuator ``kp (q_ctrl - q)`` clipped to
+``+-grip_force`` (``forcerange``), with joint damping and armature: closing towards a target
+below zero presses a held bar with the full (bounded) grip force. Pad contacts use
+``solref = (0.004, 1)``: with MuJoCo's default 0.02 s a 14 mm bar sinks to 7.4 mm between the
+pads; with this and armature 0.1 it closes at 14.1 mm (REFERENCE.md section 9).
+
+Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is prefixed
+``gripper/``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import mujoco
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.sim.geometry import PLATE_TOP_Z
+from domains.hooks.sim.scene import GRIPPER_GROUP
+
+__all__ = [
+    "PREFIX",
+    "TOP_DOWN_QUAT",
+    "Gripper",
+    "GripperConfig",
+    "add_gripper",
+    "interpolate_poses",
+]
+
+PREFIX = "gripper/"
+TOP_DOWN_QUAT = (0.0, 1.0, 0.0, 0.0)
+"""Tip orientation pointing straight down (tip z = world -z, tip y = world -y)."""
+
+
+class GripperConfig(BaseModel):
+    """Parameters of the gripper model and of its controller (SI units).
+
+    Raises :class:`InvalidConfigError` (a ``ValueError``) on a bad value.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    pad_half_size: tuple[float, float, float] = (0.004, 0.004, 0.0185)
+    pad_solref: tuple[float, float] = (0.004, 1.0)
+    pad_friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
+    pad_condim: int = Field(4, description="3 = sliding friction; 4 adds torsional friction")
+    finger_link_half_length: float = Field(0.02, gt=0.0, description="finger above the pad (m)")
+    finger_mass: float = Field(0.05, gt=0.0)
+    finger_armature: float = Field(0.1, ge=0.0)
+    finger_damping: float = Field(20.0, ge=0.0, description="N s/m")
+    finger_stroke: float = Field(0.02, gt=0.0, description="max opening of each finger (m)")
+    finger_kp: float = Field(2000.0, gt=0.0, description="position gain (N/m)")
+    grip_force: float = Field(20.0, gt=0.0, description="actuator force bound per finger (N)")
+    close_target: float = Field(-0.004, description="finger target when closing (m, below 0)")
+    ramp_steps: int = Field(40, ge=1, description="physics steps of an open/close ramp")
+    settle_steps: int = Field(30, ge=0, description="steps held after a ramp")
+    palm_half_size: tuple[float, float, float] = (0.02, 0.045, 0.02)
+    palm_mass: float = Field(0.5, gt=0.0)
+    weld_solref: tuple[float, float] = (0.005, 1.0)
+    weld_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
+    park_position: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    chunk_steps: int = Field(10, ge=1, description="physics steps between control updates")
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as err:
+            raise InvalidConfigError(f"invalid GripperConfig: {err}") from err
+
+    @model_validator(mode="after")
+    def _check(self) -> GripperConfig:
+        for name in ("pad_half_size", "palm_half_size"):
+            if min(getattr(self, name)) <= 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.pad_solref[0] <= 0.0 or self.pad_solref[1] <= 0.0:
+            raise ValueError(f"pad_solref must be (timeconst > 0, dampratio > 0), got {self.pad_solref}")
+        if self.weld_solref[0] <= 0.0 or self.weld_solref[1] <= 0.0:
+            raise ValueError(f"weld_solref must be (timeconst > 0, dampratio > 0), got {self.weld_solref}")
+        if self.close_target >= 0.0:
+            raise ValueError(f"close_target must be below 0 (press the pads), got {self.close_target}")
+        if self.pad_condim not in (1, 3, 4, 6):
+            raise ValueError(f"pad_condim must be 1, 3, 4 or 6, got {self.pad_condim}")
+        if self.park_position[2] <= PLATE_TOP_Z + 0.3:
+            raise ValueError(f"park_position must be > 0.3 m above the plate, got {self.park_position}")
+        return self
+
+    @property
+    def open_width(self) -> float:
+        """Fingertip distance of the fully open gripper (m)."""
+        return 2.0 * (self.finger_stroke + self.pad_half_size[1])
+
+    @property
+    def closed_width(self) -> float:
+        """Fingertip distance of the empty, closed gripper (m)."""
+        return 2.0 * self.pad_half_size[1]
+
+
+def add_gripper(spec: mujoco.MjSpec, config: GripperConfig | None = None) -> None:
+    """Add the gripper (parked, open) to ``spec``: mocap target, welded base, two fingers.
+
+    Bodies ``gripper/target`` (mocap), ``gripper/base`` (free, the tip frame),
+    ``gripper/left_finger`` / ``gripper/right_finger``; joints ``gripper/left`` /
+    ``gripper/right``; actuators of the same names; pad geoms ``gripper/left_pad`` /
+    ``gripper/right_pad``; site ``gripper/tip``; equality ``gripper/weld``.
+    """
+    cfg = config or GripperConfig()
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    px, py, pz = cfg.pad_half_size
+    park = list(cfg.park_position)
+
+    spec.worldbody.add_body(name=PREFIX + "target", mocap=True, pos=park, quat=list(TOP_DOWN_QUAT))
+    base = spec.worldbody.add_body(name=PREFIX + "base", pos=park, quat=list(TOP_DOWN_QUAT),
+                                   gravcomp=1.0)
+    base.add_freejoint(name=PREFIX + "free")
+    base.add_site(name=PREFIX + "tip", size=[0.003, 0.0, 0.0], group=GRIPPER_GROUP,
+                  rgba=[1.0, 0.0, 0.0, 1.0])
+    link_hz = cfg.finger_link_half_length
+    palm_z = -(pz + 2.0 * link_hz + cfg.palm_half_size[2])
+    base.add_geom(name=PREFIX + "palm", type=box, size=list(cfg.palm_half_size), pos=[0, 0, palm_z],
+                  mass=cfg.palm_mass, group=GRIPPER_GROUP, rgba=[0.25, 0.25, 0.28, 1.0])
+
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        finger = base.add_body(name=f"{PREFIX}{side}_finger", pos=[0.0, sign * py, 0.0],
+                               gravcomp=1.0)
+        finger.add_joint(name=f"{PREFIX}{side}", type=mujoco.mjtJoint.mjJNT_SLIDE,
+                         axis=[0.0, sign, 0.0], range=[0.0, cfg.finger_stroke], limited=1,
+                         damping=cfg.finger_damping, armature=cfg.finger_armature)
+        finger.add_geom(name=f"{PREFIX}{side}_pad", type=box, size=[px, py, pz],
+                        mass=0.3 * cfg.finger_mass, group=GRIPPER_GROUP,
+                        solref=list(cfg.pad_solref), friction=list(cfg.pad_friction),
+                        condim=cfg.pad_condim, priority=1, rgba=[0.1, 0.1, 0.1, 1.0])
+        finger.add_geom(name=f"{PREFIX}{side}_link", type=box, size=[px, py, link_hz],
+                        pos=[0.0, 0.0, -(pz + link_hz)], mass=0.7 * cfg.finger_mass,
+                        group=GRIPPER_GROUP, rgba=[0.35, 0.35, 0.38, 1.0])
+        act = spec.add_actuator(name=f"{PREFIX}{side}", target=f"{PREFIX}{side}",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=cfg.finger_kp)
+        act.forcelimited = 1
+        act.forcerange = [-cfg.grip_force, cfg.grip_force]
+        act.ctrllimited = 1
+        act.ctrlrange = [cfg.close_target, cfg.finger_stroke]
+
+    # pads meet at y = 0 when closed: their contact with each other is not wanted
+    spec.add_exclude(bodyname1=PREFIX + "left_finger", bodyname2=PREFIX + "right_finger")
+    weld = spec.add_equality(name=PREFIX + "weld", type=mujoco.mjtEq.mjEQ_WELD,
+                             objtype=mujoco.mjtObj.mjOBJ_BODY,
+                             name1=PREFIX + "base", name2=PREFIX + "target")
+    data = np.zeros(len(weld.data))
+    data[6] = 1.0  # relpose quaternion: identity (the base frame coincides with the target)
+    data[10] = 1.0  # torquescale
+    weld.data = data
+    weld.solref = list(cfg.weld_solref)
+    weld.solimp = list(cfg.weld_solimp)
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Shortest-arc spherical interpolation of unit quaternions at fractions ``s`` (m,).
+
+    q(s) = q0 sin((1-s) theta)/sin(theta) + q1 sin(s theta)/sin(theta), cos(theta) = |q0.q1|.
+    """
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        out = q0[None, :] + s[:, None] * (q1 - q0)[None, :]  # (m, 4)
+    else:
+        theta = np.arccos(dot)
+        out = (np.sin((1.0 - s) * theta)[:, None] * q0 + np.sin(s * theta)[:, None] * q1) / np.sin(theta)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def interpolate_poses(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray,
+                      s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses along a motion: positions linearly, orientations by slerp, separately.
+
+    ``s`` (m,) in [0, 1]; returns positions (m, 3) and unit quaternions (m, 4).
+    """
+    pos = p0[None, :] + s[:, None] * (p1 - p0)[None, :]  # (m, 3)
+    return pos, _slerp(q0, q1, s)
+
+
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    """s(t) = 3 t^2 - 2 t^3: zero velocity at both ends of a motion."""
+    return t * t * (3.0 - 2.0 * t)
+
+
+class Gripper:
+    """Handle on the gripper of a compiled model: ids, readings, and the motion controller.
+
+    ``Gripper(model, data, config)`` must be given the config the model was built with (its
+    widths and targets are read from it).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 config: GripperConfig | None = None) -> None:
+        self.model = model
+        self.data = data
+        self.config = config or GripperConfig()
+
+        def _id(obj: mujoco.mjtObj, name: str) -> int:
+            i = mujoco.mj_name2id(model, obj, PREFIX + name)
+            if i < 0:
+                raise InvalidConfigError(
+                    f"model has no {obj.name} named {PREFIX + name!r}: build it with add_gripper"
+                )
+            return int(i)
+
+        B, J, A, G = (mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_JOINT,
+                      mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_GEOM)
+        self.target_body = _id(B, "target")
+        self.mocap_id = int(model.body_mocapid[self.target_body])
+        self.base_body = _id(B, "base")
+        self.free_joint = _id(J, "free")
+        self.free_qpos = int(model.jnt_qposadr[self.free_joint])
+        self.free_dof = int(model.jnt_dofadr[self.free_joint])
+        self.finger_joints = (_id(J, "left"), _id(J, "right"))
+        self.finger_qpos = tuple(int(model.jnt_qposadr[j]) for j in self.finger_joints)
+        self.finger_dof = tuple(int(model.jnt_dofadr[j]) for j in self.finger_joints)
+        self.actuators = (_id(A, "left"), _id(A, "right"))
+        self.pad_geoms = (_id(G, "left_pad"), _id(G, "right_pad"))
+        self.tip_site = _id(mujoco.mjtObj.mjOBJ_SITE, "tip")
+        self.weld = _id(mujoco.mjtObj.mjOBJ_EQUALITY, "weld")
+        bodies = {self.base_body, _id(B, "left_finger"), _id(B, "right_finger")}
+        self.geom_ids = np.flatnonzero(np.isin(model.geom_bodyid, sorted(bodies)))  # (g,)
+        left_body, right_body = _id(B, "left_finger"), _id(B, "right_finger")
+        self.left_geoms = np.flatnonzero(model.geom_bodyid == left_body)
+        self.right_geoms = np.flatnonzero(model.geom_bodyid == right_body)
+        self.tree = int(model.body_treeid[self.base_body])
+        self._pad_t2 = 2.0 * self.config.pad_half_size[1]
+
+    # -- readings (no side effects) -------------------------------------------------------
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tip position (3,) and quaternion (4,) (w, x, y, z) in the world, after the last step."""
+        pos = self.data.site_xpos[self.tip_site].copy()
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, self.data.site_xmat[self.tip_site])
+        return pos, quat
+
+    def target_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The commanded (mocap) tip pose: position (3,), quaternion (4,)."""
+        return (self.data.mocap_pos[self.mocap_id].copy(), self.data.mocap_quat[self.mocap_id].copy())
+
+    def finger_width(self) -> float:
+        """Fingertip distance w = q_left + q_right + 2 t (m), pad centre to pad centre."""
+        qpos = self.data.qpos
+        return float(qpos[self.finger_qpos[0]] + qpos[self.finger_qpos[1]] + self._pad_t2)
+
+    def finger_command(self) -> float:
+        """The current finger position target (m per finger)."""
+        return float(self.data.ctrl[self.actuators[0]])
+
+    # -- commands -------------------------------------------------------------------------
+    def set_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """Set the mocap target at once (no physics step)."""
+        self.data.mocap_pos[self.mocap_id] = pos
+        self.data.mocap_quat[self.mocap_id] = quat
+
+    def teleport(self, pos: np.ndarray, quat: np.ndarray, finger_q: float | None = None) -> None:
+        """Put the gripper (base and mocap target) at a tip pose with zero velocity, at once.
+
+        ``finger_q`` (per finger, m) also sets the fingers' opening and command. Calls
+        ``mj_forward``. For placing the gripper before any contact, never during one.
+        """
+        q = np.asarray(quat, dtype=float)
+        q = q / np.linalg.norm(q)
+        self.set_target(np.asarray(pos, dtype=float), q)
+        a = self.free_qpos
+        self.data.qpos[a:a + 3] = pos
+        self.data.qpos[a + 3:a + 7] = q
+        self.data.qvel[self.free_dof:self.free_dof + 6] = 0.0
+        if finger_q is not None:
+            for adr, dof, act in zip(self.finger_qpos, self.finger_dof, self.actuators, strict=True):
+                self.data.qpos[adr] = finger_q
+                self.data.qvel[dof] = 0.0
+                self.data.ctrl[act] = finger_q
+        self.wake()
+        mujoco.mj_forward(self.model, self.data)
+
+    def wake(self) -> None:
+        """Wake the gripper's kinematic tree if MuJoCo's sleeping is enabled."""
+        if self.model.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_SLEEP):
+            self.data.tree_asleep[self.tree] = -(mujoco.mjMINAWAKE + 1)
+
+    def park(self) -> None:
+        """Move the gripper, open, far above the plate (out of the camera's and hooks' way)."""
+        self.teleport(np.asarray(self.config.park_position), np.asarray(TOP_DOWN_QUAT),
+                      finger_q=self.config.finger_stroke)
+
+    def drive(self, n_steps: int, *, pos: np.ndarray | None = None, quat: np.ndarray | None = None,
+              finger: float | None = None, finger_steps: int | None = None,
+              stop: Callable[[], bool] | None = None) -> int:
+        """Move the commanded pose and/or the finger target over ``n_steps`` physics steps.
+
+        The mocap target goes from its current pose to (``pos``, ``quat``) along a smoothstep
+        profile (position linear, orientation slerp; never added together); the finger
+        target ramps linearly to ``finger`` over ``finger_steps`` (default: all) steps and
+        then holds. Control is updated every ``config.chunk_steps`` steps and the physics runs
+        in between in one ``mujoco.mj_step(model, data, k)`` call. ``stop()`` is called after
+        each chunk; when it returns True the motion ends early. Returns the steps run.
+        """
+        if n_steps < 0:
+            raise InvalidConfigError(f"n_steps must be >= 0, got {n_steps}")
+        if n_steps == 0:
+            return 0
+        chunk = self.config.chunk_steps
+        ends = np.minimum(np.arange(chunk, n_steps + chunk, chunk), n_steps)  # (m,) steps done
+        t = ends / n_steps  # (m,) fraction after each chunk
+        mocap_path = None
+        if pos is not None or quat is not None:
+            p0, q0 = self.target_pose()
+            p1 = p0 if pos is None else np.asarray(pos, dtype=float)
+            q1 = q0 if quat is None else np.asarray(quat, dtype=float) / np.linalg.norm(quat)
+            mocap_path = interpolate_poses(p0, q0, p1, q1, _smoothstep(t))
+        finger_path = None
+        if finger is not None:
+            f0 = self.finger_command()
+            fs = n_steps if finger_steps is None else max(1, min(finger_steps, n_steps))
+            finger_path = f0 + np.minimum(ends / fs, 1.0) * (float(finger) - f0)  # (m,)
+        # the loop body does nothing but set controls and step: chunked mj_step runs in C
+        model, data, mocap, (a0, a1) = self.model, self.data, self.mocap_id, self.actuators
+        done = 0
+        for k, end in enumerate(ends.tolist()):
+            if mocap_path is not None:
+                data.mocap_pos[mocap] = mocap_path[0][k]
+                data.mocap_quat[mocap] = mocap_path[1][k]
+            if finger_path is not None:
+                data.ctrl[a0] = data.ctrl[a1] = finger_path[k]
+            mujoco.mj_step(model, data, end - done)
+            done = end
+            if stop is not None and stop():
+                break
+        return done
+
+    def open(self, stop: Callable[[], bool] | None = None) -> int:
+        """Open the fingers fully: a ``ramp_steps`` ramp then ``settle_steps``; steps run."""
+        cfg = self.config
+        return self.drive(cfg.ramp_steps + cfg.settle_steps, finger=cfg.finger_stroke,
+                          finger_steps=cfg.ramp_steps, stop=stop)
+
+    def close(self, stop: Callable[[], bool] | None = None) -> int:
+        """Close the fingers (target ``close_target`` < 0, so a held object feels the full grip
+        force): a ``ramp_steps`` ramp then ``settle_steps``; returns the steps run."""
+        cfg = self.config
+        return self.drive(cfg.ramp_steps + cfg.settle_steps, finger=cfg.close_target,
+                          finger_steps=cfg.ramp_steps, stop=stop)
