@@ -85,7 +85,7 @@ class SceneConfig(_Frozen):
     camera_height_px: int = Field(240, ge=8, le=4096)
     camera_height: float = Field(0.6, gt=0.1, le=3.0, description="top camera above the plate (m)")
     fovy: float = Field(30.0, gt=1.0, lt=170.0, description="vertical field of view (deg)")
-    side_camera_distance: float = Field(0.45, gt=0.05, description="side camera to plate centre (m)")
+    side_camera_distance: float = Field(0.35, gt=0.05, description="side camera to plate centre (m)")
     side_camera_elevation: float = Field(35.0, ge=0.0, le=89.0, description="degrees above the plate")
     hook_rgba: tuple[tuple[float, float, float, float], ...] = (
         (0.85, 0.35, 0.2, 1.0),

@@ -126,16 +126,16 @@ def _add_world(spec: mujoco.MjSpec, scene: SceneConfig) -> None:
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[PLATE_HALF_SIZE, PLATE_HALF_SIZE, PLATE_HALF_THICKNESS],
         pos=[0.0, 0.0, PLATE_TOP_Z - PLATE_HALF_THICKNESS],
-        rgba=[0.8, 0.5, 0.3, 1.0],
+        rgba=[0.6, 0.6, 0.64, 1.0],
         group=WORLD_GROUP,
     )
     world.add_light(
         name="key", pos=[0.3, -0.3, 1.5], dir=[-0.2, 0.2, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-        diffuse=[0.7, 0.7, 0.7], specular=[0.2, 0.2, 0.2], castshadow=False,
+        diffuse=[0.45, 0.45, 0.45], specular=[0.1, 0.1, 0.1], castshadow=False,
     )
     world.add_light(
         name="fill", pos=[-0.3, 0.3, 1.5], dir=[0.2, -0.2, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-        diffuse=[0.3, 0.3, 0.3], specular=[0.0, 0.0, 0.0], castshadow=False,
+        diffuse=[0.2, 0.2, 0.2], specular=[0.0, 0.0, 0.0], castshadow=False,
     )
     top = world.add_body(name="top_camera", pos=[0.0, 0.0, PLATE_TOP_Z + scene.camera_height])
     top.add_camera(
@@ -150,14 +150,16 @@ def _add_world(spec: mujoco.MjSpec, scene: SceneConfig) -> None:
     ])
     side = world.add_body(name="side_camera", pos=side_pos.tolist())
     side.add_camera(
-        name=SIDE_CAMERA, fovy=45.0,
+        name=SIDE_CAMERA, fovy=35.0,
         xyaxes=_look_at_xyaxes(side_pos, np.array([0.0, 0.0, PLATE_TOP_Z + 0.02])),
         resolution=[scene.camera_width, scene.camera_height_px],
     )
     spec.visual.global_.offwidth = max(640, scene.camera_width)
     spec.visual.global_.offheight = max(480, scene.camera_height_px)
     spec.visual.map.znear = 0.01  # relative to the model extent; depth precision near the plate
-    spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+    spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
+    spec.visual.headlight.diffuse = [0.2, 0.2, 0.2]
+    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
 
 
 def _add_hooks(spec: mujoco.MjSpec, task: TaskSpec, physics: PhysicsConfig,
