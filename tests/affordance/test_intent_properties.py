@@ -1,0 +1,164 @@
+"""Hypothesis properties of intents and metrics over random intent trees and predictions.
+
+d >= 0; d = 0 inside Y+ (and only there, for SetDistance); satisfied is monotone in epsilon;
+the vectorised distance equals the row-by-row one; JSON round trips; distribution metrics
+agree with their definitions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from affordance import Measurement
+from affordance.errors import InvalidIntentError
+from affordance.intents import (
+    AllOf,
+    AnyOf,
+    AtLeast,
+    AtMost,
+    Intent,
+    MatchesDistribution,
+    SetDistance,
+    TotalVariation,
+    ViolationProbability,
+    Wasserstein1,
+    Within,
+    intent_from_json,
+)
+
+MS = (
+    Measurement("p", kind="probability"),
+    Measurement("q", kind="probability"),
+    Measurement("v", kind="value"),
+)
+NAMES = [m.name for m in MS]
+PROFILE = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+probs = st.floats(0.0, 1.0, allow_nan=False)
+
+
+@st.composite
+def leaves(draw: st.DrawFn) -> Intent:
+    name = draw(st.sampled_from(NAMES))
+    kind = draw(st.sampled_from(["at_least", "at_most", "within"]))
+    a, b = sorted([draw(probs), draw(probs)])
+    if kind == "at_least":
+        return AtLeast(name, a)
+    if kind == "at_most":
+        return AtMost(name, b)
+    return Within(name, a, b)
+
+
+def _composite(children: st.SearchStrategy[Intent]) -> st.SearchStrategy[Intent]:
+    def build(kind: str, kids: list[Intent]) -> Intent | None:
+        try:
+            return AllOf(kids) if kind == "all" else AnyOf(kids)
+        except InvalidIntentError:  # an empty intersection
+            return None
+
+    return st.builds(build, st.sampled_from(["all", "any"]), st.lists(children, min_size=1, max_size=3)).filter(
+        lambda x: x is not None
+    )
+
+
+intents = st.recursive(leaves(), _composite, max_leaves=6)
+points = arrays(np.float64, st.tuples(st.integers(1, 12), st.just(3)), elements=st.floats(-0.5, 1.5))
+metrics = st.sampled_from([SetDistance(), SetDistance(norm="euclidean"), SetDistance(scale={"v": 0.5})])
+eps_pairs = st.tuples(st.floats(0, 2), st.floats(0, 2)).map(sorted)
+
+
+@PROFILE
+@given(intents, points, metrics)
+def test_distance_nonnegative_and_zero_exactly_inside(intent: Intent, Y: np.ndarray, metric: SetDistance) -> None:
+    d = intent.distance(Y, MS, metric)
+    assert d.shape == (Y.shape[0],) and np.all(d >= 0) and np.all(np.isfinite(d))
+    assert np.array_equal(d == 0, intent.contains(Y, MS))
+
+
+@PROFILE
+@given(intents, points)
+def test_clipping_into_a_box_gives_zero(intent: Intent, Y: np.ndarray) -> None:
+    for box in intent.boxes():
+        P = Y.copy()
+        for name, (lo, hi) in box.items():
+            j = NAMES.index(name)
+            P[:, j] = np.clip(P[:, j], lo, hi)
+        assert np.all(intent.distance(P, MS) == 0)
+        assert np.all(intent.satisfied(P, MS))
+
+
+@PROFILE
+@given(intents, points, metrics, eps_pairs)
+def test_satisfied_monotone_in_epsilon(intent: Intent, Y: np.ndarray, metric: SetDistance, eps: list[float]) -> None:
+    small = intent.satisfied(Y, MS, eps[0], metric)
+    large = intent.satisfied(Y, MS, eps[1], metric)
+    assert not np.any(small & ~large)
+
+
+@PROFILE
+@given(intents, points, metrics)
+def test_vectorised_equals_looped(intent: Intent, Y: np.ndarray, metric: SetDistance) -> None:
+    d = intent.distance(Y, MS, metric)
+    looped = np.array([intent.distance(Y[i : i + 1], MS, metric)[0] for i in range(Y.shape[0])])
+    assert np.array_equal(d, looped)
+
+
+@PROFILE
+@given(intents, points)
+def test_euclidean_never_below_max_norm(intent: Intent, Y: np.ndarray) -> None:
+    d_max = intent.distance(Y, MS, SetDistance())
+    d_eu = intent.distance(Y, MS, SetDistance(norm="euclidean"))
+    assert np.all(d_eu >= d_max - 1e-12)
+    assert np.all(d_eu <= np.sqrt(3) * d_max + 1e-12)
+
+
+@PROFILE
+@given(intents)
+def test_json_round_trip(intent: Intent) -> None:
+    back = intent_from_json(intent.model_dump_json())
+    assert back == intent and type(back) is type(intent) and hash(back) == hash(intent)
+
+
+@PROFILE
+@given(intents, arrays(np.float64, st.tuples(st.integers(1, 5), st.integers(1, 6), st.just(3)), elements=probs))
+def test_sample_metrics_properties(intent: Intent, S: np.ndarray) -> None:
+    for metric in (ViolationProbability(), ViolationProbability(bernoulli=True), TotalVariation(), Wasserstein1()):
+        d = intent.distance(S, MS, metric)
+        assert d.shape == (S.shape[1],) and np.all(d >= 0) and np.all(np.isfinite(d))
+        looped = np.array([intent.distance(S[:, i : i + 1], MS, metric)[0] for i in range(S.shape[1])])
+        assert np.allclose(d, looped, rtol=0, atol=1e-12)
+    inside = intent.contains(S.reshape(-1, 3), MS).reshape(S.shape[:2])  # (k, n)
+    viol = intent.distance(S, MS, ViolationProbability())
+    assert np.allclose(viol, 1.0 - inside.mean(axis=0))
+    assert np.all(viol <= 1.0)
+
+
+@PROFILE
+@given(arrays(np.float64, st.tuples(st.integers(1, 8), st.integers(1, 4)), elements=st.floats(-3, 3)),
+       arrays(np.float64, st.integers(1, 6), elements=st.floats(-3, 3)))
+def test_w1_against_quantile_integral(col: np.ndarray, target: np.ndarray) -> None:
+    """W1 = integral over u in (0, 1) of |F^-1(u) - G^-1(u)|; equal-size uniform samples: mean sorted gap."""
+    ms = (Measurement("v", kind="value"),)
+    intent = MatchesDistribution("v", samples=target)
+    d = intent.distance(col[:, :, None], ms, Wasserstein1())
+    k, t = col.shape[0], target.size
+    L = k * t  # both quantile functions are constant on a grid of width 1 / (k t)
+    u = (np.arange(L) + 0.5) / L
+    for i in range(col.shape[1]):
+        qa = np.sort(col[:, i])[np.floor(u * k).astype(int)]
+        qb = np.sort(target)[np.floor(u * t).astype(int)]
+        assert np.isclose(d[i], np.mean(np.abs(qa - qb)), atol=1e-9)
+
+
+@PROFILE
+@given(arrays(np.float64, st.tuples(st.integers(1, 8), st.integers(1, 4)), elements=probs), probs)
+def test_tv_bounded_and_zero_for_identical(col: np.ndarray, q: float) -> None:
+    ms = (Measurement("p", kind="probability"),)
+    for intent in (MatchesDistribution("p", bernoulli=q), MatchesDistribution("p", samples=col[:, 0])):
+        d = intent.distance(col[:, :, None], ms, TotalVariation(bins=5))
+        assert np.all((d >= 0) & (d <= 1 + 1e-12))
+    same = MatchesDistribution("p", samples=col[:, 0]).distance(col[:, :1, None], ms, TotalVariation(bins=5))
+    assert np.allclose(same, 0.0)
