@@ -93,7 +93,7 @@ class AntipodalConfig(FrozenConfig):
     contact_depth: float = Field(0.007, ge=0.0)
     max_normal_z: float = Field(0.8, ge=-1.0, le=1.0)
     voxel: float = Field(0.002, gt=0.0, description="contact candidates: one per voxel")
-    collision_voxel: float = Field(0.002, gt=0.0, description="collision cloud: one per voxel")
+    collision_voxel: float = Field(0.003, gt=0.0, description="collision cloud: one per voxel")
     friction_half_angle_deg: float = Field(20.0, gt=0.0, lt=90.0)
     gap_tolerance: float = Field(0.003, ge=0.0)
     max_pairs: int = Field(300, ge=1)
@@ -127,15 +127,6 @@ class GenerationStats:
     n_returned: int
 
 
-def _box_distance(q: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Euclidean distance (m,) from points ``q`` (m, 3) to an axis-aligned box (0 inside)."""
-    return np.linalg.norm(np.maximum(np.abs(q - centre) - half, 0.0), axis=1)
-
-
-def _inside(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.all((q > lo) & (q < hi), axis=1)
-
-
 def _rotation_angle(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """Angles (m,) between rotation ``r1`` (3, 3) and each of ``r2`` (m, 3, 3), with a grasp's
     180 degree turn about its approach axis counted as the same rotation."""
@@ -144,6 +135,60 @@ def _rotation_angle(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     tr_flip = -rel[:, 0, 0] - rel[:, 1, 1] + rel[:, 2, 2]  # trace of rel @ diag(-1, -1, 1)
     best = np.maximum(tr, tr_flip)
     return np.arccos(np.clip((best - 1.0) / 2.0, -1.0, 1.0))
+
+
+def _check_candidates(
+    points: np.ndarray,
+    centre: np.ndarray,
+    rot: np.ndarray,
+    inner: np.ndarray,
+    valid: np.ndarray,
+    grip: GripperGeometry,
+    cfg: AntipodalConfig,
+    chunk: int = 64,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Collision, pad occupancy, centring and clearance of candidates (c,) against ``points``
+    (P, 3, world). Returns ``free`` (c,) bool, ``centring`` (c,), ``clearance`` (c,)."""
+    n = centre.shape[0]
+    free = np.zeros(n, dtype=bool)
+    centring = np.zeros(n)
+    clearance = np.zeros(n)
+    fx, fy, fz = grip.pad_half_size
+    px, py, pz = grip.palm_half_size
+    z_tip, z_link = fz, -fz - grip.link_length
+    z_palm = z_link - 2.0 * pz
+    m, sweep = cfg.collision_margin, grip.approach_distance
+    zc, hz = (z_tip + z_link) / 2.0, (z_tip - z_link) / 2.0  # finger box centre, half-length
+    todo = np.flatnonzero(valid)
+    if points.shape[0] == 0:
+        return free, centring, clearance
+    for start in range(0, todo.size, chunk):
+        c = todo[start:start + chunk]
+        r = rot[c]  # (b, 3, 3)
+        q = np.matmul(points[None, :, :], r) - np.matmul(centre[c, None, :], r)  # (b, P, 3)
+        x, y, z = q[..., 0], q[..., 1], q[..., 2]
+        ax, ay = np.abs(x), np.abs(y)
+        lo = inner[c, None]
+        finger = (ax > lo - m) & (ax < lo + 2 * fx + m) & (ay < fy + m) & (z > z_link - sweep - m) & (z < z_tip + m)
+        palm = (ax < px + m) & (ay < py + m) & (z > z_palm - sweep - m) & (z < z_link + m)
+        hit = np.any(finger | palm, axis=1)
+        between = (ax <= lo) & (z >= -fz) & (z <= z_tip)
+        on_pads = np.sum(between & (ay <= fy), axis=1)
+        ok = ~hit & (on_pads >= cfg.min_points_between)
+        lateral = between & (ay <= cfg.centring_half_extent)
+        n_lat = np.maximum(lateral.sum(axis=1), 1)
+        mean_y = np.where(lateral, y, 0.0).sum(axis=1) / n_lat
+        cen = np.maximum(0.0, 1.0 - np.abs(mean_y) / cfg.centring_half_extent)
+        # distance of the other points to the nearer finger box (unswept, at the grasp pose)
+        dx = np.maximum(np.abs(ax - (lo + fx)) - fx, 0.0)
+        dy = np.maximum(ay - fy, 0.0)
+        dz = np.maximum(np.abs(z - zc) - hz, 0.0)
+        dist = np.where(between, np.inf, np.sqrt(dx * dx + dy * dy + dz * dz))
+        clr = np.minimum(1.0, dist.min(axis=1) / cfg.clearance_scale)
+        free[c] = ok
+        centring[c] = np.where(ok, cen, 0.0)
+        clearance[c] = np.where(ok, clr, 0.0)
+    return free, centring, clearance
 
 
 class AntipodalGenerator:
@@ -292,51 +337,12 @@ class AntipodalGenerator:
         shift = np.where(need <= 0.0, 0.0, need / np.maximum(-a_z, 1e-9))
         valid &= (shift <= fz - grip.min_pad_overlap) & ((need <= 0.0) | (a_z < -1e-3))
         centre = mid - shift[:, None] * rot[:, :, 2]  # (s t, 3) grasp positions
-        # Object points, one candidate at a time on a downsampled cloud.
+        # Object points (downsampled), candidates in chunks, every test vectorised.
         obj_cloud = pw[~table]
-        coll_pts = obj_cloud[voxel_downsample(obj_cloud, cfg.collision_voxel)]
-        coll_tree = cKDTree(coll_pts)
-        reach = float(np.sqrt(
-            max(grip.max_opening / 2.0 + 2.0 * fx, px) ** 2 + max(fy, py) ** 2
-            + max(z_tip, grip.approach_distance - z_palm) ** 2
-        )) + cfg.collision_margin
-        centring = np.zeros(s * t)
-        clearance = np.zeros(s * t)
-        free = np.zeros(s * t, dtype=bool)
-        m = cfg.collision_margin
-        sweep = grip.approach_distance
-        pad_half = np.array([fx, fy, (z_tip - z_link) / 2.0])
-        near_lists = coll_tree.query_ball_point(centre, r=reach)
-        for c in np.flatnonzero(valid):
-            q = (coll_pts[np.asarray(near_lists[c], dtype=np.int64)] - centre[c]) @ rot[c]  # (m, 3)
-            lo_x, hi_x = inner[c], outer[c]
-            hit = False
-            for lo, hi in (
-                ((lo_x, -fy, z_link - sweep), (hi_x, fy, z_tip)),  # finger +x, swept
-                ((-hi_x, -fy, z_link - sweep), (-lo_x, fy, z_tip)),  # finger -x, swept
-                ((-px, -py, z_palm - sweep), (px, py, z_link)),  # palm, swept
-            ):
-                if np.any(_inside(q, np.asarray(lo) - m, np.asarray(hi) + m)):
-                    hit = True
-                    break
-            if hit:
-                continue
-            between = (np.abs(q[:, 0]) <= lo_x) & (q[:, 2] >= -fz) & (q[:, 2] <= z_tip)
-            if int((between & (np.abs(q[:, 1]) <= fy)).sum()) < cfg.min_points_between:
-                continue
-            free[c] = True
-            lateral = between & (np.abs(q[:, 1]) <= cfg.centring_half_extent)
-            centring[c] = max(0.0, 1.0 - abs(float(q[lateral, 1].mean())) / cfg.centring_half_extent)
-            others = q[~between]
-            if others.shape[0]:
-                fc = np.array([lo_x + fx, 0.0, (z_tip + z_link) / 2.0])
-                dmin = min(
-                    _box_distance(others, fc, pad_half).min(),
-                    _box_distance(others, fc * np.array([-1.0, 1.0, 1.0]), pad_half).min(),
-                )
-                clearance[c] = min(1.0, float(dmin) / cfg.clearance_scale)
-            else:
-                clearance[c] = 1.0
+        coll_pts = obj_cloud[voxel_downsample(obj_cloud, cfg.collision_voxel)]  # (P, 3)
+        free, centring, clearance = _check_candidates(
+            coll_pts, centre, rot, inner, valid, grip, cfg
+        )
         n_free = int(free.sum())
         if n_free == 0:
             return _empty(n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=n_candidates)

@@ -1,0 +1,75 @@
+"""Scene-level train / validation / test split of a TAG dataset.
+
+Every TAG of a scene lands in the same split, so no later stage sees a test scene's hooks in
+training. A scene's split is a pure function of its id, the split seed and the fractions:
+
+    u(i) = int(sha256(f"gam-split:{seed}:{i}")[:8], big-endian) / 2**64      in [0, 1)
+    split(i) = train if u < f_train, validation if u < f_train + f_validation, else test
+
+so it needs no table, does not depend on which scenes were collected or in what order, and a
+dataset grown later keeps every earlier scene in its split. The fractions and seed are written
+in the dataset manifest when the dataset is created and cannot change afterwards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from domains.hooks.grasping._config import FrozenConfig
+from domains.hooks.sim.errors import InvalidConfigError
+
+__all__ = ["SPLITS", "SplitConfig", "assign_splits", "split_index", "split_uniform"]
+
+SPLITS = ("train", "validation", "test")
+"""Split names; :func:`assign_splits` returns their indices into this tuple."""
+
+
+class SplitConfig(FrozenConfig):
+    """Fractions of scenes per split (summing to 1) and the seed of the hash."""
+
+    train: float = Field(0.8, ge=0.0, le=1.0)
+    validation: float = Field(0.1, ge=0.0, le=1.0)
+    test: float = Field(0.1, ge=0.0, le=1.0)
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _sum_to_one(self) -> SplitConfig:
+        total = self.train + self.validation + self.test
+        if abs(total - 1.0) > 1e-9:
+            raise ValueError(
+                f"split fractions must sum to 1, got train {self.train} + validation "
+                f"{self.validation} + test {self.test} = {total}"
+            )
+        return self
+
+
+def split_uniform(scene_ids: np.ndarray, seed: int) -> np.ndarray:
+    """The hash value ``u(i)`` in [0, 1) of each scene id: (n,) float64."""
+    ids = np.asarray(scene_ids, dtype=np.int64).reshape(-1)
+    out = np.empty(ids.shape[0], dtype=np.float64)
+    for k, i in enumerate(ids.tolist()):
+        digest = hashlib.sha256(f"gam-split:{seed}:{i}".encode()).digest()
+        out[k] = int.from_bytes(digest[:8], "big") / 2.0**64
+    return out
+
+
+def assign_splits(scene_ids: np.ndarray, config: SplitConfig) -> np.ndarray:
+    """Split index (0 train, 1 validation, 2 test; see :data:`SPLITS`) of each scene: (n,) int8."""
+    u = split_uniform(scene_ids, config.seed)
+    out = np.full(u.shape[0], 2, dtype=np.int8)
+    out[u < config.train + config.validation] = 1
+    out[u < config.train] = 0
+    return out
+
+
+def split_index(name: str) -> int:
+    """Index of split ``name`` in :data:`SPLITS`; raises InvalidConfigError naming the choices."""
+    try:
+        return SPLITS.index(name)
+    except ValueError:
+        raise InvalidConfigError(
+            f"unknown split {name!r}; expected one of {', '.join(map(repr, SPLITS))}"
+        ) from None
