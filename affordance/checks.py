@@ -55,7 +55,7 @@ def _check_measurement_type(m: Any) -> None:
 
 def _check_measurement_valid(m: Measurement) -> None:
     try:
-        rebuilt = Measurement(**m.model_dump())
+        rebuilt = type(m)(**m.model_dump())
     except AffordanceError as exc:
         raise _fail("measurement", "measurement_valid", f"{m!r} does not validate: {exc}") from None
     if rebuilt != m:
@@ -237,7 +237,7 @@ def _check_zero_inside(intent: Intent, inside: np.ndarray, ms: Sequence[Measurem
         i = int(np.flatnonzero(d != 0.0)[0])
         raise _fail(
             "intent", "zero_inside",
-            f"{metric!r} gives d = {d[i]!r} at {inside[i].tolist()}, a point inside the desired set",
+            f"{metric!r} gives d = {float(d[i])!r} at {inside[i].tolist()}, a point inside the desired set",
         )
 
 
@@ -245,7 +245,7 @@ def _check_vectorised(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], 
     looped = np.array([np.asarray(intent.distance(_rows(metric, Y, i), ms, metric))[0] for i in range(d.size)])
     if not np.allclose(d, looped, rtol=1e-12, atol=1e-12):
         i = int(np.flatnonzero(~np.isclose(d, looped, rtol=1e-12, atol=1e-12))[0])
-        raise _fail("intent", "vectorised_equals_rows", f"{metric!r}: row {i} gives {d[i]!r} in a batch but {looped[i]!r} alone")
+        raise _fail("intent", "vectorised_equals_rows", f"{metric!r}: row {i} gives {float(d[i])!r} in a batch but {float(looped[i])!r} alone")
 
 
 def _check_monotone_epsilon(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric, d: np.ndarray) -> None:

@@ -9,7 +9,12 @@ import pytest
 from intent_fakes import PAPER_MS
 
 from affordance import Measurement
-from affordance.errors import InvalidIntentError, NonFiniteError, ShapeError, UnknownMeasurementError
+from affordance.errors import (
+    InvalidIntentError,
+    NonFiniteError,
+    ShapeError,
+    UnknownMeasurementError,
+)
 from affordance.intents import (
     AllOf,
     AnyOf,
