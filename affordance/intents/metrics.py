@@ -155,6 +155,9 @@ class SetDistance(Metric):
                 raise ValueError(f"scale[{name!r}] must be finite and > 0, got {s!r}")
         return self
 
+    def __hash__(self) -> int:  # scale is a dict: hash its sorted items
+        return hash((type(self), self.norm, tuple(sorted((self.scale or {}).items()))))
+
     @property
     def uses_samples(self) -> bool:
         return False

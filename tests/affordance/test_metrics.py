@@ -256,3 +256,9 @@ def test_uses_samples_flags() -> None:
     assert not SetDistance().uses_samples
     assert ViolationProbability().uses_samples and not ViolationProbability(samples=False).uses_samples
     assert TotalVariation().uses_samples and Wasserstein1().uses_samples
+
+
+def test_metrics_hash_and_compare() -> None:
+    assert hash(SetDistance(scale={"x": 2.0, "y": 1.0})) == hash(SetDistance(scale={"y": 1.0, "x": 2.0}))
+    assert SetDistance(scale={"x": 2.0}) == SetDistance(scale={"x": 2.0}) != SetDistance()
+    assert len({ViolationProbability(), ViolationProbability(), ViolationProbability(bernoulli=True)}) == 2
