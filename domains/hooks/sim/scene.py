@@ -333,26 +333,42 @@ class HookScene:
                 mujoco.mj_forward(self.model, self.data)
             finally:
                 opt.enableflags |= sleep_bit
+            self.data.tree_asleep[:] = -(mujoco.mjMINAWAKE + 1)  # the countdown of a fresh MjData
 
     # -- exact state --------------------------------------------------------------------------
     STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
     def get_state(self) -> np.ndarray:
-        """The full integration state (``mjSTATE_INTEGRATION``, including the solver warm
-        start): restoring it replays the continued trajectory bitwise. (size,) float64."""
+        """The integration state (``mjSTATE_INTEGRATION``: time, qpos, qvel, actuation, mocap,
+        solver warm start...): (size,) float64.
+
+        :meth:`set_state` of it then stepping gives the same trajectory bitwise, every time and
+        in any :class:`HookScene` of the same model. MuJoCo's sleep flags are not part of the
+        state and a restore wakes every tree, so the restored run equals the *original*
+        continuation bitwise when no tree was asleep at :meth:`get_state` (always with
+        ``PhysicsConfig(sleep=False)``); from a pile with sleeping hooks the woken hooks may
+        settle by a fraction of a millimetre more.
+        """
         state = np.empty(mujoco.mj_stateSize(self.model, self.STATE_SPEC), dtype=np.float64)
         mujoco.mj_getState(self.model, self.data, state, self.STATE_SPEC)
         return state
 
     def set_state(self, state: np.ndarray) -> None:
-        """Restore a state from :meth:`get_state` and recompute derived quantities."""
+        """Restore a state from :meth:`get_state`, wake every tree and recompute derived
+        quantities (the result does not depend on what the data held before)."""
         state = np.asarray(state, dtype=np.float64)
         size = mujoco.mj_stateSize(self.model, self.STATE_SPEC)
         if state.shape != (size,):
             raise InvalidConfigError(
                 f"state must have shape ({size},) for this model, got {state.shape}")
         mujoco.mj_setState(self.model, self.data, state, self.STATE_SPEC)
+        self.wake()
         mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def sleep_enabled(self) -> bool:
+        """Whether MuJoCo's sleeping (``mjENBL_SLEEP``) is on in this model."""
+        return bool(self.model.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_SLEEP))
 
     def step(self, n_steps: int = 1) -> None:
         """Advance the physics ``n_steps`` steps."""

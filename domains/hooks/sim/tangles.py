@@ -11,13 +11,13 @@ Generator ("separate", measured best in REFERENCE.md section 8), one attempt:
    ``max_separation_steps``;
 3. *drop and settle*: gravity on, hook speeds capped at ``max_speed`` (so the stiff contacts do
    not let bars sink into each other on impact), until the keypoints drift less than
-   ``settle_drift`` over a window of ``settle_window`` seconds (a per-step velocity threshold
-   rarely triggers: piles jitter);
+   ``settle_drift`` in each of ``settle_windows`` consecutive windows of ``settle_window``
+   seconds (a per-step velocity threshold rarely triggers: piles jitter);
 4. accept if settled, every hook is on the plate, and no hook-hook contact is deeper than
    ``max_penetration``; otherwise resample (new attempt).
 
-Every attempt draws its own seed from the caller's generator, so ``make_tangle(scene,
-np.random.default_rng(result.attempt_seed), config)`` reproduces a result in one attempt.
+Every attempt draws its own seed from the caller's generator, so
+``tangle_from_attempt_seed(scene, result.attempt_seed, config)`` replays a result in one attempt.
 
 :func:`entanglement` lifts each hook alone (position prescribed, orientation fixed) and counts
 the hooks whose lift drags another hook up.
@@ -44,7 +44,13 @@ __all__ = [
     "hook_penetration",
     "make_tangle",
     "random_quaternions",
+    "tangle_from_attempt_seed",
 ]
+
+
+_PENETRATION_EVERY = 4
+"""The drop's deepest hook-hook contact is sampled every this many steps (statistics only;
+acceptance checks the settled state exactly)."""
 
 
 class TangleConfig(BaseModel):
@@ -59,9 +65,10 @@ class TangleConfig(BaseModel):
     max_speed: float = Field(0.3, gt=0.0, description="hook speed cap while settling (m/s)")
     max_angular_speed: float = Field(6.0, gt=0.0, description="hook angular speed cap while settling (rad/s)")
     settle_window: float = Field(0.1, gt=0.0, description="drift window (s)")
-    settle_drift: float = Field(5e-4, gt=0.0, description="max keypoint drift over a window when settled (m)")
+    settle_drift: float = Field(3e-4, gt=0.0, description="max keypoint drift over a window when settled (m)")
+    settle_windows: int = Field(2, ge=1, description="consecutive quiet windows needed to be settled")
     min_settle_time: float = Field(0.3, ge=0.0, description="simulated time before settling may end (s)")
-    max_settle_time: float = Field(3.0, gt=0.0, description="give the attempt up after this (s)")
+    max_settle_time: float = Field(4.0, gt=0.0, description="give the attempt up after this (s)")
     max_penetration: float = Field(1e-3, gt=0.0, description="deepest hook-hook contact accepted (m)")
     plate_margin: float = Field(0.01, ge=0.0, description="hook centres stay this far inside the plate edge (m)")
     max_attempts: int = Field(50, ge=1)
@@ -72,8 +79,8 @@ class TangleResult:
     """A settled tangled start.
 
     ``state`` is :meth:`HookScene.get_state` of the settled scene; ``hook_pos`` (n, 3) and
-    ``hook_quat`` (n, 4) its hook poses. ``attempt_seed`` reproduces it (first attempt of
-    ``make_tangle`` with ``np.random.default_rng(attempt_seed)``).
+    ``hook_quat`` (n, 4) its hook poses. ``attempt_seed`` reproduces it
+    (:func:`tangle_from_attempt_seed`).
     """
 
     task: str
@@ -83,11 +90,14 @@ class TangleResult:
     attempts: int
     attempt_seed: int
     max_penetration: float
-    max_drop_penetration: float
+    max_drop_penetration: float  # sampled every few steps of the drop
     separation_steps: int
     settle_time: float
     wall_time: float
     config: TangleConfig
+    rejections: tuple[int, ...] = ()
+    """Failure code of each rejected attempt: 1 not separated, 2 non-finite, 3 not settled,
+    4 off the plate, 5 penetration."""
 
 
 def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -103,13 +113,17 @@ def hook_penetration(scene: HookScene, data: mujoco.MjData | None = None) -> flo
     Reads the contacts of the last forward pass / step.
     """
     d = scene.data if data is None else data
-    if d.ncon == 0:
+    ncon = d.ncon
+    if ncon == 0:
         return 0.0
-    hooks = scene.hook_of_geom[d.contact.geom[: d.ncon]]  # (ncon, 2)
+    dist = d.contact.dist[:ncon]
+    if dist.min() >= 0.0:
+        return 0.0
+    hooks = scene.hook_of_geom[d.contact.geom[:ncon]]  # (ncon, 2)
     mask = (hooks[:, 0] >= 0) & (hooks[:, 1] >= 0) & (hooks[:, 0] != hooks[:, 1])
-    if not np.any(mask):
+    if not mask.any():
         return 0.0
-    return float(max(0.0, -d.contact.dist[: d.ncon][mask].min()))
+    return float(max(0.0, -dist[mask].min()))
 
 
 def _deepest_hook_contact(scene: HookScene) -> float:
@@ -158,13 +172,16 @@ class _Switches:
 
 
 def _cap_speeds(scene: HookScene, max_speed: float, max_angular_speed: float) -> None:
+    """Scale down each hook's linear / angular velocity to at most the caps."""
     qvel = scene.data.qvel
     idx = scene._qvel_idx  # (n, 6)
     v = qvel[idx]  # (n, 6)
-    lin = np.linalg.norm(v[:, :3], axis=1, keepdims=True)
-    ang = np.linalg.norm(v[:, 3:], axis=1, keepdims=True)
-    v[:, :3] *= np.minimum(1.0, max_speed / np.maximum(lin, 1e-12))
-    v[:, 3:] *= np.minimum(1.0, max_angular_speed / np.maximum(ang, 1e-12))
+    lin2 = np.einsum("ij,ij->i", v[:, :3], v[:, :3])  # (n,)
+    ang2 = np.einsum("ij,ij->i", v[:, 3:], v[:, 3:])
+    if lin2.max() <= max_speed**2 and ang2.max() <= max_angular_speed**2:
+        return
+    v[:, :3] *= np.minimum(1.0, max_speed / np.sqrt(np.maximum(lin2, 1e-24)))[:, None]
+    v[:, 3:] *= np.minimum(1.0, max_angular_speed / np.sqrt(np.maximum(ang2, 1e-24)))[:, None]
     qvel[idx] = v
 
 
@@ -200,17 +217,20 @@ def _attempt(scene: HookScene, rng: np.random.Generator, config: TangleConfig,
     reference = scene.keypoints()
     max_drop_penetration = 0.0
     settled_step = -1
+    quiet = 0
     for step in range(1, max_steps + 1):
         mujoco.mj_step(m, d)
         _cap_speeds(scene, config.max_speed, config.max_angular_speed)
-        max_drop_penetration = max(max_drop_penetration, hook_penetration(scene))
+        if step % _PENETRATION_EVERY == 0:
+            max_drop_penetration = max(max_drop_penetration, hook_penetration(scene))
         if step % window == 0:
             if not np.all(np.isfinite(d.qpos)):
                 return False, {"reason": 2.0}
             current = scene.keypoints()
             drift = float(np.linalg.norm(current - reference, axis=-1).max())
             reference = current
-            if step >= min_steps and drift < config.settle_drift:
+            quiet = quiet + 1 if drift < config.settle_drift else 0
+            if step >= min_steps and quiet >= config.settle_windows:
                 settled_step = step
                 break
     if settled_step < 0:
@@ -240,24 +260,37 @@ def make_tangle(scene: HookScene, rng: np.random.Generator,
                 config: TangleConfig | None = None) -> TangleResult:
     """Generate a settled, entangled, non-penetrating start and leave ``scene`` in it.
 
-    Deterministic given the generator's state. Raises :class:`TangleGenerationError` when
-    ``config.max_attempts`` attempts all fail.
+    Deterministic given the generator's state: attempt k runs on
+    ``np.random.default_rng(seed_k)`` with ``seed_k`` drawn from ``rng``; the accepted one is
+    ``result.attempt_seed`` (:func:`tangle_from_attempt_seed` replays it). Raises
+    :class:`TangleGenerationError` when ``config.max_attempts`` attempts all fail.
     """
     if not isinstance(rng, np.random.Generator):
         raise InvalidConfigError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     config = config if config is not None else TangleConfig()
+    seeds = [int(rng.integers(0, 2**63 - 1)) for _ in range(config.max_attempts)]
+    return _generate(scene, seeds, config)
+
+
+def tangle_from_attempt_seed(scene: HookScene, attempt_seed: int,
+                             config: TangleConfig | None = None) -> TangleResult:
+    """Replay the single attempt ``attempt_seed`` (a :attr:`TangleResult.attempt_seed`)."""
+    config = config if config is not None else TangleConfig()
+    return _generate(scene, [int(attempt_seed)], config)
+
+
+def _generate(scene: HookScene, seeds: list[int], config: TangleConfig) -> TangleResult:
     start = time.perf_counter()
     reasons: list[int] = []
     with _Switches(scene) as switches:
-        for attempt in range(1, config.max_attempts + 1):  # noqa: B007 (used after the loop)
-            attempt_seed = int(rng.integers(0, 2**63 - 1))
+        for attempt, attempt_seed in enumerate(seeds, start=1):  # noqa: B007 (used below)
             ok, info = _attempt(scene, np.random.default_rng(attempt_seed), config, switches)
             if ok:
                 break
             reasons.append(int(info["reason"]))
         else:
             raise TangleGenerationError(
-                f"no acceptable tangle for task {scene.task.name!r} in {config.max_attempts} "
+                f"no acceptable tangle for task {scene.task.name!r} in {len(seeds)} "
                 f"attempts (failure codes {reasons}: 1 not separated, 2 non-finite, 3 not settled, "
                 "4 off the plate, 5 penetration)")
     mujoco.mj_forward(scene.model, scene.data)
@@ -274,22 +307,42 @@ def make_tangle(scene: HookScene, rng: np.random.Generator,
         settle_time=info["settle_time"],
         wall_time=time.perf_counter() - start,
         config=config,
+        rejections=tuple(reasons),
     )
 
 
 @dataclass(frozen=True)
 class EntanglementResult:
     """Per lifted hook i: the rise of every hook's centre (n, n) (row i: lift of hook i;
-    the diagonal is the prescribed 0.1 m) and whether each other hook is left hanging below
-    the lifted one. ``fraction``: share of hooks whose lift raises another hook's centre by
-    more than ``threshold``; ``strict_fraction``: share whose lift leaves another hook raised
-    and hanging below it (its centre under the lifted hook's centre)."""
+    the diagonal is the prescribed 0.1 m) and whether each other hook is left hanging from
+    it. ``fraction``: share of hooks whose lift raises another hook's centre by more than
+    ``threshold``; ``strict_fraction``: share whose lift leaves another hook raised *and
+    hanging*: its centre of mass below the highest point where it touches the lifted hook (or a
+    hook carried with it), i.e. held from above rather than lying on top."""
 
     rise: np.ndarray
     hanging: np.ndarray
     threshold: float
     fraction: float
     strict_fraction: float
+
+
+def _hanging(scene: HookScene, carried: np.ndarray) -> np.ndarray:
+    """(n,) bool: hooks whose centre of mass is below the highest point where they touch a
+    carried hook (held from above, as on a peg) rather than resting on top of it."""
+    d = scene.data
+    com_z = d.xipos[scene.hook_body_ids, 2]  # (n,)
+    support_z = np.full(scene.n_hooks, -np.inf)
+    for c in range(d.ncon):
+        a, b = scene.hook_of_geom[d.contact.geom[c]]
+        if a < 0 or b < 0 or a == b:
+            continue
+        z = d.contact.pos[c, 2]
+        if carried[b]:
+            support_z[a] = max(support_z[a], z)
+        if carried[a]:
+            support_z[b] = max(support_z[b], z)
+    return com_z < support_z
 
 
 def entanglement(scene: HookScene, settled_state: np.ndarray, *, lift_height: float = 0.1,
@@ -325,7 +378,9 @@ def entanglement(scene: HookScene, settled_state: np.ndarray, *, lift_height: fl
         mujoco.mj_forward(m, d)
         end = scene.hook_positions()
         rise[i] = end[:, 2] - start[:, 2]
-        hanging[i] = (rise[i] > threshold) & (end[:, 2] < end[i, 2])
+        carried = rise[i] > threshold
+        carried[i] = True
+        hanging[i] = _hanging(scene, carried) & (rise[i] > threshold)
         hanging[i, i] = False
     scene.set_state(settled_state)
     dragged = (rise > threshold) & ~np.eye(n, dtype=bool)
