@@ -214,13 +214,18 @@ def move_to(gripper: Gripper, pos: np.ndarray, quat: np.ndarray, move_steps: int
             *, clearance: float = 0.001, stop: Callable[[], bool] | None = None) -> int:
     """Move the commanded tip to (pos, quat) over ``move_steps`` then hold for ``hold_steps``.
 
-    Returns the physics steps run (fewer when ``stop()`` ended it early).
+    Returns the physics steps run (fewer when ``stop()`` ended it early). A motion blocked by
+    contact (:attr:`Gripper.blocked`, see :meth:`Gripper.drive`) ends where it was stopped and
+    is still held for ``hold_steps``.
     """
     pos = clamp_above_plate(gripper, pos, quat, clearance)
     steps = gripper.drive(move_steps, pos=pos, quat=quat, stop=stop)
-    if steps < move_steps or hold_steps == 0:
-        return steps
-    return steps + gripper.drive(hold_steps, stop=stop)
+    blocked = gripper.blocked
+    if (steps < move_steps and not blocked) or hold_steps == 0:
+        return steps  # stopped by ``stop()``
+    steps += gripper.drive(hold_steps, stop=stop)
+    gripper.blocked = blocked or gripper.blocked
+    return steps
 
 
 def execute(space: ActionSpace, index: int, gripper: Gripper, config: MotionConfig | None = None,

@@ -32,6 +32,7 @@ Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is p
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -85,6 +86,10 @@ class GripperConfig(BaseModel):
     weld_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     park_position: tuple[float, float, float] = (0.0, 0.0, 1.0)
     chunk_steps: int = Field(10, ge=1, description="physics steps between control updates")
+    max_position_lag: float = Field(0.015, gt=0.0, description="tip behind its target: blocked (m)")
+    max_rotation_lag: float = Field(0.35, gt=0.0, description="tip orientation lag: blocked (rad)")
+    max_force: float = Field(30.0, gt=0.0, description="weld force that blocks a motion (N)")
+    max_torque: float = Field(1.5, gt=0.0, description="weld torque that blocks a motion (N m)")
 
     def __init__(self, **data: Any) -> None:
         try:
@@ -142,7 +147,8 @@ def add_gripper(spec: mujoco.MjSpec, config: GripperConfig | None = None) -> Non
     link_hz = cfg.finger_link_half_length
     palm_z = -(pz + 2.0 * link_hz + cfg.palm_half_size[2])
     base.add_geom(name=PREFIX + "palm", type=box, size=list(cfg.palm_half_size), pos=[0, 0, palm_z],
-                  mass=cfg.palm_mass, group=GRIPPER_GROUP, rgba=[0.25, 0.25, 0.28, 1.0])
+                  mass=cfg.palm_mass, group=GRIPPER_GROUP, solref=list(cfg.pad_solref),
+                  priority=1, rgba=[0.25, 0.25, 0.28, 1.0])
 
     for side, sign in (("left", 1.0), ("right", -1.0)):
         finger = base.add_body(name=f"{PREFIX}{side}_finger", pos=[0.0, sign * py, 0.0],
@@ -156,7 +162,8 @@ def add_gripper(spec: mujoco.MjSpec, config: GripperConfig | None = None) -> Non
                         condim=cfg.pad_condim, priority=1, rgba=[0.1, 0.1, 0.1, 1.0])
         finger.add_geom(name=f"{PREFIX}{side}_link", type=box, size=[px, py, link_hz],
                         pos=[0.0, 0.0, -(pz + link_hz)], mass=0.7 * cfg.finger_mass,
-                        group=GRIPPER_GROUP, rgba=[0.35, 0.35, 0.38, 1.0])
+                        group=GRIPPER_GROUP, solref=list(cfg.pad_solref), priority=1,
+                        rgba=[0.35, 0.35, 0.38, 1.0])
         act = spec.add_actuator(name=f"{PREFIX}{side}", target=f"{PREFIX}{side}",
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=cfg.finger_kp)
@@ -251,6 +258,8 @@ class Gripper:
         self.left_geoms = np.flatnonzero(model.geom_bodyid == left_body)
         self.right_geoms = np.flatnonzero(model.geom_bodyid == right_body)
         self.tree = int(model.body_treeid[self.base_body])
+        self.blocked = False
+        """Whether the last :meth:`drive` ended because the tip was blocked."""
         self._pad_t2 = 2.0 * self.config.pad_half_size[1]
 
     # -- readings (no side effects) -------------------------------------------------------
@@ -318,8 +327,8 @@ class Gripper:
 
         The mocap target goes from its current pose to (``pos``, ``quat``) along a smoothstep
         profile (position linear, orientation slerp; never added together); the finger
-        target ramps linearly to ``finger`` over ``finger_steps`` (default: all) steps and
-        then holds. Control is updated every ``config.chunk_steps`` steps and the physics runs
+        target ramps linearly to ``finger`` over ``finger_steps`` (default: ``n_steps``) steps
+        and then holds (a drive shorter than the ramp leaves it part-way). Control is updated every ``config.chunk_steps`` steps and the physics runs
         in between in one ``mujoco.mj_step(model, data, k)`` call. ``stop()`` is called after
         each chunk; when it returns True the motion ends early. Returns the steps run.
         """
@@ -339,11 +348,16 @@ class Gripper:
         finger_path = None
         if finger is not None:
             f0 = self.finger_command()
-            fs = n_steps if finger_steps is None else max(1, min(finger_steps, n_steps))
+            fs = n_steps if finger_steps is None else max(1, finger_steps)
             finger_path = f0 + np.minimum(ends / fs, 1.0) * (float(finger) - f0)  # (m,)
         # the loop body does nothing but set controls and step: chunked mj_step runs in C
         model, data, mocap, (a0, a1) = self.model, self.data, self.mocap_id, self.actuators
+        tip, base = self.tip_site, self.base_body
+        max_lag = self.config.max_position_lag
+        min_cos = math.cos(self.config.max_rotation_lag / 2.0)
+        self.blocked = False
         done = 0
+        back_pos, back_quat = data.site_xpos[tip].copy(), data.xquat[base].copy()
         for k, end in enumerate(ends.tolist()):
             if mocap_path is not None:
                 data.mocap_pos[mocap] = mocap_path[0][k]
@@ -352,9 +366,33 @@ class Gripper:
                 data.ctrl[a0] = data.ctrl[a1] = finger_path[k]
             mujoco.mj_step(model, data, end - done)
             done = end
+            lag = data.site_xpos[tip] - data.mocap_pos[mocap]
+            cos_half = abs(float(np.dot(data.xquat[base], data.mocap_quat[mocap])))
+            if (float(lag @ lag) > max_lag * max_lag or cos_half < min_cos
+                    or self._weld_overloaded()):
+                data.mocap_pos[mocap] = back_pos
+                data.mocap_quat[mocap] = back_quat
+                self.blocked = True
+                break
             if stop is not None and stop():
                 break
+            back_pos[:] = data.site_xpos[tip]
+            back_quat[:] = data.xquat[base]
         return done
+
+    def weld_wrench(self) -> tuple[float, float]:
+        """Magnitudes of the weld's constraint force (N) and torque (N m) after the last step."""
+        d = self.data
+        rows = np.flatnonzero((d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (d.efc_id == self.weld))  # (6,): 3 force rows, 3 torque rows
+        if rows.size < 6:
+            return 0.0, 0.0
+        f = d.efc_force[rows]
+        return float(np.linalg.norm(f[:3])), float(np.linalg.norm(f[3:6]))
+
+    def _weld_overloaded(self) -> bool:
+        force, torque = self.weld_wrench()
+        return force > self.config.max_force or torque > self.config.max_torque
 
     def open(self, stop: Callable[[], bool] | None = None) -> int:
         """Open the fingers fully: a ``ramp_steps`` ramp then ``settle_steps``; steps run."""
