@@ -94,13 +94,15 @@ def edge_normals(
     *,
     radius: float = 0.004,
     drop: float = 0.004,
+    detect_radius: float | None = None,
     max_neighbours: int = 32,
 ) -> EdgeInfo:
     """Find depth-edge points and give them horizontal outward normals.
 
     A point ``p`` of ``object_points`` (n, 3, world frame, z up) is an edge point when some
-    point ``q`` of ``all_points`` (m, 3; table included) lies within ``radius`` of it in xy and
-    ``q_z < p_z - drop``. Its normal is the horizontal direction from the centroid of the other
+    point ``q`` of ``all_points`` (m, 3; table included) lies within ``detect_radius`` of it in
+    xy and ``q_z < p_z - drop`` (default ``1.5 x`` the median xy spacing of the cloud, so only
+    the outermost ring of pixels is an edge and the contact width is not underestimated). Its normal is the horizontal direction from the centroid of the other
     (not lower) neighbours to the centroid of the lower ones,
     ``n = normalise_xy(mean(q_lower) - mean(q_other))``: on a straight rim this is the rim's
     outward normal to within the pixel quantisation. Points whose lower neighbours surround them
@@ -122,6 +124,10 @@ def edge_normals(
     nb = all_points[safe]  # (n, k, 3)
     dz = nb[:, :, 2] - object_points[:, None, 2]  # (n, k)
     lower = valid & (dz < -drop)
+    if detect_radius is None:
+        spacing = dist[:, 1][np.isfinite(dist[:, 1])] if kk > 1 else np.zeros(0)
+        detect_radius = 1.5 * float(np.median(spacing)) if spacing.size else radius
+    near_lower = np.any(lower & (dist <= detect_radius), axis=1)
     other = valid & ~lower
     n_low = lower.sum(axis=1)
     n_other = other.sum(axis=1)
@@ -129,7 +135,7 @@ def edge_normals(
     mean_other = (nb[:, :, :2] * other[:, :, None]).sum(axis=1) / np.maximum(n_other, 1)[:, None]
     diff = mean_low - mean_other  # (n, 2)
     length = np.linalg.norm(diff, axis=1)
-    ok = (n_low > 0) & (n_other > 0) & (length > 0.25 * radius)
+    ok = near_lower & (n_other > 0) & (length > 0.25 * radius)
     is_edge[ok] = True
     normal[ok, :2] = diff[ok] / length[ok, None]
     highest_lower = np.where(lower, nb[:, :, 2], -np.inf).max(axis=1)  # (n,)

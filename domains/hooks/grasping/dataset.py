@@ -431,8 +431,8 @@ class TAGDataset:
             with np.load(arrays_path, allow_pickle=False) as z:
                 loaded = {k: z[k] for k in z.files}
             states = np.load(states_path, mmap_mode="r", allow_pickle=False)
-        except (OSError, ValueError, EOFError, KeyError) as err:
-            raise TAGIntegrityError(f"shard {index}: cannot read its files: {err}") from err
+        except Exception as err:  # zip, zlib, npy header errors: all mean a damaged file
+            raise TAGIntegrityError(f"shard {index}: cannot read its files: {err!r}") from err
         rows = {k[4:]: v for k, v in loaded.items() if k.startswith("row_")}
         scenes = {k[6:]: v for k, v in loaded.items() if k.startswith("scene_")}
         try:

@@ -175,7 +175,7 @@ class GraspSet:
             rotation_world=rw,
             width=np.asarray(width, dtype=np.float64).reshape(-1),
             score=np.asarray(score, dtype=np.float64).reshape(-1),
-            features=np.asarray(features, dtype=np.float32).reshape(pw.shape[0], -1),
+            features=np.asarray(features, dtype=np.float32),
             contacts_world=None
             if contacts_world is None
             else np.asarray(contacts_world, dtype=np.float64).reshape(-1, 2, 3),

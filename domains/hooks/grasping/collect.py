@@ -1,0 +1,335 @@
+"""The TAG collection job: tangled scenes -> top-view cloud -> TAG generator -> stability test
+-> TAG dataset shards.
+
+Work is defined by scene ids. Scene ``i`` is made from ``numpy.random.default_rng(
+SeedSequence([seed, i]))`` (the tangle, then the generator's sampling, in that order), so its
+TAGs depend on ``(config, i)`` only. Shard ``b`` covers the scene block ``[b S, (b + 1) S)``
+(``S = scenes_per_shard``) and is computed whole by one worker; the parent process alone writes
+the shards and the manifest (atomically, after each shard).
+
+Stopping rule: the dataset is the shortest prefix of blocks ``0 .. B-1`` whose stable TAGs
+total at least ``target`` (so it rounds *up* to whole shards). Workers run shards in
+ascending order; a shard past ``B`` that finished while ``B`` was being reached is removed at
+the end. Hence the recorded dataset is the same for any worker count (bit for bit, given the
+same machine and library versions) and the same whether or not the job was interrupted.
+
+Asking a complete dataset for fewer TAGs than it was collected for changes nothing.
+
+Resuming: run the same command again. The manifest's identity (task, seed, every config
+field) must match; blocks it lists are skipped, temporary files of an interrupted write are
+deleted, and work continues with the lowest missing block.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from domains.hooks.grasping._config import FrozenConfig
+from domains.hooks.grasping.antipodal import AntipodalConfig
+from domains.hooks.grasping.dataset import (
+    ShardData,
+    TAGDataset,
+    TAGDatasetError,
+    TAGManifest,
+    row_columns,
+    scene_columns,
+)
+from domains.hooks.grasping.split import SplitConfig
+from domains.hooks.grasping.stability import StabilityConfig
+from domains.hooks.sim.config import PhysicsConfig, SceneConfig
+from domains.hooks.sim.geometry import get_task
+from domains.hooks.sim.tangles import TangleConfig
+
+__all__ = [
+    "CollectConfig",
+    "CollectSummary",
+    "collect",
+    "collect_shard",
+    "dataset_path",
+]
+
+
+class CollectConfig(FrozenConfig):
+    """Everything that determines a TAG dataset's content (recorded in its manifest)."""
+
+    task: str
+    seed: int = Field(0, ge=0)
+    scenes_per_shard: int = Field(8, ge=1)
+    grasps_per_scene: int = Field(10, ge=1)
+    camera_backend: str = Field("auto", pattern="^(auto|gl|raycast)$")
+    generator: AntipodalConfig = AntipodalConfig()
+    stability: StabilityConfig = StabilityConfig()
+    tangle: TangleConfig = TangleConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    scene: SceneConfig = SceneConfig()
+    split: SplitConfig = SplitConfig()
+
+    def model_post_init(self, context: Any) -> None:
+        get_task(self.task)  # UnknownTaskError names the valid tasks
+
+
+@dataclass(frozen=True)
+class CollectSummary:
+    """What one :func:`collect` call did. ``rows``: stable TAGs in the dataset at the end;
+    ``new_shards``: shards computed by this call; ``candidates`` / ``physics_steps`` /
+    ``seconds``: work done by this call (summed over its shards; seconds are wall time)."""
+
+    path: Path
+    rows: int
+    shards: int
+    new_shards: int
+    new_rows: int
+    candidates: int
+    physics_steps: int
+    seconds: float
+    complete: bool
+
+
+def dataset_path(out: str | Path) -> Path:
+    """The TAG dataset folder of a run folder: ``out / "tags"``."""
+    return Path(out) / "tags"
+
+
+# -- the worker ------------------------------------------------------------------------------
+class _Worker:
+    """The simulator objects of one process, built once and reused for every shard."""
+
+    def __init__(self, config: CollectConfig) -> None:
+        from domains.hooks.grasping.antipodal import AntipodalGenerator
+        from domains.hooks.grasping.stability import StabilityTest
+        from domains.hooks.sim.camera import DepthCamera
+        from domains.hooks.sim.gripper import Gripper
+        from domains.hooks.sim.scene import HookScene
+
+        self.config = config
+        self.scene = HookScene.build(config.task, config.physics, config.scene)
+        self.gripper = Gripper(self.scene.model, self.scene.data)
+        self.camera = DepthCamera(self.scene, "top", backend=config.camera_backend)
+        self.generator = AntipodalGenerator(config.generator)
+        self.test = StabilityTest(self.scene, self.gripper, config.stability)
+        self.state_size = int(self.scene.get_state().shape[0])
+
+    def run_scene(self, scene_id: int) -> tuple[list[dict[str, Any]], list[np.ndarray], dict[str, Any]]:
+        from domains.hooks.sim.tangles import make_tangle
+
+        cfg = self.config
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, scene_id]))
+        tangle = make_tangle(self.scene, rng, cfg.tangle)
+        cloud = self.camera.point_cloud(frame="camera")
+        pose = self.camera.world_from_camera()
+        grasps = self.generator.generate(cloud.points, pose, k=cfg.grasps_per_scene, rng=rng)
+        rows, states, steps = [], [], 0
+        for rank in range(len(grasps)):
+            res = self.test.run(tangle.state, grasps.position_world[rank], grasps.rotation_world[rank],
+                                float(grasps.width[rank]))
+            steps += res.physics_steps
+            if not res.stable or res.post_grasp_state is None or res.hook is None:
+                continue
+            rows.append({
+                "scene_id": scene_id, "rank": rank, "hook": res.hook,
+                "position_camera": grasps.position_camera[rank],
+                "rotation_camera": grasps.rotation_camera[rank],
+                "position_world": grasps.position_world[rank],
+                "rotation_world": grasps.rotation_world[rank],
+                "width": grasps.width[rank], "score": grasps.score[rank],
+                "features": grasps.features[rank], "physics_steps": res.physics_steps,
+            })
+            states.append(res.post_grasp_state)
+        scene = {"scene_id": scene_id, "n_candidates": len(grasps), "n_stable": len(rows),
+                 "physics_steps": steps, "state": tangle.state}
+        return rows, states, scene
+
+    def run_shard(self, index: int) -> ShardData:
+        cfg = self.config
+        start, stop = index * cfg.scenes_per_shard, (index + 1) * cfg.scenes_per_shard
+        rows: list[dict[str, Any]] = []
+        states: list[np.ndarray] = []
+        scenes: list[dict[str, Any]] = []
+        for scene_id in range(start, stop):
+            r, s, sc = self.run_scene(scene_id)
+            rows += r
+            states += s
+            scenes.append(sc)
+        rspec = row_columns(self.generator.feature_dim)
+        sspec = scene_columns(self.state_size)
+
+        def stack(items: list[dict[str, Any]], spec: dict[str, Any]) -> dict[str, np.ndarray]:
+            return {name: np.array([it[name] for it in items], dtype=dtype).reshape(len(items), *shape)
+                    for name, (dtype, shape) in spec.items()}
+
+        state_arr = np.array(states, dtype=np.float64).reshape(len(states), self.state_size)
+        return ShardData(index, start, stop, stack(rows, rspec), stack(scenes, sspec), state_arr)
+
+
+_WORKER: _Worker | None = None
+
+
+def _worker_for(config_json: str) -> _Worker:
+    global _WORKER
+    if _WORKER is None or _WORKER.config.model_dump_json() != config_json:
+        _WORKER = _Worker(CollectConfig.model_validate_json(config_json))
+    return _WORKER
+
+
+def collect_shard(config_json: str, index: int) -> tuple[ShardData, float]:
+    """Compute shard ``index`` of the collection ``config_json`` (a CollectConfig as JSON) in
+    this process; returns the shard and the seconds it took. The entry point of workers."""
+    t0 = time.perf_counter()
+    shard = _worker_for(config_json).run_shard(index)
+    return shard, time.perf_counter() - t0
+
+
+# -- the job ---------------------------------------------------------------------------------
+def _manifest_for(config: CollectConfig, state_size: int, feature_dim: int) -> TAGManifest:
+    import mujoco
+
+    return TAGManifest(
+        task=config.task, seed=config.seed, generator="antipodal",
+        generator_config=config.generator.model_dump(mode="json"), feature_dim=feature_dim,
+        state_size=state_size, mujoco_version=mujoco.__version__,
+        scenes_per_shard=config.scenes_per_shard, grasps_per_scene=config.grasps_per_scene,
+        split=config.split, collect_config=config.model_dump(mode="json"),
+    )
+
+
+def _probe_sizes(config: CollectConfig) -> tuple[int, int]:
+    """(state size, feature dim) of this configuration, without running physics."""
+    from domains.hooks.grasping.features import HeightMapFeatures
+    from domains.hooks.sim.scene import HookScene
+
+    scene = HookScene.build(config.task, config.physics, config.scene)
+    return int(scene.get_state().shape[0]), HeightMapFeatures(config.generator.features).feature_dim
+
+
+def _open_or_create(path: Path, config: CollectConfig) -> TAGDataset:
+    manifest = _manifest_for(config, *_probe_sizes(config))
+    if not (path / "manifest.json").exists():
+        return TAGDataset.create(path, manifest)
+    ds = TAGDataset.open(path)
+    want, have = manifest.identity(), ds.manifest.identity()
+    if want != have:
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        raise TAGDatasetError(
+            f"{path} was collected with a different configuration (fields differ: {diff}); "
+            "use another --out folder or the same options as before"
+        )
+    for tmp in path.glob(".shard-*.tmp"):  # an interrupted write: never listed, safe to delete
+        tmp.unlink()
+    for tmp in path.glob(".manifest.json.*.tmp"):
+        tmp.unlink()
+    return ds
+
+
+def _prefix_end(ds: TAGDataset, target: int) -> int | None:
+    """The smallest B with blocks 0..B-1 all present and holding >= target rows, or None."""
+    rows = {s.index: s.rows for s in ds.manifest.shards}
+    total, b = 0, 0
+    while b in rows:
+        total += rows[b]
+        b += 1
+        if total >= target:
+            return b
+    return 0 if target <= 0 else None
+
+
+def collect(
+    config: CollectConfig,
+    out: str | Path,
+    target: int,
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    max_shards: int | None = None,
+) -> CollectSummary:
+    """Collect at least ``target`` stable TAGs into ``dataset_path(out)`` (resumable).
+
+    ``workers`` processes (``spawn``) compute whole shards; 1 runs in this process.
+    ``max_shards`` (default: ``max(16, 4 ceil(target / scenes_per_shard))``, i.e. at least one
+    stable TAG per four scenes) bounds the block ids tried; reaching it raises TAGDatasetError.
+    """
+    if target < 0:
+        raise TAGDatasetError(f"target must be >= 0 stable TAGs, got {target}")
+    if workers < 1:
+        raise TAGDatasetError(f"workers must be >= 1, got {workers}")
+    path = dataset_path(out)
+    ds = _open_or_create(path, config)
+    limit = max_shards if max_shards is not None else max(16, 4 * math.ceil(target / config.scenes_per_shard))
+    config_json = config.model_dump_json()
+    t0 = time.perf_counter()
+    new_shards = new_rows = candidates = steps = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=target, unit="TAG", desc=f"collect {config.task}", dynamic_ncols=True,
+                   initial=min(target, len(ds)))
+
+    def record(shard: ShardData) -> None:
+        nonlocal new_shards, new_rows, candidates, steps
+        rec = ds.write_shard(shard)
+        new_shards += 1
+        new_rows += rec.rows
+        candidates += rec.candidates
+        steps += rec.physics_steps
+        if bar is not None:
+            bar.update(max(0, min(rec.rows, target - bar.n)))
+            rate = candidates / max(time.perf_counter() - t0, 1e-9)
+            bar.set_postfix(shards=len(ds.manifest.shards), cand_s=f"{rate:.1f}",
+                            steps_cand=f"{steps / max(candidates, 1):.0f}")
+
+    def pending() -> list[int]:
+        done = set(ds.shard_indices)
+        return [b for b in range(limit) if b not in done]
+
+    m = ds.manifest
+    already = m.complete and m.target_grasps is not None and m.target_grasps >= target
+    try:
+        if not already and _prefix_end(ds, target) is None:
+            if workers == 1:
+                for b in pending():
+                    record(collect_shard(config_json, b)[0])
+                    if _prefix_end(ds, target) is not None:
+                        break
+            else:
+                ctx = multiprocessing.get_context("spawn")
+                with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                    queue = pending()
+                    running: dict[Future[tuple[ShardData, float]], int] = {}
+                    while _prefix_end(ds, target) is None and (queue or running):
+                        while queue and len(running) < workers:
+                            b = queue.pop(0)
+                            running[pool.submit(collect_shard, config_json, b)] = b
+                        finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                        for fut in sorted(finished, key=lambda f: running[f]):
+                            running.pop(fut)
+                            record(fut.result()[0])
+                    for fut in running:
+                        fut.cancel()
+        end = _prefix_end(ds, target)
+        if end is None:
+            raise TAGDatasetError(
+                f"only {len(ds)} stable TAGs in {limit} shards of {config.scenes_per_shard} scenes "
+                f"(target {target}); raise max_shards or check the configuration"
+            )
+        if not already:  # a complete dataset for a larger target is kept whole
+            extra = [i for i in ds.shard_indices if i >= end]
+            if extra:
+                ds.remove_shards(extra)
+            ds.set_status(complete=True, target_grasps=target)
+    finally:
+        if bar is not None:
+            bar.close()
+    return CollectSummary(
+        path=path, rows=len(ds), shards=len(ds.manifest.shards), new_shards=new_shards,
+        new_rows=new_rows, candidates=candidates, physics_steps=steps,
+        seconds=time.perf_counter() - t0, complete=True,
+    )
