@@ -301,14 +301,17 @@ def check_intent(
     rng = np.random.default_rng(seed)
     probe = _probe_points(intent, ms, rng, n)
     inside = _inside_points(intent, ms, probe) if is_set else probe[:0]
+    zero_inside_ran = False
     for metric in metrics:
         Y = _as_input(metric, probe, rng, ms, k=5)
         d = _check_distance_values(intent, Y, ms, metric)
         if is_set and not getattr(metric, "bernoulli", False):
             _check_zero_inside(intent, inside, ms, metric)
+            zero_inside_ran = True
         _check_vectorised(intent, Y, ms, metric, d)
         _check_monotone_epsilon(intent, Y, ms, metric, d)
-    ran += ["distance_values", "zero_inside", "vectorised_equals_rows", "satisfied_monotone_in_epsilon"]
+    ran += ["distance_values", *(["zero_inside"] if zero_inside_ran else []), "vectorised_equals_rows",
+            "satisfied_monotone_in_epsilon"]
     return tuple(ran)
 
 
@@ -465,8 +468,9 @@ def check_predictor(
     the protocol (``measurements`` match Y's columns); predict returns finite floats of shape
     (n, m), probabilities in [0, 1], deterministically; predict rejects NaN and a wrong number
     of features with an ``InvalidInputError``; ``predict_samples`` (if present) returns
-    (k, n, m); ``save``/``load`` (if present) round-trip. An object without ``fit`` is taken as
-    already fitted. Names in ``skip`` are not run.
+    (k, n, m); ``save``/``load`` (if present) round-trip. An estimator is cloned first, so the
+    object passed in is never fitted or changed; an object without ``fit`` is taken as already
+    fitted. Names in ``skip`` are not run.
     """
     X = np.asarray(X, dtype=float)
     Y = np.asarray(Y, dtype=float)
@@ -475,15 +479,17 @@ def check_predictor(
     is_factory = isinstance(predictor_or_factory, type) or (
         callable(predictor_or_factory) and not hasattr(predictor_or_factory, "predict")
     )
-    first = predictor_or_factory() if is_factory else predictor_or_factory
     make: Callable[[], Any] | None
     if is_factory:
         make = predictor_or_factory
-    elif _is_estimator(first):
-        make = lambda: clone(first)  # noqa: E731
+    elif _is_estimator(predictor_or_factory):
+        make = lambda: clone(predictor_or_factory)  # noqa: E731  (the caller's object stays untouched)
     else:
         make = None
     ran: list[str] = []
+    if not is_factory and _is_estimator(predictor_or_factory) and "get_params_clone" not in skip:
+        _check_get_params_clone(predictor_or_factory)  # before clone() is relied on below
+    first = make() if make is not None else predictor_or_factory
 
     def run(name: str, fn: Callable[[], Any]) -> Any:
         if name in skip:

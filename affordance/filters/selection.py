@@ -162,13 +162,18 @@ def best_ranked(
     if by is None:
         if sense is not None:
             raise InvalidInputError("sense only applies with by=<measurement name>; scores rank smallest first")
-        key = flt.scores(X)  # (n,) smaller is better
+        scores = flt.scores(X)  # (n,)
+        key = scores  # smaller is better
     else:
         if sense not in ("max", "min"):
             raise InvalidInputError(f"ranking by {by!r} needs sense='max' or 'min', got {sense!r}")
-        col = flt.predict(X)[:, measurement_index(flt.measurements, by)]  # (n,)
-        key = -col if sense == "max" else col
-    candidates = np.flatnonzero(flt.accept(X)) if accepted_only else np.arange(X.shape[0])
+        j = measurement_index(flt.measurements, by)
+        Y = flt.predict(X)  # (n, m)
+        key = -Y[:, j] if sense == "max" else Y[:, j]
+        # reuse the point predictions for the accept mask unless the metric reads samples
+        scores = (flt.scores(X) if flt.metric.uses_samples
+                  else flt.metric.distance(flt.intent, Y, flt.measurements))
+    candidates = np.flatnonzero(scores <= flt.epsilon) if accepted_only else np.arange(X.shape[0])
     order = candidates[np.argsort(key[candidates], kind="stable")]
     return order[:kk]
 

@@ -59,6 +59,17 @@ def format_validation_error(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def reraise_intent_error(exc: ValidationError, prefix: str) -> InvalidIntentError:
+    """The ``InvalidIntentError`` to raise for ``exc``: the intent's own error when pydantic only
+    wrapped it (a custom ``__init__`` raised it), else one prefixed by ``prefix``."""
+    errors = exc.errors()
+    if len(errors) == 1 and not errors[0]["loc"]:
+        inner = errors[0].get("ctx", {}).get("error")
+        if isinstance(inner, InvalidIntentError):
+            return inner
+    return InvalidIntentError(f"{prefix}: {format_validation_error(exc)}")
+
+
 def check_epsilon(epsilon: float) -> float:
     """Return ``epsilon`` as a float, raising ``InvalidIntentError`` unless it is >= 0 and not NaN.
 
@@ -118,9 +129,36 @@ class Intent(BaseModel, ABC):
                 by_name=by_name,
             )
         except ValidationError as exc:
-            raise InvalidIntentError(
-                f"invalid {cls.__name__} JSON: {format_validation_error(exc)}"
-            ) from None
+            raise reraise_intent_error(exc, f"invalid {cls.__name__} JSON") from None
+
+    @classmethod
+    def model_validate(
+        cls,
+        obj: Any,
+        *,
+        strict: bool | None = None,
+        extra: Any = None,
+        from_attributes: bool | None = None,
+        context: Any | None = None,
+        by_alias: bool | None = None,
+        by_name: bool | None = None,
+    ) -> Any:
+        """Validate a dict; on ``Intent`` itself, restore the subclass its ``type`` tag names.
+
+        Raises:
+            InvalidIntentError: the data describes no valid intent.
+        """
+        if cls is Intent:
+            from affordance.intents.compose import intent_from_dict
+
+            return intent_from_dict(obj)
+        try:
+            return super().model_validate(
+                obj, strict=strict, extra=extra, from_attributes=from_attributes, context=context,
+                by_alias=by_alias, by_name=by_name,
+            )
+        except ValidationError as exc:
+            raise reraise_intent_error(exc, f"invalid {cls.__name__}") from None
 
     # -- the desired set ---------------------------------------------------------------------
 

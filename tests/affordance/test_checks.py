@@ -468,3 +468,10 @@ def test_check_filter_validates_its_input() -> None:
     with pytest.raises(InvalidInputError, match=r"check_filter needs X of shape \(n, d\) with n >= 1, got \(0, 3\)"):
         check_filter(NoValidation(), np.zeros((0, 3)))
     assert "rejects_nan" not in check_filter(NoValidation(), np.ones((4, 3)), skip={"rejects_nan"})
+
+
+def test_check_predictor_leaves_the_callers_estimator_unfitted() -> None:
+    X, Y = regression_data()
+    est = RidgePredictor(random_state=0)
+    check_predictor(est, X, Y)
+    assert not hasattr(est, "coef_")

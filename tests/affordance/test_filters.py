@@ -328,3 +328,23 @@ def test_filter_on_a_non_robotic_measurement_set() -> None:
     flt = IntentFilter(IdentityPredictor(ms), AllOf([AtLeast("win", 0.7), AtMost("steps", 20.0)]))
     X = np.array([[0.8, 10.0], [0.8, 30.0], [0.6, 5.0]])
     assert flt.accept(X).tolist() == [True, False, False]
+
+
+class CountingPredictor(IdentityPredictor):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return super().predict(X)
+
+
+def test_best_ranked_predicts_once() -> None:
+    pred = CountingPredictor()
+    flt = IntentFilter(pred, AtLeast("success", 0.5))
+    X = np.array([[0.9, 0.0, 0.3], [0.4, 0.0, 0.1], [0.6, 0.0, 0.05]])
+    assert best_ranked(flt, X, by="ngom", sense="min", k=3).tolist() == [2, 0]
+    assert pred.calls == 1
+    assert best_ranked(flt, X, k=3).tolist() == [0, 2]
+    assert pred.calls == 2

@@ -140,7 +140,7 @@ def test_bad_json_raises_invalid_intent(text: str, match: str) -> None:
 
 
 def test_subclass_model_validate_json_wraps_errors() -> None:
-    with pytest.raises(InvalidIntentError, match=r"invalid AtLeast JSON: .*threshold: expected a real number, got str 'high'"):
+    with pytest.raises(InvalidIntentError, match=r"^invalid AtLeast\(measurement='s', threshold='high'\): threshold: expected a real number, got str 'high'"):
         AtLeast.model_validate_json('{"measurement": "s", "threshold": "high"}')
 
 
@@ -216,3 +216,13 @@ def test_contains_is_closed() -> None:
 def test_measurement_used_as_first_positional_argument() -> None:
     ms = [Measurement("cost", kind="value", unit="s")]
     assert AtMost("cost", 5.0).check_measurements(ms)[0].name == "cost"
+
+
+def test_base_model_validate_restores_the_subclass() -> None:
+    intent = AllOf([AtLeast("s", 0.5), AnyOf([AtMost("n", 0.2)])])
+    back = Intent.model_validate(intent.model_dump())
+    assert type(back) is AllOf and back == intent
+    with pytest.raises(InvalidIntentError, match=r"^invalid AtLeast\(measurement='s'\): threshold: Field required"):
+        AtLeast.model_validate({"measurement": "s"})
+    with pytest.raises(InvalidIntentError, match=r"^invalid AtLeast JSON: Invalid JSON"):
+        AtLeast.model_validate_json("nope")
