@@ -14,10 +14,14 @@ width ``w``:
 5. every action of the CM space once (12 motions of ``motion_move_steps + motion_hold_steps``),
    each started from the post-grasp state restored exactly; the grasp is stable only if the
    hook stays held (same hook, width in range, healthy physics) after every one. The test
-   stops at the first failing motion.
+   stops at the first failing motion. A motion the gripper reports as blocked (the tip held
+   back by contact, :meth:`domains.hooks.sim.gripper.Gripper.drive`) ends early and is judged
+   where it stopped.
 
-Step budget with the defaults: 55 + 70 + 70 + 12 x 45 = 735 physics steps for a stable grasp
-(REFERENCE.md section 9: the prototype used ~710). Steps are counted exactly as run.
+Step budget with the defaults: 55 + 70 + 70 + 12 x 60 = 915 physics steps for a stable grasp
+(REFERENCE.md section 9: the prototype used ~710 with 45-step motions; here a 0.05 m motion in
+40 steps makes the tip lag its target by more than the gripper's 15 mm "blocked" limit, 55
+steps does not). Steps are counted exactly as run.
 
 Gripper frames: the grasp frame has ``x`` closing, ``y`` along the pads, ``z`` approach
 (:mod:`~domains.hooks.grasping.protocol`); the simulator's tip frame has ``y`` closing and
@@ -55,7 +59,7 @@ class StabilityConfig(FrozenConfig):
     lift_height: float = Field(0.02, gt=0.0)
     lift_steps: int = Field(50, ge=1)
     lift_hold_steps: int = Field(20, ge=0)
-    motion_move_steps: int = Field(40, ge=1)
+    motion_move_steps: int = Field(55, ge=1)
     motion_hold_steps: int = Field(5, ge=0)
     plate_clearance: float = Field(0.001, ge=0.0)
 

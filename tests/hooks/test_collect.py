@@ -1,0 +1,120 @@
+"""The collection job: resumable after a kill, deterministic, independent of the worker count,
+and its recorded states replay the stability test bitwise."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from domains.hooks.grasping.collect import CollectConfig, collect, dataset_path
+from domains.hooks.grasping.dataset import TAGDataset, TAGDatasetError
+
+TASK = "2C"
+TARGET = 6
+ARGS = ["--task", TASK, "--grasps", str(TARGET), "--seed", "11", "--scenes-per-shard", "1",
+        "--grasps-per-scene", "3", "--camera-backend", "raycast", "--no-progress"]
+
+
+def _config() -> CollectConfig:
+    return CollectConfig(task=TASK, seed=11, scenes_per_shard=1, grasps_per_scene=3, camera_backend="raycast")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    summary = collect(_config(), out, TARGET, workers=1, progress=False)
+    return TAGDataset.open(dataset_path(out)), summary
+
+
+def _same(a: TAGDataset, b: TAGDataset) -> None:
+    assert a.shard_indices == b.shard_indices
+    for name in ("scene_id", "rank", "hook", "position_world", "rotation_camera", "features", "physics_steps"):
+        np.testing.assert_array_equal(a.column(name), b.column(name))
+    np.testing.assert_array_equal(a.states(), b.states())
+    np.testing.assert_array_equal(a.scene_table()["state"], b.scene_table()["state"])
+
+
+def test_reference_run(reference):
+    ds, summary = reference
+    assert len(ds) >= TARGET and summary.complete
+    rows = [s.rows for s in ds.manifest.shards]
+    assert sum(rows[:-1]) < TARGET <= sum(rows)  # the shortest prefix of whole shards
+    assert ds.manifest.shards[0].scene_start == 0 and ds.manifest.complete
+    assert summary.physics_steps / summary.candidates <= 1000
+    scenes = ds.scene_table()
+    assert scenes["n_stable"].sum() == len(ds) and (scenes["n_candidates"] <= 3).all()
+
+
+def test_resume_after_kill_matches_an_uninterrupted_run(reference, tmp_path):
+    out = tmp_path / "killed"
+    manifest = dataset_path(out) / "manifest.json"
+    code = f"import sys; from domains.hooks.cli import main; sys.exit(main({['collect', '--out', str(out), *ARGS]!r}))"
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if manifest.exists() and json.loads(manifest.read_text())["shards"]:
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    partial = TAGDataset.open(dataset_path(out))
+    assert len(partial.shard_indices) >= 1
+    if len(partial) >= TARGET:
+        pytest.skip("the child finished before it could be killed")
+    assert not partial.manifest.complete
+    summary = collect(_config(), out, TARGET, workers=1, progress=False)
+    assert summary.new_shards == len(reference[0].shard_indices) - len(partial.shard_indices)
+    _same(TAGDataset.open(dataset_path(out)), reference[0])
+    assert not list(dataset_path(out).glob(".*.tmp"))
+    # running it again does nothing
+    assert collect(_config(), out, TARGET, workers=1, progress=False).new_shards == 0
+
+
+def test_two_workers_give_the_same_dataset(reference, tmp_path):
+    summary = collect(_config(), tmp_path, TARGET, workers=2, progress=False)
+    assert summary.complete
+    _same(TAGDataset.open(dataset_path(tmp_path)), reference[0])
+
+
+def test_recorded_state_replays_the_stability_test(reference):
+    from domains.hooks.grasping.stability import StabilityTest
+    from domains.hooks.sim.gripper import Gripper
+    from domains.hooks.sim.scene import HookScene
+
+    ds, _ = reference
+    scene = HookScene.build(TASK)
+    test = StabilityTest(scene, Gripper(scene.model, scene.data))
+    shard = ds.load_shard(ds.shard_indices[0])
+    scene_state = dict(zip(shard.scenes["scene_id"].tolist(), shard.scenes["state"], strict=True))
+    for row in range(shard.n_rows):
+        sid = int(shard.rows["scene_id"][row])
+        r = test.grasp(scene_state[sid], shard.rows["position_world"][row], shard.rows["rotation_world"][row],
+                       float(shard.rows["width"][row]))
+        np.testing.assert_array_equal(r.post_grasp_state, shard.states[row])
+        assert r.hook == shard.rows["hook"][row]
+        failed, steps = test.motions(np.asarray(shard.states[row]), r.hook)
+        assert failed is None
+        assert r.physics_steps + steps == shard.rows["physics_steps"][row]
+
+
+def test_resume_with_other_settings_is_refused(reference):
+    ds, _ = reference
+    out = Path(ds.path).parent
+    with pytest.raises(TAGDatasetError, match=r"different configuration \(fields differ: \['collect_config', 'seed'\]\)"):
+        collect(_config().model_copy(update={"seed": 12}), out, TARGET, progress=False)
+    before = ds.shard_indices
+    assert collect(_config(), out, 1, progress=False).new_shards == 0  # fewer: kept whole
+    assert TAGDataset.open(ds.path).shard_indices == before
