@@ -155,7 +155,8 @@ class MLPAffordancePredictor(BaseEstimator):
 
     Fitted attributes: ``n_features_in_``, ``model_``, ``history_`` (dict of lists ``step``,
     ``train_loss``, ``val_loss``), ``best_step_``, ``n_steps_``, ``value_mean_``,
-    ``value_scale_`` (m,), ``random_state_``, ``fit_seconds_``.
+    ``value_scale_`` (m,), ``random_state_``, ``fit_seconds_`` (whole fit) and
+    ``train_seconds_`` (the optimisation loop alone).
     """
 
     def __init__(
@@ -336,6 +337,7 @@ class MLPAffordancePredictor(BaseEstimator):
         perm = torch.randperm(n_tr, generator=gen).to(dev)
         pos = 0
         step = 0
+        t_loop = time.perf_counter()
         for step in range(1, int(self.max_steps) + 1):
             if pos + bs > n_tr:  # new epoch; the short tail is dropped (BatchNorm needs > 1 row)
                 perm = torch.randperm(n_tr, generator=gen).to(dev)
@@ -371,6 +373,7 @@ class MLPAffordancePredictor(BaseEstimator):
                         bad_evals += 1
                         if bad_evals >= int(self.patience):
                             break
+        train_seconds = time.perf_counter() - t_loop
         if self.early_stopping and best_state is not None:
             net.load_state_dict(best_state)
         else:
@@ -385,6 +388,7 @@ class MLPAffordancePredictor(BaseEstimator):
         self.value_scale_ = scale
         self.random_state_ = seed
         self.fit_seconds_ = time.perf_counter() - t0
+        self.train_seconds_ = train_seconds
 
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "model_")

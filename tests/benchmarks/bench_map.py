@@ -1,0 +1,147 @@
+"""``gam bench map``: MAP training throughput against this machine's fp32 matmul rate.
+
+Measured in one run, on the CPU torch uses:
+
+1. the fp32 matmul rate: ``torch.matmul`` of two N x N matrices, 2 N^3 flops per product,
+   best of several repeats, in GFLOP/s;
+2. the training throughput of the default MAP network (268-d input, 512-512-256 ReLU, 3 heads:
+   2 probability + 1 value) through ``MLPAffordancePredictor.fit`` at batch 1024, in samples/s,
+   timed over the optimisation loop alone (``train_seconds_``);
+3. the same network in a bare PyTorch loop (no minibatch indexing, no bookkeeping) as a
+   reference for the estimator's overhead.
+
+Forward + backward costs about 3 x 2 x (268*512 + 512*512 + 512*256 + 256*3) = 3.19 MFLOP
+per sample (matmuls only), so achieved GFLOP/s = samples/s x 3.19e6 / 1e9. The issue asks for
+a ratio >= 0.6 to the matmul rate. The projected wall time of the paper's schedule is
+10_000 steps at batch 1024. Prints figures; asserts nothing about timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+D_IN, HIDDEN, N_HEADS, BATCH, PAPER_STEPS = 268, (512, 512, 256), 3, 1024, 10_000
+FLOP_PER_SAMPLE = 3 * 2 * (D_IN * HIDDEN[0] + HIDDEN[0] * HIDDEN[1] + HIDDEN[1] * HIDDEN[2] + HIDDEN[2] * N_HEADS)
+
+
+def matmul_gflops(n: int, repeats: int) -> float:
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(n, n, generator=g)
+    b = torch.randn(n, n, generator=g)
+    torch.matmul(a, b)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        torch.matmul(a, b)
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
+def estimator_fit(rows: int) -> Callable[[int], Any]:
+    """``fit(n_steps) -> fitted MLPAffordancePredictor`` on synthetic data of ``rows`` rows."""
+    from affordance.measurements import Measurement
+    from affordance.mlp import MLPAffordancePredictor
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(rows, D_IN)).astype(np.float32)
+    Y = np.stack([rng.random(rows) < 0.6, rng.random(rows) < 0.1, rng.random(rows)], axis=1).astype(float)
+    ms = [Measurement("success", kind="probability"), Measurement("drop", kind="probability"),
+          Measurement("ngom", kind="value", unit="m")]
+
+    def fit(n_steps: int) -> MLPAffordancePredictor:
+        return MLPAffordancePredictor(ms, hidden_sizes=HIDDEN, batch_size=BATCH, max_steps=n_steps,
+                                      early_stopping=False, validation_fraction=0.0,
+                                      eval_every=n_steps, random_state=0).fit(X, Y)
+
+    return fit
+
+
+def throughput(steps: int, rounds: int, rows: int) -> dict[str, float]:
+    """Best-of-``rounds`` samples/s: the estimator's fit loop and bare loops per Adam kernel.
+
+    Rounds are interleaved so that load from other processes hits every variant alike.
+    """
+    from affordance.mlp import MAPNetwork
+
+    def make(fused: bool) -> tuple[MAPNetwork, torch.optim.Optimizer]:
+        g = torch.Generator().manual_seed(0)
+        net = MAPNetwork(D_IN, HIDDEN, N_HEADS)
+        net.reset_parameters(g)
+        return net, torch.optim.Adam(net.parameters(), lr=1e-3, fused=fused or None,
+                                     foreach=None if fused else True)
+
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(BATCH, D_IN, generator=g)
+    y = torch.rand(BATCH, N_HEADS, generator=g)
+
+    def bare(net: MAPNetwork, opt: torch.optim.Optimizer, n: int) -> float:
+        t = time.perf_counter()
+        for _ in range(n):
+            z = net(x)
+            loss = (torch.nn.functional.binary_cross_entropy_with_logits(z[:, :2], y[:, :2])
+                    + torch.nn.functional.smooth_l1_loss(z[:, 2], y[:, 2]))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        return n * BATCH / (time.perf_counter() - t)
+
+    fit = estimator_fit(rows)
+    variants = {}
+    for name, fused in (("foreach", False), ("fused", True)):
+        try:
+            variants[f"bare loop, Adam {name}"] = make(fused)
+        except RuntimeError as exc:  # no fused kernel for this build/device
+            print(f"Adam {name}: not available ({exc})")
+    fit(10)  # warm-up
+    for net, opt in variants.values():
+        bare(net, opt, 10)
+    per_round = max(1, steps // rounds)
+    best = dict.fromkeys(["MLPAffordancePredictor.fit", *variants], 0.0)
+    for _ in range(rounds):
+        est = fit(per_round)
+        best["MLPAffordancePredictor.fit"] = max(best["MLPAffordancePredictor.fit"],
+                                                 per_round * BATCH / est.train_seconds_)
+        for name, (net, opt) in variants.items():
+            best[name] = max(best[name], bare(net, opt, per_round))
+    return best
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="gam bench map", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=300, help="training steps timed per variant (default 300)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="interleaved rounds; each variant runs steps/rounds steps per round (default 3)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help=f"torch threads (default: torch's current setting; this machine has {os.cpu_count()} cores)")
+    parser.add_argument("--matmul-size", type=int, default=2048, help="N of the N x N matmul (default 2048)")
+    parser.add_argument("--rows", type=int, default=16_384, help="rows of synthetic training data")
+    args = parser.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores; "
+          f"network {D_IN}-{'-'.join(map(str, HIDDEN))}-{N_HEADS}, batch {BATCH}, "
+          f"{FLOP_PER_SAMPLE / 1e6:.3f} MFLOP/sample (fwd+bwd)")
+    peak = matmul_gflops(args.matmul_size, repeats=5)
+    print(f"fp32 matmul {args.matmul_size}^2: {peak:8.1f} GFLOP/s")
+    rates = throughput(args.steps, args.rounds, args.rows)
+    print(f"{'training':<32}{'samples/s':>12}{'GFLOP/s':>10}{'/matmul':>9}{'paper schedule':>16}")
+    for name, sps in rates.items():
+        gflops = sps * FLOP_PER_SAMPLE / 1e9
+        projected = PAPER_STEPS * BATCH / sps
+        print(f"{name:<32}{sps:12.0f}{gflops:10.1f}{gflops / peak:9.2f}{projected / 60:13.1f} min")
+    print(f"(best of {args.rounds} interleaved rounds of {max(1, args.steps // args.rounds)} steps; "
+          f"paper schedule = {PAPER_STEPS} steps x {BATCH})")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(main(sys.argv[1:]))
