@@ -26,6 +26,7 @@ one-hot of the grasped hook. Quaternions are sign-canonicalised so q and -q map 
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -64,6 +65,16 @@ class GraspStart:
 
 
 StartProvider = Callable[[np.random.Generator], GraspStart]
+
+
+_GL_FAILED = False
+
+
+def _gl_possible() -> bool:
+    """Headless GL needs ``MUJOCO_GL=egl``/``osmesa``; GLFW (the default) needs a display."""
+    backend = os.environ.get("MUJOCO_GL", "").lower()
+    return backend in ("egl", "osmesa") or bool(
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _canonical(quat: np.ndarray) -> np.ndarray:
@@ -307,11 +318,15 @@ class HookDisentangleEnv(gymnasium.Env):
             return None
         width, height = self.render_size
         if self._renderer is None:
-            try:
-                with warnings.catch_warnings():  # GLFW warns before failing without a display
-                    warnings.simplefilter("ignore")
-                    self._renderer = mujoco.Renderer(self.scene.model, height=height, width=width)
-            except Exception:  # no OpenGL here: mujoco raises FatalError, RuntimeError...
+            global _GL_FAILED
+            if not _GL_FAILED and _gl_possible():
+                try:
+                    with warnings.catch_warnings():  # GLFW warns before failing
+                        warnings.simplefilter("ignore")
+                        self._renderer = mujoco.Renderer(self.scene.model, height=height, width=width)
+                except Exception:  # no OpenGL here: mujoco raises FatalError, RuntimeError...
+                    _GL_FAILED = True  # a second failed GLFW start can abort the process
+            if self._renderer is None:
                 self._renderer = DepthCamera(self.scene, SIDE_CAMERA, width, height,
                                              backend="raycast", hidden_groups=())
         if isinstance(self._renderer, DepthCamera):

@@ -89,7 +89,7 @@ class GripperConfig(BaseModel):
     max_position_lag: float = Field(0.015, gt=0.0, description="tip behind its target: blocked (m)")
     max_rotation_lag: float = Field(0.35, gt=0.0, description="tip orientation lag: blocked (rad)")
     max_force: float = Field(30.0, gt=0.0, description="weld force that blocks a motion (N)")
-    max_torque: float = Field(1.5, gt=0.0, description="weld torque that blocks a motion (N m)")
+    max_torque: float = Field(3.0, gt=0.0, description="weld torque about the tip that blocks a motion (N m)")
 
     def __init__(self, **data: Any) -> None:
         try:

@@ -18,6 +18,9 @@ The episode outcome is defined from these readings (REFERENCE.md sections 2-3):
   translation ``mean_i ||c_i' - c_i||`` (m) and rotation ``mean_i 2 acos |<q_i, q_i'>|``
   (rad), kept apart; the paper's combined ``mean_i ||[c_i' - c_i, q_i' - q_i]||`` (metres and
   raw quaternion components added, its authors' code) only for comparison.
+* Contacts are those of the last step. With MuJoCo's sleeping on, two bodies that are both
+  asleep have no contact listed; the grasped hook is always awake (it touches the gripper),
+  so the grasp and success readings are unaffected.
 * **unstable**: MuJoCo raised a bad-qpos/qvel/qacc or buffer-full warning since a baseline,
   ``qpos``/``qvel``/``qacc`` is not finite, or a contact penetrates deeper than
   ``MAX_PENETRATION``. (MuJoCo resets the data itself on a bad qacc, so the warning counter,
