@@ -8,13 +8,22 @@ measurements, an ensemble, a lookup table.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from affordance.measurements import Measurement
 
-__all__ = ["AffordancePredictor", "DistributionalPredictor"]
+if TYPE_CHECKING:
+    from affordance.ensemble import EnsembleAffordancePredictor
+    from affordance.mlp import MLPAffordancePredictor
+
+__all__ = [
+    "AffordancePredictor",
+    "DistributionalPredictor",
+    "EnsembleAffordancePredictor",
+    "MLPAffordancePredictor",
+]
 
 
 @runtime_checkable
@@ -51,7 +60,6 @@ _LAZY = {
     "MLPAffordancePredictor": "affordance.mlp",
     "EnsembleAffordancePredictor": "affordance.ensemble",
 }
-__all__ += list(_LAZY)
 
 
 def __getattr__(name: str) -> object:

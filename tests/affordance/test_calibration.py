@@ -155,3 +155,14 @@ def test_threshold_validation() -> None:
         choose_threshold([0.5], [1], 1.5)
     with pytest.raises(ShapeError):
         choose_threshold([0.5, 0.2], [1], 0.5)
+
+
+def test_at_most_on_value_scores_uses_their_range() -> None:
+    """NGOM-style: score = predicted displacement in metres, outcome = 1 if it exceeded 0.2 m."""
+    rng = np.random.default_rng(6)
+    ngom_hat = rng.uniform(0.0, 3.0, size=3000)
+    exceeded = (rng.random(3000) < ngom_hat / 3.0).astype(float)  # P(violation) = s / 3
+    res = choose_threshold(ngom_hat, exceeded, target_rate=0.2, confidence=0.95, direction="at_most")
+    # accepted rate for s <= t is t / 6, so t must stay below 1.2
+    assert res.threshold is not None and 0.6 < res.threshold < 1.2
+    assert res.empirical_rate <= 0.2 and res.n_accepted == int((ngom_hat <= res.threshold).sum())
