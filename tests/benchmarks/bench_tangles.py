@@ -10,7 +10,7 @@ their entanglement (:func:`entanglement`: each hook lifted alone 0.1 m in 0.5 s)
   wall time per tangle and per entanglement measurement.
 
 Then physics steps/s for 3C with MuJoCo sleeping on and off, (a) during a drop and settle
-from a separated start and (b) resting on a settled pile. Single process; timing depends on
+from a separated start and (b) on five settled tangles, 1 s after restoring each. Single process; timing depends on
 the machine's load, so compare numbers within one run. Asserts nothing.
 """
 
@@ -63,35 +63,37 @@ def bench_task(task: str, seeds: int, config: TangleConfig) -> dict[str, float]:
     }
 
 
-def physics_rate(steps: int) -> list[tuple[str, float, float]]:
+def physics_rate(steps: int, piles: int = 5) -> list[tuple[str, float, float]]:
     """steps/s for 3C: (phase, sleep on, sleep off)."""
-    rows = []
-    reference = make_tangle(HookScene.build("3C", with_gripper=False), np.random.default_rng(0))
+    maker = HookScene.build("3C", with_gripper=False)
+    states = [make_tangle(maker, np.random.default_rng(seed)).state for seed in range(piles)]
     results: dict[tuple[str, bool], float] = {}
     for sleep in (True, False):
         scene = HookScene.build("3C", PhysicsConfig(sleep=sleep), with_gripper=False)
         rng = np.random.default_rng(0)
         # (a) drop from a separated stack: hooks fall, collide and come to rest
         pos = np.array([[0.0, 0.0, 0.03], [0.01, 0.0, 0.08], [0.0, 0.01, 0.13]])
-        q = rng.normal(size=(3, 4))
-        scene.set_hook_poses(pos, q)
+        scene.set_hook_poses(pos, rng.normal(size=(3, 4)))
         start = time.perf_counter()
         scene.step(steps)
         results[("drop + settle", sleep)] = steps / (time.perf_counter() - start)
-        # (b) a settled tangle at rest
-        scene.set_state(reference.state)
-        scene.step(200)
-        start = time.perf_counter()
-        scene.step(steps)
-        results[("settled pile at rest", sleep)] = steps / (time.perf_counter() - start)
-    for phase in ("drop + settle", "settled pile at rest"):
-        rows.append((phase, results[(phase, True)], results[(phase, False)]))
-    return rows
+        # (b) settled tangles at rest (restoring wakes every hook; 1 s to fall asleep again)
+        elapsed = 0.0
+        for state in states:
+            scene.set_state(state)
+            scene.step(500)
+            start = time.perf_counter()
+            scene.step(steps // piles)
+            elapsed += time.perf_counter() - start
+        results[("settled piles at rest", sleep)] = piles * (steps // piles) / elapsed
+    return [(phase, results[(phase, True)], results[(phase, False)])
+            for phase in ("drop + settle", "settled piles at rest")]
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="gam bench tangles", description=__doc__.split("\n")[0])
-    parser.add_argument("--seeds", type=int, default=20, help="tangles per task (default 20)")
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="tangles per task (default 20; 0 measures the physics rate only)")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--physics-steps", type=int, default=2000,
                         help="steps per physics-rate measurement (0 skips it)")
@@ -103,7 +105,7 @@ def main(argv: list[str]) -> int:
               f"{'drop mean/max mm':>17} {'settle s':>8} {'tangle ms':>9} {'entangle ms':>11}  rejected")
     print(header)
     rows = []
-    for task in args.tasks:
+    for task in args.tasks if args.seeds > 0 else []:
         r = bench_task(task, args.seeds, config)
         rows.append(r)
         print(f"{task:5} {r['ent']:.3f} ± {r['ent_se']:.3f} {r['strict']:.3f} ± {r['strict_se']:.3f} "
