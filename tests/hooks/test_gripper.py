@@ -141,3 +141,18 @@ def test_add_gripper_to_a_bare_spec():
     model = spec.compile()
     g = Gripper(model, mujoco.MjData(model), GripperConfig(grip_force=5.0))
     np.testing.assert_allclose(model.actuator_forcerange[g.actuators[0]], (-5.0, 5.0))
+
+
+def test_weld_wrench_fast_path_matches_the_general_one(lone):
+    scene, gripper, _, state = lone
+    scene.set_state(state)
+    gripper.teleport(np.array([0.0, 0.0, 0.06]), np.array(TOP_DOWN_QUAT), finger_q=0.0)
+    gripper.drive(30, pos=np.array([0.0, 0.0, 0.03]))
+    fast = gripper.weld_wrench()
+    gripper._weld_only = False
+    try:
+        general = gripper.weld_wrench()
+    finally:
+        gripper._weld_only = True
+    assert fast[0] > 0.0
+    np.testing.assert_allclose(fast, general)

@@ -252,6 +252,7 @@ class Gripper:
         self.pad_geoms = (_id(G, "left_pad"), _id(G, "right_pad"))
         self.tip_site = _id(mujoco.mjtObj.mjOBJ_SITE, "tip")
         self.weld = _id(mujoco.mjtObj.mjOBJ_EQUALITY, "weld")
+        self._weld_only = model.neq == 1
         bodies = {self.base_body, _id(B, "left_finger"), _id(B, "right_finger")}
         self.geom_ids = np.flatnonzero(np.isin(model.geom_bodyid, sorted(bodies)))  # (g,)
         left_body, right_body = _id(B, "left_finger"), _id(B, "right_finger")
@@ -353,7 +354,7 @@ class Gripper:
         # the loop body does nothing but set controls and step: chunked mj_step runs in C
         model, data, mocap, (a0, a1) = self.model, self.data, self.mocap_id, self.actuators
         tip, base = self.tip_site, self.base_body
-        max_lag = self.config.max_position_lag
+        max_lag2 = self.config.max_position_lag ** 2
         min_cos = math.cos(self.config.max_rotation_lag / 2.0)
         self.blocked = False
         done = 0
@@ -367,8 +368,8 @@ class Gripper:
             mujoco.mj_step(model, data, end - done)
             done = end
             lag = data.site_xpos[tip] - data.mocap_pos[mocap]
-            cos_half = abs(float(np.dot(data.xquat[base], data.mocap_quat[mocap])))
-            if (float(lag @ lag) > max_lag * max_lag or cos_half < min_cos
+            cos_half = abs(float(data.xquat[base] @ data.mocap_quat[mocap]))
+            if (float(lag @ lag) > max_lag2 or cos_half < min_cos
                     or self._weld_overloaded()):
                 data.mocap_pos[mocap] = back_pos
                 data.mocap_quat[mocap] = back_quat
@@ -381,14 +382,23 @@ class Gripper:
         return done
 
     def weld_wrench(self) -> tuple[float, float]:
-        """Magnitudes of the weld's constraint force (N) and torque (N m) after the last step."""
+        """Magnitudes of the weld's constraint force (N) and torque (N m) after the last step.
+
+        Equality rows come first in MuJoCo's constraint arrays, so when the weld is the
+        model's only equality its 6 rows (3 force, 3 torque) are rows 0-5: read directly
+        (this runs after every control chunk).
+        """
         d = self.data
-        rows = np.flatnonzero((d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-                              & (d.efc_id == self.weld))  # (6,): 3 force rows, 3 torque rows
-        if rows.size < 6:
-            return 0.0, 0.0
-        f = d.efc_force[rows]
-        return float(np.linalg.norm(f[:3])), float(np.linalg.norm(f[3:6]))
+        if self._weld_only and d.ne == 6:
+            f = d.efc_force[:6].tolist()
+        else:
+            rows = np.flatnonzero((d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                                  & (d.efc_id == self.weld))  # (6,) when the weld is active
+            if rows.size < 6:
+                return 0.0, 0.0
+            f = d.efc_force[rows].tolist()
+        return (math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]),
+                math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5]))
 
     def _weld_overloaded(self) -> bool:
         force, torque = self.weld_wrench()
