@@ -8,7 +8,13 @@ import pytest
 
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
 from domains.hooks.sim.errors import InvalidConfigError, UnknownTaskError
-from domains.hooks.sim.geometry import PLATE_HALF_SIZE, PLATE_TOP_Z, TASKS, hook_boxes, hook_keypoints
+from domains.hooks.sim.geometry import (
+    PLATE_HALF_SIZE,
+    PLATE_TOP_Z,
+    TASKS,
+    hook_boxes,
+    hook_keypoints,
+)
 from domains.hooks.sim.scene import (
     GRIPPER_GROUP,
     HOOK_GROUP,
@@ -105,7 +111,7 @@ def test_unknown_task_rejected() -> None:
 def test_poses_and_keypoints_round_trip() -> None:
     scene = HookScene.build("3S", with_gripper=False)
     rng = np.random.default_rng(1)
-    pos = rng.uniform(-0.1, 0.1, size=(3, 3)) + [0, 0, 0.3]
+    pos = rng.uniform(-0.1, 0.1, size=(3, 3)) + np.array([0.0, 0.0, 0.3])
     quat = random_quaternions(rng, 3)
     scene.set_hook_poses(pos, 2.0 * quat)  # normalised on the way in
     np.testing.assert_allclose(scene.hook_positions(), pos)
@@ -167,7 +173,7 @@ def test_moving_a_sleeping_hook_wakes_it() -> None:
     _drop(scene)
     scene.step(1500)
     assert np.all(scene.data.tree_asleep >= 0)
-    pos = scene.hook_positions() + [0.0, 0.0, 0.05]
+    pos = scene.hook_positions() + np.array([0.0, 0.0, 0.05])
     scene.set_hook_poses(pos, scene.hook_quaternions())
     scene.step(50)  # 0.1 s of free fall: 4.9 cm
     assert np.all(scene.hook_positions()[:, 2] < pos[:, 2] - 0.03)
