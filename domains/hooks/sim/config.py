@@ -40,21 +40,21 @@ class PhysicsConfig(_Frozen):
     ``mjENBL_SLEEP``): bodies at rest stop being integrated until touched.
     """
 
-    timestep: float = Field(0.002, description="physics timestep (s)")
+    timestep: float = Field(default=0.002, description="physics timestep (s)")
     integrator: Literal["Euler", "RK4", "implicit", "implicitfast"] = "Euler"
     cone: Literal["pyramidal", "elliptic"] = "elliptic"
-    impratio: float = Field(10.0, gt=0.0)
+    impratio: float = Field(default=10.0, gt=0.0)
     solver: Literal["PGS", "CG", "Newton"] = "Newton"
-    iterations: int = Field(100, ge=1)
-    ls_iterations: int = Field(50, ge=1)
-    tolerance: float = Field(1e-8, ge=0.0)
+    iterations: int = Field(default=100, ge=1)
+    ls_iterations: int = Field(default=50, ge=1)
+    tolerance: float = Field(default=1e-8, ge=0.0)
     sleep: bool = True
-    sleep_tolerance: float = Field(1e-3, gt=0.0, description="MuJoCo sleep velocity tolerance (its default)")
+    sleep_tolerance: float = Field(default=1e-3, gt=0.0, description="MuJoCo sleep velocity tolerance (its default)")
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     hook_solref: tuple[float, float] = (0.004, 1.0)
     hook_solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
     friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
-    hook_joint_damping: float = Field(0.01, ge=0.0, description="free-joint damping (N s/m)")
+    hook_joint_damping: float = Field(default=0.01, ge=0.0, description="free-joint damping (N s/m)")
 
     @field_validator("timestep")
     @classmethod
@@ -81,12 +81,12 @@ class SceneConfig(_Frozen):
     at 0.6 m with ``fovy`` 30 deg and 240 rows a pixel covers about 1.3 mm of the plate.
     """
 
-    camera_width: int = Field(320, ge=8, le=4096)
-    camera_height_px: int = Field(240, ge=8, le=4096)
-    camera_height: float = Field(0.6, gt=0.1, le=3.0, description="top camera above the plate (m)")
-    fovy: float = Field(30.0, gt=1.0, lt=170.0, description="vertical field of view (deg)")
-    side_camera_distance: float = Field(0.35, gt=0.05, description="side camera to plate centre (m)")
-    side_camera_elevation: float = Field(35.0, ge=0.0, le=89.0, description="degrees above the plate")
+    camera_width: int = Field(default=320, ge=8, le=4096)
+    camera_height_px: int = Field(default=240, ge=8, le=4096)
+    camera_height: float = Field(default=0.6, gt=0.1, le=3.0, description="top camera above the plate (m)")
+    fovy: float = Field(default=30.0, gt=1.0, lt=170.0, description="vertical field of view (deg)")
+    side_camera_distance: float = Field(default=0.35, gt=0.05, description="side camera to plate centre (m)")
+    side_camera_elevation: float = Field(default=35.0, ge=0.0, le=89.0, description="degrees above the plate")
     hook_rgba: tuple[tuple[float, float, float, float], ...] = (
         (0.85, 0.35, 0.2, 1.0),
         (0.2, 0.45, 0.85, 1.0),
