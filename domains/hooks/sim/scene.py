@@ -231,7 +231,8 @@ class HookScene:
 
     Attributes: ``model``, ``data``, ``task``, ``spec``; ``n_hooks``; per hook
     ``hook_body_ids`` (n,), ``hook_qpos_adr`` / ``hook_qvel_adr`` (n,) (start of the free
-    joint's 7 qpos / 6 qvel), ``hook_geom_ids`` (n, b), ``keypoint_site_ids`` (n, k);
+    joint's 7 qpos / 6 qvel) and ``hook_qpos_idx`` (n, 7) / ``hook_qvel_idx`` (n, 6) all of
+    them, ``hook_geom_ids`` (n, b), ``keypoint_site_ids`` (n, k);
     ``hook_of_geom`` (ngeom,) the hook index of each geom or -1; ``plate_geom_id``.
     """
 
@@ -268,9 +269,9 @@ class HookScene:
         for i in range(n):
             self.hook_of_geom[self.hook_geom_ids[i]] = i
         self.plate_geom_id = mujoco.mj_name2id(m, name.mjOBJ_GEOM, "plate")
-        # qpos / qvel indices of all hooks: (n, 7) and (n, 6)
-        self._qpos_idx = self.hook_qpos_adr[:, None] + np.arange(7)
-        self._qvel_idx = self.hook_qvel_adr[:, None] + np.arange(6)
+        # qpos / qvel indices of every hook's free joint: (n, 7) and (n, 6)
+        self.hook_qpos_idx = self.hook_qpos_adr[:, None] + np.arange(7)
+        self.hook_qvel_idx = self.hook_qvel_adr[:, None] + np.arange(6)
         mujoco.mj_forward(m, self.data)
 
     @classmethod
@@ -283,15 +284,15 @@ class HookScene:
     # -- hook state -------------------------------------------------------------------------
     def hook_positions(self) -> np.ndarray:
         """Hook body origins in the world frame: (n, 3) copy."""
-        return self.data.qpos[self._qpos_idx[:, :3]].copy()
+        return self.data.qpos[self.hook_qpos_idx[:, :3]].copy()
 
     def hook_quaternions(self) -> np.ndarray:
         """Hook orientations (w, x, y, z), world frame: (n, 4) copy."""
-        return self.data.qpos[self._qpos_idx[:, 3:]].copy()
+        return self.data.qpos[self.hook_qpos_idx[:, 3:]].copy()
 
     def hook_velocities(self) -> np.ndarray:
         """Free-joint velocities (linear world frame, angular body frame): (n, 6) copy."""
-        return self.data.qvel[self._qvel_idx].copy()
+        return self.data.qvel[self.hook_qvel_idx].copy()
 
     def keypoints(self) -> np.ndarray:
         """Keypoints of every hook in the world frame, from ``qpos``: (n, k, 3).
@@ -314,9 +315,9 @@ class HookScene:
         norms = np.linalg.norm(quat, axis=1, keepdims=True)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat)) and np.all(norms > 1e-9)):
             raise InvalidConfigError("hook poses must be finite with non-zero quaternions")
-        self.data.qpos[self._qpos_idx[:, :3]] = pos
-        self.data.qpos[self._qpos_idx[:, 3:]] = quat / norms
-        self.data.qvel[self._qvel_idx] = 0.0
+        self.data.qpos[self.hook_qpos_idx[:, :3]] = pos
+        self.data.qpos[self.hook_qpos_idx[:, 3:]] = quat / norms
+        self.data.qvel[self.hook_qvel_idx] = 0.0
         self.wake()
         if forward:
             mujoco.mj_forward(self.model, self.data)

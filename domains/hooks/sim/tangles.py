@@ -174,7 +174,7 @@ class _Switches:
 def _cap_speeds(scene: HookScene, max_speed: float, max_angular_speed: float) -> None:
     """Scale down each hook's linear / angular velocity to at most the caps."""
     qvel = scene.data.qvel
-    idx = scene._qvel_idx  # (n, 6)
+    idx = scene.hook_qvel_idx  # (n, 6)
     v = qvel[idx]  # (n, 6)
     lin2 = np.einsum("ij,ij->i", v[:, :3], v[:, :3])  # (n,)
     ang2 = np.einsum("ij,ij->i", v[:, 3:], v[:, 3:])
@@ -204,7 +204,7 @@ def _attempt(scene: HookScene, rng: np.random.Generator, config: TangleConfig,
         if separation_steps >= config.max_separation_steps:
             return False, {"reason": 1.0}
         mujoco.mj_step(m, d)
-        d.qvel[scene._qvel_idx] = 0.0
+        d.qvel[scene.hook_qvel_idx] = 0.0
         mujoco.mj_forward(m, d)
         separation_steps += 1
 
@@ -364,8 +364,8 @@ def entanglement(scene: HookScene, settled_state: np.ndarray, *, lift_height: fl
         scene.set_state(settled_state)
         scene.wake()
         start = scene.hook_positions()  # (n, 3)
-        qpos_i = scene._qpos_idx[i]
-        qvel_i = scene._qvel_idx[i]
+        qpos_i = scene.hook_qpos_idx[i]
+        qvel_i = scene.hook_qvel_idx[i]
         pose = d.qpos[qpos_i].copy()
         for k in range(1, steps + 1):
             d.qpos[qpos_i] = pose
