@@ -9,6 +9,16 @@ import argparse
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.episode:
+        from domains.hooks.sim.episode_pictures import render_episode
+
+        actions = args.actions.split(",") if args.actions else None
+        strip = render_episode(args.task, args.seed, args.episode, actions=actions,
+                               action_space=args.action_space, width=args.width, height=args.height)
+        print(f"{strip.path}: actions {','.join(strip.actions)}, success {strip.success}, "
+              f"dropped {strip.dropped}, out of workspace {strip.out_of_workspace}, "
+              f"reward {strip.total_reward:+.3f}, NGOM {strip.ngom_translation:.4f} m")
+        return 0
     from domains.hooks.sim.pictures import render_tangle
 
     paths = render_tangle(args.task, args.seed, args.out, width=args.width, height=args.height,
@@ -29,4 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=320, help="picture width in pixels")
     p.add_argument("--height", type=int, default=240, help="picture height in pixels")
     p.add_argument("--composite", default=None, help="also write the three views side by side here")
+    p.add_argument("--episode", default=None, metavar="PNG",
+                   help="instead: run one episode (scripted grasp, then actions) and save a strip here")
+    p.add_argument("--actions", default=None, help="with --episode: action names, e.g. +z,+rx,-y")
+    p.add_argument("--action-space", default="CM", choices=("CM", "HM"), help="with --episode")
     p.set_defaults(func=run)

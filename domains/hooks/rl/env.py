@@ -309,10 +309,10 @@ class HookDisentangleEnv(gymnasium.Env):
 
     # -- rendering --------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
-        """An RGB picture (H, W, 3) uint8 from the side camera when ``render_mode="rgb_array"``.
+        """An RGB picture (H, W, 3) uint8 when ``render_mode="rgb_array"``.
 
-        Uses OpenGL (``MUJOCO_GL=egl`` headless) when a context can be made, else a shaded
-        raycast depth image of the same camera (no OpenGL needed).
+        With OpenGL (``MUJOCO_GL=egl`` headless): a colour view of the plate and the air above
+        it from the front. Without: a shaded raycast depth image from the scene's side camera.
         """
         if self.render_mode is None:
             return None
@@ -331,8 +331,19 @@ class HookDisentangleEnv(gymnasium.Env):
                                              backend="raycast", hidden_groups=())
         if isinstance(self._renderer, DepthCamera):
             return depth_to_image(self._renderer.depth())
-        self._renderer.update_scene(self.scene.data, camera=SIDE_CAMERA)
+        self._renderer.update_scene(self.scene.data, camera=self._view_camera())
         return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
+
+    @staticmethod
+    def _view_camera() -> mujoco.MjvCamera:
+        """A free camera framing the plate and 0.3 m above it, from the front (-y), 20 deg up."""
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = (0.0, 0.0, 0.08)
+        cam.distance = 0.55
+        cam.azimuth = 90.0
+        cam.elevation = -20.0
+        return cam
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -1,0 +1,32 @@
+"""The episode strip behind ``gam render --episode``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from domains.hooks.cli import main
+from domains.hooks.sim.episode_pictures import render_episode
+from domains.hooks.sim.errors import InvalidConfigError
+
+
+def test_strip_has_one_frame_per_action_and_the_start(tmp_path):
+    strip = render_episode("2C", 0, tmp_path / "ep.png", actions=["+z", "-rz", "+y"],
+                           width=64, height=48)
+    assert strip.actions[0] == "+z"
+    picture = np.asarray(Image.open(strip.path))
+    assert picture.shape == (48, 64 * (1 + len(strip.actions)), 3)
+    assert np.isfinite(strip.total_reward) and strip.ngom_translation >= 0.0
+
+
+def test_unknown_action_names_are_listed(tmp_path):
+    with pytest.raises(InvalidConfigError, match=r"unknown CM action\(s\) \['\+q'\]"):
+        render_episode("2C", 0, tmp_path / "ep.png", actions=["+q"], width=32, height=24)
+
+
+def test_cli_episode_option(tmp_path, capsys):
+    out = tmp_path / "strip.png"
+    assert main(["render", "--task", "2C", "--seed", "1", "--episode", str(out),
+                 "--actions", "+z,+z,+z", "--width", "48", "--height", "32"]) == 0
+    assert out.exists() and "actions +z,+z,+z" in capsys.readouterr().out
