@@ -44,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train", type=float, default=0.8, help="fraction of scenes for training")
     p.add_argument("--validation", type=float, default=0.1, help="fraction of scenes for validation")
     p.add_argument("--split-seed", type=int, default=0)
-    p.add_argument("--camera-backend", default="auto", choices=("auto", "gl", "raycast"))
+    p.add_argument("--camera-backend", default="raycast", choices=("auto", "gl", "raycast"),
+                   help="depth rendering (default raycast: no OpenGL needed, identical everywhere)")
     p.add_argument("--max-shards", type=int, default=None, help="give up after this many blocks")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -106,7 +106,7 @@ class AntipodalConfig(FrozenConfig):
     weight_centring: float = Field(1.0, ge=0.0)
     weight_clearance: float = Field(1.0, ge=0.0)
     weight_verticality: float = Field(1.0, ge=0.0)
-    nms_distance: float = Field(0.01, ge=0.0)
+    nms_distance: float = Field(0.02, ge=0.0)
     nms_angle_deg: float = Field(20.0, ge=0.0)
     gripper: GripperGeometry = GripperGeometry()
     features: HeightMapConfig = HeightMapConfig()

@@ -65,7 +65,10 @@ class CollectConfig(FrozenConfig):
     seed: int = Field(0, ge=0)
     scenes_per_shard: int = Field(8, ge=1)
     grasps_per_scene: int = Field(10, ge=1)
-    camera_backend: str = Field("auto", pattern="^(auto|gl|raycast)$")
+    camera_backend: str = Field(
+        "raycast", pattern="^(auto|gl|raycast)$",
+        description="depth rendering: raycast (default: no OpenGL, same result everywhere), gl or auto",
+    )
     generator: AntipodalConfig = AntipodalConfig()
     stability: StabilityConfig = StabilityConfig()
     tangle: TangleConfig = TangleConfig()
@@ -100,6 +103,16 @@ def dataset_path(out: str | Path) -> Path:
 
 
 # -- the worker ------------------------------------------------------------------------------
+_RESOLVED: dict[str, str] = {}
+
+
+def _resolved_backend(requested: str) -> str:
+    """The backend ``requested`` resolved to earlier in this process. A second failed attempt
+    to create an OpenGL context in one process aborts it (seen with MuJoCo 4.0.1 without EGL),
+    so "auto" tries GL once per process only."""
+    return _RESOLVED.get(requested, requested)
+
+
 class _Worker:
     """The simulator objects of one process, built once and reused for every shard."""
 
@@ -113,7 +126,8 @@ class _Worker:
         self.config = config
         self.scene = HookScene.build(config.task, config.physics, config.scene)
         self.gripper = Gripper(self.scene.model, self.scene.data)
-        self.camera = DepthCamera(self.scene, "top", backend=config.camera_backend)
+        self.camera = DepthCamera(self.scene, "top", backend=_resolved_backend(config.camera_backend))
+        _RESOLVED[config.camera_backend] = self.camera.backend
         self.generator = AntipodalGenerator(config.generator)
         self.test = StabilityTest(self.scene, self.gripper, config.stability)
         self.state_size = int(self.scene.get_state().shape[0])
@@ -128,10 +142,13 @@ class _Worker:
         pose = self.camera.world_from_camera()
         grasps = self.generator.generate(cloud.points, pose, k=cfg.grasps_per_scene, rng=rng)
         rows, states, steps = [], [], 0
+        failed = {"grasp": 0, "lift": 0, "motion": 0}
         for rank in range(len(grasps)):
             res = self.test.run(tangle.state, grasps.position_world[rank], grasps.rotation_world[rank],
                                 float(grasps.width[rank]))
             steps += res.physics_steps
+            if res.stage in failed:
+                failed[res.stage] += 1
             if not res.stable or res.post_grasp_state is None or res.hook is None:
                 continue
             rows.append({
@@ -145,7 +162,8 @@ class _Worker:
             })
             states.append(res.post_grasp_state)
         scene = {"scene_id": scene_id, "n_candidates": len(grasps), "n_stable": len(rows),
-                 "physics_steps": steps, "state": tangle.state}
+                 "n_failed_grasp": failed["grasp"], "n_failed_lift": failed["lift"],
+                 "n_failed_motion": failed["motion"], "physics_steps": steps, "state": tangle.state}
         return rows, states, scene
 
     def run_shard(self, index: int) -> ShardData:

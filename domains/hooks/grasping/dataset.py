@@ -26,8 +26,9 @@ physics_steps      int32          physics steps of this candidate's stability te
 =================  =============  ========================================================
 
 Scene columns (``scene_`` prefix; one row per scene of the block, stable TAGs or not):
-``scene_id`` int64, ``n_candidates`` int32, ``n_stable`` int32, ``physics_steps`` int64 (all
-candidates), ``state`` float64 (state_size,) (the settled scene, gripper parked: where the
+``scene_id`` int64, ``n_candidates`` int32, ``n_stable`` int32, ``n_failed_grasp`` /
+``n_failed_lift`` / ``n_failed_motion`` int32 (candidates that failed at each stage of the
+stability test), ``physics_steps`` int64 (all candidates), ``state`` float64 (state_size,) (the settled scene, gripper parked: where the
 stability test starts). The ``.states.npy`` file holds, per row, the post-grasp state (after
 the approach, the close and the small lift, before the test motions): the state an RL episode
 starts from. Every state is ``mujoco.mj_getState(..., mjSTATE_INTEGRATION)``, which restores
@@ -113,6 +114,9 @@ def scene_columns(state_size: int) -> dict[str, tuple[np.dtype, tuple[int, ...]]
         "scene_id": (np.dtype("<i8"), ()),
         "n_candidates": (np.dtype("<i4"), ()),
         "n_stable": (np.dtype("<i4"), ()),
+        "n_failed_grasp": (np.dtype("<i4"), ()),
+        "n_failed_lift": (np.dtype("<i4"), ()),
+        "n_failed_motion": (np.dtype("<i4"), ()),
         "physics_steps": (np.dtype("<i8"), ()),
         "state": (np.dtype("<f8"), (state_size,)),
     }
