@@ -2,8 +2,9 @@
 
 1. **Stepping path vs raw MuJoCo.** Random-action episodes of ``HookDisentangleEnv`` from
    recorded starts; every control update (mocap pose, finger target, steps until the next) is
-   recorded. The same updates are then replayed from the same starts in a bare loop of
-   ``mujoco.mj_step(model, data, k)`` on the same compiled model. Ratios of physics steps/s:
+   logged, and the same updates are replayed from the same start in a bare loop of
+   ``mujoco.mj_step(model, data, k)`` on the same compiled model (the replay retraces the
+   episode exactly: same steps). Episodes and replays alternate, so load hits both alike. Ratios of physics steps/s:
    the controller loop (``Gripper.drive``: interpolation, guards, stop checks) over the
    replay, and whole ``env.step`` calls (plus observation, measurements, contacts) over the
    replay. Target >= 0.9 for the controller loop.
@@ -11,6 +12,10 @@
 3. **Two worker processes** (multiprocessing, spawn) each running the workload of 2: total
    actions/s of two over one. Other processes on the machine share the cores: the figure is
    only meaningful on an otherwise idle machine with >= 2 cores.
+
+4. Optionally (``--budgets 80,120,160,400``) the step-budget check: the same random-action
+   episodes at each physics-step budget per action; how often the outcome and how closely
+   the episode NGOM agree with the largest budget.
 
 Prints figures; asserts nothing about timing. ``gam bench sim --episodes 40 --task 3C``.
 """
@@ -92,6 +97,9 @@ class _Recorder:
 
 
 def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[str, float]:
+    """Per episode, interleaved so that machine load hits both alike: (1) run it once logging
+    every control update; (2) run it again timing ``Gripper.drive`` and ``env.step``; (3) time
+    a bare replay of the logged updates from the same start state."""
     import mujoco
 
     import domains.hooks.sim.gripper as gripper_module
@@ -99,52 +107,59 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     env = _env(task)
     starts = _starts(env, n_starts, seed)
     model, data = env.scene.model, env.scene.data
-
-    # pass 1: timing of the controller loop and of env.step (no logging overhead)
+    m = env.gripper.mocap_id
     rec = _Recorder(env.gripper)
-    env.gripper.drive = rec.timed_drive
-    actions, steps, env_seconds = _episodes(env, starts, episodes, seed)
-    drive_rate = rec.steps / rec.seconds
-    env_rate = steps / env_seconds
-
-    # pass 2: the same episodes again, logging every control update, then a bare replay
-    env.gripper.drive = rec.original
-    logs: list[tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]]] = []
     rng = np.random.default_rng(seed)
+    actions = steps = replay_steps = 0
+    env_seconds = replay_seconds = 0.0
     for e in range(episodes):
-        env.reset(options={"start": starts[e % len(starts)]})
+        start = starts[e % len(starts)]
+        sequence = rng.integers(env.action_space.n, size=env.max_actions).tolist()
+        # (1) log the control updates
+        env.reset(options={"start": start})
         state = env.scene.get_state()
         rec.log = []
-        gripper_module.mujoco.mj_step = rec.logging_step  # the module's own reference
+        gripper_module.mujoco.mj_step = rec.logging_step  # the module object drive() calls
         try:
-            done = False
-            while not done:
-                _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
-                done = term or trunc
+            for a in sequence:
+                if env.step(a)[2]:
+                    break
         finally:
             gripper_module.mujoco.mj_step = rec.real_step
-        logs.append((state, rec.log))
-    replay_steps = 0
-    replay_seconds = 0.0
-    m = env.gripper.mocap_id
-    for state, log in logs:
+        # (2) the env path, timed
+        env.reset(options={"start": start})
+        env.gripper.drive = rec.timed_drive
+        try:
+            for a in sequence:
+                t = time.perf_counter()
+                _, _, term, _, info = env.step(a)
+                env_seconds += time.perf_counter() - t
+                actions += 1
+                steps += info["physics_steps"]
+                if term:
+                    break
+        finally:
+            del env.gripper.drive  # back to the class method
+        # (3) the bare replay
         env.scene.set_state(state)
         env.scene.wake()
         mujoco.mj_forward(model, data)
         t = time.perf_counter()
-        for pos, quat, ctrl, k in log:
+        for pos, quat, ctrl, k in rec.log:
             data.mocap_pos[m] = pos
             data.mocap_quat[m] = quat
             data.ctrl[:] = ctrl
             mujoco.mj_step(model, data, k)
             replay_steps += k
         replay_seconds += time.perf_counter() - t
+    drive_rate = rec.steps / rec.seconds
+    env_rate = steps / env_seconds
     raw_rate = replay_steps / replay_seconds
     return {
         "actions": actions, "physics_steps": steps, "steps_per_action": steps / actions,
         "drive_steps_per_s": drive_rate, "env_steps_per_s": env_rate, "raw_steps_per_s": raw_rate,
         "drive_over_raw": drive_rate / raw_rate, "env_over_raw": env_rate / raw_rate,
-        "actions_per_s": actions / env_seconds,
+        "actions_per_s": actions / env_seconds, "replay_steps": replay_steps,
     }
 
 
@@ -169,6 +184,39 @@ def processes(task: str, n_starts: int, episodes: int, seed: int) -> dict[str, f
             "two_over_one": rates[2] / rates[1]}
 
 
+def budgets(task: str, n_episodes: int, budget_list: list[int], seed: int) -> list[str]:
+    """Outcome / NGOM agreement of each step budget (move 3/4, hold 1/4) with the largest."""
+    from domains.hooks.rl.env import HookDisentangleEnv
+    from domains.hooks.sim.actions import MotionConfig
+
+    base = _env(task)
+    starts = _starts(base, n_episodes, seed)
+    seqs = np.random.default_rng(seed).integers(0, base.action_space.n, size=(n_episodes, base.max_actions))
+    results = {}
+    for b in budget_list:
+        env = HookDisentangleEnv(task, motion=MotionConfig(move_steps=b * 3 // 4, hold_steps=b - b * 3 // 4))
+        rows = []
+        for start, seq in zip(starts, seqs, strict=True):
+            env.reset(options={"start": start})
+            ngom = 0.0
+            for a in seq:
+                _, _, term, _, info = env.step(int(a))
+                ngom += info["ngom_translation"]
+                if term:
+                    break
+            rows.append((info["success"], info["dropped"], info["unstable"], ngom))
+        results[b] = np.array(rows, dtype=float)
+    ref = results[max(budget_list)]
+    lines = []
+    for b in budget_list:
+        r = results[b]
+        corr = float(np.corrcoef(r[:, 3], ref[:, 3])[0, 1]) if r[:, 3].std() > 0 else float("nan")
+        lines.append(f"  budget {b:4d}: success {r[:, 0].mean():.3f} drop {r[:, 1].mean():.3f} "
+                     f"unstable {r[:, 2].mean():.3f} NGOM {r[:, 3].mean():.4f} m; vs {max(budget_list)}: "
+                     f"outcome agrees {int((r[:, 0] == ref[:, 0]).sum())}/{len(r)}, NGOM corr {corr:.2f}")
+    return lines
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="gam bench sim", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="3C")
@@ -176,6 +224,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-processes", action="store_true", help="skip the 2-process part")
+    parser.add_argument("--budgets", default="", help="e.g. 80,120,160,400: step-budget check")
     args = parser.parse_args(argv)
     import mujoco
 
@@ -184,7 +233,8 @@ def main(argv: list[str]) -> int:
     r = stepping_path(args.task, args.starts, args.episodes, args.seed)
     print(f"  RL actions: {r['actions']}, physics steps: {r['physics_steps']} "
           f"({r['steps_per_action']:.0f} per action, limit 400)")
-    print(f"  raw mj_step replay        {r['raw_steps_per_s']:10.0f} steps/s")
+    print(f"  raw mj_step replay        {r['raw_steps_per_s']:10.0f} steps/s "
+          f"({r['replay_steps']} steps replayed)")
     print(f"  controller loop (drive)   {r['drive_steps_per_s']:10.0f} steps/s  "
           f"ratio {r['drive_over_raw']:.3f} (target >= 0.9)")
     print(f"  whole env.step            {r['env_steps_per_s']:10.0f} steps/s  ratio {r['env_over_raw']:.3f}")
@@ -194,4 +244,8 @@ def main(argv: list[str]) -> int:
         print(f"  1 process  {p['one_process_actions_per_s']:8.1f} actions/s; "
               f"2 processes {p['two_processes_actions_per_s']:8.1f} actions/s: "
               f"ratio {p['two_over_one']:.2f} (target >= 1.8; shared cores lower it)")
+    if args.budgets:
+        print(f"  step budgets over {args.episodes} episodes (physics steps per action):")
+        for line in budgets(args.task, args.episodes, [int(b) for b in args.budgets.split(",")], args.seed):
+            print(line)
     return 0

@@ -30,7 +30,7 @@ import os
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import gymnasium
 import mujoco
@@ -85,7 +85,7 @@ def _canonical(quat: np.ndarray) -> np.ndarray:
 class HookDisentangleEnv(gymnasium.Env):
     """Separate the grasped hook from a tangle with N discrete gripper motions (module doc)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 (gymnasium API)
 
     def __init__(
         self,
@@ -241,7 +241,7 @@ class HookDisentangleEnv(gymnasium.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             raise InvalidConfigError(
-                f"action {action!r} is not in Discrete({self.action_space.n})")
+                f"action {action!r} is not in Discrete({len(self.actions)})")
         index = int(action)
         meas = self.measure
         before = meas.hook_poses()

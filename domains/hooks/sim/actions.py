@@ -185,9 +185,9 @@ def _lowest_point_offset(gripper: Gripper, quat: np.ndarray) -> float:
     """min over gripper box corners of their world z relative to the tip, at orientation ``quat``
     with the current finger opening: tip_z + offset is the lowest gripper point."""
     model, data = gripper.model, gripper.data
-    rot = np.empty(9)
-    mujoco.mju_quat2Mat(rot, quat)
-    rot = rot.reshape(3, 3)
+    flat = np.empty(9)
+    mujoco.mju_quat2Mat(flat, quat)
+    rot = flat.reshape(3, 3)
     base_rot_inv = data.xmat[gripper.base_body].reshape(3, 3).T
     base_pos = data.xpos[gripper.base_body]
     lowest = 0.0

@@ -34,7 +34,9 @@ class EpisodeStrip:
     """summed over the actions (m)"""
 
 
-def _label(frame: np.ndarray, text: str) -> np.ndarray:
+def _label(frame: np.ndarray | None, text: str) -> np.ndarray:
+    if frame is None:
+        raise InvalidConfigError("the environment rendered no frame (render_mode is None)")
     image = Image.fromarray(np.ascontiguousarray(frame))
     draw = ImageDraw.Draw(image)
     draw.rectangle((0, 0, image.width, 14), fill=(0, 0, 0))
