@@ -23,9 +23,12 @@ Prints figures; asserts nothing about timing. ``gam bench sim --episodes 40 --ta
 from __future__ import annotations
 
 import argparse
+import importlib
 import multiprocessing as mp
 import os
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -173,11 +176,17 @@ def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
 
 def processes(task: str, n_starts: int, episodes: int, seed: int) -> dict[str, float]:
     """Wall-clock actions/s of 1 and of 2 spawned workers (start generation excluded)."""
+    # ``gam bench`` loads this file under a private module name the spawned children cannot
+    # import; import it as ``bench_sim`` from its folder (spawn hands sys.path to children)
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    worker = importlib.import_module("bench_sim")._worker
     ctx = mp.get_context("spawn")
     rates = {}
     for n in (1, 2):
         with ctx.Pool(n) as pool:
-            results = pool.map(_worker, [(task, n_starts, episodes, seed + 1000 * i) for i in range(n)])
+            results = pool.map(worker, [(task, n_starts, episodes, seed + 1000 * i) for i in range(n)])
         # each worker timed its own episodes; throughput = sum of per-worker rates
         rates[n] = sum(a / s for a, s in results)
     return {"one_process_actions_per_s": rates[1], "two_processes_actions_per_s": rates[2],
