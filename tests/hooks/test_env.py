@@ -150,6 +150,12 @@ def test_recorded_starts_are_drawn_and_validated(env2c):
         recorded.step(12)
 
 
+def test_step_before_reset_is_an_error():
+    env = HookDisentangleEnv("2C")
+    with pytest.raises(InvalidConfigError, match=r"step\(\) before reset\(\)"):
+        env.step(0)
+
+
 def test_constructor_validation():
     with pytest.raises(UnknownTaskError, match="unknown task '5C'"):
         HookDisentangleEnv("5C")

@@ -161,6 +161,7 @@ class HookDisentangleEnv(gymnasium.Env):
         self.observation_space = gymnasium.spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
         self.action_space = gymnasium.spaces.Discrete(len(self.actions))
 
+        self._start: GraspStart | None = None
         self._grasped = 0
         self._t = 0
         self._baseline: tuple[int, ...] = ()
@@ -232,6 +233,8 @@ class HookDisentangleEnv(gymnasium.Env):
     @property
     def current_start(self) -> GraspStart:
         """The start of the current episode (recordable with its state)."""
+        if self._start is None:
+            raise InvalidConfigError("no episode yet: call reset() first")
         return self._start
 
     # -- step -------------------------------------------------------------------------------
@@ -239,6 +242,8 @@ class HookDisentangleEnv(gymnasium.Env):
         return movement(before, self.measure.hook_poses(), self._grasped)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._start is None:
+            raise InvalidConfigError("step() before reset(): call reset() first")
         if not self.action_space.contains(action):
             raise InvalidConfigError(
                 f"action {action!r} is not in Discrete({len(self.actions)})")
