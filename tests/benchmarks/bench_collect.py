@@ -23,6 +23,21 @@ from pathlib import Path
 
 import numpy as np
 
+_SPIN = "import time\nt = time.perf_counter()\nx = 0\nfor i in range(5_000_000):\n    x += i\nprint(time.perf_counter() - t)"
+
+
+def _spin_ratio() -> float:
+    """Throughput of two concurrent CPU-bound processes relative to one."""
+    import subprocess
+    import sys
+
+    def run(n: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE, text=True)
+                 for _ in range(n)]
+        return max(float(p.communicate()[0]) for p in procs)
+
+    return 2.0 * run(1) / run(2)
+
 
 def _cpu_seconds() -> float:
     me = resource.getrusage(resource.RUSAGE_SELF)
@@ -88,6 +103,25 @@ def _run(task: str, grasps: int, workers: int, sps: int, backend: str, root: Pat
     }
 
 
+def _steady(task: str, sps: int, backend: str, workers: int, n_blocks: int) -> float:
+    """Candidates/s of ``n_blocks`` shards on ``workers`` warmed-up processes (start-up and
+    the first shard of each worker excluded)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from domains.hooks.grasping.collect import CollectConfig, _single_threaded_blas, collect_shard
+
+    cfg = CollectConfig(task=task, scenes_per_shard=sps, camera_backend=backend).model_dump_json()
+    with _single_threaded_blas(), ProcessPoolExecutor(
+        workers, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
+        list(pool.map(collect_shard, [cfg] * workers, range(10_000, 10_000 + workers)))
+        t0 = time.perf_counter()
+        shards = list(pool.map(collect_shard, [cfg] * n_blocks, range(n_blocks)))
+        wall = time.perf_counter() - t0
+    return sum(int(s.scenes["n_candidates"].sum()) for s, _ in shards) / wall
+
+
 def pass_rates(n_scenes: int, workers: int, backend: str) -> None:
     """Stability-test outcomes of the first ``n_scenes`` scenes of every task."""
     import multiprocessing
@@ -147,6 +181,11 @@ def main(argv: list[str]) -> int:
               f"{r['rows'] / max(r['cpu'], 1e-9):11.2f} {r['steps'] / max(r['candidates'], 1):11.0f} "
               f"{r['bytes'] / max(r['rows'], 1):10.0f}")
     speedup = (res[2]["candidates"] / res[2]["wall"]) / (res[1]["candidates"] / res[1]["wall"])
-    print(f"2-worker / 1-worker candidates/s: {speedup:.2f}x (target >= 1.8x; this machine's 2 cores "
-          "are shared with other jobs, and the 2-worker wall time includes spawning)")
+    print(f"2-worker / 1-worker candidates/s, whole job: {speedup:.2f}x (wall time includes spawning "
+          "the workers and the shard past the target that was running when it was reached)")
+    steady = {w: _steady(args.task, args.scenes_per_shard, args.camera_backend, w, 4) for w in (1, 2)}
+    print(f"steady state (warmed-up workers, 4 shards): 1 worker {steady[1]:.2f} cand/s, 2 workers "
+          f"{steady[2]:.2f} cand/s: {steady[2] / steady[1]:.2f}x (target >= 1.8x)")
+    print(f"free parallelism now: two CPU-bound processes run {_spin_ratio():.2f}x as fast as one "
+          "(other jobs share this machine's cores)")
     return 0

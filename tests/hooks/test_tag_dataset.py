@@ -169,6 +169,7 @@ def test_split_is_by_scene_and_never_leaks(dataset):
     train = ds.split("train")
     assert train.pose_vectors("camera").shape == (len(train), 12)
     assert train.states().shape == (len(train), STATE)
+    assert train.inputs().shape == (len(train), 12 + FEAT)
     with pytest.raises(InvalidConfigError, match="unknown split 'holdout'"):
         ds.split("holdout")
 

@@ -22,9 +22,12 @@ deleted, and work continues with the lowest missing block.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
+import os
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,6 +250,29 @@ def _open_or_create(path: Path, config: CollectConfig) -> TAGDataset:
     return ds
 
 
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """One BLAS thread in this process and in workers spawned meanwhile (through the
+    environment, read when a worker imports numpy): W workers on W cores do not oversubscribe
+    them, and every process sums in the same order whatever the worker count."""
+    from threadpoolctl import threadpool_limits
+
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _prefix_end(ds: TAGDataset, target: int) -> int | None:
     """The smallest B with blocks 0..B-1 all present and holding >= target rows, or None."""
     rows = {s.index: s.rows for s in ds.manifest.shards}
@@ -304,34 +330,14 @@ def collect(
             bar.set_postfix(shards=len(ds.manifest.shards), cand_s=f"{rate:.1f}",
                             steps_cand=f"{steps / max(candidates, 1):.0f}")
 
-    def pending() -> list[int]:
-        done = set(ds.shard_indices)
-        return [b for b in range(limit) if b not in done]
-
     m = ds.manifest
     already = m.complete and m.target_grasps is not None and m.target_grasps >= target
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(_single_threaded_blas())
+        if bar is not None:
+            stack.callback(bar.close)
         if not already and _prefix_end(ds, target) is None:
-            if workers == 1:
-                for b in pending():
-                    record(collect_shard(config_json, b)[0])
-                    if _prefix_end(ds, target) is not None:
-                        break
-            else:
-                ctx = multiprocessing.get_context("spawn")
-                with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                    queue = pending()
-                    running: dict[Future[tuple[ShardData, float]], int] = {}
-                    while _prefix_end(ds, target) is None and (queue or running):
-                        while queue and len(running) < workers:
-                            b = queue.pop(0)
-                            running[pool.submit(collect_shard, config_json, b)] = b
-                        finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                        for fut in sorted(finished, key=lambda f: running[f]):
-                            running.pop(fut)
-                            record(fut.result()[0])
-                    for fut in running:
-                        fut.cancel()
+            _run_blocks(ds, config_json, target, workers, limit, record)
         end = _prefix_end(ds, target)
         if end is None:
             raise TAGDatasetError(
@@ -343,11 +349,43 @@ def collect(
             if extra:
                 ds.remove_shards(extra)
             ds.set_status(complete=True, target_grasps=target)
-    finally:
-        if bar is not None:
-            bar.close()
     return CollectSummary(
         path=path, rows=len(ds), shards=len(ds.manifest.shards), new_shards=new_shards,
         new_rows=new_rows, candidates=candidates, physics_steps=steps,
         seconds=time.perf_counter() - t0, complete=True,
     )
+
+
+def _run_blocks(
+    ds: TAGDataset,
+    config_json: str,
+    target: int,
+    workers: int,
+    limit: int,
+    record: Callable[[ShardData], None],
+) -> None:
+    """Compute missing blocks (ascending) until blocks ``0 .. B-1`` hold ``target`` rows."""
+    def pending() -> list[int]:
+        done = set(ds.shard_indices)
+        return [b for b in range(limit) if b not in done]
+
+    if workers == 1:
+        for b in pending():
+            record(collect_shard(config_json, b)[0])
+            if _prefix_end(ds, target) is not None:
+                return
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        queue = pending()
+        running: dict[Future[tuple[ShardData, float]], int] = {}
+        while _prefix_end(ds, target) is None and (queue or running):
+            while queue and len(running) < workers:
+                b = queue.pop(0)
+                running[pool.submit(collect_shard, config_json, b)] = b
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in sorted(finished, key=lambda f: running[f]):
+                running.pop(fut)
+                record(fut.result()[0])  # written at once: a kill loses no finished shard
+        for fut in running:
+            fut.cancel()  # shards past the prefix still running are waited for and dropped

@@ -276,6 +276,11 @@ class TAGSplit:
         rot = self.column(f"rotation_{frame}")
         return np.concatenate([pos, rot.reshape(-1, 9)], axis=1)
 
+    def inputs(self, frame: str = "camera") -> np.ndarray:
+        """The MAP input of every row: pose (12) then latent feature, (n, 12 + d) float64
+        (REFERENCE.md section 4: position and flattened rotation in the camera frame)."""
+        return np.concatenate([self.pose_vectors(frame), self.features.astype(np.float64)], axis=1)
+
     def __len__(self) -> int:
         return int(sum(mask.sum() for _, mask in self._masks()))
 
