@@ -94,8 +94,11 @@ def plot_grasps(
         ax3.plot(seg[:, 0], seg[:, 1], seg[:, 2], color=colours[i], lw=2.0)
     ax3.set_xlim(centre[0] - half, centre[0] + half)
     ax3.set_ylim(centre[1] - half, centre[1] + half)
-    ax3.set_zlim(0.0, 2 * half)
-    ax3.view_init(elev=28, azim=-60)
+    ax3.set_zlim(0.0, max(0.1, float(pts[:, 2].max()) + 0.04) if pts.shape[0] else 0.1)
+    ax3.set_box_aspect((1.0, 1.0, 0.6))
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.view_init(elev=35, azim=-60)
     ax3.set_title("approach axes and pad openings")
     if title:
         fig.suptitle(title)
