@@ -55,7 +55,7 @@ def _stages(task: str, n_scenes: int, backend: str) -> None:
 
     scene = HookScene.build(task)
     gripper = Gripper(scene.model, scene.data)
-    cam = DepthCamera(scene, "top", backend=backend)  # type: ignore[arg-type]
+    cam = DepthCamera(scene, "top", backend=backend)  # type: ignore[arg-type]  # argparse choices
     gen = AntipodalGenerator()
     test = StabilityTest(scene, gripper)
     t = {"tangle": 0.0, "cloud": 0.0, "generate": 0.0, "test": 0.0}

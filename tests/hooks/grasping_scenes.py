@@ -53,3 +53,13 @@ def render_boxes(
 def bar_scene(yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """A 14 mm square bar, 0.1 m long, lying on the plate at the origin, turned by ``yaw``."""
     return render_boxes([((0.0, 0.0, 0.007), (0.05, 0.007, 0.007), yaw)])
+
+
+def small_feature_generator():
+    """A user-defined TAG generator for the collection tests: the antipodal one with an 8 x 8
+    height map and its own name (any object with name, feature_dim, generate would do)."""
+    from domains.hooks.grasping import AntipodalConfig, AntipodalGenerator, HeightMapConfig
+
+    gen = AntipodalGenerator(AntipodalConfig(features=HeightMapConfig(cells=8)))
+    gen.name = "antipodal-8x8"
+    return gen

@@ -118,3 +118,14 @@ def test_resume_with_other_settings_is_refused(reference):
     before = ds.shard_indices
     assert collect(_config(), out, 1, progress=False).new_shards == 0  # fewer: kept whole
     assert TAGDataset.open(ds.path).shard_indices == before
+
+
+def test_a_user_generator_plugs_in(tmp_path):
+    cfg = _config().model_copy(update={"generator_factory": "grasping_scenes:small_feature_generator"})
+    summary = collect(cfg, tmp_path, 2, progress=False)
+    ds = TAGDataset.open(summary.path)
+    assert ds.manifest.generator == "antipodal-8x8" and ds.manifest.feature_dim == 64
+    assert ds.column("features").shape == (len(ds), 64)
+    with pytest.raises(TAGDatasetError, match="not a TAGGenerator"):
+        collect(_config().model_copy(update={"generator_factory": "collections:OrderedDict"}),
+                tmp_path / "bad", 2, progress=False)

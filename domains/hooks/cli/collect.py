@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
                         test=round(1.0 - args.train - args.validation, 12), seed=args.split_seed)
     config = CollectConfig(task=args.task, seed=args.seed, scenes_per_shard=args.scenes_per_shard,
                            grasps_per_scene=args.grasps_per_scene, camera_backend=args.camera_backend,
-                           split=split)
+                           generator_factory=args.generator, split=split)
     summary = collect(config, args.out, args.grasps, workers=args.workers,
                       progress=not args.no_progress, max_shards=args.max_shards)
     rate = summary.candidates / summary.seconds if summary.seconds > 0 else 0.0
@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split-seed", type=int, default=0)
     p.add_argument("--camera-backend", default="raycast", choices=("auto", "gl", "raycast"),
                    help="depth rendering (default raycast: no OpenGL needed, identical everywhere)")
+    p.add_argument("--generator", default="domains.hooks.grasping.antipodal:AntipodalGenerator",
+                   metavar="MODULE:CALLABLE",
+                   help="TAG generator factory (importable by the workers); default: antipodal")
     p.add_argument("--max-shards", type=int, default=None, help="give up after this many blocks")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -23,6 +23,7 @@ deleted, and work continues with the lowest missing block.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import math
 import multiprocessing
 import os
@@ -31,7 +32,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 from pydantic import Field
@@ -46,6 +47,7 @@ from domains.hooks.grasping.dataset import (
     row_columns,
     scene_columns,
 )
+from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
@@ -53,12 +55,44 @@ from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
 
 __all__ = [
+    "DEFAULT_GENERATOR",
     "CollectConfig",
     "CollectSummary",
     "collect",
     "collect_shard",
     "dataset_path",
+    "make_generator",
 ]
+
+
+DEFAULT_GENERATOR = "domains.hooks.grasping.antipodal:AntipodalGenerator"
+
+
+def make_generator(config: CollectConfig) -> TAGGenerator:
+    """The collection's TAG generator: ``AntipodalGenerator(config.generator)`` for the default
+    factory, else ``factory()`` imported from ``config.generator_factory`` ("module:callable",
+    importable in worker processes). Raises TAGDatasetError if it is not a TAGGenerator."""
+    module_name, attr = config.generator_factory.split(":")
+    if config.generator_factory == DEFAULT_GENERATOR:
+        from domains.hooks.grasping.antipodal import AntipodalGenerator
+
+        return AntipodalGenerator(config.generator)
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as err:
+        raise TAGDatasetError(f"cannot import generator factory {config.generator_factory!r}: {err}") from err
+    generator = factory()
+    if not isinstance(generator, TAGGenerator):
+        raise TAGDatasetError(
+            f"{config.generator_factory!r} returned a {type(generator).__name__}, not a TAGGenerator "
+            "(name, feature_dim, generate)"
+        )
+    return generator
+
+
+def _generator_config(generator: TAGGenerator) -> dict[str, Any]:
+    cfg = getattr(generator, "config", None)
+    return cfg.model_dump(mode="json") if hasattr(cfg, "model_dump") else {}
 
 
 class CollectConfig(FrozenConfig):
@@ -68,9 +102,14 @@ class CollectConfig(FrozenConfig):
     seed: int = Field(0, ge=0)
     scenes_per_shard: int = Field(8, ge=1)
     grasps_per_scene: int = Field(10, ge=1)
-    camera_backend: str = Field(
-        "raycast", pattern="^(auto|gl|raycast)$",
+    camera_backend: Literal["auto", "gl", "raycast"] = Field(
+        "raycast",
         description="depth rendering: raycast (default: no OpenGL, same result everywhere), gl or auto",
+    )
+    generator_factory: str = Field(
+        DEFAULT_GENERATOR,
+        pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
+        description="'module:callable' returning a TAGGenerator; the default is built from `generator`",
     )
     generator: AntipodalConfig = AntipodalConfig()
     stability: StabilityConfig = StabilityConfig()
@@ -109,18 +148,20 @@ def dataset_path(out: str | Path) -> Path:
 _RESOLVED: dict[str, str] = {}
 
 
-def _resolved_backend(requested: str) -> str:
+def _resolved_backend(requested: str) -> Literal["auto", "gl", "raycast"]:
     """The backend ``requested`` resolved to earlier in this process. A second failed attempt
     to create an OpenGL context in one process aborts it (seen with MuJoCo 4.0.1 without EGL),
     so "auto" tries GL once per process only."""
-    return _RESOLVED.get(requested, requested)
+    resolved = _RESOLVED.get(requested, requested)
+    if resolved not in ("auto", "gl", "raycast"):
+        raise TAGDatasetError(f"camera backend must be 'auto', 'gl' or 'raycast', got {resolved!r}")
+    return cast(Literal["auto", "gl", "raycast"], resolved)
 
 
 class _Worker:
     """The simulator objects of one process, built once and reused for every shard."""
 
     def __init__(self, config: CollectConfig) -> None:
-        from domains.hooks.grasping.antipodal import AntipodalGenerator
         from domains.hooks.grasping.stability import StabilityTest
         from domains.hooks.sim.camera import DepthCamera
         from domains.hooks.sim.gripper import Gripper
@@ -131,7 +172,7 @@ class _Worker:
         self.gripper = Gripper(self.scene.model, self.scene.data)
         self.camera = DepthCamera(self.scene, "top", backend=_resolved_backend(config.camera_backend))
         _RESOLVED[config.camera_backend] = self.camera.backend
-        self.generator = AntipodalGenerator(config.generator)
+        self.generator = make_generator(config)
         self.test = StabilityTest(self.scene, self.gripper, config.stability)
         self.state_size = int(self.scene.get_state().shape[0])
 
@@ -210,29 +251,27 @@ def collect_shard(config_json: str, index: int) -> tuple[ShardData, float]:
 
 
 # -- the job ---------------------------------------------------------------------------------
-def _manifest_for(config: CollectConfig, state_size: int, feature_dim: int) -> TAGManifest:
+def _manifest_for(config: CollectConfig, state_size: int, generator: TAGGenerator) -> TAGManifest:
     import mujoco
 
     return TAGManifest(
-        task=config.task, seed=config.seed, generator="antipodal",
-        generator_config=config.generator.model_dump(mode="json"), feature_dim=feature_dim,
+        task=config.task, seed=config.seed, generator=generator.name,
+        generator_config=_generator_config(generator), feature_dim=generator.feature_dim,
         state_size=state_size, mujoco_version=mujoco.__version__,
         scenes_per_shard=config.scenes_per_shard, grasps_per_scene=config.grasps_per_scene,
         split=config.split, collect_config=config.model_dump(mode="json"),
     )
 
 
-def _probe_sizes(config: CollectConfig) -> tuple[int, int]:
-    """(state size, feature dim) of this configuration, without running physics."""
-    from domains.hooks.grasping.features import HeightMapFeatures
+def _state_size(config: CollectConfig) -> int:
+    """Size of this configuration's ``mjSTATE_INTEGRATION`` state, without running physics."""
     from domains.hooks.sim.scene import HookScene
 
-    scene = HookScene.build(config.task, config.physics, config.scene)
-    return int(scene.get_state().shape[0]), HeightMapFeatures(config.generator.features).feature_dim
+    return int(HookScene.build(config.task, config.physics, config.scene).get_state().shape[0])
 
 
 def _open_or_create(path: Path, config: CollectConfig) -> TAGDataset:
-    manifest = _manifest_for(config, *_probe_sizes(config))
+    manifest = _manifest_for(config, _state_size(config), make_generator(config))
     if not (path / "manifest.json").exists():
         return TAGDataset.create(path, manifest)
     ds = TAGDataset.open(path)
