@@ -129,3 +129,15 @@ def test_a_user_generator_plugs_in(tmp_path):
     with pytest.raises(TAGDatasetError, match="not a TAGGenerator"):
         collect(_config().model_copy(update={"generator_factory": "collections:OrderedDict"}),
                 tmp_path / "bad", 2, progress=False)
+
+
+def test_config_keeps_generator_and_stability_test_consistent():
+    from domains.hooks.grasping.stability import StabilityConfig
+    from domains.hooks.sim.errors import InvalidConfigError, UnknownTaskError
+
+    with pytest.raises(InvalidConfigError, match=r"pre_grasp_distance 0\.08 m exceeds"):
+        CollectConfig(task="3C", stability=StabilityConfig(pre_grasp_distance=0.08))
+    with pytest.raises(InvalidConfigError, match=r"open_clearance 0\.006 m differs"):
+        CollectConfig(task="3C", stability=StabilityConfig(open_clearance=0.006))
+    with pytest.raises(UnknownTaskError, match="unknown task '5Q'"):
+        CollectConfig(task="5Q")

@@ -9,9 +9,21 @@ same command after an interruption and it continues where it stopped.
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def run(args: argparse.Namespace) -> int:
+    from affordance.errors import AffordanceError
+    from domains.hooks.sim.errors import HookDomainError
+
+    try:
+        return _collect(args)
+    except (HookDomainError, AffordanceError) as err:
+        print(f"gam collect: {err}", file=sys.stderr)
+        return 2
+
+
+def _collect(args: argparse.Namespace) -> int:
     from domains.hooks.grasping.collect import CollectConfig, collect
     from domains.hooks.grasping.split import SplitConfig
 

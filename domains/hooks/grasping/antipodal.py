@@ -17,10 +17,13 @@ Pipeline (world frame, z up; the camera pose maps the cloud there):
    then tilted about ``x`` by each of ``tilt_deg``: ``a = cos t a_0 + sin t (x x a_0)``. Grasp
    rotation ``R = [x, a x x, a]`` (see :mod:`~domains.hooks.grasping.protocol`), canonicalised so
    that ``x`` points towards +world-x (the 180 degree twin is the same grasp).
-5. Collision: the fingers (opened ``open_clearance`` beyond each contact) and the palm, swept
-   back along the approach by ``approach_distance``, must contain no cloud point (table
-   included), inflated by ``collision_margin``; at least ``min_points_between`` points must lie
-   between the pads.
+5. Collision: the pads are centred on the contacts, then shifted back along the approach by
+   the least amount that lifts the lowest gripper corner ``collision_margin`` above the table
+   (the plane is known, so the table test is analytic), at most ``pad_half_size[2] -
+   min_pad_overlap``. The fingers (pads and links, opened ``open_clearance`` beyond each
+   contact) and the palm, swept back along the approach by ``approach_distance`` (the path
+   from the pre-grasp), must contain no object point (inflated by ``collision_margin``); at
+   least ``min_points_between`` points must lie between the pads.
 6. Score in [0, 1], a weighted mean of: antipodality ``(-n_i . u + n_j . u) / 2``; centring
    ``1 - |mean y| / centring_half_extent`` of the object points between the pads (y along the
    pads); clearance ``min(1, d_min / clearance_scale)`` with ``d_min`` the distance from the

@@ -51,6 +51,7 @@ from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
+from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
 
@@ -120,6 +121,19 @@ class CollectConfig(FrozenConfig):
 
     def model_post_init(self, context: Any) -> None:
         get_task(self.task)  # UnknownTaskError names the valid tasks
+        grip, test = self.generator.gripper, self.stability
+        if test.pre_grasp_distance > grip.approach_distance:
+            raise InvalidConfigError(
+                f"stability.pre_grasp_distance {test.pre_grasp_distance} m exceeds the generator's "
+                f"collision sweep gripper.approach_distance {grip.approach_distance} m: the "
+                "approach path would not be checked"
+            )
+        if test.open_clearance != grip.open_clearance:
+            raise InvalidConfigError(
+                f"stability.open_clearance {test.open_clearance} m differs from the generator's "
+                f"gripper.open_clearance {grip.open_clearance} m: the fingers would open wider or "
+                "narrower than the collision check assumed"
+            )
 
 
 @dataclass(frozen=True)
