@@ -141,3 +141,22 @@ def test_config_keeps_generator_and_stability_test_consistent():
         CollectConfig(task="3C", stability=StabilityConfig(open_clearance=0.006))
     with pytest.raises(UnknownTaskError, match="unknown task '5Q'"):
         CollectConfig(task="5Q")
+
+
+def test_recorded_tags_start_rl_episodes(reference):
+    from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
+
+    ds, _ = reference
+    states, hooks = ds.states(), ds.column("hook")
+    env = HookDisentangleEnv(task=TASK)
+    try:
+        obs, info = env.reset(seed=0, options={"start": GraspStart(states[0], int(hooks[0]), "tag")})
+        assert info["grasped_hook"] == hooks[0]
+        one_hot = obs[-env.task.n_hooks:]
+        assert one_hot.tolist() == [float(h == hooks[0]) for h in range(env.task.n_hooks)]
+        assert env.measure.holds() and env.measure.grasped_hook() == hooks[0]
+        obs, reward, terminated, _, _ = env.step(4)  # +z: lift the grasped hook
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert not terminated and env.measure.holds()  # one action of three: still held
+    finally:
+        env.close()

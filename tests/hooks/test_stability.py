@@ -76,6 +76,10 @@ def test_recorded_state_replays_bitwise(setup):
         assert failed is None and 0 < steps <= 12 * 60
         finals.append(scene.get_state())
     np.testing.assert_array_equal(finals[0], finals[1])
+    # each motion is independent of what ran before it: the last one alone ends the same
+    held, _ = test.motion(results[i].post_grasp_state, results[i].hook, 11)
+    assert held
+    np.testing.assert_array_equal(scene.get_state(), finals[0])
     # the recorded state is the whole integration state, and holds the hook
     assert results[i].post_grasp_state.shape == (mujoco.mj_stateSize(scene.model, mujoco.mjtState.mjSTATE_INTEGRATION),)
     scene.set_state(results[i].post_grasp_state)

@@ -3,7 +3,8 @@
 From the settled scene (gripper parked), for a grasp with world pose ``(p, R)`` and contact
 width ``w``:
 
-1. teleport the open gripper to the pre-grasp ``p - d a`` (``a = R[:, 2]`` the approach axis,
+1. restore the scene state and wake every tree (sleep flags are not part of the state);
+   teleport the open gripper to the pre-grasp ``p - d a`` (``a = R[:, 2]`` the approach axis,
    ``d = pre_grasp_distance``), fingers opened to ``w / 2 + open_clearance`` each;
 2. approach: move the tip to ``(p, R)`` in ``approach_steps`` physics steps;
 3. close: the gripper's ramped close (``GripperConfig.ramp_steps + settle_steps``);
@@ -12,7 +13,7 @@ width ``w``:
    hook is still held and the physics stayed healthy. The state now is the **post-grasp
    state** (``mjSTATE_INTEGRATION``): what the TAG dataset records and RL episodes start from;
 5. every action of the CM space once (12 motions of ``motion_move_steps + motion_hold_steps``),
-   each started from the post-grasp state restored exactly; the grasp is stable only if the
+   each started from the post-grasp state restored exactly (and every tree woken); the grasp is stable only if the
    hook stays held (same hook, width in range, healthy physics) after every one. The test
    stops at the first failing motion. A motion the gripper reports as blocked (the tip held
    back by contact, :meth:`domains.hooks.sim.gripper.Gripper.drive`) ends early and is judged
@@ -119,6 +120,15 @@ class StabilityTest:
         return (c.approach_steps + g.ramp_steps + g.settle_steps + c.lift_steps + c.lift_hold_steps
                 + len(self.actions) * (c.motion_move_steps + c.motion_hold_steps))
 
+    def restore(self, state: np.ndarray) -> None:
+        """Restore ``state`` and wake every tree: MuJoCo's sleep flags are not part of
+        ``mjSTATE_INTEGRATION``, so without this a motion would depend on what ran before it
+        (the RL environment restores its starts the same way)."""
+        self.scene.set_state(state)
+        self.scene.wake()
+        self.gripper.wake()
+        mujoco.mj_forward(self.scene.model, self.scene.data)
+
     def _held(self, hook: int, baseline: tuple[int, ...]) -> bool:
         m = self.measurements
         return m.holds() and m.grasped_hook() == hook and not m.unstable(baseline)
@@ -128,7 +138,7 @@ class StabilityTest:
         """Steps 1-4: approach, close and lift from ``scene_state``; stage ``"stable"`` here
         means the lift held (the motions are :meth:`motions`)."""
         cfg, scene, gripper, meas = self.config, self.scene, self.gripper, self.measurements
-        scene.set_state(scene_state)
+        self.restore(scene_state)
         tip, quat = grasp_to_tip(position, rotation)
         approach = np.asarray(rotation, dtype=np.float64)[:, 2]
         opening = min(gripper.config.finger_stroke, width / 2.0 + cfg.open_clearance)
@@ -148,16 +158,22 @@ class StabilityTest:
             return StabilityResult("lift", hook, None, None, steps)
         return StabilityResult("stable", hook, None, scene.get_state(), steps)
 
+    def motion(self, post_grasp_state: np.ndarray, hook: int, index: int) -> tuple[bool, int]:
+        """CM action ``index`` from ``post_grasp_state``: (hook still held, physics steps)."""
+        self.restore(post_grasp_state)
+        baseline = self.measurements.warning_counts()
+        steps = execute(self.actions, index, self.gripper, self._motion,
+                        stop=self.measurements.stop_predicate(baseline))
+        return self._held(hook, baseline), steps
+
     def motions(self, post_grasp_state: np.ndarray, hook: int) -> tuple[int | None, int]:
         """Step 5: every CM action once from ``post_grasp_state``. Returns (index of the first
         action that lost ``hook`` or None, physics steps run)."""
         steps = 0
         for i in range(len(self.actions)):
-            self.scene.set_state(post_grasp_state)
-            baseline = self.measurements.warning_counts()
-            steps += execute(self.actions, i, self.gripper, self._motion,
-                             stop=self.measurements.stop_predicate(baseline))
-            if not self._held(hook, baseline):
+            held, n = self.motion(post_grasp_state, hook, i)
+            steps += n
+            if not held:
                 return i, steps
         return None, steps
 
