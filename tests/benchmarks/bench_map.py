@@ -3,12 +3,15 @@
 Measured in one run, on the CPU torch uses:
 
 1. the fp32 matmul rate: ``torch.matmul`` of two N x N matrices, 2 N^3 flops per product,
-   best of several repeats, in GFLOP/s;
+   in GFLOP/s;
 2. the training throughput of the default MAP network (268-d input, 512-512-256 ReLU, 3 heads:
    2 probability + 1 value) through ``MLPAffordancePredictor.fit`` at batch 1024, in samples/s,
    timed over the optimisation loop alone (``train_seconds_``);
 3. the same network in a bare PyTorch loop (no minibatch indexing, no bookkeeping) as a
-   reference for the estimator's overhead.
+   reference for the estimator's overhead, with Adam's foreach and fused kernels.
+
+Each figure is the best of ``--rounds`` interleaved rounds (matmul, estimator, bare loops in
+turn), so that load from other processes on a shared machine biases none of them.
 
 Forward + backward costs about 3 x 2 x (268*512 + 512*512 + 512*256 + 256*3) = 3.19 MFLOP
 per sample (matmuls only), so achieved GFLOP/s = samples/s x 3.19e6 / 1e9. The issue asks for
@@ -63,10 +66,11 @@ def estimator_fit(rows: int) -> Callable[[int], Any]:
     return fit
 
 
-def throughput(steps: int, rounds: int, rows: int) -> dict[str, float]:
-    """Best-of-``rounds`` samples/s: the estimator's fit loop and bare loops per Adam kernel.
+def throughput(steps: int, rounds: int, rows: int, matmul_size: int) -> tuple[float, dict[str, float]]:
+    """(matmul GFLOP/s, samples/s per variant), each the best of ``rounds`` interleaved rounds.
 
-    Rounds are interleaved so that load from other processes hits every variant alike.
+    Variants: the estimator's fit loop and bare loops per Adam kernel. Every round measures the
+    matmul rate and every variant, so load from other processes hits them alike.
     """
     from affordance.mlp import MAPNetwork
 
@@ -104,13 +108,15 @@ def throughput(steps: int, rounds: int, rows: int) -> dict[str, float]:
         bare(net, opt, 10)
     per_round = max(1, steps // rounds)
     best = dict.fromkeys(["MLPAffordancePredictor.fit", *variants], 0.0)
+    peak = 0.0
     for _ in range(rounds):
+        peak = max(peak, matmul_gflops(matmul_size, repeats=3))
         est = fit(per_round)
         best["MLPAffordancePredictor.fit"] = max(best["MLPAffordancePredictor.fit"],
                                                  per_round * BATCH / est.train_seconds_)
         for name, (net, opt) in variants.items():
             best[name] = max(best[name], bare(net, opt, per_round))
-    return best
+    return peak, best
 
 
 def main(argv: list[str]) -> int:
@@ -128,9 +134,8 @@ def main(argv: list[str]) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores; "
           f"network {D_IN}-{'-'.join(map(str, HIDDEN))}-{N_HEADS}, batch {BATCH}, "
           f"{FLOP_PER_SAMPLE / 1e6:.3f} MFLOP/sample (fwd+bwd)")
-    peak = matmul_gflops(args.matmul_size, repeats=5)
+    peak, rates = throughput(args.steps, args.rounds, args.rows, args.matmul_size)
     print(f"fp32 matmul {args.matmul_size}^2: {peak:8.1f} GFLOP/s")
-    rates = throughput(args.steps, args.rounds, args.rows)
     print(f"{'training':<32}{'samples/s':>12}{'GFLOP/s':>10}{'/matmul':>9}{'paper schedule':>16}")
     for name, sps in rates.items():
         gflops = sps * FLOP_PER_SAMPLE / 1e9
