@@ -3,7 +3,8 @@
 Pipeline (world frame, z up; the camera pose maps the cloud there):
 
 1. Table removal: points with ``z <= table_z + table_tolerance`` are the table; they are kept
-   for edge detection and collision checks but never used as contacts.
+   for edge detection and the gap test but never used as contacts (the table's collision test
+   is analytic, step 5: the plane is known).
 2. Contact candidates: object points get k-NN PCA normals oriented towards the camera; depth-edge
    points (:func:`~domains.hooks.grasping.cloud.edge_normals`) get a horizontal outward normal
    and a contact placed ``min(contact_depth, face_drop / 2)`` below the rim, on the unobserved
