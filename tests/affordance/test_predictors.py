@@ -187,3 +187,13 @@ def test_ensemble_is_distributional_and_round_trips(tmp_path: Path) -> None:
         EnsembleAffordancePredictor(base, n_members=2).predict(X)
     with pytest.raises(InvalidInputError, match="n_members"):
         EnsembleAffordancePredictor(base, n_members=1).fit(X, Y)
+
+
+def test_passes_the_library_conformance_checks() -> None:
+    from affordance.checks import check_predictor
+
+    X, Y, _, _ = synthetic(200, 6)
+    base = MLPAffordancePredictor(MS, hidden_sizes=(16,), max_steps=20, batch_size=64, eval_every=10, random_state=0)
+    assert "save_load_round_trip" in check_predictor(base, X, Y)
+    ens = EnsembleAffordancePredictor(base, n_members=2, random_state=0)
+    assert "predict_samples_shape" in check_predictor(ens, X, Y)
