@@ -254,9 +254,13 @@ class MLPAffordancePredictor(BaseEstimator):
         if isinstance(X, AffordanceDataset):
             if Y is not None:
                 raise InvalidInputError("fit(dataset) takes Y from the dataset; do not pass Y as well")
-            if tuple(X.measurements) != ms:
+            def key(mm: Measurement) -> tuple[str, str, tuple[float, float]]:
+                return (mm.name, mm.kind, mm.resolved_bounds)  # units/descriptions may differ
+
+            if [key(mm) for mm in X.measurements] != [key(mm) for mm in ms]:
                 raise MeasurementMismatchError(
-                    f"dataset measurements {X.measurement_names} differ from the predictor's {[m.name for m in ms]}"
+                    f"dataset measurements {[key(mm) for mm in X.measurements]} differ from the "
+                    f"predictor's {[key(mm) for mm in ms]} (name, kind, bounds)"
                 )
             groups = X.groups if groups is None else groups
             X, Y = X.X, X.Y
