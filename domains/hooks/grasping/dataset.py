@@ -241,9 +241,8 @@ class TAGSplit:
         self._code = split_index(name)
 
     def _masks(self) -> Iterator[tuple[ShardData, np.ndarray]]:
-        cfg = self.dataset.manifest.split
         for shard in self.dataset.iter_shards():
-            yield shard, assign_splits(shard.rows["scene_id"], cfg) == self._code
+            yield shard, self.dataset.row_splits(shard.index) == self._code
 
     def column(self, name: str) -> np.ndarray:
         """Row column ``name`` over this split's rows: (n, ...)."""
@@ -294,6 +293,7 @@ class TAGDataset:
         self._manifest = manifest
         self.verify_checksums = verify
         self._cache: dict[int, ShardData] = {}
+        self._splits: dict[int, np.ndarray] = {}
 
     # -- opening --------------------------------------------------------------------------
     @classmethod
@@ -393,6 +393,7 @@ class TAGDataset:
         self._write_manifest(m.model_copy(update={"shards": tuple(s for s in m.shards if s.index not in drop)}))
         for i in drop:
             self._cache.pop(i, None)
+            self._splits.pop(i, None)
             for p in self.shard_paths(i):
                 p.unlink(missing_ok=True)
 
@@ -498,6 +499,13 @@ class TAGDataset:
             parts = [s.scenes[name] for s in shards]
             out[name] = np.concatenate(parts) if parts else np.zeros((0, *shape), dtype=dtype)
         return out
+
+    def row_splits(self, index: int) -> np.ndarray:
+        """Split index (0 train, 1 validation, 2 test) of every row of shard ``index``, cached."""
+        if index not in self._splits:
+            ids = self.load_shard(index).rows["scene_id"]
+            self._splits[index] = assign_splits(ids, self._manifest.split)
+        return self._splits[index]
 
     def split(self, name: str) -> TAGSplit:
         """The rows of split ``name`` (one of :data:`~domains.hooks.grasping.split.SPLITS`)."""
