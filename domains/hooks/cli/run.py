@@ -1,0 +1,78 @@
+"""``gam run``: the end-to-end GAM pipeline on a small embedded default.
+
+    gam run --name default --task 3C --grasps 400 --workers 2 --seed 0
+            [--stages collect,label,map,evaluate,report] [--force] [--runs-dir runs]
+
+Stages: collect TAGs -> label them with the baseline policies (SLM, RandomCM) -> fit the MAP on
+train scenes -> evaluate unfiltered and filtered cases on test scenes -> report. Every stage
+reads and writes ``RUNS_DIR/NAME/``; a finished stage is skipped, an interrupted one resumes.
+A different configuration into an existing run folder is an error unless ``--force``.
+``--config FILE`` reads a whole RunConfig JSON (e.g. a previous run's config.json) instead of
+the defaults; the flags given explicitly override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def run(args: argparse.Namespace) -> int:
+    from affordance.errors import AffordanceError
+    from domains.hooks.sim.errors import HookDomainError
+
+    try:
+        return _run(args)
+    except (HookDomainError, AffordanceError) as err:
+        print(f"gam run: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from domains.hooks.experiments.config import RunConfig
+    from domains.hooks.experiments.pipeline import run_pipeline
+
+    data = {}
+    if args.config:
+        data = RunConfig.load(args.config).model_dump(mode="json")
+        if args.seed is not None:
+            data.pop("seeds", None)  # derive the stage seeds from the new root seed
+    for key in ("name", "task", "grasps", "seed"):
+        value = getattr(args, key)
+        if value is not None:
+            data[key] = value
+    if args.n_seeds is not None:
+        data.setdefault("evaluate", {})["n_seeds"] = args.n_seeds
+        data.pop("seeds", None)
+    config = RunConfig(**data)
+    stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    t0 = time.perf_counter()
+    summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=args.workers,
+                           force=args.force, progress=not args.no_progress)
+    print()
+    if summary.table:
+        print(summary.table)
+    report = summary.folder.report / "report.md"
+    done = ", ".join(f"{s} {v}" for s, v in summary.stages.items())
+    print(f"stages: {done}; wall {time.perf_counter() - t0:.1f} s")
+    if report.exists():
+        print(f"report: {report}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--name", default=None, help="run folder name (default 'default')")
+    p.add_argument("--task", default=None, help="2C, 3C (default), 4C, 3C+ or 3S")
+    p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 400)")
+    p.add_argument("--seed", type=int, default=None, help="root seed; every stage seed derives from it (default 0)")
+    p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for collection and rollouts")
+    p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
+    p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")
+    p.add_argument("--runs-dir", default="runs", help="parent folder of run folders (default runs)")
+    p.add_argument("--config", default=None, help="a RunConfig JSON file to start from")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)

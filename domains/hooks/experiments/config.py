@@ -1,0 +1,269 @@
+"""``RunConfig``: everything that determines a ``gam run``'s results, and the run folder.
+
+The configuration is written as ``runs/<name>/config.json``. Every stage depends on a part of
+it; a stage's *fingerprint* is the SHA-256 of that part plus its upstream stage's fingerprint:
+
+    fp(collect)  = H(task, grasps, seeds.collect, seeds.split, collect)
+    fp(label)    = H(fp(collect), seeds.labels, label)
+    fp(map)      = H(fp(label), seeds.map, map)
+    fp(evaluate) = H(fp(map), seeds.evaluate, evaluate)
+    fp(report)   = H(fp(evaluate))
+
+so a finished stage is skipped exactly when nothing it depends on changed. The worker count
+and the run's name change no result and are not part of any fingerprint.
+
+Seeds: one root ``seed``; the per-stage seeds are derived from it,
+``seed_k = SeedSequence([seed, k]).generate_state(1)[0]`` with a fixed k per purpose, and
+written into ``config.json`` (``seeds``), so every seed a result used is on record.
+
+Full scale (the paper): 250k TAGs per task (``grasps``), the MAP network 512-512-256 with
+batch 1024 and 1e4 steps (``map.hidden_sizes``, ``map.batch_size``, ``map.steps_grid``),
+3 evaluation seeds of 15000 drawn TAGs each (``evaluate.draws``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
+from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
+from domains.hooks.sim.geometry import get_task
+
+__all__ = [
+    "STAGES",
+    "CollectSection",
+    "EvaluateSection",
+    "LabelSection",
+    "MapSection",
+    "RunConfig",
+    "RunConfigMismatchError",
+    "RunError",
+    "Seeds",
+    "derive_seed",
+    "parse_intent",
+]
+
+STAGES = ("collect", "label", "map", "evaluate", "report")
+"""The pipeline's stages, in order."""
+
+_SEED_KEYS = {"collect": 1, "split": 2, "labels": 3, "map": 4, "evaluate": 5}
+
+
+class RunError(HookDomainError, RuntimeError):
+    """A ``gam run`` stage cannot proceed (missing or invalid inputs, inconsistent folder)."""
+
+
+class RunConfigMismatchError(RunError):
+    """The run folder holds results of a different configuration (rerun with ``--force``)."""
+
+
+def derive_seed(root: int, purpose: str, index: int = 0) -> int:
+    """``SeedSequence([root, k, index]).generate_state(1)[0]`` with k fixed per purpose (< 2^32)."""
+    if purpose not in _SEED_KEYS:
+        raise InvalidConfigError(f"unknown seed purpose {purpose!r}; expected one of {sorted(_SEED_KEYS)}")
+    return int(np.random.SeedSequence([int(root), _SEED_KEYS[purpose], int(index)]).generate_state(1)[0])
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CollectSection(_Section):
+    """TAG collection (:class:`domains.hooks.grasping.collect.CollectConfig`) and the split."""
+
+    grasps_per_scene: int = Field(6, ge=1, description="generator's top-k per scene")
+    scenes_per_shard: int = Field(8, ge=1)
+    train: float = Field(0.6, gt=0.0, lt=1.0, description="fraction of scenes for MAP training")
+    validation: float = Field(0.2, gt=0.0, lt=1.0, description="fraction for early stopping")
+    camera_backend: str = Field("raycast", pattern="^(auto|gl|raycast)$")
+
+    @model_validator(mode="after")
+    def _leaves_test(self) -> CollectSection:
+        if self.train + self.validation >= 1.0:
+            raise ValueError(f"train {self.train} + validation {self.validation} must leave test scenes (< 1)")
+        return self
+
+    @property
+    def test(self) -> float:
+        return round(1.0 - self.train - self.validation, 12)
+
+
+class LabelSection(_Section):
+    """Which baseline policies label every TAG, and how many rollouts each."""
+
+    policies: tuple[str, ...] = ("SLM", "RandomCM")
+    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 3})
+    slm_lift_height: float = Field(PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
+    max_actions: int = Field(3, ge=1, description="N manipulation actions before the env's lift")
+    chunk_rows: int = Field(32, ge=1, description="TAGs per resumable label chunk")
+
+    @field_validator("policies")
+    @classmethod
+    def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [p for p in v if p not in BASELINES]
+        if bad or not v or len(set(v)) != len(v):
+            raise ValueError(f"policies must be distinct names among {list(BASELINES)}, got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _rollouts_for_each(self) -> LabelSection:
+        for p in self.policies:
+            if self.rollouts.get(p, 0) < 1:
+                raise ValueError(f"rollouts[{p!r}] must be an int >= 1, got {self.rollouts.get(p)!r}")
+        return self
+
+
+class MapSection(_Section):
+    """The MAP network (:class:`affordance.MLPAffordancePredictor`) at laptop scale.
+
+    The training length is chosen on the validation scenes among ``steps_grid`` (the
+    early-stopping analogue; the paper used 512-512-256, batch 1024, 10_000 steps)."""
+
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    batch_size: int = Field(128, ge=2)
+    learning_rate: float = Field(1e-3, gt=0.0)
+    weight_decay: float = Field(1e-4, ge=0.0)
+    steps_grid: tuple[int, ...] = (150, 400, 1000)
+    n_threads: int = Field(1, ge=1)
+
+    @field_validator("steps_grid", "hidden_sizes")
+    @classmethod
+    def _positive(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if not v or any(s < 1 for s in v):
+            raise ValueError(f"must be a non-empty tuple of positive ints, got {list(v)}")
+        return v
+
+
+_DEFAULT_INTENTS = {
+    "RandomCM": ("I:0.8", "I:0.98", "II:0.1", "III:0.2", "III:0.1", "IV:0.8-0.2", "IV:0.9-0.1", "I:0.5"),
+    "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
+}
+
+
+def parse_intent(label: str) -> Any:
+    """The intent of a case label: one of ``affordance.filters.PAPER_INTENTS`` ("I:0.8",
+    "IV:0.9-0.1", ...) or the same grammar at another threshold ("I:0.5" = strategy I at 0.5)."""
+    from affordance.errors import AffordanceError
+    from affordance.filters import PAPER_INTENTS, strategy_I, strategy_II, strategy_III, strategy_IV
+
+    if label in PAPER_INTENTS:
+        return PAPER_INTENTS[label]
+    strategy, _, value = label.partition(":")
+    try:
+        if strategy == "IV":
+            t1, t3 = (float(v) for v in value.split("-"))
+            return strategy_IV(t1, t3)
+        build = {"I": strategy_I, "II": strategy_II, "III": strategy_III}[strategy]
+        return build(float(value))
+    except (KeyError, ValueError, AffordanceError) as err:
+        raise InvalidConfigError(
+            f"intent label {label!r} is not 'I:t', 'II:t', 'III:t' or 'IV:t1-t3' with valid thresholds "
+            f"(the paper's: {', '.join(PAPER_INTENTS)}): {err}") from None
+
+
+class EvaluateSection(_Section):
+    """The paper's protocol in miniature on the test scenes (see :mod:`.evaluation`)."""
+
+    n_seeds: int = Field(3, ge=1, description="evaluation seeds (3 in the paper)")
+    draws: int | None = Field(None, ge=1, description="TAGs drawn per seed; None = every test TAG")
+    intents: dict[str, tuple[str, ...]] = Field(default_factory=lambda: dict(_DEFAULT_INTENTS))
+    confidence: float = Field(0.95, gt=0.0, lt=1.0, description="two-sided Clopper-Pearson level")
+
+    @field_validator("intents")
+    @classmethod
+    def _paper_labels(cls, v: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+        for labels in v.values():
+            for lab in labels:
+                parse_intent(lab)
+        return v
+
+
+class Seeds(_Section):
+    """Every seed of a run (derived from the root seed unless given)."""
+
+    collect: int = Field(ge=0)
+    split: int = Field(ge=0)
+    labels: int = Field(ge=0)
+    map: int = Field(ge=0)
+    evaluate: tuple[int, ...]
+
+
+class RunConfig(_Section):
+    """The whole ``gam run`` configuration (``config.json``)."""
+
+    name: str = Field("default", pattern=r"^[A-Za-z0-9_.-]+$")
+    task: str = "3C"
+    grasps: int = Field(400, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
+    seed: int = Field(0, ge=0)
+    collect: CollectSection = CollectSection()
+    label: LabelSection = LabelSection()
+    map: MapSection = MapSection()
+    evaluate: EvaluateSection = EvaluateSection()
+    seeds: Seeds | None = None
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as err:
+            raise InvalidConfigError(f"invalid RunConfig: {err}") from err
+
+    @model_validator(mode="after")
+    def _resolve(self) -> RunConfig:
+        get_task(self.task)  # UnknownTaskError lists the tasks
+        for p in self.evaluate.intents:
+            if p not in self.label.policies:
+                raise ValueError(f"evaluate.intents names policy {p!r}, which label.policies {list(self.label.policies)} lacks")
+        if self.seeds is None:
+            s = self.seed
+            seeds = Seeds(collect=s, split=s, labels=derive_seed(s, "labels"), map=derive_seed(s, "map"),
+                          evaluate=tuple(derive_seed(s, "evaluate", k) for k in range(self.evaluate.n_seeds)))
+            object.__setattr__(self, "seeds", seeds)
+        elif len(self.seeds.evaluate) != self.evaluate.n_seeds:
+            raise ValueError(f"seeds.evaluate has {len(self.seeds.evaluate)} seeds, evaluate.n_seeds is {self.evaluate.n_seeds}")
+        return self
+
+    @property
+    def resolved_seeds(self) -> Seeds:
+        assert self.seeds is not None
+        return self.seeds
+
+    def _section_json(self, stage: str) -> dict[str, Any]:
+        s = self.resolved_seeds
+        if stage == "collect":
+            return {"task": self.task, "grasps": self.grasps, "seeds": [s.collect, s.split],
+                    "collect": self.collect.model_dump(mode="json")}
+        if stage == "label":
+            return {"seed": s.labels, "label": self.label.model_dump(mode="json")}
+        if stage == "map":
+            return {"seed": s.map, "map": self.map.model_dump(mode="json")}
+        if stage == "evaluate":
+            return {"seeds": list(s.evaluate), "evaluate": self.evaluate.model_dump(mode="json")}
+        if stage == "report":
+            return {}
+        raise InvalidConfigError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")
+
+    def fingerprint(self, stage: str) -> str:
+        """SHA-256 of what ``stage`` depends on (module docstring)."""
+        i = STAGES.index(stage) if stage in STAGES else -1
+        upstream = self.fingerprint(STAGES[i - 1]) if i > 0 else ""
+        blob = json.dumps({"stage": stage, "upstream": upstream, **self._section_json(stage)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def comparable(self) -> dict[str, Any]:
+        """The config without the fields that change no result (the run's name)."""
+        return self.model_dump(mode="json", exclude={"name"})
+
+    @classmethod
+    def load(cls, path: str | Path) -> RunConfig:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"cannot read run config {str(p)!r}: {err}") from err
+        return cls(**data)

@@ -1,0 +1,168 @@
+"""The paper's evaluation protocol in miniature, on test-split scenes only.
+
+For each policy p, evaluation seed s_k (k = 1..K) and case c (p unfiltered, or p filtered by an
+intent of :data:`affordance.filters.PAPER_INTENTS` through :class:`~affordance.filters.IntentFilter`
+on p's MAP):
+
+1. draw the test TAGs in a seeded random order, ``default_rng(s_k).permutation(test rows)``,
+   keeping the first ``draws`` (all by default);
+2. an unfiltered case executes every drawn TAG; a filtered case executes the drawn TAGs the
+   filter accepts and discards the rest (executed + discarded = drawn);
+3. an executed TAG's realised outcome is a FRESH rollout of p from that TAG with seed s_k (rollout
+   stream ``SeedSequence(s_k, spawn_key=(row, 0))``), never the rollouts its label came from.
+   All cases of one seed share these realised outcomes (common random numbers: the cases differ
+   only in which TAGs they execute). SLM is deterministic, so it is rolled out once and the
+   agreement with its labels is reported.
+
+Reported per case, pooled over seeds: TAGs drawn, executed (n), success % and dropped % of the
+executed, with two-sided Clopper-Pearson intervals at ``confidence``
+(``clopper_pearson_lower/upper`` at (1 + confidence) / 2), mean NGOM with a normal-approximation
+interval, discarded % of the drawn; and each seed's figures. The pooled intervals treat the
+K x n episodes as independent; the seeds share TAGs, so they are somewhat optimistic.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from affordance.calibration import clopper_pearson_lower, clopper_pearson_upper
+from affordance.filters import PAPER_INTENTS, IntentFilter
+from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
+from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
+from domains.hooks.rl.baselines import make_baseline
+
+__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "summarise_case"]
+
+
+def binomial_interval(k: int, n: int, confidence: float) -> tuple[float | None, float | None]:
+    """Two-sided exact (Clopper-Pearson) interval for k successes in n trials; None if n = 0."""
+    if n == 0:
+        return None, None
+    level = 0.5 + confidence / 2.0
+    return float(clopper_pearson_lower(k, n, level)), float(clopper_pearson_upper(k, n, level))
+
+
+def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
+    """Counts of one case on one seed: ``accept`` (d,) bool over the drawn TAGs, ``outcomes``
+    (d, 3) realised [success, drop, ngom] of the same TAGs (read only where accepted)."""
+    accept = np.asarray(accept, dtype=bool)
+    ex = np.asarray(outcomes)[accept]
+    return {"drawn": int(accept.size), "executed": int(accept.sum()), "discarded": int((~accept).sum()),
+            "successes": round(float(ex[:, 0].sum())), "drops": round(float(ex[:, 1].sum())),
+            "ngom_sum": float(ex[:, 2].sum()), "ngom_sq_sum": float((ex[:, 2] ** 2).sum())}
+
+
+def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[str, Any]:
+    """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates."""
+    tot = {k: sum(s[k] for s in per_seed) for k in ("drawn", "executed", "discarded", "successes", "drops",
+                                                    "ngom_sum", "ngom_sq_sum")}
+    n, d = tot["executed"], tot["drawn"]
+
+    def pct(k: int, m: int) -> float | None:
+        return None if m == 0 else 100.0 * k / m
+
+    def pct_ci(k: int, m: int) -> list[float | None]:
+        lo, hi = binomial_interval(k, m, confidence)
+        return [None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi]
+
+    mean = None if n == 0 else tot["ngom_sum"] / n
+    half = None
+    if n > 1 and mean is not None:
+        var = max(tot["ngom_sq_sum"] / n - mean * mean, 0.0) * n / (n - 1)
+        half = 1.959964 * float(np.sqrt(var / n))
+    return {
+        **{k: tot[k] for k in ("drawn", "executed", "discarded", "successes", "drops")},
+        "success_pct": pct(tot["successes"], n), "success_ci": pct_ci(tot["successes"], n),
+        "dropped_pct": pct(tot["drops"], n), "dropped_ci": pct_ci(tot["drops"], n),
+        "ngom_mean": mean, "ngom_ci_half": half,
+        "discarded_pct": pct(tot["discarded"], d), "discarded_ci": pct_ci(tot["discarded"], d),
+        "per_seed": [{"success_pct": pct(s["successes"], s["executed"]),
+                      "dropped_pct": pct(s["drops"], s["executed"]),
+                      "ngom_mean": None if s["executed"] == 0 else s["ngom_sum"] / s["executed"],
+                      "discarded_pct": pct(s["discarded"], s["drawn"]), "executed": s["executed"]}
+                     for s in per_seed],
+    }
+
+
+def _realised(table: TAGTable, config: RunConfig, policy: str, rows: np.ndarray, seed: int,
+              workers: int, progress: bool) -> np.ndarray:
+    """Fresh outcomes (len(rows), 3) of one rollout of ``policy`` from each TAG row."""
+    job = RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
+                     slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                     n_rollouts=1, seed=int(seed))
+    out = np.zeros((rows.shape[0], 3))
+    pos = {int(r): k for k, r in enumerate(rows)}
+    step = config.label.chunk_rows
+    chunks = [rows[i:i + step] for i in range(0, rows.shape[0], step)]
+
+    def keep(_: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
+        r, Y, _std, _flags = result
+        for i, row in enumerate(r):
+            out[pos[int(row)]] = Y[i]
+
+    run_rollouts(job, chunks, keep, workers=workers, progress=progress, desc=f"evaluate {policy} seed {seed}")
+    return out
+
+
+def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
+                      config: RunConfig, out: Path, workers: int = 1, progress: bool = True) -> dict[str, Any]:
+    """Run every case of ``config.evaluate`` (module docstring); write ``out/outcomes-<p>.npz``
+    (realised outcomes with the MAP's predictions, for calibration plots); return the results."""
+    ev = config.evaluate
+    seeds = list(config.resolved_seeds.evaluate)
+    test = table.rows_of("test")
+    if test.size == 0:
+        raise RunError("the TAG dataset has no test-split scene to evaluate on; collect more grasps")
+    out.mkdir(parents=True, exist_ok=True)
+    cases: list[dict[str, Any]] = []
+    extra: dict[str, Any] = {}
+    for policy in config.label.policies:
+        pred = maps[policy]
+        P = pred.predict(np.array(table.inputs[test]))  # (t, 3) predictions of every test TAG
+        pos = {int(r): k for k, r in enumerate(test)}
+        deterministic = bool(getattr(make_baseline(policy), "deterministic", False))
+        filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
+        accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
+        per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in filters}}
+        once: np.ndarray | None = None
+        rec_rows, rec_Y, rec_seed = [], [], []
+        for k, s in enumerate(seeds):
+            order = np.random.default_rng(s).permutation(test)
+            drawn = order if ev.draws is None else order[:ev.draws]  # (d,) TAG rows
+            if deterministic:
+                if once is None:
+                    once = _realised(table, config, policy, test, seeds[0], workers, progress)
+                Y = once[[pos[int(r)] for r in drawn]]
+            else:
+                Y = _realised(table, config, policy, drawn, s, workers, progress)  # (d, 3)
+            idx = np.array([pos[int(r)] for r in drawn])
+            per_case[policy].append(case_counts(np.ones(drawn.size, dtype=bool), Y))
+            for lab in filters:
+                per_case[f"{policy}-{lab}"].append(case_counts(accepted[lab][idx], Y))
+            rec_rows.append(drawn)
+            rec_Y.append(Y)
+            rec_seed.append(np.full(drawn.size, k))
+        for name, counts in per_case.items():
+            intent = None if name == policy else name[len(policy) + 1:]
+            cases.append({"name": name, "policy": policy, "intent": intent,
+                          "paper_threshold": intent is None or intent in PAPER_INTENTS,
+                          **summarise_case(counts, ev.confidence)})
+        rows = np.concatenate(rec_rows)
+        Yr = np.concatenate(rec_Y)
+        AffordanceDataset(
+            table.inputs[rows], Yr, labels[policy].measurements, groups=table.scene_ids[rows],
+            metadata={"policy": policy, "seeds": seeds, "what": "realised outcomes of drawn test TAGs"},
+            extras={"row": rows, "seed_index": np.concatenate(rec_seed),
+                    "predicted": P[[pos[int(r)] for r in rows]]},
+        ).save(out / f"outcomes-{policy}.npz")
+        if deterministic and once is not None:
+            lab_rows = {int(r): i for i, r in enumerate(labels[policy].extras["row"])}
+            lab = np.asarray(labels[policy].Y)[[lab_rows[int(r)] for r in test]]
+            extra[f"{policy}_fresh_equals_label"] = float(np.mean(np.all(np.abs(lab - once) < 1e-9, axis=1)))
+    return {"cases": cases, "seeds": seeds, "n_test_tags": int(test.size),
+            "n_test_scenes": int(np.unique(table.scene_ids[test]).size), "draws": ev.draws,
+            "confidence": ev.confidence, "checks": extra}

@@ -1,0 +1,256 @@
+"""Labels: roll a baseline policy out from every recorded TAG -> ``AffordanceDataset``.
+
+For TAG row i (scene s_i, grasp a_i) and rollout r = 1..R (:mod:`.rollouts` defines the
+episode): y_hat_j(s_i, a_i) = (1/R) sum_r o_j^(r), through :func:`affordance.estimate_consequences`
+with row ids = the TAG rows, so rollout r of row i uses ``SeedSequence(seed, spawn_key=(i, r))``
+whatever the chunking or the worker count. The label set of policy p is saved as
+``labels/<p>.npz`` (:meth:`AffordanceDataset.save`, pickle-free, checksummed):
+
+* X (n, 12 + 256): the MAP input, camera-frame grasp position + row-major rotation, then the
+  latent feature (the same columns as ``TAGDataset.split(...).inputs()``);
+* Y (n, 3): success rate, drop rate, mean NGOM (m); ``extras["Y_std"]`` the spread over rollouts;
+* groups: scene ids; ``extras["row"]`` the TAG row, ``extras["split"]`` the split code
+  (0 train, 1 validation, 2 test, :data:`~domains.hooks.grasping.split.SPLITS`);
+* metadata: policy, seed, n_rollouts, split names, task, the TAG dataset's seed.
+
+Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` as it
+finishes, so an interrupted stage resumes at the first missing chunk. ``workers > 1`` spreads
+chunks over spawned processes; each builds its own environment. Only the parent writes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import shutil
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from affordance.errors import DatasetError
+from domains.hooks.grasping.dataset import TAGDataset
+from domains.hooks.grasping.split import SPLITS, assign_splits
+from domains.hooks.sim.errors import InvalidConfigError
+
+__all__ = ["RolloutJob", "TAGTable", "label_policy", "load_tags", "run_rollouts"]
+
+
+@dataclass(frozen=True)
+class TAGTable:
+    """A TAG dataset in memory, in row order: what labelling and evaluation need."""
+
+    path: Path
+    task: str
+    dataset_seed: int
+    scene_ids: np.ndarray  # (n,) int64
+    hooks: np.ndarray  # (n,) int
+    states: np.ndarray  # (n, state_size) post-grasp states
+    inputs: np.ndarray  # (n, 12 + d) MAP input
+    splits: np.ndarray  # (n,) int8 split code
+    scene_states: dict[int, np.ndarray]  # scene id -> settled scene state (gripper parked)
+
+    def __len__(self) -> int:
+        return int(self.scene_ids.shape[0])
+
+    def rows_of(self, split: str) -> np.ndarray:
+        """Rows of split ``split`` (train, validation or test): (k,) int64."""
+        if split not in SPLITS:
+            raise InvalidConfigError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        return np.flatnonzero(self.splits == SPLITS.index(split))
+
+
+def load_tags(path: str | os.PathLike[str]) -> TAGTable:
+    """Read a TAG dataset folder (checksums verified) into a :class:`TAGTable`."""
+    ds = TAGDataset.open(path)
+    man = ds.manifest
+    sid = ds.column("scene_id").astype(np.int64)
+    pos = ds.column("position_camera")
+    rot = ds.column("rotation_camera").reshape(-1, 9)
+    inputs = np.concatenate([pos, rot, ds.column("features").astype(np.float64)], axis=1)  # (n, 12 + d)
+    table = ds.scene_table()
+    return TAGTable(
+        path=Path(path), task=man.task, dataset_seed=man.seed, scene_ids=sid,
+        hooks=ds.column("hook").astype(np.int64), states=ds.states(), inputs=inputs,
+        splits=assign_splits(sid, man.split).astype(np.int8),
+        scene_states={int(i): np.asarray(s) for i, s in zip(table["scene_id"], table["state"], strict=True)},
+    )
+
+
+@dataclass(frozen=True)
+class RolloutJob:
+    """Everything a worker needs to roll ``policy`` out from TAG rows (picklable, small)."""
+
+    tags_path: str
+    task: str
+    policy: str
+    slm_lift_height: float
+    max_actions: int
+    n_rollouts: int
+    seed: int
+
+
+_CACHE: dict[tuple[Any, ...], Any] = {}
+
+
+def _simulator_and_table(job: RolloutJob) -> tuple[Any, TAGTable]:
+    from domains.hooks.experiments.rollouts import HookRolloutSimulator
+    from domains.hooks.rl.env import HookDisentangleEnv
+
+    key = (job.tags_path, job.task, job.max_actions)
+    if key not in _CACHE:
+        _CACHE.clear()
+        env = HookDisentangleEnv(task=job.task, action_space="CM", max_actions=job.max_actions)
+        _CACHE[key] = (HookRolloutSimulator(env), load_tags(job.tags_path))
+    sim, table = _CACHE[key]
+    return sim, table
+
+
+def rollout_chunk(job: RolloutJob, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Roll ``job.policy`` out ``job.n_rollouts`` times from each TAG row.
+
+    Returns (rows (k,), Y mean (k, 3), Y std (k, 3), flags): flags ``unstable`` and
+    ``out_of_workspace`` (k,) are the mean over rollouts of those episode flags."""
+    from affordance import estimate_consequences
+    from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS, SceneState, TAGAction
+    from domains.hooks.rl.baselines import make_baseline
+    from domains.hooks.rl.env import GraspStart
+
+    sim, table = _simulator_and_table(job)
+    policy = make_baseline(job.policy, slm_lift_height=job.slm_lift_height)
+    rows = [int(i) for i in rows]
+    states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in rows]
+    actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in rows]
+    sim.episode_log.clear()
+    ds = estimate_consequences(
+        sim, policy, states, actions, featurize=lambda s, a: [a.row], measurements=HOOK_MEASUREMENTS,
+        n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=rows,
+    )
+    position = {r: k for k, r in enumerate(rows)}
+    flags = {"unstable": np.zeros(len(rows)), "out_of_workspace": np.zeros(len(rows))}
+    for row, outcome in sim.episode_log:
+        for name, v in flags.items():
+            v[position[row]] += outcome[name] / job.n_rollouts
+    sim.episode_log.clear()
+    return np.asarray(rows), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
+
+
+@contextlib.contextmanager
+def _single_threaded() -> Iterator[None]:
+    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: "1" for k in names})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def run_rollouts(
+    job: RolloutJob,
+    chunks: Sequence[Sequence[int]],
+    on_chunk: Callable[[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]], None],
+    workers: int = 1,
+    progress: bool = True,
+    desc: str = "rollouts",
+) -> None:
+    """Run every chunk of rows (``workers`` spawned processes, or in-process for 1) and hand
+    each result to ``on_chunk(chunk_index, result)`` in the parent as soon as it finishes."""
+    from tqdm.auto import tqdm
+
+    if workers < 1:
+        raise InvalidConfigError(f"workers must be >= 1, got {workers}")
+    total = sum(len(c) for c in chunks) * job.n_rollouts
+    bar = tqdm(total=total, unit="rollout", desc=desc, disable=not progress, dynamic_ncols=True)
+    try:
+        if workers == 1 or len(chunks) <= 1:
+            for k, rows in enumerate(chunks):
+                on_chunk(k, rollout_chunk(job, rows))
+                bar.update(len(rows) * job.n_rollouts)
+            return
+        with _single_threaded(), ProcessPoolExecutor(
+                max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            running: dict[Future[Any], int] = {pool.submit(rollout_chunk, job, rows): k for k, rows in enumerate(chunks)}
+            while running:
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    k = running.pop(fut)
+                    on_chunk(k, fut.result())
+                    bar.update(len(chunks[k]) * job.n_rollouts)
+    finally:
+        bar.close()
+
+
+def _labels_dataset(table: TAGTable, job: RolloutJob, rows: np.ndarray, Y: np.ndarray, Y_std: np.ndarray,
+                    flags: dict[str, np.ndarray]) -> AffordanceDataset:
+    from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS
+
+    meta = {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts, "splits": list(SPLITS),
+            "task": table.task, "tags_seed": table.dataset_seed, "estimator": "monte_carlo_mean",
+            "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions}
+    extras = {"Y_std": Y_std, "row": rows.astype(np.int64), "split": table.splits[rows].astype(np.int64),
+              "n_rollouts": np.full(rows.shape[0], job.n_rollouts, dtype=np.int64),
+              **{f"rate_{k}": v for k, v in flags.items()}}
+    return AffordanceDataset(table.inputs[rows], Y, HOOK_MEASUREMENTS, groups=table.scene_ids[rows],
+                             metadata=meta, extras=extras)
+
+
+def label_policy(
+    table: TAGTable,
+    job: RolloutJob,
+    out: Path,
+    chunk_rows: int,
+    workers: int = 1,
+    progress: bool = True,
+) -> AffordanceDataset:
+    """Label every TAG of ``table`` with ``job.policy``; write ``out`` (a ``.npz`` archive).
+
+    Finished chunks are kept in ``out.parts/`` until the whole set is written, so a rerun after
+    an interruption computes only the missing chunks (each chunk file is validated on load;
+    a damaged one is recomputed)."""
+    parts = out.with_name(out.stem + ".parts")
+    parts.mkdir(parents=True, exist_ok=True)
+    n = len(table)
+    chunks = [np.arange(s, min(s + chunk_rows, n)) for s in range(0, n, chunk_rows)]
+    done: dict[int, AffordanceDataset] = {}
+    for k, rows in enumerate(chunks):
+        f = parts / f"part-{int(rows[0]):07d}-{int(rows[-1]):07d}.npz"
+        if f.exists():
+            try:
+                part = AffordanceDataset.load(f)
+            except DatasetError:
+                f.unlink()
+                continue
+            same = (part.metadata.get("seed") == job.seed and part.metadata.get("n_rollouts") == job.n_rollouts
+                    and np.array_equal(part.extras["row"], rows))
+            if same:
+                done[k] = part
+            else:
+                f.unlink()
+    todo = [k for k in range(len(chunks)) if k not in done]
+
+    def keep(i: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
+        k = todo[i]
+        rows, Y, Y_std, flags = result
+        part = _labels_dataset(table, job, rows, Y, Y_std, flags)
+        part.save(parts / f"part-{int(rows[0]):07d}-{int(rows[-1]):07d}.npz")
+        done[k] = part
+
+    if todo:
+        run_rollouts(job, [chunks[k] for k in todo], keep, workers=workers, progress=progress,
+                     desc=f"label {job.policy} ({len(todo)}/{len(chunks)} chunks)")
+    merged = AffordanceDataset.concat([done[k] for k in range(len(chunks))])
+    merged = AffordanceDataset(merged.X, merged.Y, merged.measurements, groups=merged.groups,
+                               metadata=done[0].metadata, extras=merged.extras)
+    merged.save(out)
+    shutil.rmtree(parts)
+    return merged

@@ -1,0 +1,132 @@
+"""MAP training: fit the affordance predictor on train scenes, choose its length on validation
+scenes, and score it on held-out test scenes, with and without the latent feature.
+
+For each labelled policy two :class:`affordance.MLPAffordancePredictor` models are fitted on
+the TRAIN-split rows only:
+
+* ``pose+latent``: X = [camera-frame position (3), rotation (9), latent (256)], the paper's input;
+* ``pose``: X = the first 12 columns, to show what the latent feature adds.
+
+Training length: each ``steps`` in ``steps_grid`` is fitted (no internal early stopping: the
+core's fit would hold out a random part of its *own* rows) and the one with the lowest loss on
+the VALIDATION-split scenes is kept,
+
+    L_val = BCE(success) + BCE(drop) + MAE(ngom) / sd_train(ngom),
+
+with BCE(y, p) = -mean(y log p + (1 - y) log(1 - p)) on the label rates. Held-out metrics on
+the TEST-split scenes: success and drop BCE, success AUC against the binarised label
+(rate >= 0.5), NGOM mean absolute error (m); and, as a floor, the same scores of the constant
+prediction (train mean rates, train median NGOM).
+
+Outputs in ``maps/``: ``<policy>.npz`` (the pose+latent MAP, pickle-free), ``<policy>.pose.npz``,
+``<policy>.train.npz`` (the exact rows it was trained on, an AffordanceDataset, so anyone can
+check that no test scene was used) and ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from domains.hooks.experiments.config import MapSection, RunError
+from domains.hooks.grasping.split import SPLITS
+
+__all__ = ["POSE_DIM", "bce", "fit_map", "heldout_metrics", "split_labels", "train_maps"]
+
+POSE_DIM = 12  # position (3) + row-major rotation (9), camera frame
+_EPS = 1e-6
+
+
+def bce(y: np.ndarray, p: np.ndarray) -> float:
+    """Binary cross-entropy of rates ``y`` (n,) under predictions ``p`` (n,), nats."""
+    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
+    y = np.asarray(y, dtype=np.float64)
+    return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log(1.0 - p)))
+
+
+def _auc(y: np.ndarray, p: np.ndarray) -> float | None:
+    from sklearn.metrics import roc_auc_score
+
+    positive = np.asarray(y) >= 0.5
+    if positive.all() or not positive.any():
+        return None
+    return float(roc_auc_score(positive, p))
+
+
+def split_labels(labels: AffordanceDataset, split: str) -> AffordanceDataset:
+    """The rows of ``labels`` whose scene is in ``split`` (``extras["split"]``)."""
+    return labels.subset(labels.extras["split"] == SPLITS.index(split))
+
+
+def _columns(ds: AffordanceDataset, pose_only: bool) -> np.ndarray:
+    return np.array(ds.X[:, :POSE_DIM] if pose_only else ds.X)  # a writable copy for torch
+
+
+def _val_loss(Y: np.ndarray, Y_hat: np.ndarray, ngom_scale: float) -> float:
+    return (bce(Y[:, 0], Y_hat[:, 0]) + bce(Y[:, 1], Y_hat[:, 1])
+            + float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2]))) / ngom_scale)
+
+
+def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
+            pose_only: bool = False) -> tuple[Any, dict[str, Any]]:
+    """Fit one MAP per ``section.steps_grid`` entry on ``train``; keep the best on ``validation``.
+
+    Returns (predictor, {"steps": chosen, "val_loss": {steps: loss}})."""
+    from affordance import MLPAffordancePredictor
+
+    X_tr, X_va = _columns(train, pose_only), _columns(validation, pose_only)
+    scale = float(np.std(train.Y[:, 2])) or 1.0
+    losses: dict[int, float] = {}
+    best: tuple[float, int, Any] = (math.inf, 0, None)
+    for steps in section.steps_grid:
+        pred = MLPAffordancePredictor(
+            measurements=train.measurements, hidden_sizes=tuple(section.hidden_sizes),
+            learning_rate=section.learning_rate, batch_size=section.batch_size, max_steps=int(steps),
+            weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
+            eval_every=max(1, int(steps)), n_threads=section.n_threads, random_state=seed,
+        ).fit(X_tr, train.Y)
+        loss = _val_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
+        losses[int(steps)] = loss
+        if loss < best[0]:
+            best = (loss, int(steps), pred)
+    return best[2], {"steps": best[1], "val_loss": losses}
+
+
+def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
+    """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3)."""
+    return {"success_bce": bce(Y[:, 0], Y_hat[:, 0]), "success_auc": _auc(Y[:, 0], Y_hat[:, 0]),
+            "drop_bce": bce(Y[:, 1], Y_hat[:, 1]),
+            "ngom_mae": float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2])))}
+
+
+def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSection, seed: int) -> dict[str, Any]:
+    """Fit and save both MAPs of every policy; return the metrics (also in ``metrics.json``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    metrics: dict[str, Any] = {}
+    for policy, ds in labels.items():
+        train, val, test = (split_labels(ds, s) for s in SPLITS)
+        for name, part in (("train", train), ("validation", val), ("test", test)):
+            if len(part) < 2:
+                raise RunError(f"policy {policy!r}: the {name} split has {len(part)} labelled TAGs; "
+                               "collect more grasps or change the split fractions")
+        if set(np.unique(train.groups)) & set(np.unique(test.groups)):  # the split is by scene
+            raise RunError(f"policy {policy!r}: a scene is in both the train and the test split")
+        train.save(out / f"{policy}.train.npz")
+        Y_te = np.asarray(test.Y)
+        prior = np.tile([train.Y[:, 0].mean(), train.Y[:, 1].mean(), np.median(train.Y[:, 2])], (len(test), 1))
+        entry: dict[str, Any] = {
+            "n_train": len(train), "n_validation": len(val), "n_test": len(test),
+            "train_scenes": int(np.unique(train.groups).size), "test_scenes": int(np.unique(test.groups).size),
+            "constant": heldout_metrics(Y_te, prior),
+        }
+        for variant, pose_only, file in (("pose+latent", False, f"{policy}.npz"), ("pose", True, f"{policy}.pose.npz")):
+            pred, selection = fit_map(train, val, section, seed, pose_only=pose_only)
+            pred.save(out / file)
+            entry[variant] = {**heldout_metrics(Y_te, pred.predict(_columns(test, pose_only))),
+                              "selection": selection, "file": file, "n_features": int(pred.n_features_in_)}
+        metrics[policy] = entry
+    return metrics

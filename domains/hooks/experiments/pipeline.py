@@ -1,0 +1,270 @@
+"""The end-to-end ``gam run`` pipeline: collect -> label -> map -> evaluate -> report.
+
+Run folder ``runs/<name>/``::
+
+    config.json          the RunConfig (every seed included)
+    status.json          per finished stage: its fingerprint, outputs, wall seconds
+    tags/                the TAG dataset (domains.hooks.grasping.collect, resumable, sharded)
+    labels/<policy>.npz  AffordanceDataset of each baseline policy's rollouts from every TAG
+    maps/                fitted MAPs (pose+latent and pose-only), their training rows, metrics.json
+    evaluation/          results.json, realised outcomes of the drawn test TAGs
+    report/              report.md, results.json, figures
+
+A stage is skipped when ``status.json`` lists it with the current fingerprint
+(:meth:`RunConfig.fingerprint`) and its outputs still load and validate; otherwise it runs
+(collection and labelling resume from what they already wrote). Writing a different
+configuration into an existing run folder raises :class:`RunConfigMismatchError` unless
+``force=True``; with force the stages whose fingerprint changed are recomputed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from affordance import AffordanceDataset
+from affordance.errors import AffordanceError
+from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.sim.errors import HookDomainError
+
+__all__ = ["RunFolder", "RunSummary", "run_pipeline", "write_json", "write_text"]
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temp file in the folder, fsync, os.replace)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (NaN and infinity are refused)."""
+    write_text(path, json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """Paths of one run folder."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def status(self) -> Path:
+        return self.root / "status.json"
+
+    @property
+    def tags(self) -> Path:
+        return self.root / "tags"
+
+    @property
+    def labels(self) -> Path:
+        return self.root / "labels"
+
+    @property
+    def maps(self) -> Path:
+        return self.root / "maps"
+
+    @property
+    def evaluation(self) -> Path:
+        return self.root / "evaluation"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report"
+
+    def label_file(self, policy: str) -> Path:
+        return self.labels / f"{policy}.npz"
+
+    def read_status(self) -> dict[str, Any]:
+        if not self.status.exists():
+            return {}
+        try:
+            return dict(json.loads(self.status.read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"cannot read {str(self.status)!r}: {err}; delete it to rerun every stage") from err
+
+
+@dataclass
+class RunSummary:
+    """What :func:`run_pipeline` did: per stage "ran" or "skipped", seconds, and the report."""
+
+    folder: RunFolder
+    config: RunConfig
+    stages: dict[str, str] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    table: str = ""
+
+
+def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
+    folder.root.mkdir(parents=True, exist_ok=True)
+    if folder.config.exists():
+        old = RunConfig.load(folder.config)
+        if old.comparable() != config.comparable():
+            if not force:
+                a, b = old.comparable(), config.comparable()
+                diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+                raise RunConfigMismatchError(
+                    f"{folder.root} holds a run with a different configuration (fields differ: "
+                    f"{', '.join(diff)}); use another --name or pass --force to recompute what changed")
+            if old.fingerprint("collect") != config.fingerprint("collect") and folder.tags.exists():
+                shutil.rmtree(folder.tags)  # the collection job refuses to mix configurations
+    write_json(folder.config, config.model_dump(mode="json"))
+
+
+# -- stage outputs and their validation ------------------------------------------------------
+def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
+    """True when ``stage``'s outputs exist and load (checksums, shapes, contents)."""
+    try:
+        if stage == "collect":
+            from domains.hooks.grasping.dataset import TAGDataset
+
+            ds = TAGDataset.open(folder.tags)
+            return ds.manifest.complete and len(ds) >= config.grasps
+        if stage == "label":
+            for p in config.label.policies:
+                AffordanceDataset.load(folder.label_file(p))
+            return True
+        if stage == "map":
+            from affordance import MLPAffordancePredictor
+
+            for p in config.label.policies:
+                MLPAffordancePredictor.load(folder.maps / f"{p}.npz")
+                MLPAffordancePredictor.load(folder.maps / f"{p}.pose.npz")
+            json.loads((folder.maps / "metrics.json").read_text())
+            return True
+        if stage == "evaluate":
+            return "cases" in json.loads((folder.evaluation / "results.json").read_text())
+        if stage == "report":
+            return (folder.report / "report.md").exists() and (folder.report / "results.json").exists()
+    except (OSError, ValueError, AffordanceError, HookDomainError):
+        return False
+    return False
+
+
+def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    from domains.hooks.grasping.collect import CollectConfig, collect
+    from domains.hooks.grasping.split import SplitConfig
+
+    c = config.collect
+    seeds = config.resolved_seeds
+    cc = CollectConfig(task=config.task, seed=seeds.collect, scenes_per_shard=c.scenes_per_shard,
+                       grasps_per_scene=c.grasps_per_scene, camera_backend=c.camera_backend,  # type: ignore[arg-type]
+                       split=SplitConfig(train=c.train, validation=c.validation, test=c.test, seed=seeds.split))
+    collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
+
+
+def _tags(folder: RunFolder) -> Any:
+    from domains.hooks.experiments.labels import load_tags
+
+    return load_tags(folder.tags)
+
+
+def _stage_label(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    from domains.hooks.experiments.labels import RolloutJob, label_policy
+
+    table = _tags(folder)
+    for p in config.label.policies:
+        job = RolloutJob(tags_path=str(folder.tags), task=config.task, policy=p,
+                         slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                         n_rollouts=config.label.rollouts[p], seed=config.resolved_seeds.labels)
+        label_policy(table, job, folder.label_file(p), config.label.chunk_rows, workers=workers, progress=progress)
+
+
+def _labels(folder: RunFolder, config: RunConfig) -> dict[str, AffordanceDataset]:
+    return {p: AffordanceDataset.load(folder.label_file(p)) for p in config.label.policies}
+
+
+def _stage_map(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    from domains.hooks.experiments.map_training import train_maps
+
+    metrics = train_maps(_labels(folder, config), folder.maps, config.map, config.resolved_seeds.map)
+    write_json(folder.maps / "metrics.json", metrics)
+
+
+def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    from affordance import MLPAffordancePredictor
+    from domains.hooks.experiments.evaluation import evaluate_policies
+
+    maps = {p: MLPAffordancePredictor.load(folder.maps / f"{p}.npz") for p in config.label.policies}
+    results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
+                                workers=workers, progress=progress)
+    write_json(folder.evaluation / "results.json", results)
+
+
+def _stage_report(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    from domains.hooks.experiments.report import write_report
+
+    write_report(folder, config)
+
+
+_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, int, bool], None]] = {
+    "collect": _stage_collect, "label": _stage_label, "map": _stage_map,
+    "evaluate": _stage_evaluate, "report": _stage_report,
+}
+
+
+def run_pipeline(
+    config: RunConfig,
+    runs_dir: str | Path = "runs",
+    stages: Sequence[str] | None = None,
+    workers: int = 1,
+    force: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> RunSummary:
+    """Run ``stages`` (default: all, in order) of the pipeline into ``runs_dir/<config.name>``."""
+    wanted = list(STAGES) if stages is None else list(stages)
+    bad = [s for s in wanted if s not in STAGES]
+    if bad:
+        raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
+    if workers < 1:
+        raise RunError(f"workers must be >= 1, got {workers}")
+    folder = RunFolder(Path(runs_dir) / config.name)
+    _prepare(folder, config, force)
+    summary = RunSummary(folder, config)
+    for stage in (s for s in STAGES if s in wanted):
+        status = folder.read_status()
+        fp = config.fingerprint(stage)
+        if status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config):
+            summary.stages[stage] = "skipped"
+            log(f"[{stage}] done earlier and valid: skipped")
+            continue
+        i = STAGES.index(stage)
+        for up in STAGES[:i]:  # a stage needs its inputs from this configuration
+            if status.get(up, {}).get("fingerprint") != config.fingerprint(up):
+                raise RunError(f"stage {stage!r} needs stage {up!r} of this configuration first; "
+                               f"run with --stages {up},{stage} (or all stages)")
+        log(f"[{stage}] running")
+        t0 = time.perf_counter()
+        _STAGE_FUNCS[stage](folder, config, workers, progress)
+        seconds = time.perf_counter() - t0
+        status = folder.read_status()
+        for later in STAGES[i:]:
+            status.pop(later, None)  # later stages depended on the old outputs
+        status[stage] = {"fingerprint": fp, "seconds": round(seconds, 3), "finished": time.time()}
+        write_json(folder.status, status)
+        summary.stages[stage] = "ran"
+        summary.seconds[stage] = seconds
+        log(f"[{stage}] finished in {seconds:.1f} s")
+    table = folder.report / "table.md"
+    summary.table = table.read_text() if table.exists() else ""
+    return summary

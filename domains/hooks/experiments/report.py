@@ -1,0 +1,210 @@
+"""The run's report: ``report/report.md`` (tables in the paper's layout), ``results.json`` and
+figures (matplotlib, Agg backend): success vs discarded grasps per case (the paper's Fig. 7/8
+analogue) and the reliability curve of each MAP's success head on the test scenes.
+
+The paper's figures for the same task (REFERENCE.md section 1) are printed beside ours. They come
+from the paper's double-DQN CM agent, 250k grasps and 45000 drawn TAGs per case, scored on the
+grasps the MAP was trained on; ours from a random-CM stand-in on a few hundred TAGs and held-out
+scenes, so the two are not comparable one to one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from affordance.calibration import reliability_curve
+from domains.hooks.experiments.config import RunConfig
+
+__all__ = ["PAPER_RESULTS", "format_table", "write_report"]
+
+_TASKS = ("2C", "3C", "4C", "3C+", "3S")
+_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, REFERENCE.md section 1
+    "SLM": ((42.5, 63.8, 50.9, 29.3, 22.3), (0.0,) * 5, (.024, .022, .026, .031, .028), (0.0,) * 5),
+    "HM": ((68.5, 65.6, 56.4, 32.6, 26.1), (13.6, 18.3, 19.6, 8.7, 8.2), (.617, .392, .427, .732, .467), (0.0,) * 5),
+    "CM": ((65.5, 73.7, 61.1, 32.5, 34.4), (7.8, 6.3, 6.0, 7.8, 5.5), (.309, .191, .256, .343, .311), (0.0,) * 5),
+    "CM-I:0.8": ((91.4, 93.4, 90.2, 87.3, 88.2), (2.6, 1.6, 1.8, 2.3, 1.8), (.278, .157, .217, .281, .262),
+                 (36.8, 26.8, 42.7, 70.1, 68.2)),
+    "CM-I:0.98": ((93.1, 94.5, 91.6, 88.6, 89.1), (2.4, 1.4, 1.7, 2.2, 1.8), (.264, .152, .207, .278, .258),
+                  (43.7, 30.8, 51.6, 75.3, 74.4)),
+    "CM-II:0.1": ((69.5, 78.0, 64.5, 34.7, 35.9), (3.6, 2.5, 2.6, 3.8, 2.8), (.313, .189, .256, .346, .313),
+                  (8.3, 7.3, 7.6, 10.9, 7.4)),
+    "CM-III:0.2": ((86.9, 90.6, 85.7, 74.0, 77.3), (7.5, 4.3, 5.9, 6.9, 9.2), (.135, .107, .148, .197, .159),
+                   (75.9, 52.2, 71.6, 91.6, 96.5)),
+    "CM-III:0.1": ((92.9, 97.7, 94.4, 80.2, 86.0), (5.0, 1.2, 3.2, 7.2, 7.8), (.091, .058, .097, .178, .082),
+                   (93.3, 90.7, 94.3, 99.5, 99.6)),
+    "CM-IV:0.8-0.2": ((97.0, 97.0, 95.2, 91.6, 92.7), (1.7, 0.9, 1.3, 1.6, 2.5), (.125, .100, .139, .186, .151),
+                      (79.3, 56.4, 75.7, 93.7, 97.2)),
+    "CM-IV:0.9-0.1": ((97.4, 98.9, 97.2, 90.7, 93.6), (1.5, 0.2, 0.9, 0.9, 1.9), (.088, .057, .096, .172, .079),
+                      (93.8, 90.9, 94.5, 99.5, 99.6)),
+}
+PAPER_RESULTS: dict[str, dict[str, dict[str, float]]] = {
+    task: {case: {"success_pct": r[0][t], "dropped_pct": r[1][t], "ngom": r[2][t], "discarded_pct": r[3][t]}
+           for case, r in _PAPER_ROWS.items()}
+    for t, task in enumerate(_TASKS)
+}
+"""The paper's Fig. 7/8 numbers: task -> case -> figures (double-DQN agents; NGOM = m + quaternion)."""
+
+
+def _f(x: float | None, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def _ci(c: list[float | None]) -> str:
+    return "" if c[0] is None else f" [{c[0]:.0f}, {c[1]:.0f}]"
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """The evaluation table (markdown) in the paper's layout, with 95 % intervals."""
+    lines = ["| case | success % [CI] | dropped % [CI] | NGOM (m) | discarded % | executed / drawn |",
+             "|---|---|---|---|---|---|"]
+    for c in results["cases"]:
+        name = c["name"] + ("" if c["paper_threshold"] else " (not a paper threshold)")
+        ngom = _f(c["ngom_mean"], 3) + ("" if c["ngom_ci_half"] is None else f" +- {c['ngom_ci_half']:.3f}")
+        lines.append(f"| {name} | {_f(c['success_pct'])}{_ci(c['success_ci'])} | {_f(c['dropped_pct'])}"
+                     f"{_ci(c['dropped_ci'])} | {ngom} | {_f(c['discarded_pct'])} | {c['executed']} / {c['drawn']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _map_table(metrics: dict[str, Any]) -> str:
+    lines = ["| policy | model | success BCE | success AUC | drop BCE | NGOM MAE (m) | steps |",
+             "|---|---|---|---|---|---|---|"]
+    for policy, m in metrics.items():
+        for variant in ("pose+latent", "pose", "constant"):
+            v = m[variant]
+            steps = v.get("selection", {}).get("steps", "-")
+            lines.append(f"| {policy} | {variant} | {v['success_bce']:.3f} | {_f(v['success_auc'], 3)} | "
+                         f"{v['drop_bce']:.3f} | {v['ngom_mae']:.4f} | {steps} |")
+    return "\n".join(lines) + "\n"
+
+
+def _paper_table(task: str) -> str:
+    rows = PAPER_RESULTS.get(task)
+    if rows is None:
+        return f"(the paper reports no figures for task {task})\n"
+    lines = [f"| paper case (task {task}) | success % | dropped % | NGOM (m + quaternion) | discarded % |",
+             "|---|---|---|---|---|"]
+    for case, r in rows.items():
+        lines.append(f"| {case} | {r['success_pct']:.1f} | {r['dropped_pct']:.1f} | {r['ngom']:.3f} | "
+                     f"{r['discarded_pct']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _save(fig: Any, path: Path) -> None:
+    """Save a figure atomically (a temporary PNG in the folder, then os.replace)."""
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp)
+    os.replace(tmp, path)
+
+
+def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = folder.report
+    names = []
+    fig, ax = plt.subplots(figsize=(7.5, 5.0), dpi=110)
+    markers = {"SLM": "s", "RandomCM": "o"}
+    for c in results["cases"]:
+        name = c["name"]
+        if c["success_pct"] is None:
+            continue
+        lo, hi = c["success_ci"]
+        y = c["success_pct"]
+        ax.errorbar(c["discarded_pct"], y, yerr=[[y - lo], [hi - y]], fmt=markers.get(c["policy"], "o"),
+                    capsize=3, label=f"{name} (n={c['executed']})")
+        ax.annotate(name, (c["discarded_pct"], y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    ax.set_xlabel("discarded TAGs (% of drawn)")
+    ax.set_ylabel("success (% of executed), 95 % CI")
+    ax.set_xlim(-5, 105)
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.set_title("Success vs discarded grasps, test scenes (cf. paper Fig. 7/8)")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    _save(fig, out / "success_vs_discarded.png")
+    plt.close(fig)
+    names.append("success_vs_discarded.png")
+
+    fig, axes = plt.subplots(1, len(policies), figsize=(4.2 * len(policies), 4.0), dpi=110, squeeze=False)
+    for ax, policy in zip(axes[0], policies, strict=True):
+        ds = AffordanceDataset.load(folder.evaluation / f"outcomes-{policy}.npz")
+        y, p = np.asarray(ds.Y[:, 0]), np.asarray(ds.extras["predicted"][:, 0])
+        curve = reliability_curve(y, np.clip(p, 0.0, 1.0), n_bins=5)
+        ok = curve.counts > 0
+        ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--", label="perfect")
+        ax.plot(curve.mean_predicted[ok], curve.observed_rate[ok], "o-", label="MAP success head")
+        for x, yy, n in zip(curve.mean_predicted[ok], curve.observed_rate[ok], curve.counts[ok], strict=True):
+            ax.annotate(str(int(n)), (x, yy), textcoords="offset points", xytext=(4, -10), fontsize=7)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("predicted P(success)")
+        ax.set_ylabel("realised success rate (fresh rollouts)")
+        ax.set_title(f"{policy}: test scenes, {len(ds)} episodes")
+        ax.legend(fontsize=7, loc="upper left")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, out / "reliability.png")
+    plt.close(fig)
+    names.append("reliability.png")
+    return names
+
+
+def write_report(folder: Any, config: RunConfig) -> Path:
+    """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
+    from domains.hooks.experiments.pipeline import write_json, write_text
+
+    results = json.loads((folder.evaluation / "results.json").read_text())
+    metrics = json.loads((folder.maps / "metrics.json").read_text())
+    status = folder.read_status()
+    out: Path = folder.report
+    out.mkdir(parents=True, exist_ok=True)
+    table = format_table(results)
+    figures = _figures(folder, results, config.label.policies)
+    seeds = config.resolved_seeds
+    checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.get("checks", {}).items())
+    md = [
+        f"# gam run `{config.name}`: task {config.task}\n",
+        f"{results['n_test_tags']} test TAGs from {results['n_test_scenes']} held-out test scenes "
+        f"(never seen by the MAP); {len(results['seeds'])} evaluation seeds {results['seeds']}, "
+        f"{'every test TAG' if results['draws'] is None else results['draws']} drawn per seed. "
+        f"Label rollouts per TAG: {dict(config.label.rollouts)}; SLM lift {config.label.slm_lift_height} m; "
+        f"seeds: collect {seeds.collect}, split {seeds.split}, labels {seeds.labels}, map {seeds.map}.\n",
+        "## Evaluation (ours)\n",
+        "Success and dropped are % of executed TAGs with two-sided "
+        f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals (pooled over seeds); NGOM is the "
+        "mean translation of the other hooks over the episode (m, with a 95 % normal interval); "
+        "discarded is % of drawn TAGs the filter rejected. RandomCM is uniform random CM actions, a "
+        "stand-in for the paper's double-DQN agent, not that agent.\n",
+        table,
+        "\n![success vs discarded](success_vs_discarded.png)\n",
+        "## MAP on held-out test scenes: pose alone vs pose + latent\n",
+        "Scores against the label rates of the test-split TAGs (AUC against rate >= 0.5); "
+        "'constant' predicts the train mean rates and median NGOM.\n",
+        _map_table(metrics),
+        "\n![reliability](reliability.png)\n",
+        "## The paper's figures (not comparable one to one)\n",
+        "From the paper's Fig. 7/8 (REFERENCE.md section 1): its CM/HM rows are a trained double-DQN "
+        "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
+        "was trained on, and NGOM in metres plus quaternion components. Ours: a random-CM stand-in, "
+        "a few hundred TAGs, held-out scenes, NGOM in metres.\n",
+        _paper_table(config.task),
+        "\n## Checks and timings\n",
+        checks or "- (none)\n",
+        "".join(f"- stage {s}: {v.get('seconds', 0):.1f} s\n" for s, v in status.items()),
+    ]
+    write_text(out / "table.md", table)
+    write_text(out / "report.md", "\n".join(md))
+    write_json(out / "results.json", {
+        "config": config.model_dump(mode="json"), "evaluation": results, "map": metrics,
+        "paper": PAPER_RESULTS.get(config.task), "figures": figures,
+        "stage_seconds": {s: v.get("seconds") for s, v in status.items()},
+    })
+    return out / "report.md"

@@ -1,0 +1,157 @@
+"""The hook domain as an :class:`affordance.RolloutSimulator`: (scene, TAG) -> pi_hat -> outcome.
+
+The core estimates y^pi_hat(s, a) by "restore s, apply a, follow pi_hat until done, measure"
+(:func:`affordance.estimate_consequences`). Here
+
+* **s** is a scene (:class:`SceneState`): the settled tangle with the gripper parked, as the
+  TAG dataset recorded it (``scene_table()["state"]``). ``reset_to(scene, rng)`` restores it
+  and draws the episode's seed from ``rng``;
+* **a**, "the action", is the grasp (:class:`TAGAction`): ``step(tag)`` restores the recorded
+  post-grasp state of that TAG (a :class:`~domains.hooks.rl.env.GraspStart`) through
+  ``HookDisentangleEnv.reset(options={"start": ...})``. The grasp is not re-simulated: the
+  dataset holds its exact result, so the label describes precisely the recorded grasp;
+* then the policy's manipulation actions follow: CM indices go to ``env.step`` (the env ends
+  the episode after N actions with its 0.1 m lift); a :class:`~domains.hooks.rl.baselines.FinalLift`
+  (SLM) lifts by its height and ends the episode.
+
+Outcomes (``measure()``), per episode:
+
+* ``success``: 1 if the env (or the SLM lift) reported success, else 0;
+* ``drop``: 1 if the hook dropped during a manipulation action, or is no longer held
+  (finger width outside [0.0163, 0.038] m) after the final lift; 0 for an unstable episode;
+* ``ngom``: sum over the episode's motions (manipulation actions *and* the final lift) of the
+  mean centre translation of the non-grasped hooks, metres. The translation variant: the
+  paper's metres-plus-quaternion sum is not used (REFERENCE.md section 5);
+* ``unstable``, ``out_of_workspace``: 0/1 flags (not measurements; reported by the evaluation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from affordance import Measurement
+from domains.hooks.rl.baselines import FinalLift
+from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
+from domains.hooks.sim.actions import lift
+from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.sim.measurements import movement
+
+__all__ = ["HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]
+
+HOOK_MEASUREMENTS: tuple[Measurement, ...] = (
+    Measurement(name="success", kind="probability",
+                description="the grasped hook is lifted alone (only gripper contacts) at the end"),
+    Measurement(name="drop", kind="probability",
+                description="the hook dropped during the episode or is not held after the lift"),
+    Measurement(name="ngom", kind="value", bounds=(0.0, math.inf), unit="m",
+                description="sum over motions of the mean centre translation of the other hooks"),
+)
+"""y1 = P(success), y2 = P(drop), y3 = NGOM (translation, m): the paper's three measurements."""
+
+
+@dataclass(frozen=True)
+class SceneState:
+    """A settled scene of the TAG dataset (gripper parked): the s of (s, a)."""
+
+    scene_id: int
+    state: np.ndarray
+
+
+@dataclass(frozen=True)
+class TAGAction:
+    """A recorded TAG: ``row`` in the TAG dataset, its scene and its post-grasp start."""
+
+    row: int
+    scene_id: int
+    start: GraspStart
+
+
+class HookRolloutSimulator:
+    """``RolloutSimulator`` over one :class:`HookDisentangleEnv` (module docstring)."""
+
+    def __init__(self, env: HookDisentangleEnv) -> None:
+        if not isinstance(env, HookDisentangleEnv):
+            raise InvalidConfigError(f"HookRolloutSimulator needs a HookDisentangleEnv, got {type(env).__name__}")
+        self.env = env
+        self._scene: SceneState | None = None
+        self._seed = 0
+        self._phase = "idle"  # idle -> scene -> running -> done
+        self._hook = 0
+        self._baseline: tuple[int, ...] = ()
+        self._outcome: dict[str, float] = {}
+        self._row = -1
+        self.episode_log: list[tuple[int, dict[str, float]]] = []
+        """(TAG row, outcome) of every finished episode, appended by :meth:`measure`."""
+
+    def reset_to(self, state: SceneState, rng: np.random.Generator) -> None:
+        if not isinstance(state, SceneState):
+            raise InvalidConfigError(f"reset_to expects a SceneState, got {type(state).__name__}")
+        scene = self.env.scene
+        scene.set_state(np.asarray(state.state, dtype=np.float64))
+        mujoco.mj_forward(scene.model, scene.data)
+        self._scene = state
+        self._seed = int(rng.integers(0, 2**63 - 1))
+        self._phase = "scene"
+        return None
+
+    def step(self, action: Any) -> tuple[Any, bool]:
+        if self._phase == "scene":
+            return self._grasp(action), False
+        if self._phase != "running":
+            raise InvalidConfigError(f"step() in phase {self._phase!r}: call reset_to(scene) first")
+        if isinstance(action, FinalLift):
+            self._final_lift(action.height)
+            return None, True
+        obs, _, terminated, truncated, info = self.env.step(action)
+        o = self._outcome
+        o["ngom"] += float(info["ngom_translation"]) + float(info["lift_ngom_translation"])
+        o["unstable"] = float(info["unstable"])
+        o["out_of_workspace"] = float(info["out_of_workspace"])
+        o["success"] = float(info["success"])
+        still_lost = bool(info["lifted"]) and not info["unstable"] and self.env.measure.dropped()
+        o["drop"] = float(bool(info["dropped"]) or still_lost)
+        if terminated or truncated:
+            self._phase = "done"
+        return obs, self._phase == "done"
+
+    def _grasp(self, action: Any) -> np.ndarray:
+        if not isinstance(action, TAGAction):
+            raise InvalidConfigError(f"the first action after reset_to must be a TAGAction, got {action!r}")
+        assert self._scene is not None
+        if action.scene_id != self._scene.scene_id:
+            raise InvalidConfigError(
+                f"TAG row {action.row} belongs to scene {action.scene_id}, not to the restored scene "
+                f"{self._scene.scene_id}")
+        obs, _ = self.env.reset(seed=self._seed, options={"start": action.start})
+        self._hook = int(action.start.hook)
+        self._row = int(action.row)
+        self._baseline = self.env.measure.warning_counts()
+        self._outcome = {"success": 0.0, "drop": 0.0, "ngom": 0.0, "unstable": 0.0, "out_of_workspace": 0.0}
+        self._phase = "running"
+        return obs
+
+    def _final_lift(self, height: float) -> None:
+        env, meas = self.env, self.env.measure
+        before = meas.hook_poses()
+        lift(env.gripper, height, env.motion, stop=meas.stop_predicate(self._baseline))
+        unstable = meas.unstable(self._baseline)
+        o = self._outcome
+        o["unstable"] = float(unstable)
+        if not unstable:
+            o["success"] = float(meas.success(self._hook))
+            o["drop"] = float(meas.dropped())
+            o["out_of_workspace"] = float(meas.out_of_workspace())
+            o["ngom"] += movement(before, meas.hook_poses(), self._hook).translation
+        self._phase = "done"
+
+    def measure(self) -> dict[str, float]:
+        if self._phase != "done":
+            raise InvalidConfigError(f"measure() before the episode ended (phase {self._phase!r})")
+        out = dict(self._outcome)
+        self.episode_log.append((self._row, out))
+        return out

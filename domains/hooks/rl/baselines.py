@@ -1,0 +1,98 @@
+"""Baseline manipulation policies pi_hat for the hook domain: ``SLM`` and ``RandomCM``.
+
+Both satisfy :class:`affordance.policies.BaselinePolicy` (``name`` + ``act(observation, rng)``)
+and are followed after a grasp (a TAG) in :mod:`domains.hooks.experiments.rollouts`.
+
+* ``SLM`` (straight lift motion, paper section 5): no manipulation action; the grasped hook is
+  lifted straight up by ``lift_height`` (0.15 m in the paper, 0.10 m in the authors' code;
+  REFERENCE.md section 3). Its single action is a :class:`FinalLift`, which the rollout adapter
+  executes and which ends the episode. Deterministic: the generator is not read.
+* ``RandomCM``: uniform random CM actions, a_t ~ U{0, ..., 11}, drawn from the generator
+  passed to ``act``; the environment ends the episode after N of them (N = 3) with its own
+  scripted 0.1 m lift. A stochastic stand-in for the paper's double-DQN CM agent (which is
+  trained in a later stage of the project), so its consequences are estimated from several
+  rollouts per TAG.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from domains.hooks.sim.errors import InvalidConfigError
+
+__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline"]
+
+PAPER_SLM_LIFT_HEIGHT = 0.15  # m, the paper; the authors' code lifted 0.10 m
+N_CM_ACTIONS = 12  # +-x, +-y, +-z, +-rx, +-ry, +-rz
+
+
+@dataclass(frozen=True)
+class FinalLift:
+    """Lift the grasped hook straight up by ``height`` (m) and end the episode."""
+
+    height: float
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.height, int | float) and math.isfinite(self.height) and 0.0 < self.height <= 0.3):
+            raise InvalidConfigError(f"FinalLift height must be in (0, 0.3] m, got {self.height!r}")
+
+
+class SLM:
+    """Straight-lift baseline: ``act`` always returns ``FinalLift(lift_height)``."""
+
+    deterministic = True
+
+    def __init__(self, lift_height: float = PAPER_SLM_LIFT_HEIGHT) -> None:
+        self._lift = FinalLift(lift_height)
+
+    @property
+    def name(self) -> str:
+        return "SLM"
+
+    @property
+    def lift_height(self) -> float:
+        return self._lift.height
+
+    def act(self, observation: Any, rng: np.random.Generator) -> FinalLift:
+        return self._lift
+
+    def __repr__(self) -> str:
+        return f"SLM(lift_height={self.lift_height})"
+
+
+class RandomCM:
+    """Uniformly random CM action indices ``0 .. n_actions-1`` from the caller's generator."""
+
+    deterministic = False
+
+    def __init__(self, n_actions: int = N_CM_ACTIONS) -> None:
+        if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
+            raise InvalidConfigError(f"RandomCM needs n_actions >= 1, got {n_actions!r}")
+        self.n_actions = n_actions
+
+    @property
+    def name(self) -> str:
+        return "RandomCM"
+
+    def act(self, observation: Any, rng: np.random.Generator) -> int:
+        return int(rng.integers(self.n_actions))
+
+    def __repr__(self) -> str:
+        return f"RandomCM(n_actions={self.n_actions})"
+
+
+BASELINES = ("SLM", "RandomCM")
+"""Names accepted by :func:`make_baseline`."""
+
+
+def make_baseline(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT) -> SLM | RandomCM:
+    """The baseline policy called ``name`` (one of :data:`BASELINES`)."""
+    if name == "SLM":
+        return SLM(slm_lift_height)
+    if name == "RandomCM":
+        return RandomCM()
+    raise InvalidConfigError(f"unknown baseline policy {name!r}; expected one of {', '.join(BASELINES)}")
