@@ -128,8 +128,8 @@ class MapSection(_Section):
     hidden_sizes: tuple[int, ...] = (64, 64)
     batch_size: int = Field(128, ge=2)
     learning_rate: float = Field(1e-3, gt=0.0)
-    weight_decay: float = Field(1e-4, ge=0.0)
-    steps_grid: tuple[int, ...] = (150, 400, 1000)
+    weight_decay: float = Field(1e-2, ge=0.0)
+    steps_grid: tuple[int, ...] = (50, 100, 200, 400)
     n_threads: int = Field(1, ge=1)
 
     @field_validator("steps_grid", "hidden_sizes")
@@ -199,7 +199,7 @@ class RunConfig(_Section):
 
     name: str = Field("default", pattern=r"^[A-Za-z0-9_.-]+$")
     task: str = "3C"
-    grasps: int = Field(400, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
+    grasps: int = Field(1000, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
     seed: int = Field(0, ge=0)
     collect: CollectSection = CollectSection()
     label: LabelSection = LabelSection()

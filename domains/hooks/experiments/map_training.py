@@ -16,7 +16,8 @@ the VALIDATION-split scenes is kept,
 with BCE(y, p) = -mean(y log p + (1 - y) log(1 - p)) on the label rates. Held-out metrics on
 the TEST-split scenes: success and drop BCE, success AUC against the binarised label
 (rate >= 0.5), NGOM mean absolute error (m); and, as a floor, the same scores of the constant
-prediction (train mean rates, train median NGOM).
+prediction (train mean rates, train median NGOM). The same scores on the validation scenes are
+kept too (``"validation"``): they are also unseen in training, but chose the training length.
 
 Outputs in ``maps/``: ``<policy>.npz`` (the pose+latent MAP, pickle-free), ``<policy>.pose.npz``,
 ``<policy>.train.npz`` (the exact rows it was trained on, an AffordanceDataset, so anyone can
@@ -121,12 +122,14 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
         entry: dict[str, Any] = {
             "n_train": len(train), "n_validation": len(val), "n_test": len(test),
             "train_scenes": int(np.unique(train.groups).size), "test_scenes": int(np.unique(test.groups).size),
-            "constant": heldout_metrics(Y_te, prior),
+            "constant": {**heldout_metrics(Y_te, prior),
+                         "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
         }
         for variant, pose_only, file in (("pose+latent", False, f"{policy}.npz"), ("pose", True, f"{policy}.pose.npz")):
             pred, selection = fit_map(train, val, section, seed, pose_only=pose_only)
             pred.save(out / file)
             entry[variant] = {**heldout_metrics(Y_te, pred.predict(_columns(test, pose_only))),
+                              "validation": heldout_metrics(np.asarray(val.Y), pred.predict(_columns(val, pose_only))),
                               "selection": selection, "file": file, "n_features": int(pred.n_features_in_)}
         metrics[policy] = entry
     return metrics

@@ -72,15 +72,18 @@ def format_table(results: dict[str, Any]) -> str:
 
 
 def _map_table(metrics: dict[str, Any]) -> str:
-    lines = ["| policy | model | success BCE | success AUC | drop BCE | NGOM MAE (m) | steps |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| policy | model | test: success BCE | success AUC | NGOM MAE (m) | validation: success BCE | "
+             "success AUC | NGOM MAE (m) | steps |", "|---|---|---|---|---|---|---|---|---|"]
     for policy, m in metrics.items():
         for variant in ("pose+latent", "pose", "constant"):
-            v = m[variant]
+            v, w = m[variant], m[variant]["validation"]
             steps = v.get("selection", {}).get("steps", "-")
             lines.append(f"| {policy} | {variant} | {v['success_bce']:.3f} | {_f(v['success_auc'], 3)} | "
-                         f"{v['drop_bce']:.3f} | {v['ngom_mae']:.4f} | {steps} |")
-    return "\n".join(lines) + "\n"
+                         f"{v['ngom_mae']:.4f} | {w['success_bce']:.3f} | {_f(w['success_auc'], 3)} | "
+                         f"{w['ngom_mae']:.4f} | {steps} |")
+    counts = "; ".join(f"{p}: {m['n_train']} train TAGs ({m['train_scenes']} scenes), {m['n_validation']} "
+                       f"validation, {m['n_test']} test ({m['test_scenes']} scenes)" for p, m in metrics.items())
+    return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
 def _paper_table(task: str) -> str:
@@ -186,8 +189,10 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         table,
         "\n![success vs discarded](success_vs_discarded.png)\n",
         "## MAP on held-out test scenes: pose alone vs pose + latent\n",
-        "Scores against the label rates of the test-split TAGs (AUC against rate >= 0.5); "
-        "'constant' predicts the train mean rates and median NGOM.\n",
+        "Scores against the label rates of the held-out TAGs (AUC against rate >= 0.5): test scenes, "
+        "and validation scenes (unseen in training too, but they chose the training length); "
+        "'constant' predicts the train mean rates and median NGOM. Lower BCE / MAE and higher AUC "
+        "are better; the latent feature carries information where pose+latent beats pose.\n",
         _map_table(metrics),
         "\n![reliability](reliability.png)\n",
         "## The paper's figures (not comparable one to one)\n",

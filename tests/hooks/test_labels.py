@@ -1,0 +1,90 @@
+"""Labels: reproducible from the seed whatever the chunking, resumable per chunk, and the
+rollout adapter's episode protocol (scene, then the TAG, then the policy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affordance import AffordanceDataset, RolloutSimulator
+from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags, rollout_chunk
+from domains.hooks.experiments.rollouts import HookRolloutSimulator, SceneState, TAGAction
+from domains.hooks.rl.baselines import FinalLift
+from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
+from domains.hooks.sim.errors import InvalidConfigError
+from tests.hooks.tiny_run import tiny_run
+
+
+def _table():
+    _root, summary = tiny_run()
+    return load_tags(summary.folder.tags)
+
+
+def _job(seed: int = 7, policy: str = "RandomCM", n_rollouts: int = 2) -> RolloutJob:
+    table = _table()
+    return RolloutJob(tags_path=str(table.path), task=table.task, policy=policy, slm_lift_height=0.15,
+                      max_actions=3, n_rollouts=n_rollouts, seed=seed)
+
+
+def test_labels_are_reproducible_from_the_seed_whatever_the_chunking():
+    _rows_a, Y_a, std_a, _ = rollout_chunk(_job(), [0, 1, 2, 3])
+    _rows_b, Y_b, std_b, _ = rollout_chunk(_job(), [3, 1])  # other chunk, other order
+    np.testing.assert_array_equal(Y_a[[3, 1]], Y_b)
+    np.testing.assert_array_equal(std_a[[3, 1]], std_b)
+    _, Y_c, _, _ = rollout_chunk(_job(seed=8), [0, 1, 2, 3])
+    assert not np.array_equal(Y_a[:, 2], Y_c[:, 2])  # another seed, other random actions
+
+
+def test_saved_labels_equal_a_fresh_labelling(tmp_path):
+    _root, summary = tiny_run()
+    saved = AffordanceDataset.load(summary.folder.label_file("RandomCM"))
+    rows = [0, 2, 5]
+    _, Y, _, _ = rollout_chunk(_job(seed=11), rows)  # the tiny run's label seed
+    np.testing.assert_array_equal(saved.Y[rows], Y)
+
+
+def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
+    table = _table()
+    job = _job()
+    first = label_policy(table, job, tmp_path / "a.npz", chunk_rows=4)
+    parts = tmp_path / "b.parts"
+    parts.mkdir()
+    first.subset(np.arange(4)).save(parts / "part-0000000-0000003.npz")  # chunk 0 already done
+    calls = []
+    import domains.hooks.experiments.labels as labels
+
+    real = labels.rollout_chunk
+    monkeypatch.setattr(labels, "rollout_chunk", lambda j, rows: calls.append(list(rows)) or real(j, rows))
+    second = label_policy(table, job, tmp_path / "b.npz", chunk_rows=4)
+    assert [0, 1, 2, 3] not in calls and len(calls) == len(range(4, len(table), 4))
+    np.testing.assert_array_equal(first.Y, second.Y)
+    assert not parts.exists()
+
+
+def test_rollout_adapter_protocol():
+    table = _table()
+    env = HookDisentangleEnv(task=table.task)
+    sim = HookRolloutSimulator(env)
+    assert isinstance(sim, RolloutSimulator)
+    sid = int(table.scene_ids[0])
+    scene = SceneState(sid, table.scene_states[sid])
+    tag = TAGAction(0, sid, GraspStart(table.states[0], int(table.hooks[0])))
+    with pytest.raises(InvalidConfigError, match="call reset_to"):
+        sim.step(0)
+    sim.reset_to(scene, np.random.default_rng(0))
+    with pytest.raises(InvalidConfigError, match="must be a TAGAction"):
+        sim.step(4)
+    other = next(i for i in range(len(table)) if table.scene_ids[i] != sid)
+    with pytest.raises(InvalidConfigError, match=f"belongs to scene {int(table.scene_ids[other])}"):
+        sim.step(TAGAction(other, int(table.scene_ids[other]), GraspStart(table.states[other], 0)))
+    obs, done = sim.step(tag)
+    assert not done and obs.shape == env.observation_space.shape
+    with pytest.raises(InvalidConfigError, match="before the episode ended"):
+        sim.measure()
+    # the restored post-grasp state is the recorded one
+    np.testing.assert_allclose(env.scene.get_state(), table.states[0])
+    _, done = sim.step(FinalLift(0.15))
+    out = sim.measure()
+    assert done and set(out) >= {"success", "drop", "ngom", "unstable"}
+    assert out["success"] in (0.0, 1.0) and out["ngom"] >= 0.0
+    assert sim.episode_log[-1][0] == 0

@@ -1,0 +1,127 @@
+"""``gam run`` end to end on a tiny configuration: valid outputs, held-out test scenes, skipped
+reruns, refused configuration changes, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from affordance import AffordanceDataset, MLPAffordancePredictor
+from domains.hooks.cli import main
+from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.experiments.pipeline import RunFolder, run_pipeline
+from domains.hooks.grasping.dataset import TAGDataset
+from domains.hooks.grasping.split import SPLITS
+from tests.hooks.tiny_run import tiny_config, tiny_run
+
+
+def _folder() -> RunFolder:
+    _root, summary = tiny_run()
+    return summary.folder
+
+
+def test_tiny_run_produces_every_output():
+    _root, summary = tiny_run()
+    folder = summary.folder
+    assert summary.stages == dict.fromkeys(STAGES, "ran")
+    assert RunConfig.load(folder.config) == tiny_config()
+    status = json.loads(folder.status.read_text())
+    assert set(status) == set(STAGES)
+    for p in ("SLM", "RandomCM"):
+        ds = AffordanceDataset.load(folder.label_file(p))
+        assert ds.measurement_names == ["success", "drop", "ngom"]
+        assert ds.metadata["policy"] == p and ds.metadata["seed"] == 11
+        assert ds.n_features == 12 + 256
+        MLPAffordancePredictor.load(folder.maps / f"{p}.npz")
+        assert MLPAffordancePredictor.load(folder.maps / f"{p}.pose.npz").n_features_in_ == 12
+    report = (folder.report / "report.md").read_text()
+    assert "| SLM |" in report and "RandomCM-III:0.1" in report and "paper" in report
+    for fig in ("success_vs_discarded.png", "reliability.png"):
+        data = (folder.report / fig).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    results = json.loads((folder.report / "results.json").read_text())
+    assert results["config"]["seeds"]["evaluate"] == [13]
+    assert summary.table.startswith("| case |")
+
+
+def test_no_test_scene_in_map_training_data():
+    folder = _folder()
+    tags = TAGDataset.open(folder.tags)
+    sid = tags.column("scene_id")
+    test_scenes = set(sid[tags.split_of_scenes(sid) == "test"].tolist())
+    assert test_scenes  # the tiny split has test scenes
+    for p in ("SLM", "RandomCM"):
+        train = AffordanceDataset.load(folder.maps / f"{p}.train.npz")
+        assert not set(np.unique(train.groups).tolist()) & test_scenes
+        assert (train.extras["split"] == SPLITS.index("train")).all()
+        metrics = json.loads((folder.maps / "metrics.json").read_text())[p]
+        assert metrics["n_train"] == len(train)
+
+
+def test_labels_cover_every_tag_with_its_split():
+    folder = _folder()
+    tags = TAGDataset.open(folder.tags)
+    labels = AffordanceDataset.load(folder.label_file("RandomCM"))
+    np.testing.assert_array_equal(labels.extras["row"], np.arange(len(tags)))
+    np.testing.assert_array_equal(labels.groups, tags.column("scene_id"))
+    codes = np.array([SPLITS.index(s) for s in tags.split_of_scenes(tags.column("scene_id"))])
+    np.testing.assert_array_equal(labels.extras["split"], codes)
+    train_rows = labels.extras["split"] == 0
+    np.testing.assert_allclose(labels.X[train_rows], tags.split("train").inputs())
+
+
+def test_rerun_skips_every_finished_stage():
+    root, _ = tiny_run()
+    again = run_pipeline(tiny_config(), runs_dir=root, progress=False, log=lambda _: None)
+    assert again.stages == dict.fromkeys(STAGES, "skipped")
+
+
+def test_changed_config_without_force_is_an_error():
+    root, _ = tiny_run()
+    with pytest.raises(RunConfigMismatchError, match=r"fields differ: grasps.*--force"):
+        run_pipeline(tiny_config(grasps=11), runs_dir=root, progress=False, log=lambda _: None)
+
+
+def test_force_recomputes_only_what_changed(tmp_path):
+    import shutil
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    changed = tiny_config(evaluate={"n_seeds": 1, "intents": {"RandomCM": ["I:0.3"]}})
+    with pytest.raises(RunConfigMismatchError):
+        run_pipeline(changed, runs_dir=tmp_path, progress=False, log=lambda _: None)
+    out = run_pipeline(changed, runs_dir=tmp_path, force=True, progress=False, log=lambda _: None)
+    assert out.stages == {"collect": "skipped", "label": "skipped", "map": "skipped",
+                          "evaluate": "ran", "report": "ran"}
+    names = [c["name"] for c in json.loads((tmp_path / "tiny" / "evaluation" / "results.json").read_text())["cases"]]
+    assert names == ["SLM", "RandomCM", "RandomCM-I:0.3"]
+
+
+def test_a_damaged_output_reruns_its_stage(tmp_path):
+    import shutil
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    (tmp_path / "tiny" / "maps" / "SLM.npz").write_bytes(b"not an archive")
+    out = run_pipeline(tiny_config(), runs_dir=tmp_path, progress=False, log=lambda _: None)
+    assert out.stages["label"] == "skipped" and out.stages["map"] == "ran"
+    MLPAffordancePredictor.load(tmp_path / "tiny" / "maps" / "SLM.npz")
+
+
+def test_a_stage_alone_needs_its_inputs(tmp_path):
+    with pytest.raises(RunError, match="needs stage 'collect'"):
+        run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["label"], progress=False, log=lambda _: None)
+    with pytest.raises(RunError, match="unknown stages"):
+        run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["train"], progress=False, log=lambda _: None)
+
+
+def test_cli_refuses_a_changed_config_and_reads_a_config_file(capsys):
+    root, summary = tiny_run()
+    args = ["run", "--runs-dir", str(root), "--name", "tiny", "--no-progress"]
+    assert main(args) == 2  # the defaults differ from the tiny configuration
+    assert "--force" in capsys.readouterr().err
+    assert main([*args, "--config", str(summary.folder.config)]) == 0
+    out = capsys.readouterr().out
+    assert "| RandomCM |" in out and "report: " in out and "collect skipped" in out

@@ -1,0 +1,39 @@
+"""A tiny ``gam run`` shared by the pipeline tests: 2C, a handful of TAGs, a tiny MAP, 1 seed.
+
+Built once per test process (``tiny_run()`` is cached) in a temporary folder removed at exit.
+The split seed 5 puts scenes 0..3 in test, train, train, validation, so every split has rows.
+"""
+
+from __future__ import annotations
+
+import atexit
+import functools
+import shutil
+import tempfile
+from pathlib import Path
+
+from domains.hooks.experiments.config import RunConfig, Seeds
+from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
+
+SPLIT_SEED = 5
+
+
+def tiny_config(**changes: object) -> RunConfig:
+    data: dict[str, object] = {
+        "name": "tiny", "task": "2C", "grasps": 10, "seed": 3,
+        "collect": {"grasps_per_scene": 3, "scenes_per_shard": 1, "train": 0.5, "validation": 0.25},
+        "label": {"rollouts": {"SLM": 1, "RandomCM": 2}, "chunk_rows": 4},
+        "map": {"hidden_sizes": [8], "steps_grid": [5, 20], "batch_size": 8},
+        "evaluate": {"n_seeds": 1, "intents": {"RandomCM": ["I:0.5", "III:0.1"], "SLM": ["I:0.5"]}},
+        "seeds": Seeds(collect=3, split=SPLIT_SEED, labels=11, map=12, evaluate=(13,)).model_dump(),
+    }
+    data.update(changes)
+    return RunConfig(**data)
+
+
+@functools.lru_cache(maxsize=1)
+def tiny_run() -> tuple[Path, RunSummary]:
+    root = Path(tempfile.mkdtemp(prefix="gam-tiny-run-"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
+    summary = run_pipeline(tiny_config(), runs_dir=root, workers=1, progress=False, log=lambda _: None)
+    return root, summary
