@@ -151,16 +151,19 @@ def parse_intent(label: str) -> Any:
     "IV:0.9-0.1", ...) or the same grammar at another threshold ("I:0.5" = strategy I at 0.5)."""
     from affordance.errors import AffordanceError
     from affordance.filters import PAPER_INTENTS, strategy_I, strategy_II, strategy_III, strategy_IV
+    from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 
-    if label in PAPER_INTENTS:
-        return PAPER_INTENTS[label]
     strategy, _, value = label.partition(":")
     try:
-        if strategy == "IV":
+        if label in PAPER_INTENTS:
+            intent = PAPER_INTENTS[label]
+        elif strategy == "IV":
             t1, t3 = (float(v) for v in value.split("-"))
-            return strategy_IV(t1, t3)
-        build = {"I": strategy_I, "II": strategy_II, "III": strategy_III}[strategy]
-        return build(float(value))
+            intent = strategy_IV(t1, t3)
+        else:
+            intent = {"I": strategy_I, "II": strategy_II, "III": strategy_III}[strategy](float(value))
+        intent.check_measurements(HOOK_MEASUREMENTS)
+        return intent
     except (KeyError, ValueError, AffordanceError) as err:
         raise InvalidConfigError(
             f"intent label {label!r} is not 'I:t', 'II:t', 'III:t' or 'IV:t1-t3' with valid thresholds "

@@ -27,14 +27,13 @@ Outcomes (``measure()``), per episode:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
 
-from affordance import Measurement
+from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.sim.actions import lift
@@ -42,16 +41,6 @@ from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.measurements import movement
 
 __all__ = ["HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]
-
-HOOK_MEASUREMENTS: tuple[Measurement, ...] = (
-    Measurement(name="success", kind="probability",
-                description="the grasped hook is lifted alone (only gripper contacts) at the end"),
-    Measurement(name="drop", kind="probability",
-                description="the hook dropped during the episode or is not held after the lift"),
-    Measurement(name="ngom", kind="value", bounds=(0.0, math.inf), unit="m",
-                description="sum over motions of the mean centre translation of the other hooks"),
-)
-"""y1 = P(success), y2 = P(drop), y3 = NGOM (translation, m): the paper's three measurements."""
 
 
 @dataclass(frozen=True)

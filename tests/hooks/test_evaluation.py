@@ -1,0 +1,86 @@
+"""The evaluation protocol: consistent counts, exact binomial intervals, test scenes only."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from affordance import AffordanceDataset
+from domains.hooks.experiments.config import RunConfig, parse_intent
+from domains.hooks.experiments.evaluation import binomial_interval, case_counts, summarise_case
+from domains.hooks.grasping.dataset import TAGDataset
+from domains.hooks.sim.errors import InvalidConfigError
+from tests.hooks.tiny_run import tiny_run
+
+
+def test_case_counts_add_up():
+    accept = np.array([True, False, True, True, False])
+    Y = np.array([[1, 0, 0.1], [1, 0, 0.2], [0, 1, 0.3], [1, 0, 0.4], [0, 0, 9.0]], dtype=float)
+    c = case_counts(accept, Y)
+    assert c["executed"] + c["discarded"] == c["drawn"] == 5
+    assert (c["executed"], c["successes"], c["drops"]) == (3, 2, 1)
+    assert c["ngom_sum"] == pytest.approx(0.8)  # the discarded rows are not read
+
+
+def test_summary_pools_seeds_with_exact_intervals():
+    a = case_counts(np.ones(10, bool), np.tile([1.0, 0.0, 0.1], (10, 1)))
+    b = case_counts(np.r_[np.ones(5, bool), np.zeros(5, bool)], np.tile([0.0, 1.0, 0.3], (10, 1)))
+    s = summarise_case([a, b], 0.95)
+    assert (s["drawn"], s["executed"], s["discarded"]) == (20, 15, 5)
+    assert s["success_pct"] == pytest.approx(100 * 10 / 15)
+    assert s["discarded_pct"] == pytest.approx(25.0)
+    assert s["ngom_mean"] == pytest.approx((1.0 + 1.5) / 15)
+    lo, hi = s["success_ci"]
+    assert lo < s["success_pct"] < hi
+    assert [p["success_pct"] for p in s["per_seed"]] == [100.0, 0.0]
+    # Clopper-Pearson: 0 of 10 -> [0, 1 - 0.025^(1/10)]
+    lo0, hi0 = binomial_interval(0, 10, 0.95)
+    assert lo0 == 0.0 and hi0 == pytest.approx(1 - 0.025 ** 0.1)
+    assert binomial_interval(0, 0, 0.95) == (None, None)
+    empty = summarise_case([case_counts(np.zeros(4, bool), np.zeros((4, 3)))], 0.95)
+    assert empty["success_pct"] is None and empty["discarded_pct"] == 100.0
+
+
+def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
+    _root, summary = tiny_run()
+    folder = summary.folder
+    config = RunConfig.load(folder.config)
+    results = json.loads((folder.evaluation / "results.json").read_text())
+    n_seeds = len(results["seeds"])
+    for c in results["cases"]:
+        assert c["executed"] + c["discarded"] == c["drawn"] == results["n_test_tags"] * n_seeds
+        assert 0 <= c["successes"] <= c["executed"] and 0 <= c["drops"] <= c["executed"]
+        if c["intent"] is None:
+            assert c["discarded"] == 0
+    names = [c["name"] for c in results["cases"]]
+    expected = [n for p in config.label.policies for n in
+                (p, *(f"{p}-{lab}" for lab in config.evaluate.intents.get(p, ())))]
+    assert names == expected
+    tags = TAGDataset.open(folder.tags)
+    for p in config.label.policies:
+        realised = AffordanceDataset.load(folder.evaluation / f"outcomes-{p}.npz")
+        assert set(tags.split_of_scenes(realised.groups)) == {"test"}
+        assert set(realised.Y[:, 0]) <= {0.0, 1.0}  # single fresh rollouts
+    assert results["checks"]["SLM_fresh_equals_label"] == 1.0
+
+
+def test_fresh_outcomes_are_not_the_label_rollouts():
+    _root, summary = tiny_run()
+    folder = summary.folder
+    labels = AffordanceDataset.load(folder.label_file("RandomCM"))
+    realised = AffordanceDataset.load(folder.evaluation / "outcomes-RandomCM.npz")
+    assert labels.metadata["seed"] not in json.loads((folder.evaluation / "results.json").read_text())["seeds"]
+    by_row = {int(r): i for i, r in enumerate(labels.extras["row"])}
+    lab_ngom = labels.Y[[by_row[int(r)] for r in realised.extras["row"]], 2]
+    assert not np.allclose(lab_ngom, realised.Y[:, 2])
+
+
+def test_intent_labels():
+    assert parse_intent("IV:0.8-0.2").measurement_names == ("success", "ngom")
+    assert parse_intent("I:0.5").measurement_names == ("success",)
+    with pytest.raises(InvalidConfigError, match=r"'V:0\.1' is not"):
+        parse_intent("V:0.1")
+    with pytest.raises(InvalidConfigError, match=r"'I:1\.5'"):
+        parse_intent("I:1.5")
