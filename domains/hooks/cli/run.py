@@ -1,7 +1,8 @@
 """``gam run``: the end-to-end GAM pipeline on a small embedded default.
 
     gam run --name default --task 3C --grasps 1000 --workers 2 --seed 0
-            [--stages collect,label,map,evaluate,report] [--force] [--runs-dir runs]
+            [--stages collect,label,map,evaluate,report] [--redo STAGES] [--force]
+            [--runs-dir runs]
 
 Stages: collect TAGs -> label them with the baseline policies (SLM, RandomCM) -> fit the MAP on
 train scenes -> evaluate unfiltered and filtered cases on test scenes -> report. Every stage
@@ -47,9 +48,10 @@ def _run(args: argparse.Namespace) -> int:
         data.pop("seeds", None)
     config = RunConfig(**data)
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
+    redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
     summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=args.workers,
-                           force=args.force, progress=not args.no_progress)
+                           force=args.force, progress=not args.no_progress, redo=redo)
     print()
     if summary.table:
         print(summary.table)
@@ -71,6 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
     p.add_argument("--workers", type=int, default=1, help="worker processes for collection and rollouts")
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
+    p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")
     p.add_argument("--runs-dir", default="runs", help="parent folder of run folders (default runs)")
     p.add_argument("--config", default=None, help="a RunConfig JSON file to start from")

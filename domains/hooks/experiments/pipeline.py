@@ -230,10 +230,12 @@ def run_pipeline(
     force: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    redo: Sequence[str] = (),
 ) -> RunSummary:
-    """Run ``stages`` (default: all, in order) of the pipeline into ``runs_dir/<config.name>``."""
+    """Run ``stages`` (default: all, in order) of the pipeline into ``runs_dir/<config.name>``;
+    the stages in ``redo`` run even when finished (e.g. a report after a code change)."""
     wanted = list(STAGES) if stages is None else list(stages)
-    bad = [s for s in wanted if s not in STAGES]
+    bad = [s for s in [*wanted, *redo] if s not in STAGES]
     if bad:
         raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
     if workers < 1:
@@ -244,7 +246,7 @@ def run_pipeline(
     for stage in (s for s in STAGES if s in wanted):
         status = folder.read_status()
         fp = config.fingerprint(stage)
-        if status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config):
+        if stage not in redo and status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config):
             summary.stages[stage] = "skipped"
             log(f"[{stage}] done earlier and valid: skipped")
             continue

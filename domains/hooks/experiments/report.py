@@ -113,24 +113,28 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
 
     out = folder.report
     names = []
-    fig, ax = plt.subplots(figsize=(7.5, 5.0), dpi=110)
-    markers = {"SLM": "s", "RandomCM": "o"}
-    for c in results["cases"]:
-        name = c["name"]
-        if c["success_pct"] is None:
-            continue
-        lo, hi = c["success_ci"]
-        y = c["success_pct"]
-        ax.errorbar(c["discarded_pct"], y, yerr=[[y - lo], [hi - y]], fmt=markers.get(c["policy"], "o"),
-                    capsize=3, label=f"{name} (n={c['executed']})")
-        ax.annotate(name, (c["discarded_pct"], y), textcoords="offset points", xytext=(5, 4), fontsize=7)
-    ax.set_xlabel("discarded TAGs (% of drawn)")
-    ax.set_ylabel("success (% of executed), 95 % CI")
-    ax.set_xlim(-5, 105)
-    ax.set_ylim(-5, 105)
-    ax.grid(alpha=0.3)
-    ax.set_title("Success vs discarded grasps, test scenes (cf. paper Fig. 7/8)")
-    ax.legend(fontsize=7, loc="lower right")
+    fig, axes = plt.subplots(1, len(policies), figsize=(5.2 * len(policies), 4.6), dpi=110, squeeze=False)
+    for ax, policy in zip(axes[0], policies, strict=True):
+        points: dict[tuple[float, float], list[str]] = {}
+        for c in results["cases"]:
+            if c["policy"] != policy or c["success_pct"] is None:
+                continue
+            lo, hi = c["success_ci"]
+            x, y = c["discarded_pct"], c["success_pct"]
+            ax.errorbar(x, y, yerr=[[y - lo], [hi - y]], fmt="o" if c["intent"] else "s", capsize=3,
+                        color="black" if c["intent"] is None else None)
+            points.setdefault((round(x, 6), round(y, 6)), []).append(
+                f"{c['intent'] or 'unfiltered'} (n={c['executed']})")
+        for k, ((x, y), labels) in enumerate(sorted(points.items())):
+            ax.annotate(" = ".join(labels), (x, y), textcoords="offset points",
+                        xytext=(6, 10 if k % 2 == 0 else -14), fontsize=7)
+        ax.set_xlabel("discarded TAGs (% of drawn)")
+        ax.set_ylabel("success (% of executed), 95 % CI")
+        ax.set_xlim(-5, 112)
+        ax.set_ylim(-5, 105)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{policy}: success vs discarded, test scenes")
+    fig.suptitle("cf. the paper's Fig. 7/8 (cases with no executed TAG are not drawn)", fontsize=8)
     fig.tight_layout()
     _save(fig, out / "success_vs_discarded.png")
     plt.close(fig)
@@ -172,6 +176,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
     table = format_table(results)
     figures = _figures(folder, results, config.label.policies)
     seeds = config.resolved_seeds
+    n_tags = sum(m["n_train"] + m["n_validation"] + m["n_test"] for m in list(metrics.values())[:1])
     checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.get("checks", {}).items())
     md = [
         f"# gam run `{config.name}`: task {config.task}\n",
@@ -199,7 +204,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "From the paper's Fig. 7/8 (REFERENCE.md section 1): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
         "was trained on, and NGOM in metres plus quaternion components. Ours: a random-CM stand-in, "
-        "a few hundred TAGs, held-out scenes, NGOM in metres.\n",
+        f"{n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",
         _paper_table(config.task),
         "\n## Checks and timings\n",
         checks or "- (none)\n",
