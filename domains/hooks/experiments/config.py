@@ -77,11 +77,11 @@ class _Section(BaseModel):
 class CollectSection(_Section):
     """TAG collection (:class:`domains.hooks.grasping.collect.CollectConfig`) and the split."""
 
-    grasps_per_scene: int = Field(6, ge=1, description="generator's top-k per scene")
-    scenes_per_shard: int = Field(8, ge=1)
-    train: float = Field(0.6, gt=0.0, lt=1.0, description="fraction of scenes for MAP training")
-    validation: float = Field(0.2, gt=0.0, lt=1.0, description="fraction for early stopping")
-    camera_backend: str = Field("raycast", pattern="^(auto|gl|raycast)$")
+    grasps_per_scene: int = Field(default=6, ge=1, description="generator's top-k per scene")
+    scenes_per_shard: int = Field(default=8, ge=1)
+    train: float = Field(default=0.6, gt=0.0, lt=1.0, description="fraction of scenes for MAP training")
+    validation: float = Field(default=0.2, gt=0.0, lt=1.0, description="fraction for early stopping")
+    camera_backend: str = Field(default="raycast", pattern="^(auto|gl|raycast)$")
 
     @model_validator(mode="after")
     def _leaves_test(self) -> CollectSection:
@@ -99,9 +99,9 @@ class LabelSection(_Section):
 
     policies: tuple[str, ...] = ("SLM", "RandomCM")
     rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 3})
-    slm_lift_height: float = Field(PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
-    max_actions: int = Field(3, ge=1, description="N manipulation actions before the env's lift")
-    chunk_rows: int = Field(32, ge=1, description="TAGs per resumable label chunk")
+    slm_lift_height: float = Field(default=PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
+    max_actions: int = Field(default=3, ge=1, description="N manipulation actions before the env's lift")
+    chunk_rows: int = Field(default=32, ge=1, description="TAGs per resumable label chunk")
 
     @field_validator("policies")
     @classmethod
@@ -126,11 +126,11 @@ class MapSection(_Section):
     early-stopping analogue; the paper used 512-512-256, batch 1024, 10_000 steps)."""
 
     hidden_sizes: tuple[int, ...] = (64, 64)
-    batch_size: int = Field(128, ge=2)
-    learning_rate: float = Field(1e-3, gt=0.0)
-    weight_decay: float = Field(1e-2, ge=0.0)
+    batch_size: int = Field(default=128, ge=2)
+    learning_rate: float = Field(default=1e-3, gt=0.0)
+    weight_decay: float = Field(default=1e-2, ge=0.0)
     steps_grid: tuple[int, ...] = (50, 100, 200, 400)
-    n_threads: int = Field(1, ge=1)
+    n_threads: int = Field(default=1, ge=1)
 
     @field_validator("steps_grid", "hidden_sizes")
     @classmethod
@@ -173,10 +173,10 @@ def parse_intent(label: str) -> Any:
 class EvaluateSection(_Section):
     """The paper's protocol in miniature on the test scenes (see :mod:`.evaluation`)."""
 
-    n_seeds: int = Field(3, ge=1, description="evaluation seeds (3 in the paper)")
-    draws: int | None = Field(None, ge=1, description="TAGs drawn per seed; None = every test TAG")
+    n_seeds: int = Field(default=3, ge=1, description="evaluation seeds (3 in the paper)")
+    draws: int | None = Field(default=None, ge=1, description="TAGs drawn per seed; None = every test TAG")
     intents: dict[str, tuple[str, ...]] = Field(default_factory=lambda: dict(_DEFAULT_INTENTS))
-    confidence: float = Field(0.95, gt=0.0, lt=1.0, description="two-sided Clopper-Pearson level")
+    confidence: float = Field(default=0.95, gt=0.0, lt=1.0, description="two-sided Clopper-Pearson level")
 
     @field_validator("intents")
     @classmethod
@@ -200,10 +200,10 @@ class Seeds(_Section):
 class RunConfig(_Section):
     """The whole ``gam run`` configuration (``config.json``)."""
 
-    name: str = Field("default", pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
     task: str = "3C"
-    grasps: int = Field(1000, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
-    seed: int = Field(0, ge=0)
+    grasps: int = Field(default=1000, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
+    seed: int = Field(default=0, ge=0)
     collect: CollectSection = CollectSection()
     label: LabelSection = LabelSection()
     map: MapSection = MapSection()

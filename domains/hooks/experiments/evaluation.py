@@ -97,7 +97,7 @@ def _realised(table: TAGTable, config: RunConfig, policy: str, rows: np.ndarray,
     out = np.zeros((rows.shape[0], 3))
     pos = {int(r): k for k, r in enumerate(rows)}
     step = config.label.chunk_rows
-    chunks = [rows[i:i + step] for i in range(0, rows.shape[0], step)]
+    chunks: list[np.ndarray] = [rows[i:i + step] for i in range(0, rows.shape[0], step)]
 
     def keep(_: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
         r, Y, _std, _flags = result
@@ -161,8 +161,8 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         ).save(out / f"outcomes-{policy}.npz")
         if deterministic and once is not None:
             lab_rows = {int(r): i for i, r in enumerate(labels[policy].extras["row"])}
-            lab = np.asarray(labels[policy].Y)[[lab_rows[int(r)] for r in test]]
-            extra[f"{policy}_fresh_equals_label"] = float(np.mean(np.all(np.abs(lab - once) < 1e-9, axis=1)))
+            Y_lab = np.asarray(labels[policy].Y)[[lab_rows[int(r)] for r in test]]
+            extra[f"{policy}_fresh_equals_label"] = float(np.mean(np.all(np.abs(Y_lab - once) < 1e-9, axis=1)))
     return {"cases": cases, "seeds": seeds, "n_test_tags": int(test.size),
             "n_test_scenes": int(np.unique(table.scene_ids[test]).size), "draws": ev.draws,
             "confidence": ev.confidence, "checks": extra}

@@ -111,7 +111,7 @@ def _simulator_and_table(job: RolloutJob) -> tuple[Any, TAGTable]:
     return sim, table
 
 
-def rollout_chunk(job: RolloutJob, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Roll ``job.policy`` out ``job.n_rollouts`` times from each TAG row.
 
     Returns (rows (k,), Y mean (k, 3), Y std (k, 3), flags): flags ``unstable`` and
@@ -123,21 +123,21 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int]) -> tuple[np.ndarray, np.
 
     sim, table = _simulator_and_table(job)
     policy = make_baseline(job.policy, slm_lift_height=job.slm_lift_height)
-    rows = [int(i) for i in rows]
-    states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in rows]
-    actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in rows]
+    row_list = [int(i) for i in rows]
+    states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in row_list]
+    actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in row_list]
     sim.episode_log.clear()
     ds = estimate_consequences(
         sim, policy, states, actions, featurize=lambda s, a: [a.row], measurements=HOOK_MEASUREMENTS,
-        n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=rows,
+        n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=row_list,
     )
-    position = {r: k for k, r in enumerate(rows)}
-    flags = {"unstable": np.zeros(len(rows)), "out_of_workspace": np.zeros(len(rows))}
+    position = {r: k for k, r in enumerate(row_list)}
+    flags = {"unstable": np.zeros(len(row_list)), "out_of_workspace": np.zeros(len(row_list))}
     for row, outcome in sim.episode_log:
         for name, v in flags.items():
             v[position[row]] += outcome[name] / job.n_rollouts
     sim.episode_log.clear()
-    return np.asarray(rows), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
+    return np.asarray(row_list), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
 
 
 @contextlib.contextmanager
@@ -157,7 +157,7 @@ def _single_threaded() -> Iterator[None]:
 
 def run_rollouts(
     job: RolloutJob,
-    chunks: Sequence[Sequence[int]],
+    chunks: Sequence[Sequence[int] | np.ndarray],
     on_chunk: Callable[[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]], None],
     workers: int = 1,
     progress: bool = True,

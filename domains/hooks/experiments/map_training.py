@@ -114,14 +114,15 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             if len(part) < 2:
                 raise RunError(f"policy {policy!r}: the {name} split has {len(part)} labelled TAGs; "
                                "collect more grasps or change the split fractions")
-        if set(np.unique(train.groups)) & set(np.unique(test.groups)):  # the split is by scene
+        if set(np.unique(np.asarray(train.groups))) & set(np.unique(np.asarray(test.groups))):  # the split is by scene
             raise RunError(f"policy {policy!r}: a scene is in both the train and the test split")
         train.save(out / f"{policy}.train.npz")
         Y_te = np.asarray(test.Y)
         prior = np.tile([train.Y[:, 0].mean(), train.Y[:, 1].mean(), np.median(train.Y[:, 2])], (len(test), 1))
         entry: dict[str, Any] = {
             "n_train": len(train), "n_validation": len(val), "n_test": len(test),
-            "train_scenes": int(np.unique(train.groups).size), "test_scenes": int(np.unique(test.groups).size),
+            "train_scenes": int(np.unique(np.asarray(train.groups)).size),
+            "test_scenes": int(np.unique(np.asarray(test.groups)).size),
             "constant": {**heldout_metrics(Y_te, prior),
                          "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
         }
