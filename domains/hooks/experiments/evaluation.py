@@ -88,24 +88,30 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[st
     }
 
 
-def _realised(table: TAGTable, config: RunConfig, policy: str, rows: np.ndarray, seed: int,
-              workers: int, progress: bool) -> np.ndarray:
-    """Fresh outcomes (len(rows), 3) of one rollout of ``policy`` from each TAG row."""
-    job = RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
-                     slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
-                     n_rollouts=1, seed=int(seed))
-    out = np.zeros((rows.shape[0], 3))
-    pos = {int(r): k for k, r in enumerate(rows)}
+def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: list[np.ndarray],
+              seeds: list[int], workers: int, progress: bool) -> list[np.ndarray]:
+    """Fresh outcomes (len(rows), 3) of one rollout of ``policy`` from each TAG row, per seed."""
     step = config.label.chunk_rows
-    chunks: list[np.ndarray] = [rows[i:i + step] for i in range(0, rows.shape[0], step)]
+    work: list[tuple[RolloutJob, np.ndarray]] = []
+    where: list[int] = []
+    for k, (rows, seed) in enumerate(zip(rows_per_seed, seeds, strict=True)):
+        job = RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
+                         slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                         n_rollouts=1, seed=int(seed))
+        for i in range(0, rows.shape[0], step):
+            work.append((job, rows[i:i + step]))
+            where.append(k)
+    outs = [np.zeros((rows.shape[0], 3)) for rows in rows_per_seed]
+    pos = [{int(r): i for i, r in enumerate(rows)} for rows in rows_per_seed]
 
-    def keep(_: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
+    def keep(i: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
         r, Y, _std, _flags = result
-        for i, row in enumerate(r):
-            out[pos[int(row)]] = Y[i]
+        k = where[i]
+        for j, row in enumerate(r):
+            outs[k][pos[k][int(row)]] = Y[j]
 
-    run_rollouts(job, chunks, keep, workers=workers, progress=progress, desc=f"evaluate {policy} seed {seed}")
-    return out
+    run_rollouts(work, keep, workers=workers, progress=progress, desc=f"evaluate {policy} ({len(seeds)} seeds)")
+    return outs
 
 
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
@@ -128,17 +134,18 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
         accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
         per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in filters}}
-        once: np.ndarray | None = None
-        rec_rows, rec_Y, rec_seed = [], [], []
-        for k, s in enumerate(seeds):
+        draws = []
+        for s in seeds:
             order = np.random.default_rng(s).permutation(test)
-            drawn = order if ev.draws is None else order[:ev.draws]  # (d,) TAG rows
-            if deterministic:
-                if once is None:
-                    once = _realised(table, config, policy, test, seeds[0], workers, progress)
-                Y = once[[pos[int(r)] for r in drawn]]
-            else:
-                Y = _realised(table, config, policy, drawn, s, workers, progress)  # (d, 3)
+            draws.append(order if ev.draws is None else order[:ev.draws])  # (d,) TAG rows
+        once: np.ndarray | None = None
+        if deterministic:  # one rollout per test TAG serves every seed
+            once = _realised(table, config, policy, [test], seeds[:1], workers, progress)[0]
+            realised = [once[[pos[int(r)] for r in drawn]] for drawn in draws]
+        else:
+            realised = _realised(table, config, policy, draws, seeds, workers, progress)  # (d, 3) each
+        rec_rows, rec_Y, rec_seed = [], [], []
+        for k, (drawn, Y) in enumerate(zip(draws, realised, strict=True)):
             idx = np.array([pos[int(r)] for r in drawn])
             per_case[policy].append(case_counts(np.ones(drawn.size, dtype=bool), Y))
             for lab in filters:

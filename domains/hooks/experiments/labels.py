@@ -156,36 +156,39 @@ def _single_threaded() -> Iterator[None]:
 
 
 def run_rollouts(
-    job: RolloutJob,
-    chunks: Sequence[Sequence[int] | np.ndarray],
+    work: Sequence[tuple[RolloutJob, Sequence[int] | np.ndarray]],
     on_chunk: Callable[[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]], None],
     workers: int = 1,
     progress: bool = True,
     desc: str = "rollouts",
 ) -> None:
-    """Run every chunk of rows (``workers`` spawned processes, or in-process for 1) and hand
-    each result to ``on_chunk(chunk_index, result)`` in the parent as soon as it finishes."""
+    """Run every work item ``(job, rows)`` (:func:`rollout_chunk`) in ``workers`` spawned
+    processes (in-process for 1) and hand each result to ``on_chunk(item_index, result)`` in
+    the parent as soon as it finishes. One pool serves every item, so the workers build their
+    environment and read the TAG dataset once."""
     from tqdm.auto import tqdm
 
     if workers < 1:
         raise InvalidConfigError(f"workers must be >= 1, got {workers}")
-    total = sum(len(c) for c in chunks) * job.n_rollouts
+    total = sum(len(rows) * job.n_rollouts for job, rows in work)
     bar = tqdm(total=total, unit="rollout", desc=desc, disable=not progress, dynamic_ncols=True)
     try:
-        if workers == 1 or len(chunks) <= 1:
-            for k, rows in enumerate(chunks):
+        if workers == 1 or len(work) <= 1:
+            for k, (job, rows) in enumerate(work):
                 on_chunk(k, rollout_chunk(job, rows))
                 bar.update(len(rows) * job.n_rollouts)
             return
         with _single_threaded(), ProcessPoolExecutor(
                 max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            running: dict[Future[Any], int] = {pool.submit(rollout_chunk, job, rows): k for k, rows in enumerate(chunks)}
+            running: dict[Future[Any], int] = {
+                pool.submit(rollout_chunk, job, rows): k for k, (job, rows) in enumerate(work)}
             while running:
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     k = running.pop(fut)
                     on_chunk(k, fut.result())
-                    bar.update(len(chunks[k]) * job.n_rollouts)
+                    job, rows = work[k]
+                    bar.update(len(rows) * job.n_rollouts)
     finally:
         bar.close()
 
@@ -246,7 +249,7 @@ def label_policy(
         done[k] = part
 
     if todo:
-        run_rollouts(job, [chunks[k] for k in todo], keep, workers=workers, progress=progress,
+        run_rollouts([(job, chunks[k]) for k in todo], keep, workers=workers, progress=progress,
                      desc=f"label {job.policy} ({len(todo)}/{len(chunks)} chunks)")
     merged = AffordanceDataset.concat([done[k] for k in range(len(chunks))])
     merged = AffordanceDataset(merged.X, merged.Y, merged.measurements, groups=merged.groups,
