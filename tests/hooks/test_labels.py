@@ -88,3 +88,11 @@ def test_rollout_adapter_protocol():
     assert done and set(out) >= {"success", "drop", "ngom", "unstable"}
     assert out["success"] in (0.0, 1.0) and out["ngom"] >= 0.0
     assert sim.episode_log[-1][0] == 0
+
+
+def test_two_worker_processes_give_the_same_labels(tmp_path):
+    table = _table()
+    one = label_policy(table, _job(), tmp_path / "one.npz", chunk_rows=3, workers=1, progress=False)
+    two = label_policy(table, _job(), tmp_path / "two.npz", chunk_rows=5, workers=2, progress=False)
+    np.testing.assert_array_equal(one.Y, two.Y)
+    np.testing.assert_array_equal(one.extras["row"], two.extras["row"])
