@@ -125,3 +125,16 @@ def test_cli_refuses_a_changed_config_and_reads_a_config_file(capsys):
     assert main([*args, "--config", str(summary.folder.config)]) == 0
     out = capsys.readouterr().out
     assert "| RandomCM |" in out and "report: " in out and "collect skipped" in out
+
+
+def test_force_with_more_grasps_continues_the_collection(tmp_path):
+    import shutil
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    before = TAGDataset.open(tmp_path / "tiny" / "tags").manifest.shards
+    out = run_pipeline(tiny_config(grasps=len(TAGDataset.open(summary.folder.tags)) + 3), runs_dir=tmp_path,
+                       force=True, progress=False, log=lambda _: None)
+    assert out.stages["collect"] == "ran" and out.stages["label"] == "ran"
+    after = TAGDataset.open(tmp_path / "tiny" / "tags").manifest.shards
+    assert after[:len(before)] == before and len(after) > len(before)  # kept, then continued

@@ -1,6 +1,6 @@
 """``gam run``: the end-to-end GAM pipeline on a small embedded default.
 
-    gam run --name default --task 3C --grasps 1000 --workers 2 --seed 0
+    gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0
             [--stages collect,label,map,evaluate,report] [--redo STAGES] [--force]
             [--runs-dir runs]
 
@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--name", default=None, help="run folder name (default 'default')")
     p.add_argument("--task", default=None, help="2C, 3C (default), 4C, 3C+ or 3S")
-    p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 1000)")
+    p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 1500)")
     p.add_argument("--seed", type=int, default=None, help="root seed; every stage seed derives from it (default 0)")
     p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
     p.add_argument("--workers", type=int, default=1, help="worker processes for collection and rollouts")

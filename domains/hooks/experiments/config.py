@@ -202,7 +202,7 @@ class RunConfig(_Section):
 
     name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
     task: str = "3C"
-    grasps: int = Field(default=1000, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
+    grasps: int = Field(default=1500, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
     seed: int = Field(default=0, ge=0)
     collect: CollectSection = CollectSection()
     label: LabelSection = LabelSection()

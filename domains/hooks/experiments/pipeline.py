@@ -125,8 +125,13 @@ def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
                 raise RunConfigMismatchError(
                     f"{folder.root} holds a run with a different configuration (fields differ: "
                     f"{', '.join(diff)}); use another --name or pass --force to recompute what changed")
-            if old.fingerprint("collect") != config.fingerprint("collect") and folder.tags.exists():
-                shutil.rmtree(folder.tags)  # the collection job refuses to mix configurations
+            def tag_identity(c: RunConfig) -> tuple[Any, ...]:  # what the TAG dataset's content depends on
+                return c.task, c.resolved_seeds.collect, c.resolved_seeds.split, c.collect
+
+            # the collection job refuses to mix configurations; a new number of grasps only
+            # continues it (or keeps its shards)
+            if tag_identity(old) != tag_identity(config) and folder.tags.exists():
+                shutil.rmtree(folder.tags)
     write_json(folder.config, config.model_dump(mode="json"))
 
 
