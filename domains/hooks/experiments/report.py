@@ -86,6 +86,28 @@ def _map_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
+_AUTHORS_LABELS = {  # REFERENCE.md section 6: their seed-22 CM agent's labels, 250k grasps per task
+    "2C": (65.7, 7.1, 0.303), "3C": (73.5, 6.5, 0.190), "4C": (61.2, 6.4, 0.252),
+    "3C+": (32.0, 8.2, 0.335), "3S": (34.5, 5.3, 0.314),
+}
+
+
+def _labels_table(folder: Any, config: RunConfig) -> str:
+    lines = ["| labels | TAGs | rollouts / TAG | success % | dropped % | mean NGOM (m) | unstable % | left workspace % |",
+             "|---|---|---|---|---|---|---|---|"]
+    for p in config.label.policies:
+        ds = AffordanceDataset.load(folder.label_file(p))
+        mean = np.asarray(ds.Y).mean(axis=0)
+        lines.append(f"| {p} (ours) | {len(ds)} | {ds.metadata['n_rollouts']} | {100 * mean[0]:.1f} | "
+                     f"{100 * mean[1]:.1f} | {mean[2]:.3f} | {100 * float(ds.extras['rate_unstable'].mean()):.1f} | "
+                     f"{100 * float(ds.extras['rate_out_of_workspace'].mean()):.1f} |")
+    if config.task in _AUTHORS_LABELS:
+        a = _AUTHORS_LABELS[config.task]
+        lines.append(f"| the authors' CM agent (REFERENCE.md section 6) | 250000 | 1 | {a[0]:.1f} | {a[1]:.1f} | "
+                     f"{a[2]:.3f} (m + quaternion) | - | - |")
+    return "\n".join(lines) + "\n"
+
+
 def _paper_table(task: str) -> str:
     rows = PAPER_RESULTS.get(task)
     if rows is None:
@@ -193,6 +215,8 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "stand-in for the paper's double-DQN agent, not that agent.\n",
         table,
         "\n![success vs discarded](success_vs_discarded.png)\n",
+        "## Labels (every TAG, all splits)\n",
+        _labels_table(folder, config),
         "## MAP on held-out test scenes: pose alone vs pose + latent\n",
         "Scores against the label rates of the held-out TAGs (AUC against rate >= 0.5): test scenes, "
         "and validation scenes (unseen in training too, but they chose the training length); "
