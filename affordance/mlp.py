@@ -420,7 +420,8 @@ class MLPAffordancePredictor(BaseEstimator):
             outs = []
             with torch.no_grad():
                 for start in range(0, Xa.shape[0], _PREDICT_CHUNK):
-                    xb = torch.as_tensor(Xa[start:start + _PREDICT_CHUNK], dtype=torch.float32, device=dev)
+                    # torch.tensor copies, so read-only inputs (AffordanceDataset.X) need no copy by the caller
+                    xb = torch.tensor(Xa[start:start + _PREDICT_CHUNK], dtype=torch.float32, device=dev)
                     outs.append(net(xb).cpu().numpy().astype(np.float64))
         finally:
             if self.n_threads is not None:

@@ -197,3 +197,20 @@ def test_passes_the_library_conformance_checks() -> None:
     assert "save_load_round_trip" in check_predictor(base, X, Y)
     ens = EnsembleAffordancePredictor(base, n_members=2, random_state=0)
     assert "predict_samples_shape" in check_predictor(ens, X, Y)
+
+
+def test_predict_accepts_read_only_arrays_without_warning() -> None:
+    import warnings
+
+    from affordance import Measurement, MLPAffordancePredictor
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(64, 3)).astype(np.float32)
+    Y = (X[:, :1] > 0).astype(float)
+    p = MLPAffordancePredictor(measurements=[Measurement(name="s", kind="probability")],
+                               hidden_sizes=(8,), max_steps=5, random_state=0).fit(X, Y)
+    X.setflags(write=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = p.predict(X)
+    assert out.shape == (64, 1)
