@@ -20,11 +20,10 @@ chunks over spawned processes; each builds its own environment. Only the parent 
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
 import os
 import shutil
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ from affordance.errors import DatasetError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.split import SPLITS, assign_splits
 from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.threads import single_threaded_blas
 
 __all__ = ["RolloutJob", "TAGTable", "label_policy", "load_tags", "run_rollouts"]
 
@@ -140,21 +140,6 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     return np.asarray(row_list), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
 
 
-@contextlib.contextmanager
-def _single_threaded() -> Iterator[None]:
-    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    old = {k: os.environ.get(k) for k in names}
-    os.environ.update({k: "1" for k in names})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def run_rollouts(
     work: Sequence[tuple[RolloutJob, Sequence[int] | np.ndarray]],
     on_chunk: Callable[[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]], None],
@@ -178,7 +163,7 @@ def run_rollouts(
                 on_chunk(k, rollout_chunk(job, rows))
                 bar.update(len(rows) * job.n_rollouts)
             return
-        with _single_threaded(), ProcessPoolExecutor(
+        with single_threaded_blas(), ProcessPoolExecutor(
                 max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             running: dict[Future[Any], int] = {
                 pool.submit(rollout_chunk, job, rows): k for k, (job, rows) in enumerate(work)}

@@ -43,7 +43,6 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 
 from affordance.errors import ShapeError
-from domains.hooks.grasping._config import FrozenConfig
 from domains.hooks.grasping.cloud import (
     check_cloud,
     edge_normals,
@@ -53,6 +52,7 @@ from domains.hooks.grasping.cloud import (
 )
 from domains.hooks.grasping.features import HeightMapConfig, HeightMapFeatures
 from domains.hooks.grasping.protocol import GraspSet, as_pose_matrix
+from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 
 __all__ = [

@@ -26,9 +26,8 @@ import contextlib
 import importlib
 import math
 import multiprocessing
-import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +36,6 @@ from typing import Any, Literal, cast
 import numpy as np
 from pydantic import Field
 
-from domains.hooks.grasping._config import FrozenConfig
 from domains.hooks.grasping.antipodal import AntipodalConfig
 from domains.hooks.grasping.dataset import (
     ShardData,
@@ -50,10 +48,11 @@ from domains.hooks.grasping.dataset import (
 from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
-from domains.hooks.sim.config import PhysicsConfig, SceneConfig
+from domains.hooks.sim.config import FrozenConfig, PhysicsConfig, SceneConfig
 from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
+from domains.hooks.threads import single_threaded_blas
 
 __all__ = [
     "DEFAULT_GENERATOR",
@@ -303,29 +302,6 @@ def _open_or_create(path: Path, config: CollectConfig) -> TAGDataset:
     return ds
 
 
-_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _single_threaded_blas() -> Iterator[None]:
-    """One BLAS thread in this process and in workers spawned meanwhile (through the
-    environment, read when a worker imports numpy): W workers on W cores do not oversubscribe
-    them, and every process sums in the same order whatever the worker count."""
-    from threadpoolctl import threadpool_limits
-
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    os.environ.update({k: "1" for k in _THREAD_VARS})
-    try:
-        with threadpool_limits(limits=1):
-            yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def _prefix_end(ds: TAGDataset, target: int) -> int | None:
     """The smallest B with blocks 0..B-1 all present and holding >= target rows, or None."""
     rows = {s.index: s.rows for s in ds.manifest.shards}
@@ -386,7 +362,7 @@ def collect(
     m = ds.manifest
     already = m.complete and m.target_grasps is not None and m.target_grasps >= target
     with contextlib.ExitStack() as stack:
-        stack.enter_context(_single_threaded_blas())
+        stack.enter_context(single_threaded_blas())
         if bar is not None:
             stack.callback(bar.close)
         if not already and _prefix_end(ds, target) is None:

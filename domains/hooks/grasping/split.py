@@ -18,7 +18,7 @@ import hashlib
 import numpy as np
 from pydantic import Field, model_validator
 
-from domains.hooks.grasping._config import FrozenConfig
+from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.errors import InvalidConfigError
 
 __all__ = ["SPLITS", "SplitConfig", "assign_splits", "split_index", "split_uniform"]

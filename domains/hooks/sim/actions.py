@@ -23,12 +23,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import Any
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field
 
+from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.gripper import Gripper
@@ -62,14 +62,13 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-class MotionConfig(BaseModel):
+class MotionConfig(FrozenConfig):
     """Step budgets of the primitives (physics steps of ``PhysicsConfig.timestep``).
 
     One RL action runs ``move_steps + hold_steps`` steps (default 120 + 40 = 160, 0.32 s at
     0.002 s; the authors' code ran about 400).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     move_steps: int = Field(120, ge=1, le=400)
     hold_steps: int = Field(40, ge=0, le=400)
@@ -77,12 +76,6 @@ class MotionConfig(BaseModel):
     lift_steps: int = Field(150, ge=1, le=1000)
     lift_hold_steps: int = Field(50, ge=0, le=1000)
     plate_clearance: float = Field(0.001, ge=0.0, description="lowest gripper point above the plate (m)")
-
-    def __init__(self, **data: Any) -> None:
-        try:
-            super().__init__(**data)
-        except ValidationError as err:
-            raise InvalidConfigError(f"invalid MotionConfig: {err}") from err
 
     @property
     def action_steps(self) -> int:

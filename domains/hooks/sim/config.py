@@ -19,8 +19,9 @@ MAX_TIMESTEP = 0.004
 grasps working, 0.005 s breaks every one of them (REFERENCE.md section 7)."""
 
 
-class _Frozen(BaseModel):
-    """Frozen, strict config base whose constructor raises :class:`InvalidConfigError`."""
+class FrozenConfig(BaseModel):
+    """Base of every domain config: frozen, ``extra="forbid"``, JSON round-trips through
+    ``model_dump_json``; a bad value raises :class:`InvalidConfigError` naming the model."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -31,7 +32,7 @@ class _Frozen(BaseModel):
             raise InvalidConfigError(f"invalid {type(self).__name__}: {err}") from err
 
 
-class PhysicsConfig(_Frozen):
+class PhysicsConfig(FrozenConfig):
     """MuJoCo options of the hook scene.
 
     ``hook_solref = (timeconst, dampratio)``: hooks use stiff contacts (time constant twice the
@@ -74,7 +75,7 @@ class PhysicsConfig(_Frozen):
         return value
 
 
-class SceneConfig(_Frozen):
+class SceneConfig(FrozenConfig):
     """Layout of the scene around the plate: cameras and lights.
 
     The top camera sits ``camera_height`` above the plate centre, looking straight down;

@@ -34,12 +34,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
+from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.scene import GRIPPER_GROUP
@@ -58,13 +58,12 @@ TOP_DOWN_QUAT = (0.0, 1.0, 0.0, 0.0)
 """Tip orientation pointing straight down (tip z = world -z, tip y = world -y)."""
 
 
-class GripperConfig(BaseModel):
+class GripperConfig(FrozenConfig):
     """Parameters of the gripper model and of its controller (SI units).
 
     Raises :class:`InvalidConfigError` (a ``ValueError``) on a bad value.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     pad_half_size: tuple[float, float, float] = (0.004, 0.004, 0.0185)
     pad_solref: tuple[float, float] = (0.004, 1.0)
@@ -90,12 +89,6 @@ class GripperConfig(BaseModel):
     max_rotation_lag: float = Field(0.35, gt=0.0, description="tip orientation lag: blocked (rad)")
     max_force: float = Field(30.0, gt=0.0, description="weld force that blocks a motion (N)")
     max_torque: float = Field(3.0, gt=0.0, description="weld torque about the tip that blocks a motion (N m)")
-
-    def __init__(self, **data: Any) -> None:
-        try:
-            super().__init__(**data)
-        except ValidationError as err:
-            raise InvalidConfigError(f"invalid GripperConfig: {err}") from err
 
     @model_validator(mode="after")
     def _check(self) -> GripperConfig:
