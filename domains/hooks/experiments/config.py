@@ -29,9 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
+from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
 from domains.hooks.sim.geometry import get_task
 
@@ -70,8 +71,7 @@ def derive_seed(root: int, purpose: str, index: int = 0) -> int:
     return int(np.random.SeedSequence([int(root), _SEED_KEYS[purpose], int(index)]).generate_state(1)[0])
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+_Section = FrozenConfig  # frozen, extra="forbid", errors as InvalidConfigError
 
 
 class CollectSection(_Section):
@@ -209,12 +209,6 @@ class RunConfig(_Section):
     map: MapSection = MapSection()
     evaluate: EvaluateSection = EvaluateSection()
     seeds: Seeds | None = None
-
-    def __init__(self, **data: Any) -> None:
-        try:
-            super().__init__(**data)
-        except ValidationError as err:
-            raise InvalidConfigError(f"invalid RunConfig: {err}") from err
 
     @model_validator(mode="after")
     def _resolve(self) -> RunConfig:
