@@ -15,6 +15,7 @@ the defaults; the flags given explicitly override it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -50,7 +51,8 @@ def _run(args: argparse.Namespace) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
-    summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=args.workers,
+    workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
+    summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=workers,
                            force=args.force, progress=not args.no_progress, redo=redo)
     print()
     if summary.table:
@@ -71,7 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 1500)")
     p.add_argument("--seed", type=int, default=None, help="root seed; every stage seed derives from it (default 0)")
     p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for collection and rollouts")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes for collection and rollouts (default: the usable CPUs; "
+                        "results do not depend on it)")
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
     p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")
