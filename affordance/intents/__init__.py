@@ -6,7 +6,7 @@
 ('success', 'ngom')
 """
 
-from affordance.intents.base import Box, Intent, Interval, check_epsilon
+from affordance.intents.base import Box, Intent, Interval, check_epsilon, intent_type, intent_types
 from affordance.intents.compose import AllOf, AnyIntent, AnyOf, intent_from_dict, intent_from_json
 from affordance.intents.distribution import MatchesDistribution
 from affordance.intents.metrics import (
@@ -39,5 +39,7 @@ __all__ = [
     "check_epsilon",
     "intent_from_dict",
     "intent_from_json",
+    "intent_type",
+    "intent_types",
     "metric_from_dict",
 ]

@@ -32,7 +32,16 @@ from affordance.measurements import Measurement, check_measurement_names, measur
 if TYPE_CHECKING:
     from affordance.intents.metrics import Metric
 
-__all__ = ["Box", "Intent", "Interval", "Number", "check_epsilon", "format_validation_error"]
+__all__ = [
+    "Box",
+    "Intent",
+    "Interval",
+    "Number",
+    "check_epsilon",
+    "format_validation_error",
+    "intent_type",
+    "intent_types",
+]
 
 Interval = tuple[float, float]
 Box = Mapping[str, Interval]
@@ -92,6 +101,24 @@ class Intent(BaseModel, ABC):
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
+
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        """Register every subclass that declares a ``type`` tag, so that JSON naming it (alone
+        or nested in ``AllOf`` / ``AnyOf``) restores that subclass: user-defined intents too."""
+        super().__pydantic_init_subclass__(**kwargs)
+        field = cls.model_fields.get("type")
+        declared = "type" in vars(cls).get("__annotations__", {})
+        if not declared or field is None or not isinstance(field.default, str):
+            return  # no tag of its own: it round-trips as the parent it inherits the tag from
+        tag = field.default
+        known = _INTENT_TYPES.get(tag)
+        if known is not None and known.__qualname__ != cls.__qualname__:
+            raise InvalidIntentError(
+                f"intent type tag {tag!r} of {cls.__qualname__} is already used by "
+                f"{known.__module__}.{known.__qualname__}; choose another tag"
+            )
+        _INTENT_TYPES[tag] = cls
 
     def _init_checked(self, data: dict[str, Any]) -> None:
         """Run pydantic's ``__init__`` and turn a ``ValidationError`` into ``InvalidIntentError``."""
@@ -255,3 +282,20 @@ def boxes_contain(boxes: Sequence[Box], Y: np.ndarray, measurements: Sequence[Me
             in_box &= (col >= lo) & (col <= hi)
         inside |= in_box
     return inside
+
+
+_INTENT_TYPES: dict[str, type[Intent]] = {}
+"""``type`` tag -> intent class, filled as intent classes are defined."""
+
+
+def intent_types() -> dict[str, type[Intent]]:
+    """The registered intent classes by ``type`` tag (built-in and user-defined)."""
+    return dict(_INTENT_TYPES)
+
+
+def intent_type(tag: Any) -> type[Intent]:
+    """The intent class registered under ``tag``; ``InvalidIntentError`` lists the known tags."""
+    cls = _INTENT_TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise InvalidIntentError(f"unknown intent type {tag!r}; known types: {sorted(_INTENT_TYPES)}")
+    return cls

@@ -8,21 +8,23 @@ Both keep Y+ as a union of boxes (AllOf multiplies its children's unions out, dr
 intersections), so set metrics measure the exact combined set. An ``AllOf`` whose set is empty
 (``AtLeast("x", 0.8)`` and ``AtMost("x", 0.2)``) is rejected at construction.
 
-``intent_from_json`` / ``Intent.model_validate_json`` restore any built-in intent, nested or
-not, from the ``type`` tag every intent carries.
+``intent_from_json`` / ``Intent.model_validate_json`` restore any intent, nested or not, from
+the ``type`` tag every intent carries: built-in ones and any user-defined subclass of
+:class:`~affordance.intents.base.Intent` that declares its own ``type`` tag (subclasses register
+themselves when they are defined; see :func:`~affordance.intents.base.intent_types`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
-from typing import Annotated, Any, Literal
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, Literal
 
-from pydantic import Field, TypeAdapter, ValidationError, model_validator
+from pydantic import Field, SerializeAsAny, field_validator, model_validator
 
 from affordance.errors import InvalidIntentError
-from affordance.intents.base import Box, Intent, format_validation_error, intersect_boxes
+from affordance.intents.base import Box, Intent, intent_type, intersect_boxes
 from affordance.intents.distribution import MatchesDistribution
-from affordance.intents.sets import AtLeast, AtMost, Within
 from affordance.measurements import Measurement
 
 __all__ = ["MAX_BOXES", "AllOf", "AnyIntent", "AnyOf", "intent_from_dict", "intent_from_json"]
@@ -57,8 +59,20 @@ def _is_set_intent(intent: Intent) -> bool:
     return True
 
 
+AnyIntent = SerializeAsAny[Intent]
+"""Any intent, built-in or user-defined, serialised with its own fields and ``type`` tag."""
+
+
 class _Composite(Intent):
     intents: tuple[AnyIntent, ...]
+
+    @field_validator("intents", mode="before")
+    @classmethod
+    def _restore_children(cls, value: Any) -> Any:
+        # dicts (from JSON) become the intent class their ``type`` tag names
+        if isinstance(value, list | tuple):
+            return tuple(intent_from_dict(v) if isinstance(v, Mapping) else v for v in value)
+        return value
 
     @model_validator(mode="after")
     def _check_children(self) -> _Composite:
@@ -123,34 +137,24 @@ class AnyOf(_Composite):
         return tuple(out)
 
 
-AnyIntent = Annotated[
-    AtLeast | AtMost | Within | MatchesDistribution | AllOf | AnyOf,
-    Field(discriminator="type"),
-]
-"""Any built-in intent, tagged by its ``type`` field (for nested JSON)."""
-
-AllOf.model_rebuild()
-AnyOf.model_rebuild()
-_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyIntent)
-
-
 def intent_from_json(text: str | bytes | bytearray) -> Intent:
-    """Restore an intent (any built-in type, nested) from ``intent.model_dump_json()``.
+    """Restore an intent (any registered type, nested) from ``intent.model_dump_json()``.
 
     Raises:
         InvalidIntentError: malformed JSON, an unknown ``type`` tag, or invalid values.
     """
     try:
-        out: Intent = _ADAPTER.validate_json(text)
-    except ValidationError as exc:
-        raise InvalidIntentError(f"invalid intent JSON {text!r}: {format_validation_error(exc)}") from None
-    return out
+        data = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise InvalidIntentError(f"invalid intent JSON {text!r}: {exc}") from None
+    return intent_from_dict(data)
 
 
 def intent_from_dict(data: Any) -> Intent:
     """Restore an intent from ``intent.model_dump()`` (a dict with ``type`` tags)."""
-    try:
-        out: Intent = _ADAPTER.validate_python(data)
-    except ValidationError as exc:
-        raise InvalidIntentError(f"invalid intent {data!r}: {format_validation_error(exc)}") from None
+    if isinstance(data, Intent):
+        return data
+    if not isinstance(data, Mapping) or "type" not in data:
+        raise InvalidIntentError(f"invalid intent {data!r}: expected a mapping with a 'type' tag")
+    out: Intent = intent_type(data["type"]).model_validate(dict(data))
     return out

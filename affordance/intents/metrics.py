@@ -175,7 +175,12 @@ class SetDistance(Metric):
             if not per_axis:
                 return np.zeros(Y.shape[0])
             stacked = np.stack(per_axis)  # (axes, n)
-            d = stacked.max(axis=0) if self.norm == "max" else np.sqrt(np.sum(stacked**2, axis=0))
+            d = stacked.max(axis=0)  # (n,)
+            if self.norm == "euclidean":
+                # scaled by the largest axis so tiny distances do not underflow to 0 when squared
+                # (d = 0 must mean "inside Y+" exactly)
+                safe = np.where(d > 0, d, 1.0)
+                d = np.where(d > 0, safe * np.sqrt(np.sum((stacked / safe) ** 2, axis=0)), 0.0)
             best = np.minimum(best, d)
         return best
 

@@ -127,7 +127,7 @@ def test_nested_json_keeps_every_level_typed() -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ('{"type": "at_leest", "measurement": "s", "threshold": 0.5}', r"does not match any of the expected tags"),
+        ('{"type": "at_leest", "measurement": "s", "threshold": 0.5}', r"unknown intent type .at_leest.; known types"),
         ('{"type": "at_least", "measurement": "s", "threshold": null}', r"threshold"),
         ('{"type": "at_least", "measurement": "s"}', r"threshold: Field required"),
         ('{"type": "all_of", "intents": [{"type": "at_least", "measurement": "s", "threshold": 2e400}]}', r"finite"),
@@ -226,3 +226,55 @@ def test_base_model_validate_restores_the_subclass() -> None:
         AtLeast.model_validate({"measurement": "s"})
     with pytest.raises(InvalidIntentError, match=r"^invalid AtLeast JSON: Invalid JSON"):
         AtLeast.model_validate_json("nope")
+
+
+# -- user-defined intents: registered by their own ``type`` tag ---------------------------------
+
+
+def test_user_defined_intent_nests_and_round_trips() -> None:
+    from typing import Literal
+
+    from pydantic import Field
+
+    from affordance.intents import AllOf, AnyOf, AtLeast, Intent, intent_from_json
+    from affordance.intents.sets import SingleMeasurementIntent
+
+    class NearTarget(SingleMeasurementIntent):
+        """|y - target| <= tolerance: a user's own intent."""
+
+        type: Literal["test_near_target"] = Field("test_near_target", repr=False)
+        target: float
+        tolerance: float
+
+        def boxes(self):  # type: ignore[no-untyped-def]
+            return ({self.measurement: (self.target - self.tolerance, self.target + self.tolerance)},)
+
+    inner = NearTarget(measurement="ngom", target=0.05, tolerance=0.01)
+    intent = AllOf([AtLeast("success", 0.8), AnyOf([inner, AtLeast("success", 0.99)])])
+    text = intent.model_dump_json()
+    assert '"test_near_target"' in text and '"tolerance":0.01' in text
+    back = intent_from_json(text)
+    assert back == intent and hash(back) == hash(intent)
+    assert isinstance(back.intents[1].intents[0], NearTarget)
+    assert Intent.model_validate_json(inner.model_dump_json()) == inner
+
+
+def test_a_second_class_cannot_take_a_used_tag() -> None:
+    from typing import Literal
+
+    from pydantic import Field
+
+    from affordance.intents.sets import AtLeast
+
+    with pytest.raises(InvalidIntentError, match="type tag 'at_most' of .*Clash is already used by .*AtMost"):
+
+        class Clash(AtLeast):
+            type: Literal["at_most"] = Field("at_most", repr=False)  # type: ignore[assignment]
+
+
+def test_euclidean_set_distance_of_a_tiny_violation_is_positive() -> None:
+    from affordance.intents import AtLeast, SetDistance
+
+    ms = [Measurement(name="p", kind="probability")]
+    d = AtLeast("p", 1e-222).distance(np.zeros((1, 1)), ms, metric=SetDistance(norm="euclidean"))
+    assert d[0] > 0  # squaring 1e-222 underflows; the scaled norm must not
