@@ -266,7 +266,7 @@ def test_a_second_class_cannot_take_a_used_tag() -> None:
 
     from affordance.intents.sets import AtLeast
 
-    with pytest.raises(InvalidIntentError, match="type tag 'at_most' of .*Clash is already used by .*AtMost"):
+    with pytest.raises(InvalidIntentError, match=r"type tag 'at_most' of .*Clash is already used by .*AtMost"):
 
         class Clash(AtLeast):
             type: Literal["at_most"] = Field("at_most", repr=False)  # type: ignore[assignment]
