@@ -11,7 +11,6 @@ scenes, so the two are not comparable one to one.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +19,7 @@ import numpy as np
 from affordance import AffordanceDataset
 from affordance.calibration import reliability_curve
 from domains.hooks.experiments.config import RunConfig
+from domains.hooks.sim.pictures import save_figure
 
 __all__ = ["PAPER_RESULTS", "format_table", "write_report"]
 
@@ -120,13 +120,6 @@ def _paper_table(task: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _save(fig: Any, path: Path) -> None:
-    """Save a figure atomically (a temporary PNG in the folder, then os.replace)."""
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
-    os.replace(tmp, path)
-
-
 def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) -> list[str]:
     import matplotlib
 
@@ -158,7 +151,7 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
         ax.set_title(f"{policy}: success vs discarded, test scenes")
     fig.suptitle("cf. the paper's Fig. 7/8 (cases with no executed TAG are not drawn)", fontsize=8)
     fig.tight_layout()
-    _save(fig, out / "success_vs_discarded.png")
+    save_figure(fig, out / "success_vs_discarded.png")
     plt.close(fig)
     names.append("success_vs_discarded.png")
 
@@ -180,7 +173,7 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
         ax.legend(fontsize=7, loc="upper left")
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    _save(fig, out / "reliability.png")
+    save_figure(fig, out / "reliability.png")
     plt.close(fig)
     names.append("reliability.png")
     return names

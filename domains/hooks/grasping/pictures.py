@@ -15,6 +15,7 @@ import numpy as np
 from domains.hooks.grasping.antipodal import GripperGeometry
 from domains.hooks.grasping.features import HeightMapConfig, yaw_axes
 from domains.hooks.grasping.protocol import GraspSet
+from domains.hooks.sim.pictures import save_figure
 
 __all__ = ["plot_feature", "plot_grasps"]
 
@@ -103,9 +104,7 @@ def plot_grasps(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    out = save_figure(fig, Path(path))
     plt.close(fig)
     return out
 
@@ -147,9 +146,7 @@ def plot_feature(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    out = save_figure(fig, Path(path))
     plt.close(fig)
     return out
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -19,23 +20,34 @@ from domains.hooks.sim.errors import RenderingUnavailableError
 from domains.hooks.sim.scene import SIDE_CAMERA, TOP_CAMERA, HookScene
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
-__all__ = ["render_tangle", "save_png", "tangle_panels"]
+__all__ = ["render_tangle", "save_figure", "save_png", "tangle_panels"]
 
 
-def save_png(image: np.ndarray, path: Path) -> Path:
-    """Write an (H, W, 3) uint8 image to ``path`` atomically."""
+def _atomic_png(path: Path, write: Any) -> Path:
+    """Call ``write(tmp)`` on a temporary PNG beside ``path``, then rename it into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
     os.close(fd)
     try:
-        Image.fromarray(np.ascontiguousarray(image)).save(tmp, format="PNG", optimize=True)
+        write(tmp)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save_png(image: np.ndarray, path: Path) -> Path:
+    """Write an (H, W, 3) uint8 image to ``path`` atomically."""
+    return _atomic_png(path, lambda tmp: Image.fromarray(np.ascontiguousarray(image)).save(
+        tmp, format="PNG", optimize=True))
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write a matplotlib figure to ``path`` as PNG atomically."""
+    return _atomic_png(path, lambda tmp: fig.savefig(tmp, format="png"))
 
 
 def _view(scene: HookScene, camera: str, width: int, height: int) -> np.ndarray:
