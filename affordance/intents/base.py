@@ -92,6 +92,18 @@ def check_epsilon(epsilon: float) -> float:
     return eps
 
 
+def init_checked(model: BaseModel, data: dict[str, Any]) -> None:
+    """``BaseModel.__init__(model, **data)``, a ``ValidationError`` raised as ``InvalidIntentError``
+    naming the class and its arguments (used by intents and metrics)."""
+    try:
+        BaseModel.__init__(model, **data)
+    except ValidationError as exc:
+        shown = ", ".join(f"{k}={v!r}" for k, v in data.items())
+        raise InvalidIntentError(
+            f"invalid {type(model).__name__}({shown}): {format_validation_error(exc)}"
+        ) from None
+
+
 class Intent(BaseModel, ABC):
     """A general intent: the desired set Y+ over one or more named measurements.
 
@@ -122,13 +134,7 @@ class Intent(BaseModel, ABC):
 
     def _init_checked(self, data: dict[str, Any]) -> None:
         """Run pydantic's ``__init__`` and turn a ``ValidationError`` into ``InvalidIntentError``."""
-        try:
-            super().__init__(**data)
-        except ValidationError as exc:
-            shown = ", ".join(f"{k}={v!r}" for k, v in data.items())
-            raise InvalidIntentError(
-                f"invalid {type(self).__name__}({shown}): {format_validation_error(exc)}"
-            ) from None
+        init_checked(self, data)
 
     @classmethod
     def model_validate_json(

@@ -25,10 +25,15 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from affordance.errors import InvalidIntentError, NonFiniteError, ShapeError
-from affordance.intents.base import Box, Intent, boxes_contain, format_validation_error
+from affordance.intents.base import (
+    Box,
+    Intent,
+    boxes_contain,
+    init_checked,
+)
 from affordance.intents.compose import AllOf, AnyOf
 from affordance.intents.distribution import MatchesDistribution
 from affordance.intents.sets import SingleMeasurementIntent
@@ -93,13 +98,7 @@ class Metric(BaseModel, ABC):
     """True if ``distance`` reads ``(k, n, m)`` samples (and ``(n, m)`` as k = 1)."""
 
     def __init__(self, **data: Any) -> None:
-        try:
-            super().__init__(**data)
-        except ValidationError as exc:
-            shown = ", ".join(f"{k}={v!r}" for k, v in data.items())
-            raise InvalidIntentError(
-                f"invalid {type(self).__name__}({shown}): {format_validation_error(exc)}"
-            ) from None
+        init_checked(self, data)
 
     @property
     @abstractmethod
