@@ -1,0 +1,124 @@
+"""``gam train``: double DQN on a hook task (from recorded TAGs) or on any gymnasium env.
+
+    gam train --task 3C --actions cm --steps 30000 --seed 0 --out runs/NAME [--n-envs 2]
+    gam train --env-id CartPole-v1 --steps 50000 --seed 0 --out DIR
+
+The hook form starts its episodes from the TAGs in ``runs/NAME/tags`` (train scenes; written by
+``gam collect --out runs/NAME`` or ``gam run``), evaluates on the validation scenes and writes
+``runs/NAME/agents/<ACTIONS>-s<SEED>/``. The ``--env-id`` form takes any registered id with a
+``Discrete`` action space and a flat ``Box`` observation and writes DIR. Both write
+``config.json``, ``checkpoint.npz`` (resumable: rerun the same command after a kill; ask for
+more ``--steps`` to continue), ``policy.npz`` (load with ``domains.hooks.rl.agent.DQNPolicy``),
+``curve.csv`` and ``curve.png``. Every ``DQNConfig`` field is a flag (``--learning-rate``,
+``--eval-interval``...); the defaults are the paper's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+import types
+import typing
+from typing import Any
+
+_SKIP = {"total_steps", "seed", "target_clip", "hidden_sizes"}  # given by dedicated flags
+
+
+def _field_type(annotation: Any) -> Any:
+    if annotation in (int, float):
+        return annotation
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if isinstance(annotation, types.UnionType) and len(args) == 1 and args[0] in (int, float):
+        return args[0]
+    return None
+
+
+def add_config_flags(p: argparse.ArgumentParser, model: Any, skip: set[str]) -> list[str]:
+    """One ``--field-name`` flag per int/float field of a pydantic ``model``, default and help
+    from the field (the flag's value is None unless given). Returns the field names added."""
+    names = []
+    for name, field in model.model_fields.items():
+        kind = _field_type(field.annotation)
+        if name in skip or kind is None:
+            continue
+        help_text = f"{field.description + '; ' if field.description else ''}default {field.default}"
+        p.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", type=kind, default=None, help=help_text)
+        names.append(name)
+    return names
+
+
+def _config(args: argparse.Namespace, names: list[str]) -> Any:
+    from domains.hooks.rl.dqn import DQNConfig
+
+    data: dict[str, Any] = {"total_steps": args.steps, "seed": args.seed}
+    for n in names:
+        v = getattr(args, f"cfg_{n}")
+        if v is not None:
+            data[n] = v
+    if args.hidden_sizes is not None:
+        data["hidden_sizes"] = tuple(int(h) for h in args.hidden_sizes.split(","))
+    return DQNConfig(**data)
+
+
+def run(args: argparse.Namespace) -> int:
+    from affordance.errors import AffordanceError
+    from domains.hooks.sim.errors import HookDomainError
+
+    try:
+        return _train(args)
+    except (HookDomainError, AffordanceError, OSError) as err:
+        print(f"gam train: {err}", file=sys.stderr)
+        return 2
+
+
+def _train(args: argparse.Namespace) -> int:
+    import gymnasium
+
+    config = _config(args, args.config_fields)
+    if (args.task is None) == (args.env_id is None):
+        print("gam train: give exactly one of --task (with --actions) or --env-id", file=sys.stderr)
+        return 2
+    if args.task is not None:
+        from domains.hooks.rl.hook_training import train_hook_agent
+
+        if args.actions is None:
+            print("gam train: --task needs --actions cm or hm", file=sys.stderr)
+            return 2
+        result = train_hook_agent(args.out, args.task, args.actions, config, max_actions=args.max_actions,
+                                  progress=not args.no_progress)
+    else:
+        from domains.hooks.rl.dqn import train_dqn
+
+        try:
+            gymnasium.spec(args.env_id)
+        except gymnasium.error.Error as err:
+            print(f"gam train: unknown gymnasium id {args.env_id!r}: {err}", file=sys.stderr)
+            return 2
+        result = train_dqn(functools.partial(gymnasium.make, args.env_id), config, args.out,
+                           meta={"env_id": args.env_id, "policy_name": args.env_id,
+                                 "title": f"double DQN, {args.env_id}, seed {config.seed}"},
+                           progress=not args.no_progress)
+    last = result.curve[-1] if result.curve else {}
+    summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes"))
+    print(f"{result.out}: {result.steps} steps ({'resumed at ' + str(result.resumed_from) if result.resumed_from else 'from scratch'}), "
+          f"{result.seconds:.1f} s; last evaluation: {summary or 'none'}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.rl.dqn import DQNConfig
+
+    p = sub.add_parser("train", help="double DQN on a hook task (from TAGs) or any gymnasium env",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default=None, help="hook task (2C, 3C, 4C, 3C+, 3S); starts from OUT/tags")
+    p.add_argument("--actions", default=None, type=str.upper, choices=("CM", "HM"), help="cm or hm")
+    p.add_argument("--env-id", default=None, help="a registered gymnasium id instead of a hook task")
+    p.add_argument("--steps", type=int, required=True, help="environment steps (the paper: 2e6)")
+    p.add_argument("--seed", type=int, default=0, help="every random choice derives from it")
+    p.add_argument("--out", required=True, help="run folder (hook task) or output folder (--env-id)")
+    p.add_argument("--max-actions", type=int, default=3, help="N actions per hook episode (the paper: 3)")
+    p.add_argument("--hidden-sizes", default=None, help="Q network layers, e.g. 256,256,256 (default)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    names = add_config_flags(p, DQNConfig, _SKIP)
+    p.set_defaults(func=run, config_fields=names)

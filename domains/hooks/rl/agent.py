@@ -1,0 +1,100 @@
+"""``DQNPolicy``: a trained double-DQN agent as an :class:`affordance.policies.BaselinePolicy`.
+
+Loaded from the ``policy.npz`` (or ``checkpoint.npz``) that :func:`domains.hooks.rl.dqn.train_dqn`
+writes (the core's checksummed, pickle-free archive). ``act(observation, rng)`` is the greedy
+action ``argmax_a Q(observation, a)`` (ties to the lowest index); the generator is not read, so
+the policy is deterministic and one rollout per TAG labels it. The forward pass runs in numpy
+(float32, the same affine observation scaling and ReLU layers as the torch network), so labelling
+workers need no torch threads; it equals the torch network's output to float32 rounding.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance._persist import read_archive
+from affordance.errors import DatasetError
+from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError
+from domains.hooks.sim.errors import InvalidConfigError
+
+__all__ = ["DQNPolicy"]
+
+
+class DQNPolicy:
+    """Greedy policy of a trained Q network (module docstring)."""
+
+    deterministic = True
+
+    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], shift: np.ndarray, scale: np.ndarray,
+                 name: str = "DQN", meta: Mapping[str, Any] | None = None) -> None:
+        if not weights:
+            raise InvalidConfigError("DQNPolicy needs at least one layer")
+        self._layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in weights]
+        self._shift = np.asarray(shift, np.float32)
+        self._scale = np.asarray(scale, np.float32)
+        self.obs_dim = int(self._layers[0][0].shape[1])
+        self.n_actions = int(self._layers[-1][0].shape[0])
+        self._name = str(name)
+        self.meta = dict(meta or {})
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], name: str | None = None) -> DQNPolicy:
+        """Read a ``policy.npz`` (or the online network of a ``checkpoint.npz``)."""
+        p = Path(path)
+        try:
+            manifest, arrays = read_archive(p, expected_format=POLICY_FORMAT, supported_versions=(1,))
+            prefix = "q."
+        except DatasetError as err:
+            try:
+                manifest, arrays = read_archive(p, expected_format=CHECKPOINT_FORMAT, supported_versions=(1,))
+                prefix = "online."
+            except DatasetError:
+                raise DQNTrainingError(f"cannot load a DQN policy from {str(p)!r}: {err}") from err
+        layers: list[tuple[np.ndarray, np.ndarray]] = []
+        k = 0
+        while f"{prefix}mlp.{k}.weight" in arrays:
+            layers.append((arrays[f"{prefix}mlp.{k}.weight"], arrays[f"{prefix}mlp.{k}.bias"]))
+            k += 2  # Linear, ReLU, Linear, ...
+        try:
+            shift, scale = arrays[f"{prefix}shift"], arrays[f"{prefix}scale"]
+        except KeyError:
+            raise DQNTrainingError(f"{str(p)!r} holds no observation scaling (not a DQN policy)") from None
+        if not layers:
+            raise DQNTrainingError(f"{str(p)!r} holds no network layers")
+        for (w1, _), (w2, _) in zip(layers, layers[1:], strict=False):
+            if w2.shape[1] != w1.shape[0]:
+                raise DQNTrainingError(f"{str(p)!r}: layer shapes do not chain ({w1.shape} then {w2.shape})")
+        meta = manifest.get("meta", {})
+        label = name or str(meta.get("policy_name", "DQN"))
+        return cls(layers, shift, scale, name=label, meta=meta)
+
+    def q_values(self, observations: Any) -> np.ndarray:
+        """Q values (B, n_actions) of observations (B, obs_dim) or (obs_dim,) -> (n_actions,)."""
+        x = np.asarray(observations, np.float32)
+        single = x.ndim == 1
+        x = np.atleast_2d(x)
+        if x.shape[1] != self.obs_dim:
+            raise InvalidConfigError(f"DQNPolicy expects observations of {self.obs_dim} numbers, got {x.shape[1]}")
+        h = (x - self._shift) / self._scale
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            h = h @ w.T + b
+            if i < last:
+                h = np.maximum(h, 0.0)
+        return h[0] if single else h
+
+    def act(self, observation: Any, rng: np.random.Generator) -> int:
+        return int(np.argmax(self.q_values(observation)))
+
+    def __repr__(self) -> str:
+        sizes = [w.shape[0] for w, _ in self._layers[:-1]]
+        return f"DQNPolicy(name={self._name!r}, obs_dim={self.obs_dim}, hidden={sizes}, n_actions={self.n_actions})"

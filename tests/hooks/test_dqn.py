@@ -1,0 +1,244 @@
+"""Double DQN (domains/hooks/rl/dqn.py): schedule, target, learning, reproducibility, resume."""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+from affordance.policies import BaselinePolicy
+from domains.hooks.rl.agent import DQNPolicy
+from domains.hooks.rl.dqn import (
+    DQNConfig,
+    DQNTrainingError,
+    ObservationScaling,
+    double_q_targets,
+    linear_schedule,
+    make_q_network,
+    train_dqn,
+)
+from domains.hooks.sim.errors import InvalidConfigError
+
+
+class Chain(gymnasium.Env):
+    """A 5-state chain: start in state 0; action 1 moves right, action 0 moves left (or stays
+    at 0); reaching state 4 pays +1 and terminates; every other step pays 0; at most 20 steps.
+    With gamma 0.9 the optimal values are Q*(s, right) = 0.9^(3 - s) and
+    Q*(s, left) = 0.9 Q*(max(s - 1, 0), right)."""
+
+    N = 5
+
+    def __init__(self) -> None:
+        self.observation_space = gymnasium.spaces.Box(0.0, 1.0, (self.N,), np.float32)
+        self.action_space = gymnasium.spaces.Discrete(2)
+        self.s = 0
+        self.t = 0
+
+    def _obs(self) -> np.ndarray:
+        o = np.zeros(self.N, np.float32)
+        o[self.s] = 1.0
+        return o
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s, self.t = 0, 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        self.s = min(self.s + 1, self.N - 1) if int(action) == 1 else max(self.s - 1, 0)
+        done = self.s == self.N - 1
+        return self._obs(), 1.0 if done else 0.0, done, self.t >= 20 and not done, {"at_goal": done}
+
+
+def chain_config(**kw) -> DQNConfig:
+    base = {"total_steps": 1500, "learning_starts": 200, "buffer_size": 5000, "batch_size": 32,
+            "learning_rate": 1e-3, "gamma": 0.9, "target_update_interval": 50, "epsilon_decay_steps": 600,
+            "hidden_sizes": (32, 32), "eval_interval": 500, "eval_episodes": 2, "checkpoint_interval": 500,
+            "seed": 0}
+    base.update(kw)
+    return DQNConfig(**base)
+
+
+def train_chain(out: Path, **kw):
+    return train_dqn(Chain, chain_config(**kw), out, progress=False)
+
+
+def test_defaults_are_the_papers():
+    c = DQNConfig()
+    assert (c.buffer_size, c.learning_starts, c.learning_rate, c.batch_size, c.gamma) == (1_000_000, 2_000, 1e-4, 128, 0.99)
+    assert c.target_clip == (-50.0, 50.0) and c.target_update_interval == 1_000
+    assert (c.epsilon_start, c.epsilon_end, c.epsilon_decay_steps) == (1.0, 0.05, 50_000)
+    assert c.hidden_sizes == (256, 256, 256) and c.train_frequency == 1
+    assert (c.eval_interval, c.eval_episodes, c.total_steps) == (10_000, 30, 2_000_000)
+
+
+def test_epsilon_decays_linearly_then_stays():
+    f = functools.partial(linear_schedule, 1.0, 0.05, 50_000)
+    assert f(0) == 1.0
+    assert f(25_000) == pytest.approx(0.525)
+    assert f(50_000) == pytest.approx(0.05)
+    assert f(2_000_000) == pytest.approx(0.05)
+    assert [round(f(t), 6) for t in (10_000, 20_000)] == [0.81, 0.62]
+
+
+def test_training_explores_as_scheduled(tmp_path):
+    """Early in the run nearly every action is random (both actions frequent); after the decay
+    with epsilon 0.05 the learned greedy policy (always right on the chain) dominates."""
+    train_chain(tmp_path / "a", total_steps=1500)
+    actions = _policy_arrays(tmp_path / "a" / "checkpoint.npz")["replay.actions.npy"]
+    early, late = actions[:200], actions[-300:]
+    assert 0.3 < early.mean() < 0.7  # uniform warm-up: about half right
+    assert late.mean() > 0.85  # epsilon 0.05, greedy = right
+
+
+def test_double_q_target_hand_computed():
+    r = torch.tensor([1.0, 0.5, -2.0])
+    term = torch.tensor([0.0, 1.0, 0.0])
+    q_online = torch.tensor([[1.0, 3.0], [5.0, 0.0], [0.0, -1.0]])  # argmax: 1, 0, 0
+    q_target = torch.tensor([[10.0, 2.0], [7.0, 9.0], [4.0, 100.0]])
+    y = double_q_targets(r, term, q_online, q_target, gamma=0.5, clip=None)
+    # row 0: 1 + 0.5 * Qt[1] = 1 + 1 = 2 (not max Qt = 10: the online net chooses)
+    # row 1: terminal, no bootstrap: 0.5
+    # row 2: -2 + 0.5 * Qt[0] = -2 + 2 = 0 (not 100)
+    assert y.tolist() == [2.0, 0.5, 0.0]
+    clipped = double_q_targets(torch.tensor([60.0]), torch.tensor([0.0]), torch.tensor([[1.0]]),
+                               torch.tensor([[1.0]]), gamma=0.99, clip=(-50.0, 50.0))
+    assert clipped.tolist() == [50.0]
+
+
+def test_learner_reaches_the_optimal_values_of_a_chain(tmp_path):
+    res = train_chain(tmp_path / "chain", total_steps=3000)
+    pol = DQNPolicy.load(tmp_path / "chain" / "policy.npz")
+    obs = np.eye(Chain.N, dtype=np.float32)[: Chain.N - 1]
+    q = pol.q_values(obs)  # (4, 2)
+    right = 0.9 ** (3 - np.arange(4))
+    left = 0.9 * right[np.maximum(np.arange(4) - 1, 0)]
+    assert np.all(q.argmax(axis=1) == 1)
+    np.testing.assert_allclose(q[:, 1], right, atol=0.08)
+    np.testing.assert_allclose(q[:, 0], left, atol=0.12)
+    assert res.curve[-1]["return"] == 1.0 and res.curve[-1]["length"] == 4.0
+
+
+def _policy_arrays(path: Path) -> dict[str, np.ndarray]:
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        return {n: np.lib.format.read_array(z.open(n)) for n in z.namelist() if n.endswith(".npy")}
+
+
+def test_seeded_runs_are_bitwise_identical_and_seeds_differ(tmp_path):
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        train_chain(tmp_path / name, total_steps=700, seed=seed)
+    a, b, c = (_policy_arrays(tmp_path / n / "checkpoint.npz") for n in "abc")
+    assert a.keys() == b.keys()
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "a" / "curve.csv").read_text() == (tmp_path / "b" / "curve.csv").read_text()
+    assert not np.array_equal(a["online.mlp.0.weight.npy"], c["online.mlp.0.weight.npy"])
+
+
+def test_continuing_a_run_equals_a_longer_run(tmp_path):
+    train_chain(tmp_path / "long", total_steps=1000)
+    first = train_chain(tmp_path / "two", total_steps=500)
+    second = train_chain(tmp_path / "two", total_steps=1000)
+    assert first.steps == 500 and second.resumed_from == 500
+    a, b = _policy_arrays(tmp_path / "long" / "checkpoint.npz"), _policy_arrays(tmp_path / "two" / "checkpoint.npz")
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "long" / "curve.csv").read_text() == (tmp_path / "two" / "curve.csv").read_text()
+
+
+_KILL_SCRIPT = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_dqn import Chain, chain_config
+from domains.hooks.rl.dqn import train_dqn
+train_dqn(Chain, chain_config(total_steps=20000, checkpoint_interval=300), Path({out!r}), progress=False)
+"""
+
+
+def test_resume_after_kill_9_equals_an_uninterrupted_run(tmp_path):
+    out = tmp_path / "killed"
+    code = _KILL_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    ckpt = out / "checkpoint.npz"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not ckpt.exists():
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.kill()  # SIGKILL: no cleanup runs
+    proc.wait()
+    assert ckpt.exists(), "no checkpoint within 120 s"
+    resumed = train_dqn(Chain, chain_config(total_steps=1800, checkpoint_interval=300), out, progress=False)
+    assert 0 < resumed.resumed_from < 1800
+    train_dqn(Chain, chain_config(total_steps=1800, checkpoint_interval=300), tmp_path / "straight", progress=False)
+    a, b = _policy_arrays(out / "policy.npz"), _policy_arrays(tmp_path / "straight" / "policy.npz")
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_a_different_configuration_refuses_to_resume(tmp_path):
+    train_chain(tmp_path / "x", total_steps=300)
+    with pytest.raises(DQNTrainingError, match="learning_rate"):
+        train_chain(tmp_path / "x", total_steps=600, learning_rate=5e-4)
+
+
+def test_policy_is_a_baseline_policy_and_matches_the_torch_network(tmp_path):
+    train_chain(tmp_path / "p", total_steps=400)
+    pol = DQNPolicy.load(tmp_path / "p" / "policy.npz", name="chain")
+    assert isinstance(pol, BaselinePolicy) and pol.name == "chain"
+    arrays = _policy_arrays(tmp_path / "p" / "policy.npz")
+    net = make_q_network(5, 2, (32, 32), ObservationScaling.identity(5))
+    net.load_state_dict({k[2:-4]: torch.from_numpy(v) for k, v in arrays.items()})
+    x = np.random.default_rng(0).random((64, 5)).astype(np.float32)
+    with torch.no_grad():
+        expected = net(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(pol.q_values(x), expected, rtol=1e-5, atol=1e-6)
+    rng = np.random.default_rng(0)
+    assert [pol.act(o, rng) for o in x] == expected.argmax(axis=1).tolist()
+
+
+def test_damaged_policy_file_is_a_clear_error(tmp_path):
+    train_chain(tmp_path / "d", total_steps=300)
+    f = tmp_path / "d" / "policy.npz"
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+    with pytest.raises(DQNTrainingError, match="cannot load a DQN policy"):
+        DQNPolicy.load(f)
+
+
+def test_rejects_non_discrete_or_non_box_spaces(tmp_path):
+    with pytest.raises(InvalidConfigError, match="Discrete action space"):
+        train_dqn(functools.partial(gymnasium.make, "Pendulum-v1"), chain_config(total_steps=10), tmp_path / "p",
+                  progress=False)
+
+
+@pytest.mark.parametrize("bad", [{"target_clip": (5.0, -5.0)}, {"hidden_sizes": ()}, {"gamma": 1.5},
+                                 {"batch_size": 0}, {"epsilon_end": -0.1}])
+def test_bad_config_values_are_typed_errors(bad):
+    with pytest.raises(InvalidConfigError):
+        DQNConfig(**bad)
+
+
+def test_scaling_from_box_maps_finite_bounds_to_unit_interval():
+    space = gymnasium.spaces.Box(np.array([0.0, -2.0, -np.inf]), np.array([4.0, 2.0, np.inf]), dtype=np.float32)
+    s = ObservationScaling.from_box(space)
+    x = np.array([[0.0, -2.0, 7.0], [4.0, 2.0, -3.0]], np.float32)
+    np.testing.assert_allclose((x - s.shift) / s.scale, [[-1.0, -1.0, 7.0], [1.0, 1.0, -3.0]])
+
+
+def test_two_environment_copies_in_worker_processes(tmp_path):
+    """n_envs = 2 (AsyncVectorEnv, spawned workers) learns the chain and is reproducible."""
+    cfg = dict(total_steps=1600, n_envs=2)
+    r1 = train_dqn(Chain, chain_config(**cfg), tmp_path / "v1", progress=False)
+    train_dqn(Chain, chain_config(**cfg), tmp_path / "v2", progress=False)
+    a, b = _policy_arrays(tmp_path / "v1" / "policy.npz"), _policy_arrays(tmp_path / "v2" / "policy.npz")
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert r1.curve[-1]["return"] == 1.0
