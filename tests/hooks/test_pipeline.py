@@ -93,10 +93,10 @@ def test_force_recomputes_only_what_changed(tmp_path):
     with pytest.raises(RunConfigMismatchError):
         run_pipeline(changed, runs_dir=tmp_path, progress=False, log=lambda _: None)
     out = run_pipeline(changed, runs_dir=tmp_path, force=True, progress=False, log=lambda _: None)
-    assert out.stages == {"collect": "skipped", "label": "skipped", "map": "skipped",
+    assert out.stages == {"collect": "skipped", "train": "skipped", "label": "skipped", "map": "skipped",
                           "evaluate": "ran", "report": "ran"}
     names = [c["name"] for c in json.loads((tmp_path / "tiny" / "evaluation" / "results.json").read_text())["cases"]]
-    assert names == ["SLM", "RandomCM", "RandomCM-I:0.3"]
+    assert names == ["SLM", "RandomCM", "RandomCM-I:0.3", "CM", "HM"]
 
 
 def test_a_damaged_output_reruns_its_stage(tmp_path):
@@ -114,7 +114,7 @@ def test_a_stage_alone_needs_its_inputs(tmp_path):
     with pytest.raises(RunError, match="needs stage 'collect'"):
         run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["label"], progress=False, log=lambda _: None)
     with pytest.raises(RunError, match="unknown stages"):
-        run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["train"], progress=False, log=lambda _: None)
+        run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["bogus"], progress=False, log=lambda _: None)
 
 
 def test_cli_refuses_a_changed_config_and_reads_a_config_file(capsys):
@@ -135,6 +135,6 @@ def test_force_with_more_grasps_continues_the_collection(tmp_path):
     before = TAGDataset.open(tmp_path / "tiny" / "tags").manifest.shards
     out = run_pipeline(tiny_config(grasps=len(TAGDataset.open(summary.folder.tags)) + 3), runs_dir=tmp_path,
                        force=True, progress=False, log=lambda _: None)
-    assert out.stages["collect"] == "ran" and out.stages["label"] == "ran"
+    assert out.stages["collect"] == "ran" and out.stages["train"] == "ran" and out.stages["label"] == "ran"
     after = TAGDataset.open(tmp_path / "tiny" / "tags").manifest.shards
     assert after[:len(before)] == before and len(after) > len(before)  # kept, then continued

@@ -22,10 +22,15 @@ def tiny_config(**changes: object) -> RunConfig:
     data: dict[str, object] = {
         "name": "tiny", "task": "2C", "grasps": 10, "seed": 3,
         "collect": {"grasps_per_scene": 3, "scenes_per_shard": 1, "train": 0.5, "validation": 0.25},
-        "label": {"rollouts": {"SLM": 1, "RandomCM": 2}, "chunk_rows": 4},
+        "train": {"agents": ["CM", "HM"], "steps": 40, "n_envs": 1,
+                  "dqn": {"learning_starts": 10, "batch_size": 8, "hidden_sizes": [16], "eval_interval": 20,
+                          "eval_episodes": 2, "checkpoint_interval": 20, "epsilon_decay_steps": 30}},
+        "label": {"policies": ["SLM", "RandomCM", "CM", "HM"],
+                  "rollouts": {"SLM": 1, "RandomCM": 2, "CM": 1, "HM": 1}, "chunk_rows": 4},
         "map": {"hidden_sizes": [8], "steps_grid": [5, 20], "batch_size": 8},
-        "evaluate": {"n_seeds": 1, "intents": {"RandomCM": ["I:0.5", "III:0.1"], "SLM": ["I:0.5"]}},
-        "seeds": Seeds(collect=3, split=SPLIT_SEED, labels=11, map=12, evaluate=(13,)).model_dump(),
+        "evaluate": {"n_seeds": 1, "intents": {"RandomCM": ["I:0.5", "III:0.1"], "SLM": ["I:0.5"],
+                                                "CM": ["I:0.5"]}},
+        "seeds": Seeds(collect=3, split=SPLIT_SEED, train=7, labels=11, map=12, evaluate=(13,)).model_dump(),
     }
     data.update(changes)
     return RunConfig(**data)

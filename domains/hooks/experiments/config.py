@@ -4,7 +4,8 @@ The configuration is written as ``runs/<name>/config.json``. Every stage depends
 it; a stage's *fingerprint* is the SHA-256 of that part plus its upstream stage's fingerprint:
 
     fp(collect)  = H(task, grasps, seeds.collect, seeds.split, collect)
-    fp(label)    = H(fp(collect), seeds.labels, label)
+    fp(train)    = H(fp(collect), seeds.train, train)
+    fp(label)    = H(fp(train), seeds.labels, label)
     fp(map)      = H(fp(label), seeds.map, map)
     fp(evaluate) = H(fp(map), seeds.evaluate, evaluate)
     fp(report)   = H(fp(evaluate))
@@ -18,7 +19,8 @@ written into ``config.json`` (``seeds``), so every seed a result used is on reco
 
 Full scale (the paper): 250k TAGs per task (``grasps``), the MAP network 512-512-256 with
 batch 1024 and 1e4 steps (``map.hidden_sizes``, ``map.batch_size``, ``map.steps_grid``),
-3 evaluation seeds of 15000 drawn TAGs each (``evaluate.draws``).
+3 evaluation seeds of 15000 drawn TAGs each (``evaluate.draws``), agents of 2e6 steps
+(``train.steps``).
 """
 
 from __future__ import annotations
@@ -46,14 +48,15 @@ __all__ = [
     "RunConfigMismatchError",
     "RunError",
     "Seeds",
+    "TrainSection",
     "derive_seed",
     "parse_intent",
 ]
 
-STAGES = ("collect", "label", "map", "evaluate", "report")
+STAGES = ("collect", "train", "label", "map", "evaluate", "report")
 """The pipeline's stages, in order."""
 
-_SEED_KEYS = {"collect": 1, "split": 2, "labels": 3, "map": 4, "evaluate": 5}
+_SEED_KEYS = {"collect": 1, "split": 2, "labels": 3, "map": 4, "evaluate": 5, "train": 6}
 
 
 class RunError(HookDomainError, RuntimeError):
@@ -94,11 +97,54 @@ class CollectSection(_Section):
         return round(1.0 - self.train - self.validation, 12)
 
 
-class LabelSection(_Section):
-    """Which baseline policies label every TAG, and how many rollouts each."""
+AGENTS = ("CM", "HM")
+"""Trained double-DQN agents a run can label with (their action space is the name)."""
 
-    policies: tuple[str, ...] = ("SLM", "RandomCM")
-    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 3})
+
+class TrainSection(_Section):
+    """The double-DQN agents trained on the train scenes' TAGs (:mod:`domains.hooks.rl.dqn`).
+
+    The embedded default is a laptop budget; the paper trained 2e6 steps per agent. ``dqn``
+    overrides any other :class:`~domains.hooks.rl.dqn.DQNConfig` field (the paper's defaults)."""
+
+    agents: tuple[str, ...] = ("CM", "HM")
+    steps: int = Field(default=20_000, ge=1, description="environment steps per agent (the paper: 2e6)")
+    n_envs: int = Field(default=2, ge=1, description="environment worker processes per agent")
+    dqn: dict[str, Any] = Field(default_factory=lambda: {"epsilon_decay_steps": 10_000, "eval_interval": 5_000,
+                                                         "checkpoint_interval": 2_000})
+
+    @field_validator("agents")
+    @classmethod
+    def _known_agents(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [a for a in v if a not in AGENTS]
+        if bad or len(set(v)) != len(v):
+            raise ValueError(f"agents must be distinct names among {list(AGENTS)}, got {list(v)}")
+        return v
+
+    @field_validator("dqn")
+    @classmethod
+    def _dqn_fields(cls, v: dict[str, Any]) -> dict[str, Any]:
+        from domains.hooks.rl.dqn import DQNConfig
+
+        bad = sorted(set(v) - set(DQNConfig.model_fields) | ({"total_steps", "seed", "n_envs"} & set(v)))
+        if bad:
+            raise ValueError(f"train.dqn cannot set {bad} (steps, seed and n_envs have their own fields; "
+                             f"the others must be DQNConfig fields)")
+        return v
+
+    def dqn_config(self, seed: int) -> Any:
+        """The :class:`~domains.hooks.rl.dqn.DQNConfig` of this section's agents."""
+        from domains.hooks.rl.dqn import DQNConfig
+
+        return DQNConfig(**{**self.dqn, "total_steps": self.steps, "seed": seed, "n_envs": self.n_envs})
+
+
+class LabelSection(_Section):
+    """Which policies label every TAG, and how many rollouts each: the baselines (SLM, RandomCM)
+    and the trained agents of the train stage (CM, HM; greedy, so one rollout)."""
+
+    policies: tuple[str, ...] = ("SLM", "RandomCM", "CM", "HM")
+    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 3, "CM": 1, "HM": 1})
     slm_lift_height: float = Field(default=PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
     max_actions: int = Field(default=3, ge=1, description="N manipulation actions before the env's lift")
     chunk_rows: int = Field(default=32, ge=1, description="TAGs per resumable label chunk")
@@ -106,9 +152,9 @@ class LabelSection(_Section):
     @field_validator("policies")
     @classmethod
     def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [p for p in v if p not in BASELINES]
+        bad = [p for p in v if p not in (*BASELINES, *AGENTS)]
         if bad or not v or len(set(v)) != len(v):
-            raise ValueError(f"policies must be distinct names among {list(BASELINES)}, got {list(v)}")
+            raise ValueError(f"policies must be distinct names among {[*BASELINES, *AGENTS]}, got {list(v)}")
         return v
 
     @model_validator(mode="after")
@@ -141,7 +187,8 @@ class MapSection(_Section):
 
 
 _DEFAULT_INTENTS = {
-    "RandomCM": ("I:0.8", "I:0.98", "II:0.1", "III:0.2", "III:0.1", "IV:0.8-0.2", "IV:0.9-0.1", "I:0.5"),
+    "CM": ("I:0.8", "I:0.98", "II:0.1", "III:0.2", "III:0.1", "IV:0.8-0.2", "IV:0.9-0.1", "I:0.5"),
+    "RandomCM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
     "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
 }
 
@@ -192,6 +239,7 @@ class Seeds(_Section):
 
     collect: int = Field(ge=0)
     split: int = Field(ge=0)
+    train: int = Field(ge=0)
     labels: int = Field(ge=0)
     map: int = Field(ge=0)
     evaluate: tuple[int, ...]
@@ -205,6 +253,7 @@ class RunConfig(_Section):
     grasps: int = Field(default=1500, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
     seed: int = Field(default=0, ge=0)
     collect: CollectSection = CollectSection()
+    train: TrainSection = TrainSection()
     label: LabelSection = LabelSection()
     map: MapSection = MapSection()
     evaluate: EvaluateSection = EvaluateSection()
@@ -216,9 +265,13 @@ class RunConfig(_Section):
         for p in self.evaluate.intents:
             if p not in self.label.policies:
                 raise ValueError(f"evaluate.intents names policy {p!r}, which label.policies {list(self.label.policies)} lacks")
+        for p in self.label.policies:
+            if p in AGENTS and p not in self.train.agents:
+                raise ValueError(f"label.policies names agent {p!r}, which train.agents {list(self.train.agents)} lacks")
         if self.seeds is None:
             s = self.seed
-            seeds = Seeds(collect=s, split=s, labels=derive_seed(s, "labels"), map=derive_seed(s, "map"),
+            seeds = Seeds(collect=s, split=s, train=derive_seed(s, "train"), labels=derive_seed(s, "labels"),
+                          map=derive_seed(s, "map"),
                           evaluate=tuple(derive_seed(s, "evaluate", k) for k in range(self.evaluate.n_seeds)))
             object.__setattr__(self, "seeds", seeds)
         elif len(self.seeds.evaluate) != self.evaluate.n_seeds:
@@ -235,6 +288,8 @@ class RunConfig(_Section):
         if stage == "collect":
             return {"task": self.task, "grasps": self.grasps, "seeds": [s.collect, s.split],
                     "collect": self.collect.model_dump(mode="json")}
+        if stage == "train":
+            return {"seed": s.train, "train": self.train.model_dump(mode="json")}
         if stage == "label":
             return {"seed": s.labels, "label": self.label.model_dump(mode="json")}
         if stage == "map":

@@ -33,7 +33,7 @@ from affordance.calibration import clopper_pearson_lower, clopper_pearson_upper
 from affordance.filters import PAPER_INTENTS, IntentFilter
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
-from domains.hooks.rl.baselines import make_baseline
+from domains.hooks.rl.baselines import is_deterministic
 
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "summarise_case"]
 
@@ -89,7 +89,7 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[st
 
 
 def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: list[np.ndarray],
-              seeds: list[int], workers: int, progress: bool) -> list[np.ndarray]:
+              seeds: list[int], workers: int, progress: bool, agent_path: str | None) -> list[np.ndarray]:
     """Fresh outcomes (len(rows), 3) of one rollout of ``policy`` from each TAG row, per seed."""
     step = config.label.chunk_rows
     work: list[tuple[RolloutJob, np.ndarray]] = []
@@ -97,7 +97,7 @@ def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: li
     for k, (rows, seed) in enumerate(zip(rows_per_seed, seeds, strict=True)):
         job = RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
                          slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
-                         n_rollouts=1, seed=int(seed))
+                         n_rollouts=1, seed=int(seed), agent_path=agent_path)
         for i in range(0, rows.shape[0], step):
             work.append((job, rows[i:i + step]))
             where.append(k)
@@ -115,7 +115,8 @@ def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: li
 
 
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
-                      config: RunConfig, out: Path, workers: int = 1, progress: bool = True) -> dict[str, Any]:
+                      config: RunConfig, out: Path, workers: int = 1, progress: bool = True,
+                      agent_paths: dict[str, str | None] | None = None) -> dict[str, Any]:
     """Run every case of ``config.evaluate`` (module docstring); write ``out/outcomes-<p>.npz``
     (realised outcomes with the MAP's predictions, for calibration plots); return the results."""
     ev = config.evaluate
@@ -127,10 +128,11 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
     cases: list[dict[str, Any]] = []
     extra: dict[str, Any] = {}
     for policy in config.label.policies:
+        agent = (agent_paths or {}).get(policy)
         pred = maps[policy]
         P = pred.predict(np.array(table.inputs[test]))  # (t, 3) predictions of every test TAG
         pos = {int(r): k for k, r in enumerate(test)}
-        deterministic = bool(getattr(make_baseline(policy), "deterministic", False))
+        deterministic = is_deterministic(policy)
         filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
         accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
         per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in filters}}
@@ -140,10 +142,10 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
             draws.append(order if ev.draws is None else order[:ev.draws])  # (d,) TAG rows
         once: np.ndarray | None = None
         if deterministic:  # one rollout per test TAG serves every seed
-            once = _realised(table, config, policy, [test], seeds[:1], workers, progress)[0]
+            once = _realised(table, config, policy, [test], seeds[:1], workers, progress, agent)[0]
             realised = [once[[pos[int(r)] for r in drawn]] for drawn in draws]
         else:
-            realised = _realised(table, config, policy, draws, seeds, workers, progress)  # (d, 3) each
+            realised = _realised(table, config, policy, draws, seeds, workers, progress, agent)  # (d, 3) each
         rec_rows, rec_Y, rec_seed = [], [], []
         for k, (drawn, Y) in enumerate(zip(draws, realised, strict=True)):
             idx = np.array([pos[int(r)] for r in drawn])

@@ -93,6 +93,12 @@ class RolloutJob:
     max_actions: int
     n_rollouts: int
     seed: int
+    agent_path: str | None = None  # policy.npz of a trained agent (CM, HM); None for a baseline
+
+    @property
+    def action_space(self) -> str:
+        """The env's action space: HM for the HM agent, CM otherwise (SLM ignores it)."""
+        return "HM" if self.policy == "HM" else "CM"
 
 
 _CACHE: dict[tuple[Any, ...], Any] = {}
@@ -102,10 +108,11 @@ def _simulator_and_table(job: RolloutJob) -> tuple[Any, TAGTable]:
     from domains.hooks.experiments.rollouts import HookRolloutSimulator
     from domains.hooks.rl.env import HookDisentangleEnv
 
-    key = (job.tags_path, job.task, job.max_actions)
+    key = (job.tags_path, job.task, job.max_actions, job.action_space)
     if key not in _CACHE:
         _CACHE.clear()
-        env = HookDisentangleEnv(task=job.task, action_space="CM", max_actions=job.max_actions)
+        env = HookDisentangleEnv(task=job.task, action_space=job.action_space,  # type: ignore[arg-type]
+                                 max_actions=job.max_actions)
         _CACHE[key] = (HookRolloutSimulator(env), load_tags(job.tags_path))
     sim, table = _CACHE[key]
     return sim, table
@@ -118,11 +125,11 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     ``out_of_workspace`` (k,) are the mean over rollouts of those episode flags."""
     from affordance import estimate_consequences
     from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS, SceneState, TAGAction
-    from domains.hooks.rl.baselines import make_baseline
+    from domains.hooks.rl.baselines import make_policy
     from domains.hooks.rl.env import GraspStart
 
     sim, table = _simulator_and_table(job)
-    policy = make_baseline(job.policy, slm_lift_height=job.slm_lift_height)
+    policy = make_policy(job.policy, slm_lift_height=job.slm_lift_height, agent_path=job.agent_path)
     row_list = [int(i) for i in rows]
     states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in row_list]
     actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in row_list]
@@ -183,6 +190,7 @@ def _labels_dataset(table: TAGTable, job: RolloutJob, rows: np.ndarray, Y: np.nd
     from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS
 
     meta = {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts, "splits": list(SPLITS),
+            "agent": job.agent_path,
             "task": table.task, "tags_seed": table.dataset_seed, "estimator": "monte_carlo_mean",
             "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions}
     extras = {"Y_std": Y_std, "row": rows.astype(np.int64), "split": table.splits[rows].astype(np.int64),

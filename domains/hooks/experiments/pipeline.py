@@ -5,6 +5,8 @@ Run folder ``runs/<name>/``::
     config.json          the RunConfig (every seed included)
     status.json          per finished stage: its fingerprint, outputs, wall seconds
     tags/                the TAG dataset (domains.hooks.grasping.collect, resumable, sharded)
+    agents/<A>-s<seed>/  each trained double-DQN agent (domains.hooks.rl.hook_training: config,
+                         checkpoint, policy.npz, learning curve csv + png; resumable)
     labels/<policy>.npz  AffordanceDataset of each baseline policy's rollouts from every TAG
     maps/                fitted MAPs (pose+latent and pose-only), their training rows, metrics.json
     evaluation/          results.json, realised outcomes of the drawn test TAGs
@@ -79,6 +81,12 @@ class RunFolder:
     def labels(self) -> Path:
         return self.root / "labels"
 
+    def agent(self, actions: str, seed: int) -> Path:
+        """Folder of the trained agent with action space ``actions`` and training seed ``seed``."""
+        from domains.hooks.rl.hook_training import agent_dir
+
+        return agent_dir(self.root, actions, seed)
+
     @property
     def maps(self) -> Path:
         return self.root / "maps"
@@ -144,6 +152,12 @@ def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
 
             ds = TAGDataset.open(folder.tags)
             return ds.manifest.complete and len(ds) >= config.grasps
+        if stage == "train":
+            from domains.hooks.rl.agent import DQNPolicy
+
+            for a in config.train.agents:
+                DQNPolicy.load(folder.agent(a, config.resolved_seeds.train) / "policy.npz")
+            return True
         if stage == "label":
             for p in config.label.policies:
                 AffordanceDataset.load(folder.label_file(p))
@@ -177,6 +191,28 @@ def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress:
     collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
 
 
+def _stage_train(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+    """Train (or resume) each agent of ``config.train``. An agent folder left by another
+    configuration (its recorded train fingerprint differs) is deleted first; one with this
+    fingerprint resumes from its checkpoint."""
+    from domains.hooks.rl.hook_training import train_hook_agent
+
+    seed = config.resolved_seeds.train
+    fp = config.fingerprint("train")
+    for a in config.train.agents:
+        out = folder.agent(a, seed)
+        recorded = None
+        try:
+            recorded = json.loads((out / "config.json").read_text())["meta"].get("run_fingerprint")
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            pass
+        if out.exists() and recorded != fp:
+            shutil.rmtree(out)
+        train_hook_agent(folder.root, config.task, a, config.train.dqn_config(seed),
+                         max_actions=config.label.max_actions, out=out, progress=progress,
+                         extra_meta={"run_fingerprint": fp})
+
+
 def _tags(folder: RunFolder) -> Any:
     from domains.hooks.experiments.labels import load_tags
 
@@ -190,7 +226,8 @@ def _stage_label(folder: RunFolder, config: RunConfig, workers: int, progress: b
     for p in config.label.policies:
         job = RolloutJob(tags_path=str(folder.tags), task=config.task, policy=p,
                          slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
-                         n_rollouts=config.label.rollouts[p], seed=config.resolved_seeds.labels)
+                         n_rollouts=config.label.rollouts[p], seed=config.resolved_seeds.labels,
+                         agent_path=agent_policy_path(folder, config, p))
         label_policy(table, job, folder.label_file(p), config.label.chunk_rows, workers=workers, progress=progress)
 
 
@@ -210,8 +247,9 @@ def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress
     from domains.hooks.experiments.evaluation import evaluate_policies
 
     maps = {p: MLPAffordancePredictor.load(folder.maps / f"{p}.npz") for p in config.label.policies}
+    agents = {p: agent_policy_path(folder, config, p) for p in config.label.policies}
     results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
-                                workers=workers, progress=progress)
+                                workers=workers, progress=progress, agent_paths=agents)
     write_json(folder.evaluation / "results.json", results)
 
 
@@ -221,8 +259,15 @@ def _stage_report(folder: RunFolder, config: RunConfig, workers: int, progress: 
     write_report(folder, config)
 
 
+def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str) -> str | None:
+    """``policy.npz`` of a trained agent's folder, or None for a baseline (SLM, RandomCM)."""
+    if policy not in config.train.agents:
+        return None
+    return str(folder.agent(policy, config.resolved_seeds.train) / "policy.npz")
+
+
 _STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, int, bool], None]] = {
-    "collect": _stage_collect, "label": _stage_label, "map": _stage_map,
+    "collect": _stage_collect, "train": _stage_train, "label": _stage_label, "map": _stage_map,
     "evaluate": _stage_evaluate, "report": _stage_report,
 }
 

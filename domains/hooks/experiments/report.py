@@ -4,8 +4,9 @@ analogue) and the reliability curve of each MAP's success head on the test scene
 
 The paper's figures for the same task (REFERENCE.md section 1) are printed beside ours. They come
 from the paper's double-DQN CM agent, 250k grasps and 45000 drawn TAGs per case, scored on the
-grasps the MAP was trained on; ours from a random-CM stand-in on a few hundred TAGs and held-out
-scenes, so the two are not comparable one to one.
+grasps the MAP was trained on; ours from double-DQN agents trained for a laptop budget (a small
+fraction of the paper's 2e6 steps) on a few thousand TAGs, scored on held-out scenes, so the two
+are not comparable one to one.
 """
 
 from __future__ import annotations
@@ -108,6 +109,29 @@ def _labels_table(folder: Any, config: RunConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _agents_table(folder: Any, config: RunConfig) -> str:
+    """One row per trained agent: steps (vs the paper's 2e6), its last validation evaluation."""
+    import csv
+
+    lines = ["| agent | steps (paper: 2e6) | validation episodes | success % | dropped % | left workspace % | "
+             "NGOM (m) | greedy return | learning curve |", "|---|---|---|---|---|---|---|---|---|"]
+    seed = config.resolved_seeds.train
+    for a in config.train.agents:
+        d = folder.agent(a, seed)
+        rows = list(csv.DictReader((d / "curve.csv").open())) if (d / "curve.csv").exists() else []
+        last = rows[-1] if rows else {}
+
+        def pct(k: str, last: dict[str, str] = last) -> str:
+            return f"{100 * float(last[k]):.1f}" if k in last else "-"
+
+        rel = f"../agents/{d.name}/curve.png"
+        lines.append(f"| {a} (seed {seed}) | {config.train.steps} ({config.train.steps / 2e6:.1%}) | "
+                     f"{config.train.dqn_config(seed).eval_episodes} | {pct('success')} | {pct('drop')} | "
+                     f"{pct('out_of_workspace')} | {float(last.get('ngom', 'nan')):.3f} | "
+                     f"{float(last.get('return', 'nan')):.2f} | [{rel}]({rel}) |")
+    return "\n".join(lines) + "\n"
+
+
 def _paper_table(task: str) -> str:
     rows = PAPER_RESULTS.get(task)
     if rows is None:
@@ -199,15 +223,19 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         f"(never seen by the MAP); {len(results['seeds'])} evaluation seeds {results['seeds']}, "
         f"{'every test TAG' if results['draws'] is None else results['draws']} drawn per seed. "
         f"Label rollouts per TAG: {dict(config.label.rollouts)}; SLM lift {config.label.slm_lift_height} m; "
-        f"seeds: collect {seeds.collect}, split {seeds.split}, labels {seeds.labels}, map {seeds.map}.\n",
+        f"seeds: collect {seeds.collect}, split {seeds.split}, train {seeds.train}, labels {seeds.labels}, "
+        f"map {seeds.map}.\n",
         "## Evaluation (ours)\n",
         "Success and dropped are % of executed TAGs with two-sided "
         f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals (pooled over seeds); NGOM is the "
         "mean translation of the other hooks over the episode (m, with a 95 % normal interval); "
-        "discarded is % of drawn TAGs the filter rejected. RandomCM is uniform random CM actions, a "
-        "stand-in for the paper's double-DQN agent, not that agent.\n",
+        "discarded is % of drawn TAGs the filter rejected. CM and HM are the double-DQN agents of this run "
+        f"({config.train.steps} environment steps each, {config.train.steps / 2e6:.1%} of the paper's 2e6), "
+        "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
         table,
         "\n![success vs discarded](success_vs_discarded.png)\n",
+        "## Agents (double DQN, train scenes; the last greedy evaluation on validation scenes)\n",
+        _agents_table(folder, config) if config.train.agents else "(no agent trained)\n",
         "## Labels (every TAG, all splits)\n",
         _labels_table(folder, config),
         "## MAP on held-out test scenes: pose alone vs pose + latent\n",
@@ -220,8 +248,8 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "## The paper's figures (not comparable one to one)\n",
         "From the paper's Fig. 7/8 (REFERENCE.md section 1): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
-        "was trained on, and NGOM in metres plus quaternion components. Ours: a random-CM stand-in, "
-        f"{n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",
+        "was trained on, and NGOM in metres plus quaternion components. Ours: agents of "
+        f"{config.train.steps} steps, {n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",
         _paper_table(config.task),
         "\n## Checks and timings\n",
         checks or "- (none)\n",

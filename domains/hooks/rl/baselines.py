@@ -24,7 +24,7 @@ import numpy as np
 
 from domains.hooks.sim.errors import InvalidConfigError
 
-__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline"]
+__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "is_deterministic", "make_baseline", "make_policy"]
 
 PAPER_SLM_LIFT_HEIGHT = 0.15  # m, the paper; the authors' code lifted 0.10 m
 N_CM_ACTIONS = 12  # +-x, +-y, +-z, +-rx, +-ry, +-rz
@@ -96,3 +96,18 @@ def make_baseline(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT) 
     if name == "RandomCM":
         return RandomCM()
     raise InvalidConfigError(f"unknown baseline policy {name!r}; expected one of {', '.join(BASELINES)}")
+
+
+def make_policy(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT, agent_path: str | None = None) -> Any:
+    """A baseline (:func:`make_baseline`) or, with ``agent_path``, the trained agent stored there
+    (:class:`~domains.hooks.rl.agent.DQNPolicy`, named ``name``)."""
+    if agent_path is None:
+        return make_baseline(name, slm_lift_height=slm_lift_height)
+    from domains.hooks.rl.agent import DQNPolicy
+
+    return DQNPolicy.load(agent_path, name=name)
+
+
+def is_deterministic(name: str) -> bool:
+    """Whether policy ``name`` reads no randomness (SLM and the greedy trained agents)."""
+    return name != "RandomCM"

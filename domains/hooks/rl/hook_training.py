@@ -98,6 +98,7 @@ def train_hook_agent(
     max_actions: int = 3,
     out: str | Path | None = None,
     progress: bool = True,
+    extra_meta: Mapping[str, Any] | None = None,
 ) -> TrainResult:
     """Train a CM or HM agent on the TAGs of ``run_dir/tags`` (train scenes), evaluating on the
     validation scenes; writes :func:`agent_dir` (or ``out``)."""
@@ -121,6 +122,7 @@ def train_hook_agent(
     finally:
         probe.close()
     meta = {"task": task, "actions": actions, "max_actions": max_actions, "policy_name": actions,
-            "tags": str(tags), "title": f"double DQN, {task}, {actions} actions, seed {config.seed}"}
+            "tags": str(tags), "title": f"double DQN, {task}, {actions} actions, seed {config.seed}",
+            **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
                      episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress)
