@@ -100,7 +100,7 @@ def _train(args: argparse.Namespace) -> int:
                                  "title": f"double DQN, {args.env_id}, seed {config.seed}"},
                            progress=not args.no_progress)
     last = result.curve[-1] if result.curve else {}
-    summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes"))
+    summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes") and v is not None)
     print(f"{result.out}: {result.steps} steps ({'resumed at ' + str(result.resumed_from) if result.resumed_from else 'from scratch'}), "
           f"{result.seconds:.1f} s; last evaluation: {summary or 'none'}")
     return 0

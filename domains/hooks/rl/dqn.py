@@ -351,19 +351,20 @@ class TrainResult:
 
     out: Path
     steps: int
-    curve: list[dict[str, float]]
+    curve: list[dict[str, float | None]]
     seconds: float
     resumed_from: int
 
 
-def _curve_csv(rows: list[dict[str, float]]) -> str:
+def _curve_csv(rows: list[dict[str, float | None]]) -> str:
     rest = sorted({k for r in rows for k in r} - {"step", "return"})
     keys = ["step", "return", *rest]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: (repr(float(v)) if k not in ("step", "episodes") else int(v)) for k, v in r.items()})
+        w.writerow({k: ("" if v is None else repr(float(v)) if k not in ("step", "episodes") else int(v))
+                    for k, v in r.items()})
     return buf.getvalue()
 
 
@@ -414,7 +415,7 @@ def train_dqn(
         rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SEED_RNG]))
         buffer = ReplayBuffer(config.buffer_size, obs_dim)
         step, n_updates, episodes = 0, 0, 0
-        curve: list[dict[str, float]] = []
+        curve: list[dict[str, float | None]] = []
         recent_returns: list[float] = []
         losses: list[float] = []
         ep_return = np.zeros(config.n_envs)
@@ -472,8 +473,8 @@ def train_dqn(
                                                            config.eval_seed, episode_metrics)}
             online.train()
             row["epsilon"] = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, step)
-            row["train_return_recent"] = float(np.mean(recent_returns[-100:])) if recent_returns else float("nan")
-            row["loss_recent"] = float(np.mean(losses)) if losses else float("nan")
+            row["train_return_recent"] = float(np.mean(recent_returns[-100:])) if recent_returns else None
+            row["loss_recent"] = float(np.mean(losses)) if losses else None
             row["episodes"] = float(episodes)
             losses.clear()
             curve.append(row)

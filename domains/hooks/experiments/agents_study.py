@@ -1,0 +1,165 @@
+"""The policies on the same held-out test TAGs: SLM, RandomCM and trained CM / HM agents over
+several training seeds (issue "the paper's manipulation policy", item 4; paper Fig. 7 rows
+SLM, HM, CM).
+
+For a run folder with a TAG dataset (``runs/NAME/tags``), every *test*-split TAG is executed
+by each policy: SLM and the greedy agents once (they are deterministic), RandomCM
+``random_rollouts`` times with rollout stream ``SeedSequence(seed, spawn_key=(row, r))``. An
+agent row pools its training seeds: success % of all (seed, TAG) episodes with a two-sided
+Clopper-Pearson interval, plus each seed's own rate. The agents are trained first when their
+folder ``runs/NAME/agents/<A>-s<seed>/policy.npz`` is missing (:func:`train_hook_agent`, train
+scenes only; their curves use validation scenes), so test scenes are seen only here.
+
+Output ``runs/NAME/study-agents/``: ``results.json`` (config, per policy and seed the counts and
+rates, the test rows), ``table.md`` and ``policies.png`` (success, drop and NGOM bars with
+intervals).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance.atomic import write_json_atomic, write_text_atomic
+from domains.hooks.experiments.evaluation import binomial_interval
+from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
+from domains.hooks.rl.baselines import PAPER_SLM_LIFT_HEIGHT
+from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.sim.pictures import save_figure
+
+__all__ = ["study_agents"]
+
+
+def _outcomes(tags: Path, task: str, policy: str, rows: np.ndarray, n_rollouts: int, seed: int,
+              agent_path: str | None, workers: int, progress: bool, chunk: int = 32) -> np.ndarray:
+    """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``policy`` from ``rows``."""
+    job = RolloutJob(tags_path=str(tags), task=task, policy=policy, slm_lift_height=PAPER_SLM_LIFT_HEIGHT,
+                     max_actions=3, n_rollouts=n_rollouts, seed=seed, agent_path=agent_path)
+    work = [(job, rows[i:i + chunk]) for i in range(0, rows.size, chunk)]
+    out = np.zeros((rows.size, 3))
+    pos = {int(r): i for i, r in enumerate(rows)}
+
+    def keep(_: int, result: Any) -> None:
+        r, Y, _std, _flags = result
+        for j, row in enumerate(r):
+            out[pos[int(row)]] = Y[j]
+
+    run_rollouts(work, keep, workers=workers, progress=progress, desc=f"test {policy}")
+    return out
+
+
+def _summary(Y: np.ndarray, episodes_per_row: int, confidence: float) -> dict[str, Any]:
+    n = Y.shape[0] * episodes_per_row
+    k_s = round(float(Y[:, 0].sum()) * episodes_per_row)
+    k_d = round(float(Y[:, 1].sum()) * episodes_per_row)
+    lo, hi = binomial_interval(k_s, n, confidence)
+    dlo, dhi = binomial_interval(k_d, n, confidence)
+    ngom = Y[:, 2]
+    half = 1.959964 * float(ngom.std(ddof=1) / np.sqrt(ngom.size)) if ngom.size > 1 else None
+    return {"episodes": n, "successes": k_s, "success_pct": 100.0 * k_s / n,
+            "success_ci": [100.0 * (lo or 0.0), 100.0 * (hi or 0.0)], "drops": k_d, "dropped_pct": 100.0 * k_d / n,
+            "dropped_ci": [100.0 * (dlo or 0.0), 100.0 * (dhi or 0.0)], "ngom_mean": float(ngom.mean()),
+            "ngom_ci_half": half}
+
+
+def study_agents(
+    run_dir: str | Path,
+    *,
+    agents: Sequence[str] = ("CM", "HM"),
+    seeds: Sequence[int] = (0, 1, 2),
+    dqn: Any = None,
+    random_rollouts: int = 3,
+    rollout_seed: int = 0,
+    confidence: float = 0.95,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train missing agents with ``dqn`` (a :class:`DQNConfig`; its seed is replaced by each of
+    ``seeds``), execute every policy on every test TAG, write ``study-agents/`` (module doc)."""
+    from domains.hooks.rl.hook_training import agent_dir, train_hook_agent
+
+    run_dir = Path(run_dir)
+    table = load_tags(run_dir / "tags")
+    test = table.rows_of("test")
+    if test.size == 0:
+        raise InvalidConfigError(f"{run_dir}/tags has no test TAGs")
+    policies: dict[str, dict[str, Any]] = {}
+    for name, reps in (("SLM", 1), ("RandomCM", random_rollouts)):
+        Y = _outcomes(table.path, table.task, name, test, reps, rollout_seed, None, workers, progress)
+        policies[name] = {**_summary(Y, reps, confidence), "per_seed": [], "kind": "baseline"}
+    trained: dict[str, Any] = {}
+    for a in agents:
+        per_seed, Ys = [], []
+        for s in seeds:
+            d = agent_dir(run_dir, a, s)
+            if not (d / "policy.npz").exists():
+                if dqn is None:
+                    raise InvalidConfigError(f"no trained agent at {d} and no DQN config to train one")
+                train_hook_agent(run_dir, table.task, a, dqn.model_copy(update={"seed": int(s)}), progress=progress)
+            meta = json.loads((d / "config.json").read_text())
+            trained[f"{a}-s{s}"] = {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"]}
+            Y = _outcomes(table.path, table.task, a, test, 1, rollout_seed, str(d / "policy.npz"), workers, progress)
+            Ys.append(Y)
+            per_seed.append({"seed": int(s), **_summary(Y, 1, confidence)})
+        policies[a] = {**_summary(np.concatenate(Ys), 1, confidence), "per_seed": per_seed, "kind": "agent"}
+    results = {"task": table.task, "n_test_tags": int(test.size),
+               "n_test_scenes": int(np.unique(table.scene_ids[test]).size), "seeds": list(map(int, seeds)),
+               "random_rollouts": random_rollouts, "rollout_seed": rollout_seed, "confidence": confidence,
+               "policies": policies, "agents": trained, "test_rows": test.tolist()}
+    out = run_dir / "study-agents"
+    write_json_atomic(out / "results.json", results)
+    write_text_atomic(out / "table.md", format_agents_table(results))
+    _figure(results, out / "policies.png")
+    return results
+
+
+def format_agents_table(results: dict[str, Any]) -> str:
+    """Markdown table: one row per policy (agents pooled over seeds, then each seed)."""
+    lines = [f"Task {results['task']}: {results['n_test_tags']} test TAGs on {results['n_test_scenes']} held-out "
+             f"scenes; {100 * results['confidence']:.0f} % Clopper-Pearson intervals.\n",
+             "| policy | episodes | success % [CI] | dropped % [CI] | NGOM (m) |", "|---|---|---|---|---|"]
+
+    def row(name: str, r: dict[str, Any]) -> str:
+        half = "" if r["ngom_ci_half"] is None else f" +- {r['ngom_ci_half']:.3f}"
+        return (f"| {name} | {r['episodes']} | {r['success_pct']:.1f} [{r['success_ci'][0]:.1f}, "
+                f"{r['success_ci'][1]:.1f}] | {r['dropped_pct']:.1f} [{r['dropped_ci'][0]:.1f}, "
+                f"{r['dropped_ci'][1]:.1f}] | {r['ngom_mean']:.3f}{half} |")
+
+    for name, r in results["policies"].items():
+        label = name if r["kind"] == "baseline" else f"{name} (seeds {', '.join(map(str, results['seeds']))} pooled)"
+        lines.append(row(label, r))
+        for s in r["per_seed"]:
+            lines.append(row(f"&nbsp;&nbsp;{name} seed {s['seed']}", s))
+    return "\n".join(lines) + "\n"
+
+
+def _figure(results: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results["policies"])
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
+    for ax, (key, ci, label) in zip(axes, (("success_pct", "success_ci", "success % (95 % CI)"),
+                                           ("dropped_pct", "dropped_ci", "dropped % (95 % CI)"),
+                                           ("ngom_mean", None, "NGOM (m)")), strict=True):
+        vals = [results["policies"][n][key] for n in names]
+        if ci:
+            lo = [v - results["policies"][n][ci][0] for n, v in zip(names, vals, strict=True)]
+            hi = [results["policies"][n][ci][1] - v for n, v in zip(names, vals, strict=True)]
+            ax.bar(names, vals, yerr=[lo, hi], capsize=4, color="#7aa6c2")
+        else:
+            err = [results["policies"][n]["ngom_ci_half"] or 0.0 for n in names]
+            ax.bar(names, vals, yerr=err, capsize=4, color="#c2a27a")
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"{results['task']}: policies on {results['n_test_tags']} held-out test TAGs "
+                 f"(agents: seeds {results['seeds']} pooled)", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
