@@ -10,6 +10,7 @@ workers need no torch threads; it equals the torch network's output to float32 r
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -70,7 +71,7 @@ class DQNPolicy:
             raise DQNTrainingError(f"{str(p)!r} holds no observation scaling (not a DQN policy)") from None
         if not layers:
             raise DQNTrainingError(f"{str(p)!r} holds no network layers")
-        for (w1, _), (w2, _) in zip(layers, layers[1:], strict=False):
+        for (w1, _), (w2, _) in itertools.pairwise(layers):
             if w2.shape[1] != w1.shape[0]:
                 raise DQNTrainingError(f"{str(p)!r}: layer shapes do not chain ({w1.shape} then {w2.shape})")
         meta = manifest.get("meta", {})
