@@ -16,7 +16,10 @@ decayed epsilon: docs/reference.md, "defects of the authors' code".)
 
 **The loop.** ``n_envs`` copies of the environment step together (gymnasium's
 ``SyncVectorEnv`` for one, ``AsyncVectorEnv`` worker processes for more, both in the
-same-step autoreset mode); every transition counts as one environment step t. Action selection
+same-step autoreset mode); every transition counts as one environment step t. Per round: the
+actions are chosen, then the n gradient updates of those n steps run (with worker processes
+they run while the workers step: the learner overlaps the environments), then the n new
+transitions are stored; so an update sees the transitions stored before its round. Action selection
 is epsilon-greedy with epsilon falling linearly from ``epsilon_start`` to ``epsilon_end`` over
 ``epsilon_decay_steps``; before ``learning_starts`` actions are uniform. One gradient update per
 environment step once ``learning_starts`` transitions are stored; the target network is a hard
@@ -354,6 +357,9 @@ class TrainResult:
     curve: list[dict[str, float | None]]
     seconds: float
     resumed_from: int
+    timing: dict[str, float]
+    """Seconds of this call spent in learner updates (incl. evaluations) and waiting for the
+    environments (with worker processes the two overlap)."""
 
 
 def _curve_csv(rows: list[dict[str, float | None]]) -> str:
@@ -481,6 +487,8 @@ def train_dqn(
             write_text(out / "curve.csv", _curve_csv(curve))
             plot_curve(curve, out / "curve.png", title=str(meta.get("title", "double DQN")))
 
+        overlap = hasattr(envs, "step_async")  # AsyncVectorEnv: workers step while we learn
+        timing = {"learner": 0.0, "env_wait": 0.0}
         bar = tqdm(total=config.total_steps, initial=step, unit="step", desc="train", disable=not progress,
                    dynamic_ncols=True)
         n = config.n_envs
@@ -492,23 +500,14 @@ def train_dqn(
             with torch.no_grad():
                 greedy_actions = online(torch.as_tensor(obs)).argmax(dim=1).numpy()
             actions = np.where(explore, random_actions, greedy_actions)
-            next_obs, rewards, terminated, truncated, infos = envs.step(actions)
-            next_obs = np.asarray(next_obs, np.float32)
-            # -- store: the true next observation of a finished episode is in final_obs
-            for i in range(n):
-                done = bool(terminated[i] or truncated[i])
-                real_next = np.asarray(infos["final_obs"][i], np.float32) if done else next_obs[i]
-                buffer.add(obs[i], int(actions[i]), float(rewards[i]), real_next, bool(terminated[i]))
-                ep_return[i] += float(rewards[i])
-                if done:
-                    recent_returns = [*recent_returns[-99:], float(ep_return[i])]
-                    ep_return[i] = 0.0
-                    episodes += 1
-            obs = next_obs
-            # -- learn: one update per environment step
+            # -- the environments step in their workers while the learner updates (overlap);
+            #    the updates of these n steps see the transitions stored before them
+            if overlap:
+                envs.step_async(actions)
+            t0 = time.perf_counter()
             for _ in range(n):
                 step += 1
-                if step > config.learning_starts and step % config.train_frequency == 0:
+                if step > config.learning_starts and step % config.train_frequency == 0 and len(buffer):
                     b = buffer.sample(config.batch_size, rng)
                     o, nx = torch.as_tensor(b.obs), torch.as_tensor(b.next_obs)
                     r, d = torch.as_tensor(b.rewards), torch.as_tensor(b.terminated)
@@ -525,13 +524,29 @@ def train_dqn(
                         target.load_state_dict(online.state_dict())
                 if step % config.eval_interval == 0:
                     evaluate()
+            t1 = time.perf_counter()
+            next_obs, rewards, terminated, truncated, infos = envs.step_wait() if overlap else envs.step(actions)
+            timing["learner"] += t1 - t0
+            timing["env_wait"] += time.perf_counter() - t1
+            next_obs = np.asarray(next_obs, np.float32)
+            # -- store: the true next observation of a finished episode is in final_obs
+            for i in range(n):
+                done = bool(terminated[i] or truncated[i])
+                real_next = np.asarray(infos["final_obs"][i], np.float32) if done else next_obs[i]
+                buffer.add(obs[i], int(actions[i]), float(rewards[i]), real_next, bool(terminated[i]))
+                ep_return[i] += float(rewards[i])
+                if done:
+                    recent_returns = [*recent_returns[-99:], float(ep_return[i])]
+                    ep_return[i] = 0.0
+                    episodes += 1
+            obs = next_obs
             bar.update(n)
             if step % config.checkpoint_interval < n or step >= config.total_steps:
                 save_checkpoint()
         bar.close()
         save_policy(out / "policy.npz", online, obs_dim, n_actions, config.hidden_sizes,
                     {**meta, "steps": step, "seed": config.seed})
-        return TrainResult(out, step, curve, time.perf_counter() - t_start, resumed_from)
+        return TrainResult(out, step, curve, time.perf_counter() - t_start, resumed_from, timing)
     finally:
         envs.close()
         eval_env.close()
