@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from gripper_scenes import apart, make_scene
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.actions import (
     CartesianActions,
     HemisphereActions,
@@ -19,7 +20,6 @@ from domains.hooks.sim.actions import (
     make_action_space,
     move_to,
 )
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.grasp_script import scripted_grasp
 from domains.hooks.sim.gripper import TOP_DOWN_QUAT
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from affordance import BaselinePolicy
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import RolloutJob, load_tags, rollout_chunk
 from domains.hooks.rl.baselines import BASELINES, SLM, FinalLift, RandomCM, make_baseline
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 

@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.camera import CameraIntrinsics, DepthCamera, depth_to_image
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.scene import GRIPPER_GROUP, HookScene
 from domains.hooks.sim.tangles import make_tangle
@@ -125,7 +125,7 @@ def test_errors(tangled: HookScene) -> None:
 _GL_SCRIPT = textwrap.dedent("""
     import json, numpy as np
     from domains.hooks.sim.camera import DepthCamera, render_rgb
-    from domains.hooks.sim.errors import RenderingUnavailableError
+    from domains.hooks.errors import RenderingUnavailableError
     from domains.hooks.sim.scene import HookScene
     from domains.hooks.sim.tangles import make_tangle
     scene = HookScene.build("3S")

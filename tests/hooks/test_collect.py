@@ -132,8 +132,8 @@ def test_a_user_generator_plugs_in(tmp_path):
 
 
 def test_config_keeps_generator_and_stability_test_consistent():
+    from domains.hooks.errors import InvalidConfigError, UnknownTaskError
     from domains.hooks.grasping.stability import StabilityConfig
-    from domains.hooks.sim.errors import InvalidConfigError, UnknownTaskError
 
     with pytest.raises(InvalidConfigError, match=r"pre_grasp_distance 0\.08 m exceeds"):
         CollectConfig(task="3C", stability=StabilityConfig(pre_grasp_distance=0.08))

@@ -10,9 +10,9 @@ from gripper_scenes import apart
 from gymnasium.utils.env_checker import check_env
 
 import domains.hooks  # noqa: F401  (registers the ids)
+from domains.hooks.errors import InvalidConfigError, UnknownTaskError
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.rl.registration import TASK_IDS, env_id
-from domains.hooks.sim.errors import InvalidConfigError, UnknownTaskError
 from domains.hooks.sim.grasp_script import scripted_grasp
 from domains.hooks.sim.gripper import GripperConfig
 

@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 
 from domains.hooks.cli import main
-from domains.hooks.sim.episode_pictures import render_episode
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.rl.episode_pictures import render_episode
 
 
 def test_strip_has_one_frame_per_action_and_the_start(tmp_path):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, parse_intent
 from domains.hooks.experiments.evaluation import binomial_interval, case_counts, summarise_case
 from domains.hooks.grasping.dataset import TAGDataset
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 

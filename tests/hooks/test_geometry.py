@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from domains.hooks.sim.errors import HookDomainError, UnknownTaskError
+from domains.hooks.errors import HookDomainError, UnknownTaskError
 from domains.hooks.sim.geometry import (
     HOOK_BAR_HALF_WIDTH,
     HOOK_TYPES,

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from gripper_scenes import BAR_Z, apart, make_scene
 
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.sim.geometry import GRIPPER_GROUP
 from domains.hooks.sim.gripper import (
     PREFIX,
     TOP_DOWN_QUAT,
@@ -16,7 +17,7 @@ from domains.hooks.sim.gripper import (
     add_gripper,
     interpolate_poses,
 )
-from domains.hooks.sim.scene import GRIPPER_GROUP, HookScene
+from domains.hooks.sim.scene import HookScene
 
 
 @pytest.fixture(scope="module")

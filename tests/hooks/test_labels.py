@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset, RolloutSimulator
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags, rollout_chunk
 from domains.hooks.experiments.rollouts import HookRolloutSimulator, SceneState, TAGAction
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 

@@ -6,19 +6,19 @@ import mujoco
 import numpy as np
 import pytest
 
+from domains.hooks.errors import InvalidConfigError, UnknownTaskError
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
-from domains.hooks.sim.errors import InvalidConfigError, UnknownTaskError
 from domains.hooks.sim.geometry import (
+    GRIPPER_GROUP,
+    HOOK_GROUP,
     PLATE_HALF_SIZE,
     PLATE_TOP_Z,
     TASKS,
+    WORLD_GROUP,
     hook_boxes,
     hook_keypoints,
 )
 from domains.hooks.sim.scene import (
-    GRIPPER_GROUP,
-    HOOK_GROUP,
-    WORLD_GROUP,
     HookScene,
     build_spec,
     quat_to_mat,

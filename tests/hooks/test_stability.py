@@ -111,7 +111,7 @@ def test_grasp_on_nothing_fails_at_the_grasp_stage(setup):
 
 
 def test_config_is_validated():
-    from domains.hooks.sim.errors import InvalidConfigError
+    from domains.hooks.errors import InvalidConfigError
 
     with pytest.raises(InvalidConfigError, match="approach_steps"):
         StabilityConfig(approach_steps=0)

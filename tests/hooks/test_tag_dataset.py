@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from affordance.errors import DatasetIntegrityError
+from domains.hooks.errors import HookDomainError, InvalidConfigError
 from domains.hooks.grasping.dataset import (
     MANIFEST_NAME,
     ShardData,
@@ -19,7 +20,6 @@ from domains.hooks.grasping.dataset import (
     scene_columns,
 )
 from domains.hooks.grasping.split import SPLITS, SplitConfig, assign_splits
-from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
 
 FEAT, STATE, SPS = 8, 5, 4
 

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from domains.hooks.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.config import PhysicsConfig
-from domains.hooks.sim.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.geometry import PLATE_HALF_SIZE, PLATE_TOP_Z
 from domains.hooks.sim.scene import HookScene
 from domains.hooks.sim.tangles import (

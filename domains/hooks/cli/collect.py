@@ -14,7 +14,7 @@ import sys
 
 def run(args: argparse.Namespace) -> int:
     from affordance.errors import AffordanceError
-    from domains.hooks.sim.errors import HookDomainError
+    from domains.hooks.errors import HookDomainError
 
     try:
         return _collect(args)

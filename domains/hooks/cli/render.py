@@ -10,7 +10,7 @@ import argparse
 
 def run(args: argparse.Namespace) -> int:
     if args.episode:
-        from domains.hooks.sim.episode_pictures import render_episode
+        from domains.hooks.rl.episode_pictures import render_episode
 
         actions = args.actions.split(",") if args.actions else None
         strip = render_episode(args.task, args.seed, args.episode, actions=actions,

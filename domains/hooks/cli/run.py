@@ -22,7 +22,7 @@ import time
 
 def run(args: argparse.Namespace) -> int:
     from affordance.errors import AffordanceError
-    from domains.hooks.sim.errors import HookDomainError
+    from domains.hooks.errors import HookDomainError
 
     try:
         return _run(args)

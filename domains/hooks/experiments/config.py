@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import HookDomainError, InvalidConfigError
 from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
 from domains.hooks.sim.geometry import get_task
 
 __all__ = [

@@ -33,9 +33,9 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.errors import DatasetError
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.split import SPLITS, assign_splits
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.threads import single_threaded_blas
 
 __all__ = ["RolloutJob", "TAGTable", "label_policy", "load_tags", "run_rollouts"]

@@ -20,9 +20,7 @@ configuration into an existing run folder raises :class:`RunConfigMismatchError`
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -30,31 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
+from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
-from domains.hooks.sim.errors import HookDomainError
 
-__all__ = ["RunFolder", "RunSummary", "run_pipeline", "write_json", "write_text"]
-
-
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the folder, fsync, os.replace)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (NaN and infinity are refused)."""
-    write_text(path, json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
+__all__ = ["RunFolder", "RunSummary", "run_pipeline"]
 
 
 @dataclass(frozen=True)
@@ -132,7 +111,7 @@ def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
             # continues it (or keeps its shards)
             if tag_identity(old) != tag_identity(config) and folder.tags.exists():
                 shutil.rmtree(folder.tags)
-    write_json(folder.config, config.model_dump(mode="json"))
+    write_json_atomic(folder.config, config.model_dump(mode="json"))
 
 
 # -- stage outputs and their validation ------------------------------------------------------
@@ -202,7 +181,7 @@ def _stage_map(folder: RunFolder, config: RunConfig, workers: int, progress: boo
     from domains.hooks.experiments.map_training import train_maps
 
     metrics = train_maps(_labels(folder, config), folder.maps, config.map, config.resolved_seeds.map)
-    write_json(folder.maps / "metrics.json", metrics)
+    write_json_atomic(folder.maps / "metrics.json", metrics)
 
 
 def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
@@ -212,7 +191,7 @@ def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress
     maps = {p: MLPAffordancePredictor.load(folder.maps / f"{p}.npz") for p in config.label.policies}
     results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
                                 workers=workers, progress=progress)
-    write_json(folder.evaluation / "results.json", results)
+    write_json_atomic(folder.evaluation / "results.json", results)
 
 
 def _stage_report(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
@@ -268,7 +247,7 @@ def run_pipeline(
         for later in STAGES[i:]:
             status.pop(later, None)  # later stages depended on the old outputs
         status[stage] = {"fingerprint": fp, "seconds": round(seconds, 3), "finished": time.time()}
-        write_json(folder.status, status)
+        write_json_atomic(folder.status, status)
         summary.stages[stage] = "ran"
         summary.seconds[stage] = seconds
         log(f"[{stage}] finished in {seconds:.1f} s")

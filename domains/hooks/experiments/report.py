@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic, write_text_atomic
 from affordance.calibration import reliability_curve
 from domains.hooks.experiments.config import RunConfig
-from domains.hooks.sim.pictures import save_figure
+from domains.hooks.figures import save_figure
 
 __all__ = ["PAPER_RESULTS", "format_table", "write_report"]
 
@@ -181,8 +182,6 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
 
 def write_report(folder: Any, config: RunConfig) -> Path:
     """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
-    from domains.hooks.experiments.pipeline import write_json, write_text
-
     results = json.loads((folder.evaluation / "results.json").read_text())
     metrics = json.loads((folder.maps / "metrics.json").read_text())
     status = folder.read_status()
@@ -227,9 +226,9 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         checks or "- (none)\n",
         "".join(f"- stage {s}: {v.get('seconds', 0):.1f} s\n" for s, v in status.items()),
     ]
-    write_text(out / "table.md", table)
-    write_text(out / "report.md", "\n".join(md))
-    write_json(out / "results.json", {
+    write_text_atomic(out / "table.md", table)
+    write_text_atomic(out / "report.md", "\n".join(md))
+    write_json_atomic(out / "results.json", {
         "config": config.model_dump(mode="json"), "evaluation": results, "map": metrics,
         "paper": PAPER_RESULTS.get(config.task), "figures": figures,
         "stage_seconds": {s: v.get("seconds") for s, v in status.items()},

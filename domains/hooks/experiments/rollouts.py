@@ -33,11 +33,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.sim.actions import lift
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.measurements import movement
 
 __all__ = ["HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]

@@ -43,6 +43,7 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 
 from affordance.errors import ShapeError
+from domains.hooks.config import FrozenConfig
 from domains.hooks.grasping.cloud import (
     check_cloud,
     edge_normals,
@@ -52,7 +53,6 @@ from domains.hooks.grasping.cloud import (
 )
 from domains.hooks.grasping.features import HeightMapConfig, HeightMapFeatures
 from domains.hooks.grasping.protocol import GraspSet, as_pose_matrix
-from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 
 __all__ = [

@@ -36,6 +36,8 @@ from typing import Any, Literal, cast
 import numpy as np
 from pydantic import Field
 
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.antipodal import AntipodalConfig
 from domains.hooks.grasping.dataset import (
     ShardData,
@@ -48,8 +50,7 @@ from domains.hooks.grasping.dataset import (
 from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
-from domains.hooks.sim.config import FrozenConfig, PhysicsConfig, SceneConfig
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.sim.config import PhysicsConfig, SceneConfig
 from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
 from domains.hooks.threads import single_threaded_blas

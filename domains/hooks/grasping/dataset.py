@@ -34,8 +34,9 @@ the approach, the close and the small lift, before the test motions): the state 
 starts from. Every state is ``mujoco.mj_getState(..., mjSTATE_INTEGRATION)``, which restores
 the continued trajectory bitwise.
 
-Writes are atomic: each file goes to a temporary name in the folder, is flushed to disk and
-moved into place with ``os.replace``; the manifest is rewritten the same way after each shard.
+Writes are atomic (:mod:`affordance.atomic`): each file goes to a temporary name in the folder,
+is flushed to disk and moved into place with ``os.replace``; the manifest is rewritten the same
+way after each shard.
 A shard whose files exist but which the manifest does not list does not exist. Reads check the
 manifest's format and version, then, the first time a shard is touched, that its files exist,
 have the recorded size and SHA-256, and hold the expected arrays; any failure raises
@@ -45,9 +46,9 @@ have the recorded size and SHA-256, and hold the expected arrays; any failure ra
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,9 +57,10 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from affordance.atomic import write_bytes_atomic, write_json_atomic
 from affordance.errors import DatasetError, DatasetIntegrityError
+from domains.hooks.errors import HookDomainError
 from domains.hooks.grasping.split import SPLITS, SplitConfig, assign_splits, split_index
-from domains.hooks.sim.errors import HookDomainError
 
 __all__ = [
     "FORMAT_NAME",
@@ -199,23 +201,14 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _atomic_write(path: Path, write: Any) -> ShardFile:
-    """Write ``path`` via a temporary file in its folder + fsync + os.replace; return its
-    size and checksum (computed from the bytes on disk)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        digest = _sha256_file(Path(tmp))
-        size = os.path.getsize(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return ShardFile(name=path.name, bytes=size, sha256=digest)
+def _write_file(path: Path, write: Any) -> ShardFile:
+    """Serialise with ``write(file_object)`` and write the bytes to ``path`` atomically
+    (:func:`affordance.atomic.write_bytes_atomic`); return their size and checksum."""
+    buf = io.BytesIO()
+    write(buf)
+    data = buf.getvalue()
+    write_bytes_atomic(path, data)
+    return ShardFile(name=path.name, bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
 
 
 def _check_columns(what: str, arrays: dict[str, np.ndarray],
@@ -347,8 +340,7 @@ class TAGDataset:
 
     # -- writing --------------------------------------------------------------------------
     def _write_manifest(self, manifest: TAGManifest) -> None:
-        text = json.dumps(manifest.model_dump(mode="json"), indent=1).encode()
-        _atomic_write(self.path / MANIFEST_NAME, lambda f: f.write(text))
+        write_json_atomic(self.path / MANIFEST_NAME, manifest.model_dump(mode="json"))
         self._manifest = manifest
 
     def shard_paths(self, index: int) -> tuple[Path, Path]:
@@ -373,8 +365,8 @@ class TAGDataset:
         arrays_path, states_path = self.shard_paths(shard.index)
         payload = {f"row_{k}": v for k, v in shard.rows.items()}
         payload.update({f"scene_{k}": v for k, v in shard.scenes.items()})
-        arrays = _atomic_write(arrays_path, lambda f: np.savez_compressed(f, **payload))
-        states = _atomic_write(
+        arrays = _write_file(arrays_path, lambda f: np.savez_compressed(f, **payload))
+        states = _write_file(
             states_path, lambda f: np.save(f, np.ascontiguousarray(shard.states), allow_pickle=False)
         )
         record = ShardRecord(

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial import cKDTree
 
-from domains.hooks.sim.config import FrozenConfig
+from domains.hooks.config import FrozenConfig
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 
 __all__ = ["HeightMapConfig", "HeightMapFeatures", "yaw_axes"]

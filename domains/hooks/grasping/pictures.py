@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from domains.hooks.figures import save_figure
 from domains.hooks.grasping.antipodal import GripperGeometry
 from domains.hooks.grasping.features import HeightMapConfig, yaw_axes
 from domains.hooks.grasping.protocol import GraspSet
-from domains.hooks.sim.pictures import save_figure
 
 __all__ = ["plot_feature", "plot_grasps"]
 

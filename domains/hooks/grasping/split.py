@@ -18,8 +18,8 @@ import hashlib
 import numpy as np
 from pydantic import Field, model_validator
 
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["SPLITS", "SplitConfig", "assign_splits", "split_index", "split_uniform"]
 

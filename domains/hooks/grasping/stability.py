@@ -37,8 +37,8 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
+from domains.hooks.config import FrozenConfig
 from domains.hooks.sim.actions import CartesianActions, MotionConfig, execute, move_to
-from domains.hooks.sim.config import FrozenConfig
 from domains.hooks.sim.gripper import Gripper
 from domains.hooks.sim.measurements import HookMeasurements
 from domains.hooks.sim.scene import HookScene

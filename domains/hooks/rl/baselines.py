@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline"]
 

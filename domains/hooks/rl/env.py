@@ -36,10 +36,10 @@ import gymnasium
 import mujoco
 import numpy as np
 
+from domains.hooks.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.actions import MotionConfig, execute, lift, make_action_space
 from domains.hooks.sim.camera import DepthCamera, depth_to_image
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
-from domains.hooks.sim.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.geometry import get_task, hook_keypoints
 from domains.hooks.sim.grasp_script import GraspScriptConfig, scripted_grasp
 from domains.hooks.sim.gripper import Gripper, GripperConfig, add_gripper

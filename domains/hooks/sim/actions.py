@@ -28,8 +28,8 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.gripper import Gripper
 

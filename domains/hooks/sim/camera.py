@@ -33,8 +33,9 @@ if "DISPLAY" not in os.environ and "WAYLAND_DISPLAY" not in os.environ:
 import mujoco
 import numpy as np
 
-from domains.hooks.sim.errors import InvalidConfigError, RenderingUnavailableError
-from domains.hooks.sim.scene import GRIPPER_GROUP, TOP_CAMERA, HookScene
+from domains.hooks.errors import InvalidConfigError, RenderingUnavailableError
+from domains.hooks.sim.geometry import GRIPPER_GROUP
+from domains.hooks.sim.scene import TOP_CAMERA, HookScene
 
 __all__ = [
     "OPTICAL_FROM_MUJOCO",

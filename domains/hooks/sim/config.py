@@ -1,35 +1,21 @@
 """Configuration of the hook simulator: physics options and scene layout.
 
-Both models are frozen pydantic models with ``extra="forbid"``, so a typo is an error and a
-configuration can be written next to every result as JSON (``model_dump_json``).
+Both are :class:`~domains.hooks.config.FrozenConfig` models (frozen, ``extra="forbid"``).
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, field_validator
 
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.config import FrozenConfig
 
 __all__ = ["MAX_TIMESTEP", "PhysicsConfig", "SceneConfig"]
 
 MAX_TIMESTEP = 0.004
 """Largest supported physics timestep (s). Measured on this scene: 0.004 s keeps scripted
 grasps working, 0.005 s breaks every one of them (REFERENCE.md section 7)."""
-
-
-class FrozenConfig(BaseModel):
-    """Base of every domain config: frozen, ``extra="forbid"``, JSON round-trips through
-    ``model_dump_json``; a bad value raises :class:`InvalidConfigError` naming the model."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    def __init__(self, **data: Any) -> None:
-        try:
-            super().__init__(**data)
-        except ValidationError as err:
-            raise InvalidConfigError(f"invalid {type(self).__name__}: {err}") from err
 
 
 class PhysicsConfig(FrozenConfig):

@@ -21,10 +21,12 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from domains.hooks.sim.errors import UnknownTaskError
+from domains.hooks.errors import UnknownTaskError
 
 __all__ = [
+    "GRIPPER_GROUP",
     "HOOK_BAR_HALF_WIDTH",
+    "HOOK_GROUP",
     "HOOK_TYPES",
     "PLATE_HALF_SIZE",
     "PLATE_HALF_THICKNESS",
@@ -32,6 +34,7 @@ __all__ = [
     "TABLE_HALF_SIZE",
     "TASKS",
     "WORKSPACE_HALF_SIZE",
+    "WORLD_GROUP",
     "Box",
     "HookType",
     "TaskSpec",
@@ -59,6 +62,13 @@ PLATE_TOP_Z = 0.0
 are world z."""
 TABLE_HALF_SIZE = (0.4, 0.4, 0.2)
 """Half-size of the table box under the plate (m)."""
+
+WORLD_GROUP = 0
+"""Geom group of the table and the plate."""
+HOOK_GROUP = 1
+"""Geom group of the hooks' bars."""
+GRIPPER_GROUP = 2
+"""Geom group of the gripper (the top camera hides it)."""
 
 _W = HOOK_BAR_HALF_WIDTH
 

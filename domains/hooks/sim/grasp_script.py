@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.actions import MotionConfig, lift, move_to
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import hook_boxes
 from domains.hooks.sim.gripper import TOP_DOWN_QUAT, Gripper
 from domains.hooks.sim.measurements import HookMeasurements

@@ -39,10 +39,9 @@ import mujoco
 import numpy as np
 from pydantic import Field, model_validator
 
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import InvalidConfigError
-from domains.hooks.sim.geometry import PLATE_TOP_Z
-from domains.hooks.sim.scene import GRIPPER_GROUP
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.sim.geometry import GRIPPER_GROUP, PLATE_TOP_Z
 
 __all__ = [
     "PREFIX",

@@ -2,52 +2,22 @@
 
 With OpenGL the side and top views are colour renders; without it (raycast backend) they are
 shaded depth images from the same cameras, so a machine without GL still gets pictures.
-Files are written atomically (temporary file + rename).
+Files are written atomically (:func:`domains.hooks.figures.save_png`).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from PIL import Image
 
+from domains.hooks.errors import RenderingUnavailableError
+from domains.hooks.figures import save_png
 from domains.hooks.sim.camera import DepthCamera, depth_to_image, render_rgb
-from domains.hooks.sim.errors import RenderingUnavailableError
 from domains.hooks.sim.scene import SIDE_CAMERA, TOP_CAMERA, HookScene
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
-__all__ = ["render_tangle", "save_figure", "save_png", "tangle_panels"]
-
-
-def _atomic_png(path: Path, write: Any) -> Path:
-    """Call ``write(tmp)`` on a temporary PNG beside ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def save_png(image: np.ndarray, path: Path) -> Path:
-    """Write an (H, W, 3) uint8 image to ``path`` atomically."""
-    return _atomic_png(path, lambda tmp: Image.fromarray(np.ascontiguousarray(image)).save(
-        tmp, format="PNG", optimize=True))
-
-
-def save_figure(fig: Any, path: Path) -> Path:
-    """Write a matplotlib figure to ``path`` as PNG atomically."""
-    return _atomic_png(path, lambda tmp: fig.savefig(tmp, format="png"))
+__all__ = ["render_tangle", "tangle_panels"]
 
 
 def _view(scene: HookScene, camera: str, width: int, height: int) -> np.ndarray:

@@ -6,15 +6,15 @@ Layout (SI units, world z up):
 * the 0.3 m x 0.3 m work plate ``"plate"``, its top surface (the work surface) at
   ``PLATE_TOP_Z = 0`` so heights above the plate are world z;
 * hooks ``"hook{i}"`` (i = 0 .. n-1) on free joints ``"hook{i}/free"`` with box geoms
-  ``"hook{i}/bar{j}"`` (geom group :data:`HOOK_GROUP`) and keypoint sites ``"hook{i}/kp{j}"``;
+  ``"hook{i}/bar{j}"`` (geom group ``geometry.HOOK_GROUP``) and keypoint sites ``"hook{i}/kp{j}"``;
 * a camera ``"top"`` on its own body ``"top_camera"`` ``camera_height`` above the plate centre,
   looking straight down (image x = world x, image up = world +y), and a camera ``"side"``
   for pictures. (A camera on the world body does not see world-body geoms in depth rays,
   hence the bodies.)
 * optionally the gripper (``domains.hooks.sim.gripper.add_gripper``; names ``"gripper/..."``,
-  geom group :data:`GRIPPER_GROUP`).
+  geom group ``geometry.GRIPPER_GROUP``).
 
-World geoms are in :data:`WORLD_GROUP`. Keypoint sites are in site group 4 (hidden by default).
+World geoms are in ``geometry.WORLD_GROUP``. Keypoint sites are in site group 4 (hidden by default).
 """
 
 from __future__ import annotations
@@ -24,13 +24,15 @@ import math
 import mujoco
 import numpy as np
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import (
+    HOOK_GROUP,
     PLATE_HALF_SIZE,
     PLATE_HALF_THICKNESS,
     PLATE_TOP_Z,
     TABLE_HALF_SIZE,
+    WORLD_GROUP,
     TaskSpec,
     get_task,
     hook_boxes,
@@ -38,21 +40,15 @@ from domains.hooks.sim.geometry import (
 )
 
 __all__ = [
-    "GRIPPER_GROUP",
-    "HOOK_GROUP",
     "KEYPOINT_SITE_GROUP",
     "SIDE_CAMERA",
     "TOP_CAMERA",
-    "WORLD_GROUP",
     "HookScene",
     "build_spec",
     "hook_rest_positions",
     "quat_to_mat",
 ]
 
-WORLD_GROUP = 0
-HOOK_GROUP = 1
-GRIPPER_GROUP = 2
 KEYPOINT_SITE_GROUP = 4
 TOP_CAMERA = "top"
 SIDE_CAMERA = "side"
@@ -199,7 +195,7 @@ def build_spec(
 ) -> mujoco.MjSpec:
     """The scene of ``task`` as an editable ``MjSpec`` (compile with ``spec.compile()``).
 
-    Raises :class:`~domains.hooks.sim.errors.UnknownTaskError` for an unknown task.
+    Raises :class:`~domains.hooks.errors.UnknownTaskError` for an unknown task.
     """
     task_spec = get_task(task)
     physics = physics if physics is not None else PhysicsConfig()

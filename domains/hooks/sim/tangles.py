@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from domains.hooks.sim.errors import InvalidConfigError, TangleGenerationError
+from domains.hooks.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.geometry import PLATE_HALF_SIZE, PLATE_TOP_Z
 from domains.hooks.sim.scene import HookScene
 

@@ -2,7 +2,8 @@
 (the last frame follows the scripted lift), each frame labelled with the action and outcome.
 
 Frames come from :meth:`HookDisentangleEnv.render` (side camera; a shaded raycast depth image
-where OpenGL is unavailable). The strip is written atomically with ``pictures.save_png``.
+where OpenGL is unavailable). The strip is written atomically with
+:func:`domains.hooks.figures.save_png`.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from typing import Literal
 import numpy as np
 from PIL import Image, ImageDraw
 
-from domains.hooks.sim.errors import InvalidConfigError
-from domains.hooks.sim.pictures import save_png
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.figures import save_png
 
 __all__ = ["EpisodeStrip", "render_episode"]
 
