@@ -17,30 +17,32 @@ Every set intent describes Y+ as a finite union of axis-aligned closed boxes
 
 from __future__ import annotations
 
+import json
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from numbers import Real
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any, Protocol
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 
-from affordance.errors import InvalidIntentError
+from affordance.errors import InvalidIntentError, NonFiniteError, ShapeError
 from affordance.measurements import Measurement, check_measurement_names, measurement_index
-
-if TYPE_CHECKING:
-    from affordance.intents.metrics import Metric
 
 __all__ = [
     "Box",
+    "DistanceMetric",
     "Intent",
     "Interval",
     "Number",
     "check_epsilon",
     "format_validation_error",
+    "intent_from_tagged",
     "intent_type",
     "intent_types",
+    "set_default_metric",
+    "validate_points",
 ]
 
 Interval = tuple[float, float]
@@ -153,9 +155,11 @@ class Intent(BaseModel, ABC):
             InvalidIntentError: the JSON is malformed or describes an invalid intent.
         """
         if cls is Intent:
-            from affordance.intents.compose import intent_from_json
-
-            return intent_from_json(json_data)
+            try:
+                data = json.loads(json_data)
+            except (TypeError, ValueError) as exc:
+                raise InvalidIntentError(f"invalid intent JSON {json_data!r}: {exc}") from None
+            return intent_from_tagged(data)
         try:
             return super().model_validate_json(
                 json_data, strict=strict, extra=extra, context=context, by_alias=by_alias,
@@ -182,9 +186,7 @@ class Intent(BaseModel, ABC):
             InvalidIntentError: the data describes no valid intent.
         """
         if cls is Intent:
-            from affordance.intents.compose import intent_from_dict
-
-            return intent_from_dict(obj)
+            return intent_from_tagged(obj)
         try:
             return super().model_validate(
                 obj, strict=strict, extra=extra, from_attributes=from_attributes, context=context,
@@ -230,8 +232,6 @@ class Intent(BaseModel, ABC):
 
     def contains(self, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
         """Whether each row of ``Y`` (n, m) lies in Y+ (closed boxes): ``(n,)`` bool."""
-        from affordance.intents.metrics import validate_points
-
         ms = self.check_measurements(measurements)
         Y = validate_points(Y, ms)
         return boxes_contain(self.boxes(), Y, ms)
@@ -239,7 +239,7 @@ class Intent(BaseModel, ABC):
     # -- satisfaction ------------------------------------------------------------------------
 
     def distance(
-        self, Y: np.ndarray, measurements: Sequence[Measurement], metric: Metric | None = None
+        self, Y: np.ndarray, measurements: Sequence[Measurement], metric: DistanceMetric | None = None
     ) -> np.ndarray:
         """``d(Y+, y_hat)`` for every row: ``(n,)`` floats >= 0.
 
@@ -249,20 +249,56 @@ class Intent(BaseModel, ABC):
             measurements: the ``m`` measurements naming the columns of ``Y``.
             metric: the distance d; :class:`~affordance.intents.metrics.SetDistance` if None.
         """
-        from affordance.intents.metrics import SetDistance
-
-        return (metric if metric is not None else SetDistance()).distance(self, Y, measurements)
+        if metric is None:
+            if _DEFAULT_METRIC is None:  # pragma: no cover - affordance.intents sets it on import
+                raise InvalidIntentError("no default metric: import affordance.intents")
+            metric = _DEFAULT_METRIC()
+        return metric.distance(self, Y, measurements)
 
     def satisfied(
         self,
         Y: np.ndarray,
         measurements: Sequence[Measurement],
         epsilon: float = 0.0,
-        metric: Metric | None = None,
+        metric: DistanceMetric | None = None,
     ) -> np.ndarray:
         """Definition 2: ``d(Y+, y_hat) <= epsilon`` for every row, ``(n,)`` bool."""
         eps = check_epsilon(epsilon)
         return self.distance(Y, measurements, metric) <= eps
+
+
+class DistanceMetric(Protocol):
+    """What :meth:`Intent.distance` needs of a metric (every
+    :class:`~affordance.intents.metrics.Metric` is one)."""
+
+    def distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        """``d(Y+, y_hat)`` for every row: ``(n,)`` floats >= 0."""
+        ...
+
+
+_DEFAULT_METRIC: Callable[[], DistanceMetric] | None = None
+"""Factory of the metric :meth:`Intent.distance` uses when given none; set by
+:mod:`affordance.intents.metrics` (``SetDistance``) so that this module need not import it."""
+
+
+def set_default_metric(factory: Callable[[], DistanceMetric]) -> None:
+    """Make ``factory()`` the metric of :meth:`Intent.distance` when none is given."""
+    global _DEFAULT_METRIC
+    _DEFAULT_METRIC = factory
+
+
+def validate_points(Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+    """``Y`` as a finite float ``(n, m)`` array with one column per measurement."""
+    arr = np.asarray(Y, dtype=float)
+    m = len(measurements)
+    if arr.ndim != 2 or arr.shape[1] != m:
+        raise ShapeError(
+            f"expected predictions of shape (n, {m}) for measurements "
+            f"{[x.name for x in measurements]}, got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteError(f"predictions hold {int(np.sum(~np.isfinite(arr)))} NaN/inf values")
+    return arr
 
 
 def intersect_boxes(a: Box, b: Box) -> Box | None:
@@ -305,3 +341,13 @@ def intent_type(tag: Any) -> type[Intent]:
     if cls is None:
         raise InvalidIntentError(f"unknown intent type {tag!r}; known types: {sorted(_INTENT_TYPES)}")
     return cls
+
+
+def intent_from_tagged(data: Any) -> Intent:
+    """Restore an intent from ``intent.model_dump()`` (a dict with a registered ``type`` tag)."""
+    if isinstance(data, Intent):
+        return data
+    if not isinstance(data, Mapping) or "type" not in data:
+        raise InvalidIntentError(f"invalid intent {data!r}: expected a mapping with a 'type' tag")
+    out: Intent = intent_type(data["type"]).model_validate(dict(data))
+    return out

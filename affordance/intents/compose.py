@@ -16,14 +16,13 @@ themselves when they are defined; see :func:`~affordance.intents.base.intent_typ
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Literal
 
 from pydantic import Field, SerializeAsAny, field_validator, model_validator
 
 from affordance.errors import InvalidIntentError
-from affordance.intents.base import Box, Intent, intent_type, intersect_boxes
+from affordance.intents.base import Box, Intent, intent_from_tagged, intersect_boxes
 from affordance.intents.distribution import MatchesDistribution
 from affordance.measurements import Measurement
 
@@ -143,18 +142,10 @@ def intent_from_json(text: str | bytes | bytearray) -> Intent:
     Raises:
         InvalidIntentError: malformed JSON, an unknown ``type`` tag, or invalid values.
     """
-    try:
-        data = json.loads(text)
-    except (TypeError, ValueError) as exc:
-        raise InvalidIntentError(f"invalid intent JSON {text!r}: {exc}") from None
-    return intent_from_dict(data)
+    out: Intent = Intent.model_validate_json(text)
+    return out
 
 
 def intent_from_dict(data: Any) -> Intent:
     """Restore an intent from ``intent.model_dump()`` (a dict with ``type`` tags)."""
-    if isinstance(data, Intent):
-        return data
-    if not isinstance(data, Mapping) or "type" not in data:
-        raise InvalidIntentError(f"invalid intent {data!r}: expected a mapping with a 'type' tag")
-    out: Intent = intent_type(data["type"]).model_validate(dict(data))
-    return out
+    return intent_from_tagged(data)

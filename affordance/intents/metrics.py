@@ -33,6 +33,8 @@ from affordance.intents.base import (
     Intent,
     boxes_contain,
     init_checked,
+    set_default_metric,
+    validate_points,
 )
 from affordance.intents.compose import AllOf, AnyOf
 from affordance.intents.distribution import MatchesDistribution
@@ -52,20 +54,6 @@ __all__ = [
 
 MAX_BERNOULLI_MEASUREMENTS = 12
 """ViolationProbability(bernoulli=True) enumerates 2^q outcomes of q probability measurements."""
-
-
-def validate_points(Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
-    """``Y`` as a finite float ``(n, m)`` array with one column per measurement."""
-    arr = np.asarray(Y, dtype=float)
-    m = len(measurements)
-    if arr.ndim != 2 or arr.shape[1] != m:
-        raise ShapeError(
-            f"expected predictions of shape (n, {m}) for measurements "
-            f"{[x.name for x in measurements]}, got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise NonFiniteError(f"predictions hold {int(np.sum(~np.isfinite(arr)))} NaN/inf values")
-    return arr
 
 
 def validate_samples(Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
@@ -182,6 +170,9 @@ class SetDistance(Metric):
                 d = np.where(d > 0, safe * np.sqrt(np.sum((stacked / safe) ** 2, axis=0)), 0.0)
             best = np.minimum(best, d)
         return best
+
+
+set_default_metric(SetDistance)
 
 
 class ViolationProbability(Metric):
