@@ -7,7 +7,7 @@ whatever the chunking or the worker count. The label set of policy p is saved as
 ``labels/<p>.npz`` (:meth:`AffordanceDataset.save`, pickle-free, checksummed):
 
 * X (n, 12 + 256): the MAP input, camera-frame grasp position + row-major rotation, then the
-  latent feature (the same columns as ``TAGDataset.split(...).inputs()``);
+  latent feature (:func:`~domains.hooks.grasping.protocol.map_inputs`);
 * Y (n, 3): success rate, drop rate, mean NGOM (m); ``extras["Y_std"]`` the spread over rollouts;
 * groups: scene ids; ``extras["row"]`` the TAG row, ``extras["split"]`` the split code
   (0 train, 1 validation, 2 test, :data:`~domains.hooks.grasping.split.SPLITS`);
@@ -35,6 +35,7 @@ from affordance import AffordanceDataset
 from affordance.errors import DatasetError
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
+from domains.hooks.grasping.protocol import map_inputs
 from domains.hooks.grasping.split import SPLITS, assign_splits
 from domains.hooks.threads import single_threaded_blas
 
@@ -70,9 +71,8 @@ def load_tags(path: str | os.PathLike[str]) -> TAGTable:
     ds = TAGDataset.open(path)
     man = ds.manifest
     sid = ds.column("scene_id").astype(np.int64)
-    pos = ds.column("position_camera")
-    rot = ds.column("rotation_camera").reshape(-1, 9)
-    inputs = np.concatenate([pos, rot, ds.column("features").astype(np.float64)], axis=1)  # (n, 12 + d)
+    inputs = map_inputs(ds.column("position_camera"), ds.column("rotation_camera"),
+                        ds.column("features"))  # (n, 12 + d)
     table = ds.scene_table()
     return TAGTable(
         path=Path(path), task=man.task, dataset_seed=man.seed, scene_ids=sid,

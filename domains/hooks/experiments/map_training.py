@@ -34,11 +34,11 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from domains.hooks.experiments.config import MapSection, RunError
+from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
-__all__ = ["POSE_DIM", "bce", "fit_map", "heldout_metrics", "split_labels", "train_maps"]
+__all__ = ["bce", "fit_map", "heldout_metrics", "split_labels", "train_maps"]
 
-POSE_DIM = 12  # position (3) + row-major rotation (9), camera frame
 _EPS = 1e-6
 
 

@@ -60,6 +60,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from affordance.atomic import write_bytes_atomic, write_json_atomic
 from affordance.errors import DatasetError, DatasetIntegrityError
 from domains.hooks.errors import HookDomainError
+from domains.hooks.grasping.protocol import map_inputs, pose_vectors
 from domains.hooks.grasping.split import SPLITS, SplitConfig, assign_splits, split_index
 
 __all__ = [
@@ -264,14 +265,12 @@ class TAGSplit:
         """Position + row-major rotation (n, 12) in ``frame`` ("camera" or "world")."""
         if frame not in ("camera", "world"):
             raise TAGDatasetError(f"frame must be 'camera' or 'world', got {frame!r}")
-        pos = self.column(f"position_{frame}")
-        rot = self.column(f"rotation_{frame}")
-        return np.concatenate([pos, rot.reshape(-1, 9)], axis=1)
+        return pose_vectors(self.column(f"position_{frame}"), self.column(f"rotation_{frame}"))
 
-    def inputs(self, frame: str = "camera") -> np.ndarray:
-        """The MAP input of every row: pose (12) then latent feature, (n, 12 + d) float64
-        (REFERENCE.md section 4: position and flattened rotation in the camera frame)."""
-        return np.concatenate([self.pose_vectors(frame), self.features.astype(np.float64)], axis=1)
+    def inputs(self) -> np.ndarray:
+        """The MAP input of every row (:func:`~domains.hooks.grasping.protocol.map_inputs`):
+        camera-frame pose (12) then latent feature, (n, 12 + d) float64."""
+        return map_inputs(self.column("position_camera"), self.column("rotation_camera"), self.features)
 
     def __len__(self) -> int:
         return int(sum(mask.sum() for _, mask in self._masks()))

@@ -30,13 +30,34 @@ import numpy as np
 from affordance.errors import CheckFailedError, NonFiniteError, ShapeError
 
 __all__ = [
+    "POSE_DIM",
     "Grasp",
     "GraspSet",
     "TAGGenerator",
     "as_pose_matrix",
     "check_rotations",
     "check_tag_generator",
+    "map_inputs",
+    "pose_vectors",
 ]
+
+POSE_DIM = 12
+"""Columns of a grasp's pose in the MAP input: position (3) + row-major rotation (9)."""
+
+
+def pose_vectors(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Grasp positions (n, 3) and rotations (n, 3, 3) as the MAP input's pose part, (n, 12)
+    float64: position, then the rotation flattened row-major (docs/reference.md, "MAP")."""
+    pos = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+    rot = np.asarray(rotation, dtype=np.float64).reshape(-1, 9)
+    return np.concatenate([pos, rot], axis=1)
+
+
+def map_inputs(position: np.ndarray, rotation: np.ndarray, features: np.ndarray) -> np.ndarray:
+    """The MAP input of n grasps: :func:`pose_vectors` (camera frame) then the latent feature
+    (n, d), as one (n, 12 + d) float64 array. Every producer of MAP inputs goes through here."""
+    feats = np.asarray(features, dtype=np.float64)
+    return np.concatenate([pose_vectors(position, rotation), feats.reshape(feats.shape[0], -1)], axis=1)
 
 
 def as_pose_matrix(pose: np.ndarray | tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -214,9 +235,9 @@ class GraspSet:
         (REFERENCE.md section 4: camera frame)."""
         if frame not in ("camera", "world"):
             raise ShapeError(f"frame must be 'camera' or 'world', got {frame!r}")
-        pos = self.position_camera if frame == "camera" else self.position_world
-        rot = self.rotation_camera if frame == "camera" else self.rotation_world
-        return np.concatenate([pos, rot.reshape(-1, 9)], axis=1)  # (k, 12)
+        if frame == "camera":
+            return pose_vectors(self.position_camera, self.rotation_camera)  # (k, 12)
+        return pose_vectors(self.position_world, self.rotation_world)
 
 
 @runtime_checkable
