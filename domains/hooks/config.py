@@ -13,7 +13,42 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["FrozenConfig"]
+__all__ = ["FrozenConfig", "describe_validation_error"]
+
+
+def _shown(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+_BOUNDS = (("greater than or equal to", ">="), ("less than or equal to", "<="),
+           ("greater than", ">"), ("less than", "<"))
+
+
+def describe_validation_error(err: ValidationError) -> str:
+    """pydantic's error as one line: per problem, the field (dotted path), the value given and
+    what is expected, e.g. ``grasps = 0: expected a value >= 1``; problems joined by ``; ``."""
+    parts = []
+    for e in err.errors(include_url=False):
+        loc = ".".join(str(p) for p in e["loc"])
+        inner = e.get("ctx", {}).get("error")
+        msg = str(inner) if inner is not None else str(e["msg"]).removeprefix("Value error, ")
+        if isinstance(inner, InvalidConfigError) and msg.startswith("invalid "):
+            msg = msg.partition(": ")[2]  # a nested config's own one-line message
+            parts.append(f"{loc}: {msg}" if loc else msg)
+        elif e["type"] == "missing":
+            parts.append(f"{loc}: missing (required)")
+        elif e["type"] == "extra_forbidden":
+            parts.append(f"{loc} = {_shown(e['input'])}: unknown field")
+        elif not loc or e["type"] == "value_error":
+            parts.append(f"{loc}: {msg}" if loc else msg)
+        else:
+            expected = msg[:1].lower() + msg[1:]
+            expected = expected.removeprefix("input should be ")
+            for words, sign in _BOUNDS:
+                expected = expected.replace(words, sign)
+            parts.append(f"{loc} = {_shown(e['input'])}: expected {expected}")
+    return "; ".join(parts)
 
 
 class FrozenConfig(BaseModel):
@@ -26,4 +61,5 @@ class FrozenConfig(BaseModel):
         try:
             super().__init__(**data)
         except ValidationError as err:
-            raise InvalidConfigError(f"invalid {type(self).__name__}: {err}") from err
+            raise InvalidConfigError(
+                f"invalid {type(self).__name__}: {describe_validation_error(err)}") from None

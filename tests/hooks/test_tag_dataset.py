@@ -81,7 +81,7 @@ def test_manifest_lists_checksums_and_rows(dataset):
     assert raw["format"] == "gam-tags" and raw["format_version"] == 1
     assert [s["rows"] for s in raw["shards"]] == [8, 8, 8]
     assert all(len(s["arrays"]["sha256"]) == 64 for s in raw["shards"])
-    assert raw["split"] == {"train": 0.8, "validation": 0.1, "test": 0.1, "seed": 0}
+    assert raw["split"] == SplitConfig().model_dump(mode="json")
 
 
 def test_flipped_byte_is_detected(dataset):

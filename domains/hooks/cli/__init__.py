@@ -4,6 +4,12 @@ Each subcommand lives in its own module of this package and exposes
 ``register(subparsers) -> None``, which adds its parser and sets ``func`` (a callable taking the
 parsed namespace and returning an exit code). Modules keep heavy imports inside ``func`` so
 ``gam --help`` stays fast.
+
+Errors: :func:`main` is the one wrapper of every command. A library error
+(:class:`~affordance.errors.AffordanceError`, :class:`~domains.hooks.errors.HookDomainError`) or
+an operating-system error (a path that cannot be read, written or created) ends the command
+with one line ``gam COMMAND: message`` on stderr and exit status 2; anything else is a bug and
+keeps its traceback.
 """
 
 from __future__ import annotations
@@ -40,11 +46,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 0
+    from affordance.errors import AffordanceError
+    from domains.hooks.errors import HookDomainError
+
     try:
         return int(func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except (AffordanceError, HookDomainError) as err:
+        print(f"gam {args.command}: {_one_line(str(err))}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"gam {args.command}: {_describe_os_error(err)}", file=sys.stderr)
+        return 2
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _describe_os_error(err: OSError) -> str:
+    """``cannot use PATH: reason`` for an error with a path, else the error's own text."""
+    if err.filename is not None:
+        reason = err.strerror or type(err).__name__
+        return _one_line(f"cannot use {str(err.filename)!r}: {reason}")
+    return _one_line(str(err) or type(err).__name__)
 
 
 if __name__ == "__main__":  # pragma: no cover

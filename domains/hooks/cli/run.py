@@ -16,22 +16,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 
 def run(args: argparse.Namespace) -> int:
-    from affordance.errors import AffordanceError
-    from domains.hooks.errors import HookDomainError
-
-    try:
-        return _run(args)
-    except (HookDomainError, AffordanceError) as err:
-        print(f"gam run: {err}", file=sys.stderr)
-        return 2
-
-
-def _run(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.config import RunConfig
     from domains.hooks.experiments.pipeline import run_pipeline
 
@@ -66,13 +54,14 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.cli._options import add_field_flag
+    from domains.hooks.experiments.config import EvaluateSection, RunConfig
+
     p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--name", default=None, help="run folder name (default 'default')")
-    p.add_argument("--task", default=None, help="2C, 3C (default), 4C, 3C+ or 3S")
-    p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 1500)")
-    p.add_argument("--seed", type=int, default=None, help="root seed; every stage seed derives from it (default 0)")
-    p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
+    for name in ("name", "task", "grasps", "seed"):
+        add_field_flag(p, RunConfig, name, keep_default=False)
+    add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes for collection and rollouts (default: the usable CPUs; "
                         "results do not depend on it)")

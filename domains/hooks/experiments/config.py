@@ -33,6 +33,8 @@ from pydantic import Field, field_validator, model_validator
 
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import HookDomainError, InvalidConfigError
+from domains.hooks.grasping.collect_options import CollectOptions
+from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
 from domains.hooks.sim.geometry import get_task
 
@@ -74,14 +76,19 @@ def derive_seed(root: int, purpose: str, index: int = 0) -> int:
 _Section = FrozenConfig  # frozen, extra="forbid", errors as InvalidConfigError
 
 
-class CollectSection(_Section):
-    """TAG collection (:class:`domains.hooks.grasping.collect.CollectConfig`) and the split."""
+_SPLIT = SplitConfig.model_fields
 
-    grasps_per_scene: int = Field(default=6, ge=1, description="generator's top-k per scene")
-    scenes_per_shard: int = Field(default=8, ge=1)
-    train: float = Field(default=0.6, gt=0.0, lt=1.0, description="fraction of scenes for MAP training")
-    validation: float = Field(default=0.2, gt=0.0, lt=1.0, description="fraction for early stopping")
-    camera_backend: str = Field(default="raycast", pattern="^(auto|gl|raycast)$")
+
+class CollectSection(CollectOptions):
+    """TAG collection (:class:`~domains.hooks.grasping.collect_options.CollectOptions`, the
+    fields :class:`domains.hooks.grasping.collect.CollectConfig` shares) and the split
+    fractions (defaults from :class:`~domains.hooks.grasping.split.SplitConfig`); test scenes
+    are the rest."""
+
+    train: float = Field(default=_SPLIT["train"].default, gt=0.0, lt=1.0,
+                         description=_SPLIT["train"].description)
+    validation: float = Field(default=_SPLIT["validation"].default, gt=0.0, lt=1.0,
+                              description=_SPLIT["validation"].description)
 
     @model_validator(mode="after")
     def _leaves_test(self) -> CollectSection:
@@ -89,9 +96,9 @@ class CollectSection(_Section):
             raise ValueError(f"train {self.train} + validation {self.validation} must leave test scenes (< 1)")
         return self
 
-    @property
-    def test(self) -> float:
-        return round(1.0 - self.train - self.validation, 12)
+    def split_config(self, seed: int) -> SplitConfig:
+        """The scene split these fractions give, with the split ``seed``."""
+        return SplitConfig.leaving_test(self.train, self.validation, seed)
 
 
 class LabelSection(_Section):
@@ -200,10 +207,10 @@ class Seeds(_Section):
 class RunConfig(_Section):
     """The whole ``gam run`` configuration (``config.json``)."""
 
-    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
-    task: str = "3C"
+    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$", description="run folder name")
+    task: str = Field(default="3C", description="2C, 3C, 4C, 3C+ or 3S")
     grasps: int = Field(default=1500, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
-    seed: int = Field(default=0, ge=0)
+    seed: int = Field(default=0, ge=0, description="root seed; every stage seed derives from it")
     collect: CollectSection = CollectSection()
     label: LabelSection = LabelSection()
     map: MapSection = MapSection()

@@ -146,13 +146,13 @@ def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
 
 def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
     from domains.hooks.grasping.collect import DEFAULT_GENERATOR, CollectConfig, collect
-    from domains.hooks.grasping.split import SplitConfig
+    from domains.hooks.grasping.collect_options import CollectOptions
 
     c = config.collect
     seeds = config.resolved_seeds
-    cc = CollectConfig(task=config.task, seed=seeds.collect, generator_factory=DEFAULT_GENERATOR, scenes_per_shard=c.scenes_per_shard,
-                       grasps_per_scene=c.grasps_per_scene, camera_backend=c.camera_backend,  # type: ignore[arg-type]
-                       split=SplitConfig(train=c.train, validation=c.validation, test=c.test, seed=seeds.split))
+    cc = CollectConfig(task=config.task, seed=seeds.collect, generator_factory=DEFAULT_GENERATOR,
+                       split=c.split_config(seeds.split),
+                       **c.model_dump(include=set(CollectOptions.model_fields)))
     collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
 
 

@@ -36,9 +36,9 @@ from typing import Any, Literal, cast
 import numpy as np
 from pydantic import Field
 
-from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.antipodal import AntipodalConfig
+from domains.hooks.grasping.collect_options import CollectOptions
 from domains.hooks.grasping.dataset import (
     ShardData,
     TAGDataset,
@@ -96,17 +96,12 @@ def _generator_config(generator: TAGGenerator) -> dict[str, Any]:
     return cfg.model_dump(mode="json") if hasattr(cfg, "model_dump") else {}
 
 
-class CollectConfig(FrozenConfig):
-    """Everything that determines a TAG dataset's content (recorded in its manifest)."""
+class CollectConfig(CollectOptions):
+    """Everything that determines a TAG dataset's content (recorded in its manifest): the
+    :class:`CollectOptions` and the task, seed, generator, physics and split."""
 
-    task: str
-    seed: int = Field(0, ge=0)
-    scenes_per_shard: int = Field(8, ge=1)
-    grasps_per_scene: int = Field(10, ge=1)
-    camera_backend: Literal["auto", "gl", "raycast"] = Field(
-        "raycast",
-        description="depth rendering: raycast (default: no OpenGL, same result everywhere), gl or auto",
-    )
+    task: str = Field(description="2C, 3C, 4C, 3C+ or 3S")
+    seed: int = Field(0, ge=0, description="scene i uses SeedSequence([seed, i])")
     generator_factory: str = Field(
         DEFAULT_GENERATOR,
         pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",

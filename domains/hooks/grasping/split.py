@@ -30,10 +30,17 @@ SPLITS = ("train", "validation", "test")
 class SplitConfig(FrozenConfig):
     """Fractions of scenes per split (summing to 1) and the seed of the hash."""
 
-    train: float = Field(0.8, ge=0.0, le=1.0)
-    validation: float = Field(0.1, ge=0.0, le=1.0)
-    test: float = Field(0.1, ge=0.0, le=1.0)
-    seed: int = Field(0, ge=0)
+    train: float = Field(0.6, ge=0.0, le=1.0, description="fraction of scenes for MAP training")
+    validation: float = Field(0.2, ge=0.0, le=1.0,
+                              description="fraction of scenes for validation (early stopping)")
+    test: float = Field(0.2, ge=0.0, le=1.0, description="fraction of scenes held out for evaluation")
+    seed: int = Field(0, ge=0, description="seed of the scene hash")
+
+    @classmethod
+    def leaving_test(cls, train: float, validation: float, seed: int = 0) -> SplitConfig:
+        """The split with these train and validation fractions, the rest test."""
+        return cls(train=train, validation=validation, test=round(1.0 - train - validation, 12),
+                   seed=seed)
 
     @model_validator(mode="after")
     def _sum_to_one(self) -> SplitConfig:
