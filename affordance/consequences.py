@@ -11,6 +11,12 @@ outcome is 0/1 (the event happened or not) or a probability, and y_hat_j is the 
 probability; for a value measurement y_hat_j is the sample mean. The per-row sample standard
 deviation over rollouts is kept as ``extras["Y_std"]``.
 
+Per-episode extras: a simulator's ``measure()`` may return more entries than the measurements
+(e.g. a domain's "the physics went unstable" or "the gripper left the workspace" flags).
+``estimate_consequences(..., extras=("unstable",))`` averages each named entry over the rollouts
+of a row, like a measurement, into ``dataset.extras["unstable"]`` (n,); unnamed entries are
+ignored.
+
 Randomness: rollout r of the row with id i uses its own generator,
 ``SeedSequence(seed, spawn_key=(i, r))`` (the stream ``SeedSequence(seed).spawn`` hands out
 per (row, rollout)). Row ids default to positions 0..n-1; passing ``row_ids`` lets a large job
@@ -46,7 +52,9 @@ class RolloutSimulator(Protocol):
       episode is over (success, failure, time limit), after which no more actions are applied.
     - ``measure() -> Mapping[str, float]``: the outcome of the episode just finished, one
       entry per measurement name (0/1 or a probability for probability measurements, a finite
-      number within bounds for value measurements). Extra entries are ignored.
+      number within bounds for value measurements). It may return more entries: those named
+      in ``estimate_consequences(extras=...)`` are averaged into the dataset's extras, the
+      others are ignored.
     """
 
     def reset_to(self, state: Any, rng: np.random.Generator) -> Any: ...
@@ -79,6 +87,22 @@ def _check_outcome(outcome: Mapping[str, Any], measurements: Sequence[Measuremen
     return row
 
 
+def _check_extras(outcome: Mapping[str, Any], names: Sequence[str], where: str) -> np.ndarray:
+    row = np.empty(len(names))  # (e,)
+    for j, name in enumerate(names):
+        if name not in outcome:
+            raise UnknownMeasurementError(
+                f"{where}: measure() returned no value for the extra {name!r}; it returned {sorted(outcome)}")
+        try:
+            v = float(outcome[name])
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"{where}: extra {name!r} is not a number: {outcome[name]!r}") from None
+        if not math.isfinite(v):
+            raise InvalidInputError(f"{where}: extra {name!r} is {v}; extras must be finite")
+        row[j] = v
+    return row
+
+
 def rollout_outcome(
     simulator: RolloutSimulator,
     policy: BaselinePolicy,
@@ -90,6 +114,13 @@ def rollout_outcome(
     where: str = "rollout",
 ) -> np.ndarray:
     """One rollout: restore ``state``, apply ``action``, follow ``policy`` until done; ``(m,)`` outcomes."""
+    return _check_outcome(_run_episode(simulator, policy, state, action, rng, max_policy_steps, where),
+                          measurements, where)
+
+
+def _run_episode(simulator: RolloutSimulator, policy: BaselinePolicy, state: Any, action: Any,
+                 rng: np.random.Generator, max_policy_steps: int, where: str) -> Mapping[str, Any]:
+    """Restore ``state``, apply ``action``, follow ``policy`` until done; ``measure()``'s mapping."""
     obs = simulator.reset_to(state, rng)
     obs, done = simulator.step(action)
     steps = 0
@@ -100,7 +131,10 @@ def rollout_outcome(
             )
         obs, done = simulator.step(policy.act(obs, rng))
         steps += 1
-    return _check_outcome(simulator.measure(), measurements, where)
+    outcome = simulator.measure()
+    if not isinstance(outcome, Mapping):
+        raise InvalidInputError(f"{where}: measure() must return a mapping name -> float, got {type(outcome).__name__}")
+    return outcome
 
 
 def estimate_consequences(
@@ -117,6 +151,7 @@ def estimate_consequences(
     max_policy_steps: int = 10_000,
     metadata: Mapping[str, Any] | None = None,
     row_ids: Sequence[int] | None = None,
+    extras: Sequence[str] = (),
 ) -> AffordanceDataset:
     """Estimate y^pi_hat(s_i, a_i) for every pair by ``n_rollouts`` rollouts each.
 
@@ -134,11 +169,19 @@ def estimate_consequences(
         metadata: extra JSON-able metadata merged into the dataset's.
         row_ids: ``(n,)`` distinct non-negative ints naming each row's random streams
             (default ``0..n-1``); a shard of rows 100..199 passes ``range(100, 200)``.
+        extras: names of further entries of ``measure()``'s mapping (finite numbers, not
+            measurements) to average over each row's rollouts into ``dataset.extras[name]`` (n,).
 
     Returns:
         An :class:`AffordanceDataset` with X (n, d), Y (n, m) = mean outcomes,
-        ``extras["Y_std"]`` (n, m) = per-row standard deviation over rollouts (ddof=0) and
-        ``extras["n_rollouts"]`` (n,), metadata ``{"policy", "seed", "n_rollouts", ...}``.
+        ``extras["Y_std"]`` (n, m) = per-row standard deviation over rollouts (ddof=0),
+        ``extras["n_rollouts"]`` (n,) and one (n,) mean per name in ``extras``, metadata
+        ``{"policy", "seed", "n_rollouts", ...}``.
+
+    Raises:
+        UnknownMeasurementError: ``measure()`` lacks a measurement or a requested extra.
+        InvalidInputError: an outcome or extra is not a finite number (in bounds), or an extra
+            repeats a name, is a measurement, or is ``"Y_std"`` / ``"n_rollouts"``.
     """
     ms = check_measurement_names(measurements)
     if len(states) != len(actions):
@@ -149,6 +192,13 @@ def estimate_consequences(
         raise InvalidInputError(f"n_rollouts must be an integer >= 1, got {n_rollouts!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
         raise InvalidInputError(f"seed must be a non-negative int or None, got {seed!r}")
+    extra_names = [extras] if isinstance(extras, str) else list(extras)
+    reserved = {"Y_std", "n_rollouts", *(mm.name for mm in ms)}
+    if (len(set(extra_names)) != len(extra_names) or not all(isinstance(e, str) for e in extra_names)
+            or reserved & set(extra_names)):
+        raise InvalidInputError(
+            f"extras must be distinct names other than the measurements, 'Y_std' and 'n_rollouts', "
+            f"got {extra_names}")
     root = int(np.random.SeedSequence().entropy) if seed is None else int(seed)  # type: ignore[arg-type]
     n, m = len(states), len(ms)
     ids = list(range(n)) if row_ids is None else [int(i) for i in row_ids]
@@ -163,13 +213,16 @@ def estimate_consequences(
     X = np.stack(rows)  # (n, d)
     total = np.zeros((n, m))  # (n, m) sum of outcomes
     total_sq = np.zeros((n, m))  # (n, m) sum of squared outcomes
+    total_extra = np.zeros((n, len(extra_names)))  # (n, e) sum of the extras
     bar = tqdm(total=n * n_rollouts, disable=not progress, desc=f"rollouts ({policy.name})", unit="rollout")
     try:
         for i in range(n):
             for r in range(n_rollouts):
                 rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(ids[i], r)))
-                o = rollout_outcome(simulator, policy, states[i], actions[i], ms, rng,
-                                    max_policy_steps=max_policy_steps, where=f"row {i}, rollout {r}")
+                where = f"row {i}, rollout {r}"
+                outcome = _run_episode(simulator, policy, states[i], actions[i], rng, max_policy_steps, where)
+                o = _check_outcome(outcome, ms, where)
+                total_extra[i] += _check_extras(outcome, extra_names, where)
                 total[i] += o
                 total_sq[i] += o * o
                 bar.update(1)
@@ -185,5 +238,6 @@ def estimate_consequences(
     meta.update(dict(metadata or {}))
     return AffordanceDataset(
         X, mean, ms, groups=groups, metadata=meta,
-        extras={"Y_std": np.sqrt(var), "n_rollouts": np.full(n, n_rollouts, dtype=np.int64)},
+        extras={"Y_std": np.sqrt(var), "n_rollouts": np.full(n, n_rollouts, dtype=np.int64),
+                **{e: total_extra[:, k] / n_rollouts for k, e in enumerate(extra_names)}},
     )

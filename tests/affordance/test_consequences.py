@@ -44,7 +44,9 @@ class CoinWalk:
             return {"success": 2.0, "steps": 3.0}
         if self.bad == "nan":
             return {"success": 1.0, "steps": float("nan")}
-        return {"success": float(self.rng.random() < self.q), "steps": float(self.t), "extra": 1.0}
+        slipped = float(self.rng.random() < 0.25)  # a per-episode flag, not a measurement
+        return {"success": float(self.rng.random() < self.q), "steps": float(self.t), "extra": 1.0,
+                "slipped": slipped, "bad_extra": "x"}
 
 
 def run(sim: Any = None, seed: int | None = 0, n_rollouts: int = 200, order: list[int] | None = None,
@@ -111,3 +113,34 @@ def test_argument_validation() -> None:
         estimate_consequences(CoinWalk(), pol, [0.5], [0], lambda s, a: [s], MS, 0, seed=0, progress=False)
     with pytest.raises(ValueError, match="same length"):
         estimate_consequences(CoinWalk(), pol, [0.5], [0, 1], lambda s, a: [s], MS, 1, seed=0, progress=False)
+
+
+def test_per_episode_extras_are_averaged_per_row() -> None:
+    ds = estimate_consequences(
+        CoinWalk(), RandomPolicy(2), [0.2, 0.9], [0, 1], featurize=lambda s, a: [s, a],
+        measurements=MS, n_rollouts=400, seed=0, progress=False, extras=("slipped", "extra"))
+    np.testing.assert_allclose(ds.extras["slipped"], 0.25, atol=0.06)  # (n,) means of 0/1 flags
+    np.testing.assert_array_equal(ds.extras["extra"], [1.0, 1.0])
+    assert ds.extras["slipped"].shape == (2,)
+    # the same streams: asking for extras changes no measurement
+    plain = estimate_consequences(
+        CoinWalk(), RandomPolicy(2), [0.2, 0.9], [0, 1], featurize=lambda s, a: [s, a],
+        measurements=MS, n_rollouts=400, seed=0, progress=False)
+    np.testing.assert_array_equal(ds.Y, plain.Y)
+    assert "slipped" not in plain.extras
+
+
+@pytest.mark.parametrize(
+    ("extras", "err", "msg"),
+    [
+        (("absent",), UnknownMeasurementError, "no value for the extra 'absent'"),
+        (("bad_extra",), InvalidInputError, "extra 'bad_extra' is not a number"),
+        (("success",), InvalidInputError, "other than the measurements"),
+        (("Y_std",), InvalidInputError, "other than the measurements"),
+        (("slipped", "slipped"), InvalidInputError, "distinct"),
+    ],
+)
+def test_bad_extras_are_reported(extras: tuple[str, ...], err: type[Exception], msg: str) -> None:
+    with pytest.raises(err, match=msg):
+        estimate_consequences(CoinWalk(), RandomPolicy(2), [0.5], [0], lambda s, a: [s], MS, 2,
+                              seed=0, progress=False, extras=extras)

@@ -35,6 +35,15 @@ def test_random_cm_draws_uniform_actions_from_the_callers_generator():
         RandomCM(0)
 
 
+def test_random_cm_is_the_cores_random_policy_over_the_cm_actions():
+    from affordance.policies import RandomPolicy
+
+    pol, core = RandomCM(), RandomPolicy(12)
+    assert isinstance(pol, RandomPolicy) and pol.name == "RandomCM"
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    assert [pol.act(None, a) for _ in range(50)] == [core.act(None, b) for _ in range(50)]
+
+
 def test_baselines_are_baseline_policies_with_names():
     for name in BASELINES:
         pol = make_baseline(name)

@@ -86,8 +86,9 @@ def test_rollout_adapter_protocol():
     _, done = sim.step(FinalLift(0.15))
     out = sim.measure()
     assert done and set(out) >= {"success", "drop", "ngom", "unstable"}
-    assert out["success"] in (0.0, 1.0) and out["ngom"] >= 0.0
-    assert sim.episode_log[-1][0] == 0
+    assert out["success"] in (0.0, 1.0)
+    assert out["unstable"] in (0.0, 1.0) and out["out_of_workspace"] in (0.0, 1.0)
+    assert not hasattr(sim, "episode_log")  # per-episode flags travel through measure() only
 
 
 def test_two_worker_processes_give_the_same_labels(tmp_path):

@@ -117,7 +117,12 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     Returns (rows (k,), Y mean (k, 3), Y std (k, 3), flags): flags ``unstable`` and
     ``out_of_workspace`` (k,) are the mean over rollouts of those episode flags."""
     from affordance import estimate_consequences
-    from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS, SceneState, TAGAction
+    from domains.hooks.experiments.rollouts import (
+        EPISODE_FLAGS,
+        HOOK_MEASUREMENTS,
+        SceneState,
+        TAGAction,
+    )
     from domains.hooks.rl.baselines import make_baseline
     from domains.hooks.rl.env import GraspStart
 
@@ -126,17 +131,12 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     row_list = [int(i) for i in rows]
     states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in row_list]
     actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in row_list]
-    sim.episode_log.clear()
     ds = estimate_consequences(
         sim, policy, states, actions, featurize=lambda s, a: [a.row], measurements=HOOK_MEASUREMENTS,
         n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=row_list,
+        extras=EPISODE_FLAGS,
     )
-    position = {r: k for k, r in enumerate(row_list)}
-    flags = {"unstable": np.zeros(len(row_list)), "out_of_workspace": np.zeros(len(row_list))}
-    for row, outcome in sim.episode_log:
-        for name, v in flags.items():
-            v[position[row]] += outcome[name] / job.n_rollouts
-    sim.episode_log.clear()
+    flags = {name: np.asarray(ds.extras[name]) for name in EPISODE_FLAGS}
     return np.asarray(row_list), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
 
 

@@ -40,7 +40,11 @@ from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.sim.actions import lift
 from domains.hooks.sim.measurements import movement
 
-__all__ = ["HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]
+__all__ = ["EPISODE_FLAGS", "HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]
+
+EPISODE_FLAGS = ("unstable", "out_of_workspace")
+"""Per-episode 0/1 flags :meth:`HookRolloutSimulator.measure` returns beside the measurements
+(``estimate_consequences(..., extras=EPISODE_FLAGS)`` averages them per TAG)."""
 
 
 @dataclass(frozen=True)
@@ -73,9 +77,6 @@ class HookRolloutSimulator:
         self._hook = 0
         self._baseline: tuple[int, ...] = ()
         self._outcome: dict[str, float] = {}
-        self._row = -1
-        self.episode_log: list[tuple[int, dict[str, float]]] = []
-        """(TAG row, outcome) of every finished episode, appended by :meth:`measure`."""
 
     def reset_to(self, state: SceneState, rng: np.random.Generator) -> None:
         if not isinstance(state, SceneState):
@@ -118,7 +119,6 @@ class HookRolloutSimulator:
                 f"{self._scene.scene_id}")
         obs, _ = self.env.reset(seed=self._seed, options={"start": action.start})
         self._hook = int(action.start.hook)
-        self._row = int(action.row)
         self._baseline = self.env.measure.warning_counts()
         self._outcome = {"success": 0.0, "drop": 0.0, "ngom": 0.0, "unstable": 0.0, "out_of_workspace": 0.0}
         self._phase = "running"
@@ -141,6 +141,4 @@ class HookRolloutSimulator:
     def measure(self) -> dict[str, float]:
         if self._phase != "done":
             raise InvalidConfigError(f"measure() before the episode ended (phase {self._phase!r})")
-        out = dict(self._outcome)
-        self.episode_log.append((self._row, out))
-        return out
+        return dict(self._outcome)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from affordance.policies import RandomPolicy
 from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline"]
@@ -64,22 +65,17 @@ class SLM:
         return f"SLM(lift_height={self.lift_height})"
 
 
-class RandomCM:
-    """Uniformly random CM action indices ``0 .. n_actions-1`` from the caller's generator."""
+class RandomCM(RandomPolicy):
+    """Uniformly random CM action indices ``0 .. n_actions-1`` from the caller's generator: the
+    core's :class:`affordance.policies.RandomPolicy` over the CM actions, named "RandomCM"."""
 
     deterministic = False
 
     def __init__(self, n_actions: int = N_CM_ACTIONS) -> None:
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
             raise InvalidConfigError(f"RandomCM needs n_actions >= 1, got {n_actions!r}")
+        super().__init__(n_actions, name="RandomCM")
         self.n_actions = n_actions
-
-    @property
-    def name(self) -> str:
-        return "RandomCM"
-
-    def act(self, observation: Any, rng: np.random.Generator) -> int:
-        return int(rng.integers(self.n_actions))
 
     def __repr__(self) -> str:
         return f"RandomCM(n_actions={self.n_actions})"
