@@ -12,10 +12,12 @@ from affordance.filters.selection import Selection, Sense, best_ranked, first_ac
 from affordance.filters.strategies import (
     PAPER_INTENTS,
     PAPER_THRESHOLDS,
+    parse_strategy_label,
     strategy_I,
     strategy_II,
     strategy_III,
     strategy_IV,
+    strategy_label,
 )
 
 __all__ = [
@@ -28,9 +30,11 @@ __all__ = [
     "best_ranked",
     "first_accepted",
     "pareto_front",
+    "parse_strategy_label",
     "strategy_I",
     "strategy_II",
     "strategy_III",
     "strategy_IV",
+    "strategy_label",
     "validate_features",
 ]

@@ -348,3 +348,20 @@ def test_best_ranked_predicts_once() -> None:
     assert pred.calls == 1
     assert best_ranked(flt, X, k=3).tolist() == [0, 2]
     assert pred.calls == 2
+
+
+def test_strategy_label_grammar_round_trips_and_builds_the_paper_presets() -> None:
+    from affordance.filters import parse_strategy_label, strategy_label
+
+    for strategy, thresholds in PAPER_THRESHOLDS.items():
+        for t in thresholds:
+            label = strategy_label(strategy, t)
+            assert parse_strategy_label(label) == PAPER_INTENTS[label]
+    assert parse_strategy_label("I:0.5") == strategy_I(0.5)
+    assert parse_strategy_label("IV:0.7-0.05") == strategy_IV(0.7, 0.05)
+    assert strategy_label("II", 0.25) == "II:0.25"
+    for bad in ("V:0.1", "I", "IV:0.8", "I:x", "IV:0.8-0.2-0.1", ""):
+        with pytest.raises(InvalidIntentError, match="is not 'I:t'"):
+            parse_strategy_label(bad)
+    with pytest.raises(InvalidIntentError, match="threshold pair"):
+        strategy_label("IV", 0.8)

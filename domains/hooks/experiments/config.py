@@ -154,27 +154,20 @@ _DEFAULT_INTENTS = {
 
 
 def parse_intent(label: str) -> Any:
-    """The intent of a case label: one of ``affordance.filters.PAPER_INTENTS`` ("I:0.8",
-    "IV:0.9-0.1", ...) or the same grammar at another threshold ("I:0.5" = strategy I at 0.5)."""
+    """The intent of a case label (:func:`affordance.filters.parse_strategy_label`: "I:0.8",
+    "IV:0.9-0.1", or the same grammar at another threshold), checked against the hook
+    measurements; a bad label raises :class:`InvalidConfigError`."""
     from affordance.errors import AffordanceError
-    from affordance.filters import PAPER_INTENTS, strategy_I, strategy_II, strategy_III, strategy_IV
+    from affordance.filters import PAPER_INTENTS, parse_strategy_label
     from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 
-    strategy, _, value = label.partition(":")
     try:
-        if label in PAPER_INTENTS:
-            intent = PAPER_INTENTS[label]
-        elif strategy == "IV":
-            t1, t3 = (float(v) for v in value.split("-"))
-            intent = strategy_IV(t1, t3)
-        else:
-            intent = {"I": strategy_I, "II": strategy_II, "III": strategy_III}[strategy](float(value))
+        intent = parse_strategy_label(label)
         intent.check_measurements(HOOK_MEASUREMENTS)
         return intent
-    except (KeyError, ValueError, AffordanceError) as err:
+    except AffordanceError as err:
         raise InvalidConfigError(
-            f"intent label {label!r} is not 'I:t', 'II:t', 'III:t' or 'IV:t1-t3' with valid thresholds "
-            f"(the paper's: {', '.join(PAPER_INTENTS)}): {err}") from None
+            f"intent label {label!r}: {err} (the paper's: {', '.join(PAPER_INTENTS)})") from None
 
 
 class EvaluateSection(_Section):
