@@ -43,6 +43,15 @@ def test_summary_pools_seeds_with_exact_intervals():
     assert empty["success_pct"] is None and empty["discarded_pct"] == 100.0
 
 
+def test_ngom_interval_honours_the_confidence():
+    Y = np.column_stack([np.ones(8), np.zeros(8), np.array([0.1, 0.3, 0.2, 0.5, 0.0, 0.4, 0.1, 0.2])])
+    counts = [case_counts(np.ones(8, bool), Y)]
+    sd = float(np.std(Y[:, 2], ddof=1))
+    for confidence, z in ((0.95, 1.959964), (0.5, 0.674490), (0.99, 2.575829)):
+        half = summarise_case(counts, confidence)["ngom_ci_half"]
+        assert half == pytest.approx(z * sd / np.sqrt(8), rel=1e-5)
+
+
 def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
     _root, summary = tiny_run()
     folder = summary.folder

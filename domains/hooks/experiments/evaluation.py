@@ -17,13 +17,15 @@ on p's MAP):
 Reported per case, pooled over seeds: TAGs drawn, executed (n), success % and dropped % of the
 executed, with two-sided Clopper-Pearson intervals at ``confidence``
 (``clopper_pearson_lower/upper`` at (1 + confidence) / 2), mean NGOM with a normal-approximation
-interval, discarded % of the drawn; and each seed's figures. The pooled intervals treat the
+interval at the same ``confidence`` (mean +- z s / sqrt(n), z the (1 + confidence) / 2 standard
+normal quantile), discarded % of the drawn; and each seed's figures. The pooled intervals treat the
 K x n episodes as independent; the seeds share TAGs, so they are somewhat optimistic.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -35,7 +37,12 @@ from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
 from domains.hooks.rl.baselines import make_baseline
 
-__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "summarise_case"]
+__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "summarise_case"]
+
+
+def normal_quantile(level: float) -> float:
+    """The standard normal quantile z with P(Z <= z) = ``level`` (1.96 at 0.975)."""
+    return float(NormalDist().inv_cdf(level))
 
 
 def binomial_interval(k: int, n: int, confidence: float) -> tuple[float | None, float | None]:
@@ -73,7 +80,7 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[st
     half = None
     if n > 1 and mean is not None:
         var = max(tot["ngom_sq_sum"] / n - mean * mean, 0.0) * n / (n - 1)
-        half = 1.959964 * float(np.sqrt(var / n))
+        half = normal_quantile(0.5 + confidence / 2.0) * float(np.sqrt(var / n))
     return {
         **{k: tot[k] for k in ("drawn", "executed", "discarded", "successes", "drops")},
         "success_pct": pct(tot["successes"], n), "success_ci": pct_ci(tot["successes"], n),

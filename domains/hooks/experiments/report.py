@@ -61,7 +61,8 @@ def _ci(c: list[float | None]) -> str:
 
 
 def format_table(results: dict[str, Any]) -> str:
-    """The evaluation table (markdown) in the paper's layout, with 95 % intervals."""
+    """The evaluation table (markdown) in the paper's layout, with intervals at the
+    evaluation's ``confidence``."""
     lines = ["| case | success % [CI] | dropped % [CI] | NGOM (m) | discarded % | executed / drawn |",
              "|---|---|---|---|---|---|"]
     for c in results["cases"]:
@@ -145,7 +146,7 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
             ax.annotate(" = ".join(labels), (x, y), textcoords="offset points",
                         xytext=(6, 10 if k % 2 == 0 else -14), fontsize=7)
         ax.set_xlabel("discarded TAGs (% of drawn)")
-        ax.set_ylabel("success (% of executed), 95 % CI")
+        ax.set_ylabel(f"success (% of executed), {100 * results['confidence']:.0f} % CI")
         ax.set_xlim(-5, 112)
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
@@ -202,7 +203,8 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "## Evaluation (ours)\n",
         "Success and dropped are % of executed TAGs with two-sided "
         f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals (pooled over seeds); NGOM is the "
-        "mean translation of the other hooks over the episode (m, with a 95 % normal interval); "
+        "mean translation of the other hooks over the episode (m, with a "
+        f"{100 * results['confidence']:.0f} % normal interval); "
         "discarded is % of drawn TAGs the filter rejected. RandomCM is uniform random CM actions, a "
         "stand-in for the paper's double-DQN agent, not that agent.\n",
         table,
