@@ -110,3 +110,16 @@ def test_degenerate_clouds():
         gen.generate(np.zeros((4, 2)), pose)
     with pytest.raises(ShapeError, match="k must be >= 0"):
         gen.generate(table_only, pose, k=-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_candidates_equal_the_recorded_reference(seed):
+    """The generator's output on fixed scenes equals the one recorded before its stages were
+    split into functions (seeds 1 and 3 have more antipodal pairs than max_pairs: the random
+    subsampling is covered)."""
+    from antipodal_reference import REFERENCE, generate
+
+    ref = np.load(REFERENCE)
+    got = generate(seed)
+    for name, value in got.items():
+        np.testing.assert_allclose(value, ref[f"{seed}_{name}"], rtol=0, atol=1e-12, err_msg=name)
