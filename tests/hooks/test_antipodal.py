@@ -122,4 +122,4 @@ def test_candidates_equal_the_recorded_reference(seed):
     ref = np.load(REFERENCE)
     got = generate(seed)
     for name, value in got.items():
-        np.testing.assert_allclose(value, ref[f"{seed}_{name}"], rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(value, ref[f"{seed}_{name}"], err_msg=name)  # bit for bit

@@ -58,8 +58,16 @@ from domains.hooks.sim.geometry import PLATE_TOP_Z
 __all__ = [
     "AntipodalConfig",
     "AntipodalGenerator",
+    "AntipodalPairs",
+    "ContactCandidates",
     "GenerationStats",
+    "GraspCandidates",
     "GripperGeometry",
+    "antipodal_pairs",
+    "contact_candidates",
+    "grasp_candidates",
+    "grasp_scores",
+    "non_maximum_suppression",
 ]
 
 
@@ -195,8 +203,188 @@ def _check_candidates(
     return free, centring, clearance
 
 
+@dataclass(frozen=True)
+class ContactCandidates:
+    """Stage 2's output: ``contact`` (c, 3) world points usable as contacts and their outward
+    ``normal`` (c, 3); ``n_edges`` depth-edge points among the object points."""
+
+    contact: np.ndarray
+    normal: np.ndarray
+    n_edges: int
+
+
+@dataclass(frozen=True)
+class AntipodalPairs:
+    """Stage 3's output: the kept pairs' contacts ``ci``, ``cj`` (s, 3), closing axis ``x``
+    (s, 3, unit, from ci to cj), ``width`` (s,) contact distance and ``antipodality`` (s,)."""
+
+    ci: np.ndarray
+    cj: np.ndarray
+    x: np.ndarray
+    width: np.ndarray
+    antipodality: np.ndarray
+
+
+@dataclass(frozen=True)
+class GraspCandidates:
+    """Stage 4-5's output, one row per (pair, tilt): rotation ``rot`` (q, 3, 3) world_from_grasp,
+    contacts ``c0``, ``c1`` (q, 3) in the closing order of ``rot``, ``centre`` (q, 3) grasp
+    positions after the table shift, ``inner`` (q,) pad opening half-gap, ``width`` and
+    ``antipodality`` (q,), ``valid`` (q,) whether the pose passed the table test."""
+
+    rot: np.ndarray
+    c0: np.ndarray
+    c1: np.ndarray
+    centre: np.ndarray
+    inner: np.ndarray
+    width: np.ndarray
+    antipodality: np.ndarray
+    valid: np.ndarray
+    n_candidates: int
+
+
+def contact_candidates(obj: np.ndarray, obj_n: np.ndarray, pw: np.ndarray,
+                       cfg: AntipodalConfig) -> ContactCandidates:
+    """Stage 2: object points ``obj`` (n, 3) with normals ``obj_n`` (n, 3); depth-edge points get
+    a horizontal normal and a contact below the rim; upward normals are dropped; one contact
+    per ``voxel``. ``pw`` (N, 3) is the whole cloud (table included) for the edge test."""
+    edges = edge_normals(obj, pw, radius=cfg.edge_radius, drop=cfg.edge_drop)
+    contact = obj.copy()
+    contact[edges.is_edge, 2] -= np.minimum(cfg.contact_depth, edges.face_drop[edges.is_edge] / 2.0)
+    normal = np.where(edges.is_edge[:, None], edges.normal, obj_n)
+    usable = normal[:, 2] <= cfg.max_normal_z
+    keep = np.flatnonzero(usable)
+    keep = keep[voxel_downsample(contact[keep], cfg.voxel)]
+    return ContactCandidates(contact[keep], normal[keep], int(edges.is_edge.sum()))
+
+
+def antipodal_pairs(cands: ContactCandidates, pw: np.ndarray, xy_tree: cKDTree, cfg: AntipodalConfig,
+                    rng: np.random.Generator) -> tuple[AntipodalPairs | None, int, int]:
+    """Stage 3: pairs within the stroke that pass the friction-cone and gap tests, at most
+    ``max_pairs`` of them (random from ``rng``). Returns (pairs or None if none pass,
+    n_pairs within the stroke, n_antipodal passing both tests)."""
+    grip = cfg.gripper
+    contact, normal = cands.contact, cands.normal
+    pairs = cKDTree(contact).query_pairs(grip.max_width, output_type="ndarray")  # (p, 2)
+    n_pairs = int(pairs.shape[0])
+    if n_pairs == 0:
+        return None, 0, 0
+    d = contact[pairs[:, 1]] - contact[pairs[:, 0]]
+    dist = np.linalg.norm(d, axis=1)
+    ok = dist >= max(grip.min_width, 1e-6)
+    u = d / np.maximum(dist, 1e-12)[:, None]
+    cos_i = -np.einsum("pi,pi->p", normal[pairs[:, 0]], u)
+    cos_j = np.einsum("pi,pi->p", normal[pairs[:, 1]], u)
+    cos_fc = np.cos(np.deg2rad(cfg.friction_half_angle_deg))
+    ok &= (cos_i >= cos_fc) & (cos_j >= cos_fc)
+    # gap test: cloud heights along the segment (top view) must not fall below the contacts
+    sel = np.flatnonzero(ok)
+    if sel.size:
+        ts = np.linspace(0.2, 0.8, 5)
+        ci, cj = contact[pairs[sel, 0]], contact[pairs[sel, 1]]
+        samples = ci[:, None, :] + ts[None, :, None] * (cj - ci)[:, None, :]  # (s, 5, 3)
+        _, near = xy_tree.query(samples[:, :, :2].reshape(-1, 2))
+        z_near = pw[np.asarray(near), 2].reshape(-1, ts.size)
+        floor = np.minimum(ci[:, 2], cj[:, 2]) - cfg.gap_tolerance
+        ok[sel[~np.all(z_near >= floor[:, None], axis=1)]] = False
+    sel = np.flatnonzero(ok)
+    n_antipodal = int(sel.size)
+    if n_antipodal == 0:
+        return None, n_pairs, 0
+    if sel.size > cfg.max_pairs:
+        sel = np.sort(rng.permutation(sel)[: cfg.max_pairs])
+    kept = AntipodalPairs(ci=contact[pairs[sel, 0]], cj=contact[pairs[sel, 1]], x=u[sel],
+                          width=dist[sel], antipodality=(cos_i[sel] + cos_j[sel]) / 2.0)
+    return kept, n_pairs, n_antipodal
+
+
+def grasp_candidates(pairs: AntipodalPairs, cfg: AntipodalConfig) -> GraspCandidates:
+    """Stages 4 and the table part of 5: every pair at every tilt of ``tilt_deg`` as a grasp
+    rotation (canonical: closing axis towards +world-x), then shifted back along the approach
+    just enough for the gripper to clear the table plane (invalid if that needs more than
+    ``pad_half_size[2] - min_pad_overlap``)."""
+    grip = cfg.gripper
+    x = pairs.x  # (s, 3)
+    down = np.array([0.0, 0.0, -1.0])
+    a0 = down - (x @ down)[:, None] * x
+    a0_norm = np.linalg.norm(a0, axis=1)
+    good = a0_norm > 1e-3
+    a0 = a0 / np.maximum(a0_norm, 1e-12)[:, None]
+    # candidates = pairs x tilts
+    tilts = np.deg2rad(np.asarray(cfg.tilt_deg, dtype=np.float64))
+    s, t = x.shape[0], tilts.size
+    xx = np.repeat(x, t, axis=0)
+    aa0 = np.repeat(a0, t, axis=0)
+    tt = np.tile(tilts, s)
+    approach = np.cos(tt)[:, None] * aa0 + np.sin(tt)[:, None] * np.cross(xx, aa0)
+    yy = np.cross(approach, xx)
+    rot = np.stack([xx, yy, approach], axis=2)  # (s t, 3, 3)
+    c0 = np.repeat(pairs.ci, t, axis=0)
+    c1 = np.repeat(pairs.cj, t, axis=0)
+    flip = (xx[:, 0] < -1e-9) | ((np.abs(xx[:, 0]) <= 1e-9) & (xx[:, 1] < 0.0))
+    rot[flip] = rot[flip] @ np.diag([-1.0, -1.0, 1.0])
+    c0[flip], c1[flip] = c1[flip].copy(), c0[flip].copy()
+    mid = (c0 + c1) / 2.0  # (s t, 3) contact midpoints
+    cand_w = np.repeat(pairs.width, t)
+    cand_anti = np.repeat(pairs.antipodality, t)
+    valid = np.repeat(good, t)
+    n_candidates = int(valid.sum())
+    # The gripper in the grasp frame: pads centred on the origin, links and palm behind.
+    fx, fy, fz = grip.pad_half_size
+    px, py, pz = grip.palm_half_size
+    z_tip, z_link = fz, -fz - grip.link_length  # pad ends, top of the finger links
+    z_palm = z_link - 2.0 * pz  # top of the palm
+    inner = np.minimum(cand_w / 2.0 + grip.open_clearance, grip.max_opening / 2.0)  # (s t,)
+    outer = inner + 2.0 * fx
+    # Table, analytically: the pad centre goes to p = mid - shift a, with the smallest
+    # shift >= 0 that lifts the lowest gripper corner above the table; contacts must stay
+    # min_pad_overlap inside the pads (shift <= fz - min_pad_overlap).
+    r20, r21, a_z = np.abs(rot[:, 2, 0]), np.abs(rot[:, 2, 1]), rot[:, 2, 2]
+    finger_low = -r20 * outer - r21 * fy + np.minimum(a_z * z_link, a_z * z_tip)
+    palm_low = -r20 * px - r21 * py + np.minimum(a_z * z_palm, a_z * z_link)
+    need = cfg.table_z + cfg.collision_margin - mid[:, 2] - np.minimum(finger_low, palm_low)
+    shift = np.where(need <= 0.0, 0.0, need / np.maximum(-a_z, 1e-9))
+    valid &= (shift <= fz - grip.min_pad_overlap) & ((need <= 0.0) | (a_z < -1e-3))
+    centre = mid - shift[:, None] * rot[:, :, 2]  # (s t, 3) grasp positions
+    return GraspCandidates(rot=rot, c0=c0, c1=c1, centre=centre, inner=inner, width=cand_w,
+                           antipodality=cand_anti, valid=valid, n_candidates=n_candidates)
+
+
+def grasp_scores(cands: GraspCandidates, centring: np.ndarray, clearance: np.ndarray,
+                 cfg: AntipodalConfig) -> np.ndarray:
+    """Stage 6: the weighted mean of antipodality, centring, clearance and verticality, (q,)."""
+    verticality = np.maximum(0.0, -cands.rot[:, 2, 2])
+    weights = np.array([cfg.weight_antipodality, cfg.weight_centring, cfg.weight_clearance, cfg.weight_verticality])
+    terms = np.stack([cands.antipodality, centring, clearance, verticality], axis=1)  # (q, 4)
+    score: np.ndarray = terms @ weights / max(weights.sum(), 1e-12)
+    return score
+
+
+def non_maximum_suppression(free: np.ndarray, score: np.ndarray, centre: np.ndarray, rot: np.ndarray,
+                            k: int, cfg: AntipodalConfig) -> np.ndarray:
+    """Stage 7: greedy, best score first (ties by index): a candidate within ``nms_distance``
+    and ``nms_angle_deg`` of a chosen one is dropped; at most ``k`` indices (m,) int64."""
+    idx = np.flatnonzero(free)
+    order = idx[np.lexsort((idx, -score[idx]))]  # best first, ties by index: deterministic
+    chosen: list[int] = []
+    max_angle = np.deg2rad(cfg.nms_angle_deg)
+    for c in order:
+        if chosen:
+            ch = np.asarray(chosen)
+            close = np.linalg.norm(centre[ch] - centre[c], axis=1) <= cfg.nms_distance
+            if np.any(close & (_rotation_angle(rot[c], rot[ch]) <= max_angle)):
+                continue
+        chosen.append(int(c))
+        if len(chosen) == k:
+            break
+    return np.asarray(chosen, dtype=np.int64)
+
+
 class AntipodalGenerator:
-    """CPU antipodal TAG generator for top-view clouds; see the module docstring."""
+    """CPU antipodal TAG generator for top-view clouds; see the module docstring. Each stage is
+    a function of this module: :func:`contact_candidates`, :func:`antipodal_pairs`,
+    :func:`grasp_candidates`, ``_check_candidates`` (collisions, centring, clearance),
+    :func:`grasp_scores`, :func:`non_maximum_suppression`."""
 
     name = "antipodal"
 
@@ -220,6 +408,19 @@ class AntipodalGenerator:
         """The best ``k`` grasps on ``cloud`` (N, 3, camera frame); see :class:`TAGGenerator`."""
         return self.generate_with_stats(cloud, camera_pose, k=k, rng=rng, normals=normals)[0]
 
+    def _object_normals(self, pw: np.ndarray, obj_idx: np.ndarray, t_wc: np.ndarray,
+                        normals: np.ndarray | None) -> np.ndarray:
+        """Stage 2's normals of the object points: given ones (camera frame) turned to world,
+        else k-NN PCA normals oriented towards the camera."""
+        if normals is None:
+            return estimate_normals(pw[obj_idx], t_wc[:3, 3], k=self.config.normal_k)
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != pw.shape:
+            raise ShapeError(f"normals must match the cloud's shape {pw.shape}, got {nrm.shape}")
+        obj_n = nrm[obj_idx] @ t_wc[:3, :3].T
+        obj_n /= np.maximum(np.linalg.norm(obj_n, axis=1, keepdims=True), 1e-12)
+        return obj_n
+
     def generate_with_stats(
         self,
         cloud: np.ndarray,
@@ -230,156 +431,53 @@ class AntipodalGenerator:
         normals: np.ndarray | None = None,
     ) -> tuple[GraspSet, GenerationStats]:
         """:meth:`generate` plus the counts of each stage. ``rng`` None means seed 0."""
-        cfg, grip = self.config, self.config.gripper
+        cfg = self.config
         if k < 0:
             raise ShapeError(f"k must be >= 0, got {k}")
         rng = np.random.default_rng(0) if rng is None else rng
         t_wc = as_pose_matrix(camera_pose)
         pw = transform_points(t_wc, check_cloud(cloud))  # (N, 3) world
+        # stage 1: the table is kept for the edge and gap tests, never a contact
         table = pw[:, 2] <= cfg.table_z + cfg.table_tolerance
         obj_idx = np.flatnonzero(~table)
-        obj = pw[obj_idx]  # (n, 3)
-        if normals is not None:
-            nrm = np.asarray(normals, dtype=np.float64)
-            if nrm.shape != pw.shape:
-                raise ShapeError(f"normals must match the cloud's shape {pw.shape}, got {nrm.shape}")
-            obj_n = nrm[obj_idx] @ t_wc[:3, :3].T
-            obj_n /= np.maximum(np.linalg.norm(obj_n, axis=1, keepdims=True), 1e-12)
-        else:
-            obj_n = estimate_normals(obj, t_wc[:3, 3], k=cfg.normal_k)
-        edges = edge_normals(obj, pw, radius=cfg.edge_radius, drop=cfg.edge_drop)
-        contact = obj.copy()
-        contact[edges.is_edge, 2] -= np.minimum(cfg.contact_depth, edges.face_drop[edges.is_edge] / 2.0)
-        normal = np.where(edges.is_edge[:, None], edges.normal, obj_n)
-        usable = normal[:, 2] <= cfg.max_normal_z
-        keep = np.flatnonzero(usable)
-        keep = keep[voxel_downsample(contact[keep], cfg.voxel)]
-        contact, normal = contact[keep], normal[keep]  # (c, 3)
-        counts = dict(
-            n_points=int(pw.shape[0]), n_table=int(table.sum()), n_edges=int(edges.is_edge.sum()),
-            n_contacts=int(contact.shape[0]),
-        )
+        contacts = contact_candidates(pw[obj_idx], self._object_normals(pw, obj_idx, t_wc, normals), pw, cfg)
+        counts = dict(n_points=int(pw.shape[0]), n_table=int(table.sum()), n_edges=contacts.n_edges,
+                      n_contacts=int(contacts.contact.shape[0]))
 
         def _empty(**more: int) -> tuple[GraspSet, GenerationStats]:
             base = dict(n_pairs=0, n_antipodal=0, n_candidates=0, n_collision_free=0, n_returned=0)
             base.update(more)
             return GraspSet.empty(self.feature_dim), GenerationStats(**counts, **base)
 
-        if contact.shape[0] < 2 or k == 0:
+        if contacts.contact.shape[0] < 2 or k == 0:
             return _empty()
-        pairs = cKDTree(contact).query_pairs(grip.max_width, output_type="ndarray")  # (p, 2)
-        n_pairs = int(pairs.shape[0])
-        if n_pairs == 0:
-            return _empty()
-        d = contact[pairs[:, 1]] - contact[pairs[:, 0]]
-        dist = np.linalg.norm(d, axis=1)
-        ok = dist >= max(grip.min_width, 1e-6)
-        u = d / np.maximum(dist, 1e-12)[:, None]
-        cos_i = -np.einsum("pi,pi->p", normal[pairs[:, 0]], u)
-        cos_j = np.einsum("pi,pi->p", normal[pairs[:, 1]], u)
-        cos_fc = np.cos(np.deg2rad(cfg.friction_half_angle_deg))
-        ok &= (cos_i >= cos_fc) & (cos_j >= cos_fc)
-        # gap test: cloud heights along the segment (top view) must not fall below the contacts
         xy_tree = cKDTree(pw[:, :2])
-        sel = np.flatnonzero(ok)
-        if sel.size:
-            ts = np.linspace(0.2, 0.8, 5)
-            ci, cj = contact[pairs[sel, 0]], contact[pairs[sel, 1]]
-            samples = ci[:, None, :] + ts[None, :, None] * (cj - ci)[:, None, :]  # (s, 5, 3)
-            _, near = xy_tree.query(samples[:, :, :2].reshape(-1, 2))
-            z_near = pw[np.asarray(near), 2].reshape(-1, ts.size)
-            floor = np.minimum(ci[:, 2], cj[:, 2]) - cfg.gap_tolerance
-            ok[sel[~np.all(z_near >= floor[:, None], axis=1)]] = False
-        sel = np.flatnonzero(ok)
-        n_antipodal = int(sel.size)
-        if n_antipodal == 0:
+        pairs, n_pairs, n_antipodal = antipodal_pairs(contacts, pw, xy_tree, cfg, rng)
+        if pairs is None:
             return _empty(n_pairs=n_pairs)
-        if sel.size > cfg.max_pairs:
-            sel = np.sort(rng.permutation(sel)[: cfg.max_pairs])
-        ci, cj = contact[pairs[sel, 0]], contact[pairs[sel, 1]]
-        x = u[sel]  # (s, 3)
-        antipodality = (cos_i[sel] + cos_j[sel]) / 2.0
-        width = dist[sel]
-        down = np.array([0.0, 0.0, -1.0])
-        a0 = down - (x @ down)[:, None] * x
-        a0_norm = np.linalg.norm(a0, axis=1)
-        good = a0_norm > 1e-3
-        a0 = a0 / np.maximum(a0_norm, 1e-12)[:, None]
-        # candidates = pairs x tilts
-        tilts = np.deg2rad(np.asarray(cfg.tilt_deg, dtype=np.float64))
-        s, t = x.shape[0], tilts.size
-        xx = np.repeat(x, t, axis=0)
-        aa0 = np.repeat(a0, t, axis=0)
-        tt = np.tile(tilts, s)
-        approach = np.cos(tt)[:, None] * aa0 + np.sin(tt)[:, None] * np.cross(xx, aa0)
-        yy = np.cross(approach, xx)
-        rot = np.stack([xx, yy, approach], axis=2)  # (s t, 3, 3)
-        c0 = np.repeat(ci, t, axis=0)
-        c1 = np.repeat(cj, t, axis=0)
-        flip = (xx[:, 0] < -1e-9) | ((np.abs(xx[:, 0]) <= 1e-9) & (xx[:, 1] < 0.0))
-        rot[flip] = rot[flip] @ np.diag([-1.0, -1.0, 1.0])
-        c0[flip], c1[flip] = c1[flip].copy(), c0[flip].copy()
-        mid = (c0 + c1) / 2.0  # (s t, 3) contact midpoints
-        cand_w = np.repeat(width, t)
-        cand_anti = np.repeat(antipodality, t)
-        valid = np.repeat(good, t)
-        n_candidates = int(valid.sum())
-        # The gripper in the grasp frame: pads centred on the origin, links and palm behind.
-        fx, fy, fz = grip.pad_half_size
-        px, py, pz = grip.palm_half_size
-        z_tip, z_link = fz, -fz - grip.link_length  # pad ends, top of the finger links
-        z_palm = z_link - 2.0 * pz  # top of the palm
-        inner = np.minimum(cand_w / 2.0 + grip.open_clearance, grip.max_opening / 2.0)  # (s t,)
-        outer = inner + 2.0 * fx
-        # Table, analytically: the pad centre goes to p = mid - shift a, with the smallest
-        # shift >= 0 that lifts the lowest gripper corner above the table; contacts must stay
-        # min_pad_overlap inside the pads (shift <= fz - min_pad_overlap).
-        r20, r21, a_z = np.abs(rot[:, 2, 0]), np.abs(rot[:, 2, 1]), rot[:, 2, 2]
-        finger_low = -r20 * outer - r21 * fy + np.minimum(a_z * z_link, a_z * z_tip)
-        palm_low = -r20 * px - r21 * py + np.minimum(a_z * z_palm, a_z * z_link)
-        need = cfg.table_z + cfg.collision_margin - mid[:, 2] - np.minimum(finger_low, palm_low)
-        shift = np.where(need <= 0.0, 0.0, need / np.maximum(-a_z, 1e-9))
-        valid &= (shift <= fz - grip.min_pad_overlap) & ((need <= 0.0) | (a_z < -1e-3))
-        centre = mid - shift[:, None] * rot[:, :, 2]  # (s t, 3) grasp positions
-        # Object points (downsampled), candidates in chunks, every test vectorised.
+        cands = grasp_candidates(pairs, cfg)
+        # stage 5: collisions against the object points (downsampled), candidates in chunks
         obj_cloud = pw[~table]
         coll_pts = obj_cloud[voxel_downsample(obj_cloud, cfg.collision_voxel)]  # (P, 3)
         free, centring, clearance = _check_candidates(
-            coll_pts, centre, rot, inner, valid, grip, cfg
-        )
+            coll_pts, cands.centre, cands.rot, cands.inner, cands.valid, cfg.gripper, cfg)
         n_free = int(free.sum())
         if n_free == 0:
-            return _empty(n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=n_candidates)
-        verticality = np.maximum(0.0, -rot[:, 2, 2])
-        weights = np.array([cfg.weight_antipodality, cfg.weight_centring, cfg.weight_clearance, cfg.weight_verticality])
-        terms = np.stack([cand_anti, centring, clearance, verticality], axis=1)  # (s t, 4)
-        score = terms @ weights / max(weights.sum(), 1e-12)
-        idx = np.flatnonzero(free)
-        order = idx[np.lexsort((idx, -score[idx]))]  # best first, ties by index: deterministic
-        chosen: list[int] = []
-        max_angle = np.deg2rad(cfg.nms_angle_deg)
-        for c in order:
-            if chosen:
-                ch = np.asarray(chosen)
-                close = np.linalg.norm(centre[ch] - centre[c], axis=1) <= cfg.nms_distance
-                if np.any(close & (_rotation_angle(rot[c], rot[ch]) <= max_angle)):
-                    continue
-            chosen.append(int(c))
-            if len(chosen) == k:
-                break
-        ch = np.asarray(chosen, dtype=np.int64)
-        feats = self.featurizer(pw, centre[ch], rot[ch], tree=xy_tree)
+            return _empty(n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=cands.n_candidates)
+        score = grasp_scores(cands, centring, clearance, cfg)
+        ch = non_maximum_suppression(free, score, cands.centre, cands.rot, k, cfg)
+        feats = self.featurizer(pw, cands.centre[ch], cands.rot[ch], tree=xy_tree)
         grasps = GraspSet.from_world(
-            position_world=centre[ch],
-            rotation_world=rot[ch],
-            width=cand_w[ch],
+            position_world=cands.centre[ch],
+            rotation_world=cands.rot[ch],
+            width=cands.width[ch],
             score=score[ch],
             features=feats,
             camera_pose=t_wc,
-            contacts_world=np.stack([c0[ch], c1[ch]], axis=1),
+            contacts_world=np.stack([cands.c0[ch], cands.c1[ch]], axis=1),
         )
         stats = GenerationStats(
-            **counts, n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=n_candidates,
+            **counts, n_pairs=n_pairs, n_antipodal=n_antipodal, n_candidates=cands.n_candidates,
             n_collision_free=n_free, n_returned=len(grasps),
         )
         return grasps, stats
