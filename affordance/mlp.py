@@ -1,6 +1,6 @@
 """MLPAffordancePredictor: the paper's MAP network, for any list of measurements.
 
-Network (REFERENCE.md section 4): input BatchNorm, then an MLP with ReLU (512-512-256 by
+Network (docs/reference.md, *MAP*): input BatchNorm, then an MLP with ReLU (512-512-256 by
 default), then one linear output unit per measurement (the "heads", sharing the trunk):
 
     z = W_out * relu(... relu(W_1 * BN(x) + b_1) ...) + b_out          # (m,)

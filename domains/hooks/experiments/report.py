@@ -2,7 +2,7 @@
 figures (matplotlib, Agg backend): success vs discarded grasps per case (the paper's Fig. 7/8
 analogue) and the reliability curve of each MAP's success head on the test scenes.
 
-The paper's figures for the same task (REFERENCE.md section 1) are printed beside ours. They come
+The paper's figures for the same task (docs/reference.md, *Paper results*) are printed beside ours. They come
 from the paper's double-DQN CM agent, 250k grasps and 45000 drawn TAGs per case, scored on the
 grasps the MAP was trained on; ours from a random-CM stand-in on a few hundred TAGs and held-out
 scenes, so the two are not comparable one to one.
@@ -25,7 +25,7 @@ from domains.hooks.figures import save_figure
 __all__ = ["PAPER_RESULTS", "format_table", "write_report"]
 
 _TASKS = ("2C", "3C", "4C", "3C+", "3S")
-_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, REFERENCE.md section 1
+_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, Paper results
     "SLM": ((42.5, 63.8, 50.9, 29.3, 22.3), (0.0,) * 5, (.024, .022, .026, .031, .028), (0.0,) * 5),
     "HM": ((68.5, 65.6, 56.4, 32.6, 26.1), (13.6, 18.3, 19.6, 8.7, 8.2), (.617, .392, .427, .732, .467), (0.0,) * 5),
     "CM": ((65.5, 73.7, 61.1, 32.5, 34.4), (7.8, 6.3, 6.0, 7.8, 5.5), (.309, .191, .256, .343, .311), (0.0,) * 5),
@@ -88,7 +88,7 @@ def _map_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
-_AUTHORS_LABELS = {  # REFERENCE.md section 6: their seed-22 CM agent's labels, 250k grasps per task
+_AUTHORS_LABELS = {  # docs/reference.md, The authors' label statistics: their seed-22 CM agent's labels, 250k grasps per task
     "2C": (65.7, 7.1, 0.303), "3C": (73.5, 6.5, 0.190), "4C": (61.2, 6.4, 0.252),
     "3C+": (32.0, 8.2, 0.335), "3S": (34.5, 5.3, 0.314),
 }
@@ -105,7 +105,7 @@ def _labels_table(folder: Any, config: RunConfig) -> str:
                      f"{100 * float(ds.extras['rate_out_of_workspace'].mean()):.1f} |")
     if config.task in _AUTHORS_LABELS:
         a = _AUTHORS_LABELS[config.task]
-        lines.append(f"| the authors' CM agent (REFERENCE.md section 6) | 250000 | 1 | {a[0]:.1f} | {a[1]:.1f} | "
+        lines.append(f"| the authors' CM agent (docs/reference.md) | 250000 | 1 | {a[0]:.1f} | {a[1]:.1f} | "
                      f"{a[2]:.3f} (m + quaternion) | - | - |")
     return "\n".join(lines) + "\n"
 
@@ -219,7 +219,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         _map_table(metrics),
         "\n![reliability](reliability.png)\n",
         "## The paper's figures (not comparable one to one)\n",
-        "From the paper's Fig. 7/8 (REFERENCE.md section 1): its CM/HM rows are a trained double-DQN "
+        "From the paper's Fig. 7/8 (docs/reference.md, *Paper results*): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
         "was trained on, and NGOM in metres plus quaternion components. Ours: a random-CM stand-in, "
         f"{n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",

@@ -21,7 +21,7 @@ Outcomes (``measure()``), per episode:
   (finger width outside [0.0163, 0.038] m) after the final lift; 0 for an unstable episode;
 * ``ngom``: sum over the episode's motions (manipulation actions *and* the final lift) of the
   mean centre translation of the non-grasped hooks, metres. The translation variant: the
-  paper's metres-plus-quaternion sum is not used (REFERENCE.md section 5);
+  paper's metres-plus-quaternion sum is not used (docs/reference.md, *Defects of the authors' code we avoid*);
 * ``unstable``, ``out_of_workspace``: 0/1 flags (not measurements; reported by the evaluation).
 """
 

@@ -1,8 +1,8 @@
 """Point-cloud processing for grasping on a top view: frames, table removal, normals, depth edges.
 
 A camera looking down sees the tops of the hooks and almost none of their side faces, so k-NN
-PCA normals nearly all point up and antipodal pairs almost never exist (REFERENCE.md
-section 9). :func:`edge_normals` restores the missing faces: a point with an xy-neighbour more
+PCA normals nearly all point up and antipodal pairs almost never exist (docs/reference.md,
+*Grasping measured here*). :func:`edge_normals` restores the missing faces: a point with an xy-neighbour more
 than ``drop`` lower (another hook's top or the table) sits on the upper rim of an unobserved
 side face, whose outward normal is horizontal and points towards the lower neighbours.
 """

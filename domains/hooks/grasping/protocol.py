@@ -232,7 +232,7 @@ class GraspSet:
 
     def pose_vectors(self, frame: str = "camera") -> np.ndarray:
         """Position and row-major flattened rotation, (k, 12): the MAP input's pose part
-        (REFERENCE.md section 4: camera frame)."""
+        (docs/reference.md, *MAP*: camera frame)."""
         if frame not in ("camera", "world"):
             raise ShapeError(f"frame must be 'camera' or 'world', got {frame!r}")
         if frame == "camera":

@@ -20,7 +20,7 @@ width ``w``:
    where it stopped.
 
 Step budget with the defaults: 55 + 70 + 70 + 12 x 60 = 915 physics steps for a stable grasp
-(REFERENCE.md section 9: the prototype used ~710 with 45-step motions; here a 0.05 m motion in
+(docs/reference.md, *Grasping measured here*: the prototype used ~710 with 45-step motions; here a 0.05 m motion in
 40 steps makes the tip lag its target by more than the gripper's 15 mm "blocked" limit, 55
 steps does not). Steps are counted exactly as run.
 

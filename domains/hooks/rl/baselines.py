@@ -5,7 +5,7 @@ and are followed after a grasp (a TAG) in :mod:`domains.hooks.experiments.rollou
 
 * ``SLM`` (straight lift motion, paper section 5): no manipulation action; the grasped hook is
   lifted straight up by ``lift_height`` (0.15 m in the paper, 0.10 m in the authors' code;
-  REFERENCE.md section 3). Its single action is a :class:`FinalLift`, which the rollout adapter
+  docs/reference.md, *RL*). Its single action is a :class:`FinalLift`, which the rollout adapter
   executes and which ends the episode. Deterministic: the generator is not read.
 * ``RandomCM``: uniform random CM actions, a_t ~ U{0, ..., 11}, drawn from the generator
   passed to ``act``; the environment ends the episode after N of them (N = 3) with its own

@@ -15,7 +15,7 @@ __all__ = ["MAX_TIMESTEP", "PhysicsConfig", "SceneConfig"]
 
 MAX_TIMESTEP = 0.004
 """Largest supported physics timestep (s). Measured on this scene: 0.004 s keeps scripted
-grasps working, 0.005 s breaks every one of them (REFERENCE.md section 7)."""
+grasps working, 0.005 s breaks every one of them (docs/reference.md, *Physics*)."""
 
 
 class PhysicsConfig(FrozenConfig):

@@ -1,7 +1,7 @@
 """Hook geometry, the workspace constants and the task table.
 
 Hooks are rigid composites of boxes with a square 0.014 m x 0.014 m cross-section, on free
-joints (the authors' MJCF, REFERENCE.md section 2). Sizes are MuJoCo box half-sizes in metres,
+joints (the authors' MJCF; docs/reference.md, *Hook geometry*). Sizes are MuJoCo box half-sizes in metres,
 masses in kilograms, positions in the hook's body frame (the frame of its free joint):
 
 * ``C``: a back bar along x with two arms rising along +z at its ends.

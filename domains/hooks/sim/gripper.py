@@ -24,7 +24,7 @@ Each finger is driven by a position actuator ``kp (q_ctrl - q)`` clipped to
 ``+-grip_force`` (``forcerange``), with joint damping and armature: closing towards a target
 below zero presses a held bar with the full (bounded) grip force. Pad contacts use
 ``solref = (0.004, 1)``: with MuJoCo's default 0.02 s a 14 mm bar sinks to 7.4 mm between the
-pads; with this and armature 0.1 it closes at 14.1 mm (REFERENCE.md section 9).
+pads; with this and armature 0.1 it closes at 14.1 mm (docs/reference.md, *Grasping measured here*).
 
 Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is prefixed
 ``gripper/``.

@@ -1,6 +1,6 @@
 """Measurements of the hook scene: read the simulator state, never change it.
 
-The episode outcome is defined from these readings (REFERENCE.md sections 2-3):
+The episode outcome is defined from these readings (docs/reference.md, *Workspace and gripper thresholds* and *RL*):
 
 * **finger width** ``w``: fingertip distance, pad centre to pad centre
   (:meth:`domains.hooks.sim.gripper.Gripper.finger_width`); a 14 mm bar held square: 0.022 m.

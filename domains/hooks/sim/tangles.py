@@ -1,6 +1,6 @@
 """Tangled starts: random, entangled, non-penetrating hook piles, and how entangled they are.
 
-Generator ("separate", measured best in REFERENCE.md section 8), one attempt:
+Generator ("separate", measured best: docs/reference.md, *Tangled starts measured here*), one attempt:
 
 1. reset the model (the gripper, if any, stands at its default parked pose, its contacts are
    switched off for the whole generation); pose every hook at ``centre`` + a uniform offset in a
