@@ -41,7 +41,7 @@ def test_bar_grasps_are_across_the_bar_on_opposite_side_faces(yaw):
 
 
 def test_without_depth_edge_normals_no_pair_is_antipodal():
-    """docs/reference.md, Grasping measured here: PCA normals of a top view point up; the edges make the pairs."""
+    """docs/reference.md, *Grasping measured here*: PCA normals of a top view point up; the edges make the pairs."""
     cloud, pose = bar_scene(0.3)
     no_edges = AntipodalGenerator(AntipodalConfig(edge_drop=1.0))
     gs, stats = no_edges.generate_with_stats(cloud, pose)

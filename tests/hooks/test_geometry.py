@@ -1,4 +1,4 @@
-"""Hook geometry and the task table against docs/reference.md, Hook geometry."""
+"""Hook geometry and the task table against docs/reference.md, *Hook geometry*."""
 
 from __future__ import annotations
 

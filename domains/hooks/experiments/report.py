@@ -25,7 +25,7 @@ from domains.hooks.figures import save_figure
 __all__ = ["PAPER_RESULTS", "format_table", "write_report"]
 
 _TASKS = ("2C", "3C", "4C", "3C+", "3S")
-_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, Paper results
+_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, *Paper results*
     "SLM": ((42.5, 63.8, 50.9, 29.3, 22.3), (0.0,) * 5, (.024, .022, .026, .031, .028), (0.0,) * 5),
     "HM": ((68.5, 65.6, 56.4, 32.6, 26.1), (13.6, 18.3, 19.6, 8.7, 8.2), (.617, .392, .427, .732, .467), (0.0,) * 5),
     "CM": ((65.5, 73.7, 61.1, 32.5, 34.4), (7.8, 6.3, 6.0, 7.8, 5.5), (.309, .191, .256, .343, .311), (0.0,) * 5),
@@ -88,7 +88,7 @@ def _map_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
-_AUTHORS_LABELS = {  # docs/reference.md, The authors' label statistics: their seed-22 CM agent's labels, 250k grasps per task
+_AUTHORS_LABELS = {  # docs/reference.md, *The authors' label statistics*: their seed-22 CM agent's labels, 250k grasps per task
     "2C": (65.7, 7.1, 0.303), "3C": (73.5, 6.5, 0.190), "4C": (61.2, 6.4, 0.252),
     "3C+": (32.0, 8.2, 0.335), "3S": (34.5, 5.3, 0.314),
 }

@@ -47,7 +47,7 @@ POSE_DIM = 12
 
 def pose_vectors(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Grasp positions (n, 3) and rotations (n, 3, 3) as the MAP input's pose part, (n, 12)
-    float64: position, then the rotation flattened row-major (docs/reference.md, "MAP")."""
+    float64: position, then the rotation flattened row-major (docs/reference.md, *MAP*)."""
     pos = np.asarray(position, dtype=np.float64).reshape(-1, 3)
     rot = np.asarray(rotation, dtype=np.float64).reshape(-1, 9)
     return np.concatenate([pos, rot], axis=1)
