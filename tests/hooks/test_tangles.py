@@ -9,7 +9,7 @@ import pytest
 from domains.hooks.errors import InvalidConfigError, TangleGenerationError
 from domains.hooks.sim.config import PhysicsConfig
 from domains.hooks.sim.geometry import PLATE_HALF_SIZE, PLATE_TOP_Z
-from domains.hooks.sim.scene import HookScene
+from domains.hooks.sim.scene import HookScene, build_spec
 from domains.hooks.sim.tangles import (
     TangleConfig,
     entanglement,
@@ -25,9 +25,9 @@ def scene_3c() -> HookScene:
     return HookScene.build("3C", with_gripper=False)
 
 
-def _deepest_hook_hook_contact(scene: HookScene, state: np.ndarray) -> float:
+def _deepest_hook_hook_contact(scene: HookScene, state: np.ndarray, with_gripper: bool = False) -> float:
     """Independent check: a fresh model without sleeping, contacts from one forward pass."""
-    check = HookScene.build(scene.task, PhysicsConfig(sleep=False), with_gripper=False)
+    check = HookScene.build(scene.task, PhysicsConfig(sleep=False), with_gripper=with_gripper)
     check.set_state(state)
     d = check.data
     depth = 0.0
@@ -64,14 +64,14 @@ def test_settled_on_plate_without_penetration(task: str) -> None:
     for seed in range(3):
         result = make_tangle(scene, np.random.default_rng(seed))
         assert _deepest_hook_hook_contact(scene, result.state) <= 1e-3
-        assert result.max_penetration <= 1e-3
-        assert np.all(np.abs(result.hook_pos[:, :2]) < PLATE_HALF_SIZE)
-        assert np.all(result.hook_pos[:, 2] > PLATE_TOP_Z)
-        # settled: a further 0.2 s moves no keypoint by more than a millimetre
+        # settled: a further 0.2 s moves no keypoint by more than two millimetres, and the
+        # hooks are then still on the plate
         scene.set_state(result.state)
         before = scene.keypoints()
         scene.step(100)
         assert np.abs(scene.keypoints() - before).max() < 2e-3
+        assert np.all(np.abs(scene.hook_positions()[:, :2]) < PLATE_HALF_SIZE)
+        assert np.all(scene.hook_positions()[:, 2] > PLATE_TOP_Z)
         # piled up: every hook touches another hook or lies within reach of one
         assert np.linalg.norm(result.hook_pos - result.hook_pos.mean(0), axis=1).max() < 0.12
 
@@ -82,19 +82,61 @@ def test_leaves_scene_in_the_result_state(scene_3c: HookScene) -> None:
     np.testing.assert_array_equal(scene_3c.hook_positions(), result.hook_pos)
 
 
-def test_entangled_on_average() -> None:
+def _independent_lift_fraction(scene: HookScene, state: np.ndarray) -> tuple[float, np.ndarray]:
+    """Entanglement measured without :func:`entanglement`: a fresh model (no sleeping) with a
+    mocap body welded (stiff weld, one at a time) to each hook in turn, raised 0.1 m in 0.5 s;
+    the share of hooks whose lift raises another hook's centre by more than 0.02 m, and the
+    (n, n) rises."""
+    spec = build_spec(scene.task.name, PhysicsConfig(sleep=False), with_gripper=False)
+    spec.worldbody.add_body(name="lifter", mocap=True)
+    for i in range(scene.n_hooks):  # weld: body frames coincide (relpose identity)
+        spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name1="lifter", name2=f"hook{i}",
+                          objtype=mujoco.mjtObj.mjOBJ_BODY, active=False, solref=[0.004, 1.0],
+                          data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0])
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    scene.set_state(state)
+    qpos, qvel = scene.data.qpos.copy(), scene.data.qvel.copy()
+    bodies = [m.body(f"hook{i}").id for i in range(scene.n_hooks)]
+    steps = round(0.5 / m.opt.timestep)
+    rises = np.zeros((scene.n_hooks, scene.n_hooks))
+    for i in range(scene.n_hooks):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        d.eq_active[:] = 0
+        d.eq_active[i] = 1
+        mujoco.mj_forward(m, d)
+        start = d.xpos[bodies].copy()
+        d.mocap_pos[0], d.mocap_quat[0] = d.xpos[bodies[i]], d.xquat[bodies[i]]
+        for _ in range(steps):
+            d.mocap_pos[0, 2] += 0.1 / steps
+            mujoco.mj_step(m, d)
+        rises[i] = d.xpos[bodies, 2] - start[:, 2]
+    dragged = (rises > 0.02) & ~np.eye(scene.n_hooks, dtype=bool)
+    return float(dragged.any(axis=1).mean()), rises
+
+
+DOCUMENTED_3CPLUS_ENTANGLEMENT = 0.775
+"""docs/hooks.md: mean entanglement of 3C+ starts over 200 seeds (standard error 0.016)."""
+
+
+def test_entangled_as_documented_by_an_independent_lift_test() -> None:
+    """12 seeds: the per-seed spread (about 0.23) gives a standard error of about 0.065, so the
+    mean must lie within 0.2 (3 standard errors) of the documented 0.775; the library's own
+    measure must agree with the independent one within 0.1 on the same starts."""
     scene = HookScene.build("3C+", with_gripper=False)
-    fractions, strict = [], []
-    for seed in range(5):
+    independent, library = [], []
+    for seed in range(12):
         result = make_tangle(scene, np.random.default_rng(seed))
+        fraction, rises = _independent_lift_fraction(scene, result.state)
+        assert np.all(np.diag(rises) > 0.09)  # the weld really lifted each hook
+        independent.append(fraction)
         e = entanglement(scene, result.state)
-        assert e.rise.shape == (3, 3) and np.allclose(np.diag(e.rise), 0.1, atol=1e-9)
-        assert 0.0 <= e.strict_fraction <= e.fraction <= 1.0
-        fractions.append(e.fraction)
-        strict.append(e.strict_fraction)
+        assert 0.0 <= e.strict_fraction <= e.fraction
+        library.append(e.fraction)
         np.testing.assert_array_equal(scene.get_state(), result.state)  # left as found
-    assert np.mean(fractions) > 0.2
-    assert np.mean(strict) > 0.0
+    assert abs(np.mean(independent) - DOCUMENTED_3CPLUS_ENTANGLEMENT) <= 0.2, independent
+    assert abs(np.mean(library) - np.mean(independent)) <= 0.1, (library, independent)
 
 
 def test_separated_hooks_are_not_entangled() -> None:
@@ -145,7 +187,7 @@ def test_gripper_is_parked_and_restored() -> None:
     assert scene.sleep_enabled
     base = scene.model.body("gripper/base").id
     assert scene.data.xpos[base][2] > 0.5  # still parked far above the pile
-    assert result.max_penetration <= 1e-3
+    assert _deepest_hook_hook_contact(scene, result.state, with_gripper=True) <= 1e-3
 
 
 def test_config_and_errors(scene_3c: HookScene) -> None:
