@@ -17,7 +17,24 @@ def test_strip_has_one_frame_per_action_and_the_start(tmp_path):
     assert strip.actions[0] == "+z"
     picture = np.asarray(Image.open(strip.path))
     assert picture.shape == (48, 64 * (1 + len(strip.actions)), 3)
-    assert np.isfinite(strip.total_reward) and strip.ngom_translation >= 0.0
+    # the strip's bookkeeping is the episode's: replay it directly in the environment
+    from domains.hooks.rl.env import HookDisentangleEnv
+
+    env = HookDisentangleEnv("2C", action_space="CM", max_actions=3)
+    try:
+        env.reset(seed=0)
+        rewards, ngom, info = [], [], {}
+        for name in strip.actions:
+            _, reward, terminated, _, info = env.step(env.actions.names.index(name))
+            rewards.append(reward)
+            ngom.append(float(info["ngom_translation"]))
+            if terminated:
+                break
+    finally:
+        env.close()
+    assert strip.total_reward == pytest.approx(sum(rewards), abs=1e-12)
+    assert strip.ngom_translation == pytest.approx(sum(ngom), abs=1e-12)
+    assert (strip.success, strip.dropped) == (bool(info["success"]), bool(info["dropped"]))
 
 
 def test_unknown_action_names_are_listed(tmp_path):

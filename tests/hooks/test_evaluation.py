@@ -60,9 +60,13 @@ def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
     n_seeds = len(results["seeds"])
     for c in results["cases"]:
         assert c["executed"] + c["discarded"] == c["drawn"] == results["n_test_tags"] * n_seeds
-        assert 0 <= c["successes"] <= c["executed"] and 0 <= c["drops"] <= c["executed"]
+        assert c["successes"] <= c["executed"] and c["drops"] <= c["executed"]
         if c["intent"] is None:
             assert c["discarded"] == 0
+            # unfiltered: every drawn TAG runs; the counts are the recorded fresh outcomes'
+            realised = AffordanceDataset.load(folder.evaluation / f"outcomes-{c['policy']}.npz")
+            assert c["successes"] == round(float(realised.Y[:, 0].sum()))
+            assert c["drops"] == round(float(realised.Y[:, 1].sum()))
     names = [c["name"] for c in results["cases"]]
     expected = [n for p in config.label.policies for n in
                 (p, *(f"{p}-{lab}" for lab in config.evaluate.intents.get(p, ())))]

@@ -94,9 +94,12 @@ def test_dragging_a_tangled_hook_moves_the_other():
     moved = movement(before, meas.hook_poses(), 0)
     assert moved.translation > 0.005
     assert moved.paper > moved.translation  # it adds the quaternion change on top
+    z_other = scene.hook_positions()[1, 2]
     lift(gripper, 0.1)
-    if 1 in meas.hooks_touching(0).tolist():  # still carried along: never a success
-        assert not meas.success(0)
+    # the other hook comes along (carried on the grasped one): held, but not a success
+    assert 1 in meas.hooks_touching(0).tolist()
+    assert scene.hook_positions()[1, 2] - z_other > 0.05
+    assert meas.holds() and not meas.success(0)
 
 
 def test_grasped_hook_is_order_independent(apart_2c):

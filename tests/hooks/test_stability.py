@@ -32,7 +32,7 @@ def setup():
 
 def test_budget_and_exact_step_counts(setup):
     _, _, _, grasps, test, results = setup
-    assert test.max_steps == 55 + 70 + 70 + 12 * 60 <= 1000
+    assert test.max_steps == 55 + 70 + 70 + 12 * 60  # approach, close, lift, 12 motions
     assert len(results) == len(grasps) > 0
     assert any(r.stable for r in results)
     for r in results:
