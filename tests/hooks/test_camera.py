@@ -14,8 +14,8 @@ import pytest
 
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.camera import CameraIntrinsics, DepthCamera, depth_to_image
-from domains.hooks.sim.geometry import PLATE_TOP_Z
-from domains.hooks.sim.scene import GRIPPER_GROUP, HookScene
+from domains.hooks.sim.geometry import GRIPPER_GROUP, PLATE_TOP_Z
+from domains.hooks.sim.scene import HookScene
 from domains.hooks.sim.tangles import make_tangle
 
 W, H = 80, 60
