@@ -41,7 +41,7 @@ def test_bar_grasps_are_across_the_bar_on_opposite_side_faces(yaw):
 
 
 def test_without_depth_edge_normals_no_pair_is_antipodal():
-    """REFERENCE.md section 9: PCA normals of a top view point up; the edges make the pairs."""
+    """docs/reference.md, *Grasping measured here*: PCA normals of a top view point up; the edges make the pairs."""
     cloud, pose = bar_scene(0.3)
     no_edges = AntipodalGenerator(AntipodalConfig(edge_drop=1.0))
     gs, stats = no_edges.generate_with_stats(cloud, pose)
@@ -110,3 +110,16 @@ def test_degenerate_clouds():
         gen.generate(np.zeros((4, 2)), pose)
     with pytest.raises(ShapeError, match="k must be >= 0"):
         gen.generate(table_only, pose, k=-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_candidates_equal_the_recorded_reference(seed):
+    """The generator's output on fixed scenes equals the one recorded before its stages were
+    split into functions (seeds 1 and 3 have more antipodal pairs than max_pairs: the random
+    subsampling is covered)."""
+    from antipodal_reference import REFERENCE, generate
+
+    ref = np.load(REFERENCE)
+    got = generate(seed)
+    for name, value in got.items():
+        np.testing.assert_array_equal(value, ref[f"{seed}_{name}"], err_msg=name)  # bit for bit

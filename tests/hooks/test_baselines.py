@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from affordance import BaselinePolicy
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import RolloutJob, load_tags, rollout_chunk
 from domains.hooks.rl.baselines import BASELINES, SLM, FinalLift, RandomCM, make_baseline
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 
@@ -33,6 +33,15 @@ def test_random_cm_draws_uniform_actions_from_the_callers_generator():
     assert counts.min() > 150 and counts.max() < 250  # ~200 each
     with pytest.raises(InvalidConfigError, match="n_actions >= 1, got 0"):
         RandomCM(0)
+
+
+def test_random_cm_is_the_cores_random_policy_over_the_cm_actions():
+    from affordance.policies import RandomPolicy
+
+    pol, core = RandomCM(), RandomPolicy(12)
+    assert isinstance(pol, RandomPolicy) and pol.name == "RandomCM"
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    assert [pol.act(None, a) for _ in range(50)] == [core.act(None, b) for _ in range(50)]
 
 
 def test_baselines_are_baseline_policies_with_names():

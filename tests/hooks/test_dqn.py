@@ -15,6 +15,7 @@ import torch
 from chain_env import Chain  # a module without torch: spawned env workers import it quickly
 
 from affordance.policies import BaselinePolicy
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.rl.agent import DQNPolicy
 from domains.hooks.rl.dqn import (
     DQNConfig,
@@ -25,7 +26,6 @@ from domains.hooks.rl.dqn import (
     make_q_network,
     train_dqn,
 )
-from domains.hooks.sim.errors import InvalidConfigError
 
 
 def chain_config(**kw) -> DQNConfig:

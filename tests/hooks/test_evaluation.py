@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, parse_intent
 from domains.hooks.experiments.evaluation import binomial_interval, case_counts, summarise_case
 from domains.hooks.grasping.dataset import TAGDataset
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 
@@ -43,6 +43,15 @@ def test_summary_pools_seeds_with_exact_intervals():
     assert empty["success_pct"] is None and empty["discarded_pct"] == 100.0
 
 
+def test_ngom_interval_honours_the_confidence():
+    Y = np.column_stack([np.ones(8), np.zeros(8), np.array([0.1, 0.3, 0.2, 0.5, 0.0, 0.4, 0.1, 0.2])])
+    counts = [case_counts(np.ones(8, bool), Y)]
+    sd = float(np.std(Y[:, 2], ddof=1))
+    for confidence, z in ((0.95, 1.959964), (0.5, 0.674490), (0.99, 2.575829)):
+        half = summarise_case(counts, confidence)["ngom_ci_half"]
+        assert half == pytest.approx(z * sd / np.sqrt(8), rel=1e-5)
+
+
 def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
     _root, summary = tiny_run()
     folder = summary.folder
@@ -51,9 +60,13 @@ def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
     n_seeds = len(results["seeds"])
     for c in results["cases"]:
         assert c["executed"] + c["discarded"] == c["drawn"] == results["n_test_tags"] * n_seeds
-        assert 0 <= c["successes"] <= c["executed"] and 0 <= c["drops"] <= c["executed"]
+        assert c["successes"] <= c["executed"] and c["drops"] <= c["executed"]
         if c["intent"] is None:
             assert c["discarded"] == 0
+            # unfiltered: every drawn TAG runs; the counts are the recorded fresh outcomes'
+            realised = AffordanceDataset.load(folder.evaluation / f"outcomes-{c['policy']}.npz")
+            assert c["successes"] == round(float(realised.Y[:, 0].sum()))
+            assert c["drops"] == round(float(realised.Y[:, 1].sum()))
     names = [c["name"] for c in results["cases"]]
     expected = [n for p in config.label.policies for n in
                 (p, *(f"{p}-{lab}" for lab in config.evaluate.intents.get(p, ())))]

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset, RolloutSimulator
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags, rollout_chunk
 from domains.hooks.experiments.rollouts import HookRolloutSimulator, SceneState, TAGAction
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
-from domains.hooks.sim.errors import InvalidConfigError
 from tests.hooks.tiny_run import tiny_run
 
 
@@ -86,8 +86,9 @@ def test_rollout_adapter_protocol():
     _, done = sim.step(FinalLift(0.15))
     out = sim.measure()
     assert done and set(out) >= {"success", "drop", "ngom", "unstable"}
-    assert out["success"] in (0.0, 1.0) and out["ngom"] >= 0.0
-    assert sim.episode_log[-1][0] == 0
+    assert out["success"] in (0.0, 1.0)
+    assert out["unstable"] in (0.0, 1.0) and out["out_of_workspace"] in (0.0, 1.0)
+    assert not hasattr(sim, "episode_log")  # per-episode flags travel through measure() only
 
 
 def test_two_worker_processes_give_the_same_labels(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from affordance.errors import DatasetIntegrityError
+from domains.hooks.errors import HookDomainError, InvalidConfigError
 from domains.hooks.grasping.dataset import (
     MANIFEST_NAME,
     ShardData,
@@ -19,7 +20,6 @@ from domains.hooks.grasping.dataset import (
     scene_columns,
 )
 from domains.hooks.grasping.split import SPLITS, SplitConfig, assign_splits
-from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
 
 FEAT, STATE, SPS = 8, 5, 4
 
@@ -81,7 +81,7 @@ def test_manifest_lists_checksums_and_rows(dataset):
     assert raw["format"] == "gam-tags" and raw["format_version"] == 1
     assert [s["rows"] for s in raw["shards"]] == [8, 8, 8]
     assert all(len(s["arrays"]["sha256"]) == 64 for s in raw["shards"])
-    assert raw["split"] == {"train": 0.8, "validation": 0.1, "test": 0.1, "seed": 0}
+    assert raw["split"] == SplitConfig().model_dump(mode="json")
 
 
 def test_flipped_byte_is_detected(dataset):

@@ -63,7 +63,7 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from affordance.errors import AffordanceError
-    from domains.hooks.sim.errors import HookDomainError
+    from domains.hooks.errors import HookDomainError
 
     try:
         return _train(args)

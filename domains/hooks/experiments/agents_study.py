@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.evaluation import binomial_interval
 from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
+from domains.hooks.figures import save_figure
 from domains.hooks.rl.baselines import PAPER_SLM_LIFT_HEIGHT
-from domains.hooks.sim.errors import InvalidConfigError
-from domains.hooks.sim.pictures import save_figure
 
 __all__ = ["study_agents"]
 

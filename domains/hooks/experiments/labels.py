@@ -7,7 +7,7 @@ whatever the chunking or the worker count. The label set of policy p is saved as
 ``labels/<p>.npz`` (:meth:`AffordanceDataset.save`, pickle-free, checksummed):
 
 * X (n, 12 + 256): the MAP input, camera-frame grasp position + row-major rotation, then the
-  latent feature (the same columns as ``TAGDataset.split(...).inputs()``);
+  latent feature (:func:`~domains.hooks.grasping.protocol.map_inputs`);
 * Y (n, 3): success rate, drop rate, mean NGOM (m); ``extras["Y_std"]`` the spread over rollouts;
 * groups: scene ids; ``extras["row"]`` the TAG row, ``extras["split"]`` the split code
   (0 train, 1 validation, 2 test, :data:`~domains.hooks.grasping.split.SPLITS`);
@@ -33,9 +33,10 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.errors import DatasetError
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
+from domains.hooks.grasping.protocol import map_inputs
 from domains.hooks.grasping.split import SPLITS, assign_splits
-from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.threads import single_threaded_blas
 
 __all__ = ["RolloutJob", "TAGTable", "label_policy", "load_tags", "run_rollouts"]
@@ -70,9 +71,8 @@ def load_tags(path: str | os.PathLike[str]) -> TAGTable:
     ds = TAGDataset.open(path)
     man = ds.manifest
     sid = ds.column("scene_id").astype(np.int64)
-    pos = ds.column("position_camera")
-    rot = ds.column("rotation_camera").reshape(-1, 9)
-    inputs = np.concatenate([pos, rot, ds.column("features").astype(np.float64)], axis=1)  # (n, 12 + d)
+    inputs = map_inputs(ds.column("position_camera"), ds.column("rotation_camera"),
+                        ds.column("features"))  # (n, 12 + d)
     table = ds.scene_table()
     return TAGTable(
         path=Path(path), task=man.task, dataset_seed=man.seed, scene_ids=sid,
@@ -124,7 +124,12 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     Returns (rows (k,), Y mean (k, 3), Y std (k, 3), flags): flags ``unstable`` and
     ``out_of_workspace`` (k,) are the mean over rollouts of those episode flags."""
     from affordance import estimate_consequences
-    from domains.hooks.experiments.rollouts import HOOK_MEASUREMENTS, SceneState, TAGAction
+    from domains.hooks.experiments.rollouts import (
+        EPISODE_FLAGS,
+        HOOK_MEASUREMENTS,
+        SceneState,
+        TAGAction,
+    )
     from domains.hooks.rl.baselines import make_policy
     from domains.hooks.rl.env import GraspStart
 
@@ -133,17 +138,12 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     row_list = [int(i) for i in rows]
     states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in row_list]
     actions = [TAGAction(i, int(table.scene_ids[i]), GraspStart(table.states[i], int(table.hooks[i]))) for i in row_list]
-    sim.episode_log.clear()
     ds = estimate_consequences(
         sim, policy, states, actions, featurize=lambda s, a: [a.row], measurements=HOOK_MEASUREMENTS,
         n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=row_list,
+        extras=EPISODE_FLAGS,
     )
-    position = {r: k for k, r in enumerate(row_list)}
-    flags = {"unstable": np.zeros(len(row_list)), "out_of_workspace": np.zeros(len(row_list))}
-    for row, outcome in sim.episode_log:
-        for name, v in flags.items():
-            v[position[row]] += outcome[name] / job.n_rollouts
-    sim.episode_log.clear()
+    flags = {name: np.asarray(ds.extras[name]) for name in EPISODE_FLAGS}
     return np.asarray(row_list), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
 
 

@@ -2,7 +2,7 @@
 figures (matplotlib, Agg backend): success vs discarded grasps per case (the paper's Fig. 7/8
 analogue) and the reliability curve of each MAP's success head on the test scenes.
 
-The paper's figures for the same task (REFERENCE.md section 1) are printed beside ours. They come
+The paper's figures for the same task (docs/reference.md, *Paper results*) are printed beside ours. They come
 from the paper's double-DQN CM agent, 250k grasps and 45000 drawn TAGs per case, scored on the
 grasps the MAP was trained on; ours from double-DQN agents trained for a laptop budget (a small
 fraction of the paper's 2e6 steps) on a few thousand TAGs, scored on held-out scenes, so the two
@@ -18,14 +18,15 @@ from typing import Any
 import numpy as np
 
 from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic, write_text_atomic
 from affordance.calibration import reliability_curve
 from domains.hooks.experiments.config import RunConfig
-from domains.hooks.sim.pictures import save_figure
+from domains.hooks.figures import save_figure
 
 __all__ = ["PAPER_RESULTS", "format_table", "write_report"]
 
 _TASKS = ("2C", "3C", "4C", "3C+", "3S")
-_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, REFERENCE.md section 1
+_PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, *Paper results*
     "SLM": ((42.5, 63.8, 50.9, 29.3, 22.3), (0.0,) * 5, (.024, .022, .026, .031, .028), (0.0,) * 5),
     "HM": ((68.5, 65.6, 56.4, 32.6, 26.1), (13.6, 18.3, 19.6, 8.7, 8.2), (.617, .392, .427, .732, .467), (0.0,) * 5),
     "CM": ((65.5, 73.7, 61.1, 32.5, 34.4), (7.8, 6.3, 6.0, 7.8, 5.5), (.309, .191, .256, .343, .311), (0.0,) * 5),
@@ -61,7 +62,8 @@ def _ci(c: list[float | None]) -> str:
 
 
 def format_table(results: dict[str, Any]) -> str:
-    """The evaluation table (markdown) in the paper's layout, with 95 % intervals."""
+    """The evaluation table (markdown) in the paper's layout, with intervals at the
+    evaluation's ``confidence``."""
     lines = ["| case | success % [CI] | dropped % [CI] | NGOM (m) | discarded % | executed / drawn |",
              "|---|---|---|---|---|---|"]
     for c in results["cases"]:
@@ -87,7 +89,7 @@ def _map_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
-_AUTHORS_LABELS = {  # REFERENCE.md section 6: their seed-22 CM agent's labels, 250k grasps per task
+_AUTHORS_LABELS = {  # docs/reference.md, *The authors' label statistics*: their seed-22 CM agent's labels, 250k grasps per task
     "2C": (65.7, 7.1, 0.303), "3C": (73.5, 6.5, 0.190), "4C": (61.2, 6.4, 0.252),
     "3C+": (32.0, 8.2, 0.335), "3S": (34.5, 5.3, 0.314),
 }
@@ -104,7 +106,7 @@ def _labels_table(folder: Any, config: RunConfig) -> str:
                      f"{100 * float(ds.extras['rate_out_of_workspace'].mean()):.1f} |")
     if config.task in _AUTHORS_LABELS:
         a = _AUTHORS_LABELS[config.task]
-        lines.append(f"| the authors' CM agent (REFERENCE.md section 6) | 250000 | 1 | {a[0]:.1f} | {a[1]:.1f} | "
+        lines.append(f"| the authors' CM agent (docs/reference.md) | 250000 | 1 | {a[0]:.1f} | {a[1]:.1f} | "
                      f"{a[2]:.3f} (m + quaternion) | - | - |")
     return "\n".join(lines) + "\n"
 
@@ -168,7 +170,7 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
             ax.annotate(" = ".join(labels), (x, y), textcoords="offset points",
                         xytext=(6, 10 if k % 2 == 0 else -14), fontsize=7)
         ax.set_xlabel("discarded TAGs (% of drawn)")
-        ax.set_ylabel("success (% of executed), 95 % CI")
+        ax.set_ylabel(f"success (% of executed), {100 * results['confidence']:.0f} % CI")
         ax.set_xlim(-5, 112)
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
@@ -205,8 +207,6 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
 
 def write_report(folder: Any, config: RunConfig) -> Path:
     """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
-    from domains.hooks.experiments.pipeline import write_json, write_text
-
     results = json.loads((folder.evaluation / "results.json").read_text())
     metrics = json.loads((folder.maps / "metrics.json").read_text())
     status = folder.read_status()
@@ -228,7 +228,8 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "## Evaluation (ours)\n",
         "Success and dropped are % of executed TAGs with two-sided "
         f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals (pooled over seeds); NGOM is the "
-        "mean translation of the other hooks over the episode (m, with a 95 % normal interval); "
+        "mean translation of the other hooks over the episode (m, with a "
+        f"{100 * results['confidence']:.0f} % normal interval); "
         "discarded is % of drawn TAGs the filter rejected. CM and HM are the double-DQN agents of this run "
         f"({config.train.steps} environment steps each, {config.train.steps / 2e6:.1%} of the paper's 2e6), "
         "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
@@ -246,7 +247,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         _map_table(metrics),
         "\n![reliability](reliability.png)\n",
         "## The paper's figures (not comparable one to one)\n",
-        "From the paper's Fig. 7/8 (REFERENCE.md section 1): its CM/HM rows are a trained double-DQN "
+        "From the paper's Fig. 7/8 (docs/reference.md, *Paper results*): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
         "was trained on, and NGOM in metres plus quaternion components. Ours: agents of "
         f"{config.train.steps} steps, {n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",
@@ -255,9 +256,9 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         checks or "- (none)\n",
         "".join(f"- stage {s}: {v.get('seconds', 0):.1f} s\n" for s, v in status.items()),
     ]
-    write_text(out / "table.md", table)
-    write_text(out / "report.md", "\n".join(md))
-    write_json(out / "results.json", {
+    write_text_atomic(out / "table.md", table)
+    write_text_atomic(out / "report.md", "\n".join(md))
+    write_json_atomic(out / "results.json", {
         "config": config.model_dump(mode="json"), "evaluation": results, "map": metrics,
         "paper": PAPER_RESULTS.get(config.task), "figures": figures,
         "stage_seconds": {s: v.get("seconds") for s, v in status.items()},

@@ -20,8 +20,8 @@ import numpy as np
 
 from affordance._persist import read_archive
 from affordance.errors import DatasetError
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError
-from domains.hooks.sim.errors import InvalidConfigError
 
 __all__ = ["DQNPolicy"]
 

@@ -5,7 +5,7 @@ and are followed after a grasp (a TAG) in :mod:`domains.hooks.experiments.rollou
 
 * ``SLM`` (straight lift motion, paper section 5): no manipulation action; the grasped hook is
   lifted straight up by ``lift_height`` (0.15 m in the paper, 0.10 m in the authors' code;
-  REFERENCE.md section 3). Its single action is a :class:`FinalLift`, which the rollout adapter
+  docs/reference.md, *RL*). Its single action is a :class:`FinalLift`, which the rollout adapter
   executes and which ends the episode. Deterministic: the generator is not read.
 * ``RandomCM``: uniform random CM actions, a_t ~ U{0, ..., 11}, drawn from the generator
   passed to ``act``; the environment ends the episode after N of them (N = 3) with its own
@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from domains.hooks.sim.errors import InvalidConfigError
+from affordance.policies import RandomPolicy
+from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "is_deterministic", "make_baseline", "make_policy"]
 
@@ -64,22 +65,17 @@ class SLM:
         return f"SLM(lift_height={self.lift_height})"
 
 
-class RandomCM:
-    """Uniformly random CM action indices ``0 .. n_actions-1`` from the caller's generator."""
+class RandomCM(RandomPolicy):
+    """Uniformly random CM action indices ``0 .. n_actions-1`` from the caller's generator: the
+    core's :class:`affordance.policies.RandomPolicy` over the CM actions, named "RandomCM"."""
 
     deterministic = False
 
     def __init__(self, n_actions: int = N_CM_ACTIONS) -> None:
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
             raise InvalidConfigError(f"RandomCM needs n_actions >= 1, got {n_actions!r}")
+        super().__init__(n_actions, name="RandomCM")
         self.n_actions = n_actions
-
-    @property
-    def name(self) -> str:
-        return "RandomCM"
-
-    def act(self, observation: Any, rng: np.random.Generator) -> int:
-        return int(rng.integers(self.n_actions))
 
     def __repr__(self) -> str:
         return f"RandomCM(n_actions={self.n_actions})"

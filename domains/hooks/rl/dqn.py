@@ -61,9 +61,9 @@ from pydantic import Field, model_validator
 
 from affordance._persist import read_archive, write_archive
 from affordance.errors import DatasetError
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import HookDomainError, InvalidConfigError
 from domains.hooks.rl.replay import ReplayBuffer
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import HookDomainError, InvalidConfigError
 
 __all__ = [
     "CHECKPOINT_FORMAT",

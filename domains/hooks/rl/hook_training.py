@@ -27,10 +27,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.rl.dqn import DQNConfig, ObservationScaling, TrainResult, train_dqn
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
-from domains.hooks.sim.errors import InvalidConfigError
 
 __all__ = [
     "ACTION_SPACES",

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from domains.hooks.sim.pictures import save_figure
+from domains.hooks.figures import save_figure
 
 __all__ = ["plot_curve"]
 

@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from domains.hooks.sim.errors import InvalidConfigError
+from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["Batch", "ReplayBuffer"]
 

@@ -1,7 +1,7 @@
 """Hook geometry, the workspace constants and the task table.
 
 Hooks are rigid composites of boxes with a square 0.014 m x 0.014 m cross-section, on free
-joints (the authors' MJCF, REFERENCE.md section 2). Sizes are MuJoCo box half-sizes in metres,
+joints (the authors' MJCF; docs/reference.md, *Hook geometry*). Sizes are MuJoCo box half-sizes in metres,
 masses in kilograms, positions in the hook's body frame (the frame of its free joint):
 
 * ``C``: a back bar along x with two arms rising along +z at its ends.
@@ -21,10 +21,12 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from domains.hooks.sim.errors import UnknownTaskError
+from domains.hooks.errors import UnknownTaskError
 
 __all__ = [
+    "GRIPPER_GROUP",
     "HOOK_BAR_HALF_WIDTH",
+    "HOOK_GROUP",
     "HOOK_TYPES",
     "PLATE_HALF_SIZE",
     "PLATE_HALF_THICKNESS",
@@ -32,6 +34,7 @@ __all__ = [
     "TABLE_HALF_SIZE",
     "TASKS",
     "WORKSPACE_HALF_SIZE",
+    "WORLD_GROUP",
     "Box",
     "HookType",
     "TaskSpec",
@@ -59,6 +62,13 @@ PLATE_TOP_Z = 0.0
 are world z."""
 TABLE_HALF_SIZE = (0.4, 0.4, 0.2)
 """Half-size of the table box under the plate (m)."""
+
+WORLD_GROUP = 0
+"""Geom group of the table and the plate."""
+HOOK_GROUP = 1
+"""Geom group of the hooks' bars."""
+GRIPPER_GROUP = 2
+"""Geom group of the gripper (the top camera hides it)."""
 
 _W = HOOK_BAR_HALF_WIDTH
 

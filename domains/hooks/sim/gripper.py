@@ -24,7 +24,7 @@ Each finger is driven by a position actuator ``kp (q_ctrl - q)`` clipped to
 ``+-grip_force`` (``forcerange``), with joint damping and armature: closing towards a target
 below zero presses a held bar with the full (bounded) grip force. Pad contacts use
 ``solref = (0.004, 1)``: with MuJoCo's default 0.02 s a 14 mm bar sinks to 7.4 mm between the
-pads; with this and armature 0.1 it closes at 14.1 mm (REFERENCE.md section 9).
+pads; with this and armature 0.1 it closes at 14.1 mm (docs/reference.md, *Grasping measured here*).
 
 Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is prefixed
 ``gripper/``.
@@ -39,10 +39,9 @@ import mujoco
 import numpy as np
 from pydantic import Field, model_validator
 
-from domains.hooks.sim.config import FrozenConfig
-from domains.hooks.sim.errors import InvalidConfigError
-from domains.hooks.sim.geometry import PLATE_TOP_Z
-from domains.hooks.sim.scene import GRIPPER_GROUP
+from domains.hooks.config import FrozenConfig
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.sim.geometry import GRIPPER_GROUP, PLATE_TOP_Z
 
 __all__ = [
     "PREFIX",
