@@ -7,8 +7,14 @@ every array, its dtype, shape and the SHA-256 of its ``.npy`` bytes; :func:`read
 checks all three, so a truncated, bit-flipped or tampered archive raises
 :class:`~affordance.errors.DatasetIntegrityError` naming the file and the entry.
 
-Writes go to a temporary file in the destination folder and are moved into place with
-``os.replace``, so a reader never sees a half-written archive.
+Writes go through :func:`affordance.atomic.write_bytes_atomic` (temporary file in the
+destination folder, fsync, ``os.replace``), so a reader never sees a half-written archive.
+
+Reading never lets a foreign exception escape: whatever the damage (truncation at any offset,
+flipped bytes, appended junk, a hand-edited manifest with wrong types), :func:`read_archive`
+and the ``*_from_json`` helpers raise the library's own
+:class:`~affordance.errors.DatasetIntegrityError` (or ``InvalidInputError`` for the helpers,
+which the loaders turn into ``DatasetIntegrityError``).
 """
 
 from __future__ import annotations
@@ -18,19 +24,24 @@ import io
 import json
 import math
 import os
-import tempfile
+import struct
 import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from affordance.atomic import write_bytes_atomic
 from affordance.errors import DatasetError, DatasetIntegrityError, InvalidInputError
 from affordance.measurements import Measurement
 
 __all__ = [
     "MANIFEST_NAME",
+    "json_dict",
+    "json_int",
+    "json_list",
     "measurements_from_json",
     "measurements_to_json",
     "read_archive",
@@ -52,12 +63,36 @@ def _encode_float(x: float) -> float | str:
     return float(x)
 
 
-def _decode_float(x: float | str) -> float:
+def _decode_float(x: Any) -> float:
     if isinstance(x, str):
         if x not in ("inf", "-inf"):
             raise InvalidInputError(f"expected a number, 'inf' or '-inf', got {x!r}")
         return math.inf if x == "inf" else -math.inf
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise InvalidInputError(f"expected a number, 'inf' or '-inf', got {x!r}")
     return float(x)
+
+
+def json_int(value: Any, what: str, minimum: int | None = None) -> int:
+    """``value`` if it is a JSON integer (not a bool, not a float) >= ``minimum``, else InvalidInputError."""
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        bound = "" if minimum is None else f" >= {minimum}"
+        raise InvalidInputError(f"{what} must be an integer{bound}, got {value!r}")
+    return value
+
+
+def json_dict(value: Any, what: str) -> dict[str, Any]:
+    """``value`` if it is a JSON object, else InvalidInputError."""
+    if not isinstance(value, dict):
+        raise InvalidInputError(f"{what} must be a JSON object, got {type(value).__name__}: {value!r}")
+    return value
+
+
+def json_list(value: Any, what: str) -> list[Any]:
+    """``value`` if it is a JSON array, else InvalidInputError."""
+    if not isinstance(value, list):
+        raise InvalidInputError(f"{what} must be a JSON array, got {type(value).__name__}: {value!r}")
+    return value
 
 
 def measurements_to_json(measurements: Sequence[Measurement]) -> list[dict[str, Any]]:
@@ -72,13 +107,19 @@ def measurements_to_json(measurements: Sequence[Measurement]) -> list[dict[str, 
     return out
 
 
-def measurements_from_json(items: Sequence[Mapping[str, Any]]) -> tuple[Measurement, ...]:
+def measurements_from_json(items: Any) -> tuple[Measurement, ...]:
+    """Inverse of :func:`measurements_to_json`; any malformed entry raises InvalidInputError."""
     out = []
-    for item in items:
-        data = dict(item)
-        if data.get("bounds") is not None:
-            lo, hi = data["bounds"]
-            data["bounds"] = (_decode_float(lo), _decode_float(hi))
+    for i, item in enumerate(json_list(items, "measurements")):
+        data = dict(json_dict(item, f"measurements[{i}]"))
+        bounds = data.get("bounds")
+        if bounds is not None:
+            if not isinstance(bounds, list) or len(bounds) != 2:
+                raise InvalidInputError(f"measurements[{i}].bounds must be [low, high] or null, got {bounds!r}")
+            data["bounds"] = (_decode_float(bounds[0]), _decode_float(bounds[1]))
+        for key in ("name", "kind", "unit", "description"):  # pydantic would coerce some types
+            if key in data and not isinstance(data[key], str):
+                raise InvalidInputError(f"measurements[{i}].{key} must be a string, got {data[key]!r}")
         out.append(Measurement(**data))
     return tuple(out)
 
@@ -109,7 +150,6 @@ def write_archive(
     path = Path(path)
     if path.is_dir():
         raise DatasetError(f"cannot write archive to {str(path)!r}: it is a directory")
-    path.parent.mkdir(parents=True, exist_ok=True)
     blobs = {name: _npy_bytes(np.asarray(a)) for name, a in arrays.items()}
     full = dict(manifest)
     full["arrays"] = {
@@ -123,21 +163,47 @@ def write_archive(
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"manifest for {str(path)!r} is not JSON-serialisable: {exc}") from None
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            with zipfile.ZipFile(fh, "w", compression=method) as zf:
-                zf.writestr(MANIFEST_NAME, manifest_bytes)
-                for name, blob in blobs.items():
-                    zf.writestr(f"{name}.npy", blob)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=method) as zf:
+        zf.writestr(MANIFEST_NAME, manifest_bytes)
+        for name, blob in blobs.items():
+            zf.writestr(f"{name}.npy", blob)
+    write_bytes_atomic(path, buf.getvalue())
     return path
+
+
+# Everything zipfile, zlib and the JSON/npy readers raise on damaged bytes (a flipped
+# compression-method byte gives NotImplementedError, a flipped flag bit "encrypted" a
+# RuntimeError, a flipped deflate byte zlib.error, a cut header struct.error or EOFError).
+_DAMAGE_ERRORS: tuple[type[BaseException], ...] = (
+    zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError, RuntimeError, struct.error,
+    KeyError, IndexError, OverflowError, MemoryError, RecursionError,
+)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON (the writer never stores NaN or infinity as numbers)")
+
+
+def _check_array_specs(specs: Any, where: str) -> dict[str, dict[str, Any]]:
+    """The manifest's ``"arrays"`` entry: ``{name: {"dtype": str, "shape": [int >= 0], "sha256": str}}``."""
+    if not isinstance(specs, dict):
+        raise DatasetIntegrityError(
+            f"{where}: manifest entry 'arrays' must be an object {{name: spec}}, got {type(specs).__name__}"
+        )
+    for name, spec in specs.items():
+        if not (
+            isinstance(spec, dict)
+            and isinstance(spec.get("dtype"), str)
+            and isinstance(spec.get("sha256"), str)
+            and isinstance(spec.get("shape"), list)
+            and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in spec["shape"])
+        ):
+            raise DatasetIntegrityError(
+                f"{where}: manifest entry arrays[{name!r}] must be {{'dtype': str, 'shape': "
+                f"[int >= 0, ...], 'sha256': str}}, got {spec!r}"
+            )
+    return specs
 
 
 def read_archive(
@@ -146,12 +212,15 @@ def read_archive(
     """Read and verify an archive written by :func:`write_archive`.
 
     Checks, in order: the file exists; it is a complete zip; the manifest parses and names
-    ``expected_format`` at a supported ``format_version``; every array the manifest lists is
-    present, its SHA-256 matches, and its dtype and shape match the manifest.
+    ``expected_format`` at a supported ``format_version``; its ``"arrays"`` entry is well
+    formed; every array it lists is present, its SHA-256 matches, and its dtype and shape
+    match the manifest. Zip entries carry a CRC-32, so a flipped byte anywhere in an entry
+    fails here too.
 
     Raises:
         DatasetError: the file is missing or not of the expected format/version.
-        DatasetIntegrityError: truncated, corrupted or tampered content.
+        DatasetIntegrityError: truncated, corrupted or tampered content (never a foreign
+            ``zlib.error``, ``KeyError``, ...).
     """
     path = Path(path)
     where = repr(str(path))
@@ -159,32 +228,32 @@ def read_archive(
         raise DatasetError(f"no such file: {where}")
     try:
         zf = zipfile.ZipFile(path, "r")
-    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+    except _DAMAGE_ERRORS as exc:
         raise DatasetIntegrityError(
-            f"{where} is not a complete archive (truncated or corrupted): {exc}"
+            f"{where} is not a complete archive (truncated or corrupted): {type(exc).__name__}: {exc}"
         ) from None
     with zf:
         names = set(zf.namelist())
         if MANIFEST_NAME not in names:
             raise DatasetIntegrityError(f"{where} has no {MANIFEST_NAME}; entries: {sorted(names)}")
         try:
-            manifest = json.loads(zf.read(MANIFEST_NAME).decode())
-        except (zipfile.BadZipFile, OSError, ValueError, UnicodeDecodeError) as exc:
-            raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is corrupted: {exc}") from None
+            manifest = json.loads(zf.read(MANIFEST_NAME).decode(), parse_constant=_reject_constant)
+        except _DAMAGE_ERRORS as exc:
+            raise DatasetIntegrityError(
+                f"{where}: {MANIFEST_NAME} is corrupted: {type(exc).__name__}: {exc}"
+            ) from None
         if not isinstance(manifest, dict):
             raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is not a JSON object")
         fmt = manifest.get("format")
         if fmt != expected_format:
             raise DatasetError(f"{where} holds format {fmt!r}, expected {expected_format!r}")
         version = manifest.get("format_version")
-        if version not in supported_versions:
+        if isinstance(version, bool) or version not in supported_versions:
             raise DatasetError(
                 f"{where} has format_version {version!r}; this library reads versions "
                 f"{list(supported_versions)}"
             )
-        specs = manifest.get("arrays")
-        if not isinstance(specs, dict):
-            raise DatasetIntegrityError(f"{where}: manifest lists no arrays")
+        specs = _check_array_specs(manifest.get("arrays"), where)
         arrays: dict[str, np.ndarray] = {}
         for name, spec in specs.items():
             entry = f"{name}.npy"
@@ -192,20 +261,22 @@ def read_archive(
                 raise DatasetIntegrityError(f"{where}: array entry {entry!r} is missing")
             try:
                 blob = zf.read(entry)
-            except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-                raise DatasetIntegrityError(f"{where}: entry {entry!r} is corrupted: {exc}") from None
-            if sha256_hex(blob) != spec.get("sha256"):
+            except _DAMAGE_ERRORS as exc:
+                raise DatasetIntegrityError(
+                    f"{where}: entry {entry!r} is corrupted: {type(exc).__name__}: {exc}"
+                ) from None
+            if sha256_hex(blob) != spec["sha256"]:
                 raise DatasetIntegrityError(
                     f"{where}: checksum mismatch for {entry!r} (content differs from the manifest)"
                 )
             try:
                 array = np.lib.format.read_array(io.BytesIO(blob), allow_pickle=False)
-            except (ValueError, OSError, EOFError) as exc:
+            except _DAMAGE_ERRORS as exc:
                 raise DatasetIntegrityError(f"{where}: entry {entry!r} is not a valid array: {exc}") from None
-            if array.dtype.str != spec.get("dtype") or list(array.shape) != spec.get("shape"):
+            if array.dtype.str != spec["dtype"] or list(array.shape) != spec["shape"]:
                 raise DatasetIntegrityError(
                     f"{where}: {entry!r} has dtype {array.dtype.str} shape {list(array.shape)}, "
-                    f"manifest says {spec.get('dtype')} {spec.get('shape')}"
+                    f"manifest says {spec['dtype']} {spec['shape']}"
                 )
             arrays[name] = array
     return manifest, arrays

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 
 from affordance._persist import (
+    json_dict,
+    json_int,
     measurements_from_json,
     measurements_to_json,
     read_archive,
@@ -332,19 +334,29 @@ class AffordanceDataset:
             path, expected_format=DATASET_FORMAT, supported_versions=[DATASET_FORMAT_VERSION]
         )
         where = repr(str(path))
-        for key in ("X", "Y"):
-            if key not in arrays:
-                raise DatasetIntegrityError(f"{where}: array {key!r} is missing")
-        n, d = manifest.get("n_rows"), manifest.get("n_features")
-        if arrays["X"].shape != (n, d):
-            raise DatasetIntegrityError(
-                f"{where}: X has shape {arrays['X'].shape}, manifest says ({n}, {d})"
-            )
         try:
-            measurements = measurements_from_json(manifest["measurements"])
-            extras = {k.removeprefix("extras."): v for k, v in arrays.items() if k.startswith("extras.")}
-            return cls(arrays["X"], arrays["Y"], measurements, groups=arrays.get("groups"),
-                       metadata=manifest.get("metadata", {}), extras=extras)
+            return cls._from_archive(manifest, arrays)
         except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
             raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
 
+    @classmethod
+    def _from_archive(cls, manifest: dict[str, Any], arrays: dict[str, np.ndarray]) -> AffordanceDataset:
+        """The dataset a verified archive describes; InvalidInputError for any inconsistency."""
+        for key in ("X", "Y"):
+            if key not in arrays:
+                raise InvalidInputError(f"array {key!r} is missing")
+        unexpected = sorted(k for k in arrays if k not in ("X", "Y", "groups") and not k.startswith("extras."))
+        if unexpected:
+            raise InvalidInputError(f"unexpected arrays {unexpected}")
+        n = json_int(manifest.get("n_rows"), "n_rows", minimum=0)
+        d = json_int(manifest.get("n_features"), "n_features", minimum=0)
+        if arrays["X"].shape != (n, d):
+            raise InvalidInputError(f"X has shape {arrays['X'].shape}, manifest says ({n}, {d})")
+        for key in ("X", "Y"):
+            if arrays[key].dtype != np.float64:
+                raise InvalidInputError(f"{key} has dtype {arrays[key].dtype}, expected float64")
+        measurements = measurements_from_json(manifest.get("measurements"))
+        metadata = json_dict(manifest.get("metadata"), "metadata")
+        extras = {k.removeprefix("extras."): v for k, v in arrays.items() if k.startswith("extras.")}
+        return cls(arrays["X"], arrays["Y"], measurements, groups=arrays.get("groups"),
+                   metadata=metadata, extras=extras)

@@ -20,9 +20,15 @@ from typing import Any
 import numpy as np
 from sklearn.base import BaseEstimator, clone
 
-from affordance._persist import read_archive, write_archive
+from affordance._persist import json_dict, json_int, json_list, read_archive, write_archive
 from affordance.data import AffordanceDataset
-from affordance.errors import DatasetIntegrityError, InvalidInputError, NotFittedError, ShapeError
+from affordance.errors import (
+    DatasetIntegrityError,
+    InvalidInputError,
+    MeasurementMismatchError,
+    NotFittedError,
+    ShapeError,
+)
 from affordance.measurements import Measurement
 from affordance.mlp import MLPAffordancePredictor
 
@@ -132,16 +138,37 @@ class EnsembleAffordancePredictor(BaseEstimator):
                                         supported_versions=[ENSEMBLE_FORMAT_VERSION])
         where = repr(str(path))
         try:
-            members = [MLPAffordancePredictor._from_parts(e["params"], e["fitted"], arrays, f"member{i}.", where)
-                       for i, e in enumerate(manifest["members"])]
-            base = MLPAffordancePredictor._from_params_json(manifest["base_params"])
-        except (KeyError, TypeError, IndexError, InvalidInputError) as exc:
+            return cls._from_archive(manifest, arrays, where)
+        except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
             raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
-        if not members:
-            raise DatasetIntegrityError(f"{where}: the archive holds no members")
-        ens = cls(base, n_members=int(manifest["n_members"]), bootstrap=bool(manifest["bootstrap"]),
-                  random_state=manifest["random_state"])
+
+    @classmethod
+    def _from_archive(cls, manifest: dict[str, Any], arrays: dict[str, np.ndarray],
+                      where: str) -> EnsembleAffordancePredictor:
+        entries = json_list(manifest.get("members"), "members")
+        n_members = json_int(manifest.get("n_members"), "n_members", minimum=2)
+        if len(entries) != n_members:
+            raise InvalidInputError(f"n_members is {n_members} but the archive holds {len(entries)} members")
+        members = [MLPAffordancePredictor._from_parts(json_dict(e, f"members[{i}]").get("params"),
+                                                      e.get("fitted"), arrays, f"member{i}.", where)
+                   for i, e in enumerate(entries)]
+        stray = sorted(k for k in arrays if not any(k.startswith(f"member{i}.") for i in range(n_members)))
+        if stray:
+            raise InvalidInputError(f"arrays {stray} belong to no member")
+        base = MLPAffordancePredictor._from_params_json(manifest.get("base_params"))
+        bootstrap = manifest.get("bootstrap")
+        if not isinstance(bootstrap, bool):
+            raise InvalidInputError(f"bootstrap must be true or false, got {bootstrap!r}")
+        random_state = manifest.get("random_state")
+        if random_state is not None:
+            json_int(random_state, "random_state", minimum=0)
+        seeds = [json_int(s, "member_seeds[]", minimum=0) for s in json_list(manifest.get("member_seeds"), "member_seeds")]
+        if len(seeds) != n_members:
+            raise InvalidInputError(f"member_seeds lists {len(seeds)} seeds for {n_members} members")
+        if any(m.n_features_in_ != members[0].n_features_in_ for m in members):
+            raise InvalidInputError("members were fitted on different numbers of features")
+        ens = cls(base, n_members=n_members, bootstrap=bootstrap, random_state=random_state)
         ens.members_ = members
-        ens.member_seeds_ = [int(s) for s in manifest["member_seeds"]]
+        ens.member_seeds_ = seeds
         ens.n_features_in_ = members[0].n_features_in_
         return ens

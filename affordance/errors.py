@@ -21,6 +21,7 @@ __all__ = [
     "MeasurementMismatchError",
     "NonFiniteError",
     "NotFittedError",
+    "PersistenceError",
     "ShapeError",
     "UnknownMeasurementError",
 ]
@@ -65,8 +66,15 @@ class NotFittedError(AffordanceError, _SklearnNotFittedError):
     """A predictor was used before ``fit``. Also a scikit-learn ``NotFittedError``."""
 
 
-class DatasetError(AffordanceError, OSError):
-    """A dataset could not be written or read."""
+class PersistenceError(AffordanceError, OSError):
+    """A file could not be written or read (a parent that is a file, no permission, a full disk).
+
+    Raised by :mod:`affordance.atomic`; the message names the path.
+    """
+
+
+class DatasetError(PersistenceError):
+    """A dataset or a saved predictor could not be written or read."""
 
 
 class DatasetIntegrityError(DatasetError):

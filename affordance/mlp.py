@@ -39,6 +39,9 @@ from sklearn.base import BaseEstimator
 from torch import nn
 
 from affordance._persist import (
+    json_dict,
+    json_int,
+    json_list,
     measurements_from_json,
     measurements_to_json,
     read_archive,
@@ -55,7 +58,7 @@ from affordance.errors import (
 )
 from affordance.measurements import Measurement, check_measurement_names
 
-__all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_features"]
+__all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_device", "check_features"]
 
 PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
 PREDICTOR_FORMAT_VERSION = 1
@@ -76,6 +79,39 @@ def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np
         r = int(np.argwhere(~np.isfinite(arr))[0][0])
         raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
     return arr
+
+
+def _is_real(v: Any) -> bool:
+    """A real number (Python or numpy int/float), not a bool."""
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
+def check_device(device: Any) -> torch.device:
+    """``device`` as a ``torch.device`` if it is a device string torch can use here.
+
+    Valid forms: ``"cpu"``, ``"cuda"``, ``"cuda:<index>"`` (when CUDA is available and the index
+    exists), ``"mps"`` (when available). Raises InvalidInputError naming the value otherwise.
+    """
+    forms = "'cpu', 'cuda', 'cuda:<index>' or 'mps'"
+    if not isinstance(device, str):
+        raise InvalidInputError(f"device must be a device string ({forms}), got {device!r}")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise InvalidInputError(f"device must be a device string ({forms}), got {device!r}") from None
+    if dev.type == "cpu":
+        return dev
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InvalidInputError(f"device {device!r} needs CUDA, which this torch build or machine lacks; use 'cpu'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise InvalidInputError(
+                f"device {device!r}: there are {torch.cuda.device_count()} CUDA devices (indices from 0)"
+            )
+        return dev
+    if dev.type == "mps" and torch.backends.mps.is_available():
+        return dev
+    raise InvalidInputError(f"device {device!r} is not available here; valid forms: {forms}")
 
 
 class MAPNetwork(nn.Module):
@@ -128,6 +164,25 @@ def _split_validation(
     return np.flatnonzero(~val_rows), np.flatnonzero(val_rows)
 
 
+_HISTORY_KEYS = ("step", "train_loss", "val_loss")
+
+
+def _history_from_json(history: Any) -> dict[str, list[float]]:
+    """``fitted.history`` of a saved predictor: three equally long lists of numbers (null = NaN)."""
+    h = json_dict(history, "fitted.history")
+    if sorted(h) != sorted(_HISTORY_KEYS):
+        raise InvalidInputError(f"fitted.history must have keys {list(_HISTORY_KEYS)}, got {sorted(h)}")
+    out: dict[str, list[float]] = {}
+    for key in _HISTORY_KEYS:
+        values = json_list(h[key], f"fitted.history.{key}")
+        if not all(v is None or _is_real(v) for v in values):
+            raise InvalidInputError(f"fitted.history.{key} must hold numbers or null, got {values!r}")
+        out[key] = [math.nan if v is None else float(v) for v in values]
+    if len({len(v) for v in out.values()}) != 1:
+        raise InvalidInputError(f"fitted.history lists differ in length: {[len(v) for v in out.values()]}")
+    return out
+
+
 class MLPAffordancePredictor(BaseEstimator):
     """The MAP network as a scikit-learn style estimator with one head per measurement.
 
@@ -150,7 +205,7 @@ class MLPAffordancePredictor(BaseEstimator):
             the current setting.
         random_state: int seed for the weights, minibatches and the validation split; None
             draws one (recorded in ``random_state_``).
-        device: torch device string ("cpu").
+        device: torch device string: "cpu", "cuda", "cuda:<index>" or "mps" (checked at fit).
         verbose: print the losses at each evaluation.
 
     Fitted attributes: ``n_features_in_``, ``model_``, ``history_`` (dict of lists ``step``,
@@ -212,11 +267,14 @@ class MLPAffordancePredictor(BaseEstimator):
             raise InvalidInputError(f"hidden_sizes must be a non-empty sequence of positive ints, got {self.hidden_sizes!r}")
         for name, lo_open in (("learning_rate", True), ("value_loss_beta", True), ("weight_decay", False)):
             v = getattr(self, name)
-            if not isinstance(v, float | int) or not math.isfinite(v) or (v <= 0 if lo_open else v < 0):
+            if not _is_real(v) or not math.isfinite(v) or (v <= 0 if lo_open else v < 0):
                 bound = "> 0" if lo_open else ">= 0"
                 raise InvalidInputError(f"{name} must be a finite number {bound}, got {v!r}")
-        if not isinstance(self.validation_fraction, float | int) or not 0.0 <= self.validation_fraction < 1.0:
+        if not _is_real(self.validation_fraction) or not 0.0 <= self.validation_fraction < 1.0:
             raise InvalidInputError(f"validation_fraction must be in [0, 1), got {self.validation_fraction!r}")
+        for name in ("early_stopping", "standardize_values", "verbose"):
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise InvalidInputError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.early_stopping and self.validation_fraction == 0:
             raise InvalidInputError("early_stopping=True needs validation_fraction > 0")
         if self.random_state is not None and (
@@ -224,6 +282,7 @@ class MLPAffordancePredictor(BaseEstimator):
             or self.random_state < 0
         ):
             raise InvalidInputError(f"random_state must be a non-negative int or None, got {self.random_state!r}")
+        check_device(self.device)
         if self.n_threads is not None:
             positive_int("n_threads")
         return ms
@@ -306,7 +365,7 @@ class MLPAffordancePredictor(BaseEstimator):
             scale[~is_prob] = np.where(sd > 1e-12, sd, 1.0)
         Yt = (Y - mean) / scale  # (n, m): probabilities unchanged, values standardised
 
-        dev = torch.device(self.device)
+        dev = check_device(self.device)
         gen = torch.Generator(device="cpu").manual_seed(seed)
         net = MAPNetwork(X.shape[1], list(self.hidden_sizes), m).to(dev)
         net.reset_parameters(gen)
@@ -412,7 +471,7 @@ class MLPAffordancePredictor(BaseEstimator):
         is_prob = np.array([mm.is_probability for mm in ms])
         net = self.model_
         net.eval()
-        dev = torch.device(self.device)
+        dev = check_device(self.device)
         old_threads = torch.get_num_threads()
         if self.n_threads is not None:
             torch.set_num_threads(int(self.n_threads))
@@ -459,38 +518,51 @@ class MLPAffordancePredictor(BaseEstimator):
         }
 
     @classmethod
-    def _from_params_json(cls, params: dict[str, Any]) -> MLPAffordancePredictor:
-        """An unfitted estimator from :meth:`_params_json`'s output."""
-        p = dict(params)
-        p["measurements"] = list(measurements_from_json(p["measurements"]))
-        p["hidden_sizes"] = tuple(p["hidden_sizes"])
+    def _from_params_json(cls, params: Any) -> MLPAffordancePredictor:
+        """An unfitted estimator from :meth:`_params_json`'s output (validated)."""
+        p = dict(json_dict(params, "params"))
+        unknown = sorted(set(p) - set(cls._get_param_names()))
+        if unknown:
+            raise InvalidInputError(f"unknown parameters {unknown}")
+        p["measurements"] = list(measurements_from_json(p.get("measurements")))
+        p["hidden_sizes"] = tuple(json_list(p.get("hidden_sizes"), "hidden_sizes"))
         est = cls(**p)
         est._validate_params()
         return est
 
     @classmethod
-    def _from_parts(cls, params: dict[str, Any], fitted: dict[str, Any],
+    def _from_parts(cls, params: Any, fitted: Any,
                     arrays: dict[str, np.ndarray], prefix: str, where: str) -> MLPAffordancePredictor:
-        est = cls._from_params_json(params)
+        """A fitted estimator from its manifest entries and arrays; InvalidInputError (or
+        DatasetIntegrityError) for anything malformed."""
+        est = cls._from_params_json(json_dict(params, "params"))
         ms = check_measurement_names(est.measurements)
-        net = MAPNetwork(int(fitted["n_features_in"]), list(est.hidden_sizes), len(ms))
+        fitted = json_dict(fitted, "fitted")
+        n_features = json_int(fitted.get("n_features_in"), "fitted.n_features_in", minimum=1)
+        net = MAPNetwork(n_features, list(est.hidden_sizes), len(ms))
         state = {k.removeprefix(f"{prefix}state."): torch.from_numpy(np.array(v))
                  for k, v in arrays.items() if k.startswith(f"{prefix}state.")}
+        expected = net.state_dict()
+        for k, v in state.items():
+            if k in expected and v.dtype != expected[k].dtype:
+                raise DatasetIntegrityError(f"{where}: stored weight {k!r} has dtype {v.dtype}, expected {expected[k].dtype}")
         try:
             net.load_state_dict(state, strict=True)
         except RuntimeError as exc:
             raise DatasetIntegrityError(f"{where}: stored weights do not fit the network: {exc}") from None
-        net.to(torch.device(est.device)).eval()
+        net.to(check_device(est.device)).eval()
         est.model_ = net
-        est.n_features_in_ = int(fitted["n_features_in"])
-        est.best_step_ = int(fitted["best_step"])
-        est.n_steps_ = int(fitted["n_steps"])
-        est.random_state_ = int(fitted["random_state_used"])
-        est.history_ = {k: [math.nan if v is None else float(v) for v in vs] for k, vs in fitted["history"].items()}
-        est.value_mean_ = np.asarray(arrays[f"{prefix}value_mean"], dtype=np.float64)
-        est.value_scale_ = np.asarray(arrays[f"{prefix}value_scale"], dtype=np.float64)
-        if est.value_mean_.shape != (len(ms),) or est.value_scale_.shape != (len(ms),):
-            raise DatasetIntegrityError(f"{where}: normalisation arrays do not match {len(ms)} measurements")
+        est.n_features_in_ = n_features
+        est.best_step_ = json_int(fitted.get("best_step"), "fitted.best_step", minimum=0)
+        est.n_steps_ = json_int(fitted.get("n_steps"), "fitted.n_steps", minimum=0)
+        est.random_state_ = json_int(fitted.get("random_state_used"), "fitted.random_state_used", minimum=0)
+        est.history_ = _history_from_json(fitted.get("history"))
+        mean, scale = arrays.get(f"{prefix}value_mean"), arrays.get(f"{prefix}value_scale")
+        for name, a in (("value_mean", mean), ("value_scale", scale)):
+            if a is None or a.dtype != np.float64 or a.shape != (len(ms),):
+                raise DatasetIntegrityError(f"{where}: {prefix}{name} must be float64 of shape ({len(ms)},)")
+        est.value_mean_ = np.array(mean)
+        est.value_scale_ = np.array(scale)
         return est
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -509,5 +581,5 @@ class MLPAffordancePredictor(BaseEstimator):
         where = repr(str(path))
         try:
             return cls._from_parts(manifest["params"], manifest["fitted"], arrays, "", where)
-        except (KeyError, TypeError, InvalidInputError) as exc:
+        except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
             raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None

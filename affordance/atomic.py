@@ -1,0 +1,75 @@
+"""Atomic file writes: a reader sees the old file or the complete new one, never a part.
+
+Each writer creates the parent folders, writes to a temporary file in the destination folder
+(``.<name>.<random>.tmp``, so the final rename stays on one file system), flushes and fsyncs
+it, and moves it into place with ``os.replace``. On any exception the temporary file is
+removed and the destination is left untouched. A path that cannot be written (a parent that is
+a file, a directory at the path, no permission, a full disk) raises
+:class:`~affordance.errors.PersistenceError`, which is also an ``OSError``, naming the path.
+
+This is the project's one writer: archives (:mod:`affordance._persist`), reports, configs and
+figures all go through it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from affordance.errors import InvalidInputError, PersistenceError
+
+__all__ = ["write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the folder, fsync, ``os.replace``).
+
+    Raises:
+        InvalidInputError: ``data`` is not bytes-like.
+        PersistenceError: the path cannot be written; the message names it and the cause.
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise InvalidInputError(f"data must be bytes, got {type(data).__name__}")
+    target = Path(path)
+    where = repr(str(target))
+    if target.is_dir():
+        raise PersistenceError(f"cannot write {where}: it is a directory")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise PersistenceError(f"cannot write {where}: {exc}") from exc
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise PersistenceError(f"cannot write {where}: {exc}") from exc
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically; see :func:`write_bytes_atomic`."""
+    if not isinstance(text, str):
+        raise InvalidInputError(f"text must be a str, got {type(text).__name__}")
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
+    """Write ``data`` as JSON (indent 2, sorted keys, trailing newline) to ``path`` atomically.
+
+    NaN and infinity are refused (they are not JSON): :class:`InvalidInputError`, as is an
+    object JSON cannot encode; nothing is written then.
+    """
+    try:
+        text = json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"cannot write {str(path)!r} as JSON: {exc}") from None
+    write_text_atomic(path, text)
