@@ -95,6 +95,9 @@ def json_list(value: Any, what: str) -> list[Any]:
     return value
 
 
+_MEASUREMENT_KEYS = ("name", "kind", "bounds", "unit", "description")
+
+
 def measurements_to_json(measurements: Sequence[Measurement]) -> list[dict[str, Any]]:
     """Measurements as JSON-able dicts (bounds ``None`` stays ``None``; infinities as strings)."""
     out = []
@@ -112,6 +115,8 @@ def measurements_from_json(items: Any) -> tuple[Measurement, ...]:
     out = []
     for i, item in enumerate(json_list(items, "measurements")):
         data = dict(json_dict(item, f"measurements[{i}]"))
+        if sorted(data) != sorted(_MEASUREMENT_KEYS):  # a missing key would load a default silently
+            raise InvalidInputError(f"measurements[{i}] must have keys {list(_MEASUREMENT_KEYS)}, got {sorted(data)}")
         bounds = data.get("bounds")
         if bounds is not None:
             if not isinstance(bounds, list) or len(bounds) != 2:
@@ -254,6 +259,9 @@ def read_archive(
                 f"{list(supported_versions)}"
             )
         specs = _check_array_specs(manifest.get("arrays"), where)
+        unlisted = sorted(names - {MANIFEST_NAME} - {f"{name}.npy" for name in specs})
+        if unlisted:  # an entry the manifest forgot would be silently dropped
+            raise DatasetIntegrityError(f"{where}: entries {unlisted} are not listed in the manifest")
         arrays: dict[str, np.ndarray] = {}
         for name, spec in specs.items():
             entry = f"{name}.npy"

@@ -36,6 +36,7 @@ __all__ = ["EnsembleAffordancePredictor"]
 
 ENSEMBLE_FORMAT = "gam.ensemble_affordance_predictor"
 ENSEMBLE_FORMAT_VERSION = 1
+_MANIFEST_KEYS = ("n_members", "bootstrap", "random_state", "member_seeds", "base_params", "members")
 
 
 class EnsembleAffordancePredictor(BaseEstimator):
@@ -145,6 +146,9 @@ class EnsembleAffordancePredictor(BaseEstimator):
     @classmethod
     def _from_archive(cls, manifest: dict[str, Any], arrays: dict[str, np.ndarray],
                       where: str) -> EnsembleAffordancePredictor:
+        missing = sorted(set(_MANIFEST_KEYS) - set(manifest))
+        if missing:
+            raise InvalidInputError(f"manifest lacks {missing}")
         entries = json_list(manifest.get("members"), "members")
         n_members = json_int(manifest.get("n_members"), "n_members", minimum=2)
         if len(entries) != n_members:

@@ -521,9 +521,8 @@ class MLPAffordancePredictor(BaseEstimator):
     def _from_params_json(cls, params: Any) -> MLPAffordancePredictor:
         """An unfitted estimator from :meth:`_params_json`'s output (validated)."""
         p = dict(json_dict(params, "params"))
-        unknown = sorted(set(p) - set(cls._get_param_names()))
-        if unknown:
-            raise InvalidInputError(f"unknown parameters {unknown}")
+        if sorted(p) != sorted(cls._get_param_names()):  # a missing one would load a default silently
+            raise InvalidInputError(f"params must name exactly {cls._get_param_names()}, got {sorted(p)}")
         p["measurements"] = list(measurements_from_json(p.get("measurements")))
         p["hidden_sizes"] = tuple(json_list(p.get("hidden_sizes"), "hidden_sizes"))
         est = cls(**p)
@@ -579,6 +578,8 @@ class MLPAffordancePredictor(BaseEstimator):
         manifest, arrays = read_archive(path, expected_format=PREDICTOR_FORMAT,
                                         supported_versions=[PREDICTOR_FORMAT_VERSION])
         where = repr(str(path))
+        if not isinstance(manifest.get("class"), str):
+            raise DatasetIntegrityError(f"{where}: manifest entry 'class' must name the saved class")
         try:
             return cls._from_parts(manifest["params"], manifest["fitted"], arrays, "", where)
         except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:

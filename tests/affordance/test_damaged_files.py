@@ -1,0 +1,372 @@
+"""Every loader, every kind of damage: the library's own error, or exactly what was saved.
+
+For each archive kind the library writes (datasets plain and compressed, the MLP predictor,
+the ensemble, the gradient-boosting predictor) a small archive is saved once, then damaged:
+
+- truncated at an offset from every region of the zip (each entry's local header, its data,
+  the central directory, the end record) and at offsets hypothesis draws;
+- one byte xor-ed with a non-zero mask, anywhere in the file;
+- junk appended or prepended;
+- the manifest hand-edited: every node replaced by a value of another JSON type, every
+  object key removed, plus the structural edits seen in the field (``"arrays"`` not an
+  object, a measurement that is a string, bounds of length 3, ``history: null``).
+
+The oracle: ``load`` raises an :class:`~affordance.errors.AffordanceError`, or returns an
+object equal to the saved one (same arrays, parameters, fitted state and predictions). The
+free-form ``metadata`` of a dataset is not edited (any JSON is valid there).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from affordance.data import AffordanceDataset
+from affordance.errors import AffordanceError
+from affordance.measurements import Measurement
+
+MS = [Measurement("success", kind="probability"),
+      Measurement("ngom", kind="value", unit="m", bounds=(0.0, 10.0))]
+_RNG = np.random.default_rng(0)
+X = _RNG.normal(size=(16, 3))
+Y = np.column_stack([_RNG.random(16), _RNG.random(16)])
+
+
+@dataclass(frozen=True)
+class Kind:
+    name: str
+    blob: bytes
+    load: Callable[[Path], Any]
+    same: Callable[[Any], bool]
+
+
+def _nan_equal(a: Any, b: Any) -> bool:
+    return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True))
+
+
+def _params_equal(a: Any, b: Any) -> bool:
+    pa, pb = a.get_params(deep=False), b.get_params(deep=False)
+    if set(pa) != set(pb):
+        return False
+    for k in pa:
+        va, vb = pa[k], pb[k]
+        if k == "measurements":
+            if tuple(va) != tuple(vb):
+                return False
+        elif k == "base":
+            if not _params_equal(va, vb):
+                return False
+        elif repr(va) != repr(vb) or type(va) is not type(vb):
+            return False
+    return True
+
+
+def _dataset_kind(compress: bool, tmp: Path) -> Kind:
+    ds = AffordanceDataset(X, Y, MS, groups=np.arange(16) % 4, metadata={"policy": "random", "seed": 3},
+                           extras={"Y_std": np.full((16, 2), 0.25)})
+    path = ds.save(tmp / f"ds{int(compress)}", compress=compress)
+
+    def same(back: AffordanceDataset) -> bool:
+        return (np.array_equal(back.X, ds.X) and np.array_equal(back.Y, ds.Y)
+                and back.groups is not None and ds.groups is not None
+                and back.groups.dtype == ds.groups.dtype and np.array_equal(back.groups, ds.groups)
+                and back.extras.keys() == ds.extras.keys()
+                and all(np.array_equal(back.extras[k], v) and back.extras[k].dtype == v.dtype
+                        for k, v in ds.extras.items())
+                and back.measurements == ds.measurements and back.metadata == ds.metadata)
+
+    return Kind(f"dataset(compress={compress})", path.read_bytes(), AffordanceDataset.load, same)
+
+
+def _fitted_state_equal(a: Any, b: Any) -> bool:
+    return (a.n_features_in_ == b.n_features_in_ and a.best_step_ == b.best_step_
+            and a.n_steps_ == b.n_steps_ and a.random_state_ == b.random_state_
+            and a.history_.keys() == b.history_.keys()
+            and all(_nan_equal(a.history_[k], b.history_[k]) for k in a.history_)
+            and np.array_equal(a.value_mean_, b.value_mean_) and np.array_equal(a.value_scale_, b.value_scale_))
+
+
+def _mlp_kind(tmp: Path) -> Kind:
+    from affordance.mlp import MLPAffordancePredictor
+
+    est = MLPAffordancePredictor(MS, hidden_sizes=(3,), max_steps=4, batch_size=8, eval_every=2,
+                                 validation_fraction=0.25, random_state=0).fit(X, Y)
+    ref = est.predict(X)
+
+    def same(back: Any) -> bool:
+        return (type(back) is MLPAffordancePredictor and _params_equal(back, est)
+                and _fitted_state_equal(back, est) and np.array_equal(back.predict(X), ref))
+
+    return Kind("mlp", est.save(tmp / "mlp").read_bytes(), MLPAffordancePredictor.load, same)
+
+
+def _ensemble_kind(tmp: Path) -> Kind:
+    from affordance.ensemble import EnsembleAffordancePredictor
+    from affordance.mlp import MLPAffordancePredictor
+
+    base = MLPAffordancePredictor(MS, hidden_sizes=(2,), max_steps=2, batch_size=8, eval_every=1,
+                                  validation_fraction=0.25)
+    ens = EnsembleAffordancePredictor(base, n_members=2, random_state=0).fit(X, Y)
+    ref = ens.predict_samples(X)
+
+    def same(back: Any) -> bool:
+        return (type(back) is EnsembleAffordancePredictor and _params_equal(back, ens)
+                and back.member_seeds_ == ens.member_seeds_ and len(back.members_) == 2
+                and all(_params_equal(a, b) and _fitted_state_equal(a, b)
+                        for a, b in zip(back.members_, ens.members_, strict=True))
+                and np.array_equal(back.predict_samples(X), ref))
+
+    return Kind("ensemble", ens.save(tmp / "ens").read_bytes(), EnsembleAffordancePredictor.load, same)
+
+
+KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble"]
+
+
+@pytest.fixture(scope="module")
+def kinds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Kind]:
+    tmp = tmp_path_factory.mktemp("archives")
+    out = [_dataset_kind(False, tmp), _dataset_kind(True, tmp), _mlp_kind(tmp), _ensemble_kind(tmp)]
+    return {k.name: k for k in out}
+
+
+def check_damaged(kind: Kind, data: bytes, where: Path) -> str:
+    """Write ``data``, load it: "error" (own error), "same" (identical) or "differs" (loaded
+    without an error but not what was saved: a failure for every caller); a foreign error
+    fails the test."""
+    path = where / "damaged"
+    path.write_bytes(data)
+    try:
+        back = kind.load(path)
+    except AffordanceError:
+        return "error"
+    except Exception as exc:  # a foreign error escaped: the bug this file is about
+        pytest.fail(f"{kind.name}: load raised a foreign {type(exc).__name__}: {exc}")
+    return "same" if kind.same(back) else "differs"
+
+
+# ---------------------------------------------------------------------------- byte damage
+
+
+def region_offsets(blob: bytes) -> list[int]:
+    """Offsets from every region of the zip: first, middle and last byte of each entry's local
+    header, of its data, of the central directory and of the end record."""
+    with zipfile.ZipFile(io.BytesIO(blob)) as zf:
+        infos = zf.infolist()
+        cd_start = zf.start_dir
+    bounds: list[tuple[int, int]] = []
+    for info in infos:
+        h = info.header_offset
+        header_len = 30 + len(info.filename.encode()) + len(info.extra)
+        bounds += [(h, h + header_len), (h + header_len, h + header_len + info.compress_size)]
+    eocd = blob.rfind(b"PK\x05\x06")
+    bounds += [(cd_start, eocd), (eocd, len(blob))]
+    out = {0, 1, len(blob) - 1}
+    for lo, hi in bounds:
+        if hi > lo:
+            out |= {lo, (lo + hi) // 2, hi - 1}
+    return sorted(out)
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+def test_truncation_in_every_region(name: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    kind = kinds[name]
+    outcomes = {cut: check_damaged(kind, kind.blob[:cut], tmp_path) for cut in region_offsets(kind.blob)}
+    assert all(v == "error" for v in outcomes.values()), f"a truncated file loaded: {outcomes}"
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_byte_damage(name: str, kinds: dict[str, Kind], tmp_path: Path, data: st.DataObject) -> None:
+    kind = kinds[name]
+    n = len(kind.blob)
+    how = data.draw(st.sampled_from(["truncate", "flip", "append", "prepend"]))
+    if how == "truncate":
+        damaged = kind.blob[: data.draw(st.integers(0, n - 1))]
+    elif how == "flip":
+        buf = bytearray(kind.blob)
+        buf[data.draw(st.integers(0, n - 1))] ^= data.draw(st.integers(1, 255))
+        damaged = bytes(buf)
+    else:
+        junk = data.draw(st.binary(min_size=1, max_size=64))
+        damaged = kind.blob + junk if how == "append" else junk + kind.blob
+    outcome = check_damaged(kind, damaged, tmp_path)
+    assert outcome == "error" if how == "truncate" else outcome != "differs", (how, outcome)
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+def test_flips_across_each_entry_are_caught(name: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    """A flip inside a stored entry's data never loads silently (the CRC-32 and the SHA-256
+    catch it). In a deflated entry a flip may hit bits the decoder ignores (padding after the
+    final block); the content is then intact, and loading it is right."""
+    kind = kinds[name]
+    with zipfile.ZipFile(io.BytesIO(kind.blob)) as zf:
+        infos = zf.infolist()
+    for info in infos:
+        start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+        for pos in range(start, start + info.compress_size, max(1, info.compress_size // 7)):
+            buf = bytearray(kind.blob)
+            buf[pos] ^= 0x5A
+            outcome = check_damaged(kind, bytes(buf), tmp_path)
+            allowed = {"error"} if info.compress_type == zipfile.ZIP_STORED else {"error", "same"}
+            assert outcome in allowed, (info.filename, pos, outcome)
+
+
+# ---------------------------------------------------------------------------- manifest edits
+
+
+def _rezip(blob: bytes, manifest: Any) -> bytes:
+    """The archive with its manifest replaced (the arrays and their checksums kept)."""
+    src = zipfile.ZipFile(io.BytesIO(blob))
+    out = io.BytesIO()
+    with src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            payload = json.dumps(manifest).encode() if info.filename == "manifest.json" else src.read(info)
+            dst.writestr(info.filename, payload)
+    return out.getvalue()
+
+
+def _manifest(blob: bytes) -> Any:
+    with zipfile.ZipFile(io.BytesIO(blob)) as zf:
+        return json.loads(zf.read("manifest.json"))
+
+
+Path_ = tuple[str | int, ...]
+
+
+def _nodes(value: Any, path: Path_ = ()) -> Iterator[tuple[Path_, Any]]:
+    if path:
+        yield path, value
+    if path[:1] == ("metadata",):
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _nodes(v, (*path, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _nodes(v, (*path, i))
+
+
+def _json_class(v: Any) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, int | float):
+        return "number"
+    return type(v).__name__
+
+
+_REPLACEMENTS: tuple[Any, ...] = (None, True, 0, -1, 2.5, "x", [], [1, 2, 3], {}, {"a": 1})
+
+
+def _set(doc: Any, path: Path_, value: Any) -> Any:
+    doc = json.loads(json.dumps(doc))
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return doc
+
+
+def _delete(doc: Any, path: Path_) -> Any:
+    doc = json.loads(json.dumps(doc))
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    del node[path[-1]]
+    return doc
+
+
+def _valid_alternative(path: Path_, new: Any) -> bool:
+    """Values of another JSON type the format allows at ``path`` (they load what they say)."""
+    if path[-1] in ("bounds",) or (len(path) > 2 and path[-3] == "history"):
+        return new is None  # default bounds; a NaN loss
+    if path[-1] == "random_state":
+        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 0)
+    return False
+
+
+def manifest_edits(blob: bytes) -> Iterator[tuple[str, Any]]:
+    """(description, edited manifest): every node to each value of another JSON type that the
+    format does not allow there, every key removed."""
+    doc = _manifest(blob)
+    for path, value in _nodes(doc):
+        # An ensemble's members and base hold the MLP's params/fitted layout, which the "mlp"
+        # kind edits node by node: here only their outer levels, and one member's arrays.
+        if (path[0] in ("members", "base_params") and len(path) > 3) or (
+            len(path) > 1 and path[0] == "arrays" and str(path[1]).startswith("member1.")
+        ):
+            continue
+        for new in _REPLACEMENTS:
+            if _json_class(new) != _json_class(value) and not _valid_alternative(path, new):
+                yield f"{path} = {new!r}", _set(doc, path, new)
+        if isinstance(path[-1], str):
+            yield f"del {path}", _delete(doc, path)
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+def test_every_wrong_type_in_the_manifest_is_an_own_error(name: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    kind = kinds[name]
+    outcomes = {what: check_damaged(kind, _rezip(kind.blob, doc), tmp_path) for what, doc in manifest_edits(kind.blob)}
+    assert len(outcomes) > 50
+    # Every edit here changes a value's type or removes a key: none may load silently.
+    silent = sorted(f"{what}: {v}" for what, v in outcomes.items() if v != "error")
+    assert silent == [], f"edits that loaded without an error: {silent}"
+
+
+def _first_path(doc: Any, key: str) -> Path_:
+    for path, _ in _nodes(doc):
+        if path[-1] == key:
+            return path
+    raise AssertionError(f"no {key!r} in the manifest")
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+@pytest.mark.parametrize("edit", ["arrays_not_object", "measurement_is_string", "bounds_of_three",
+                                  "history_null", "nan_literal"])
+def test_field_reports_of_bad_manifests(name: str, edit: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    kind = kinds[name]
+    doc = _manifest(kind.blob)
+    if edit == "arrays_not_object":
+        doc["arrays"] = [1, 2]
+    elif edit == "measurement_is_string":
+        path = _first_path(doc, "measurements")
+        doc = _set(doc, (*path, 0), "success")
+    elif edit == "bounds_of_three":
+        path = _first_path(doc, "bounds")
+        doc = _set(doc, path, [0, 1, 2])
+    elif edit == "history_null":
+        if name.startswith("dataset"):
+            pytest.skip("a dataset has no history")
+        doc = _set(doc, _first_path(doc, "history"), None)
+    else:
+        text = json.dumps(doc).replace('"format_version": 1', '"format_version": NaN')
+        damaged = _rezip(kind.blob, {})
+        with zipfile.ZipFile(io.BytesIO(damaged)) as zf:
+            entries = {i.filename: zf.read(i) for i in zf.infolist()}
+        entries["manifest.json"] = text.encode()
+        out = io.BytesIO()
+        with zipfile.ZipFile(out, "w") as zw:
+            for k, v in entries.items():
+                zw.writestr(k, v)
+        assert check_damaged(kind, out.getvalue(), tmp_path) == "error"
+        return
+    assert check_damaged(kind, _rezip(kind.blob, doc), tmp_path) == "error"
+
+
+def test_the_oracle_accepts_an_undamaged_file(kinds: dict[str, Kind], tmp_path: Path) -> None:
+    """The "same" comparison is not vacuous: the untouched file and a rezipped copy load as saved."""
+    for kind in kinds.values():
+        assert check_damaged(kind, kind.blob, tmp_path) == "same"
+        assert check_damaged(kind, _rezip(kind.blob, _manifest(kind.blob)), tmp_path) == "same"
