@@ -51,6 +51,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from scipy.stats import beta as beta_dist
 
+from affordance._validation import as_float_array, check_int, check_real
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     InvalidInputError,
@@ -85,8 +86,8 @@ class ReliabilityCurve(NamedTuple):
 
 
 def _pair(y_true: Any, p_hat: Any) -> tuple[np.ndarray, np.ndarray]:
-    y = np.asarray(y_true, dtype=np.float64)
-    p = np.asarray(p_hat, dtype=np.float64)
+    y = as_float_array(y_true, "y_true")
+    p = as_float_array(p_hat, "p_hat")
     if y.ndim != 1 or p.ndim != 1 or y.shape != p.shape:
         raise ShapeError(f"y_true and p_hat must be 1-D of equal length, got {np.shape(y_true)} and {np.shape(p_hat)}")
     if y.size == 0:
@@ -99,14 +100,13 @@ def _pair(y_true: Any, p_hat: Any) -> tuple[np.ndarray, np.ndarray]:
     return y, p
 
 
-def _check_bins(n_bins: int) -> None:
-    if isinstance(n_bins, bool) or not isinstance(n_bins, int) or n_bins < 1:
-        raise InvalidInputError(f"n_bins must be an integer >= 1, got {n_bins!r}")
+def _check_bins(n_bins: int) -> int:
+    return check_int(n_bins, "n_bins", minimum=1)
 
 
 def reliability_curve(y_true: Any, p_hat: Any, n_bins: int = 10) -> ReliabilityCurve:
     """Equal-width reliability diagram data over [0, 1]; p = 1 falls in the last bin."""
-    _check_bins(n_bins)
+    n_bins = _check_bins(n_bins)
     y, p = _pair(y_true, p_hat)
     edges = np.linspace(0.0, 1.0, n_bins + 1)
     b = np.minimum((p * n_bins).astype(np.int64), n_bins - 1)  # (n,) bin of each row
@@ -186,10 +186,22 @@ def format_calibration_report(rows: Mapping[str, CalibrationRow]) -> str:
 
 
 # ---------------------------------------------------------------------- thresholds
+def _counts(k: Any, n: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(k, n) as float arrays with 0 <= k <= n (broadcast), else InvalidInputError."""
+    ka, na = as_float_array(k, "k"), as_float_array(n, "n")
+    try:
+        ka, na = np.broadcast_arrays(ka, na)
+    except ValueError:
+        raise ShapeError(f"k and n must broadcast, got shapes {ka.shape} and {na.shape}") from None
+    if not (np.isfinite(ka).all() and np.isfinite(na).all()) or (ka < 0).any() or (ka > na).any():
+        raise InvalidInputError("k and n must be finite counts with 0 <= k <= n")
+    return ka, na
+
+
 def clopper_pearson_lower(k: Any, n: Any, confidence: float) -> np.ndarray:
     """One-sided exact lower bound on a binomial rate: Beta.ppf(1 - confidence; k, n - k + 1)."""
-    k, n = np.asarray(k, dtype=np.float64), np.asarray(n, dtype=np.float64)
-    alpha = 1.0 - confidence
+    k, n = _counts(k, n)
+    alpha = 1.0 - check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
     with np.errstate(invalid="ignore"):
         out = beta_dist.ppf(alpha, np.maximum(k, 1e-300), n - k + 1)
     return np.where(k > 0, out, 0.0)
@@ -197,7 +209,8 @@ def clopper_pearson_lower(k: Any, n: Any, confidence: float) -> np.ndarray:
 
 def clopper_pearson_upper(k: Any, n: Any, confidence: float) -> np.ndarray:
     """One-sided exact upper bound on a binomial rate: Beta.ppf(confidence; k + 1, n - k)."""
-    k, n = np.asarray(k, dtype=np.float64), np.asarray(n, dtype=np.float64)
+    k, n = _counts(k, n)
+    confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
     with np.errstate(invalid="ignore"):
         out = beta_dist.ppf(confidence, k + 1, np.maximum(n - k, 1e-300))
     return np.where(k < n, out, 1.0)
@@ -259,8 +272,8 @@ def choose_threshold(
     Returns:
         A :class:`ThresholdResult`; the maths and assumptions are in the module docstring.
     """
-    s = np.asarray(p_hat_heldout, dtype=np.float64).reshape(-1)
-    y = np.asarray(outcomes_heldout, dtype=np.float64).reshape(-1)
+    s = as_float_array(p_hat_heldout, "p_hat_heldout").reshape(-1)
+    y = as_float_array(outcomes_heldout, "outcomes_heldout").reshape(-1)
     if s.shape != y.shape or s.size == 0:
         raise ShapeError(f"scores and outcomes must be non-empty 1-D of equal length, got {np.shape(p_hat_heldout)} and {np.shape(outcomes_heldout)}")
     if not np.isfinite(s).all():
@@ -269,17 +282,14 @@ def choose_threshold(
         raise InvalidInputError("outcomes_heldout must be 0/1 (the exact binomial bound needs binary outcomes)")
     if direction not in ("at_least", "at_most"):
         raise InvalidInputError(f"direction must be 'at_least' or 'at_most', got {direction!r}")
-    if not (isinstance(target_rate, float | int) and 0.0 < target_rate < 1.0):
-        raise InvalidInputError(f"target_rate must be in (0, 1), got {target_rate!r}")
-    if not (isinstance(confidence, float | int) and 0.0 < confidence < 1.0):
-        raise InvalidInputError(f"confidence must be in (0, 1), got {confidence!r}")
-    if isinstance(min_accepted, bool) or not isinstance(min_accepted, int) or min_accepted < 1:
-        raise InvalidInputError(f"min_accepted must be an integer >= 1, got {min_accepted!r}")
+    target_rate = check_real(target_rate, "target_rate", low=0.0, high=1.0, low_open=True, high_open=True)
+    confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
+    min_accepted = check_int(min_accepted, "min_accepted", minimum=1)
     if thresholds is None:
         lo, hi = (0.0, 1.0) if (s.min() >= 0 and s.max() <= 1) else (float(s.min()), float(s.max()))
         grid = np.linspace(lo, hi, 1001)
     else:
-        grid = np.unique(np.asarray(thresholds, dtype=np.float64).reshape(-1))
+        grid = np.unique(as_float_array(thresholds, "thresholds").reshape(-1))
         if grid.size == 0 or not np.isfinite(grid).all():
             raise InvalidInputError("thresholds must be a non-empty sequence of finite numbers")
     at_least = direction == "at_least"

@@ -32,6 +32,7 @@ from affordance._persist import (
     read_archive,
     write_archive,
 )
+from affordance._validation import check_int, check_real
 from affordance.errors import (
     DatasetIntegrityError,
     InvalidInputError,
@@ -254,8 +255,7 @@ class AffordanceDataset:
         Groups are visited in a random order (from ``seed``) and moved to the test side until it
         holds at least ``round(test_size * n)`` rows; each side keeps at least one group.
         """
-        if not (isinstance(test_size, float | int) and 0.0 < float(test_size) < 1.0):
-            raise InvalidInputError(f"test_size must be a fraction in (0, 1), got {test_size!r}")
+        test_size = check_real(test_size, "test_size", low=0.0, high=1.0, low_open=True, high_open=True)
         codes, sizes = self._group_codes()
         n_groups = sizes.shape[0]
         if n_groups < 2:
@@ -284,8 +284,7 @@ class AffordanceDataset:
         Groups are shuffled by ``seed`` and then assigned, largest first, to the fold with the
         fewest rows so far, which balances fold sizes.
         """
-        if not isinstance(k, int) or k < 2:
-            raise InvalidInputError(f"k must be an integer >= 2, got {k!r}")
+        k = check_int(k, "k", minimum=2)
         codes, sizes = self._group_codes()
         n_groups = sizes.shape[0]
         if n_groups < k:

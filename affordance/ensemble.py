@@ -21,6 +21,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, clone
 
 from affordance._persist import json_dict, json_int, json_list, read_archive, write_archive
+from affordance._validation import check_int
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     DatasetIntegrityError,
@@ -67,8 +68,11 @@ class EnsembleAffordancePredictor(BaseEstimator):
         """Fit every member on ``(X, Y)`` (or an AffordanceDataset); returns ``self``."""
         if not isinstance(self.base, MLPAffordancePredictor):
             raise InvalidInputError(f"base must be an MLPAffordancePredictor, got {type(self.base).__name__}")
-        if isinstance(self.n_members, bool) or not isinstance(self.n_members, int) or self.n_members < 2:
-            raise InvalidInputError(f"n_members must be an integer >= 2, got {self.n_members!r}")
+        n_members = check_int(self.n_members, "n_members", minimum=2)
+        if not isinstance(self.bootstrap, bool | np.bool_):
+            raise InvalidInputError(f"bootstrap must be True or False, got {self.bootstrap!r}")
+        if self.random_state is not None:
+            check_int(self.random_state, "random_state", minimum=0)
         if isinstance(X, AffordanceDataset):
             if Y is not None:
                 raise InvalidInputError("fit(dataset) takes Y from the dataset; do not pass Y as well")
@@ -78,8 +82,8 @@ class EnsembleAffordancePredictor(BaseEstimator):
         Y = np.asarray(Y) if Y is not None else None
         if X.ndim != 2:
             raise ShapeError(f"X must be 2-D (n, d), got shape {X.shape}")
-        seq = np.random.SeedSequence(self.random_state)
-        seeds = [int(s) for s in seq.generate_state(self.n_members)]
+        seq = np.random.SeedSequence(None if self.random_state is None else int(self.random_state))
+        seeds = [int(s) for s in seq.generate_state(n_members)]
         rng = np.random.default_rng(seq.spawn(1)[0])
         n = X.shape[0]
         members = []
@@ -127,8 +131,8 @@ class EnsembleAffordancePredictor(BaseEstimator):
             arrays.update(m._state_arrays(prefix=f"member{i}."))
             members.append({"params": m._params_json(), "fitted": m._fitted_json()})
         manifest = {"format": ENSEMBLE_FORMAT, "format_version": ENSEMBLE_FORMAT_VERSION,
-                    "n_members": self.n_members, "bootstrap": bool(self.bootstrap),
-                    "random_state": self.random_state, "member_seeds": self.member_seeds_,
+                    "n_members": int(self.n_members), "bootstrap": bool(self.bootstrap),
+                    "random_state": None if self.random_state is None else int(self.random_state), "member_seeds": self.member_seeds_,
                     "base_params": self.base._params_json(), "members": members}
         return write_archive(path, manifest, arrays)
 

@@ -47,6 +47,7 @@ from affordance._persist import (
     read_archive,
     write_archive,
 )
+from affordance._validation import is_real
 from affordance.data import AffordanceDataset, validate_targets
 from affordance.errors import (
     DatasetIntegrityError,
@@ -79,11 +80,6 @@ def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np
         r = int(np.argwhere(~np.isfinite(arr))[0][0])
         raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
     return arr
-
-
-def _is_real(v: Any) -> bool:
-    """A real number (Python or numpy int/float), not a bool."""
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
 
 
 def check_device(device: Any) -> torch.device:
@@ -175,7 +171,7 @@ def _history_from_json(history: Any) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {}
     for key in _HISTORY_KEYS:
         values = json_list(h[key], f"fitted.history.{key}")
-        if not all(v is None or _is_real(v) for v in values):
+        if not all(v is None or is_real(v) for v in values):
             raise InvalidInputError(f"fitted.history.{key} must hold numbers or null, got {values!r}")
         out[key] = [math.nan if v is None else float(v) for v in values]
     if len({len(v) for v in out.values()}) != 1:
@@ -267,10 +263,10 @@ class MLPAffordancePredictor(BaseEstimator):
             raise InvalidInputError(f"hidden_sizes must be a non-empty sequence of positive ints, got {self.hidden_sizes!r}")
         for name, lo_open in (("learning_rate", True), ("value_loss_beta", True), ("weight_decay", False)):
             v = getattr(self, name)
-            if not _is_real(v) or not math.isfinite(v) or (v <= 0 if lo_open else v < 0):
+            if not is_real(v) or not math.isfinite(v) or (v <= 0 if lo_open else v < 0):
                 bound = "> 0" if lo_open else ">= 0"
                 raise InvalidInputError(f"{name} must be a finite number {bound}, got {v!r}")
-        if not _is_real(self.validation_fraction) or not 0.0 <= self.validation_fraction < 1.0:
+        if not is_real(self.validation_fraction) or not 0.0 <= self.validation_fraction < 1.0:
             raise InvalidInputError(f"validation_fraction must be in [0, 1), got {self.validation_fraction!r}")
         for name in ("early_stopping", "standardize_values", "verbose"):
             if not isinstance(getattr(self, name), bool | np.bool_):
@@ -496,7 +492,8 @@ class MLPAffordancePredictor(BaseEstimator):
 
     # ------------------------------------------------------------------ persistence
     def _params_json(self) -> dict[str, Any]:
-        params = self.get_params(deep=False)
+        # numpy scalars (np.float32(1e-3) is a valid learning rate) as the Python numbers JSON holds
+        params = {k: v.item() if isinstance(v, np.generic) else v for k, v in self.get_params(deep=False).items()}
         params["measurements"] = measurements_to_json(check_measurement_names(self.measurements))
         params["hidden_sizes"] = [int(h) for h in self.hidden_sizes]
         return params

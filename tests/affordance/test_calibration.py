@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -95,19 +97,22 @@ def test_at_least_guarantee_holds_in_simulation() -> None:
     rng = np.random.default_rng(2)
     target, conf, reps = 0.8, 0.9, 200
     ok = found = 0
+    chosen: list[float] = []
     for _ in range(reps):
         p = rng.random(1500)
         y = (rng.random(1500) < p**2).astype(float)
         res = choose_threshold(p, y, target_rate=target, confidence=conf)
         if res.threshold is None:
-            ok += 1  # accepting nothing never violates the target
-            continue
+            continue  # no threshold is not a success: counted against ``found`` below
         found += 1
         t = res.threshold
         ok += (1 + t + t * t) / 3 >= target
+        chosen.append(t)
         assert res.bound >= target and res.n_accepted >= 50
-    assert ok / reps >= 0.86
-    assert found / reps >= 0.9  # and it is not vacuous: a threshold is found almost always
+    assert found / reps >= 0.95  # not vacuous: a threshold is found almost always
+    assert ok / reps >= conf - 0.04  # the guarantee, over all repetitions, with binomial slack
+    t_star = (np.sqrt(12 * target - 3) - 1) / 2  # root of (1 + t + t^2) / 3 = target
+    assert t_star < np.median(chosen) < t_star + 0.1  # and not needlessly conservative
 
 
 def test_at_least_meets_target_on_fresh_data() -> None:
@@ -123,19 +128,30 @@ def test_at_least_meets_target_on_fresh_data() -> None:
 
 
 def test_at_most_guarantee_holds_in_simulation() -> None:
-    """Violation probability s^2 for score s ~ U(0, 1); accept s <= t: rate E[s^2 | s <= t] = t^2 / 3."""
+    """Violation probability s^2 for score s ~ U(0, 1); accept s <= t: rate E[s^2 | s <= t] = t^2 / 3.
+
+    The oracle threshold for a rate <= 0.1 is t* = sqrt(0.3) ~ 0.548. "No threshold" is not
+    counted as a success: a threshold must be found almost always, violate the target in at
+    most ~(1 - confidence) of the repetitions, and not be needlessly conservative (median
+    close below t*).
+    """
     rng = np.random.default_rng(4)
     target, conf, reps = 0.1, 0.9, 200
-    ok = 0
+    t_star = np.sqrt(3 * target)
+    chosen = []
     for _ in range(reps):
         s = rng.random(1500)
         v = (rng.random(1500) < s**2).astype(float)
         res = choose_threshold(s, v, target_rate=target, confidence=conf, direction="at_most")
-        ok += res.threshold is None or res.threshold**2 / 3 <= target
         if res.threshold is not None:
             assert res.bound <= target
             np.testing.assert_array_equal(res.accept(s), s <= res.threshold)
-    assert ok / reps >= 0.86
+            chosen.append(res.threshold)
+    t = np.array(chosen)
+    assert t.size / reps >= 0.95
+    violations = int(np.sum(t**2 / 3 > target))
+    assert violations / reps <= 1 - conf + 0.04  # binomial slack over 200 repetitions
+    assert 0.85 * t_star < np.median(t) < t_star
 
 
 def test_no_threshold_when_target_unreachable() -> None:
@@ -166,3 +182,38 @@ def test_at_most_on_value_scores_uses_their_range() -> None:
     # accepted rate for s <= t is t / 6, so t must stay below 1.2
     assert res.threshold is not None and 0.6 < res.threshold < 1.2
     assert res.empirical_rate <= 0.2 and res.n_accepted == int((ngom_hat <= res.threshold).sum())
+
+
+def test_numpy_scalars_are_accepted_like_python_numbers() -> None:
+    rng = np.random.default_rng(7)
+    p = rng.random(800)
+    y = (rng.random(800) < p).astype(float)
+    ref = choose_threshold(p, y, 0.7, 0.9, min_accepted=50)
+    alt = choose_threshold(p, y, np.float32(0.7), np.float64(0.9), min_accepted=np.int64(50))
+    assert alt.threshold == ref.threshold and alt.n_accepted == ref.n_accepted
+    assert alt.target_rate == pytest.approx(0.7) and isinstance(alt.target_rate, float)
+    assert expected_calibration_error(y, p, n_bins=np.int32(5)) == expected_calibration_error(y, p, n_bins=5)
+    assert clopper_pearson_lower(3, 10, np.float32(0.9)) == pytest.approx(clopper_pearson_lower(3, 10, 0.9))
+
+
+@pytest.mark.parametrize(
+    ("call", "argument"),
+    [
+        (lambda: choose_threshold(["0.5", "0.7"], [1, 0], 0.5), "p_hat_heldout"),
+        (lambda: choose_threshold([0.5, 0.7], ["1", "0"], 0.5), "outcomes_heldout"),
+        (lambda: choose_threshold([0.5, 0.7], [1, 0], "0.5"), "target_rate"),
+        (lambda: choose_threshold([0.5, 0.7], [1, 0], 0.5, confidence="high"), "confidence"),
+        (lambda: choose_threshold([0.5, 0.7], [1, 0], 0.5, min_accepted=2.0), "min_accepted"),
+        (lambda: choose_threshold([0.5, 0.7], [1, 0], 0.5, thresholds=["a"]), "thresholds"),
+        (lambda: choose_threshold([0.5, 0.7], [1, 0], True), "target_rate"),
+        (lambda: brier_score("1", "0.5"), "y_true"),
+        (lambda: reliability_curve([1], ["0.5"]), "p_hat"),
+        (lambda: reliability_curve([1], [0.5], n_bins="10"), "n_bins"),
+        (lambda: clopper_pearson_lower(3, 10, "0.9"), "confidence"),
+        (lambda: clopper_pearson_upper("3", 10, 0.9), "k"),
+        (lambda: clopper_pearson_upper(11, 10, 0.9), "k and n"),
+    ],
+)
+def test_bad_types_are_typed_errors_naming_the_argument(call: Any, argument: str) -> None:
+    with pytest.raises(InvalidInputError, match=argument):
+        call()
