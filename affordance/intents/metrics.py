@@ -8,8 +8,18 @@ Four metrics, each a frozen pydantic model (so it can be written in an experimen
   predictor's samples (and optionally treating probability measurements as Bernoulli outcomes).
 - :class:`TotalVariation` and :class:`Wasserstein1`: distances between the predicted
   distribution of a measurement and a target distribution
-  (:class:`~affordance.intents.distribution.MatchesDistribution`), or, for a set intent, the
-  distance to the closest distribution supported inside the set.
+  (:class:`~affordance.intents.distribution.MatchesDistribution`), or, for a set intent
+  (any AllOf/AnyOf tree of set leaves), the exact distance from the predicted joint
+  distribution P to the closest distribution Q supported inside Y+:
+
+      TV(P, Y+) = min_{Q(Y+) = 1} TV(P, Q) = P(Y not in Y+)
+      W1(P, Y+) = min_{Q(Y+) = 1} W1(P, Q) = E_P[ d(Y, Y+) ]
+
+  (any Q on Y+ must receive the mass P puts outside Y+, and every coupling moves y at least
+  d(y, Y+); moving each sample to its nearest point of Y+ attains both). With samples, P is
+  the empirical distribution: TV is the fraction of samples outside the joint set, W1 the mean
+  distance of the samples to the set, d being :class:`SetDistance`'s (``norm="max"``: the
+  largest per-measurement shortfall; ``"euclidean"``), in the measurements' units.
 
 ``metric.distance(intent, Y, measurements)`` returns ``(n,)`` floats >= 0. A metric whose
 ``uses_samples`` is True wants the ``(k, n, m)`` output of ``predict_samples`` (an ``(n, m)``
@@ -237,6 +247,20 @@ class ViolationProbability(Metric):
         return np.clip(1.0 - p_in.reshape(k, n).mean(axis=0), 0.0, 1.0)
 
 
+def _names_distribution(intent: Intent) -> bool:
+    """Whether ``intent`` is, or has among its components, a ``MatchesDistribution``."""
+    if isinstance(intent, MatchesDistribution):
+        return True
+    if isinstance(intent, AllOf | AnyOf):
+        return any(_names_distribution(c) for c in intent.intents)
+    return False
+
+
+def _set_boxes(intent: Intent) -> tuple[Box, ...] | None:
+    """Y+ as boxes for a set intent; None when the intent names a target distribution."""
+    return None if _names_distribution(intent) else intent.boxes()
+
+
 def _combine_leaves(
     intent: Intent, leaf: Callable[[SingleMeasurementIntent], np.ndarray]
 ) -> np.ndarray:
@@ -269,9 +293,12 @@ class TotalVariation(Metric):
       measurement's bounds when finite, else over the range of that row's samples and the
       target, and TV = 1/2 sum_b |P(b) - Q(b)|.
 
-    Per set leaf (AtLeast/AtMost/Within), TV to the closest distribution supported on the
-    interval is the predicted mass outside it. ``AllOf`` takes the max over components and
-    ``AnyOf`` the min (each component on its own measurement's marginal).
+    For a set intent (AtLeast/AtMost/Within and any AllOf/AnyOf tree of them), TV to the
+    closest distribution supported in Y+ is exactly the predicted mass outside the joint set:
+    the fraction of the k samples outside Y+ (see the module docstring). A tree that mixes
+    ``MatchesDistribution`` leaves with set leaves has no joint target; there ``AllOf`` takes
+    the max over its components' distances and ``AnyOf`` the min (each component on its own
+    measurement's marginal).
     """
 
     kind: Literal["total_variation"] = "total_variation"
@@ -283,6 +310,12 @@ class TotalVariation(Metric):
         return self.samples
 
     def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        boxes = _set_boxes(intent)
+        if boxes is not None:
+            k, n, m = Y.shape
+            inside = boxes_contain(boxes, Y.reshape(k * n, m), measurements).reshape(k, n)
+            return (~inside).mean(axis=0)  # (n,) the mass outside Y+
+
         def leaf_tv(leaf: SingleMeasurementIntent) -> np.ndarray:
             j = measurement_index(measurements, leaf.measurement)
             col = Y[:, :, j]  # (k, n)
@@ -332,19 +365,32 @@ class Wasserstein1(Metric):
 
         W1 = sum_i |F_P(x_(i)) - F_Q(x_(i))| (x_(i+1) - x_(i)),
 
-    which is exact. A Bernoulli target q gives |p_bar - q| (as for TV). For a set leaf, W1 to the
-    closest distribution supported on the interval is the mean distance of the samples to it,
-    (1/k) sum_i dist(y^(i), [lo, hi]). ``AllOf`` takes the max over components, ``AnyOf`` the min.
+    which is exact. A Bernoulli target q gives |p_bar - q| (as for TV).
+
+    For a set intent (AtLeast/AtMost/Within and any AllOf/AnyOf tree of them), W1 to the
+    closest distribution supported in Y+ is exactly the mean distance of the samples to the
+    joint set, (1/k) sum_i d(y^(i), Y+), with d the :class:`SetDistance` of the same ``norm``
+    (``"max"``: the largest per-measurement shortfall, i.e. the ground metric is L-infinity;
+    ``"euclidean"``: L2), in the measurements' own units. For one interval this is
+    (1/k) sum_i dist(y^(i), [lo, hi]) under either norm. A tree that mixes
+    ``MatchesDistribution`` leaves with set leaves takes, for ``AllOf``, the max over its
+    components' distances and, for ``AnyOf``, the min.
     """
 
     kind: Literal["wasserstein1"] = "wasserstein1"
     samples: bool = True
+    norm: Literal["max", "euclidean"] = "max"
 
     @property
     def uses_samples(self) -> bool:
         return self.samples
 
     def _distance(self, intent: Intent, Y: np.ndarray, measurements: Sequence[Measurement]) -> np.ndarray:
+        if _set_boxes(intent) is not None:
+            k, n, m = Y.shape
+            d = SetDistance(norm=self.norm)._distance(intent, Y.reshape(k * n, m), measurements)
+            return d.reshape(k, n).mean(axis=0)  # (n,) mean distance of the samples to Y+
+
         def leaf_w1(leaf: SingleMeasurementIntent) -> np.ndarray:
             col = Y[:, :, measurement_index(measurements, leaf.measurement)]  # (k, n)
             if not isinstance(leaf, MatchesDistribution):

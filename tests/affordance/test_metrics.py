@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -262,3 +263,61 @@ def test_metrics_hash_and_compare() -> None:
     assert hash(SetDistance(scale={"x": 2.0, "y": 1.0})) == hash(SetDistance(scale={"y": 1.0, "x": 2.0}))
     assert SetDistance(scale={"x": 2.0}) == SetDistance(scale={"x": 2.0}) != SetDistance()
     assert len({ViolationProbability(), ViolationProbability(), ViolationProbability(bernoulli=True)}) == 2
+
+
+def test_tv_and_w1_of_a_conjunction_measure_the_joint_set() -> None:
+    """Two samples, each outside Y+ on a different measurement: the violation probability is
+    1, so the closest distribution on Y+ shares no mass with P (TV 1, not the per-measurement
+    0.5), and each sample must move 0.4 to reach Y+ (W1 0.4, not the per-measurement 0.2)."""
+    both = AllOf([AtLeast("x", 0.5), AtMost("y", 0.5)])
+    S = np.array([[[0.9, 0.9]], [[0.1, 0.1]]])  # (k=2, n=1, m=2)
+    assert both.distance(S, X_MS, ViolationProbability()).tolist() == [1.0]
+    assert both.distance(S, X_MS, TotalVariation()).tolist() == [1.0]
+    assert np.allclose(both.distance(S, X_MS, Wasserstein1()), [0.4])
+    assert np.allclose(both.distance(S, X_MS, Wasserstein1(norm="euclidean")), [0.4])
+    # one sample violating both bounds: max norm 0.4, euclidean 0.5 (a 0.3-0.4-0.5 triangle),
+    # one sample inside
+    S2 = np.array([[[0.2, 0.9]], [[0.6, 0.4]]])
+    assert both.distance(S2, X_MS, TotalVariation()).tolist() == [0.5]
+    assert np.allclose(both.distance(S2, X_MS, Wasserstein1()), [0.4 / 2])
+    assert np.allclose(both.distance(S2, X_MS, Wasserstein1(norm="euclidean")), [0.5 / 2])
+
+
+def test_tv_and_w1_of_a_disjunction_measure_the_union() -> None:
+    """Y+ = {x >= 0.5} or {y <= 0.5}: (0.2, 0.9) is 0.3 from the first, 0.4 from the second."""
+    either = AnyOf([AtLeast("x", 0.5), AtMost("y", 0.5)])
+    S = np.array([[[0.2, 0.9]], [[0.9, 0.9]], [[0.1, 0.1]]])  # outside, inside, inside
+    assert np.allclose(either.distance(S, X_MS, TotalVariation()), [1 / 3])
+    assert np.allclose(either.distance(S, X_MS, Wasserstein1()), [0.3 / 3])
+
+
+def _grid_oracle(samples: np.ndarray, inside: Any, norm: str) -> tuple[float, float]:
+    """(TV, W1) by brute force: membership by the predicate, nearest point of Y+ by a search
+    over a 0.005 grid of [-1, 2]^2 (each sample's distance is exact to one grid step)."""
+    g = np.linspace(-1.0, 2.0, 601)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    pts = pts[np.array([inside(p) for p in pts])]
+    tv = float(np.mean([not inside(s) for s in samples]))
+    gaps = np.abs(samples[:, None, :] - pts[None])  # (k, G, 2)
+    d = gaps.max(axis=2) if norm == "max" else np.sqrt((gaps**2).sum(axis=2))
+    dist = [0.0 if inside(s) else float(row.min()) for s, row in zip(samples, d, strict=True)]
+    return tv, float(np.mean(dist))
+
+
+@pytest.mark.parametrize("norm", ["max", "euclidean"])
+@pytest.mark.parametrize("seed", range(4))
+def test_tv_and_w1_of_set_intents_match_a_brute_force_oracle(norm: str, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    a, b, c = np.round(rng.uniform(0.1, 0.9, 3), 2)
+    intent = AnyOf([AllOf([AtLeast("x", a), AtMost("y", b)]), Within("x", 0.0, c - 0.1 if c > 0.2 else 0.1)])
+    hi_w = c - 0.1 if c > 0.2 else 0.1
+
+    def inside(p: np.ndarray) -> bool:
+        return bool((p[0] >= a and p[1] <= b) or (0.0 <= p[0] <= hi_w))
+
+    samples = rng.uniform(-0.5, 1.5, size=(12, 2))
+    tv, w1 = _grid_oracle(samples, inside, norm)
+    S = samples[:, None, :]
+    assert intent.distance(S, X_MS, TotalVariation()).tolist() == [tv]
+    assert intent.distance(S, X_MS, Wasserstein1(norm=norm))[0] == pytest.approx(w1, abs=0.006)
