@@ -122,6 +122,22 @@ def test_json_round_trip(intent: Intent) -> None:
     assert back == intent and type(back) is type(intent) and hash(back) == hash(intent)
 
 
+def member(intent: Intent, y: np.ndarray) -> bool:
+    """Whether the point y (m,) is in Y+, read off the intent tree by hand: an oracle
+    independent of ``boxes()``/``contains`` (which the metrics use)."""
+    if isinstance(intent, AllOf):
+        return all(member(c, y) for c in intent.intents)
+    if isinstance(intent, AnyOf):
+        return any(member(c, y) for c in intent.intents)
+    v = float(y[NAMES.index(intent.measurement)])
+    if isinstance(intent, AtLeast):
+        return v >= intent.threshold
+    if isinstance(intent, AtMost):
+        return v <= intent.threshold
+    assert isinstance(intent, Within)
+    return intent.low <= v <= intent.high
+
+
 @PROFILE
 @given(intents, arrays(np.float64, st.tuples(st.integers(1, 5), st.integers(1, 6), st.just(3)), elements=probs))
 def test_sample_metrics_properties(intent: Intent, S: np.ndarray) -> None:
@@ -130,10 +146,13 @@ def test_sample_metrics_properties(intent: Intent, S: np.ndarray) -> None:
         assert d.shape == (S.shape[1],) and np.all(d >= 0) and np.all(np.isfinite(d))
         looped = np.array([intent.distance(S[:, i : i + 1], MS, metric)[0] for i in range(S.shape[1])])
         assert np.allclose(d, looped, rtol=0, atol=1e-12)
-    inside = intent.contains(S.reshape(-1, 3), MS).reshape(S.shape[:2])  # (k, n)
-    viol = intent.distance(S, MS, ViolationProbability())
-    assert np.allclose(viol, 1.0 - inside.mean(axis=0))
-    assert np.all(viol <= 1.0)
+    k, n, _ = S.shape
+    outside = np.array([[not member(intent, S[i, j]) for j in range(n)] for i in range(k)])  # (k, n)
+    want = outside.mean(axis=0)  # the fraction of samples outside Y+, counted by hand
+    assert np.array_equal(intent.distance(S, MS, ViolationProbability()), want)
+    assert np.array_equal(intent.distance(S, MS, TotalVariation()), want)  # TV to Y+ = mass outside
+    w1 = intent.distance(S, MS, Wasserstein1())
+    assert np.array_equal(w1 == 0, want == 0)  # no transport needed iff every sample is inside
 
 
 @PROFILE
@@ -153,12 +172,21 @@ def test_w1_against_quantile_integral(col: np.ndarray, target: np.ndarray) -> No
         assert np.isclose(d[i], np.mean(np.abs(qa - qb)), atol=1e-9)
 
 
+off_edges = probs.filter(lambda x: abs(x * 5 - round(x * 5)) > 1e-9)  # bin edges at multiples of 0.2
+
+
 @PROFILE
-@given(arrays(np.float64, st.tuples(st.integers(1, 8), st.integers(1, 4)), elements=probs), probs)
-def test_tv_bounded_and_zero_for_identical(col: np.ndarray, q: float) -> None:
+@given(arrays(np.float64, st.tuples(st.integers(1, 8), st.integers(1, 4)), elements=off_edges), probs)
+def test_tv_matches_histograms_and_is_zero_for_identical(col: np.ndarray, q: float) -> None:
     ms = (Measurement("p", kind="probability"),)
-    for intent in (MatchesDistribution("p", bernoulli=q), MatchesDistribution("p", samples=col[:, 0])):
-        d = intent.distance(col[:, :, None], ms, TotalVariation(bins=5))
-        assert np.all((d >= 0) & (d <= 1 + 1e-12))
+    d = MatchesDistribution("p", bernoulli=q).distance(col[:, :, None], ms, TotalVariation(bins=5))
+    np.testing.assert_allclose(d, np.abs(col.mean(axis=0) - q), atol=1e-12)  # Bern(p_bar) vs Bern(q)
+    target = col[:, 0]
+    d = MatchesDistribution("p", samples=target).distance(col[:, :, None], ms, TotalVariation(bins=5))
+    edges = np.linspace(0.0, 1.0, 6)
+    q_hist = np.histogram(target, edges)[0] / target.size
+    for i in range(col.shape[1]):  # an independent histogram of each row's samples
+        p_hist = np.histogram(col[:, i], edges)[0] / col.shape[0]
+        assert np.isclose(d[i], 0.5 * np.abs(p_hist - q_hist).sum(), atol=1e-12)
     same = MatchesDistribution("p", samples=col[:, 0]).distance(col[:, :1, None], ms, TotalVariation(bins=5))
     assert np.allclose(same, 0.0)

@@ -54,8 +54,8 @@ def test_learns_synthetic_function() -> None:
     Xt, Yt, pt, _ = synthetic(1000, 1)
     est = MLPAffordancePredictor(MS, random_state=0, **FAST).fit(X, Y, groups=groups)
     P = est.predict(Xt)
-    assert P.shape == (1000, 2) and P.dtype == np.float64
-    assert ((P[:, 0] >= 0) & (P[:, 0] <= 1)).all()
+    assert P.shape == (1000, 2)
+    assert np.corrcoef(P[:, 0], pt)[0, 1] > 0.9  # the predicted probability tracks the true one
     eps = 1e-6
     bce = -np.mean(Yt[:, 0] * np.log(P[:, 0] + eps) + (1 - Yt[:, 0]) * np.log(1 - P[:, 0] + eps))
     base = Y[:, 0].mean()
@@ -179,7 +179,7 @@ def test_ensemble_is_distributional_and_round_trips(tmp_path: Path) -> None:
     S = ens.predict_samples(X[:50])
     assert S.shape == (3, 50, 2)
     np.testing.assert_allclose(ens.predict(X[:50]), S.mean(axis=0))
-    assert S[:, :, 0].std(axis=0).mean() > 0  # members disagree
+    assert np.abs(S[0] - S[1]).max() > 1e-3 and np.abs(S[1] - S[2]).max() > 1e-3  # members differ
     back = EnsembleAffordancePredictor.load(ens.save(tmp_path / "ens.gam"))
     np.testing.assert_array_equal(back.predict_samples(X[:50]), S)
     assert back.member_seeds_ == ens.member_seeds_
@@ -214,3 +214,28 @@ def test_predict_accepts_read_only_arrays_without_warning() -> None:
         warnings.simplefilter("error")
         out = p.predict(X)
     assert out.shape == (64, 1)
+
+
+@pytest.mark.parametrize("device", ["bogus", "cuda:99", "", 0, None])
+def test_device_is_validated_at_fit_not_in_the_constructor(device: object) -> None:
+    est = MLPAffordancePredictor(MS, device=device, **dict(FAST, max_steps=2))  # type: ignore[arg-type]
+    assert est.device == device  # the constructor only stores (scikit-learn convention)
+    X, Y, _, _ = synthetic(40, 0)
+    with pytest.raises(InvalidInputError, match=r"device") as info:
+        est.fit(X, Y)
+    assert repr(device) in str(info.value)
+    if device == "bogus":
+        assert "'cpu', 'cuda', 'cuda:<index>'" in str(info.value)
+
+
+def test_numpy_scalar_parameters_fit_and_save(tmp_path: Path) -> None:
+    X, Y, _, _ = synthetic(80, 0)
+    est = MLPAffordancePredictor(MS, hidden_sizes=(np.int64(8),), learning_rate=np.float32(1e-2),
+                                 max_steps=np.int64(5), batch_size=32, eval_every=5, random_state=np.int64(1)).fit(X, Y)
+    back = MLPAffordancePredictor.load(est.save(tmp_path / "m"))
+    np.testing.assert_array_equal(back.predict(X), est.predict(X))
+    assert back.learning_rate == pytest.approx(1e-2) and back.max_steps == 5
+    with pytest.raises(InvalidInputError, match="early_stopping must be True or False"):
+        MLPAffordancePredictor(MS, early_stopping="yes").fit(X, Y)  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError, match="learning_rate"):
+        MLPAffordancePredictor(MS, learning_rate=True).fit(X, Y)
