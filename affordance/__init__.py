@@ -4,7 +4,8 @@ An agent in state s considers an action a. A :class:`Measurement` names a conseq
 of taking a and then following a baseline policy pi_hat. A general intent
 (:mod:`affordance.intents`) names the desired values Y+; it is satisfied when a distance
 d(Y+, y_hat(s, a)) <= epsilon. Fit a predictor of y from rollouts
-(:func:`estimate_consequences` -> :class:`AffordanceDataset` -> :class:`MLPAffordancePredictor`)
+(:func:`estimate_consequences` -> :class:`AffordanceDataset` -> :class:`MLPAffordancePredictor`
+or :class:`GradientBoostingAffordancePredictor`)
 and filter candidate actions by the intent (:class:`affordance.filters.IntentFilter`).
 """
 
@@ -25,6 +26,7 @@ __all__ = [
     "CallablePolicy",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
+    "GradientBoostingAffordancePredictor",
     "MLPAffordancePredictor",
     "Measurement",
     "RandomPolicy",
@@ -34,11 +36,17 @@ __all__ = [
 __version__ = "0.1.0"
 
 if TYPE_CHECKING:
+    from affordance.boosting import GradientBoostingAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.mlp import MLPAffordancePredictor
 
-# The torch-backed predictors load on first use, so `import affordance.intents` stays light.
-_LAZY = {"MLPAffordancePredictor": "affordance.mlp", "EnsembleAffordancePredictor": "affordance.ensemble"}
+# The concrete predictors (torch, scikit-learn's boosting) load on first use, so
+# `import affordance.intents` stays light.
+_LAZY = {
+    "MLPAffordancePredictor": "affordance.mlp",
+    "EnsembleAffordancePredictor": "affordance.ensemble",
+    "GradientBoostingAffordancePredictor": "affordance.boosting",
+}
 
 
 def __getattr__(name: str) -> object:

@@ -38,6 +38,7 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
+from affordance._fit_inputs import check_features, check_targets, split_validation
 from affordance._persist import (
     json_dict,
     json_int,
@@ -48,12 +49,11 @@ from affordance._persist import (
     write_archive,
 )
 from affordance._validation import is_real
-from affordance.data import AffordanceDataset, validate_targets
+from affordance.data import AffordanceDataset
 from affordance.errors import (
     DatasetIntegrityError,
     InvalidInputError,
     MeasurementMismatchError,
-    NonFiniteError,
     NotFittedError,
     ShapeError,
 )
@@ -64,22 +64,6 @@ __all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_de
 PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
 PREDICTOR_FORMAT_VERSION = 1
 _PREDICT_CHUNK = 65_536
-
-
-def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np.ndarray:
-    """``X`` as a finite float64 ``(n, d)`` array; ``d`` must equal ``n_features`` when given."""
-    try:
-        arr = np.asarray(X, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{what} must be a numeric array: {exc}") from None
-    if arr.ndim != 2:
-        raise ShapeError(f"{what} must be 2-D (n_samples, n_features), got shape {arr.shape}")
-    if n_features is not None and arr.shape[1] != n_features:
-        raise ShapeError(f"{what} has {arr.shape[1]} features, but the predictor was fitted with {n_features}")
-    if not np.isfinite(arr).all():
-        r = int(np.argwhere(~np.isfinite(arr))[0][0])
-        raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
-    return arr
 
 
 def check_device(device: Any) -> torch.device:
@@ -136,28 +120,6 @@ class MAPNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.heads(self.trunk(self.input_norm(x)))
-
-
-def _split_validation(
-    n: int, fraction: float, groups: np.ndarray | None, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """(train_idx, val_idx); grouped (no group on both sides) when ``groups`` is given."""
-    if groups is None:
-        perm = rng.permutation(n)
-        n_val = max(1, round(fraction * n))
-        return np.sort(perm[n_val:]), np.sort(perm[:n_val])
-    uniq, codes = np.unique(groups, return_inverse=True)
-    codes = codes.reshape(-1)
-    if uniq.shape[0] < 2:
-        raise InvalidInputError("a grouped validation split needs at least 2 distinct groups")
-    sizes = np.bincount(codes)
-    order = rng.permutation(uniq.shape[0])
-    cum = np.cumsum(sizes[order])
-    n_val_groups = min(max(int(np.searchsorted(cum, max(1, round(fraction * n))) + 1), 1), uniq.shape[0] - 1)
-    is_val = np.zeros(uniq.shape[0], dtype=bool)
-    is_val[order[:n_val_groups]] = True
-    val_rows = is_val[codes]
-    return np.flatnonzero(~val_rows), np.flatnonzero(val_rows)
 
 
 _HISTORY_KEYS = ("step", "train_loss", "val_loss")
@@ -284,20 +246,7 @@ class MLPAffordancePredictor(BaseEstimator):
         return ms
 
     def _targets(self, Y: Any, ms: Sequence[Measurement], n: int) -> np.ndarray:
-        if Y is None:
-            raise InvalidInputError("fit(X, Y) needs Y (n, m), or pass an AffordanceDataset as X")
-        try:
-            arr = np.asarray(Y, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise InvalidInputError(f"Y must be a numeric array: {exc}") from None
-        if arr.ndim == 1 and len(ms) == 1:
-            arr = arr[:, None]
-        if arr.ndim != 2 or arr.shape != (n, len(ms)):
-            raise ShapeError(
-                f"Y must have shape ({n}, {len(ms)}) for measurements {[m.name for m in ms]}, got {arr.shape}"
-            )
-        validate_targets(arr, ms)
-        return arr
+        return check_targets(Y, ms, n)
 
     # ------------------------------------------------------------------ fit / predict
     def fit(self, X: Any, Y: Any = None, groups: Any = None) -> MLPAffordancePredictor:
@@ -346,7 +295,7 @@ class MLPAffordancePredictor(BaseEstimator):
         n, m = X.shape[0], len(ms)
         use_val = self.validation_fraction > 0
         if use_val:
-            tr, va = _split_validation(n, float(self.validation_fraction), groups, rng)
+            tr, va = split_validation(n, float(self.validation_fraction), groups, rng)
         else:
             tr, va = np.arange(n), np.arange(0)
         if tr.shape[0] < 2:

@@ -15,6 +15,7 @@ import numpy as np
 from affordance.measurements import Measurement
 
 if TYPE_CHECKING:
+    from affordance.boosting import GradientBoostingAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.mlp import MLPAffordancePredictor
 
@@ -22,6 +23,7 @@ __all__ = [
     "AffordancePredictor",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
+    "GradientBoostingAffordancePredictor",
     "MLPAffordancePredictor",
 ]
 
@@ -59,6 +61,7 @@ class DistributionalPredictor(AffordancePredictor, Protocol):
 _LAZY = {
     "MLPAffordancePredictor": "affordance.mlp",
     "EnsembleAffordancePredictor": "affordance.ensemble",
+    "GradientBoostingAffordancePredictor": "affordance.boosting",
 }
 
 

@@ -1,0 +1,76 @@
+"""Checks and splits of the training inputs every predictor shares (torch-free).
+
+``check_features`` validates X (n, d), ``check_targets`` validates Y (n, m) against the
+measurements, and ``split_validation`` draws the (optionally grouped) early-stopping split
+that :class:`~affordance.MLPAffordancePredictor` and
+:class:`~affordance.GradientBoostingAffordancePredictor` both use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from affordance.data import validate_targets
+from affordance.errors import InvalidInputError, NonFiniteError, ShapeError
+from affordance.measurements import Measurement
+
+__all__ = ["check_features", "check_targets", "split_validation"]
+
+
+def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np.ndarray:
+    """``X`` as a finite float64 ``(n, d)`` array; ``d`` must equal ``n_features`` when given."""
+    try:
+        arr = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{what} must be a numeric array: {exc}") from None
+    if arr.ndim != 2:
+        raise ShapeError(f"{what} must be 2-D (n_samples, n_features), got shape {arr.shape}")
+    if n_features is not None and arr.shape[1] != n_features:
+        raise ShapeError(f"{what} has {arr.shape[1]} features, but the predictor was fitted with {n_features}")
+    if not np.isfinite(arr).all():
+        r = int(np.argwhere(~np.isfinite(arr))[0][0])
+        raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
+    return arr
+
+
+def check_targets(Y: Any, ms: Sequence[Measurement], n: int) -> np.ndarray:
+    """``Y`` as a float64 ``(n, m)`` array valid for the measurements (a 1-D Y for m = 1)."""
+    if Y is None:
+        raise InvalidInputError("fit(X, Y) needs Y (n, m), or pass an AffordanceDataset as X")
+    try:
+        arr = np.asarray(Y, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"Y must be a numeric array: {exc}") from None
+    if arr.ndim == 1 and len(ms) == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape != (n, len(ms)):
+        raise ShapeError(
+            f"Y must have shape ({n}, {len(ms)}) for measurements {[m.name for m in ms]}, got {arr.shape}"
+        )
+    validate_targets(arr, ms)
+    return arr
+
+
+def split_validation(
+    n: int, fraction: float, groups: np.ndarray | None, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(train_idx, val_idx); grouped (no group on both sides) when ``groups`` is given."""
+    if groups is None:
+        perm = rng.permutation(n)
+        n_val = max(1, round(fraction * n))
+        return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    uniq, codes = np.unique(groups, return_inverse=True)
+    codes = codes.reshape(-1)
+    if uniq.shape[0] < 2:
+        raise InvalidInputError("a grouped validation split needs at least 2 distinct groups")
+    sizes = np.bincount(codes)
+    order = rng.permutation(uniq.shape[0])
+    cum = np.cumsum(sizes[order])
+    n_val_groups = min(max(int(np.searchsorted(cum, max(1, round(fraction * n))) + 1), 1), uniq.shape[0] - 1)
+    is_val = np.zeros(uniq.shape[0], dtype=bool)
+    is_val[order[:n_val_groups]] = True
+    val_rows = is_val[codes]
+    return np.flatnonzero(~val_rows), np.flatnonzero(val_rows)
