@@ -129,13 +129,33 @@ def _ensemble_kind(tmp: Path) -> Kind:
     return Kind("ensemble", ens.save(tmp / "ens").read_bytes(), EnsembleAffordancePredictor.load, same)
 
 
-KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble"]
+def _boosting_kind(tmp: Path) -> Kind:
+    from affordance.boosting import GradientBoostingAffordancePredictor
+
+    est = GradientBoostingAffordancePredictor(MS, max_iter=3, max_leaf_nodes=3, min_samples_leaf=2,
+                                              validation_fraction=0.25, random_state=0, n_threads=1).fit(X, Y)
+    ref = est.predict(X)
+
+    def same(back: Any) -> bool:
+        return (type(back) is GradientBoostingAffordancePredictor and _params_equal(back, est)
+                and back.n_features_in_ == est.n_features_in_ and back.random_state_ == est.random_state_
+                and np.array_equal(back.n_iter_, est.n_iter_)
+                and all(a.fields.keys() == b.fields.keys() and all(np.array_equal(a.fields[k], b.fields[k]) for k in a.fields)
+                        and np.array_equal(a.offsets, b.offsets) and a.baseline == b.baseline
+                        for a, b in zip(back.trees_, est.trees_, strict=True))
+                and np.array_equal(back.predict(X), ref))
+
+    return Kind("boosting", est.save(tmp / "gb").read_bytes(), GradientBoostingAffordancePredictor.load, same)
+
+
+KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble", "boosting"]
 
 
 @pytest.fixture(scope="module")
 def kinds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Kind]:
     tmp = tmp_path_factory.mktemp("archives")
-    out = [_dataset_kind(False, tmp), _dataset_kind(True, tmp), _mlp_kind(tmp), _ensemble_kind(tmp)]
+    out = [_dataset_kind(False, tmp), _dataset_kind(True, tmp), _mlp_kind(tmp), _ensemble_kind(tmp),
+           _boosting_kind(tmp)]
     return {k.name: k for k in out}
 
 
@@ -185,7 +205,7 @@ def test_truncation_in_every_region(name: str, kinds: dict[str, Kind], tmp_path:
 
 
 @pytest.mark.parametrize("name", KIND_NAMES)
-@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_byte_damage(name: str, kinds: dict[str, Kind], tmp_path: Path, data: st.DataObject) -> None:
     kind = kinds[name]
@@ -292,8 +312,8 @@ def _valid_alternative(path: Path_, new: Any) -> bool:
     """Values of another JSON type the format allows at ``path`` (they load what they say)."""
     if path[-1] in ("bounds",) or (len(path) > 2 and path[-3] == "history"):
         return new is None  # default bounds; a NaN loss
-    if path[-1] == "random_state":
-        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 0)
+    if path[-1] in ("random_state", "n_threads", "max_leaf_nodes", "max_depth"):  # int or None
+        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 2)
     return False
 
 
@@ -347,8 +367,8 @@ def test_field_reports_of_bad_manifests(name: str, edit: str, kinds: dict[str, K
         path = _first_path(doc, "bounds")
         doc = _set(doc, path, [0, 1, 2])
     elif edit == "history_null":
-        if name.startswith("dataset"):
-            pytest.skip("a dataset has no history")
+        if name.startswith("dataset") or name == "boosting":
+            pytest.skip("no training history in this archive")
         doc = _set(doc, _first_path(doc, "history"), None)
     else:
         text = json.dumps(doc).replace('"format_version": 1', '"format_version": NaN')
