@@ -65,6 +65,7 @@ from affordance._validation import check_int, check_real
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     DatasetIntegrityError,
+    IncompatibleLayoutError,
     InvalidInputError,
     MeasurementMismatchError,
     NotFittedError,
@@ -72,7 +73,13 @@ from affordance.errors import (
 )
 from affordance.measurements import Measurement, check_measurement_names
 
-__all__ = ["BOOSTING_FORMAT", "NODE_LAYOUT", "GradientBoostingAffordancePredictor", "TreeEnsemble"]
+__all__ = [
+    "BOOSTING_FORMAT",
+    "NODE_LAYOUT",
+    "GradientBoostingAffordancePredictor",
+    "IncompatibleLayoutError",
+    "TreeEnsemble",
+]
 
 BOOSTING_FORMAT = "gam.gradient_boosting_affordance_predictor"
 BOOSTING_FORMAT_VERSION = 1
@@ -85,10 +92,6 @@ NODE_LAYOUT: tuple[tuple[str, str], ...] = (
 )
 """scikit-learn's ``PREDICTOR_RECORD_DTYPE`` (field, dtype) as of 1.9.1: the layout stored."""
 _PREDICT_CHUNK = 8192
-
-
-class IncompatibleLayoutError(DatasetIntegrityError):
-    """Trees laid out differently from :data:`NODE_LAYOUT` (another scikit-learn version)."""
 
 
 def _sklearn_layout() -> tuple[tuple[str, str], ...]:

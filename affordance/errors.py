@@ -15,6 +15,7 @@ __all__ = [
     "CheckFailedError",
     "DatasetError",
     "DatasetIntegrityError",
+    "IncompatibleLayoutError",
     "InvalidInputError",
     "InvalidIntentError",
     "InvalidMeasurementError",
@@ -79,6 +80,11 @@ class DatasetError(PersistenceError):
 
 class DatasetIntegrityError(DatasetError):
     """A dataset on disk is truncated, tampered with, or does not match its manifest."""
+
+
+class IncompatibleLayoutError(DatasetIntegrityError):
+    """A saved model stores its arrays in a layout this library (or the installed
+    scikit-learn) does not read, e.g. trees written with another scikit-learn version."""
 
 
 class CheckFailedError(AffordanceError, AssertionError):

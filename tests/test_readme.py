@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -27,5 +29,12 @@ def test_readme_quickstart_runs() -> None:
     namespace: dict[str, object] = {}
     for block in blocks:
         exec(compile(block, str(README), "exec"), namespace)
-    mask = namespace["mask"]
-    assert mask.dtype == bool and mask.shape == (namespace["X"].shape[0],)  # type: ignore[attr-defined]
+    mask = np.asarray(namespace["mask"])
+    Y_hat = np.asarray(namespace["Y_hat"])  # (n, 3): success, drop, ngom
+    X = np.asarray(namespace["X"])
+    # the filter is strategy IV on the predictions, recomputed by hand
+    np.testing.assert_array_equal(mask, (Y_hat[:, 0] >= 0.8) & (Y_hat[:, 2] <= 0.2))
+    # and the predictor learned the planted signal: P(success) = sigmoid(x0), ngom = 0.1 |x1|
+    assert np.corrcoef(Y_hat[:, 0], 1 / (1 + np.exp(-X[:, 0])))[0, 1] > 0.9
+    assert np.mean(np.abs(Y_hat[:, 2] - 0.1 * np.abs(X[:, 1]))) < 0.02
+    assert 0.0 < mask.mean() < 0.5  # the intent is selective, and some candidates pass

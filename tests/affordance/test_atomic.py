@@ -1,0 +1,112 @@
+"""affordance.atomic: all-or-nothing writes, typed errors naming the path."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from affordance.atomic import write_bytes_atomic, write_json_atomic, write_text_atomic
+from affordance.errors import AffordanceError, InvalidInputError, PersistenceError
+
+
+def test_writes_create_parents_and_replace(tmp_path: Path) -> None:
+    target = tmp_path / "a" / "b" / "out.bin"
+    write_bytes_atomic(target, b"first")
+    assert target.read_bytes() == b"first"
+    write_bytes_atomic(str(target), bytearray(b"second"))  # str paths and bytes-likes work too
+    assert target.read_bytes() == b"second"
+    write_text_atomic(tmp_path / "t.txt", "grüße\n")
+    assert (tmp_path / "t.txt").read_bytes() == "grüße\n".encode()
+    assert sorted(p.name for p in target.parent.iterdir()) == ["out.bin"]  # no temp file left
+
+
+def test_json_layout(tmp_path: Path) -> None:
+    write_json_atomic(tmp_path / "x.json", {"b": [1, 2.5], "a": {"z": None, "y": True}})
+    text = (tmp_path / "x.json").read_text()
+    assert text == '{\n  "a": {\n    "y": true,\n    "z": null\n  },\n  "b": [\n    1,\n    2.5\n  ]\n}\n'
+    assert json.loads(text) == {"a": {"y": True, "z": None}, "b": [1, 2.5]}
+
+
+@pytest.mark.parametrize("bad", [{"x": float("nan")}, {"x": float("inf")}, {"x": object()}])
+def test_json_refuses_what_json_cannot_hold_and_writes_nothing(tmp_path: Path, bad: object) -> None:
+    with pytest.raises(InvalidInputError, match=r"x\.json"):
+        write_json_atomic(tmp_path / "x.json", bad)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_wrong_payload_types(tmp_path: Path) -> None:
+    with pytest.raises(InvalidInputError, match="data must be bytes, got str"):
+        write_bytes_atomic(tmp_path / "x", "text")  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError, match="text must be a str, got bytes"):
+        write_text_atomic(tmp_path / "x", b"raw")  # type: ignore[arg-type]
+
+
+def test_unwritable_paths_raise_persistence_error_naming_the_path(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("I am a file")
+    with pytest.raises(PersistenceError, match=r"cannot write '.*file/child/out\.json'") as info:
+        write_json_atomic(blocker / "child" / "out.json", {})
+    assert isinstance(info.value, OSError) and isinstance(info.value, AffordanceError)
+    with pytest.raises(PersistenceError, match="it is a directory"):
+        write_bytes_atomic(tmp_path, b"x")
+    assert blocker.read_text() == "I am a file"
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root ignores permission bits")
+def test_permission_denied_is_a_persistence_error(tmp_path: Path) -> None:
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        with pytest.raises(PersistenceError, match="locked"):
+            write_text_atomic(locked / "x.txt", "no")
+    finally:
+        locked.chmod(0o700)
+
+
+def test_failure_before_the_rename_keeps_the_old_file_and_no_temp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "keep.txt"
+    write_text_atomic(target, "old")
+
+    def full_disk(fd: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(PersistenceError, match=r"keep\.txt.*No space left"):
+        write_text_atomic(target, "new")
+    monkeypatch.undo()
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
+
+
+def test_an_interrupt_propagates_unchanged_and_cleans_up(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "keep.txt"
+    write_text_atomic(target, "old")
+
+    def interrupted(src: str, dst: str) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_text_atomic(target, "new")
+    monkeypatch.undo()
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
+
+
+def test_temp_file_lives_beside_the_target(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rename stays on one file system: the temporary file is ``.<name>.<random>.tmp`` in the folder."""
+    seen: list[str] = []
+    real_replace = os.replace
+
+    def spy(src: str, dst: str) -> None:
+        seen.append(src)
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    write_bytes_atomic(tmp_path / "out.bin", b"x")
+    (src,) = seen
+    assert Path(src).parent == tmp_path and Path(src).name.startswith(".out.bin.") and src.endswith(".tmp")
