@@ -25,11 +25,14 @@ from typing import Any
 import numpy as np
 
 from affordance._persist import (
+    json_dict,
+    json_int,
     measurements_from_json,
     measurements_to_json,
     read_archive,
     write_archive,
 )
+from affordance._validation import check_int, check_real
 from affordance.errors import (
     DatasetIntegrityError,
     InvalidInputError,
@@ -252,8 +255,7 @@ class AffordanceDataset:
         Groups are visited in a random order (from ``seed``) and moved to the test side until it
         holds at least ``round(test_size * n)`` rows; each side keeps at least one group.
         """
-        if not (isinstance(test_size, float | int) and 0.0 < float(test_size) < 1.0):
-            raise InvalidInputError(f"test_size must be a fraction in (0, 1), got {test_size!r}")
+        test_size = check_real(test_size, "test_size", low=0.0, high=1.0, low_open=True, high_open=True)
         codes, sizes = self._group_codes()
         n_groups = sizes.shape[0]
         if n_groups < 2:
@@ -282,8 +284,7 @@ class AffordanceDataset:
         Groups are shuffled by ``seed`` and then assigned, largest first, to the fold with the
         fewest rows so far, which balances fold sizes.
         """
-        if not isinstance(k, int) or k < 2:
-            raise InvalidInputError(f"k must be an integer >= 2, got {k!r}")
+        k = check_int(k, "k", minimum=2)
         codes, sizes = self._group_codes()
         n_groups = sizes.shape[0]
         if n_groups < k:
@@ -332,19 +333,29 @@ class AffordanceDataset:
             path, expected_format=DATASET_FORMAT, supported_versions=[DATASET_FORMAT_VERSION]
         )
         where = repr(str(path))
-        for key in ("X", "Y"):
-            if key not in arrays:
-                raise DatasetIntegrityError(f"{where}: array {key!r} is missing")
-        n, d = manifest.get("n_rows"), manifest.get("n_features")
-        if arrays["X"].shape != (n, d):
-            raise DatasetIntegrityError(
-                f"{where}: X has shape {arrays['X'].shape}, manifest says ({n}, {d})"
-            )
         try:
-            measurements = measurements_from_json(manifest["measurements"])
-            extras = {k.removeprefix("extras."): v for k, v in arrays.items() if k.startswith("extras.")}
-            return cls(arrays["X"], arrays["Y"], measurements, groups=arrays.get("groups"),
-                       metadata=manifest.get("metadata", {}), extras=extras)
+            return cls._from_archive(manifest, arrays)
         except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
             raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
 
+    @classmethod
+    def _from_archive(cls, manifest: dict[str, Any], arrays: dict[str, np.ndarray]) -> AffordanceDataset:
+        """The dataset a verified archive describes; InvalidInputError for any inconsistency."""
+        for key in ("X", "Y"):
+            if key not in arrays:
+                raise InvalidInputError(f"array {key!r} is missing")
+        unexpected = sorted(k for k in arrays if k not in ("X", "Y", "groups") and not k.startswith("extras."))
+        if unexpected:
+            raise InvalidInputError(f"unexpected arrays {unexpected}")
+        n = json_int(manifest.get("n_rows"), "n_rows", minimum=0)
+        d = json_int(manifest.get("n_features"), "n_features", minimum=0)
+        if arrays["X"].shape != (n, d):
+            raise InvalidInputError(f"X has shape {arrays['X'].shape}, manifest says ({n}, {d})")
+        for key in ("X", "Y"):
+            if arrays[key].dtype != np.float64:
+                raise InvalidInputError(f"{key} has dtype {arrays[key].dtype}, expected float64")
+        measurements = measurements_from_json(manifest.get("measurements"))
+        metadata = json_dict(manifest.get("metadata"), "metadata")
+        extras = {k.removeprefix("extras."): v for k, v in arrays.items() if k.startswith("extras.")}
+        return cls(arrays["X"], arrays["Y"], measurements, groups=arrays.get("groups"),
+                   metadata=metadata, extras=extras)

@@ -15,12 +15,14 @@ __all__ = [
     "CheckFailedError",
     "DatasetError",
     "DatasetIntegrityError",
+    "IncompatibleLayoutError",
     "InvalidInputError",
     "InvalidIntentError",
     "InvalidMeasurementError",
     "MeasurementMismatchError",
     "NonFiniteError",
     "NotFittedError",
+    "PersistenceError",
     "ShapeError",
     "UnknownMeasurementError",
 ]
@@ -65,12 +67,24 @@ class NotFittedError(AffordanceError, _SklearnNotFittedError):
     """A predictor was used before ``fit``. Also a scikit-learn ``NotFittedError``."""
 
 
-class DatasetError(AffordanceError, OSError):
-    """A dataset could not be written or read."""
+class PersistenceError(AffordanceError, OSError):
+    """A file could not be written or read (a parent that is a file, no permission, a full disk).
+
+    Raised by :mod:`affordance.atomic`; the message names the path.
+    """
+
+
+class DatasetError(PersistenceError):
+    """A dataset or a saved predictor could not be written or read."""
 
 
 class DatasetIntegrityError(DatasetError):
     """A dataset on disk is truncated, tampered with, or does not match its manifest."""
+
+
+class IncompatibleLayoutError(DatasetIntegrityError):
+    """A saved model stores its arrays in a layout this library (or the installed
+    scikit-learn) does not read, e.g. trees written with another scikit-learn version."""
 
 
 class CheckFailedError(AffordanceError, AssertionError):

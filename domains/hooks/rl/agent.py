@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from affordance._persist import read_archive
+from affordance.archive import read_archive
 from affordance.errors import DatasetError
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError

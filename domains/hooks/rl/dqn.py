@@ -59,7 +59,7 @@ import gymnasium
 import numpy as np
 from pydantic import Field, model_validator
 
-from affordance._persist import read_archive, write_archive
+from affordance.archive import read_archive, write_archive
 from affordance.errors import DatasetError
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import HookDomainError, InvalidConfigError
