@@ -54,7 +54,7 @@ def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
     import domains.hooks.experiments.labels as labels
 
     real = labels.rollout_chunk
-    monkeypatch.setattr(labels, "rollout_chunk", lambda j, rows: calls.append(list(rows)) or real(j, rows))
+    monkeypatch.setattr(labels, "rollout_chunk", lambda j, rows, *state: calls.append(list(rows)) or real(j, rows, *state))
     second = label_policy(table, job, tmp_path / "b.npz", chunk_rows=4)
     assert [0, 1, 2, 3] not in calls and len(calls) == len(range(4, len(table), 4))
     np.testing.assert_array_equal(first.Y, second.Y)

@@ -1,6 +1,6 @@
 """``gam run``: the end-to-end GAM pipeline on a small embedded default.
 
-    gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0
+    gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0 [--backend ray [--address A]]
             [--stages collect,label,map,evaluate,report] [--redo STAGES] [--force]
             [--runs-dir runs]
 
@@ -15,7 +15,6 @@ the defaults; the flags given explicitly override it.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
@@ -34,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.config import RunConfig
     from domains.hooks.experiments.pipeline import run_pipeline
+    from domains.hooks.parallel import executor_options
 
     data = {}
     if args.config:
@@ -51,7 +51,7 @@ def _run(args: argparse.Namespace) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
-    workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
+    workers = executor_options(args)
     summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=workers,
                            force=args.force, progress=not args.no_progress, redo=redo)
     print()
@@ -66,6 +66,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.parallel import add_executor_arguments
+
     p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--name", default=None, help="run folder name (default 'default')")
@@ -73,9 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grasps", type=int, default=None, help="stable TAGs to collect (default 1500)")
     p.add_argument("--seed", type=int, default=None, help="root seed; every stage seed derives from it (default 0)")
     p.add_argument("--n-seeds", type=int, default=None, help="evaluation seeds (default 3)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes for collection and rollouts (default: the usable CPUs; "
-                        "results do not depend on it)")
+    add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
     p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")

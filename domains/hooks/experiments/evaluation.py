@@ -33,6 +33,7 @@ from affordance.calibration import clopper_pearson_lower, clopper_pearson_upper
 from affordance.filters import PAPER_INTENTS, IntentFilter
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
+from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import make_baseline
 
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "summarise_case"]
@@ -89,7 +90,7 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[st
 
 
 def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: list[np.ndarray],
-              seeds: list[int], workers: int, progress: bool) -> list[np.ndarray]:
+              seeds: list[int], workers: int | ExecutorOptions, progress: bool) -> list[np.ndarray]:
     """Fresh outcomes (len(rows), 3) of one rollout of ``policy`` from each TAG row, per seed."""
     step = config.label.chunk_rows
     work: list[tuple[RolloutJob, np.ndarray]] = []
@@ -115,7 +116,8 @@ def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: li
 
 
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
-                      config: RunConfig, out: Path, workers: int = 1, progress: bool = True) -> dict[str, Any]:
+                      config: RunConfig, out: Path, workers: int | ExecutorOptions = 1,
+                      progress: bool = True) -> dict[str, Any]:
     """Run every case of ``config.evaluate`` (module docstring); write ``out/outcomes-<p>.npz``
     (realised outcomes with the MAP's predictions, for calibration plots); return the results."""
     ev = config.evaluate

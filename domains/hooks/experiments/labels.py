@@ -15,16 +15,15 @@ whatever the chunking or the worker count. The label set of policy p is saved as
 
 Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` as it
 finishes, so an interrupted stage resumes at the first missing chunk. ``workers > 1`` spreads
-chunks over spawned processes; each builds its own environment. Only the parent writes.
+chunks over workers (:mod:`domains.hooks.parallel`: spawned processes or Ray); each builds its
+own environment once. Only the parent writes.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import shutil
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,10 @@ from affordance import AffordanceDataset
 from affordance.errors import DatasetError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.split import SPLITS, assign_splits
+from domains.hooks.parallel import ExecutorOptions, executor_for, imap
 from domains.hooks.sim.errors import InvalidConfigError
-from domains.hooks.threads import single_threaded_blas
 
-__all__ = ["RolloutJob", "TAGTable", "label_policy", "load_tags", "run_rollouts"]
+__all__ = ["RolloutJob", "RolloutTask", "TAGTable", "label_policy", "load_tags", "rollout_chunk", "run_rollouts"]
 
 
 @dataclass(frozen=True)
@@ -95,24 +94,41 @@ class RolloutJob:
     seed: int
 
 
-_CACHE: dict[tuple[Any, ...], Any] = {}
+@dataclass(frozen=True)
+class RolloutTask:
+    """The rollouts' :class:`~domains.hooks.parallel.WorkerTask`: ``setup`` builds the
+    environment of (``task``, ``max_actions``) and reads the TAG dataset at ``tags_path`` once
+    per worker; ``run(state, (job, rows))`` is :func:`rollout_chunk`."""
+
+    tags_path: str
+    task: str
+    max_actions: int
+
+    @classmethod
+    def of(cls, job: RolloutJob) -> RolloutTask:
+        return cls(job.tags_path, job.task, job.max_actions)
+
+    def setup(self) -> tuple[Any, TAGTable]:
+        from domains.hooks.experiments.rollouts import HookRolloutSimulator
+        from domains.hooks.rl.env import HookDisentangleEnv
+
+        env = HookDisentangleEnv(task=self.task, action_space="CM", max_actions=self.max_actions)
+        return HookRolloutSimulator(env), load_tags(self.tags_path)
+
+    def run(self, state: tuple[Any, TAGTable], item: tuple[RolloutJob, Sequence[int] | np.ndarray]) -> ChunkResult:
+        job, rows = item
+        if RolloutTask.of(job) != self:
+            raise InvalidConfigError(f"a rollout job for {RolloutTask.of(job)} reached a worker built for {self}")
+        return rollout_chunk(job, rows, state)
 
 
-def _simulator_and_table(job: RolloutJob) -> tuple[Any, TAGTable]:
-    from domains.hooks.experiments.rollouts import HookRolloutSimulator
-    from domains.hooks.rl.env import HookDisentangleEnv
-
-    key = (job.tags_path, job.task, job.max_actions)
-    if key not in _CACHE:
-        _CACHE.clear()
-        env = HookDisentangleEnv(task=job.task, action_space="CM", max_actions=job.max_actions)
-        _CACHE[key] = (HookRolloutSimulator(env), load_tags(job.tags_path))
-    sim, table = _CACHE[key]
-    return sim, table
+ChunkResult = tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]
 
 
-def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """Roll ``job.policy`` out ``job.n_rollouts`` times from each TAG row.
+def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray,
+                  state: tuple[Any, TAGTable] | None = None) -> ChunkResult:
+    """Roll ``job.policy`` out ``job.n_rollouts`` times from each TAG row, on ``state`` (a
+    worker's simulator and TAG table, :meth:`RolloutTask.setup`; built here if None).
 
     Returns (rows (k,), Y mean (k, 3), Y std (k, 3), flags): flags ``unstable`` and
     ``out_of_workspace`` (k,) are the mean over rollouts of those episode flags."""
@@ -121,7 +137,7 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
     from domains.hooks.rl.baselines import make_baseline
     from domains.hooks.rl.env import GraspStart
 
-    sim, table = _simulator_and_table(job)
+    sim, table = state if state is not None else RolloutTask.of(job).setup()
     policy = make_baseline(job.policy, slm_lift_height=job.slm_lift_height)
     row_list = [int(i) for i in rows]
     states = [SceneState(int(table.scene_ids[i]), table.scene_states[int(table.scene_ids[i])]) for i in row_list]
@@ -142,40 +158,25 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray) -> tuple[np
 
 def run_rollouts(
     work: Sequence[tuple[RolloutJob, Sequence[int] | np.ndarray]],
-    on_chunk: Callable[[int, tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]], None],
-    workers: int = 1,
+    on_chunk: Callable[[int, ChunkResult], None],
+    workers: int | ExecutorOptions = 1,
     progress: bool = True,
     desc: str = "rollouts",
 ) -> None:
-    """Run every work item ``(job, rows)`` (:func:`rollout_chunk`) in ``workers`` spawned
-    processes (in-process for 1) and hand each result to ``on_chunk(item_index, result)`` in
-    the parent as soon as it finishes. One pool serves every item, so the workers build their
-    environment and read the TAG dataset once."""
-    from tqdm.auto import tqdm
-
-    if workers < 1:
-        raise InvalidConfigError(f"workers must be >= 1, got {workers}")
-    total = sum(len(rows) * job.n_rollouts for job, rows in work)
-    bar = tqdm(total=total, unit="rollout", desc=desc, disable=not progress, dynamic_ncols=True)
-    try:
-        if workers == 1 or len(work) <= 1:
-            for k, (job, rows) in enumerate(work):
-                on_chunk(k, rollout_chunk(job, rows))
-                bar.update(len(rows) * job.n_rollouts)
-            return
-        with single_threaded_blas(), ProcessPoolExecutor(
-                max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            running: dict[Future[Any], int] = {
-                pool.submit(rollout_chunk, job, rows): k for k, (job, rows) in enumerate(work)}
-            while running:
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    k = running.pop(fut)
-                    on_chunk(k, fut.result())
-                    job, rows = work[k]
-                    bar.update(len(rows) * job.n_rollouts)
-    finally:
-        bar.close()
+    """Run every work item ``(job, rows)`` (:func:`rollout_chunk`) on ``workers`` (a count of
+    local processes, in-process for 1, or :class:`~domains.hooks.parallel.ExecutorOptions`)
+    and hand each result to ``on_chunk(item_index, result)`` in the parent as soon as it
+    finishes. One pool serves every item, so each worker builds its environment and reads the
+    TAG dataset once; every job must share ``tags_path``, ``task`` and ``max_actions``."""
+    options = executor_for(workers)
+    if not work:
+        return
+    tasks = {RolloutTask.of(job) for job, _ in work}
+    if len(tasks) > 1:
+        raise InvalidConfigError(f"one run_rollouts call serves one TAG dataset and environment, got {sorted(map(str, tasks))}")
+    for k, result in imap(tasks.pop(), work, options, weight=lambda it: len(it[1]) * it[0].n_rollouts,
+                          progress=progress, desc=desc, unit="rollout"):
+        on_chunk(k, result)
 
 
 def _labels_dataset(table: TAGTable, job: RolloutJob, rows: np.ndarray, Y: np.ndarray, Y_std: np.ndarray,
@@ -197,7 +198,7 @@ def label_policy(
     job: RolloutJob,
     out: Path,
     chunk_rows: int,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     progress: bool = True,
 ) -> AffordanceDataset:
     """Label every TAG of ``table`` with ``job.policy``; write ``out`` (a ``.npz`` archive).
@@ -226,7 +227,7 @@ def label_policy(
                 f.unlink()
     todo = [k for k in range(len(chunks)) if k not in done]
 
-    def keep(i: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
+    def keep(i: int, result: ChunkResult) -> None:
         k = todo[i]
         rows, Y, Y_std, flags = result
         part = _labels_dataset(table, job, rows, Y, Y_std, flags)

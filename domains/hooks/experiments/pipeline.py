@@ -32,6 +32,7 @@ from typing import Any
 from affordance import AffordanceDataset
 from affordance.errors import AffordanceError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.parallel import ExecutorOptions, executor_for
 from domains.hooks.sim.errors import HookDomainError
 
 __all__ = ["RunFolder", "RunSummary", "run_pipeline", "write_json", "write_text"]
@@ -165,7 +166,7 @@ def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
     return False
 
 
-def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.grasping.collect import DEFAULT_GENERATOR, CollectConfig, collect
     from domains.hooks.grasping.split import SplitConfig
 
@@ -183,7 +184,7 @@ def _tags(folder: RunFolder) -> Any:
     return load_tags(folder.tags)
 
 
-def _stage_label(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_label(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.labels import RolloutJob, label_policy
 
     table = _tags(folder)
@@ -198,14 +199,14 @@ def _labels(folder: RunFolder, config: RunConfig) -> dict[str, AffordanceDataset
     return {p: AffordanceDataset.load(folder.label_file(p)) for p in config.label.policies}
 
 
-def _stage_map(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_map(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.map_training import train_maps
 
     metrics = train_maps(_labels(folder, config), folder.maps, config.map, config.resolved_seeds.map)
     write_json(folder.maps / "metrics.json", metrics)
 
 
-def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from affordance import MLPAffordancePredictor
     from domains.hooks.experiments.evaluation import evaluate_policies
 
@@ -215,13 +216,13 @@ def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress
     write_json(folder.evaluation / "results.json", results)
 
 
-def _stage_report(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_report(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.report import write_report
 
     write_report(folder, config)
 
 
-_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, int, bool], None]] = {
+_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, ExecutorOptions, bool], None]] = {
     "collect": _stage_collect, "label": _stage_label, "map": _stage_map,
     "evaluate": _stage_evaluate, "report": _stage_report,
 }
@@ -231,7 +232,7 @@ def run_pipeline(
     config: RunConfig,
     runs_dir: str | Path = "runs",
     stages: Sequence[str] | None = None,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     force: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
@@ -243,8 +244,7 @@ def run_pipeline(
     bad = [s for s in [*wanted, *redo] if s not in STAGES]
     if bad:
         raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
-    if workers < 1:
-        raise RunError(f"workers must be >= 1, got {workers}")
+    workers = executor_for(workers)  # a count of local processes, or the executor (Ray)
     folder = RunFolder(Path(runs_dir) / config.name)
     _prepare(folder, config, force)
     summary = RunSummary(folder, config)

@@ -25,10 +25,8 @@ from __future__ import annotations
 import contextlib
 import importlib
 import math
-import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -48,18 +46,18 @@ from domains.hooks.grasping.dataset import (
 from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
+from domains.hooks.parallel import ExecutorOptions, WorkerPool, executor_for
 from domains.hooks.sim.config import FrozenConfig, PhysicsConfig, SceneConfig
 from domains.hooks.sim.errors import InvalidConfigError
 from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
-from domains.hooks.threads import single_threaded_blas
 
 __all__ = [
     "DEFAULT_GENERATOR",
     "CollectConfig",
     "CollectSummary",
+    "CollectTask",
     "collect",
-    "collect_shard",
     "dataset_path",
     "make_generator",
 ]
@@ -245,22 +243,21 @@ class _Worker:
         return ShardData(index, start, stop, stack(rows, rspec), stack(scenes, sspec), state_arr)
 
 
-_WORKER: _Worker | None = None
+@dataclass(frozen=True)
+class CollectTask:
+    """The collection's :class:`~domains.hooks.parallel.WorkerTask`: ``setup`` builds the
+    simulator objects of ``config_json`` (a CollectConfig as JSON) once per worker;
+    ``run(worker, index)`` computes shard ``index`` and returns it with the seconds it took."""
 
+    config_json: str
 
-def _worker_for(config_json: str) -> _Worker:
-    global _WORKER
-    if _WORKER is None or _WORKER.config.model_dump_json() != config_json:
-        _WORKER = _Worker(CollectConfig.model_validate_json(config_json))
-    return _WORKER
+    def setup(self) -> _Worker:
+        return _Worker(CollectConfig.model_validate_json(self.config_json))
 
-
-def collect_shard(config_json: str, index: int) -> tuple[ShardData, float]:
-    """Compute shard ``index`` of the collection ``config_json`` (a CollectConfig as JSON) in
-    this process; returns the shard and the seconds it took. The entry point of workers."""
-    t0 = time.perf_counter()
-    shard = _worker_for(config_json).run_shard(index)
-    return shard, time.perf_counter() - t0
+    def run(self, worker: _Worker, index: int) -> tuple[ShardData, float]:
+        t0 = time.perf_counter()
+        shard = worker.run_shard(index)
+        return shard, time.perf_counter() - t0
 
 
 # -- the job ---------------------------------------------------------------------------------
@@ -319,20 +316,20 @@ def collect(
     out: str | Path,
     target: int,
     *,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     progress: bool = True,
     max_shards: int | None = None,
 ) -> CollectSummary:
     """Collect at least ``target`` stable TAGs into ``dataset_path(out)`` (resumable).
 
-    ``workers`` processes (``spawn``) compute whole shards; 1 runs in this process.
+    ``workers`` (a count of local processes, or :class:`~domains.hooks.parallel.ExecutorOptions`
+    for Ray) compute whole shards through :mod:`domains.hooks.parallel`; 1 runs in this process.
     ``max_shards`` (default: ``max(16, 4 ceil(target / scenes_per_shard))``, i.e. at least one
     stable TAG per four scenes) bounds the block ids tried; reaching it raises TAGDatasetError.
     """
     if target < 0:
         raise TAGDatasetError(f"target must be >= 0 stable TAGs, got {target}")
-    if workers < 1:
-        raise TAGDatasetError(f"workers must be >= 1, got {workers}")
+    options = executor_for(workers)
     path = dataset_path(out)
     ds = _open_or_create(path, config)
     limit = max_shards if max_shards is not None else max(16, 4 * math.ceil(target / config.scenes_per_shard))
@@ -362,11 +359,10 @@ def collect(
     m = ds.manifest
     already = m.complete and m.target_grasps is not None and m.target_grasps >= target
     with contextlib.ExitStack() as stack:
-        stack.enter_context(single_threaded_blas())
         if bar is not None:
             stack.callback(bar.close)
         if not already and _prefix_end(ds, target) is None:
-            _run_blocks(ds, config_json, target, workers, limit, record)
+            _run_blocks(ds, config_json, target, options, limit, record)
         end = _prefix_end(ds, target)
         if end is None:
             raise TAGDatasetError(
@@ -389,32 +385,20 @@ def _run_blocks(
     ds: TAGDataset,
     config_json: str,
     target: int,
-    workers: int,
+    options: ExecutorOptions,
     limit: int,
     record: Callable[[ShardData], None],
 ) -> None:
-    """Compute missing blocks (ascending) until blocks ``0 .. B-1`` hold ``target`` rows."""
-    def pending() -> list[int]:
-        done = set(ds.shard_indices)
-        return [b for b in range(limit) if b not in done]
-
-    if workers == 1:
-        for b in pending():
-            record(collect_shard(config_json, b)[0])
-            if _prefix_end(ds, target) is not None:
-                return
+    """Compute missing blocks (ascending, one per idle worker) until blocks ``0 .. B-1`` hold
+    ``target`` rows; each shard is written as it arrives, so a kill loses no finished shard.
+    Shards past the prefix still running then are dropped (their workers are stopped)."""
+    done = set(ds.shard_indices)
+    if _prefix_end(ds, target) is not None:
         return
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        queue = pending()
-        running: dict[Future[tuple[ShardData, float]], int] = {}
-        while _prefix_end(ds, target) is None and (queue or running):
-            while queue and len(running) < workers:
-                b = queue.pop(0)
-                running[pool.submit(collect_shard, config_json, b)] = b
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in sorted(finished, key=lambda f: running[f]):
-                running.pop(fut)
-                record(fut.result()[0])  # written at once: a kill loses no finished shard
-        for fut in running:
-            fut.cancel()  # shards past the prefix still running are waited for and dropped
+    with WorkerPool(CollectTask(config_json), options) as pool:
+        results = pool.imap(b for b in range(limit) if b not in done)
+        for _, (shard, _seconds) in results:
+            record(shard)
+            if _prefix_end(ds, target) is not None:
+                break
+        results.close()
