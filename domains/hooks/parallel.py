@@ -72,6 +72,7 @@ __all__ = [
     "executor_for",
     "executor_options",
     "imap",
+    "start_ray",
 ]
 
 BACKENDS = ("local", "ray")
@@ -341,23 +342,33 @@ def _package_root() -> str:
     return str(Path(next(iter(domains.__path__))).resolve().parent)
 
 
+def start_ray(num_cpus: int, address: str | None = None) -> Any:
+    """Connect to the Ray cluster at ``address``, or start a local instance bound to 127.0.0.1
+    with ``num_cpus`` CPUs and no dashboard; workers get one BLAS thread and (locally) import
+    this checkout of ``domains``. Returns the ``ray`` module. :class:`RayUnavailableError`
+    without Ray."""
+    ray = _import_ray()
+    threads = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    if address is None:
+        path = os.pathsep.join(p for p in (_package_root(), os.environ.get("PYTHONPATH")) if p)
+        ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus,
+                 log_to_driver=False, configure_logging=False,
+                 runtime_env={"env_vars": {**threads, "PYTHONPATH": path}})
+    else:
+        ray.init(address=address, log_to_driver=False, configure_logging=False,
+                 runtime_env={"env_vars": threads})
+    return ray
+
+
 class _Ray:
-    """One Ray actor per worker on the cluster at ``address`` or on a local instance."""
+    """One Ray actor per worker on the cluster at ``address`` or on a local instance (started
+    here and shut down at close, unless Ray was initialised already)."""
 
     def __init__(self, task: Any, workers: int, address: str | None) -> None:
         ray = self.ray = _import_ray()
-        self.owned = False
-        if not ray.is_initialized():
-            threads = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-            if address is None:
-                path = os.pathsep.join(p for p in (_package_root(), os.environ.get("PYTHONPATH")) if p)
-                ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=workers,
-                         log_to_driver=False, configure_logging=False,
-                         runtime_env={"env_vars": {**threads, "PYTHONPATH": path}})
-            else:
-                ray.init(address=address, log_to_driver=False, configure_logging=False,
-                         runtime_env={"env_vars": threads})
-            self.owned = True
+        self.owned = not ray.is_initialized()
+        if self.owned:
+            start_ray(workers, address)
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RayWorker)
         self.task_ref = ray.put(task)
         self.slots = workers

@@ -1,44 +1,46 @@
-"""``gam bench NAME``: run a benchmark from ``tests/benchmarks/bench_NAME.py`` and print it.
+"""``gam bench [NAME] [ARGS]``: the benchmark suite (:mod:`domains.hooks.benchmarks`).
 
-Benchmarks measure and print (ratios within one run); they never assert on timing. Each
-``bench_NAME.py`` exposes ``main(argv: list[str]) -> int``.
+``gam bench`` runs every benchmark's headline figures and prints one table of ratios measured
+in the same run, with the machine described; ``gam bench NAME [ARGS]`` runs one benchmark's
+detailed report (``gam bench NAME --help`` lists its options). ``--smoke``: tiny runs that only
+check the benchmarks still work. Benchmarks measure and print; they assert nothing.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-from pathlib import Path
-
-BENCH_DIR = Path(__file__).resolve().parents[3] / "tests" / "benchmarks"
-
-
-def available() -> list[str]:
-    if not BENCH_DIR.is_dir():
-        return []
-    return sorted(p.stem.removeprefix("bench_") for p in BENCH_DIR.glob("bench_*.py"))
+import sys
+import time
 
 
 def run(args: argparse.Namespace) -> int:
-    names = available()
-    if not names:
-        raise SystemExit(
-            f"gam bench: no benchmarks found under {BENCH_DIR.name}/ next to the package; "
-            "benchmarks ship with a source checkout (pip install -e .)"
-        )
-    if args.name not in names:
-        raise SystemExit(f"gam bench: unknown benchmark {args.name!r}; available: {', '.join(names)}")
-    path = BENCH_DIR / f"bench_{args.name}.py"
-    spec = importlib.util.spec_from_file_location(f"gam_bench_{args.name}", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return int(module.main(list(args.bench_args)) or 0)
+    from domains.hooks.benchmarks import BENCHMARKS, format_table, load, machine, run_suite
+
+    if args.name is not None:
+        if args.name not in BENCHMARKS:
+            print(f"gam bench: unknown benchmark {args.name!r}; available: {', '.join(BENCHMARKS)}",
+                  file=sys.stderr)
+            return 2
+        extra = list(args.bench_args) + (["--smoke"] if args.smoke else [])
+        return int(load(args.name).main(extra) or 0)
+    if args.bench_args:
+        print(f"gam bench: arguments {args.bench_args} need a benchmark name", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    figures = run_suite(smoke=args.smoke, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(machine())
+    print(format_table(figures))
+    print(f"gam bench: {len(figures)} figures in {time.perf_counter() - t0:.0f} s"
+          + (" (smoke run: sizes too small to mean anything)" if args.smoke else ""))
+    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="run a benchmark and print its figures",
-                       description=f"Benchmarks: {', '.join(available()) or 'none found'}.")
-    p.add_argument("name", help="benchmark name (e.g. sim, collect, map)")
-    p.add_argument("bench_args", nargs=argparse.REMAINDER, help="arguments passed to the benchmark")
+    from domains.hooks.benchmarks import BENCHMARKS
+
+    p = sub.add_parser("bench", help="run the benchmark suite (or one benchmark) and print its figures",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--smoke", action="store_true", help="tiny runs: check that every benchmark works")
+    p.add_argument("name", nargs="?", default=None, help=f"one benchmark: {', '.join(BENCHMARKS)}")
+    p.add_argument("bench_args", nargs=argparse.REMAINDER, help="arguments passed to that benchmark")
     p.set_defaults(func=run)

@@ -90,6 +90,19 @@ def physics_rate(steps: int, piles: int = 5) -> list[tuple[str, float, float]]:
             for phase in ("drop + settle", "settled piles at rest")]
 
 
+def summary(smoke: bool) -> list[object]:
+    """The suite's figures: 3C tangles (entanglement, cost) and MuJoCo sleeping's speed-up."""
+    from domains.hooks.benchmarks import info
+
+    r = bench_task("2C" if smoke else "3C", 1 if smoke else 5, TangleConfig())
+    rates = physics_rate(200 if smoke else 2000)
+    return [
+        info("tangles", f"{r['task']} tangle, entangled fraction", r["ent"],
+             note=f"{r['seeds']} seeds, {r['tangle_ms']:.0f} ms per tangle"),
+        *(info("tangles", f"sleep on / off, {phase}", on / off, "x") for phase, on, off in rates),
+    ]
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="gam bench tangles", description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=20,
@@ -98,7 +111,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--physics-steps", type=int, default=2000,
                         help="steps per physics-rate measurement (0 skips it)")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (task 2C, 1 seed, 200 steps)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.seeds, args.tasks, args.physics_steps = 1, ["2C"], 200
     config = TangleConfig()
     print(f"tangled starts: {args.seeds} seeds per task, config {config.model_dump_json()}")
     header = (f"{'task':5} {'ent':>13} {'strict':>13} {'attempts':>8} {'pen max/p95 mm':>15} "

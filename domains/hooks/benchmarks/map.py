@@ -16,7 +16,13 @@ turn), so that load from other processes on a shared machine biases none of them
 Forward + backward costs about 3 x 2 x (268*512 + 512*512 + 512*256 + 256*3) = 3.19 MFLOP
 per sample (matmuls only), so achieved GFLOP/s = samples/s x 3.19e6 / 1e9. The issue asks for
 a ratio >= 0.6 to the matmul rate. The projected wall time of the paper's schedule is
-10_000 steps at batch 1024. Prints figures; asserts nothing about timing.
+10_000 steps at batch 1024.
+
+4. scoring: ``predict`` of a fitted default MAP on 65536 TAGs (1.06 MFLOP forward per TAG)
+   against the matmul rate (target >= 0.8), and the latency of one filtering decision over 10
+   TAGs (``IntentFilter.accept``, strategy IV; target < 0.2 ms).
+
+Prints figures; asserts nothing about timing.
 """
 
 from __future__ import annotations
@@ -31,7 +37,8 @@ import numpy as np
 import torch
 
 D_IN, HIDDEN, N_HEADS, BATCH, PAPER_STEPS = 268, (512, 512, 256), 3, 1024, 10_000
-FLOP_PER_SAMPLE = 3 * 2 * (D_IN * HIDDEN[0] + HIDDEN[0] * HIDDEN[1] + HIDDEN[1] * HIDDEN[2] + HIDDEN[2] * N_HEADS)
+FLOP_FORWARD = 2 * (D_IN * HIDDEN[0] + HIDDEN[0] * HIDDEN[1] + HIDDEN[1] * HIDDEN[2] + HIDDEN[2] * N_HEADS)
+FLOP_PER_SAMPLE = 3 * FLOP_FORWARD  # forward + backward: the paper's MAP is 1.06 MFLOP forward per TAG
 
 
 def matmul_gflops(n: int, repeats: int) -> float:
@@ -119,6 +126,55 @@ def throughput(steps: int, rounds: int, rows: int, matmul_size: int) -> tuple[fl
     return peak, best
 
 
+def scoring(rows: int, repeats: int, matmul_size: int) -> dict[str, float]:
+    """MAP scoring (inference) of a fitted default MAP through ``MLPAffordancePredictor.predict``
+    on ``rows`` TAGs, against the fp32 matmul rate measured in the same rounds; and one
+    filtering decision over 10 TAGs (``IntentFilter.accept``, strategy IV), best of
+    ``repeats``. Returns GFLOP/s, the ratio and the decision's seconds."""
+    from affordance.filters import IntentFilter, strategy_IV
+
+    fit = estimator_fit(2048)
+    pred = fit(2)
+    X = np.random.default_rng(2).normal(size=(rows, D_IN)).astype(np.float32)
+    pred.predict(X[:BATCH])  # warm-up
+    flt = IntentFilter(pred, strategy_IV(0.8, 0.2))
+    ten = X[:10]
+    flt.accept(ten)
+    best_predict = best_decision = float("inf")
+    peak = 0.0
+    for _ in range(repeats):
+        peak = max(peak, matmul_gflops(matmul_size, repeats=2))
+        t = time.perf_counter()
+        pred.predict(X)
+        best_predict = min(best_predict, time.perf_counter() - t)
+        for _ in range(20):
+            t = time.perf_counter()
+            flt.accept(ten)
+            best_decision = min(best_decision, time.perf_counter() - t)
+    gflops = rows * FLOP_FORWARD / best_predict / 1e9
+    return {"matmul_gflops": peak, "predict_gflops": gflops, "predict_over_matmul": gflops / peak,
+            "decision_s": best_decision, "rows": rows}
+
+
+def summary(smoke: bool) -> list[Any]:
+    """The suite's figures: MAP scoring and training against the fp32 matmul limit, one
+    filtering decision over 10 TAGs."""
+    from domains.hooks.benchmarks import at_least, at_most
+
+    sc = scoring(2048 if smoke else 65_536, 1 if smoke else 3, 256 if smoke else 2048)
+    peak, rates = throughput(3 if smoke else 150, 1 if smoke else 3, 2048 if smoke else 16_384,
+                             256 if smoke else 2048)
+    fit_gflops = rates["MLPAffordancePredictor.fit"] * FLOP_PER_SAMPLE / 1e9
+    return [
+        at_least("map", f"MAP scoring (predict, {sc['rows']} TAGs) / fp32 matmul", sc["predict_over_matmul"], 0.8,
+                 note=f"{sc['predict_gflops']:.1f} of {sc['matmul_gflops']:.1f} GFLOP/s, "
+                      f"{FLOP_FORWARD / 1e6:.2f} MFLOP/TAG"),
+        at_most("map", "one filtering decision over 10 TAGs", 1e3 * sc["decision_s"], 0.2, "ms"),
+        at_least("map", "MAP training (fit, batch 1024) / fp32 matmul", fit_gflops / peak, 0.6,
+                 note=f"{fit_gflops:.1f} of {peak:.1f} GFLOP/s"),
+    ]
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="gam bench map", description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=300, help="training steps timed per variant (default 300)")
@@ -128,7 +184,10 @@ def main(argv: list[str]) -> int:
                         help=f"torch threads (default: torch's current setting; this machine has {os.cpu_count()} cores)")
     parser.add_argument("--matmul-size", type=int, default=2048, help="N of the N x N matmul (default 2048)")
     parser.add_argument("--rows", type=int, default=16_384, help="rows of synthetic training data")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (3 steps, 256^2 matmul)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.steps, args.rounds, args.matmul_size, args.rows = 3, 1, 256, 2048
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores; "
@@ -143,6 +202,10 @@ def main(argv: list[str]) -> int:
         print(f"{name:<32}{sps:12.0f}{gflops:10.1f}{gflops / peak:9.2f}{projected / 60:13.1f} min")
     print(f"(best of {args.rounds} interleaved rounds of {max(1, args.steps // args.rounds)} steps; "
           f"paper schedule = {PAPER_STEPS} steps x {BATCH})")
+    sc = scoring(2048 if args.smoke else 65_536, args.rounds, args.matmul_size)
+    print(f"scoring (predict) {sc['rows']} TAGs: {sc['predict_gflops']:.1f} GFLOP/s, "
+          f"{sc['predict_over_matmul']:.2f} of matmul (target >= 0.8); one filtering decision over 10 TAGs "
+          f"{1e3 * sc['decision_s']:.3f} ms (target < 0.2 ms)")
     return 0
 
 

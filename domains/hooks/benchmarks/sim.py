@@ -1,6 +1,7 @@
 """``gam bench sim``: the hook environment's physics throughput, measured in one run.
 
-1. **Stepping path vs raw MuJoCo.** Random-action episodes of ``HookDisentangleEnv`` from
+1. **Stepping path vs raw MuJoCo.** Random-action episodes of ``HookDisentangleEnv`` (made
+   through ``gymnasium.make`` with its default wrappers) from
    recorded starts; every control update (mocap pose, finger target, steps until the next) is
    logged, and the same updates are replayed from the same start in a bare loop of
    ``mujoco.mj_step(model, data, k)`` on the same compiled model (the replay retraces the
@@ -23,12 +24,9 @@ Prints figures; asserts nothing about timing. ``gam bench sim --episodes 40 --ta
 from __future__ import annotations
 
 import argparse
-import importlib
-import multiprocessing as mp
 import os
-import sys
 import time
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -103,11 +101,14 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     """Per episode, interleaved so that machine load hits both alike: (1) run it once logging
     every control update; (2) run it again timing ``Gripper.drive`` and ``env.step``; (3) time
     a bare replay of the logged updates from the same start state."""
+    import gymnasium
     import mujoco
 
     import domains.hooks.sim.gripper as gripper_module
+    from domains.hooks.rl.registration import env_id
 
-    env = _env(task)
+    wrapped = gymnasium.make(env_id(task))  # the path users take: the registered id and its wrappers
+    env = wrapped.unwrapped
     starts = _starts(env, n_starts, seed)
     model, data = env.scene.model, env.scene.data
     m = env.gripper.mocap_id
@@ -129,13 +130,13 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
                     break
         finally:
             gripper_module.mujoco.mj_step = rec.real_step
-        # (2) the env path, timed
-        env.reset(options={"start": start})
+        # (2) the env path through gymnasium.make's wrappers, timed
+        wrapped.reset(options={"start": start})
         env.gripper.drive = rec.timed_drive
         try:
             for a in sequence:
                 t = time.perf_counter()
-                _, _, term, _, info = env.step(a)
+                _, _, term, _, info = wrapped.step(a)
                 env_seconds += time.perf_counter() - t
                 actions += 1
                 steps += info["physics_steps"]
@@ -166,28 +167,32 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     }
 
 
-def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
-    task, n_starts, episodes, seed = args
-    env = _env(task)
-    starts = _starts(env, n_starts, seed)
-    actions, _, seconds = _episodes(env, starts, episodes, seed)
-    return actions, seconds
+@dataclass(frozen=True)
+class _EpisodesTask:
+    """A worker of the process benchmark: random-action episodes from its own starts."""
+
+    task: str
+    n_starts: int
+    episodes: int
+
+    def setup(self) -> Any:
+        return _env(self.task)
+
+    def run(self, env: Any, seed: int) -> tuple[int, float]:
+        starts = _starts(env, self.n_starts, seed)
+        actions, _, seconds = _episodes(env, starts, self.episodes, seed)
+        return actions, seconds
 
 
 def processes(task: str, n_starts: int, episodes: int, seed: int) -> dict[str, float]:
-    """Wall-clock actions/s of 1 and of 2 spawned workers (start generation excluded)."""
-    # ``gam bench`` loads this file under a private module name the spawned children cannot
-    # import; import it as ``bench_sim`` from its folder (spawn hands sys.path to children)
-    here = str(Path(__file__).resolve().parent)
-    if here not in sys.path:
-        sys.path.insert(0, here)
-    worker = importlib.import_module("bench_sim")._worker
-    ctx = mp.get_context("spawn")
+    """Actions/s of 1 and of 2 spawned workers (:mod:`domains.hooks.parallel`); each worker
+    times its own episodes (start generation excluded), throughput = sum of their rates."""
+    from domains.hooks.parallel import ExecutorOptions, imap
+
     rates = {}
     for n in (1, 2):
-        with ctx.Pool(n) as pool:
-            results = pool.map(worker, [(task, n_starts, episodes, seed + 1000 * i) for i in range(n)])
-        # each worker timed its own episodes; throughput = sum of per-worker rates
+        results = [r for _, r in imap(_EpisodesTask(task, n_starts, episodes),
+                                      [seed + 1000 * i for i in range(n)], ExecutorOptions(workers=n))]
         rates[n] = sum(a / s for a, s in results)
     return {"one_process_actions_per_s": rates[1], "two_processes_actions_per_s": rates[2],
             "two_over_one": rates[2] / rates[1]}
@@ -234,7 +239,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-processes", action="store_true", help="skip the 2-process part")
     parser.add_argument("--budgets", default="", help="e.g. 80,120,160,400: step-budget check")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (2 starts, 2 episodes)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.starts, args.episodes = 2, 2
     import mujoco
 
     print(f"gam bench sim: task {args.task}, {args.episodes} episodes from {args.starts} starts, "
@@ -258,3 +266,21 @@ def main(argv: list[str]) -> int:
         for line in budgets(args.task, args.episodes, [int(b) for b in args.budgets.split(",")], args.seed):
             print(line)
     return 0
+
+
+def summary(smoke: bool) -> list[Any]:
+    """The suite's figures: env.step and the controller loop over the bare replay, actions/s,
+    2 processes over 1."""
+    from domains.hooks.benchmarks import at_least, info
+
+    starts, episodes = (2, 2) if smoke else (10, 40)
+    r = stepping_path("3C", starts, episodes, 0)
+    p = processes("3C", 1 if smoke else 4, 1 if smoke else 10, 0)
+    return [
+        at_least("sim", "env.step (gymnasium.make) / bare mj_step replay", r["env_over_raw"], 0.95,
+                 note=f"{r['physics_steps']} physics steps, {r['steps_per_action']:.0f} per action"),
+        at_least("sim", "controller loop (Gripper.drive) / bare replay", r["drive_over_raw"], 0.9),
+        info("sim", "RL env steps per second, one core", r["actions_per_s"], "1/s"),
+        at_least("sim", "2 processes / 1 (actions/s)", p["two_over_one"], 1.8,
+                 note="needs 2 idle cores"),
+    ]

@@ -20,6 +20,7 @@ import resource
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ def _cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _stages(task: str, n_scenes: int, backend: str) -> None:
+def _stages(task: str, n_scenes: int, backend: str) -> dict[str, float]:
     from domains.hooks.grasping.antipodal import AntipodalGenerator
     from domains.hooks.grasping.stability import StabilityTest
     from domains.hooks.sim.camera import DepthCamera
@@ -85,6 +86,10 @@ def _stages(task: str, n_scenes: int, backend: str) -> None:
     print(f"  test     {1e3 * t['test'] / max(candidates, 1):8.1f} ms/candidate "
           f"({steps / max(candidates, 1):.0f} physics steps/candidate, "
           f"{steps / max(t['test'], 1e-9):.0f} steps/s, {stable}/{candidates} stable)")
+    seconds = sum(t.values())
+    return {"candidates_per_s": candidates / seconds, "stable_per_s": stable / seconds,
+            "steps_per_candidate": steps / max(candidates, 1), "stable_fraction": stable / max(candidates, 1),
+            "test_share": t["test"] / seconds}
 
 
 def _run(task: str, grasps: int, workers: int, sps: int, backend: str, root: Path) -> dict[str, float]:
@@ -103,45 +108,41 @@ def _run(task: str, grasps: int, workers: int, sps: int, backend: str, root: Pat
     }
 
 
-def _steady(task: str, sps: int, backend: str, workers: int, n_blocks: int) -> float:
-    """Candidates/s of ``n_blocks`` shards on ``workers`` warmed-up processes (start-up and
-    the first shard of each worker excluded)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from domains.hooks.grasping.collect import CollectConfig, _single_threaded_blas, collect_shard
+def steady(task: str, sps: int, backend: str, options: Any, n_blocks: int) -> float:
+    """Candidates/s of ``n_blocks`` shards on warmed-up workers (:mod:`domains.hooks.parallel`
+    with ``options``: start-up and each worker's first shard excluded)."""
+    from domains.hooks.grasping.collect import CollectConfig, CollectTask
+    from domains.hooks.parallel import WorkerPool
 
     cfg = CollectConfig(task=task, scenes_per_shard=sps, camera_backend=backend).model_dump_json()
-    with _single_threaded_blas(), ProcessPoolExecutor(
-        workers, mp_context=multiprocessing.get_context("spawn")
-    ) as pool:
-        list(pool.map(collect_shard, [cfg] * workers, range(10_000, 10_000 + workers)))
+    with WorkerPool(CollectTask(cfg), options) as pool:
+        workers = options.workers
+        list(pool.imap(range(10_000, 10_000 + workers)))  # one shard each (round-robin hand-out)
         t0 = time.perf_counter()
-        shards = list(pool.map(collect_shard, [cfg] * n_blocks, range(n_blocks)))
+        shards = [r for _, r in pool.imap(range(n_blocks))]
         wall = time.perf_counter() - t0
     return sum(int(s.scenes["n_candidates"].sum()) for s, _ in shards) / wall
 
 
 def pass_rates(n_scenes: int, workers: int, backend: str) -> None:
     """Stability-test outcomes of the first ``n_scenes`` scenes of every task."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from domains.hooks.grasping.collect import CollectConfig, collect_shard
+    from domains.hooks.grasping.collect import CollectConfig, CollectTask
+    from domains.hooks.parallel import ExecutorOptions, imap
     from domains.hooks.sim.geometry import TASKS
 
     tasks = list(TASKS)
-    configs = [CollectConfig(task=t, scenes_per_shard=n_scenes, camera_backend=backend).model_dump_json()
-               for t in tasks]
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        shards = list(pool.map(collect_shard, configs, [0] * len(tasks)))
+    shards = []
+    for t in tasks:  # one task per map: a worker is built for one configuration
+        cfg = CollectConfig(task=t, scenes_per_shard=1, camera_backend=backend).model_dump_json()
+        got = dict(imap(CollectTask(cfg), range(n_scenes), ExecutorOptions(workers=workers)))
+        shards.append([got[i] for i in range(n_scenes)])
     results = []
-    for shard, seconds in shards:
-        sc = shard.scenes
-        r = {k: float(sc[k].sum()) for k in ("n_candidates", "n_stable", "n_failed_grasp",
-                                             "n_failed_lift", "n_failed_motion", "physics_steps")}
-        r["scenes_with_stable"] = float((sc["n_stable"] > 0).sum())
-        r["seconds"] = seconds
+    for per_scene in shards:
+        r = {k: float(sum(s.scenes[k].sum() for s, _ in per_scene))
+             for k in ("n_candidates", "n_stable", "n_failed_grasp", "n_failed_lift", "n_failed_motion",
+                       "physics_steps")}
+        r["scenes_with_stable"] = float(sum(int(s.scenes["n_stable"][0] > 0) for s, _ in per_scene))
+        r["seconds"] = sum(sec for _, sec in per_scene)
         results.append(r)
     print(f"stability test, first {n_scenes} scenes of seed 0 per task (top-10 grasps per scene):")
     print(f"{'task':>5} {'cand':>5} {'cand/scene':>10} {'stable':>7} {'fail grasp':>10} {'fail lift':>9} "
@@ -165,14 +166,17 @@ def main(argv: list[str]) -> int:
     p.add_argument("--pass-rates", type=int, default=0, metavar="N",
                    help="measure the stability-test outcomes of N scenes per task instead")
     p.add_argument("--workers", type=int, default=2, help="processes for --pass-rates")
+    p.add_argument("--smoke", action="store_true", help="a tiny run (task 2C, 2 TAGs, 1 scene per stage)")
     args = p.parse_args(argv)
+    if args.smoke:
+        args.task, args.grasps, args.scenes_per_shard, args.scenes = "2C", 2, 1, 1
     if args.pass_rates:
         pass_rates(args.pass_rates, args.workers, args.camera_backend)
         return 0
     _stages(args.task, args.scenes, args.camera_backend)
     with tempfile.TemporaryDirectory() as tmp:
         res = {w: _run(args.task, args.grasps, w, args.scenes_per_shard, args.camera_backend, Path(tmp))
-               for w in (1, 2)}
+               for w in ((1,) if args.smoke else (1, 2))}
     print(f"\ncollection of >= {args.grasps} stable TAGs ({args.task}):")
     print(f"{'workers':>8} {'wall s':>8} {'cand/s':>8} {'TAG/s':>8} {'TAG/core-s':>11} "
           f"{'steps/cand':>11} {'bytes/TAG':>10}")
@@ -180,12 +184,32 @@ def main(argv: list[str]) -> int:
         print(f"{w:>8} {r['wall']:8.1f} {r['candidates'] / r['wall']:8.2f} {r['rows'] / r['wall']:8.2f} "
               f"{r['rows'] / max(r['cpu'], 1e-9):11.2f} {r['steps'] / max(r['candidates'], 1):11.0f} "
               f"{r['bytes'] / max(r['rows'], 1):10.0f}")
-    speedup = (res[2]["candidates"] / res[2]["wall"]) / (res[1]["candidates"] / res[1]["wall"])
-    print(f"2-worker / 1-worker candidates/s, whole job: {speedup:.2f}x (wall time includes spawning "
-          "the workers and the shard past the target that was running when it was reached)")
-    steady = {w: _steady(args.task, args.scenes_per_shard, args.camera_backend, w, 4) for w in (1, 2)}
-    print(f"steady state (warmed-up workers, 4 shards): 1 worker {steady[1]:.2f} cand/s, 2 workers "
-          f"{steady[2]:.2f} cand/s: {steady[2] / steady[1]:.2f}x (target >= 1.8x)")
-    print(f"free parallelism now: two CPU-bound processes run {_spin_ratio():.2f}x as fast as one "
-          "(other jobs share this machine's cores)")
+    if 2 in res:
+        speedup = (res[2]["candidates"] / res[2]["wall"]) / (res[1]["candidates"] / res[1]["wall"])
+        print(f"2-worker / 1-worker candidates/s, whole job: {speedup:.2f}x (wall time includes spawning "
+              "the workers and the shard past the target that was running when it was reached)")
+    from domains.hooks.parallel import ExecutorOptions
+
+    n_blocks = 1 if args.smoke else 4
+    steady_rate = {w: steady(args.task, args.scenes_per_shard, args.camera_backend, ExecutorOptions(workers=w),
+                             n_blocks) for w in (1, 2)}
+    print(f"steady state (warmed-up workers, {n_blocks} shards): 1 worker {steady_rate[1]:.2f} cand/s, "
+          f"2 workers {steady_rate[2]:.2f} cand/s: {steady_rate[2] / steady_rate[1]:.2f}x (target >= 1.8x)")
+    if not args.smoke:
+        print(f"free parallelism now: two CPU-bound processes run {_spin_ratio():.2f}x as fast as one "
+              "(other jobs share this machine's cores)")
     return 0
+
+
+def summary(smoke: bool) -> list[Any]:
+    """The suite's figures: one process's collection rate by stage (2 workers vs 1 and Ray vs
+    the local pool are ``gam bench scale``'s)."""
+    from domains.hooks.benchmarks import info
+
+    r = _stages("2C" if smoke else "3C", 1 if smoke else 3, "raycast")
+    return [
+        info("collect", "candidates tested per second, one process", r["candidates_per_s"], "1/s",
+             note=f"{r['steps_per_candidate']:.0f} physics steps/candidate, "
+                  f"{r['stable_fraction']:.0%} stable, stability test {r['test_share']:.0%} of the time"),
+        info("collect", "stable TAGs per core-second", r["stable_per_s"], "1/s"),
+    ]

@@ -57,6 +57,19 @@ def _best(fn: Callable[[], object], repeats: int) -> float:
     return best
 
 
+def summary(smoke: bool) -> list[object]:
+    """The suite's figure: strategy IV through ``IntentFilter.accept`` over the bare numpy rule."""
+    from domains.hooks.benchmarks import info
+
+    n = 2_000 if smoke else 200_000
+    X = np.random.default_rng(0).uniform(0, 1, size=(n, 3))
+    flt = IntentFilter(_Identity(), strategy_IV(0.8, 0.2))
+    t_filter = _best(lambda: flt.accept(X), 1 if smoke else 5)
+    t_numpy = _best(lambda: (X[:, 0] >= 0.8) & (X[:, 2] <= 0.2), 1 if smoke else 5)
+    return [info("intents", f"IntentFilter.accept / bare numpy rule, {n} rows", t_filter / t_numpy, "x",
+                 note="the library's validation and set-distance overhead")]
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="gam bench intents", description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=200_000, help="predictions per batch")
@@ -65,7 +78,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--loop-rows", type=int, default=2_000, help="rows for the Python-loop baseline")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (2000 rows, 1 repeat)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.rows, args.loop_rows, args.repeats = 2_000, 50, 1
 
     rng = np.random.default_rng(args.seed)
     n, k = args.rows, args.samples
