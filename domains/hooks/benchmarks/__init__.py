@@ -17,9 +17,11 @@ fast. To add one (e.g. the RL agent's training throughput): write the module, ad
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -129,12 +131,14 @@ def format_table(figures: Sequence[Figure]) -> str:
 
 def run_suite(names: Iterable[str] | None = None, smoke: bool = False,
               log: Callable[[str], None] = print) -> list[Figure]:
-    """Run ``summary(smoke)`` of each benchmark (default: all) and return every figure."""
+    """Run ``summary(smoke)`` of each benchmark (default: all) and return every figure; what a
+    benchmark prints on the way goes to standard error, beside ``log``'s progress lines."""
     figures: list[Figure] = []
     for name in names if names is not None else BENCHMARKS:
         t0 = time.perf_counter()
         log(f"[{name}] running")
-        got = list(load(name).summary(smoke))
+        with contextlib.redirect_stdout(sys.stderr):
+            got = list(load(name).summary(smoke))
         figures += got
         log(f"[{name}] {len(got)} figures in {time.perf_counter() - t0:.1f} s")
     return figures

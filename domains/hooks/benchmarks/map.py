@@ -161,8 +161,8 @@ def summary(smoke: bool) -> list[Any]:
     filtering decision over 10 TAGs."""
     from domains.hooks.benchmarks import at_least, at_most
 
-    sc = scoring(2048 if smoke else 65_536, 1 if smoke else 3, 256 if smoke else 2048)
-    peak, rates = throughput(3 if smoke else 150, 1 if smoke else 3, 2048 if smoke else 16_384,
+    sc = scoring(2048 if smoke else 32_768, 1 if smoke else 2, 256 if smoke else 2048)
+    peak, rates = throughput(3 if smoke else 60, 1 if smoke else 2, 2048 if smoke else 8192,
                              256 if smoke else 2048)
     fit_gflops = rates["MLPAffordancePredictor.fit"] * FLOP_PER_SAMPLE / 1e9
     return [

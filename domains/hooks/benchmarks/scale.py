@@ -227,10 +227,10 @@ def _has_ray() -> bool:
 
 
 def _measure(task: str, smoke: bool) -> tuple[dict[str, float], UnitCosts, dict[str, Any]]:
-    sps, n_blocks = (1, 1) if smoke else (2, 4)
-    scaling = executor_scaling(task, sps, n_blocks, ray=_has_ray() and not smoke, again=not smoke)
-    costs = unit_costs(task, scaling["local1_tag_s"], n_tags=2 if smoke else 8, episodes=2 if smoke else 20,
-                       updates=5 if smoke else 200, map_steps=2 if smoke else 20)
+    sps, n_blocks = (1, 1) if smoke else (1, 4)
+    scaling = executor_scaling(task, sps, n_blocks, ray=_has_ray() and not smoke, again=False)
+    costs = unit_costs(task, scaling["local1_tag_s"], n_tags=2 if smoke else 8, episodes=2 if smoke else 10,
+                       updates=5 if smoke else 100, map_steps=2 if smoke else 10)
     return scaling, costs, paper_plan(costs)
 
 

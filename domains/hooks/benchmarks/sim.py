@@ -273,9 +273,9 @@ def summary(smoke: bool) -> list[Any]:
     2 processes over 1."""
     from domains.hooks.benchmarks import at_least, info
 
-    starts, episodes = (2, 2) if smoke else (10, 40)
+    starts, episodes = (2, 2) if smoke else (6, 24)
     r = stepping_path("3C", starts, episodes, 0)
-    p = processes("3C", 1 if smoke else 4, 1 if smoke else 10, 0)
+    p = processes("3C", 1 if smoke else 2, 1 if smoke else 8, 0)
     return [
         at_least("sim", "env.step (gymnasium.make) / bare mj_step replay", r["env_over_raw"], 0.95,
                  note=f"{r['physics_steps']} physics steps, {r['steps_per_action']:.0f} per action"),

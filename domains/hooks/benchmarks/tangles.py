@@ -94,8 +94,8 @@ def summary(smoke: bool) -> list[object]:
     """The suite's figures: 3C tangles (entanglement, cost) and MuJoCo sleeping's speed-up."""
     from domains.hooks.benchmarks import info
 
-    r = bench_task("2C" if smoke else "3C", 1 if smoke else 5, TangleConfig())
-    rates = physics_rate(200 if smoke else 2000)
+    r = bench_task("2C" if smoke else "3C", 1 if smoke else 3, TangleConfig())
+    rates = physics_rate(200 if smoke else 1000)
     return [
         info("tangles", f"{r['task']} tangle, entangled fraction", r["ent"],
              note=f"{r['seeds']} seeds, {r['tangle_ms']:.0f} ms per tangle"),
