@@ -344,34 +344,42 @@ class Gripper:
             f0 = self.finger_command()
             fs = n_steps if finger_steps is None else max(1, finger_steps)
             finger_path = f0 + np.minimum(ends / fs, 1.0) * (float(finger) - f0)  # (m,)
-        # the loop body does nothing but set controls and step: chunked mj_step runs in C
-        model, data, mocap, (a0, a1) = self.model, self.data, self.mocap_id, self.actuators
-        tip, base = self.tip_site, self.base_body
+        # the loop body does nothing but set controls and step: chunked mj_step runs in C.
+        # Row views of MjData's fixed-size arrays are made once (each ``data.<field>`` access
+        # builds a new array object): they read and write the same memory, so the values, and
+        # the trajectory, are those of indexing ``data`` every time.
+        model, data, (a0, a1) = self.model, self.data, self.actuators
+        mocap_pos, mocap_quat = data.mocap_pos[self.mocap_id], data.mocap_quat[self.mocap_id]  # (3,), (4,)
+        tip_pos, base_quat = data.site_xpos[self.tip_site], data.xquat[self.base_body]  # (3,), (4,)
+        ctrl = data.ctrl
+        path_pos, path_quat = mocap_path if mocap_path is not None else (None, None)
+        fingers = finger_path.tolist() if finger_path is not None else None
+        step = mujoco.mj_step
         max_lag2 = self.config.max_position_lag ** 2
         min_cos = math.cos(self.config.max_rotation_lag / 2.0)
         self.blocked = False
         done = 0
-        back_pos, back_quat = data.site_xpos[tip].copy(), data.xquat[base].copy()
+        back_pos, back_quat = tip_pos.copy(), base_quat.copy()
         for k, end in enumerate(ends.tolist()):
-            if mocap_path is not None:
-                data.mocap_pos[mocap] = mocap_path[0][k]
-                data.mocap_quat[mocap] = mocap_path[1][k]
-            if finger_path is not None:
-                data.ctrl[a0] = data.ctrl[a1] = finger_path[k]
-            mujoco.mj_step(model, data, end - done)
+            if path_pos is not None:
+                mocap_pos[:] = path_pos[k]
+                mocap_quat[:] = path_quat[k]
+            if fingers is not None:
+                ctrl[a0] = ctrl[a1] = fingers[k]
+            step(model, data, end - done)
             done = end
-            lag = data.site_xpos[tip] - data.mocap_pos[mocap]
-            cos_half = abs(float(data.xquat[base] @ data.mocap_quat[mocap]))
+            lag = tip_pos - mocap_pos
+            cos_half = abs(float(base_quat @ mocap_quat))
             if (float(lag @ lag) > max_lag2 or cos_half < min_cos
                     or self._weld_overloaded()):
-                data.mocap_pos[mocap] = back_pos
-                data.mocap_quat[mocap] = back_quat
+                mocap_pos[:] = back_pos
+                mocap_quat[:] = back_quat
                 self.blocked = True
                 break
             if stop is not None and stop():
                 break
-            back_pos[:] = data.site_xpos[tip]
-            back_quat[:] = data.xquat[base]
+            back_pos[:] = tip_pos
+            back_quat[:] = base_quat
         return done
 
     def weld_wrench(self) -> tuple[float, float]:

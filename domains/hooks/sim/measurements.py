@@ -223,13 +223,17 @@ class HookMeasurements:
         data, gripper = self._data, self.gripper
         warnings = [data.warning[w] for w in UNSTABLE_WARNINGS]
         lo, hi = DROP_WIDTH
+        # views made once (it runs after every control chunk); the same sums as
+        # Gripper.finger_width and ndarray.sum, so the same decisions
+        qpos, qacc, add = data.qpos, data.qacc, np.add.reduce
+        (left, right), pad = gripper.finger_qpos, 2.0 * gripper.config.pad_half_size[1]
 
         def stop() -> bool:
-            w = gripper.finger_width()
+            w = float(qpos[left] + qpos[right] + pad)
             if not lo <= w <= hi:
                 return True
             if tuple(x.number for x in warnings) != baseline:
                 return True
-            return not math.isfinite(float(data.qacc.sum()))
+            return not math.isfinite(float(add(qacc)))
 
         return stop
