@@ -64,6 +64,7 @@ from domains.hooks.threads import single_threaded_blas
 __all__ = [
     "BACKENDS",
     "ExecutorOptions",
+    "RayStartError",
     "RayUnavailableError",
     "WorkerFailedError",
     "WorkerPool",
@@ -87,6 +88,10 @@ ResultT_co = TypeVar("ResultT_co", covariant=True)
 
 class RayUnavailableError(HookDomainError, ImportError):
     """The Ray backend was asked for but Ray is not installed (or cannot be imported)."""
+
+
+class RayStartError(HookDomainError, RuntimeError):
+    """Ray is installed but could not start a local instance or reach the cluster."""
 
 
 class WorkerFailedError(HookDomainError, RuntimeError):
@@ -349,14 +354,21 @@ def start_ray(num_cpus: int, address: str | None = None) -> Any:
     without Ray."""
     ray = _import_ray()
     threads = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    if address is None:
-        path = os.pathsep.join(p for p in (_package_root(), os.environ.get("PYTHONPATH")) if p)
-        ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus,
-                 log_to_driver=False, configure_logging=False,
-                 runtime_env={"env_vars": {**threads, "PYTHONPATH": path}})
-    else:
-        ray.init(address=address, log_to_driver=False, configure_logging=False,
-                 runtime_env={"env_vars": threads})
+    try:
+        if address is None:
+            path = os.pathsep.join(p for p in (_package_root(), os.environ.get("PYTHONPATH")) if p)
+            ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus,
+                     log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": {**threads, "PYTHONPATH": path}})
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": threads})
+    except Exception as err:  # Ray raises bare Exception / ConnectionError on a failed start
+        with contextlib.suppress(Exception):
+            ray.shutdown()
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+        raise RayStartError(f"could not start or reach {where}: {err}; "
+                            "retry on a less loaded machine, check the address, or use --backend local") from err
     return ray
 
 

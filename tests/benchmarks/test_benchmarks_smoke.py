@@ -55,3 +55,19 @@ def test_run_suite_runs_only_the_names_given(monkeypatch):
     monkeypatch.setitem(suite.BENCHMARKS, "rl", "domains.hooks.benchmarks.rl")
     got = run_suite(["rl"], smoke=True, log=lambda _: None)
     assert [f.bench for f in got] == ["rl"] and got[0].value is None
+
+
+def test_a_failing_benchmark_is_a_failed_row_and_a_nonzero_exit(monkeypatch, capsys):
+    import types
+
+    import domains.hooks.benchmarks as suite
+
+    broken = types.SimpleNamespace(summary=lambda smoke: 1 / 0)
+    monkeypatch.setattr(suite, "BENCHMARKS", {"rl": "domains.hooks.benchmarks.rl", "broken": "x"})
+    real = suite.load
+    monkeypatch.setattr(suite, "load", lambda n: broken if n == "broken" else real(n))
+    assert main(["bench", "--smoke"]) == 1
+    out = capsys.readouterr().out
+    assert any(line.split()[:2] == ["broken", "FAILED"] for line in out.splitlines()) and "ZeroDivisionError" in out and out.rstrip().endswith("FAILED: broken")
+    with pytest.raises(ZeroDivisionError):
+        run_suite(["broken"], smoke=True, log=lambda _: None)

@@ -130,15 +130,23 @@ def format_table(figures: Sequence[Figure]) -> str:
 
 
 def run_suite(names: Iterable[str] | None = None, smoke: bool = False,
-              log: Callable[[str], None] = print) -> list[Figure]:
+              log: Callable[[str], None] = print, keep_going: bool = False) -> list[Figure]:
     """Run ``summary(smoke)`` of each benchmark (default: all) and return every figure; what a
-    benchmark prints on the way goes to standard error, beside ``log``'s progress lines."""
+    benchmark prints on the way goes to standard error, beside ``log``'s progress lines.
+    ``keep_going``: a benchmark that raises gives one row marked ``FAILED`` (``met`` False)
+    and the others still run; otherwise the error propagates."""
     figures: list[Figure] = []
     for name in names if names is not None else BENCHMARKS:
         t0 = time.perf_counter()
         log(f"[{name}] running")
-        with contextlib.redirect_stdout(sys.stderr):
-            got = list(load(name).summary(smoke))
+        try:
+            with contextlib.redirect_stdout(sys.stderr):
+                got = list(load(name).summary(smoke))
+        except Exception as err:
+            if not keep_going:
+                raise
+            log(f"[{name}] failed: {type(err).__name__}: {err}")
+            got = [Figure(name, "FAILED", None, target="runs", met=False, note=f"{type(err).__name__}: {err}"[:120])]
         figures += got
         log(f"[{name}] {len(got)} figures in {time.perf_counter() - t0:.1f} s")
     return figures

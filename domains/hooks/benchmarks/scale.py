@@ -80,10 +80,14 @@ def executor_scaling(task: str, sps: int, n_blocks: int, ray: bool, again: bool 
     out["local1_cand_s"], out["local1_tag_s"], _ = _steady(task, sps, ExecutorOptions(workers=1), n_blocks)
     out["local2_cand_s"], _, _ = _steady(task, sps, ExecutorOptions(workers=2), n_blocks)
     if ray:
-        from domains.hooks.parallel import start_ray
+        from domains.hooks.parallel import RayStartError, start_ray
 
         t0 = time.perf_counter()
-        ray_module = start_ray(2)
+        try:
+            ray_module = start_ray(2)
+        except RayStartError as err:
+            print(f"Ray: {err}")
+            return out
         out["ray_start_s"] = time.perf_counter() - t0
         try:
             out["ray2_cand_s"], _, _ = _steady(task, sps, ExecutorOptions(workers=2, backend="ray"), n_blocks)
@@ -245,7 +249,8 @@ def summary(smoke: bool) -> list[Any]:
                             scaling["ray2_cand_s"] / scaling["local2_cand_s"], 0.9,
                             note=f"steady state; Ray start-up {scaling['ray_start_s']:.1f} s apart"))
     else:
-        why = "skipped in a smoke run" if smoke else "ray not installed: pip install -e '.[ray]'"
+        why = ("skipped in a smoke run" if smoke else "ray not installed: pip install -e '.[ray]'" if not _has_ray()
+               else "a local Ray instance did not start (see the log)")
         out.append(info("scale", "collection, Ray / local pool", None, note=why))
     out += [
         info("scale", "core-seconds per stable TAG", c.per_tag, "s"),

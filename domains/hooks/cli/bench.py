@@ -27,12 +27,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"gam bench: arguments {args.bench_args} need a benchmark name", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    figures = run_suite(smoke=args.smoke, log=lambda m: print(m, file=sys.stderr, flush=True))
+    figures = run_suite(smoke=args.smoke, log=lambda m: print(m, file=sys.stderr, flush=True), keep_going=True)
     print(machine())
     print(format_table(figures))
+    failed = [f.bench for f in figures if f.name == "FAILED"]
     print(f"gam bench: {len(figures)} figures in {time.perf_counter() - t0:.0f} s"
-          + (" (smoke run: sizes too small to mean anything)" if args.smoke else ""))
-    return 0
+          + (" (smoke run: sizes too small to mean anything)" if args.smoke else "")
+          + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
