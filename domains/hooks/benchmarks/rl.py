@@ -54,8 +54,12 @@ def _env_rate(factory: Any, n_envs: int, steps: int) -> tuple[float, float]:
         physics, done = 0, 0
         t0 = time.perf_counter()
         while done < steps:
-            _, _, _, _, infos = vec.step(rng.integers(0, 12, size=n_envs))
-            physics += int(np.sum(infos["physics_steps"]))
+            _, _, term, trunc, infos = vec.step(rng.integers(0, 12, size=n_envs))
+            ended = np.asarray(term) | np.asarray(trunc)
+            final = infos.get("final_info", {})
+            for i in range(n_envs):  # a finished episode's step info is in final_info (same-step reset)
+                src = final if ended[i] else infos
+                physics += int(np.asarray(src.get("physics_steps", np.zeros(n_envs)))[i])
             done += n_envs
         dt = time.perf_counter() - t0
     finally:

@@ -1,6 +1,6 @@
 """``gam collect``: record stable task-agnostic grasps (TAGs) of a task into a run folder.
 
-    gam collect --task 3C --grasps 2000 --workers 2 --out runs/NAME [--seed S]
+    gam collect --task 3C --grasps 2000 --workers 2 --out runs/NAME [--seed S] [--backend ray [--address A]]
 
 Writes ``runs/NAME/tags/`` (see :mod:`domains.hooks.grasping.dataset`). Resumable: rerun the
 same command after an interruption and it continues where it stopped.
@@ -15,12 +15,13 @@ def run(args: argparse.Namespace) -> int:
     from domains.hooks.grasping.collect import CollectConfig, collect
     from domains.hooks.grasping.collect_options import CollectOptions
     from domains.hooks.grasping.split import SplitConfig
+    from domains.hooks.parallel import executor_options
 
     split = SplitConfig.leaving_test(args.train, args.validation, seed=args.split_seed)
     given = {k: getattr(args, k) for k in ("seed", "generator_factory") if getattr(args, k) is not None}
     config = CollectConfig(task=args.task, split=split, **given,
                            **{k: getattr(args, k) for k in CollectOptions.model_fields})
-    summary = collect(config, args.out, args.grasps, workers=args.workers,
+    summary = collect(config, args.out, args.grasps, workers=executor_options(args),
                       progress=not args.no_progress, max_shards=args.max_shards)
     rate = summary.candidates / summary.seconds if summary.seconds > 0 else 0.0
     print(f"{summary.path}: {summary.rows} stable TAGs in {summary.shards} shards "
@@ -34,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from domains.hooks.cli._options import add_field_flag
     from domains.hooks.grasping.collect_options import CollectOptions
     from domains.hooks.grasping.split import SplitConfig
+    from domains.hooks.parallel import add_executor_arguments
 
     p = sub.add_parser("collect", help="record stable TAGs (grasp pose, latent, simulator state)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -41,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grasps", type=int, required=True,
                    help="stop once at least this many stable TAGs are recorded (whole shards)")
     p.add_argument("--out", required=True, help="run folder; the dataset goes to OUT/tags")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    add_executor_arguments(p)  # --workers, --backend, --address
     p.add_argument("--seed", type=int, default=None,
                    help="scene i uses SeedSequence([seed, i]) (default: CollectConfig's)")
     for name in CollectOptions.model_fields:

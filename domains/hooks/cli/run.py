@@ -1,6 +1,6 @@
 """``gam run``: the end-to-end GAM pipeline on a small embedded default.
 
-    gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0
+    gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0 [--backend ray [--address A]]
             [--stages collect,label,map,evaluate,report] [--redo STAGES] [--force]
             [--runs-dir runs]
 
@@ -15,13 +15,13 @@ the defaults; the flags given explicitly override it.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 
 def run(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.config import RunConfig
     from domains.hooks.experiments.pipeline import run_pipeline
+    from domains.hooks.parallel import executor_options
 
     data = {}
     if args.config:
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
-    workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
+    workers = executor_options(args)
     summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=workers,
                            force=args.force, progress=not args.no_progress, redo=redo)
     print()
@@ -56,15 +56,14 @@ def run(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     from domains.hooks.cli._options import add_field_flag
     from domains.hooks.experiments.config import EvaluateSection, RunConfig
+    from domains.hooks.parallel import add_executor_arguments
 
     p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     for name in ("name", "task", "grasps", "seed"):
         add_field_flag(p, RunConfig, name, keep_default=False)
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes for collection and rollouts (default: the usable CPUs; "
-                        "results do not depend on it)")
+    add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
     p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")

@@ -34,6 +34,7 @@ from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.parallel import ExecutorOptions, executor_for
 
 __all__ = ["RunFolder", "RunSummary", "run_pipeline"]
 
@@ -158,7 +159,7 @@ def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
     return False
 
 
-def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.grasping.collect import DEFAULT_GENERATOR, CollectConfig, collect
     from domains.hooks.grasping.collect_options import CollectOptions
 
@@ -170,7 +171,7 @@ def _stage_collect(folder: RunFolder, config: RunConfig, workers: int, progress:
     collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
 
 
-def _stage_train(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     """Train (or resume) each agent of ``config.train``. An agent folder left by another
     configuration (its recorded train fingerprint differs) is deleted first; one with this
     fingerprint resumes from its checkpoint."""
@@ -198,7 +199,7 @@ def _tags(folder: RunFolder) -> Any:
     return load_tags(folder.tags)
 
 
-def _stage_label(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_label(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.labels import RolloutJob, label_policy
 
     table = _tags(folder)
@@ -214,14 +215,14 @@ def _labels(folder: RunFolder, config: RunConfig) -> dict[str, AffordanceDataset
     return {p: AffordanceDataset.load(folder.label_file(p)) for p in config.label.policies}
 
 
-def _stage_map(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_map(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.map_training import train_maps
 
     metrics = train_maps(_labels(folder, config), folder.maps, config.map, config.resolved_seeds.map)
     write_json_atomic(folder.maps / "metrics.json", metrics)
 
 
-def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from affordance import MLPAffordancePredictor
     from domains.hooks.experiments.evaluation import evaluate_policies
 
@@ -232,7 +233,7 @@ def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: int, progress
     write_json_atomic(folder.evaluation / "results.json", results)
 
 
-def _stage_report(folder: RunFolder, config: RunConfig, workers: int, progress: bool) -> None:
+def _stage_report(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     from domains.hooks.experiments.report import write_report
 
     write_report(folder, config)
@@ -245,7 +246,7 @@ def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str) -> str 
     return str(folder.agent(policy, config.resolved_seeds.train) / "policy.npz")
 
 
-_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, int, bool], None]] = {
+_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, ExecutorOptions, bool], None]] = {
     "collect": _stage_collect, "train": _stage_train, "label": _stage_label, "map": _stage_map,
     "evaluate": _stage_evaluate, "report": _stage_report,
 }
@@ -255,7 +256,7 @@ def run_pipeline(
     config: RunConfig,
     runs_dir: str | Path = "runs",
     stages: Sequence[str] | None = None,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     force: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
@@ -267,8 +268,7 @@ def run_pipeline(
     bad = [s for s in [*wanted, *redo] if s not in STAGES]
     if bad:
         raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
-    if workers < 1:
-        raise RunError(f"workers must be >= 1, got {workers}")
+    workers = executor_for(workers)  # a count of local processes, or the executor (Ray)
     folder = RunFolder(Path(runs_dir) / config.name)
     _prepare(folder, config, force)
     summary = RunSummary(folder, config)
