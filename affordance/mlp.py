@@ -63,6 +63,8 @@ __all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_de
 
 PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
 PREDICTOR_FORMAT_VERSION = 1
+_SMALL_BATCH = 64
+"""Inputs of at most this many rows are predicted on one torch thread (unless n_threads is set)."""
 _PREDICT_CHUNK = 65_536
 
 
@@ -160,7 +162,8 @@ class MLPAffordancePredictor(BaseEstimator):
             standardised units when ``standardize_values``.
         standardize_values: fit value heads on (y - mean) / std of the training targets.
         n_threads: torch intra-op threads during fit/predict (restored afterwards); None keeps
-            the current setting.
+            the current setting, except that ``predict`` on at most 64 rows (a filtering
+            decision) runs on one thread, which is faster than several for so little work.
         random_state: int seed for the weights, minibatches and the validation split; None
             draws one (recorded in ``random_state_``).
         device: torch device string: "cpu", "cuda", "cuda:<index>" or "mps" (checked at fit).
@@ -418,8 +421,11 @@ class MLPAffordancePredictor(BaseEstimator):
         net.eval()
         dev = check_device(self.device)
         old_threads = torch.get_num_threads()
-        if self.n_threads is not None:
-            torch.set_num_threads(int(self.n_threads))
+        # a small batch (one filtering decision) gains nothing from intra-op threads and pays
+        # their synchronisation: 10 rows ran 10x faster on one thread than on two here
+        threads = self.n_threads if self.n_threads is not None else (1 if Xa.shape[0] <= _SMALL_BATCH else None)
+        if threads is not None:
+            torch.set_num_threads(int(threads))
         try:
             outs = []
             with torch.no_grad():
@@ -428,7 +434,7 @@ class MLPAffordancePredictor(BaseEstimator):
                     xb = torch.tensor(Xa[start:start + _PREDICT_CHUNK], dtype=torch.float32, device=dev)
                     outs.append(net(xb).cpu().numpy().astype(np.float64))
         finally:
-            if self.n_threads is not None:
+            if threads is not None:
                 torch.set_num_threads(old_threads)
         z = np.concatenate(outs) if outs else np.zeros((0, len(ms)))  # (n, m)
         out = z * self.value_scale_ + self.value_mean_
