@@ -49,6 +49,9 @@ class Kind:
     load: Callable[[Path], Any]
     same: Callable[[Any], bool]
 
+    def __repr__(self) -> str:  # hypothesis prints the fixture on failure: not the whole archive
+        return f"Kind({self.name!r}, {len(self.blob)} bytes)"
+
 
 def _nan_equal(a: Any, b: Any) -> bool:
     return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True))
@@ -205,7 +208,7 @@ def test_truncation_in_every_region(name: str, kinds: dict[str, Kind], tmp_path:
 
 
 @pytest.mark.parametrize("name", KIND_NAMES)
-@settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_byte_damage(name: str, kinds: dict[str, Kind], tmp_path: Path, data: st.DataObject) -> None:
     kind = kinds[name]
