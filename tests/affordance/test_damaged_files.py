@@ -316,7 +316,7 @@ def _valid_alternative(path: Path_, new: Any) -> bool:
     if path[-1] in ("bounds",) or (len(path) > 2 and path[-3] == "history"):
         return new is None  # default bounds; a NaN loss
     if path[-1] in ("random_state", "n_threads", "max_leaf_nodes", "max_depth"):  # int or None
-        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 2)
+        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 0)
     return False
 
 
