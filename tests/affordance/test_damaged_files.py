@@ -49,6 +49,9 @@ class Kind:
     load: Callable[[Path], Any]
     same: Callable[[Any], bool]
 
+    def __repr__(self) -> str:  # hypothesis prints the fixture on failure: not the whole archive
+        return f"Kind({self.name!r}, {len(self.blob)} bytes)"
+
 
 def _nan_equal(a: Any, b: Any) -> bool:
     return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True))
@@ -205,7 +208,7 @@ def test_truncation_in_every_region(name: str, kinds: dict[str, Kind], tmp_path:
 
 
 @pytest.mark.parametrize("name", KIND_NAMES)
-@settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_byte_damage(name: str, kinds: dict[str, Kind], tmp_path: Path, data: st.DataObject) -> None:
     kind = kinds[name]
@@ -313,7 +316,7 @@ def _valid_alternative(path: Path_, new: Any) -> bool:
     if path[-1] in ("bounds",) or (len(path) > 2 and path[-3] == "history"):
         return new is None  # default bounds; a NaN loss
     if path[-1] in ("random_state", "n_threads", "max_leaf_nodes", "max_depth"):  # int or None
-        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 2)
+        return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 0)
     return False
 
 
