@@ -213,3 +213,44 @@ def test_two_environment_copies_in_worker_processes(tmp_path):
     a, b = _policy_arrays(tmp_path / "v1" / "policy.npz"), _policy_arrays(tmp_path / "v2" / "policy.npz")
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert r1.curve[-1]["return"] == 1.0
+
+
+def test_gam_train_env_id_runs_end_to_end(tmp_path, capsys):
+    from domains.hooks.cli import main
+
+    out = tmp_path / "cartpole"
+    args = ["train", "--env-id", "CartPole-v1", "--steps", "300", "--seed", "1", "--out", str(out),
+            "--learning-starts", "100", "--eval-interval", "150", "--eval-episodes", "2",
+            "--checkpoint-interval", "150", "--hidden-sizes", "32,32", "--no-progress"]
+    assert main(args) == 0
+    assert "300 steps (from scratch)" in capsys.readouterr().out
+    rows = (out / "curve.csv").read_text().splitlines()
+    assert rows[0].startswith("step,return") and [r.split(",")[0] for r in rows[1:]] == ["150", "300"]
+    assert (out / "curve.png").stat().st_size > 0
+    pol = DQNPolicy.load(out / "policy.npz")
+    assert pol.obs_dim == 4 and pol.n_actions == 2 and pol.meta["env_id"] == "CartPole-v1"
+    assert main(args) == 0  # finished: rerunning resumes at the end and trains nothing more
+    assert "resumed at 300" in capsys.readouterr().out
+
+
+def test_gam_train_on_hook_tags_runs_end_to_end(tmp_path, capsys):
+    import shutil
+
+    from domains.hooks.cli import main
+    from tiny_run import tiny_run
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.tags, tmp_path / "run" / "tags")
+    args = ["train", "--task", "2C", "--actions", "cm", "--steps", "40", "--seed", "0", "--out",
+            str(tmp_path / "run"), "--learning-starts", "10", "--batch-size", "8", "--eval-interval", "20",
+            "--eval-episodes", "2", "--checkpoint-interval", "20", "--hidden-sizes", "16", "--no-progress"]
+    assert main(args) == 0
+    agent = tmp_path / "run" / "agents" / "CM-s0"
+    header = (agent / "curve.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "return", "success", "drop", "out_of_workspace", "ngom"} <= set(header)
+    pol = DQNPolicy.load(agent / "policy.npz")
+    assert pol.n_actions == 12 and pol.meta["task"] == "2C" and pol.meta["actions"] == "CM"
+    assert main([*args[:4], "hm", *args[5:]]) == 0
+    assert DQNPolicy.load(tmp_path / "run" / "agents" / "HM-s0" / "policy.npz").n_actions == 25
+    assert main([*args[:2], "3C", *args[3:]]) == 2  # the TAGs are of task 2C
+    assert "not '3C'" in capsys.readouterr().err

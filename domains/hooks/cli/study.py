@@ -11,18 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
-
-
-def run(args: argparse.Namespace) -> int:
-    from affordance.errors import AffordanceError
-    from domains.hooks.errors import HookDomainError
-
-    try:
-        return _agents(args)
-    except (HookDomainError, AffordanceError, OSError) as err:
-        print(f"gam study {args.study}: {err}", file=sys.stderr)
-        return 2
 
 
 def _agents(args: argparse.Namespace) -> int:
@@ -52,4 +40,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-interval", type=int, default=5_000, help="default 5000")
     p.add_argument("--workers", type=int, default=None, help="rollout workers (default: the usable CPUs)")
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=run)
+    p.set_defaults(func=_agents)

@@ -61,17 +61,6 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
     return DQNConfig(**data)
 
 
-def run(args: argparse.Namespace) -> int:
-    from affordance.errors import AffordanceError
-    from domains.hooks.errors import HookDomainError
-
-    try:
-        return _train(args)
-    except (HookDomainError, AffordanceError, OSError) as err:
-        print(f"gam train: {err}", file=sys.stderr)
-        return 2
-
-
 def _train(args: argparse.Namespace) -> int:
     import gymnasium
 
@@ -121,4 +110,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden-sizes", default=None, help="Q network layers, e.g. 256,256,256 (default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     names = add_config_flags(p, DQNConfig, _SKIP)
-    p.set_defaults(func=run, config_fields=names)
+    p.set_defaults(func=_train, config_fields=names)
