@@ -236,8 +236,9 @@ def test_gam_train_env_id_runs_end_to_end(tmp_path, capsys):
 def test_gam_train_on_hook_tags_runs_end_to_end(tmp_path, capsys):
     import shutil
 
-    from domains.hooks.cli import main
     from tiny_run import tiny_run
+
+    from domains.hooks.cli import main
 
     _root, summary = tiny_run()
     shutil.copytree(summary.folder.tags, tmp_path / "run" / "tags")
