@@ -1,11 +1,15 @@
 """``gam train``: double DQN on a hook task (from recorded TAGs) or on any gymnasium env.
 
     gam train --task 3C --actions cm --steps 30000 --seed 0 --out runs/NAME [--n-envs 2]
+    gam train --task 2C --actions cm --end-to-end --steps 30000 --seed 0 --out runs/NAME
     gam train --env-id CartPole-v1 --steps 50000 --seed 0 --out DIR
 
 The hook form starts its episodes from the TAGs in ``runs/NAME/tags`` (train scenes; written by
 ``gam collect --out runs/NAME`` or ``gam run``), evaluates on the validation scenes and writes
-``runs/NAME/agents/<ACTIONS>-s<SEED>/``. The ``--env-id`` form takes any registered id with a
+``runs/NAME/agents/<ACTIONS>-s<SEED>/``. ``--end-to-end`` trains the paper's end-to-end
+variant instead (grasp and separate: starts from the settled train scenes with the gripper
+open above the plate, CM/HM plus open/close, N = 30, ``--grasp-reward`` c per held step) into
+``runs/NAME/agents/E2E-<ACTIONS>-s<SEED>/``. The ``--env-id`` form takes any registered id with a
 ``Discrete`` action space and a flat ``Box`` observation and writes DIR. Both write
 ``config.json``, ``checkpoint.npz`` (resumable: rerun the same command after a kill; ask for
 more ``--steps`` to continue), ``policy.npz`` (load with ``domains.hooks.rl.agent.DQNPolicy``),
@@ -79,14 +83,24 @@ def _train(args: argparse.Namespace) -> int:
     if (args.task is None) == (args.env_id is None):
         print("gam train: give exactly one of --task (with --actions) or --env-id", file=sys.stderr)
         return 2
+    if (args.end_to_end or args.grasp_reward is not None) and args.task is None:
+        print("gam train: --end-to-end and --grasp-reward need --task", file=sys.stderr)
+        return 2
+    if args.grasp_reward is not None and not args.end_to_end:
+        print("gam train: --grasp-reward needs --end-to-end", file=sys.stderr)
+        return 2
     if args.task is not None:
         from domains.hooks.rl.hook_training import train_hook_agent
 
         if args.actions is None:
             print("gam train: --task needs --actions cm or hm", file=sys.stderr)
             return 2
-        result = train_hook_agent(args.out, args.task, args.actions, config, max_actions=args.max_actions,
-                                  progress=not args.no_progress)
+        if args.end_to_end:
+            result = _train_end_to_end(args, config)
+        else:
+            result = train_hook_agent(args.out, args.task, args.actions, config,
+                                      max_actions=3 if args.max_actions is None else args.max_actions,
+                                      progress=not args.no_progress)
     else:
         from domains.hooks.rl.dqn import train_dqn
 
@@ -106,6 +120,14 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_end_to_end(args: argparse.Namespace, config: Any) -> Any:
+    from domains.hooks.rl.hook_training import train_end_to_end_agent
+
+    return train_end_to_end_agent(args.out, args.task, args.actions, config,
+                                  max_actions=30 if args.max_actions is None else args.max_actions,
+                                  grasp_reward=args.grasp_reward, progress=not args.no_progress)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from domains.hooks.rl.dqn import DQNConfig
 
@@ -117,7 +139,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, required=True, help="environment steps (the paper: 2e6)")
     p.add_argument("--seed", type=int, default=0, help="every random choice derives from it")
     p.add_argument("--out", required=True, help="run folder (hook task) or output folder (--env-id)")
-    p.add_argument("--max-actions", type=int, default=3, help="N actions per hook episode (the paper: 3)")
+    p.add_argument("--max-actions", type=int, default=None,
+                   help="N actions per hook episode (the paper: 3; 30 with --end-to-end)")
+    p.add_argument("--end-to-end", action="store_true",
+                   help="the end-to-end variant (grasp and separate, paper 6.1); needs --task")
+    p.add_argument("--grasp-reward", type=float, default=None,
+                   help="c, reward per step with a hook held (--end-to-end; default 0.1)")
     p.add_argument("--hidden-sizes", default=None, help="Q network layers, e.g. 256,256,256 (default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     names = add_config_flags(p, DQNConfig, _SKIP)

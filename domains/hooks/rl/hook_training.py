@@ -14,6 +14,10 @@ Deviations from the paper, and why (also in docs/hooks.md):
   GraspNet grasps;
 * a budget of 1e4-1e5 environment steps on two cores instead of 2e6 (``--steps``).
 
+The end-to-end variant (:func:`train_end_to_end_agent`, paper 6.1) starts instead from the
+settled scenes of the train split (no grasp), evaluates on the validation scenes, and writes
+``runs/NAME/agents/E2E-<ACTIONS>-s<SEED>/``.
+
 Agent folders: ``runs/NAME/agents/<ACTIONS>-s<SEED>/`` (``config.json``, ``checkpoint.npz``,
 ``policy.npz``, ``curve.csv``, ``curve.png``), see :func:`agent_dir`.
 """
@@ -35,9 +39,14 @@ from domains.hooks.sim.errors import InvalidConfigError
 __all__ = [
     "ACTION_SPACES",
     "agent_dir",
+    "end_to_end_agent_dir",
+    "end_to_end_episode_metrics",
     "hook_episode_metrics",
+    "load_scene_starts",
     "load_starts",
+    "make_end_to_end_env",
     "make_hook_env",
+    "train_end_to_end_agent",
     "train_hook_agent",
 ]
 
@@ -126,3 +135,122 @@ def train_hook_agent(
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
                      episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress)
+
+
+# -- the end-to-end variant (paper 4.4 "End-to-end baselines", 6.1) ---------------------------------
+def end_to_end_agent_dir(run_dir: str | Path, actions: str, seed: int) -> Path:
+    """``run_dir/agents/E2E-<ACTIONS>-s<seed>``: where :func:`train_end_to_end_agent` writes."""
+    return agent_dir(run_dir, f"E2E-{actions.upper()}", seed)
+
+
+def load_scene_starts(tags_path: str | Path, split: str) -> tuple[Any, ...]:
+    """The settled scenes (gripper parked) of ``split`` in a TAG dataset, as end-to-end
+    :class:`~domains.hooks.rl.end_to_end.SceneStart` s (every scene, with or without TAGs)."""
+    from domains.hooks.rl.end_to_end import SceneStart
+
+    ds = TAGDataset.open(tags_path)
+    table = ds.scene_table()
+    ids = table["scene_id"]
+    keep = np.flatnonzero(ds.split_of_scenes(ids) == split)
+    if keep.size == 0:
+        raise InvalidConfigError(f"the TAG dataset {str(tags_path)!r} has no {split} scenes")
+    return tuple(SceneStart(table["state"][i], "tag-scene", {"scene_id": int(ids[i])}) for i in keep)
+
+
+def make_end_to_end_env(task: str, actions: str, tags_path: str, split: str, max_actions: int = 30,
+                        grasp_reward: float | None = None) -> HookDisentangleEnv:
+    """An :class:`~domains.hooks.rl.end_to_end.EndToEndHookEnv` starting from ``split``'s
+    settled scenes (picklable via ``functools.partial``)."""
+    from domains.hooks.rl.end_to_end import DEFAULT_GRASP_REWARD, EndToEndHookEnv
+
+    return EndToEndHookEnv(task=task, action_space=actions.upper(),  # type: ignore[arg-type]
+                           max_actions=max_actions, initial_states=load_scene_starts(tags_path, split),
+                           grasp_reward=DEFAULT_GRASP_REWARD if grasp_reward is None else grasp_reward)
+
+
+def end_to_end_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Fig. 6's metrics of one end-to-end episode: success (after the final lift), grasped
+    (a hook held after any action), grasped fraction (of its actions), out of workspace,
+    unstable, drops (held -> not held transitions), NGOM while held (m, summed over the held
+    steps; the lift's included when a hook was held before it)."""
+    n = len(infos)
+    held = [bool(i.get("held", False)) for i in infos]
+    ngom = sum(float(i.get("ngom_translation", 0.0)) for i in infos)
+    if held and held[-1]:
+        ngom += float(infos[-1].get("lift_ngom_translation", 0.0))
+    return {
+        "success": float(bool(infos[-1].get("success", False))),
+        "grasped": float(any(held)),
+        "grasped_fraction": float(sum(held)) / max(n, 1),
+        "drops": float(sum(bool(i.get("dropped", False)) for i in infos)),
+        "out_of_workspace": float(any(bool(i.get("out_of_workspace", False)) for i in infos)),
+        "unstable": float(any(bool(i.get("unstable", False)) for i in infos)),
+        "ngom_held": ngom,
+    }
+
+
+def random_episode_scaling(env: Any, episodes: int, seed: int) -> ObservationScaling:
+    """Mean and std of every observation along ``episodes`` uniform random episodes of ``env``
+    (episode k reset and acted with ``SeedSequence([seed, 101, k])``)."""
+    if episodes < 1:
+        raise InvalidConfigError(f"scaling_episodes must be >= 1, got {episodes}")
+    obs_list = []
+    for k in range(episodes):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 101, k]))
+        obs, _ = env.reset(seed=int(rng.integers(2**31)))
+        obs_list.append(obs)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+            obs_list.append(obs)
+            done = terminated or truncated
+    return ObservationScaling.from_samples(np.stack(obs_list))
+
+
+def train_end_to_end_agent(
+    run_dir: str | Path,
+    task: str,
+    actions: Literal["CM", "HM"] | str,
+    config: DQNConfig,
+    *,
+    max_actions: int = 30,
+    grasp_reward: float | None = None,
+    scaling_episodes: int = 4,
+    out: str | Path | None = None,
+    progress: bool = True,
+    extra_meta: Mapping[str, Any] | None = None,
+) -> TrainResult:
+    """Train an end-to-end CM or HM agent (grasp and separate) from the settled *train* scenes
+    of ``run_dir/tags``, evaluating on the validation scenes; writes
+    :func:`end_to_end_agent_dir` (or ``out``). Observation scaling: mean and std of the
+    observations along ``scaling_episodes`` uniform random episodes from the training starts
+    (the gripper's entries are constant at the starts, so the starts alone would not do)."""
+    from domains.hooks.rl.end_to_end import DEFAULT_GRASP_REWARD, EndToEndHookEnv
+
+    actions = actions.upper()
+    if actions not in ACTION_SPACES:
+        raise InvalidConfigError(f"actions must be one of {', '.join(ACTION_SPACES)} (any case), got {actions!r}")
+    tags = Path(run_dir) / "tags"
+    if not (tags / "manifest.json").exists():
+        raise InvalidConfigError(
+            f"no TAG dataset at {str(tags)!r}: run `gam collect --out {run_dir}` or `gam run --stages collect` first")
+    manifest_task = TAGDataset.open(tags).manifest.task
+    if manifest_task != task:
+        raise InvalidConfigError(f"the TAGs in {str(tags)!r} are of task {manifest_task!r}, not {task!r}")
+    c = DEFAULT_GRASP_REWARD if grasp_reward is None else float(grasp_reward)
+    make_train = functools.partial(make_end_to_end_env, task, actions, str(tags), "train", max_actions, c)
+    make_eval = functools.partial(make_end_to_end_env, task, actions, str(tags), "validation", max_actions, c)
+    starts = load_scene_starts(tags, "train")
+    probe = EndToEndHookEnv(task=task, action_space=actions, max_actions=max_actions,  # type: ignore[arg-type]
+                            initial_states=starts, grasp_reward=c)
+    try:
+        scaling = random_episode_scaling(probe, scaling_episodes, config.seed)
+    finally:
+        probe.close()
+    meta = {"task": task, "actions": actions, "max_actions": max_actions, "end_to_end": True,
+            "grasp_reward": c, "policy_name": f"E2E-{actions}", "tags": str(tags),
+            "title": f"double DQN end to end, {task}, {actions} + open/close, seed {config.seed}",
+            **(extra_meta or {})}
+    return train_dqn(make_train, config, out or end_to_end_agent_dir(run_dir, actions, config.seed),
+                     make_eval_env=make_eval, episode_metrics=end_to_end_episode_metrics, scaling=scaling,
+                     meta=meta, progress=progress)
