@@ -104,6 +104,7 @@ def test_a_drop_does_not_terminate(env, start):
     assert info["dropped"] and not info["held"]
     assert not terminated and not truncated
     assert info["reward_outcome"] == 0.0 and info["reward_grasp"] == 0.0
+    assert reward == pytest.approx(info["reward_movement"])  # the drop's movement is still charged
 
 
 def test_episode_ends_after_30_actions_with_the_lift(env, start):
@@ -121,11 +122,12 @@ def test_episode_ends_after_30_actions_with_the_lift(env, start):
 
 def test_leaving_the_workspace_terminates_with_r_fail(env, start):
     env.reset(options={"start": start})
-    for t in range(1, 6):
+    steps = 0
+    terminated = False
+    while not terminated and steps < 5:
         _, reward, terminated, _, info = env.step(CM_PLUS_X)
-        if terminated:
-            break
-    assert terminated and t in (3, 4) and info["out_of_workspace"]
+        steps += 1
+    assert terminated and steps in (3, 4) and info["out_of_workspace"]
     assert reward == pytest.approx(-10.0)
 
 
