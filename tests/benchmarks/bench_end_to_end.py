@@ -5,10 +5,12 @@ N = 30), episode k starting from a fresh tangle (``reset(seed=k)``) and acting u
 random with ``default_rng([seed, k])``. Prints:
 
 * environment steps (RL actions) per second on one core, the tangle generation at reset
-  excluded (reported apart), and physics steps per action;
+  excluded (reported apart): per wall-clock second and per CPU second of this process (the
+  latter is what one core gives when the machine is shared); physics steps per action;
 * the random policy's success rate, grasped rate (episodes with a hook held after some
   action), mean grasped fraction of the actions, out-of-workspace, drop and unstable rates,
-  mean length and return (mean +- standard error over episodes).
+  mean length and return (mean +- standard error over episodes); how many starts had to be
+  raised above ``start_height`` to clear the pile.
 
 Single process; timing depends on the machine's load. Asserts nothing.
 """
@@ -28,15 +30,16 @@ from domains.hooks.rl.hook_training import end_to_end_episode_metrics
 def run(task: str, actions: str, episodes: int, seed: int, grasp_reward: float) -> dict[str, object]:
     env = EndToEndHookEnv(task=task, action_space=actions.upper(), grasp_reward=grasp_reward)  # type: ignore[arg-type]
     rows: list[dict[str, float]] = []
-    step_time = reset_time = 0.0
-    n_steps = physics = 0
+    step_time = step_cpu = reset_time = 0.0
+    n_steps = physics = raised = 0
     for k in range(episodes):
         rng = np.random.default_rng([seed, k])
         t0 = time.perf_counter()
-        env.reset(seed=k)
+        _, start_info = env.reset(seed=k)
+        raised += start_info["start_height"] > env.start_height + 1e-9
         reset_time += time.perf_counter() - t0
         infos, ret = [], 0.0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         while True:
             _, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
             infos.append(info)
@@ -45,6 +48,7 @@ def run(task: str, actions: str, episodes: int, seed: int, grasp_reward: float) 
             if terminated or truncated:
                 break
         step_time += time.perf_counter() - t0
+        step_cpu += time.process_time() - c0
         n_steps += len(infos)
         rows.append({**end_to_end_episode_metrics(infos), "length": float(len(infos)), "return": ret})
     env.close()
@@ -55,8 +59,9 @@ def run(task: str, actions: str, episodes: int, seed: int, grasp_reward: float) 
 
     out: dict[str, object] = {
         "task": task, "actions": actions.upper(), "episodes": episodes, "grasp_reward": grasp_reward,
-        "env_steps_per_s": n_steps / step_time, "physics_steps_per_action": physics / n_steps,
-        "reset_s_per_episode": reset_time / episodes,
+        "env_steps_per_s": n_steps / step_time,
+        "env_steps_per_cpu_s": n_steps / step_cpu, "physics_steps_per_action": physics / n_steps,
+        "reset_s_per_episode": reset_time / episodes, "raised_starts": raised,
     }
     for key in ("success", "grasped", "grasped_fraction", "out_of_workspace", "drops", "unstable",
                 "length", "return"):

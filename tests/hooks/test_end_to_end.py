@@ -15,7 +15,12 @@ from gymnasium.utils.env_checker import check_env
 
 import domains.hooks  # noqa: F401 (registers the ids)
 from domains.hooks.cli import main
-from domains.hooks.rl.end_to_end import END_TO_END_ACTIONS, EndToEndHookEnv, SceneStart
+from domains.hooks.rl.end_to_end import (
+    DEFAULT_START_HEIGHT,
+    END_TO_END_ACTIONS,
+    EndToEndHookEnv,
+    SceneStart,
+)
 from domains.hooks.rl.env import HookDisentangleEnv
 from domains.hooks.rl.hook_training import end_to_end_episode_metrics, load_scene_starts
 from domains.hooks.rl.registration import end_to_end_env_id
@@ -84,8 +89,20 @@ def test_observation_lacks_the_one_hot_and_starts_open_above_the_plate(env, star
     assert obs.shape == env.observation_space.shape and env.observation_space.contains(obs)
     assert obs[-1] == pytest.approx(GripperConfig().open_width, abs=1e-4)  # finger width, open
     tip = obs[-8:-5]  # tip position precedes its quaternion and the width
-    np.testing.assert_allclose(tip, [0.0, 0.0, PLATE_TOP_Z + 0.10], atol=1e-3)
-    assert info["held_hook"] == -1 and env.measure.grasped_hook() is None
+    np.testing.assert_allclose(tip, [0.0, 0.0, PLATE_TOP_Z + DEFAULT_START_HEIGHT], atol=1e-3)
+    assert info["held_hook"] == -1 and info["start_height"] == pytest.approx(DEFAULT_START_HEIGHT)
+    assert not (env.measure.contact_owners() <= -2).any()  # the gripper touches nothing
+
+
+def test_a_gripper_that_would_touch_a_tall_pile_starts_higher():
+    e = EndToEndHookEnv(task="2C", start_height=0.10)
+    try:
+        _, info = e.reset(seed=23)  # this tangle has a hook standing up to about 0.12 m
+        assert 0.10 < info["start_height"] <= 0.25
+        assert not (e.measure.contact_owners() <= -2).any()
+        assert e.gripper.tip_pose()[0][2] == pytest.approx(PLATE_TOP_Z + info["start_height"], abs=1e-3)
+    finally:
+        e.close()
 
 
 def test_closing_on_a_bar_holds_the_hook_and_earns_c(env, start):
@@ -114,7 +131,7 @@ def test_episode_ends_after_30_actions_with_the_lift(env, start):
         _, _, terminated, truncated, info = env.step(CLOSE if t % 2 else OPEN)  # on nothing
         infos.append(info)
         assert not truncated and terminated == (t == 30) and info["lifted"] == (t == 30)
-    assert env.gripper.target_pose()[0][2] == pytest.approx(PLATE_TOP_Z + 0.10 + 0.10)
+    assert env.gripper.target_pose()[0][2] == pytest.approx(PLATE_TOP_Z + DEFAULT_START_HEIGHT + 0.10)
     assert not info["success"] and info["reward_outcome"] == 0.0
     m = end_to_end_episode_metrics(infos)
     assert m["grasped"] == 0.0 and m["grasped_fraction"] == 0.0 and m["success"] == 0.0

@@ -2,7 +2,9 @@
 
 The agent must grasp *and* separate: an episode starts from a settled tangle with the gripper
 open, pointing straight down (tip quaternion ``TOP_DOWN_QUAT``) with its tip ``start_height``
-(default 0.10 m) above the plate centre (x = y = 0), no hook held. The action space is CM (12)
+(default 0.15 m, :data:`DEFAULT_START_HEIGHT`) above the plate centre (x = y = 0), no hook
+held; should the gripper touch anything there (a taller pile) it is raised in 1 cm steps
+until it does not (up to 0.25 m; ``info["start_height"]`` says where it started). The action space is CM (12)
 or HM (25) followed by two finger actions, ``open`` (:meth:`Gripper.open`) and ``close``
 (:meth:`Gripper.close`): 14 or 27 actions. An episode has N = ``max_actions`` (30) actions;
 after the N-th the scripted straight lift of 0.1 m decides success.
@@ -50,12 +52,18 @@ from domains.hooks.sim.gripper import TOP_DOWN_QUAT, GripperConfig
 from domains.hooks.sim.measurements import UNSTABLE_WARNINGS, Movement, movement
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
-__all__ = ["DEFAULT_GRASP_REWARD", "END_TO_END_ACTIONS", "EndToEndHookEnv", "SceneStart"]
+__all__ = ["DEFAULT_GRASP_REWARD", "DEFAULT_START_HEIGHT", "END_TO_END_ACTIONS", "EndToEndHookEnv", "SceneStart"]
 
 END_TO_END_ACTIONS = ("open", "close")
 """Names of the two finger actions appended to the CM or HM actions (in this order)."""
 DEFAULT_GRASP_REWARD = 0.1
 """c, the reward per step that ends with a hook held (module docstring: why 0.1)."""
+DEFAULT_START_HEIGHT = 0.15
+"""Start height of the tip above the plate (m): its pads (0.037 m long) then clear every 2C
+pile of the fresh tangles of seeds 0-49, whose tallest hook box reaches 0.122 m (the 90th
+percentile 0.100 m); at 0.10 m the gripper touched a hook in 5 of those 50."""
+_RAISE_STEP = 0.01
+_MAX_START_HEIGHT = 0.25
 
 
 @dataclass(frozen=True)
@@ -88,7 +96,7 @@ class EndToEndHookEnv(HookDisentangleEnv):
         render_mode: str | None = None,
         *,
         grasp_reward: float = DEFAULT_GRASP_REWARD,
-        start_height: float = 0.10,
+        start_height: float = DEFAULT_START_HEIGHT,
         movement_measure: Literal["translation", "paper"] = "translation",
         motion: MotionConfig | None = None,
         gripper: GripperConfig | None = None,
@@ -143,6 +151,22 @@ class EndToEndHookEnv(HookDisentangleEnv):
         and the top-down quaternion (4,)."""
         return np.array([0.0, 0.0, PLATE_TOP_Z + self.start_height]), np.array(TOP_DOWN_QUAT)
 
+    def _gripper_touches(self) -> bool:
+        return bool((self.measure.contact_owners() <= -2).any())  # left, right or other gripper geom
+
+    def _place_gripper(self) -> float:
+        """Teleport the open gripper to :attr:`start_pose`; while it would touch anything (a
+        hook standing up in a tall pile), raise it by ``_RAISE_STEP``. Returns the tip's height
+        above the plate."""
+        pos, quat = self.start_pose
+        while True:
+            self.gripper.teleport(pos, quat, finger_q=self.gripper_config.finger_stroke)  # open
+            self.scene.wake()
+            mujoco.mj_forward(self.scene.model, self.scene.data)
+            if not self._gripper_touches() or pos[2] - PLATE_TOP_Z >= _MAX_START_HEIGHT:
+                return float(pos[2] - PLATE_TOP_Z)
+            pos = pos + np.array([0.0, 0.0, _RAISE_STEP])
+
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         gymnasium.Env.reset(self, seed=seed)
@@ -162,16 +186,13 @@ class EndToEndHookEnv(HookDisentangleEnv):
             tangle = make_tangle(self.scene, self.np_random, self.tangle_config)
             start = SceneStart(tangle.state, "generated", {"tangle_seed": tangle.attempt_seed})
         self.scene.set_state(np.asarray(start.state, dtype=np.float64))
-        pos, quat = self.start_pose
-        self.gripper.teleport(pos, quat, finger_q=self.gripper_config.finger_stroke)  # open
-        self.scene.wake()
-        mujoco.mj_forward(self.scene.model, self.scene.data)
+        height = self._place_gripper()
         self._t = 0
         self._baseline = self.measure.warning_counts()
         self._scene_start = start
         self._held = self._held_hook()
         info = {"held_hook": -1 if self._held is None else self._held, "start_source": start.source,
-                **start.meta}
+                "start_height": height, **start.meta}
         return self._observation(), info
 
     @property
