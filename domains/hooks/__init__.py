@@ -1,7 +1,8 @@
 """The hook-disentangling domain: GAM's reference implementation in MuJoCo.
 
 Importing this package registers the gymnasium ids ``gam/Hooks-2C-v0``, ``gam/Hooks-3C-v0``,
-``gam/Hooks-4C-v0``, ``gam/Hooks-3Cplus-v0`` and ``gam/Hooks-3S-v0`` (cheap: no MuJoCo import).
+``gam/Hooks-4C-v0``, ``gam/Hooks-3Cplus-v0`` and ``gam/Hooks-3S-v0``, and their end-to-end
+variants ``gam/HooksEndToEnd-2C-v0`` ... (cheap: no MuJoCo import).
 ``gymnasium.make("domains.hooks:gam/Hooks-3C-v0")`` imports it for you.
 """
 

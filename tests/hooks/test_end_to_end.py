@@ -207,8 +207,8 @@ def test_gam_train_end_to_end_runs(run_dir, capsys):
     for r in rows:
         assert 0.0 <= float(r["grasped_fraction"]) <= 1.0 and 0.0 <= float(r["success"]) <= 1.0
         assert 1.0 <= float(r["length"]) <= 30.0
-    meta = json.loads((out / "config.json").read_text())
-    assert "0.2" in json.dumps(meta) and "E2E-CM" in json.dumps(meta)
+    meta = json.loads((out / "config.json").read_text())["meta"]
+    assert meta["end_to_end"] and meta["grasp_reward"] == 0.2 and meta["max_actions"] == 30
     assert main(["train", "--task", "2C", "--actions", "cm", "--grasp-reward", "0.2", "--steps", "10",
                  "--out", str(run_dir)]) == 2
     assert "--end-to-end" in capsys.readouterr().err
