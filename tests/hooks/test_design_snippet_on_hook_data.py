@@ -20,8 +20,10 @@ from tests.hooks.tiny_run import tiny_config
 def test_design_snippet_runs_on_hook_labels() -> None:
     root = Path(tempfile.mkdtemp(prefix="gam-design-snippet-"))
     try:
-        config = tiny_config(name="snippet", grasps=60)
-        run_pipeline(config, runs_dir=root, stages=("collect", "label"), workers=1,
+        config = tiny_config(name="snippet", grasps=60, train={"agents": []},  # the SLM labels need no agent
+                             label={"policies": ["SLM"], "rollouts": {"SLM": 1}, "chunk_rows": 16},
+                             evaluate={"n_seeds": 1, "intents": {"SLM": ["I:0.5"]}})
+        run_pipeline(config, runs_dir=root, stages=("collect", "train", "label"), workers=1,
                      progress=False, log=lambda _: None)
         labels = AffordanceDataset.load(root / "snippet" / "labels" / "SLM.npz")
         X, Y = np.array(labels.X), np.array(labels.Y)

@@ -37,6 +37,7 @@ BENCHMARKS: dict[str, str] = {
     "intents": "domains.hooks.benchmarks.intents",
     "tangles": "domains.hooks.benchmarks.tangles",
     "rl": "domains.hooks.benchmarks.rl",
+    "end_to_end": "domains.hooks.benchmarks.end_to_end",
 }
 
 
