@@ -52,9 +52,11 @@ def test_table_marks_missed_targets():
 def test_run_suite_runs_only_the_names_given(monkeypatch):
     import domains.hooks.benchmarks as suite
 
-    monkeypatch.setitem(suite.BENCHMARKS, "rl", "domains.hooks.benchmarks.rl")
-    got = run_suite(["rl"], smoke=True, log=lambda _: None)
-    assert [f.bench for f in got] == ["rl"] and got[0].value is None
+    calls: list[str] = []
+    real = suite.load
+    monkeypatch.setattr(suite, "load", lambda n: calls.append(n) or real(n))
+    got = run_suite(["intents"], smoke=True, log=lambda _: None)
+    assert calls == ["intents"] and got and {f.bench for f in got} == {"intents"}
 
 
 def test_a_failing_benchmark_is_a_failed_row_and_a_nonzero_exit(monkeypatch, capsys):
