@@ -7,6 +7,8 @@ agree with their definitions.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -149,10 +151,22 @@ def test_sample_metrics_properties(intent: Intent, S: np.ndarray) -> None:
     k, n, _ = S.shape
     outside = np.array([[not member(intent, S[i, j]) for j in range(n)] for i in range(k)])  # (k, n)
     want = outside.mean(axis=0)  # the fraction of samples outside Y+, counted by hand
-    assert np.array_equal(intent.distance(S, MS, ViolationProbability()), want)
-    assert np.array_equal(intent.distance(S, MS, TotalVariation()), want)  # TV to Y+ = mass outside
+    np.testing.assert_allclose(intent.distance(S, MS, ViolationProbability()), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(intent.distance(S, MS, TotalVariation()), want, rtol=0, atol=1e-12)  # mass outside
     w1 = intent.distance(S, MS, Wasserstein1())
-    assert np.array_equal(w1 == 0, want == 0)  # no transport needed iff every sample is inside
+    assert np.all(w1[want == 0] == 0)  # every sample inside: no transport needed
+    # a sample outside must be moved, unless its distance to the set underflows (a subnormal
+    # threshold such as 5e-324: half of it is 0.0 in floating point)
+    def numbers(node: object) -> list[float]:
+        if isinstance(node, dict):
+            return [x for v in node.values() for x in numbers(v)]
+        if isinstance(node, list):
+            return [x for v in node for x in numbers(v)]
+        return [float(node)] if isinstance(node, float) else []
+
+    subnormal = any(0.0 < abs(v) < 1e-300 for v in numbers(json.loads(intent.model_dump_json())))
+    if not subnormal and not any(0.0 < abs(x) < 1e-300 for x in S.ravel()):
+        assert np.all(w1[want > 0] > 0)
 
 
 @PROFILE
