@@ -32,7 +32,7 @@ def test_config_rejects_bad_values_with_named_errors():
         GripperConfig(close_target=0.01)
     with pytest.raises(InvalidConfigError, match="grip_force"):
         GripperConfig(grip_force=-1.0)
-    with pytest.raises(InvalidConfigError, match="gripforce = 20.0: unknown field"):
+    with pytest.raises(InvalidConfigError, match=r"gripforce = 20\.0: unknown field"):
         GripperConfig(gripforce=20.0)
 
 

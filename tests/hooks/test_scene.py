@@ -95,7 +95,7 @@ def test_physics_config_validation() -> None:
         PhysicsConfig(timestep=0.005)
     with pytest.raises(ValueError, match="timestep"):
         PhysicsConfig(timestep=0.0)
-    with pytest.raises(InvalidConfigError, match="time_step = 0.002: unknown field"):
+    with pytest.raises(InvalidConfigError, match=r"time_step = 0\.002: unknown field"):
         PhysicsConfig(time_step=0.002)
     with pytest.raises(InvalidConfigError, match="hook_solref"):
         PhysicsConfig(hook_solref=(0.0, 1.0))
