@@ -98,6 +98,21 @@ def start_scaling(env: HookDisentangleEnv, starts: Sequence[GraspStart], limit: 
     return ObservationScaling.from_samples(obs)
 
 
+def _checked_inputs(run_dir: str | Path, task: str, actions: str) -> tuple[str, Path]:
+    """(ACTIONS upper-cased, the run's TAG folder) after checking both exist and fit ``task``."""
+    actions = actions.upper()
+    if actions not in ACTION_SPACES:
+        raise InvalidConfigError(f"actions must be one of {', '.join(ACTION_SPACES)} (any case), got {actions!r}")
+    tags = Path(run_dir) / "tags"
+    if not (tags / "manifest.json").exists():
+        raise InvalidConfigError(
+            f"no TAG dataset at {str(tags)!r}: run `gam collect --out {run_dir}` or `gam run --stages collect` first")
+    manifest_task = TAGDataset.open(tags).manifest.task
+    if manifest_task != task:
+        raise InvalidConfigError(f"the TAGs in {str(tags)!r} are of task {manifest_task!r}, not {task!r}")
+    return actions, tags
+
+
 def train_hook_agent(
     run_dir: str | Path,
     task: str,
@@ -111,16 +126,7 @@ def train_hook_agent(
 ) -> TrainResult:
     """Train a CM or HM agent on the TAGs of ``run_dir/tags`` (train scenes), evaluating on the
     validation scenes; writes :func:`agent_dir` (or ``out``)."""
-    actions = actions.upper()
-    if actions not in ACTION_SPACES:
-        raise InvalidConfigError(f"actions must be one of {', '.join(ACTION_SPACES)} (any case), got {actions!r}")
-    tags = Path(run_dir) / "tags"
-    if not (tags / "manifest.json").exists():
-        raise InvalidConfigError(
-            f"no TAG dataset at {str(tags)!r}: run `gam collect --out {run_dir}` or `gam run --stages collect` first")
-    manifest_task = TAGDataset.open(tags).manifest.task
-    if manifest_task != task:
-        raise InvalidConfigError(f"the TAGs in {str(tags)!r} are of task {manifest_task!r}, not {task!r}")
+    actions, tags = _checked_inputs(run_dir, task, actions)
     make_train = functools.partial(make_hook_env, task, actions, str(tags), "train", max_actions)
     make_eval = functools.partial(make_hook_env, task, actions, str(tags), "validation", max_actions)
     starts = load_starts(tags, "train")
@@ -227,16 +233,7 @@ def train_end_to_end_agent(
     (the gripper's entries are constant at the starts, so the starts alone would not do)."""
     from domains.hooks.rl.end_to_end import DEFAULT_GRASP_REWARD, EndToEndHookEnv
 
-    actions = actions.upper()
-    if actions not in ACTION_SPACES:
-        raise InvalidConfigError(f"actions must be one of {', '.join(ACTION_SPACES)} (any case), got {actions!r}")
-    tags = Path(run_dir) / "tags"
-    if not (tags / "manifest.json").exists():
-        raise InvalidConfigError(
-            f"no TAG dataset at {str(tags)!r}: run `gam collect --out {run_dir}` or `gam run --stages collect` first")
-    manifest_task = TAGDataset.open(tags).manifest.task
-    if manifest_task != task:
-        raise InvalidConfigError(f"the TAGs in {str(tags)!r} are of task {manifest_task!r}, not {task!r}")
+    actions, tags = _checked_inputs(run_dir, task, actions)
     c = DEFAULT_GRASP_REWARD if grasp_reward is None else float(grasp_reward)
     make_train = functools.partial(make_end_to_end_env, task, actions, str(tags), "train", max_actions, c)
     make_eval = functools.partial(make_end_to_end_env, task, actions, str(tags), "validation", max_actions, c)
