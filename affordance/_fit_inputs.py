@@ -20,10 +20,12 @@ from affordance.measurements import Measurement
 __all__ = ["check_features", "check_targets", "split_validation"]
 
 
-def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np.ndarray:
-    """``X`` as a finite float64 ``(n, d)`` array; ``d`` must equal ``n_features`` when given."""
+def check_features(X: Any, n_features: int | None = None, what: str = "X", dtype: Any = np.float64) -> np.ndarray:
+    """``X`` as a finite ``(n, d)`` array of ``dtype`` (float64, or float32 for a network's
+    input); ``d`` must equal ``n_features`` when given."""
     try:
-        arr = np.asarray(X, dtype=np.float64)
+        with np.errstate(over="ignore"):  # a value beyond a float32 range becomes inf: named below
+            arr = np.asarray(X, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"{what} must be a numeric array: {exc}") from None
     if arr.ndim != 2:
@@ -32,6 +34,9 @@ def check_features(X: Any, n_features: int | None = None, what: str = "X") -> np
         raise ShapeError(f"{what} has {arr.shape[1]} features, but the predictor was fitted with {n_features}")
     if not np.isfinite(arr).all():
         r = int(np.argwhere(~np.isfinite(arr))[0][0])
+        if np.dtype(dtype) != np.float64 and np.isfinite(np.asarray(X, dtype=np.float64)[r]).all():
+            raise NonFiniteError(f"{what} row {r} holds a value beyond the {np.dtype(dtype).name} range; "
+                                 "features must be finite in it")
         raise NonFiniteError(f"{what} holds NaN or infinite values (first in row {r}); features must be finite")
     return arr
 

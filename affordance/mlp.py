@@ -64,8 +64,12 @@ __all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_de
 PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
 PREDICTOR_FORMAT_VERSION = 1
 _SMALL_BATCH = 64
-"""Inputs of at most this many rows are predicted on one torch thread (unless n_threads is set)."""
-_PREDICT_CHUNK = 65_536
+"""Inputs of at most this many rows (one filtering decision) are predicted on one torch thread:
+at that size intra-op threads cost more in synchronisation than they save."""
+_PREDICT_CHUNK = 4096
+"""Rows per forward pass in ``predict``: the layer activations of a 4096-row chunk stay in the
+CPU's caches (scoring 32,768 TAGs in one pass ran at 0.5 of the matmul rate here, in 4096-row
+chunks at 0.95; docs/benchmarks.md)."""
 
 
 def check_device(device: Any) -> torch.device:
@@ -414,16 +418,27 @@ class MLPAffordancePredictor(BaseEstimator):
         """Predicted consequences ``(n, m)`` float64: probabilities for probability heads,
         values in the measurement's units for value heads."""
         self._check_fitted()
-        Xa = check_features(X, self.n_features_in_)
+        Xa = check_features(X, self.n_features_in_, dtype=np.float32)
         ms = check_measurement_names(self.measurements)
         is_prob = np.array([mm.is_probability for mm in ms])
+        if check_device(self.device).type == "cpu":
+            z = self._cpu_forward(Xa)
+        else:
+            z = self._torch_forward(Xa, len(ms))
+        out = z * self.value_scale_ + self.value_mean_
+        out[:, is_prob] = 1.0 / (1.0 + np.exp(-z[:, is_prob]))
+        for j, mm in enumerate(ms):
+            if not mm.is_probability:
+                lo, hi = mm.resolved_bounds
+                out[:, j] = np.clip(out[:, j], lo, hi)
+        return out
+
+    def _torch_forward(self, Xa: np.ndarray, n_outputs: int) -> np.ndarray:
         net = self.model_
         net.eval()
         dev = check_device(self.device)
         old_threads = torch.get_num_threads()
-        # a small batch (one filtering decision) gains nothing from intra-op threads and pays
-        # their synchronisation: 10 rows ran 10x faster on one thread than on two here
-        threads = self.n_threads if self.n_threads is not None else (1 if Xa.shape[0] <= _SMALL_BATCH else None)
+        threads = self.n_threads
         if threads is not None:
             torch.set_num_threads(int(threads))
         try:
@@ -436,14 +451,55 @@ class MLPAffordancePredictor(BaseEstimator):
         finally:
             if threads is not None:
                 torch.set_num_threads(old_threads)
-        z = np.concatenate(outs) if outs else np.zeros((0, len(ms)))  # (n, m)
-        out = z * self.value_scale_ + self.value_mean_
-        out[:, is_prob] = 1.0 / (1.0 + np.exp(-z[:, is_prob]))
-        for j, mm in enumerate(ms):
-            if not mm.is_probability:
-                lo, hi = mm.resolved_bounds
-                out[:, j] = np.clip(out[:, j], lo, hi)
-        return out
+        return np.concatenate(outs) if outs else np.zeros((0, n_outputs))  # (n, m)
+
+    def _cpu_weights(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The eval-mode network as contiguous float32 ``(W^T, b)`` pairs, BatchNorm first as a
+        per-feature (scale, shift). Cached, and rebuilt whenever a parameter or buffer of
+        ``model_`` changed (torch bumps a tensor's version on every in-place write)."""
+        net = self.model_
+        cache = getattr(self, "_cpu_weights_cache", None)
+        if cache is not None and cache[0] is net and cache[1] == tuple(t._version for t in cache[2]):
+            return cache[3]
+        tensors = (*net.parameters(), *net.buffers())
+        with torch.no_grad():
+            bn = net.input_norm
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            layers = [(scale.float().contiguous(), (bn.bias - bn.running_mean * scale).float().contiguous())]
+            for module in [*net.trunk, net.heads]:
+                if isinstance(module, nn.Linear):
+                    layers.append((module.weight.T.float().contiguous(), module.bias.float().contiguous()))
+        self._cpu_weights_cache = (net, tuple(t._version for t in tensors), tensors, layers)
+        return layers
+
+    def _cpu_forward(self, Xa: np.ndarray) -> np.ndarray:
+        """The network's raw outputs ``(n, m)`` float64 on the CPU, as bare ``addmm`` calls on
+        cached weights, ``_PREDICT_CHUNK`` rows at a time.
+
+        Same operations as ``MAPNetwork.forward`` in eval mode, without the module calls
+        (hooks, ``eval()`` bookkeeping) that dominate one filtering decision over a few rows,
+        and in chunks whose activations stay in cache for large batches. The outputs agree
+        with the module path to float32 rounding (BatchNorm is one multiply-add here)."""
+        (scale, shift), *linear = self._cpu_weights()
+        old_threads = torch.get_num_threads()
+        threads = self.n_threads if self.n_threads is not None else (1 if Xa.shape[0] <= _SMALL_BATCH else None)
+        if threads is not None and threads != old_threads:
+            torch.set_num_threads(int(threads))
+        try:
+            out = np.empty((Xa.shape[0], linear[-1][1].shape[0]), dtype=np.float64)
+            with torch.inference_mode():
+                x = torch.from_numpy(np.require(Xa, np.float32, ["C", "W"]) if not Xa.flags.writeable else Xa)
+                for start in range(0, Xa.shape[0], _PREDICT_CHUNK):
+                    h = torch.addcmul(shift, x[start:start + _PREDICT_CHUNK], scale)
+                    for k, (wt, b) in enumerate(linear):
+                        h = torch.addmm(b, h, wt)
+                        if k < len(linear) - 1:
+                            h.relu_()
+                    out[start:start + h.shape[0]] = h.numpy()
+            return out
+        finally:
+            if threads is not None and threads != old_threads:
+                torch.set_num_threads(old_threads)
 
     # ------------------------------------------------------------------ persistence
     def _params_json(self) -> dict[str, Any]:

@@ -239,3 +239,49 @@ def test_numpy_scalar_parameters_fit_and_save(tmp_path: Path) -> None:
         MLPAffordancePredictor(MS, early_stopping="yes").fit(X, Y)  # type: ignore[arg-type]
     with pytest.raises(InvalidInputError, match="learning_rate"):
         MLPAffordancePredictor(MS, learning_rate=True).fit(X, Y)
+
+
+def _module_outputs(est: MLPAffordancePredictor, X: np.ndarray) -> np.ndarray:
+    """predict() computed through the torch module itself (eval mode), as a reference."""
+    import torch
+
+    est.model_.eval()
+    with torch.no_grad():
+        z = est.model_(torch.tensor(X, dtype=torch.float32)).numpy().astype(np.float64)
+    out = z * est.value_scale_ + est.value_mean_
+    out[:, 0] = 1.0 / (1.0 + np.exp(-z[:, 0]))
+    lo, hi = MS[1].resolved_bounds
+    out[:, 1] = np.clip(out[:, 1], lo, hi)
+    return out
+
+
+@pytest.mark.parametrize("rows", [1, 10, 64, 65, 9000])  # one decision, the small-batch edge, several chunks
+def test_predict_matches_the_torch_module_at_every_batch_size(
+        fitted: tuple[MLPAffordancePredictor, np.ndarray], rows: int) -> None:
+    est, _ = fitted
+    X = np.random.default_rng(rows).normal(size=(rows, 4))
+    np.testing.assert_allclose(est.predict(X), _module_outputs(est, X), rtol=0, atol=2e-6)
+    # a row's prediction does not depend on the rows scored with it
+    np.testing.assert_allclose(est.predict(X[:1]), est.predict(X)[:1], rtol=0, atol=2e-6)
+
+
+def test_predict_sees_weights_changed_in_place(fitted: tuple[MLPAffordancePredictor, np.ndarray]) -> None:
+    import copy
+
+    import torch
+
+    est = copy.deepcopy(fitted[0])
+    X = np.random.default_rng(5).normal(size=(10, 4))
+    before = est.predict(X)
+    with torch.no_grad():
+        est.model_.heads.bias.add_(1.0)  # the cached weights must follow
+    after = est.predict(X)
+    assert np.all(np.abs(after[:, 0] - before[:, 0]) > 1e-3)
+    np.testing.assert_allclose(after, _module_outputs(est, X), rtol=0, atol=2e-6)
+
+
+def test_predict_names_a_value_beyond_float32() -> None:
+    X, Y, _, _ = synthetic(200, 3)
+    est = MLPAffordancePredictor(MS, random_state=0, hidden_sizes=(8,), max_steps=5).fit(X, Y)
+    with pytest.raises(NonFiniteError, match="beyond the float32 range"):
+        est.predict(np.array([[0.0, 1e39, 0.0, 0.0]]))

@@ -151,9 +151,33 @@ def scoring(rows: int, repeats: int, matmul_size: int) -> dict[str, float]:
             t = time.perf_counter()
             flt.accept(ten)
             best_decision = min(best_decision, time.perf_counter() - t)
+    floor = bare_forward_seconds(pred, ten, 20 * repeats)
     gflops = rows * FLOP_FORWARD / best_predict / 1e9
     return {"matmul_gflops": peak, "predict_gflops": gflops, "predict_over_matmul": gflops / peak,
-            "decision_s": best_decision, "rows": rows}
+            "decision_s": best_decision, "floor_s": floor, "rows": rows}
+
+
+def bare_forward_seconds(pred: Any, X: np.ndarray, repeats: int) -> float:
+    """The arithmetic floor of one decision: the network's four ``addmm`` calls on ``X``
+    (no checks, no activation functions, no set distance) on one torch thread, best of
+    ``repeats``."""
+    net = pred.model_
+    layers = [(m.weight.T.contiguous(), m.bias) for m in [*net.trunk, net.heads] if isinstance(m, torch.nn.Linear)]
+    x = torch.tensor(X, dtype=torch.float32)
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    best = float("inf")
+    try:
+        with torch.inference_mode():
+            for _ in range(repeats):
+                t = time.perf_counter()
+                h = x
+                for w, b in layers:
+                    h = torch.addmm(b, h, w)
+                best = min(best, time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(old)
+    return best
 
 
 def summary(smoke: bool) -> list[Any]:
@@ -169,7 +193,9 @@ def summary(smoke: bool) -> list[Any]:
         at_least("map", f"MAP scoring (predict, {sc['rows']} TAGs) / fp32 matmul", sc["predict_over_matmul"], 0.8,
                  note=f"{sc['predict_gflops']:.1f} of {sc['matmul_gflops']:.1f} GFLOP/s, "
                       f"{FLOP_FORWARD / 1e6:.2f} MFLOP/TAG"),
-        at_most("map", "one filtering decision over 10 TAGs", 1e3 * sc["decision_s"], 0.2, "ms"),
+        at_most("map", "one filtering decision over 10 TAGs", 1e3 * sc["decision_s"], 0.2, "ms",
+                note=f"{sc['decision_s'] / sc['floor_s']:.2f} x the bare forward pass "
+                     f"({1e3 * sc['floor_s']:.3f} ms: 4 addmm, one thread)"),
         at_least("map", "MAP training (fit, batch 1024) / fp32 matmul", fit_gflops / peak, 0.6,
                  note=f"{fit_gflops:.1f} of {peak:.1f} GFLOP/s"),
     ]
@@ -205,7 +231,8 @@ def main(argv: list[str]) -> int:
     sc = scoring(2048 if args.smoke else 65_536, args.rounds, args.matmul_size)
     print(f"scoring (predict) {sc['rows']} TAGs: {sc['predict_gflops']:.1f} GFLOP/s, "
           f"{sc['predict_over_matmul']:.2f} of matmul (target >= 0.8); one filtering decision over 10 TAGs "
-          f"{1e3 * sc['decision_s']:.3f} ms (target < 0.2 ms)")
+          f"{1e3 * sc['decision_s']:.3f} ms (target < 0.2 ms; the bare forward pass alone "
+          f"{1e3 * sc['floor_s']:.3f} ms)")
     return 0
 
 
