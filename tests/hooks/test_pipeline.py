@@ -110,6 +110,29 @@ def test_a_damaged_output_reruns_its_stage(tmp_path):
     MLPAffordancePredictor.load(tmp_path / "tiny" / "maps" / "SLM.npz")
 
 
+def test_agents_trained_side_by_side_equal_those_trained_in_turn(tmp_path):
+    """The train stage on 2 executor workers (one agent each) writes the same agents, bit for
+    bit, as the tiny run's one-process stage."""
+    import shutil
+
+    import numpy as np
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    shutil.rmtree(tmp_path / "tiny" / "agents")
+    out = run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["train"], workers=2, progress=False,
+                       log=lambda _: None, redo=["train"])
+    assert out.stages["train"] == "ran"
+    for agent in ("CM-s7", "HM-s7"):
+        mine = np.load(tmp_path / "tiny" / "agents" / agent / "policy.npz")
+        ref = np.load(summary.folder.root / "agents" / agent / "policy.npz")
+        assert sorted(mine.files) == sorted(ref.files)
+        weights = [k for k in ref.files if k != "manifest.json"]  # the manifest names the run folder
+        assert weights
+        for k in weights:
+            np.testing.assert_array_equal(mine[k], ref[k], err_msg=f"{agent} {k}")
+
+
 def test_a_stage_alone_needs_its_inputs(tmp_path):
     with pytest.raises(RunError, match="needs stage 'collect'"):
         run_pipeline(tiny_config(), runs_dir=tmp_path, stages=["label"], progress=False, log=lambda _: None)

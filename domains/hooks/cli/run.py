@@ -1,15 +1,20 @@
 """``gam run``: the end-to-end GAM pipeline on a small embedded default.
 
     gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0 [--backend ray [--address A]]
-            [--stages collect,label,map,evaluate,report] [--redo STAGES] [--force]
-            [--runs-dir runs]
+            [--stages collect,train,label,map,evaluate,report] [--redo STAGES] [--force]
+            [--runs-dir runs] [--scale default|paper] [--plan]
 
-Stages: collect TAGs -> label them with the baseline policies (SLM, RandomCM) -> fit the MAP on
-train scenes -> evaluate unfiltered and filtered cases on test scenes -> report. Every stage
+Stages: collect TAGs -> train the CM and HM agents -> label every TAG with SLM, RandomCM and the
+agents -> fit the MAP on train scenes -> evaluate unfiltered and filtered cases on test scenes ->
+report. Every stage
 reads and writes ``RUNS_DIR/NAME/``; a finished stage is skipped, an interrupted one resumes.
 A different configuration into an existing run folder is an error unless ``--force``.
 ``--config FILE`` reads a whole RunConfig JSON (e.g. a previous run's config.json) instead of
-the defaults; the flags given explicitly override it.
+the defaults; the flags given explicitly override it. ``--scale paper`` starts from the paper's
+counts per task (250k TAGs, agents of 2e6 steps; ``RunConfig.at_scale``), and ``--plan`` prints
+what a configuration costs per stage, from measured per-unit costs, without running it:
+
+    gam run --scale paper --plan --workers 64
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ def run(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.pipeline import run_pipeline
     from domains.hooks.parallel import executor_options
 
-    data = {}
+    from domains.hooks.experiments.config import SCALES
+
+    data = RunConfig.at_scale(args.scale).model_dump(mode="json", exclude={"seeds"}) if args.scale else {}
+    if args.config and args.scale:
+        from domains.hooks.errors import InvalidConfigError
+
+        raise InvalidConfigError("--scale and --config both name a whole configuration; give one of them")
+    assert not args.scale or args.scale in SCALES
     if args.config:
         data = RunConfig.load(args.config).model_dump(mode="json")
         if args.seed is not None:
@@ -36,6 +48,22 @@ def run(args: argparse.Namespace) -> int:
         data.setdefault("evaluate", {})["n_seeds"] = args.n_seeds
         data.pop("seeds", None)
     config = RunConfig(**data)
+    if args.plan:
+        import os
+
+        from domains.hooks.experiments.cost import MEASURED_COSTS, format_cost, run_cost
+
+        n = args.workers or len(os.sched_getaffinity(0))
+        print(f"run {config.name!r}: task {config.task}, {config.grasps:,} TAGs, agents {list(config.train.agents)} "
+              f"x {config.train.steps:,} steps, labels {list(config.label.policies)}, MAP "
+              f"{'-'.join(map(str, config.map.hidden_sizes))} x {list(config.map.steps_grid)} steps, "
+              f"evaluation {config.evaluate.n_seeds} seeds x {config.evaluate.draws or 'every test'} TAGs")
+        print(format_cost(config, run_cost(config), n))
+        c = MEASURED_COSTS
+        print(f"(per-unit costs measured on a 2-core Xeon @ 2.00 GHz, idle: {c.per_tag} core-s per TAG, "
+              f"{c.per_rollout} per rollout, {1e3 * (c.per_env_step + c.per_dqn_update):.1f} ms per RL step; "
+              "`gam bench scale` measures yours; nothing was run)")
+        return 0
     stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
     redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
@@ -64,10 +92,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         add_field_flag(p, RunConfig, name, keep_default=False)
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
-    p.add_argument("--stages", default=None, help="comma-separated subset of collect,label,map,evaluate,report")
+    p.add_argument("--stages", default=None, help="comma-separated subset of collect,train,label,map,evaluate,report")
     p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")
     p.add_argument("--runs-dir", default="runs", help="parent folder of run folders (default runs)")
     p.add_argument("--config", default=None, help="a RunConfig JSON file to start from")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--scale", choices=("default", "paper"), default=None,
+                   help="a named configuration: default (the embedded laptop run) or paper (the paper's "
+                        "counts per task); flags given explicitly override it")
+    p.add_argument("--plan", action="store_true",
+                   help="print the configuration's cost per stage (core-hours, wall time on --workers) and exit")
     p.set_defaults(func=run)

@@ -47,6 +47,7 @@ __all__ = [
     "LabelSection",
     "MapSection",
     "RunConfig",
+    "SCALES",
     "RunConfigMismatchError",
     "RunError",
     "Seeds",
@@ -116,7 +117,8 @@ class TrainSection(_Section):
 
     agents: tuple[str, ...] = ("CM", "HM")
     steps: int = Field(default=20_000, ge=1, description="environment steps per agent (the paper: 2e6)")
-    n_envs: int = Field(default=2, ge=1, description="environment worker processes per agent")
+    n_envs: int = Field(default=1, ge=1, description="environment worker processes per agent (1: the agents "
+                                                      "train side by side, one per executor worker)")
     dqn: dict[str, Any] = Field(default_factory=lambda: {"epsilon_decay_steps": 10_000, "eval_interval": 5_000,
                                                          "checkpoint_interval": 2_000})
 
@@ -312,6 +314,14 @@ class RunConfig(_Section):
         return self.model_dump(mode="json", exclude={"name"})
 
     @classmethod
+    @classmethod
+    def at_scale(cls, scale: str, **fields: Any) -> RunConfig:
+        """The configuration of a named scale (:data:`SCALES`), with ``fields`` overriding it."""
+        if scale not in SCALES:
+            raise InvalidConfigError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
+        return cls(**_merged(SCALES[scale], fields))
+
+    @classmethod
     def load(cls, path: str | Path) -> RunConfig:
         p = Path(path)
         try:
@@ -319,3 +329,36 @@ class RunConfig(_Section):
         except (OSError, json.JSONDecodeError) as err:
             raise RunError(f"cannot read run config {str(p)!r}: {err}") from err
         return cls(**data)
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` written into it, section by section (one level deep)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for k, v in over.items():
+        out[k] = {**out[k], **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+SCALES: dict[str, dict[str, Any]] = {
+    "default": {},
+    "paper": {
+        "name": "paper",
+        "grasps": 250_000,
+        "train": {"agents": ["CM", "HM"], "steps": 2_000_000, "n_envs": 1,
+                  # the paper's epsilon schedule (DQNConfig's default: 1.0 -> 0.05 over 5e4 steps)
+                  "dqn": {"eval_interval": 10_000, "checkpoint_interval": 20_000}},
+        "label": {"policies": ["SLM", "RandomCM", "CM", "HM"],
+                  "rollouts": {"SLM": 1, "RandomCM": 1, "CM": 1, "HM": 1}, "chunk_rows": 256},
+        "map": {"hidden_sizes": [512, 512, 256], "batch_size": 1024, "learning_rate": 1e-3,
+                "weight_decay": 0.0, "steps_grid": [10_000], "n_threads": 2},
+        "evaluate": {"n_seeds": 3, "draws": 15_000},
+    },
+}
+"""Named configurations of ``gam run --scale``. ``default`` is the embedded laptop run
+(RunConfig's defaults, about 30 minutes on 2 cores). ``paper`` is the paper's scale per task
+(Yang et al. 2024, sections 4.4-5 and its protocol; docs/reference.md): 250k TAGs, CM and HM
+agents of 2e6 steps, every TAG labelled once by SLM, the agents and RandomCM (our reference
+row), the MAP 512-512-256 with Adam 1e-3 at batch 1024 for 1e4 steps, 3 evaluation seeds of
+15,000 drawn TAGs. ``gam run --scale paper --plan`` prints its cost (:mod:`.cost`) without
+running it. One training seed per agent, as in one run folder; the paper's three seeds are
+three runs (``--seed``)."""

@@ -171,14 +171,47 @@ def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOption
     collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
 
 
+@dataclass(frozen=True)
+class TrainAgentTask:
+    """The train stage's :class:`~domains.hooks.parallel.WorkerTask`: one item = one agent,
+    trained (or resumed from its checkpoint) by :func:`~domains.hooks.rl.hook_training.train_hook_agent`
+    inside the worker; returns ``(steps, seconds)``. A worker killed mid-training is retried
+    by the executor and resumes from the agent's last checkpoint to the same result."""
+
+    run_dir: str
+    task: str
+    max_actions: int
+    fingerprint: str
+
+    def setup(self) -> None:
+        return None
+
+    def run(self, state: None, item: tuple[str, str, str]) -> tuple[int, float]:
+        from domains.hooks.rl.dqn import DQNConfig
+        from domains.hooks.rl.hook_training import train_hook_agent
+
+        agent, config_json, out = item
+        result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
+                                  max_actions=self.max_actions, out=out, progress=False,
+                                  extra_meta={"run_fingerprint": self.fingerprint})
+        return result.steps, result.seconds
+
+
 def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
     """Train (or resume) each agent of ``config.train``. An agent folder left by another
     configuration (its recorded train fingerprint differs) is deleted first; one with this
-    fingerprint resumes from its checkpoint."""
+    fingerprint resumes from its checkpoint.
+
+    With ``train.n_envs == 1`` the agents train side by side, one per executor worker (each a
+    single process: its environment and its learner); with more env workers per agent they
+    train one after the other in this process, each with its own ``n_envs`` env processes
+    (a pool's workers cannot start processes of their own)."""
+    from domains.hooks.parallel import imap
     from domains.hooks.rl.hook_training import train_hook_agent
 
     seed = config.resolved_seeds.train
     fp = config.fingerprint("train")
+    items = []
     for a in config.train.agents:
         out = folder.agent(a, seed)
         recorded = None
@@ -188,6 +221,15 @@ def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions,
             pass
         if out.exists() and recorded != fp:
             shutil.rmtree(out)
+        items.append((a, config.train.dqn_config(seed).model_dump_json(), str(out)))
+    if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
+        task = TrainAgentTask(str(folder.root), config.task, config.label.max_actions, fp)
+        options = ExecutorOptions(workers=min(workers.workers, len(items)), backend=workers.backend,
+                                  address=workers.address, max_retries=workers.max_retries)
+        for _ in imap(task, items, options, progress=progress, desc="train agents", unit="agent"):
+            pass
+        return
+    for a, _, out in items:
         train_hook_agent(folder.root, config.task, a, config.train.dqn_config(seed),
                          max_actions=config.label.max_actions, out=out, progress=progress,
                          extra_meta={"run_fingerprint": fp})

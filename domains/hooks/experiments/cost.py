@@ -1,0 +1,121 @@
+"""What a ``gam run`` configuration costs: core-hours per stage from measured per-unit costs.
+
+``run_cost(config)`` multiplies the configuration's counts by the per-unit costs of
+:class:`UnitCosts` (one core each), so a user sees before starting what a configuration (for
+example ``--scale paper``) asks of their machine or cluster:
+
+=========  =====================================================================
+stage      count x cost
+=========  =====================================================================
+collect    ``grasps`` stable TAGs x ``per_tag``
+train      agents x ``train.steps`` x (``per_env_step`` + ``per_dqn_update``)
+label      ``grasps`` x sum of the policies' rollouts per TAG x ``per_rollout``
+map        policies x 2 inputs (pose+latent, pose) x sum(``map.steps_grid``) x ``per_map_step``
+           scaled by the network's flops and batch against the paper's 268-512-512-256 at 1024
+evaluate   seeds x TAGs drawn per seed (every test TAG when ``draws`` is None) x policies
+           x ``per_rollout``
+=========  =====================================================================
+
+The critical path is one agent's steps, which are sequential (one update per step): the
+train stage cannot take less wall time than that, however many workers the other stages get.
+
+:data:`MEASURED_COSTS` are ``gam bench``'s figures on the project's 2-core development machine
+(Intel Xeon @ 2.00 GHz, idle, 2026-12-16; docs/benchmarks.md); ``gam bench scale`` measures
+them again on yours.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "UnitCosts", "format_cost", "run_cost"]
+
+
+@dataclass(frozen=True)
+class UnitCosts:
+    """Core-seconds per unit of work (one core)."""
+
+    per_tag: float  # per stable TAG collected
+    per_rollout: float  # per labelling / evaluation rollout (N actions + the lift)
+    per_env_step: float  # per RL environment step (one action)
+    per_dqn_update: float  # per double-DQN update (batch 128, 3 x 256)
+    per_map_step: float  # per MAP training step of the paper's network at batch 1024
+    agent_step_wall: float  # wall seconds per training step of one agent with 2 env workers
+
+
+MEASURED_COSTS = UnitCosts(per_tag=0.381, per_rollout=0.125, per_env_step=0.0353, per_dqn_update=0.010,
+                           per_map_step=0.0774, agent_step_wall=1 / 19.0)
+"""``gam bench`` on the 2-core development machine, idle, 2026-12-16 (docs/benchmarks.md): 0.381
+core-s per stable TAG, 0.125 per labelling rollout, 45.3 ms per RL step with its update (of
+which the update is 10 ms: 100 updates/s), 77.4 ms per MAP step (batch 1024), and 19 training
+steps/s for one agent with 2 env workers and its learner (``gam bench rl``). 3C scenes."""
+
+_PAPER_LAYERS = (268, 512, 512, 256, 3)
+PAPER_MAP_FLOP_PER_SAMPLE = 6 * sum(a * b for a, b in zip(_PAPER_LAYERS, _PAPER_LAYERS[1:], strict=False))
+"""Forward + backward matmul flops per sample of the paper's MAP (3.19 MFLOP)."""
+
+
+def _map_flop_per_sample(n_features: int, hidden: tuple[int, ...], n_heads: int = 3) -> int:
+    layers = (n_features, *hidden, n_heads)
+    return 6 * sum(a * b for a, b in zip(layers, layers[1:], strict=False))
+
+
+def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 268) -> dict[str, Any]:
+    """Core-hours per stage of ``config`` (a :class:`~domains.hooks.experiments.config.RunConfig`),
+    the total, and the critical path (one agent's sequential training, in hours).
+
+    ``n_features``: the MAP's input width (268: pose, rotation and the 256-d height map)."""
+    c = config
+    test_fraction = 1.0 - c.collect.train - c.collect.validation
+    n_test = c.grasps * test_fraction
+    policies = c.label.policies
+    map_scale = (c.map.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.hidden_sizes))
+                                             / PAPER_MAP_FLOP_PER_SAMPLE)
+    per_agent_step = costs.per_env_step + costs.per_dqn_update
+    seconds = {
+        "collect": c.grasps * costs.per_tag,
+        "train": len(c.train.agents) * c.train.steps * per_agent_step,
+        "label": c.grasps * sum(c.label.rollouts[p] for p in policies) * costs.per_rollout,
+        "map": len(policies) * 2 * sum(c.map.steps_grid) * costs.per_map_step * map_scale,
+        "evaluate": (c.evaluate.n_seeds * (c.evaluate.draws if c.evaluate.draws is not None else n_test)
+                     * len(policies) * costs.per_rollout),
+    }
+    core_hours = {k: v / 3600 for k, v in seconds.items()}
+    # measured, not modelled: 2 env workers reached 1.3x one worker's actions/s here, and the
+    # learner's updates take a part of the wall time that the workers cannot hide
+    step_wall = costs.agent_step_wall if c.train.n_envs >= 2 else per_agent_step
+    agent_wall_h = c.train.steps * step_wall / 3600
+    return {"core_hours": core_hours, "total_core_hours": sum(core_hours.values()),
+            "agent_hours": agent_wall_h if c.train.agents else 0.0, "costs": costs}
+
+
+def format_cost(config: Any, cost: dict[str, Any], workers: int) -> str:
+    """A plain-text table of :func:`run_cost` and the wall time on ``workers`` one-core workers
+    (the stages but training spread perfectly; training at most one agent per worker)."""
+    lines = [f"{'stage':<10}{'core-hours':>14}{'wall on ' + str(workers) + ' workers':>22}"]
+    total_wall = 0.0
+    for stage, h in cost["core_hours"].items():
+        if stage == "train" and config.train.agents:
+            # agents side by side, n_envs workers each; more agents than that run in waves
+            waves = math.ceil(len(config.train.agents) / max(1, workers // config.train.n_envs))
+            wall = cost["agent_hours"] * waves
+        else:
+            wall = h / workers
+        total_wall += wall
+        lines.append(f"{stage:<10}{h:14,.1f}{_hours(wall):>22}")
+    lines.append(f"{'total':<10}{cost['total_core_hours']:14,.1f}{_hours(total_wall):>22}")
+    lines.append(f"critical path: one agent's {config.train.steps:,} sequential steps take "
+                 f"{_hours(cost['agent_hours'])} with {config.train.n_envs} env workers")
+    return "\n".join(lines)
+
+
+def _hours(h: float) -> str:
+    if h < 1 / 60:
+        return f"{h * 3600:.0f} s"
+    if h < 1:
+        return f"{h * 60:.1f} min"
+    if h < 48:
+        return f"{h:.1f} h"
+    return f"{h / 24:.1f} days"
