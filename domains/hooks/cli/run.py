@@ -28,14 +28,11 @@ def run(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.pipeline import run_pipeline
     from domains.hooks.parallel import executor_options
 
-    from domains.hooks.experiments.config import SCALES
-
-    data = RunConfig.at_scale(args.scale).model_dump(mode="json", exclude={"seeds"}) if args.scale else {}
     if args.config and args.scale:
         from domains.hooks.errors import InvalidConfigError
 
         raise InvalidConfigError("--scale and --config both name a whole configuration; give one of them")
-    assert not args.scale or args.scale in SCALES
+    data = RunConfig.at_scale(args.scale).model_dump(mode="json", exclude={"seeds"}) if args.scale else {}
     if args.config:
         data = RunConfig.load(args.config).model_dump(mode="json")
         if args.seed is not None:

@@ -41,13 +41,13 @@ from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
 from domains.hooks.sim.geometry import get_task
 
 __all__ = [
+    "SCALES",
     "STAGES",
     "CollectSection",
     "EvaluateSection",
     "LabelSection",
     "MapSection",
     "RunConfig",
-    "SCALES",
     "RunConfigMismatchError",
     "RunError",
     "Seeds",

@@ -26,6 +26,7 @@ them again on yours.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -53,13 +54,13 @@ which the update is 10 ms: 100 updates/s), 77.4 ms per MAP step (batch 1024), an
 steps/s for one agent with 2 env workers and its learner (``gam bench rl``). 3C scenes."""
 
 _PAPER_LAYERS = (268, 512, 512, 256, 3)
-PAPER_MAP_FLOP_PER_SAMPLE = 6 * sum(a * b for a, b in zip(_PAPER_LAYERS, _PAPER_LAYERS[1:], strict=False))
+PAPER_MAP_FLOP_PER_SAMPLE = 6 * sum(a * b for a, b in itertools.pairwise(_PAPER_LAYERS))
 """Forward + backward matmul flops per sample of the paper's MAP (3.19 MFLOP)."""
 
 
 def _map_flop_per_sample(n_features: int, hidden: tuple[int, ...], n_heads: int = 3) -> int:
     layers = (n_features, *hidden, n_heads)
-    return 6 * sum(a * b for a, b in zip(layers, layers[1:], strict=False))
+    return 6 * sum(a * b for a, b in itertools.pairwise(layers))
 
 
 def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 268) -> dict[str, Any]:

@@ -1,0 +1,56 @@
+"""``gam run --scale`` presets and the cost model of ``gam run --plan``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import RunConfig
+from domains.hooks.experiments.cost import MEASURED_COSTS, UnitCosts, run_cost
+
+COSTS = UnitCosts(per_tag=2.0, per_rollout=0.5, per_env_step=0.03, per_dqn_update=0.01, per_map_step=0.1,
+                  agent_step_wall=0.05)
+
+
+def test_paper_scale_is_a_valid_config_and_overrides_merge_per_section() -> None:
+    paper = RunConfig.at_scale("paper")
+    tuned = RunConfig.at_scale("paper", train={"steps": 1000}, task="2C")
+    assert tuned.train.steps == 1000 and tuned.task == "2C"
+    assert tuned.train.agents == paper.train.agents and tuned.train.dqn == paper.train.dqn  # the rest kept
+    assert RunConfig.at_scale("default") == RunConfig()
+    with pytest.raises(InvalidConfigError, match="unknown scale 'huge'.*default, paper"):
+        RunConfig.at_scale("huge")
+
+
+def test_cost_follows_the_counts() -> None:
+    base = RunConfig(grasps=1000, train={"agents": ["CM"], "steps": 100},
+                     label={"policies": ["SLM", "CM"], "rollouts": {"SLM": 1, "CM": 1}},
+                     evaluate={"intents": {"SLM": ["I:0.8"]}, "draws": 50, "n_seeds": 2},
+                     map={"hidden_sizes": [512, 512, 256], "batch_size": 1024, "steps_grid": [10, 30]})
+    h = run_cost(base, COSTS)["core_hours"]
+    assert h["collect"] == pytest.approx(1000 * 2.0 / 3600)
+    assert h["train"] == pytest.approx(100 * 0.04 / 3600)
+    assert h["label"] == pytest.approx(1000 * 2 * 0.5 / 3600)
+    # the paper's network at batch 1024 costs per_map_step per step; 2 policies x 2 inputs
+    assert h["map"] == pytest.approx(2 * 2 * 40 * 0.1 / 3600)
+    assert h["evaluate"] == pytest.approx(2 * 50 * 2 * 0.5 / 3600)
+    twice = run_cost(base.model_copy(update={"grasps": 2000}), COSTS)["core_hours"]
+    assert twice["collect"] == pytest.approx(2 * h["collect"]) and twice["label"] == pytest.approx(2 * h["label"])
+    small_map = RunConfig(map={"hidden_sizes": [64, 64], "batch_size": 128, "steps_grid": [40]})
+    paper_map = RunConfig(map={"hidden_sizes": [512, 512, 256], "batch_size": 1024, "steps_grid": [40]})
+    assert run_cost(small_map, COSTS)["core_hours"]["map"] < run_cost(paper_map, COSTS)["core_hours"]["map"] / 50
+
+
+def test_plan_prints_the_cost_and_runs_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from domains.hooks.cli import main
+
+    assert main(["run", "--scale", "paper", "--plan", "--workers", "64", "--runs-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "250,000 TAGs" in out and "2,000,000 steps" in out and "total" in out
+    paper = run_cost(RunConfig.at_scale("paper"), MEASURED_COSTS)
+    assert f"{paper['total_core_hours']:,.1f}" in out
+    assert not any(tmp_path.iterdir())
+    assert main(["run", "--scale", "paper", "--config", "x.json", "--plan"]) != 0
+    assert "give one of them" in capsys.readouterr().err
