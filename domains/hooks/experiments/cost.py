@@ -108,7 +108,7 @@ def format_cost(config: Any, cost: dict[str, Any], workers: int) -> str:
         lines.append(f"{stage:<10}{h:14,.1f}{_hours(wall):>22}")
     lines.append(f"{'total':<10}{cost['total_core_hours']:14,.1f}{_hours(total_wall):>22}")
     lines.append(f"critical path: one agent's {config.train.steps:,} sequential steps take "
-                 f"{_hours(cost['agent_hours'])} with {config.train.n_envs} env workers")
+                 f"{_hours(cost['agent_hours'])} (train.n_envs = {config.train.n_envs})")
     return "\n".join(lines)
 
 
