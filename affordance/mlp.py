@@ -464,7 +464,8 @@ class MLPAffordancePredictor(BaseEstimator):
         tensors = (*net.parameters(), *net.buffers())
         with torch.no_grad():
             bn = net.input_norm
-            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            assert bn.running_var is not None and bn.running_mean is not None  # track_running_stats
+            scale = bn.weight / torch.sqrt(bn.running_var + float(bn.eps))
             layers = [(scale.float().contiguous(), (bn.bias - bn.running_mean * scale).float().contiguous())]
             for module in [*net.trunk, net.heads]:
                 if isinstance(module, nn.Linear):
