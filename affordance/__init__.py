@@ -16,7 +16,7 @@ from affordance.data import AffordanceDataset
 from affordance.errors import AffordanceError
 from affordance.measurements import Measurement
 from affordance.policies import BaselinePolicy, CallablePolicy, RandomPolicy
-from affordance.predictors import AffordancePredictor, DistributionalPredictor
+from affordance.predictors import AffordancePredictor, DistributionalPredictor, load_predictor
 
 __all__ = [
     "AffordanceDataset",
@@ -32,6 +32,7 @@ __all__ = [
     "RandomPolicy",
     "RolloutSimulator",
     "estimate_consequences",
+    "load_predictor",
 ]
 __version__ = "0.1.0"
 

@@ -211,6 +211,41 @@ def _check_array_specs(specs: Any, where: str) -> dict[str, dict[str, Any]]:
     return specs
 
 
+def _open_zip(path: Path, where: str) -> zipfile.ZipFile:
+    if not path.is_file():
+        raise DatasetError(f"no such file: {where}")
+    try:
+        return zipfile.ZipFile(path, "r")
+    except _DAMAGE_ERRORS as exc:
+        raise DatasetIntegrityError(
+            f"{where} is not a complete archive (truncated or corrupted): {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def _manifest(zf: zipfile.ZipFile, names: set[str], where: str) -> dict[str, Any]:
+    if MANIFEST_NAME not in names:
+        raise DatasetIntegrityError(f"{where} has no {MANIFEST_NAME}; entries: {sorted(names)}")
+    try:
+        manifest = json.loads(zf.read(MANIFEST_NAME).decode(), parse_constant=_reject_constant)
+    except _DAMAGE_ERRORS as exc:
+        raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is corrupted: {type(exc).__name__}: {exc}") from None
+    if not isinstance(manifest, dict):
+        raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is not a JSON object")
+    return manifest
+
+
+def archive_format(path: str | os.PathLike[str]) -> str:
+    """The ``format`` an archive's manifest names (its arrays are not read or verified here:
+    :func:`read_archive` does that). Raises DatasetError / DatasetIntegrityError as it does."""
+    path = Path(path)
+    where = repr(str(path))
+    with _open_zip(path, where) as zf:
+        fmt = _manifest(zf, set(zf.namelist()), where).get("format")
+    if not isinstance(fmt, str):
+        raise DatasetIntegrityError(f"{where}: the manifest names no format (got {fmt!r})")
+    return fmt
+
+
 def read_archive(
     path: str | os.PathLike[str], *, expected_format: str, supported_versions: Sequence[int]
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -229,26 +264,10 @@ def read_archive(
     """
     path = Path(path)
     where = repr(str(path))
-    if not path.is_file():
-        raise DatasetError(f"no such file: {where}")
-    try:
-        zf = zipfile.ZipFile(path, "r")
-    except _DAMAGE_ERRORS as exc:
-        raise DatasetIntegrityError(
-            f"{where} is not a complete archive (truncated or corrupted): {type(exc).__name__}: {exc}"
-        ) from None
+    zf = _open_zip(path, where)
     with zf:
         names = set(zf.namelist())
-        if MANIFEST_NAME not in names:
-            raise DatasetIntegrityError(f"{where} has no {MANIFEST_NAME}; entries: {sorted(names)}")
-        try:
-            manifest = json.loads(zf.read(MANIFEST_NAME).decode(), parse_constant=_reject_constant)
-        except _DAMAGE_ERRORS as exc:
-            raise DatasetIntegrityError(
-                f"{where}: {MANIFEST_NAME} is corrupted: {type(exc).__name__}: {exc}"
-            ) from None
-        if not isinstance(manifest, dict):
-            raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is not a JSON object")
+        manifest = _manifest(zf, names, where)
         fmt = manifest.get("format")
         if fmt != expected_format:
             raise DatasetError(f"{where} holds format {fmt!r}, expected {expected_format!r}")

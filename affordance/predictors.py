@@ -7,6 +7,7 @@ measurements, an ensemble, a lookup table.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -25,6 +26,7 @@ __all__ = [
     "EnsembleAffordancePredictor",
     "GradientBoostingAffordancePredictor",
     "MLPAffordancePredictor",
+    "load_predictor",
 ]
 
 
@@ -63,6 +65,32 @@ _LAZY = {
     "EnsembleAffordancePredictor": "affordance.ensemble",
     "GradientBoostingAffordancePredictor": "affordance.boosting",
 }
+
+
+_FORMATS = {  # archive format -> the predictor class that reads it
+    "gam.mlp_affordance_predictor": "MLPAffordancePredictor",
+    "gam.gradient_boosting_affordance_predictor": "GradientBoostingAffordancePredictor",
+    "gam.ensemble_affordance_predictor": "EnsembleAffordancePredictor",
+}
+
+
+def load_predictor(path: str | os.PathLike[str]) -> AffordancePredictor:
+    """Load any predictor this library saved, whichever class wrote it: the archive's manifest
+    names its format, and that class's ``load`` reads and verifies it.
+
+    Raises:
+        DatasetError: no such file, or a format no predictor here reads.
+        DatasetIntegrityError: a damaged archive.
+    """
+    from affordance._persist import archive_format
+    from affordance.errors import DatasetError
+
+    fmt = archive_format(path)
+    if fmt not in _FORMATS:
+        raise DatasetError(f"{str(path)!r} holds format {fmt!r}, which is no predictor's; "
+                           f"predictor formats: {sorted(_FORMATS)}")
+    cls = __getattr__(_FORMATS[fmt])
+    return cls.load(path)  # type: ignore[attr-defined, no-any-return]
 
 
 def __getattr__(name: str) -> object:

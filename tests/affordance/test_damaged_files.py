@@ -151,14 +151,22 @@ def _boosting_kind(tmp: Path) -> Kind:
     return Kind("boosting", est.save(tmp / "gb").read_bytes(), GradientBoostingAffordancePredictor.load, same)
 
 
-KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble", "boosting"]
+def _any_predictor_kind(tmp: Path) -> Kind:
+    """``affordance.load_predictor`` (reads the manifest's format first) on the MLP's file."""
+    from affordance import load_predictor
+
+    mlp = _mlp_kind(tmp)
+    return Kind("load_predictor", mlp.blob, load_predictor, mlp.same)
+
+
+KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble", "boosting", "load_predictor"]
 
 
 @pytest.fixture(scope="module")
 def kinds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Kind]:
     tmp = tmp_path_factory.mktemp("archives")
     out = [_dataset_kind(False, tmp), _dataset_kind(True, tmp), _mlp_kind(tmp), _ensemble_kind(tmp),
-           _boosting_kind(tmp)]
+           _boosting_kind(tmp), _any_predictor_kind(tmp)]
     return {k.name: k for k in out}
 
 

@@ -285,3 +285,23 @@ def test_predict_names_a_value_beyond_float32() -> None:
     est = MLPAffordancePredictor(MS, random_state=0, hidden_sizes=(8,), max_steps=5).fit(X, Y)
     with pytest.raises(NonFiniteError, match="beyond the float32 range"):
         est.predict(np.array([[0.0, 1e39, 0.0, 0.0]]))
+
+
+def test_load_predictor_reads_every_predictor_format(tmp_path: Path) -> None:
+    from affordance import GradientBoostingAffordancePredictor, load_predictor
+    from affordance.errors import DatasetError
+
+    X, Y, _, _ = synthetic(300, 4)
+    fitted = [MLPAffordancePredictor(MS, random_state=0, hidden_sizes=(8,), max_steps=20).fit(X, Y),
+              GradientBoostingAffordancePredictor(MS, random_state=0, max_iter=5, n_threads=1).fit(X, Y),
+              EnsembleAffordancePredictor(MLPAffordancePredictor(MS, hidden_sizes=(8,), max_steps=20), n_members=2,
+                                          random_state=0).fit(X, Y)]
+    for k, est in enumerate(fitted):
+        back = load_predictor(est.save(tmp_path / f"p{k}"))
+        assert type(back) is type(est)
+        np.testing.assert_array_equal(back.predict(X), est.predict(X))
+    data = AffordanceDataset(X, Y, MS).save(tmp_path / "rows")
+    with pytest.raises(DatasetError, match="no predictor's"):
+        load_predictor(data)
+    with pytest.raises(DatasetError, match="no such file"):
+        load_predictor(tmp_path / "missing.npz")
