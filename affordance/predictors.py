@@ -90,7 +90,7 @@ def load_predictor(path: str | os.PathLike[str]) -> AffordancePredictor:
         raise DatasetError(f"{str(path)!r} holds format {fmt!r}, which is no predictor's; "
                            f"predictor formats: {sorted(_FORMATS)}")
     cls = __getattr__(_FORMATS[fmt])
-    return cls.load(path)  # type: ignore[attr-defined, no-any-return]
+    return cls.load(path)  # type: ignore[attr-defined]
 
 
 def __getattr__(name: str) -> object:

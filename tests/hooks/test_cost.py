@@ -20,7 +20,7 @@ def test_paper_scale_is_a_valid_config_and_overrides_merge_per_section() -> None
     assert tuned.train.steps == 1000 and tuned.task == "2C"
     assert tuned.train.agents == paper.train.agents and tuned.train.dqn == paper.train.dqn  # the rest kept
     assert RunConfig.at_scale("default") == RunConfig()
-    with pytest.raises(InvalidConfigError, match="unknown scale 'huge'.*default, paper"):
+    with pytest.raises(InvalidConfigError, match=r"unknown scale 'huge'.*default, paper"):
         RunConfig.at_scale("huge")
 
 
