@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from affordance import AffordanceDataset, MLPAffordancePredictor
+from affordance import AffordanceDataset, GradientBoostingAffordancePredictor, MLPAffordancePredictor, load_predictor
 from domains.hooks.cli import main
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
 from domains.hooks.experiments.pipeline import RunFolder, run_pipeline
@@ -34,8 +34,16 @@ def test_tiny_run_produces_every_output():
         assert ds.measurement_names == ["success", "drop", "ngom"]
         assert ds.metadata["policy"] == p and ds.metadata["seed"] == 11
         assert ds.n_features == 12 + 256
-        MLPAffordancePredictor.load(folder.maps / f"{p}.npz")
-        assert MLPAffordancePredictor.load(folder.maps / f"{p}.pose.npz").n_features_in_ == 12
+        assert MLPAffordancePredictor.load(folder.maps / f"{p}.mlp.pose.npz").n_features_in_ == 12
+        assert GradientBoostingAffordancePredictor.load(folder.maps / f"{p}.gb.pose.npz").n_features_in_ == 12
+    metrics = json.loads((folder.maps / "metrics.json").read_text())
+    for p, m in metrics.items():  # the deployed MAP is the candidate best on validation scenes
+        dep = m["deployed"]
+        assert set(dep["candidates"]) == {"pose+latent", "gb:pose+latent"}
+        assert dep["variant"] == min(dep["candidates"], key=dep["candidates"].get)
+        X = AffordanceDataset.load(folder.label_file(p)).X[:5]
+        np.testing.assert_array_equal(load_predictor(folder.maps / f"{p}.npz").predict(X),
+                                      load_predictor(folder.maps / m[dep["variant"]]["file"]).predict(X))
     report = (folder.report / "report.md").read_text()
     assert "| SLM |" in report and "RandomCM-III:0.1" in report and "paper" in report
     for fig in ("success_vs_discarded.png", "reliability.png"):
@@ -107,7 +115,7 @@ def test_a_damaged_output_reruns_its_stage(tmp_path):
     (tmp_path / "tiny" / "maps" / "SLM.npz").write_bytes(b"not an archive")
     out = run_pipeline(tiny_config(), runs_dir=tmp_path, progress=False, log=lambda _: None)
     assert out.stages["label"] == "skipped" and out.stages["map"] == "ran"
-    MLPAffordancePredictor.load(tmp_path / "tiny" / "maps" / "SLM.npz")
+    load_predictor(tmp_path / "tiny" / "maps" / "SLM.npz")
 
 
 def test_agents_trained_side_by_side_equal_those_trained_in_turn(tmp_path):

@@ -175,10 +175,11 @@ class LabelSection(_Section):
 
 
 class MapSection(_Section):
-    """The MAP network (:class:`affordance.MLPAffordancePredictor`) at laptop scale.
-
-    The training length is chosen on the validation scenes among ``steps_grid`` (the
-    early-stopping analogue; the paper used 512-512-256, batch 1024, 10_000 steps)."""
+    """The MAP at laptop scale: the paper's network (:class:`affordance.MLPAffordancePredictor`)
+    and gradient boosting (:class:`affordance.GradientBoostingAffordancePredictor`), each fitted
+    on the train scenes with its length chosen on the validation scenes (``steps_grid``,
+    ``gb_iter_grid``: the early-stopping analogue; the paper used 512-512-256, batch 1024,
+    10_000 steps). The learner with the lower validation loss is the run's MAP."""
 
     hidden_sizes: tuple[int, ...] = (64, 64)
     batch_size: int = Field(default=128, ge=2)
@@ -186,12 +187,26 @@ class MapSection(_Section):
     weight_decay: float = Field(default=1e-2, ge=0.0)
     steps_grid: tuple[int, ...] = (50, 100, 200, 400)
     n_threads: int = Field(default=1, ge=1)
+    learners: tuple[str, ...] = Field(default=("mlp", "gb"), description="MAP learners fitted and compared: "
+                                      "mlp (the paper's network) and gb (gradient boosting)")
+    gb_iter_grid: tuple[int, ...] = Field(default=(50, 100, 200, 400),
+                                          description="boosting iterations tried (chosen on validation scenes)")
+    gb_learning_rate: float = Field(default=0.1, gt=0.0)
+    gb_max_leaf_nodes: int = Field(default=31, ge=2)
+    gb_min_samples_leaf: int = Field(default=20, ge=1)
 
-    @field_validator("steps_grid", "hidden_sizes")
+    @field_validator("steps_grid", "hidden_sizes", "gb_iter_grid")
     @classmethod
     def _positive(cls, v: tuple[int, ...]) -> tuple[int, ...]:
         if not v or any(s < 1 for s in v):
             raise ValueError(f"must be a non-empty tuple of positive ints, got {list(v)}")
+        return v
+
+    @field_validator("learners")
+    @classmethod
+    def _known_learners(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v or len(set(v)) != len(v) or any(x not in ("mlp", "gb") for x in v):
+            raise ValueError(f"learners must be distinct names among ['mlp', 'gb'], got {list(v)}")
         return v
 
 

@@ -1,13 +1,18 @@
 """MAP training: fit the affordance predictor on train scenes, choose its length on validation
 scenes, and score it on held-out test scenes, with and without the latent feature.
 
-For each labelled policy two :class:`affordance.MLPAffordancePredictor` models are fitted on
-the TRAIN-split rows only:
+For each labelled policy and each learner of ``MapSection.learners`` (``mlp``: the paper's
+network, :class:`affordance.MLPAffordancePredictor`; ``gb``: gradient boosting,
+:class:`affordance.GradientBoostingAffordancePredictor`) two models are fitted on the
+TRAIN-split rows only:
 
 * ``pose+latent``: X = [camera-frame position (3), rotation (9), latent (256)], the paper's input;
 * ``pose``: X = the first 12 columns, to show what the latent feature adds.
 
-Training length: each ``steps`` in ``steps_grid`` is fitted (no internal early stopping: the
+The run's MAP (``<policy>.npz``, the one the filters use) is the pose+latent model of the
+learner with the lower validation loss (below); ``metrics.json`` names it (``"deployed"``).
+
+Training length: each ``steps`` in ``steps_grid`` (MLP) or ``gb_iter_grid`` (boosting) is fitted (no internal early stopping: the
 core's fit would hold out a random part of its *own* rows) and the one with the lowest loss on
 the VALIDATION-split scenes is kept,
 
@@ -19,8 +24,9 @@ the TEST-split scenes: success and drop BCE, success AUC against the binarised l
 prediction (train mean rates, train median NGOM). The same scores on the validation scenes are
 kept too (``"validation"``): they are also unseen in training, but chose the training length.
 
-Outputs in ``maps/``: ``<policy>.npz`` (the pose+latent MAP, pickle-free), ``<policy>.pose.npz``,
-``<policy>.train.npz`` (the exact rows it was trained on, an AffordanceDataset, so anyone can
+Outputs in ``maps/`` (all pickle-free): ``<policy>.npz`` (the deployed MAP, read with
+:func:`affordance.load_predictor`), ``<policy>.<learner>.npz`` and ``<policy>.<learner>.pose.npz``
+(every fitted variant), ``<policy>.train.npz`` (the exact rows it was trained on, an AffordanceDataset, so anyone can
 check that no test scene was used) and ``metrics.json``.
 """
 
@@ -73,28 +79,39 @@ def _val_loss(Y: np.ndarray, Y_hat: np.ndarray, ngom_scale: float) -> float:
 
 
 def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
-            pose_only: bool = False) -> tuple[Any, dict[str, Any]]:
-    """Fit one MAP per ``section.steps_grid`` entry on ``train``; keep the best on ``validation``.
+            pose_only: bool = False, learner: str = "mlp") -> tuple[Any, dict[str, Any]]:
+    """Fit one MAP per length in the grid (``section.steps_grid`` for the MLP,
+    ``section.gb_iter_grid`` for gradient boosting) on ``train``; keep the best on ``validation``.
 
-    Returns (predictor, {"steps": chosen, "val_loss": {steps: loss}})."""
-    from affordance import MLPAffordancePredictor
+    Returns (predictor, {"steps": chosen, "val_loss": {steps: loss}, "learner": learner})."""
+    from affordance import GradientBoostingAffordancePredictor, MLPAffordancePredictor
 
     X_tr, X_va = _columns(train, pose_only), _columns(validation, pose_only)
     scale = float(np.std(train.Y[:, 2])) or 1.0
     losses: dict[int, float] = {}
     best: tuple[float, int, Any] = (math.inf, 0, None)
-    for steps in section.steps_grid:
-        pred = MLPAffordancePredictor(
-            measurements=train.measurements, hidden_sizes=tuple(section.hidden_sizes),
-            learning_rate=section.learning_rate, batch_size=section.batch_size, max_steps=int(steps),
-            weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
-            eval_every=max(1, int(steps)), n_threads=section.n_threads, random_state=seed,
-        ).fit(X_tr, train.Y)
+    grid = section.steps_grid if learner == "mlp" else section.gb_iter_grid
+    for steps in grid:
+        if learner == "mlp":
+            pred: Any = MLPAffordancePredictor(
+                measurements=train.measurements, hidden_sizes=tuple(section.hidden_sizes),
+                learning_rate=section.learning_rate, batch_size=section.batch_size, max_steps=int(steps),
+                weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
+                eval_every=max(1, int(steps)), n_threads=section.n_threads, random_state=seed,
+            ).fit(X_tr, train.Y)
+        else:
+            # no internal early stopping: its random hold-out would mix scenes; the length is
+            # chosen on the validation scenes instead, as for the MLP
+            pred = GradientBoostingAffordancePredictor(
+                measurements=train.measurements, learning_rate=section.gb_learning_rate, max_iter=int(steps),
+                max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
+                early_stopping=False, n_threads=section.n_threads, random_state=seed,
+            ).fit(X_tr, train.Y)
         loss = _val_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
         losses[int(steps)] = loss
         if loss < best[0]:
             best = (loss, int(steps), pred)
-    return best[2], {"steps": best[1], "val_loss": losses}
+    return best[2], {"steps": best[1], "val_loss": losses, "learner": learner}
 
 
 def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
@@ -126,11 +143,25 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             "constant": {**heldout_metrics(Y_te, prior),
                          "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
         }
-        for variant, pose_only, file in (("pose+latent", False, f"{policy}.npz"), ("pose", True, f"{policy}.pose.npz")):
-            pred, selection = fit_map(train, val, section, seed, pose_only=pose_only)
-            pred.save(out / file)
-            entry[variant] = {**heldout_metrics(Y_te, pred.predict(_columns(test, pose_only))),
-                              "validation": heldout_metrics(np.asarray(val.Y), pred.predict(_columns(val, pose_only))),
-                              "selection": selection, "file": file, "n_features": int(pred.n_features_in_)}
+        scale = float(np.std(train.Y[:, 2])) or 1.0
+        deployable: list[tuple[float, str, Any]] = []
+        for learner in section.learners:
+            tag = "" if learner == "mlp" else f"{learner}:"
+            for variant, pose_only in (("pose+latent", False), ("pose", True)):
+                file = f"{policy}.{learner}.npz" if not pose_only else f"{policy}.{learner}.pose.npz"
+                pred, selection = fit_map(train, val, section, seed, pose_only=pose_only, learner=learner)
+                pred.save(out / file)
+                Y_va_hat = pred.predict(_columns(val, pose_only))
+                entry[tag + variant] = {**heldout_metrics(Y_te, pred.predict(_columns(test, pose_only))),
+                                        "validation": heldout_metrics(np.asarray(val.Y), Y_va_hat),
+                                        "selection": selection, "file": file, "learner": learner,
+                                        "n_features": int(pred.n_features_in_)}
+                if not pose_only:  # the filter scores the full feature row
+                    deployable.append((_val_loss(np.asarray(val.Y), Y_va_hat, scale), tag + variant, pred))
+        loss, chosen, pred = min(deployable, key=lambda t: t[0])
+        pred.save(out / f"{policy}.npz")  # the run's MAP: the deployable variant best on validation scenes
+        entry["deployed"] = {"variant": chosen, "learner": entry[chosen]["learner"], "file": f"{policy}.npz",
+                             "validation_loss": loss,
+                             "candidates": {name: round(v, 6) for v, name, _ in deployable}}
         metrics[policy] = entry
     return metrics

@@ -143,18 +143,20 @@ def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
                 AffordanceDataset.load(folder.label_file(p))
             return True
         if stage == "map":
-            from affordance import MLPAffordancePredictor
+            from affordance import load_predictor
 
+            metrics = json.loads((folder.maps / "metrics.json").read_text())
             for p in config.label.policies:
-                MLPAffordancePredictor.load(folder.maps / f"{p}.npz")
-                MLPAffordancePredictor.load(folder.maps / f"{p}.pose.npz")
-            json.loads((folder.maps / "metrics.json").read_text())
+                load_predictor(folder.maps / f"{p}.npz")
+                for variant in metrics[p].values():
+                    if isinstance(variant, dict) and "file" in variant:
+                        load_predictor(folder.maps / variant["file"])
             return True
         if stage == "evaluate":
             return "cases" in json.loads((folder.evaluation / "results.json").read_text())
         if stage == "report":
             return (folder.report / "report.md").exists() and (folder.report / "results.json").exists()
-    except (OSError, ValueError, AffordanceError, HookDomainError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, AffordanceError, HookDomainError):
         return False
     return False
 
@@ -265,10 +267,10 @@ def _stage_map(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, p
 
 
 def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
-    from affordance import MLPAffordancePredictor
+    from affordance import load_predictor
     from domains.hooks.experiments.evaluation import evaluate_policies
 
-    maps = {p: MLPAffordancePredictor.load(folder.maps / f"{p}.npz") for p in config.label.policies}
+    maps = {p: load_predictor(folder.maps / f"{p}.npz") for p in config.label.policies}
     agents = {p: agent_policy_path(folder, config, p) for p in config.label.policies}
     results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
                                 workers=workers, progress=progress, agent_paths=agents)

@@ -78,10 +78,14 @@ def _map_table(metrics: dict[str, Any]) -> str:
     lines = ["| policy | model | test: success BCE | success AUC | NGOM MAE (m) | validation: success BCE | "
              "success AUC | NGOM MAE (m) | steps |", "|---|---|---|---|---|---|---|---|---|"]
     for policy, m in metrics.items():
-        for variant in ("pose+latent", "pose", "constant"):
+        deployed = m.get("deployed", {}).get("variant", "pose+latent")
+        variants = [k for k in m if isinstance(m[k], dict) and "success_auc" in m[k] and k != "constant"]
+        for variant in (*variants, "constant"):
             v, w = m[variant], m[variant]["validation"]
             steps = v.get("selection", {}).get("steps", "-")
-            lines.append(f"| {policy} | {variant} | {v['success_bce']:.3f} | {_f(v['success_auc'], 3)} | "
+            name = ("mlp:" + variant if ":" not in variant and variant != "constant" else variant)
+            name += " (deployed)" if variant == deployed else ""
+            lines.append(f"| {policy} | {name} | {v['success_bce']:.3f} | {_f(v['success_auc'], 3)} | "
                          f"{v['ngom_mae']:.4f} | {w['success_bce']:.3f} | {_f(w['success_auc'], 3)} | "
                          f"{w['ngom_mae']:.4f} | {steps} |")
     counts = "; ".join(f"{p}: {m['n_train']} train TAGs ({m['train_scenes']} scenes), {m['n_validation']} "
@@ -239,11 +243,13 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         _agents_table(folder, config) if config.train.agents else "(no agent trained)\n",
         "## Labels (every TAG, all splits)\n",
         _labels_table(folder, config),
-        "## MAP on held-out test scenes: pose alone vs pose + latent\n",
+        "## MAP on held-out test scenes: learners, pose alone vs pose + latent\n",
         "Scores against the label rates of the held-out TAGs (AUC against rate >= 0.5): test scenes, "
         "and validation scenes (unseen in training too, but they chose the training length); "
-        "'constant' predicts the train mean rates and median NGOM. Lower BCE / MAE and higher AUC "
-        "are better; the latent feature carries information where pose+latent beats pose.\n",
+        "mlp is the paper's network, gb gradient boosting; 'constant' predicts the train mean rates "
+        "and median NGOM. Lower BCE / MAE and higher AUC are better; the latent feature carries "
+        "information where pose+latent beats pose. The deployed MAP (the filters') is the pose+latent "
+        "model with the lower validation loss.\n",
         _map_table(metrics),
         "\n![reliability](reliability.png)\n",
         "## The paper's figures (not comparable one to one)\n",
