@@ -8,7 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from affordance import AffordanceDataset, GradientBoostingAffordancePredictor, MLPAffordancePredictor, load_predictor
+from affordance import (
+    AffordanceDataset,
+    GradientBoostingAffordancePredictor,
+    MLPAffordancePredictor,
+    load_predictor,
+)
 from domains.hooks.cli import main
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
 from domains.hooks.experiments.pipeline import RunFolder, run_pipeline
