@@ -12,7 +12,7 @@ scenes only; their curves use validation scenes), so test scenes are seen only h
 
 Output ``runs/NAME/study-agents/``: ``results.json`` (config, per policy and seed the counts and
 rates, the test rows), ``table.md`` and ``policies.png`` (success, drop and NGOM bars with
-intervals).
+intervals) and ``curves.png`` (every agent's learning curve, one line per seed).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.evaluation import binomial_interval
 from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
 from domains.hooks.figures import save_figure
+from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 from domains.hooks.rl.baselines import PAPER_SLM_LIFT_HEIGHT
 
 __all__ = ["study_agents"]
@@ -114,6 +115,10 @@ def study_agents(
     write_json_atomic(out / "results.json", results)
     write_text_atomic(out / "table.md", format_agents_table(results))
     _figure(results, out / "policies.png")
+    curves = {f"{a} seed {s}": read_curve(agent_dir(run_dir, a, s) / "curve.csv") for a in agents for s in seeds
+              if (agent_dir(run_dir, a, s) / "curve.csv").exists()}
+    if curves:
+        plot_seed_curves(curves, out / "curves.png", title=f"{table.task}: double DQN, greedy on validation scenes")
     return results
 
 

@@ -1,0 +1,36 @@
+"""``gam study agents`` on the tiny run: every policy on every held-out test TAG."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from domains.hooks.experiments.agents_study import study_agents
+from tests.hooks.tiny_run import tiny_run
+
+
+def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tmp_path: Path) -> None:
+    _root, summary = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run)
+    results = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
+    labels = AffordanceDataset.load(run / "labels" / "CM.npz")
+    test = np.flatnonzero(labels.extras["split"] == 2)  # SPLITS.index("test")
+    n = results["n_test_tags"]
+    assert n == test.size > 0 and results["test_rows"] == labels.extras["row"][test].tolist()
+    pol = results["policies"]
+    assert pol["SLM"]["episodes"] == n and pol["RandomCM"]["episodes"] == 2 * n and pol["CM"]["episodes"] == n
+    # the greedy agent is deterministic and the physics too: the study's test outcomes are the
+    # label stage's CM labels of the same TAGs
+    assert pol["CM"]["successes"] == round(float(labels.Y[test, 0].sum()))
+    lo, hi = pol["CM"]["success_ci"]
+    assert lo <= pol["CM"]["success_pct"] <= hi
+    out = run / "study-agents"
+    assert json.loads((out / "results.json").read_text())["policies"]["CM"]["successes"] == pol["CM"]["successes"]
+    assert "| CM (seeds 7 pooled) |" in (out / "table.md").read_text()
+    for fig in ("policies.png", "curves.png"):
+        assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
