@@ -29,8 +29,8 @@ from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.evaluation import binomial_interval
 from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
 from domains.hooks.figures import save_figure
-from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 from domains.hooks.rl.baselines import PAPER_SLM_LIFT_HEIGHT
+from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 
 __all__ = ["study_agents"]
 
