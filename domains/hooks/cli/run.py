@@ -15,12 +15,17 @@ counts per task (250k TAGs, agents of 2e6 steps; ``RunConfig.at_scale``), and ``
 what a configuration costs per stage, from measured per-unit costs, without running it:
 
     gam run --scale paper --plan --workers 64
+
+``--task all`` (or ``--task 2C,3C``) runs the pipeline for each task into ``RUNS_DIR/NAME-TASK/``
+(3C+ as ``3Cplus``) and writes the table across tasks, laid out like the paper's Fig. 8, to
+``RUNS_DIR/NAME/summary.md`` (and ``summary.json``).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,6 +42,12 @@ def run(args: argparse.Namespace) -> int:
         data = RunConfig.load(args.config).model_dump(mode="json")
         if args.seed is not None:
             data.pop("seeds", None)  # derive the stage seeds from the new root seed
+    tasks = None
+    if args.task is not None and ("," in args.task or args.task.strip().lower() == "all"):
+        from domains.hooks.experiments.multi_task import parse_tasks
+
+        tasks = parse_tasks(args.task)
+        args.task = tasks[0]  # validated below as one task's config; each task replaces it
     for key in ("name", "task", "grasps", "seed"):
         value = getattr(args, key)
         if value is not None:
@@ -50,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
         from domains.hooks.experiments.cost import MEASURED_COSTS, format_cost, run_cost
 
+        if tasks is not None:
+            print(f"{len(tasks)} tasks ({', '.join(tasks)}), each costing about what one task costs below "
+                  f"(measured on 3C):")
         n = args.workers or len(os.sched_getaffinity(0))
         print(f"run {config.name!r}: task {config.task}, {config.grasps:,} TAGs, agents {list(config.train.agents)} "
               f"x {config.train.steps:,} steps, labels {list(config.label.policies)}, MAP "
@@ -65,6 +79,16 @@ def run(args: argparse.Namespace) -> int:
     redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
     t0 = time.perf_counter()
     workers = executor_options(args)
+    if tasks is not None:
+        from domains.hooks.experiments.multi_task import run_tasks
+
+        run_tasks(config, tasks, runs_dir=args.runs_dir, stages=stages, workers=workers, force=args.force,
+                  progress=not args.no_progress, redo=redo)
+        out = Path(args.runs_dir) / config.name / "summary.md"
+        print(f"\ntasks {', '.join(tasks)}: wall {time.perf_counter() - t0:.1f} s")
+        if out.exists():
+            print(f"summary across tasks: {out}")
+        return 0
     summary = run_pipeline(config, runs_dir=args.runs_dir, stages=stages, workers=workers,
                            force=args.force, progress=not args.no_progress, redo=redo)
     print()
@@ -85,8 +109,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name in ("name", "task", "grasps", "seed"):
+    for name in ("name", "grasps", "seed"):
         add_field_flag(p, RunConfig, name, keep_default=False)
+    p.add_argument("--task", default=None,
+                   help="2C, 3C, 4C, 3C+ or 3S (default 3C); a comma-separated list or 'all' runs each task into "
+                        "RUNS_DIR/NAME-TASK/ and writes RUNS_DIR/NAME/summary.md across them")
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,train,label,map,evaluate,report")
