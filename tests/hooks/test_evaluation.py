@@ -69,7 +69,8 @@ def test_pipeline_cases_are_consistent_and_on_test_scenes_only():
             assert c["drops"] == round(float(realised.Y[:, 1].sum()))
     names = [c["name"] for c in results["cases"]]
     expected = [n for p in config.label.policies for n in
-                (p, *(f"{p}-{lab}" for lab in config.evaluate.intents.get(p, ())))]
+                (p, *(f"{p}-{lab}" for lab in config.evaluate.intents.get(p, ())),
+                 *(f"{p}-G:{t:g}" for t in (config.evaluate.guarantees if p in config.evaluate.intents else ())))]
     assert names == expected
     tags = TAGDataset.open(folder.tags)
     for p in config.label.policies:
@@ -97,3 +98,55 @@ def test_intent_labels():
         parse_intent("V:0.1")
     with pytest.raises(InvalidConfigError, match=r"'I:1\.5'"):
         parse_intent("I:1.5")
+
+
+def test_guarantee_threshold_counts_every_label_rollout_of_the_validation_scenes():
+    from affordance import Measurement
+    from affordance.calibration import choose_threshold
+    from domains.hooks.experiments.evaluation import guaranteed_threshold
+    from domains.hooks.grasping.split import SPLITS
+
+    rng = np.random.default_rng(0)
+    n, r = 400, 3
+    X = rng.normal(size=(n, 2))
+    p = 1 / (1 + np.exp(-3 * X[:, 0]))
+    wins = rng.binomial(r, p)  # successes among r rollouts per TAG
+    split = np.where(np.arange(n) % 4 == 0, SPLITS.index("test"), SPLITS.index("validation"))
+    ms = [Measurement("success", kind="probability"), Measurement("drop", kind="probability"),
+          Measurement("ngom", kind="value", unit="m")]
+    labels = AffordanceDataset(X, np.column_stack([wins / r, np.zeros(n), np.zeros(n)]), ms,
+                               extras={"split": split, "row": np.arange(n)})
+
+    class Oracle:  # predicts the true success probability
+        measurements = ms
+
+        def predict(self, Z):
+            return np.column_stack([1 / (1 + np.exp(-3 * Z[:, 0])), np.zeros(len(Z)), np.zeros(len(Z))])
+
+    g = guaranteed_threshold(None, labels, Oracle(), 0.8, 0.9, r, 30)
+    val = split == SPLITS.index("validation")
+    assert g.n_heldout == r * val.sum()
+    # the same answer as the chooser on the episodes spelled out by hand
+    scores = np.repeat(Oracle().predict(X[val])[:, 0], r)
+    outcomes = np.concatenate([[1.0] * w + [0.0] * (r - w) for w in wins[val]])
+    ref = choose_threshold(scores, outcomes, 0.8, confidence=0.9, min_accepted=30)
+    assert g.threshold == ref.threshold and g.n_accepted == ref.n_accepted and g.n_events == ref.n_events
+    assert g.threshold is not None and g.bound >= 0.8
+    # and on the held-out rows the accepted TAGs' true rate clears the target
+    test = ~val
+    acc = g.accept(Oracle().predict(X[test])[:, 0])
+    assert acc.any() and p[test][acc].mean() >= 0.8
+
+
+def test_pipeline_reports_the_guarantee_cases():
+    _root, summary = tiny_run()
+    results = json.loads((summary.folder.evaluation / "results.json").read_text())
+    g_cases = [c for c in results["cases"] if "guarantee" in c]
+    assert {c["name"] for c in g_cases} == {f"{p}-G:{t:g}" for p in ("RandomCM", "SLM", "CM") for t in (0.8, 0.9)}
+    for c in g_cases:
+        g = c["guarantee"]
+        if g["threshold"] is None:  # nothing passed on the tiny validation split: nothing accepted
+            assert c["executed"] == 0 and g["met_on_test"] is None
+        else:
+            assert g["validation_lower_bound"] >= g["target"]
+    assert "## Guarantee mode" in (summary.folder.report / "report.md").read_text()

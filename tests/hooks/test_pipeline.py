@@ -102,14 +102,14 @@ def test_force_recomputes_only_what_changed(tmp_path):
 
     _root, summary = tiny_run()
     shutil.copytree(summary.folder.root, tmp_path / "tiny")
-    changed = tiny_config(evaluate={"n_seeds": 1, "intents": {"RandomCM": ["I:0.3"]}})
+    changed = tiny_config(evaluate={"n_seeds": 1, "intents": {"RandomCM": ["I:0.3"]}, "guarantees": [0.7]})
     with pytest.raises(RunConfigMismatchError):
         run_pipeline(changed, runs_dir=tmp_path, progress=False, log=lambda _: None)
     out = run_pipeline(changed, runs_dir=tmp_path, force=True, progress=False, log=lambda _: None)
     assert out.stages == {"collect": "skipped", "train": "skipped", "label": "skipped", "map": "skipped",
                           "evaluate": "ran", "report": "ran"}
     names = [c["name"] for c in json.loads((tmp_path / "tiny" / "evaluation" / "results.json").read_text())["cases"]]
-    assert names == ["SLM", "RandomCM", "RandomCM-I:0.3", "CM", "HM"]
+    assert names == ["SLM", "RandomCM", "RandomCM-I:0.3", "RandomCM-G:0.7", "CM", "HM"]
 
 
 def test_a_damaged_output_reruns_its_stage(tmp_path):

@@ -241,6 +241,19 @@ class EvaluateSection(_Section):
     draws: int | None = Field(default=None, ge=1, description="TAGs drawn per seed; None = every test TAG")
     intents: dict[str, tuple[str, ...]] = Field(default_factory=lambda: dict(_DEFAULT_INTENTS))
     confidence: float = Field(default=0.95, gt=0.0, lt=1.0, description="two-sided Clopper-Pearson level")
+    guarantees: tuple[float, ...] = Field(default=(0.8, 0.9), description="guarantee mode: for each target t, "
+                                          "the threshold on P(success) chosen on validation scenes so that success "
+                                          "among the accepted is >= t with confidence guarantee_confidence")
+    guarantee_confidence: float = Field(default=0.9, gt=0.0, lt=1.0, description="1 - delta of the guarantee mode")
+    guarantee_min_accepted: int = Field(default=30, ge=1, description="validation TAGs the first threshold "
+                                        "tested must accept (affordance.calibration.choose_threshold)")
+
+    @field_validator("guarantees")
+    @classmethod
+    def _rates(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if len(set(v)) != len(v) or any(not 0.0 < t < 1.0 for t in v):
+            raise ValueError(f"guarantees must be distinct rates in (0, 1), got {list(v)}")
+        return v
 
     @field_validator("intents")
     @classmethod

@@ -14,6 +14,14 @@ on p's MAP):
    only in which TAGs they execute). SLM is deterministic, so it is rolled out once and the
    agreement with its labels is reported.
 
+Guarantee mode (beyond the paper): for each target t of ``evaluate.guarantees`` a case
+``<policy>-G:<t>`` accepts the TAGs whose predicted P(success) is at least a threshold chosen on
+the VALIDATION scenes' labels by :func:`affordance.calibration.choose_threshold`, so that success
+among the accepted is >= t with probability ``guarantee_confidence``
+(:func:`guaranteed_threshold`); the case's ``guarantee`` entry holds the threshold, its
+validation evidence and whether the realised test success met t. No threshold passing means the
+case accepts nothing.
+
 Reported per case, pooled over seeds: TAGs drawn, executed (n), success % and dropped % of the
 executed, with two-sided Clopper-Pearson intervals at ``confidence``
 (``clopper_pearson_lower/upper`` at (1 + confidence) / 2), mean NGOM with a normal-approximation
@@ -123,6 +131,33 @@ def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: li
     return outs
 
 
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def guaranteed_threshold(table: TAGTable, labels: AffordanceDataset, pred: Any, target: float, confidence: float,
+                         rollouts: int, min_accepted: int) -> Any:
+    """The guarantee mode's threshold on the MAP's P(success): chosen on the VALIDATION scenes'
+    labelled TAGs by :func:`affordance.calibration.choose_threshold` so that success among the
+    accepted is >= ``target`` with probability ``confidence``. A TAG labelled with r rollouts
+    counts as r episodes (its label rate times r successes), all with the TAG's score.
+
+    The validation scenes chose the MAP's training length and learner, so they are not wholly
+    unseen by the predictor; the test scenes then report the realised rate honestly."""
+    from affordance.calibration import choose_threshold
+    from domains.hooks.grasping.split import SPLITS
+
+    val = np.flatnonzero(np.asarray(labels.extras["split"]) == SPLITS.index("validation"))
+    if val.size == 0:
+        raise RunError("the guarantee mode needs labelled validation TAGs; collect more grasps")
+    score = pred.predict(np.array(labels.X[val]))[:, 0]  # (v,) P(success)
+    wins = np.rint(np.asarray(labels.Y)[val, 0] * rollouts).astype(int)  # successes per TAG
+    scores = np.repeat(score, rollouts)
+    outcomes = (np.arange(rollouts)[None, :] < wins[:, None]).astype(float).reshape(-1)
+    return choose_threshold(scores, outcomes, target, confidence=confidence, direction="at_least",
+                            min_accepted=min(min_accepted, scores.size))
+
+
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
                       config: RunConfig, out: Path, workers: int | ExecutorOptions = 1,
                       progress: bool = True,
@@ -145,7 +180,18 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         deterministic = is_deterministic(policy)
         filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
         accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
-        per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in filters}}
+        guarantees = {}
+        if policy in ev.intents:  # the guarantee mode beside the paper's strategies
+            for t in ev.guarantees:
+                g = guaranteed_threshold(table, labels[policy], pred, t, ev.guarantee_confidence,
+                                         config.label.rollouts[policy], ev.guarantee_min_accepted)
+                lab = f"G:{t:g}"
+                accepted[lab] = g.accept(P[:, 0])
+                guarantees[lab] = {"target": t, "confidence": ev.guarantee_confidence, "threshold": g.threshold,
+                                   "validation_episodes": g.n_heldout, "validation_accepted": g.n_accepted,
+                                   "validation_rate": _finite(g.empirical_rate),
+                                   "validation_lower_bound": _finite(g.bound)}
+        per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in accepted}}
         draws = []
         for s in seeds:
             order = np.random.default_rng(s).permutation(test)
@@ -160,16 +206,22 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         for k, (drawn, Y) in enumerate(zip(draws, realised, strict=True)):
             idx = np.array([pos[int(r)] for r in drawn])
             per_case[policy].append(case_counts(np.ones(drawn.size, dtype=bool), Y))
-            for lab in filters:
-                per_case[f"{policy}-{lab}"].append(case_counts(accepted[lab][idx], Y))
+            for lab, acc in accepted.items():
+                per_case[f"{policy}-{lab}"].append(case_counts(acc[idx], Y))
             rec_rows.append(drawn)
             rec_Y.append(Y)
             rec_seed.append(np.full(drawn.size, k))
         for name, counts in per_case.items():
             intent = None if name == policy else name[len(policy) + 1:]
-            cases.append({"name": name, "policy": policy, "intent": intent,
-                          "paper_threshold": intent is None or intent in PAPER_INTENTS,
-                          **summarise_case(counts, ev.confidence)})
+            case = {"name": name, "policy": policy, "intent": intent,
+                    "paper_threshold": intent is None or intent in PAPER_INTENTS,
+                    **summarise_case(counts, ev.confidence)}
+            if intent in guarantees:
+                g = guarantees[intent]
+                case["paper_threshold"] = False
+                case["guarantee"] = {**g, "met_on_test": None if case["success_pct"] is None
+                                     else case["success_pct"] >= 100.0 * g["target"]}
+            cases.append(case)
         rows = np.concatenate(rec_rows)
         Yr = np.concatenate(rec_Y)
         AffordanceDataset(

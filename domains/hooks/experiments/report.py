@@ -74,6 +74,22 @@ def format_table(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _guarantee_table(cases: list[dict[str, Any]]) -> str:
+    rows = [c for c in cases if "guarantee" in c]
+    if not rows:
+        return "(no guarantee case)\n"
+    lines = ["| case | target | confidence | threshold on P(success) | validation: accepted / episodes, "
+             "lower bound | test: success % [CI] | discarded % | met on test |", "|---|---|---|---|---|---|---|---|"]
+    for c in rows:
+        g = c["guarantee"]
+        thr = "none passed" if g["threshold"] is None else f"{g['threshold']:.3f}"
+        met = {True: "yes", False: "NO", None: "(nothing accepted)"}[g["met_on_test"]]
+        lines.append(f"| {c['name']} | {g['target']:g} | {g['confidence']:g} | {thr} | {g['validation_accepted']} / "
+                     f"{g['validation_episodes']}, {_f(g['validation_lower_bound'], 3)} | {_f(c['success_pct'])}"
+                     f"{_ci(c['success_ci'])} | {_f(c['discarded_pct'])} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
 def _map_table(metrics: dict[str, Any]) -> str:
     lines = ["| policy | model | test: success BCE | success AUC | NGOM MAE (m) | validation: success BCE | "
              "success AUC | NGOM MAE (m) | steps |", "|---|---|---|---|---|---|---|---|---|"]
@@ -239,6 +255,11 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
         table,
         "\n![success vs discarded](success_vs_discarded.png)\n",
+        "## Guarantee mode: success >= target with confidence, chosen on validation scenes\n",
+        "Each case accepts the TAGs whose predicted P(success) clears a threshold chosen on the validation "
+        "scenes' labels by fixed-sequence Clopper-Pearson testing (affordance.calibration.choose_threshold); "
+        "the test scenes then show whether the realised success met the target.\n",
+        _guarantee_table(results["cases"]),
         "## Agents (double DQN, train scenes; the last greedy evaluation on validation scenes)\n",
         _agents_table(folder, config) if config.train.agents else "(no agent trained)\n",
         "## Labels (every TAG, all splits)\n",
