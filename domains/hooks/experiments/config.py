@@ -112,14 +112,15 @@ AGENTS = ("CM", "HM")
 class TrainSection(_Section):
     """The double-DQN agents trained on the train scenes' TAGs (:mod:`domains.hooks.rl.dqn`).
 
-    The embedded default is a laptop budget; the paper trained 2e6 steps per agent. ``dqn``
+    The embedded default is a laptop budget, 1e4 steps per agent (0.5 % of the paper's 2e6),
+    sized so that the whole default run fits 30 minutes on two cores. ``dqn``
     overrides any other :class:`~domains.hooks.rl.dqn.DQNConfig` field (the paper's defaults)."""
 
     agents: tuple[str, ...] = ("CM", "HM")
-    steps: int = Field(default=20_000, ge=1, description="environment steps per agent (the paper: 2e6)")
+    steps: int = Field(default=10_000, ge=1, description="environment steps per agent (the paper: 2e6)")
     n_envs: int = Field(default=1, ge=1, description="environment worker processes per agent (1: the agents "
                                                       "train side by side, one per executor worker)")
-    dqn: dict[str, Any] = Field(default_factory=lambda: {"epsilon_decay_steps": 10_000, "eval_interval": 5_000,
+    dqn: dict[str, Any] = Field(default_factory=lambda: {"epsilon_decay_steps": 5_000, "eval_interval": 5_000,
                                                          "checkpoint_interval": 2_000})
 
     @field_validator("agents")
@@ -153,7 +154,7 @@ class LabelSection(_Section):
     and the trained agents of the train stage (CM, HM; greedy, so one rollout)."""
 
     policies: tuple[str, ...] = ("SLM", "RandomCM", "CM", "HM")
-    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 3, "CM": 1, "HM": 1})
+    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 2, "CM": 1, "HM": 1})
     slm_lift_height: float = Field(default=PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
     max_actions: int = Field(default=3, ge=1, description="N manipulation actions before the env's lift")
     chunk_rows: int = Field(default=32, ge=1, description="TAGs per resumable label chunk")
