@@ -489,7 +489,7 @@ class WorkerPool(Generic[ItemT, ResultT]):
 
             total = None
             if hasattr(items, "__len__"):
-                total = sum(weight(it) if weight else 1.0 for it in items)  # type: ignore[attr-defined]
+                total = sum(weight(it) if weight else 1 for it in items)  # type: ignore[attr-defined]
             bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True)
         exhausted = False
         try:
