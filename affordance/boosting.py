@@ -8,16 +8,19 @@ measurement j, after T_j boosting iterations with trees f_{j,1..T_j} and baselin
     y_hat_j = sigmoid(z_j)                               for a probability measurement
     y_hat_j = clip(z_j, bounds_j)                        for a value measurement
 
-Rate targets. A probability target may be a rate y in [0, 1] (the mean of R rollouts). The
-classifier sees each row twice, once labelled 1 with sample weight y and once labelled 0 with
-weight 1 - y (rows of weight 0 are dropped). This is exact for the log loss:
+Rate targets. A probability target may be a rate y in [0, 1] (the mean of R rollouts). When
+every rate is k/R for a common R <= 32, the classifier sees each row R times, k labelled 1 and
+R - k labelled 0, without weights: the rollout rows themselves (``min_samples_leaf`` then
+counts rollouts). Other rates are fitted with each row twice, labelled 1 with sample weight y
+and 0 with weight 1 - y (rows of weight 0 are dropped). Both are exact for the log loss:
 
     y * (-log p) + (1 - y) * (-log(1 - p)) = BCE(p, y),
 
 so gradients and hessians (and hence the trees) are those of the rate-target cross-entropy
 the MLP minimises, the same as R binary rollout rows of weight 1/R each (up to the float32
-rounding of scikit-learn's gradient sums); binary targets give back the plain binary
-classifier.
+rounding of scikit-learn's gradient sums, and its binning); binary targets give back the
+plain binary classifier. The unweighted form is preferred because scikit-learn bins weighted
+data with a weighted percentile per feature and bin, about 100x slower here.
 
 Validation: with ``early_stopping`` a validation split (``validation_fraction``, grouped when
 ``groups`` are given, the same split as :class:`~affordance.MLPAffordancePredictor`'s) is
@@ -40,6 +43,7 @@ a clear error instead of misreading the trees.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -135,6 +139,14 @@ class TreeEnsemble:
     def n_trees(self) -> int:
         return int(self.offsets.shape[0] - 1)
 
+    def first(self, k: int) -> TreeEnsemble:
+        """The ensemble of the first ``k`` trees (boosting is sequential, so these are the trees
+        a fit with ``max_iter=k`` grows when nothing is subsampled)."""
+        k = max(0, min(int(k), self.n_trees))
+        end = int(self.offsets[k])
+        return TreeEnsemble({n: a[:end].copy() for n, a in self.fields.items()}, self.offsets[:k + 1].copy(),
+                            self.baseline)
+
     def validate(self, n_features: int) -> None:
         """Raise InvalidInputError unless the arrays describe well-formed trees over ``n_features``."""
         for name, dtype in NODE_LAYOUT:
@@ -210,10 +222,36 @@ class TreeEnsemble:
         return cls(fields, offsets, baseline)
 
 
-def _positive_and_negative(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows twice: (row index (r,), label (r,), weight (r,)); label 1 weight y, label 0 weight 1 - y,
-    zero weights dropped."""
+_MAX_ROLLOUTS = 32
+_MAX_EXPANDED_ROWS = 2_000_000
+
+
+def _common_denominator(y: np.ndarray) -> int | None:
+    """The smallest R <= 32 with every y * R an integer (the rates are means of R rollouts),
+    or None."""
+    for R in range(1, _MAX_ROLLOUTS + 1):
+        k = y * R
+        if np.all(np.abs(k - np.rint(k)) < 1e-9):
+            return R
+    return None
+
+
+def _positive_and_negative(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The classifier's rows for rate targets: (row index (r,), label (r,), weight (r,) or None).
+
+    When every rate is k/R for a common R <= 32 (and n R rows stay below 2e6), each row appears
+    R times, k labelled 1 and R - k labelled 0, unweighted: the rollout rows themselves.
+    Otherwise each row appears twice, labelled 1 with weight y and 0 with weight 1 - y (zero
+    weights dropped). Both minimise the rate-target cross-entropy; the first avoids
+    scikit-learn's weighted binning, a weighted percentile per feature and bin (114 s instead of
+    about 1 s for 987 rows x 268 features here)."""
     n = y.shape[0]
+    R = _common_denominator(y)
+    if R is not None and n * R <= _MAX_EXPANDED_ROWS:
+        k = np.rint(y * R).astype(np.int64)
+        rows = np.repeat(np.arange(n), R)
+        labels = (np.tile(np.arange(R), n) < np.repeat(k, R)).astype(np.int64)
+        return rows, labels, None
     rows = np.concatenate([np.arange(n), np.arange(n)])
     labels = np.concatenate([np.ones(n, dtype=np.int64), np.zeros(n, dtype=np.int64)])
     weights = np.concatenate([y, 1.0 - y])
@@ -384,7 +422,9 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
                 fit_kw: dict[str, Any] = {}
                 if self.early_stopping:
                     vrows, vlabels, vweights = _positive_and_negative(y_va)
-                    fit_kw = {"X_val": Xa[va][vrows], "y_val": vlabels, "sample_weight_val": vweights}
+                    fit_kw = {"X_val": Xa[va][vrows], "y_val": vlabels}
+                    if vweights is not None or weights is not None:  # both weighted or neither
+                        fit_kw["sample_weight_val"] = np.ones(vrows.shape[0]) if vweights is None else vweights
                 with self._thread_limit():
                     model.fit(Xa[tr][rows], labels, sample_weight=weights, **fit_kw)
             else:
@@ -422,6 +462,18 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
             else:
                 lo, hi = m.resolved_bounds
                 out[:, j] = np.clip(z, lo, hi)
+        return out
+
+    def truncated(self, n_iter: int) -> GradientBoostingAffordancePredictor:
+        """A copy that uses only the first ``n_iter`` boosting iterations of every measurement:
+        with ``early_stopping=False`` and ``max_features=1.0`` it predicts exactly as a fit with
+        ``max_iter=n_iter`` (one fit serves a whole grid of lengths)."""
+        self._check_fitted()
+        n_iter = check_int(n_iter, "n_iter", minimum=1)
+        out = copy.copy(self)
+        out.trees_ = [t.first(n_iter) for t in self.trees_]
+        out.n_iter_ = np.minimum(self.n_iter_, n_iter)
+        out.max_iter = min(int(self.max_iter), n_iter)
         return out
 
     # ------------------------------------------------------------------ persistence

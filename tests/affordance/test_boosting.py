@@ -266,3 +266,27 @@ def test_bad_data_are_typed_errors(fitted: tuple[GradientBoostingAffordancePredi
         new.fit(X[:10], np.zeros((10, 3)))
     with pytest.raises(ShapeError, match="groups"):
         new.fit(X[:10], np.zeros((10, 2)), groups=np.zeros(3))
+
+
+def test_truncated_equals_a_shorter_fit_and_rollout_rates_skip_weights() -> None:
+    rng = np.random.default_rng(7)
+    n, R = 300, 3
+    X = rng.normal(size=(n, 4))
+    k = rng.binomial(R, expit(X[:, 0] - X[:, 1]))
+    Y = np.column_stack([k / R, 0.3 + 0.1 * X[:, 2] ** 2])
+    ms = [Measurement("success", kind="probability"), Measurement("ngom", kind="value", unit="m")]
+    kw = dict(early_stopping=False, validation_fraction=0.0, random_state=0, n_threads=1, min_samples_leaf=5)
+    full = GradientBoostingAffordancePredictor(ms, max_iter=40, **kw).fit(X, Y)
+    for it in (1, 10, 40):
+        short = GradientBoostingAffordancePredictor(ms, max_iter=it, **kw).fit(X, Y)
+        cut = full.truncated(it)
+        np.testing.assert_array_equal(cut.predict(X), short.predict(X))
+        assert list(cut.n_iter_) == list(short.n_iter_)
+    assert full.truncated(1000).predict(X).tolist() == full.predict(X).tolist()
+    # rates k/3 are fitted on the rollout rows themselves: the plain classifier on the
+    # expanded data, no sample weights
+    from affordance.boosting import _positive_and_negative
+
+    rows, labels, weights = _positive_and_negative(k / R)
+    assert weights is None and rows.shape == (n * R,) and int(labels.sum()) == int(k.sum())
+    assert _positive_and_negative(np.array([0.3, 1 / np.pi]))[2] is not None  # no common R: weighted

@@ -190,7 +190,7 @@ class MapSection(_Section):
     n_threads: int = Field(default=1, ge=1)
     learners: tuple[str, ...] = Field(default=("mlp", "gb"), description="MAP learners fitted and compared: "
                                       "mlp (the paper's network) and gb (gradient boosting)")
-    gb_iter_grid: tuple[int, ...] = Field(default=(50, 100, 200, 400),
+    gb_iter_grid: tuple[int, ...] = Field(default=(25, 50, 100, 200),
                                           description="boosting iterations tried (chosen on validation scenes)")
     gb_learning_rate: float = Field(default=0.1, gt=0.0)
     gb_max_leaf_nodes: int = Field(default=31, ge=2)

@@ -91,6 +91,15 @@ def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: Ma
     losses: dict[int, float] = {}
     best: tuple[float, int, Any] = (math.inf, 0, None)
     grid = section.steps_grid if learner == "mlp" else section.gb_iter_grid
+    full = None
+    if learner == "gb":  # one fit at the longest length; shorter ones are its first trees
+        # no internal early stopping: its random hold-out would mix scenes; the length is
+        # chosen on the validation scenes instead, as for the MLP
+        full = GradientBoostingAffordancePredictor(
+            measurements=train.measurements, learning_rate=section.gb_learning_rate, max_iter=int(max(grid)),
+            max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
+            early_stopping=False, n_threads=section.n_threads, random_state=seed,
+        ).fit(X_tr, train.Y)
     for steps in grid:
         if learner == "mlp":
             pred: Any = MLPAffordancePredictor(
@@ -100,13 +109,8 @@ def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: Ma
                 eval_every=max(1, int(steps)), n_threads=section.n_threads, random_state=seed,
             ).fit(X_tr, train.Y)
         else:
-            # no internal early stopping: its random hold-out would mix scenes; the length is
-            # chosen on the validation scenes instead, as for the MLP
-            pred = GradientBoostingAffordancePredictor(
-                measurements=train.measurements, learning_rate=section.gb_learning_rate, max_iter=int(steps),
-                max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
-                early_stopping=False, n_threads=section.n_threads, random_state=seed,
-            ).fit(X_tr, train.Y)
+            assert full is not None
+            pred = full.truncated(int(steps))
         loss = _val_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
         losses[int(steps)] = loss
         if loss < best[0]:
