@@ -199,7 +199,8 @@ def test_bad_config_values_are_typed_errors(bad):
 
 
 def test_scaling_from_box_maps_finite_bounds_to_unit_interval():
-    space = gymnasium.spaces.Box(np.array([0.0, -2.0, -np.inf]), np.array([4.0, 2.0, np.inf]), dtype=np.float32)
+    space = gymnasium.spaces.Box(np.array([0.0, -2.0, -np.inf], np.float32), np.array([4.0, 2.0, np.inf], np.float32),
+                                 dtype=np.float32)
     s = ObservationScaling.from_box(space)
     x = np.array([[0.0, -2.0, 7.0], [4.0, 2.0, -3.0]], np.float32)
     np.testing.assert_allclose((x - s.shift) / s.scale, [[-1.0, -1.0, 7.0], [1.0, 1.0, -3.0]])
