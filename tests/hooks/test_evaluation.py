@@ -123,7 +123,7 @@ def test_guarantee_threshold_counts_every_label_rollout_of_the_validation_scenes
         def predict(self, Z):
             return np.column_stack([1 / (1 + np.exp(-3 * Z[:, 0])), np.zeros(len(Z)), np.zeros(len(Z))])
 
-    g = guaranteed_threshold(None, labels, Oracle(), 0.8, 0.9, r, 30)
+    g = guaranteed_threshold(labels, Oracle(), 0.8, 0.9, r, 30)
     val = split == SPLITS.index("validation")
     assert g.n_heldout == r * val.sum()
     # the same answer as the chooser on the episodes spelled out by hand

@@ -135,7 +135,7 @@ def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def guaranteed_threshold(table: TAGTable, labels: AffordanceDataset, pred: Any, target: float, confidence: float,
+def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, confidence: float,
                          rollouts: int, min_accepted: int) -> Any:
     """The guarantee mode's threshold on the MAP's P(success): chosen on the VALIDATION scenes'
     labelled TAGs by :func:`affordance.calibration.choose_threshold` so that success among the
@@ -183,7 +183,7 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         guarantees = {}
         if policy in ev.intents:  # the guarantee mode beside the paper's strategies
             for t in ev.guarantees:
-                g = guaranteed_threshold(table, labels[policy], pred, t, ev.guarantee_confidence,
+                g = guaranteed_threshold(labels[policy], pred, t, ev.guarantee_confidence,
                                          config.label.rollouts[policy], ev.guarantee_min_accepted)
                 lab = f"G:{t:g}"
                 accepted[lab] = g.accept(P[:, 0])

@@ -147,7 +147,6 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             "constant": {**heldout_metrics(Y_te, prior),
                          "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
         }
-        scale = float(np.std(train.Y[:, 2])) or 1.0
         deployable: list[tuple[float, str, Any]] = []
         for learner in section.learners:
             tag = "" if learner == "mlp" else f"{learner}:"
@@ -160,8 +159,8 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
                                         "validation": heldout_metrics(np.asarray(val.Y), Y_va_hat),
                                         "selection": selection, "file": file, "learner": learner,
                                         "n_features": int(pred.n_features_in_)}
-                if not pose_only:  # the filter scores the full feature row
-                    deployable.append((_val_loss(np.asarray(val.Y), Y_va_hat, scale), tag + variant, pred))
+                if not pose_only:  # the filter scores the full feature row; its loss chose its length
+                    deployable.append((selection["val_loss"][selection["steps"]], tag + variant, pred))
         loss, chosen, pred = min(deployable, key=lambda t: t[0])
         pred.save(out / f"{policy}.npz")  # the run's MAP: the deployable variant best on validation scenes
         entry["deployed"] = {"variant": chosen, "learner": entry[chosen]["learner"], "file": f"{policy}.npz",

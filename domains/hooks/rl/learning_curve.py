@@ -37,6 +37,12 @@ def plot_curve(rows: Sequence[dict[str, float]], path: Path, title: str = "doubl
         ax2.set_ylim(-0.02, 1.02)
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
+    return _save(fig, path, title)
+
+
+def _save(fig: Any, path: Path, title: str) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     try:
@@ -75,9 +81,4 @@ def plot_seed_curves(curves: Mapping[str, Sequence[dict[str, float]]], path: Pat
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, path)
-    finally:
-        plt.close(fig)
+    return _save(fig, path, title)
