@@ -64,6 +64,7 @@ from affordance.predictors import AffordancePredictor
 __all__ = [
     "CalibrationRow",
     "ReliabilityCurve",
+    "RiskCoverageCurve",
     "ThresholdResult",
     "brier_score",
     "calibration_report",
@@ -73,6 +74,7 @@ __all__ = [
     "expected_calibration_error",
     "format_calibration_report",
     "reliability_curve",
+    "risk_coverage_curve",
 ]
 
 
@@ -183,6 +185,55 @@ def format_calibration_report(rows: Mapping[str, CalibrationRow]) -> str:
         lines.append(f"{r.measurement:<16}{r.kind:<12}{r.n:>8}{r.mean_predicted:>9.4f}{r.mean_observed:>9.4f}"
                      f"{r.mae:>9.4f}{r.rmse:>9.4f}{ece:>9}{brier:>9}")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- risk-coverage
+class RiskCoverageCurve(NamedTuple):
+    """What accepting the best-scored actions buys, one point per distinct score.
+
+    Point j accepts the rows whose score is at least ``thresholds[j]`` (``direction="at_least"``)
+    or at most it (``"at_most"``); ``coverage[j]`` is their fraction of all rows,
+    ``accepted[j]`` their number and ``mean_outcome[j]`` (m,) the mean of each outcome column
+    over them. Tied scores enter together, so every point is a threshold a filter could use."""
+
+    thresholds: np.ndarray  # (J,)
+    coverage: np.ndarray  # (J,) in (0, 1], increasing
+    accepted: np.ndarray  # (J,) int
+    mean_outcome: np.ndarray  # (J, m)
+
+
+def risk_coverage_curve(scores: Any, outcomes: Any, direction: Literal["at_least", "at_most"] = "at_least"
+                        ) -> RiskCoverageCurve:
+    """The risk-coverage curve of ranking rows by ``scores`` (n,): for each threshold, the
+    accepted fraction and the realised mean of ``outcomes`` ((n,) or (n, m), e.g. success,
+    drop, disturbance) among the accepted (Geifman & El-Yaniv 2017, selective classification).
+
+    >>> c = risk_coverage_curve([0.9, 0.2, 0.6, 0.6], [1, 0, 1, 0])
+    >>> c.coverage.tolist(), c.mean_outcome[:, 0].tolist()
+    ([0.25, 0.75, 1.0], [1.0, 0.6666666666666666, 0.5])
+    """
+    s = as_float_array(scores, "scores")
+    y = as_float_array(outcomes, "outcomes")
+    if s.ndim != 1 or s.size == 0:
+        raise ShapeError(f"scores must be a non-empty 1-D array, got shape {np.shape(scores)}")
+    if y.ndim == 1:
+        y = y[:, None]
+    if y.ndim != 2 or y.shape[0] != s.shape[0]:
+        raise ShapeError(f"outcomes must be (n,) or (n, m) with n = len(scores) = {s.shape[0]}, "
+                         f"got shape {np.shape(outcomes)}")
+    for name, a in (("scores", s), ("outcomes", y)):
+        if not np.isfinite(a).all():
+            raise NonFiniteError(f"{name} holds NaN or infinite values")
+    if direction not in ("at_least", "at_most"):
+        raise InvalidInputError(f"direction must be 'at_least' or 'at_most', got {direction!r}")
+    key = -s if direction == "at_least" else s
+    order = np.argsort(key, kind="stable")
+    ks, ys = key[order], y[order]
+    last = np.flatnonzero(np.r_[ks[1:] != ks[:-1], True])  # (J,) last row of each tie group
+    accepted = last + 1
+    sums = np.cumsum(ys, axis=0)[last]  # (J, m)
+    return RiskCoverageCurve(thresholds=s[order][last], coverage=accepted / s.size, accepted=accepted,
+                             mean_outcome=sums / accepted[:, None])
 
 
 # ---------------------------------------------------------------------- thresholds

@@ -16,6 +16,7 @@ from affordance.calibration import (
     expected_calibration_error,
     format_calibration_report,
     reliability_curve,
+    risk_coverage_curve,
 )
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, MeasurementMismatchError, ShapeError
@@ -217,3 +218,36 @@ def test_numpy_scalars_are_accepted_like_python_numbers() -> None:
 def test_bad_types_are_typed_errors_naming_the_argument(call: Any, argument: str) -> None:
     with pytest.raises(InvalidInputError, match=argument):
         call()
+
+
+@pytest.mark.parametrize("direction", ["at_least", "at_most"])
+def test_risk_coverage_matches_every_threshold_by_brute_force(direction: Any) -> None:
+    rng = np.random.default_rng(3)
+    s = np.round(rng.random(300), 1)  # many ties: 11 distinct scores
+    y = np.column_stack([rng.random(300) < s, rng.random(300)])  # (n, 2)
+    c = risk_coverage_curve(s, y, direction=direction)
+    assert c.thresholds.size == np.unique(s).size
+    for t, cov, n, m in zip(c.thresholds, c.coverage, c.accepted, c.mean_outcome, strict=True):
+        acc = s >= t if direction == "at_least" else s <= t
+        assert n == acc.sum() and cov == pytest.approx(acc.mean())
+        np.testing.assert_allclose(m, y[acc].mean(axis=0))
+    assert c.coverage[-1] == 1.0 and np.all(np.diff(c.coverage) > 0)
+
+
+def test_risk_coverage_of_an_informative_score_beats_its_reverse() -> None:
+    rng = np.random.default_rng(4)
+    p = rng.random(2000)
+    y = (rng.random(2000) < p).astype(float)
+    good = risk_coverage_curve(p, y)
+    bad = risk_coverage_curve(-p, y)
+    at = np.searchsorted(good.coverage, 0.2)
+    assert good.mean_outcome[at, 0] > 0.8 > 0.3 > bad.mean_outcome[np.searchsorted(bad.coverage, 0.2), 0]
+
+
+def test_risk_coverage_rejects_bad_input() -> None:
+    with pytest.raises(ShapeError, match="outcomes"):
+        risk_coverage_curve([0.1, 0.2], [1, 0, 1])
+    with pytest.raises(ShapeError, match="scores"):
+        risk_coverage_curve([], [])
+    with pytest.raises(InvalidInputError, match="direction"):
+        risk_coverage_curve([0.1], [1], direction="up")  # type: ignore[arg-type]

@@ -6,7 +6,10 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from affordance import AffordanceDataset
 
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.multi_task import folder_name, parse_tasks, run_tasks
@@ -38,3 +41,34 @@ def test_run_tasks_resumes_each_task_folder_and_tabulates_their_reports(tmp_path
     first = cases[0]
     cell = f"{first['success_pct']:.1f} [{first['success_ci'][0]:.1f}, {first['success_ci'][1]:.1f}]"
     assert f"| {first['name']} | {cell} |" in md
+    figures = table["figures"]
+    assert {"bars.png", "risk_coverage.png", "reliability.png", "filtered_scene_2C.png"} <= set(figures)
+    for f in figures:
+        assert (tmp_path / "tiny" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"]({f})" in md
+    assert table["cross_task"] is None  # one task: nothing to transfer to
+
+
+def test_cross_task_map_on_its_own_source_is_the_task_map_and_recomputes_the_evaluation(tmp_path: Path) -> None:
+    from affordance import load_predictor
+    from domains.hooks.experiments.cross_task import cross_task_maps, format_cross_task
+
+    _root, summary = tiny_run()
+    folder = summary.folder.root
+    res = cross_task_maps({"2C": folder}, ["2C"], tmp_path, policies=("SLM", "CM"), intents=("I:0.5",))
+    evaluated = {c["name"]: c for c in json.loads((folder / "evaluation" / "results.json").read_text())["cases"]}
+    labels = json.loads((folder / "maps" / "metrics.json").read_text())
+    for policy in ("SLM", "CM"):
+        t = res["by_policy"][policy]["tasks"]["2C"]
+        own, cross = t["own"], t["cross"]
+        # the task's own MAP, applied offline to the saved episodes, gives the evaluation's figures
+        for key in ("executed", "discarded", "successes", "drops", "success_ci"):
+            assert own["cases"]["I:0.5"][key] == evaluated[f"{policy}-I:0.5"][key]
+        assert own["auc"] == labels[policy][own["variant"]]["success_auc"]
+        # trained on the same train rows with the same seed and selection, it is the same model
+        assert cross["cases"] == own["cases"] and cross["auc"] == own["auc"]
+        X = np.asarray(AffordanceDataset.load(folder / "labels" / f"{policy}.npz").X[:7])
+        np.testing.assert_array_equal(load_predictor(tmp_path / "cross_task" / f"{policy}.npz").predict(X),
+                                      load_predictor(folder / "maps" / f"{policy}.npz").predict(X))
+    assert "| 2C (source) |" in format_cross_task(res)
+    with pytest.raises(InvalidConfigError, match="cross-task sources"):
+        cross_task_maps({"2C": folder}, ["3C"], tmp_path)

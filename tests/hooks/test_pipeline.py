@@ -51,10 +51,20 @@ def test_tiny_run_produces_every_output():
                                       load_predictor(folder.maps / m[dep["variant"]]["file"]).predict(X))
     report = (folder.report / "report.md").read_text()
     assert "| SLM |" in report and "RandomCM-III:0.1" in report and "paper" in report
-    for fig in ("success_vs_discarded.png", "reliability.png"):
+    results = json.loads((folder.report / "results.json").read_text())
+    assert {"success_vs_discarded.png", "reliability.png", "risk_coverage.png", "filtered_scene.png"} <= set(
+        results["figures"])
+    for fig in results["figures"]:
         data = (folder.report / fig).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-    results = json.loads((folder.report / "results.json").read_text())
+    cases = {c["name"]: c for c in results["evaluation"]["cases"]}
+    for p, curve in results["risk_coverage"].items():  # accepting everything is the unfiltered case
+        assert curve["coverage"][-1] == 1.0 and curve["episodes"] == cases[p]["executed"]
+        assert curve["success_pct"][-1] == pytest.approx(cases[p]["success_pct"], abs=1e-3)
+        assert curve["dropped_pct"][-1] == pytest.approx(cases[p]["dropped_pct"], abs=1e-3)
+    for p, cal in results["test_calibration"].items():
+        assert cal["episodes"] == cases[p]["executed"]
+        assert cal["success"]["realised"] == pytest.approx(cases[p]["success_pct"] / 100)
     assert results["config"]["seeds"]["evaluate"] == [13]
     assert summary.table.startswith("| case |")
 

@@ -154,7 +154,7 @@ class LabelSection(_Section):
     and the trained agents of the train stage (CM, HM; greedy, so one rollout)."""
 
     policies: tuple[str, ...] = ("SLM", "RandomCM", "CM", "HM")
-    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 2, "CM": 1, "HM": 1})
+    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 1, "CM": 1, "HM": 1})
     slm_lift_height: float = Field(default=PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
     max_actions: int = Field(default=3, ge=1, description="N manipulation actions before the env's lift")
     chunk_rows: int = Field(default=32, ge=1, description="TAGs per resumable label chunk")
@@ -212,7 +212,10 @@ class MapSection(_Section):
 
 
 _DEFAULT_INTENTS = {
-    "CM": ("I:0.8", "I:0.98", "II:0.1", "III:0.2", "III:0.1", "IV:0.8-0.2", "IV:0.9-0.1", "I:0.5"),
+    # the paper's whole grid (its Fig. 8), and I:0.5; the cases share one set of realised outcomes,
+    # so each costs no rollout
+    "CM": ("I:0.8", "I:0.9", "I:0.95", "I:0.98", "II:0.1", "II:0.2", "II:0.3", "III:0.1", "III:0.2", "III:0.3",
+           "IV:0.8-0.2", "IV:0.8-0.1", "IV:0.9-0.2", "IV:0.9-0.1", "I:0.5"),
     "RandomCM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
     "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
 }
@@ -281,7 +284,7 @@ class RunConfig(_Section):
 
     name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$", description="run folder name")
     task: str = Field(default="3C", description="2C, 3C, 4C, 3C+ or 3S")
-    grasps: int = Field(default=1500, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
+    grasps: int = Field(default=1200, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
     seed: int = Field(default=0, ge=0, description="root seed; every stage seed derives from it")
     collect: CollectSection = CollectSection()
     train: TrainSection = TrainSection()

@@ -10,20 +10,32 @@ is skipped when done, as for one task. Afterwards ``RUNS_DIR/<NAME>/`` holds
   (marked in-sample: the authors scored their MAP on the grasps it was trained on);
 * ``summary.json``: the same numbers, and each task's run folder and configuration fingerprint,
   read from the task folders' ``report/results.json`` (so an independent script can recompute
-  the table from those files).
+  the table from those files);
+* figures: ``bars.png`` (success, dropped, NGOM and discarded per task for the headline cases,
+  with intervals and the paper's numbers as markers), ``risk_coverage.png`` (per task, realised
+  success vs accepted fraction), ``reliability.png`` (per task, the success head of each MAP
+  against the realised test outcomes) and ``filtered_scene_<TASK>.png`` (copied from each task's
+  report: the accepted and rejected TAGs of one test scene);
+* ``cross_task.json`` and a section of ``summary.md``: one MAP trained on the ``cross_sources``
+  tasks (default 2C + 3C) scored on every task beside the task's own
+  (:mod:`~domains.hooks.experiments.cross_task`), when the run holds those tasks and another.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
+from domains.hooks.figures import save_figure
 from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.sim.geometry import TASKS
 
@@ -49,9 +61,10 @@ def folder_name(name: str, task: str) -> str:
 def run_tasks(config: RunConfig, tasks: Sequence[str], runs_dir: str | Path = "runs", *,
               stages: Sequence[str] | None = None, workers: int | ExecutorOptions = 1, force: bool = False,
               progress: bool = True, log: Callable[[str], None] = print,
-              redo: Sequence[str] = ()) -> dict[str, RunSummary]:
+              redo: Sequence[str] = (), cross_sources: Sequence[str] = ("2C", "3C")) -> dict[str, RunSummary]:
     """Run the pipeline for every task of ``tasks`` (``config`` with its task and name
-    replaced), then write the cross-task summary into ``runs_dir/config.name``."""
+    replaced), then write the summary across tasks into ``runs_dir/config.name`` (with the
+    cross-task MAP when ``tasks`` holds every task of ``cross_sources`` and at least one more)."""
     summaries: dict[str, RunSummary] = {}
     base = config.model_dump(mode="json")  # the same (resolved) seeds for every task
     for task in tasks:
@@ -60,7 +73,16 @@ def run_tasks(config: RunConfig, tasks: Sequence[str], runs_dir: str | Path = "r
         summaries[task] = run_pipeline(cfg, runs_dir=runs_dir, stages=stages, workers=workers, force=force,
                                        progress=progress, log=log, redo=redo)
     if all((s.folder.report / "results.json").exists() for s in summaries.values()):
-        write_task_summary(Path(runs_dir) / config.name, {t: s.folder.root for t, s in summaries.items()})
+        folders = {t: s.folder.root for t, s in summaries.items()}
+        out = Path(runs_dir) / config.name
+        cross = None
+        if cross_sources and set(cross_sources) <= set(tasks) and len(set(tasks)) > len(set(cross_sources)):
+            from domains.hooks.experiments.cross_task import cross_task_maps
+
+            log(f"== cross-task MAP: {' + '.join(cross_sources)} -> every task")
+            policies = [p for p in ("SLM", "CM") if p in config.label.policies]
+            cross = cross_task_maps(folders, cross_sources, out, policies=policies)
+        write_task_summary(out, folders, cross=cross)
     return summaries
 
 
@@ -76,8 +98,116 @@ def _cell(c: dict[str, Any] | None, key: str, ci: str | None) -> str:
     return f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
-def write_task_summary(out: Path, folders: dict[str, Path]) -> dict[str, Any]:
-    """``summary.md`` and ``summary.json`` in ``out`` from each task folder's report."""
+_BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM")
+
+
+def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[str, Any]],
+                     folders: dict[str, Path]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from affordance import AffordanceDataset
+    from affordance.calibration import reliability_curve
+
+    tasks = list(results)
+    names = []
+    cases = [c for c in _BAR_CASES if any(table[t].get(c) for t in tasks)]
+    fig, axes = plt.subplots(2, 2, figsize=(13.0, 8.0), dpi=110)
+    width = 0.8 / max(1, len(cases))
+    for ax, (label, key, ci, paper_key) in zip(axes.flat, (
+            ("success (% of executed)", "success_pct", "success_ci", "success_pct"),
+            ("dropped (% of executed)", "dropped_pct", "dropped_ci", "dropped_pct"),
+            ("NGOM (m; the paper's adds quaternion units)", "ngom_mean", None, "ngom"),
+            ("discarded (% of drawn)", "discarded_pct", "discarded_ci", "discarded_pct")), strict=True):
+        for j, case in enumerate(cases):
+            xs, ys, lo, hi, px, py = [], [], [], [], [], []
+            for i, t in enumerate(tasks):
+                c = table[t].get(case)
+                x = i + (j - (len(cases) - 1) / 2) * width
+                if c is not None and c.get(key) is not None:
+                    v = c[key]
+                    xs.append(x)
+                    ys.append(v)
+                    if ci is not None:
+                        lo.append(v - c[ci][0])
+                        hi.append(c[ci][1] - v)
+                    else:
+                        half = c.get("ngom_ci_half") or 0.0
+                        lo.append(half)
+                        hi.append(half)
+                paper = results[t].get("paper", {}) or {}
+                if paper.get(case, {}).get(paper_key) is not None:
+                    px.append(x)
+                    py.append(paper[case][paper_key])
+            ax.bar(xs, ys, width=width * 0.95, yerr=[lo, hi], capsize=2, label=case)
+            ax.plot(px, py, "kx", ms=5, label="paper (in-sample)" if j == 0 else None)
+        ax.set_xticks(range(len(tasks)), tasks)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    fig.suptitle("held-out test scenes of each task, 95 % intervals; x: the paper's Fig. 8 number", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "bars.png")
+    plt.close(fig)
+    names.append("bars.png")
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.6), dpi=110, squeeze=False)
+    for ax, t in zip(axes[0], tasks, strict=True):
+        for policy, c in (results[t].get("risk_coverage") or {}).items():
+            ax.plot(100 * np.asarray(c["coverage"]), c["success_pct"], lw=1.3, label=policy)
+        ax.set_title(f"{t}")
+        ax.set_xlim(0, 100)
+        ax.set_ylim(0, 100)
+        ax.set_xlabel("accepted (% of test episodes)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("success among accepted (%)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("risk-coverage on test scenes: accepting the best-predicted TAGs first (each policy's own MAP)",
+                 fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "risk_coverage.png")
+    plt.close(fig)
+    names.append("risk_coverage.png")
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.6), dpi=110, squeeze=False)
+    for ax, t in zip(axes[0], tasks, strict=True):
+        ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--")
+        for policy in results[t]["config"]["label"]["policies"]:
+            f = Path(folders[t]) / "evaluation" / f"outcomes-{policy}.npz"
+            if not f.exists():
+                continue
+            ds = AffordanceDataset.load(f)
+            curve = reliability_curve(np.asarray(ds.Y[:, 0]) >= 0.5,
+                                      np.clip(np.asarray(ds.extras["predicted"][:, 0]), 0, 1), n_bins=5)
+            ok = curve.counts > 0
+            ax.plot(curve.mean_predicted[ok], curve.observed_rate[ok], "o-", ms=3, lw=1.2, label=policy)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_title(t)
+        ax.set_xlabel("predicted P(success)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("realised success rate")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("reliability of the MAP's success head on test scenes (5 equal bins)", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "reliability.png")
+    plt.close(fig)
+    names.append("reliability.png")
+
+    for t in tasks:
+        src = Path(folders[t]) / "report" / "filtered_scene.png"
+        if src.exists():
+            dst = f"filtered_scene_{folder_name('', t)[1:]}.png"
+            shutil.copyfile(src, out / dst)
+            names.append(dst)
+    return names
+
+
+def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``summary.md``, ``summary.json`` and the figures in ``out`` from each task folder's
+    report (and the cross-task MAP's results ``cross``, if given)."""
     results = {t: json.loads((Path(f) / "report" / "results.json").read_text()) for t, f in folders.items()}
     cases: list[str] = []
     for r in results.values():
@@ -113,11 +243,20 @@ def write_task_summary(out: Path, folders: dict[str, Path]) -> dict[str, Any]:
             "-" if table[t][name] is None else f"{table[t][name]['executed']} / {table[t][name]['drawn']}"
             for t in results) + " |")
     lines.append("\nRun folders: " + ", ".join(f"{t}: `{Path(f).name}`" for t, f in folders.items()) + ".\n")
+    out.mkdir(parents=True, exist_ok=True)
+    figures = _summary_figures(out, results, table, folders)
+    lines.append("\n## Figures\n")
+    lines += [f"![{f}]({f})\n" for f in figures]
+    if cross is not None:
+        from domains.hooks.experiments.cross_task import format_cross_task
+
+        lines.append("\n## One MAP across tasks (the paper's C+ and S filters were trained on C data)\n")
+        lines.append(format_cross_task(cross))
     summary = {"tasks": list(results), "cases": cases, "table": table,
                "paper": {t: r.get("paper", {}) for t, r in results.items()},
                "folders": {t: Path(f).name for t, f in folders.items()},
-               "configs": {t: r["config"] for t, r in results.items()}}
-    out.mkdir(parents=True, exist_ok=True)
+               "configs": {t: r["config"] for t, r in results.items()}, "figures": figures,
+               "cross_task": None if cross is None else "cross_task.json"}
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "summary.md", "\n".join(lines))
     return summary

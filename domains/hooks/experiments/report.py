@@ -1,6 +1,11 @@
 """The run's report: ``report/report.md`` (tables in the paper's layout), ``results.json`` and
 figures (matplotlib, Agg backend): success vs discarded grasps per case (the paper's Fig. 7/8
-analogue) and the reliability curve of each MAP's success head on the test scenes.
+analogue), risk-coverage curves (accepted fraction vs realised success, drop and NGOM when the
+test TAGs are accepted best-predicted first), the reliability curve of each MAP's success head
+on the test scenes, and the accepted and rejected TAGs of one test scene. ``results.json``
+holds the curves' points and the test-scene calibration scores (ECE, Brier, AUC against the
+realised outcomes), so the figures can be redrawn and the numbers recomputed from it and from
+``evaluation/outcomes-<policy>.npz``.
 
 The paper's figures for the same task (docs/reference.md, *Paper results*) are printed beside ours. They come
 from the paper's double-DQN CM agent, 250k grasps and 45000 drawn TAGs per case, scored on the
@@ -19,11 +24,16 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic, write_text_atomic
-from affordance.calibration import reliability_curve
+from affordance.calibration import (
+    brier_score,
+    expected_calibration_error,
+    reliability_curve,
+    risk_coverage_curve,
+)
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.figures import save_figure
 
-__all__ = ["PAPER_RESULTS", "format_table", "write_report"]
+__all__ = ["PAPER_RESULTS", "calibration_on_test", "format_table", "risk_coverage", "write_report"]
 
 _TASKS = ("2C", "3C", "4C", "3C+", "3S")
 _PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, *Paper results*
@@ -225,6 +235,120 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
     return names
 
 
+def _outcomes(folder: Any, policy: str) -> AffordanceDataset:
+    return AffordanceDataset.load(folder.evaluation / f"outcomes-{policy}.npz")
+
+
+def risk_coverage(folder: Any, policies: tuple[str, ...]) -> dict[str, Any]:
+    """Per policy, the risk-coverage curve of its test episodes ranked by the MAP's predicted
+    P(success) (:func:`affordance.calibration.risk_coverage_curve`): coverage, threshold and
+    realised success %, dropped % and mean NGOM (m) among the accepted."""
+    out: dict[str, Any] = {}
+    for policy in policies:
+        ds = _outcomes(folder, policy)
+        c = risk_coverage_curve(np.asarray(ds.extras["predicted"][:, 0]), np.asarray(ds.Y))
+        out[policy] = {"ranked_by": "predicted P(success)", "episodes": len(ds),
+                       "threshold": np.round(c.thresholds, 6).tolist(), "coverage": np.round(c.coverage, 6).tolist(),
+                       "success_pct": np.round(100 * c.mean_outcome[:, 0], 4).tolist(),
+                       "dropped_pct": np.round(100 * c.mean_outcome[:, 1], 4).tolist(),
+                       "ngom_mean": np.round(c.mean_outcome[:, 2], 6).tolist()}
+    return out
+
+
+def calibration_on_test(folder: Any, policies: tuple[str, ...], n_bins: int = 10) -> dict[str, Any]:
+    """Per policy and probability head (success, drop): ECE (``n_bins`` equal bins), Brier and
+    AUC of the MAP's prediction against the realised outcomes of the test episodes."""
+    from sklearn.metrics import roc_auc_score
+
+    out: dict[str, Any] = {}
+    for policy in policies:
+        ds = _outcomes(folder, policy)
+        P, Y = np.clip(np.asarray(ds.extras["predicted"]), 0.0, 1.0), np.asarray(ds.Y)
+        entry: dict[str, Any] = {"episodes": len(ds)}
+        for j, head in ((0, "success"), (1, "drop")):
+            y = Y[:, j] >= 0.5
+            entry[head] = {"ece": expected_calibration_error(y, P[:, j], n_bins), "brier": brier_score(y, P[:, j]),
+                           "auc": float(roc_auc_score(y, P[:, j])) if 0 < y.sum() < y.size else None,
+                           "mean_predicted": float(P[:, j].mean()), "realised": float(y.mean())}
+        out[policy] = entry
+    return out
+
+
+def _calibration_table(cal: dict[str, Any]) -> str:
+    lines = ["| policy | episodes | success: predicted / realised | ECE | Brier | AUC | "
+             "drop: predicted / realised | ECE | Brier | AUC |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for policy, e in cal.items():
+        cells = [policy, str(e["episodes"])]
+        for head in ("success", "drop"):
+            h = e[head]
+            cells += [f"{h['mean_predicted']:.3f} / {h['realised']:.3f}", f"{h['ece']:.3f}", f"{h['brier']:.3f}",
+                      _f(h["auc"], 3)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14.0, 4.2), dpi=110)
+    for policy, c in curves.items():
+        for ax, key in zip(axes, ("success_pct", "dropped_pct", "ngom_mean"), strict=True):
+            ax.plot(100 * np.asarray(c["coverage"]), c[key], "-", lw=1.4, label=f"{policy} (n={c['episodes']})",
+                    marker="o" if len(c["coverage"]) < 30 else None, ms=3)
+    for ax, lab in zip(axes, ("success (% of accepted)", "dropped (% of accepted)", "NGOM among accepted (m)"),
+                       strict=True):
+        ax.set_xlabel("accepted (% of test episodes), best predicted P(success) first")
+        ax.set_ylabel(lab)
+        ax.set_xlim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any]) -> tuple[str, str] | None:
+    """Draw the test scene with the most TAGs, each TAG green if the deployed filter of the
+    first filtered policy (CM if it has intents) accepts it, red if not, noted with its realised
+    outcome on the first evaluation seed; return (file name, caption) or None."""
+    from affordance import load_predictor
+    from affordance.filters import IntentFilter
+    from domains.hooks.experiments.config import parse_intent
+    from domains.hooks.experiments.labels import load_tags
+    from domains.hooks.grasping.pictures import plot_recorded_scene
+
+    intents = config.evaluate.intents
+    filtered = [p for p in config.label.policies if intents.get(p)]
+    if not filtered:
+        return None
+    policy = "CM" if "CM" in filtered else filtered[0]
+    label = "IV:0.8-0.2" if "IV:0.8-0.2" in intents[policy] else intents[policy][0]
+    table = load_tags(folder.tags)
+    test = table.rows_of("test")
+    scenes, counts = np.unique(table.scene_ids[test], return_counts=True)
+    scene = int(scenes[np.argmax(counts)])
+    rows = test[table.scene_ids[test] == scene]
+    accept = IntentFilter(load_predictor(folder.maps / f"{policy}.npz"), parse_intent(label)).accept(table.inputs[rows])
+    ds = _outcomes(folder, policy)
+    first = np.asarray(ds.extras["seed_index"]) == 0
+    realised = {int(r): y for r, y in zip(np.asarray(ds.extras["row"])[first], np.asarray(ds.Y)[first], strict=True)}
+    notes = {int(r): ("S" if realised[int(r)][0] >= 0.5 else "F") + ("D" if realised[int(r)][1] >= 0.5 else "")
+             for r in rows}
+    name = "filtered_scene.png"
+    caption = (f"Test scene {scene} of task {config.task}: its {rows.size} TAGs, green where {policy}-{label} "
+               f"accepts ({int(accept.sum())}), red where it rejects; each marked with the realised outcome of "
+               f"{policy} from it (S success, F failure, D dropped; evaluation seed {results['seeds'][0]}).")
+    plot_recorded_scene(folder.tags, scene, {int(r): bool(a) for r, a in zip(rows, accept, strict=True)},
+                        folder.report / name, notes=notes,
+                        title=f"{config.task}, test scene {scene}: {policy}-{label}, green accepted / red rejected",
+                        top_title="top view: S/F realised success, D dropped")
+    return name, caption
+
+
 def write_report(folder: Any, config: RunConfig) -> Path:
     """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
     results = json.loads((folder.evaluation / "results.json").read_text())
@@ -234,6 +358,15 @@ def write_report(folder: Any, config: RunConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     table = format_table(results)
     figures = _figures(folder, results, config.label.policies)
+    curves = risk_coverage(folder, config.label.policies)
+    _plot_risk_coverage(curves, out / "risk_coverage.png",
+                        f"task {config.task}, held-out test scenes: accepting the test TAGs best-predicted first "
+                        "(each policy ranked by its own MAP)")
+    figures.append("risk_coverage.png")
+    calibration = calibration_on_test(folder, config.label.policies)
+    scene = _filtered_scene(folder, config, results)
+    if scene is not None:
+        figures.append(scene[0])
     seeds = config.resolved_seeds
     n_tags = sum(m["n_train"] + m["n_validation"] + m["n_test"] for m in list(metrics.values())[:1])
     checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.get("checks", {}).items())
@@ -255,6 +388,12 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
         table,
         "\n![success vs discarded](success_vs_discarded.png)\n",
+        "## Risk-coverage on test scenes\n",
+        "Every test episode of a policy ranked by its MAP's predicted P(success), highest first; a point is "
+        "what accepting the top fraction would have realised (strategy I at every threshold at once).\n",
+        "\n![risk-coverage](risk_coverage.png)\n",
+        *([] if scene is None else ["## Accepted and rejected TAGs on one test scene\n", scene[1] + "\n",
+                                    f"\n![filtered scene]({scene[0]})\n"]),
         "## Guarantee mode: success >= target with confidence, chosen on validation scenes\n",
         "Each case accepts the TAGs whose predicted P(success) clears a threshold chosen on the validation "
         "scenes' labels by fixed-sequence Clopper-Pearson testing (affordance.calibration.choose_threshold); "
@@ -273,6 +412,9 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "model with the lower validation loss.\n",
         _map_table(metrics),
         "\n![reliability](reliability.png)\n",
+        "\nCalibration against the realised outcomes of the test episodes (fresh rollouts, binary; ECE over 10 "
+        "equal bins):\n\n",
+        _calibration_table(calibration),
         "## The paper's figures (not comparable one to one)\n",
         "From the paper's Fig. 7/8 (docs/reference.md, *Paper results*): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
@@ -288,6 +430,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
     write_json_atomic(out / "results.json", {
         "config": config.model_dump(mode="json"), "evaluation": results, "map": metrics,
         "paper": PAPER_RESULTS.get(config.task), "figures": figures,
+        "risk_coverage": curves, "test_calibration": calibration,
         "stage_seconds": {s: v.get("seconds") for s, v in status.items()},
     })
     return out / "report.md"

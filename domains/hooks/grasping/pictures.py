@@ -4,6 +4,8 @@
 footprints joined by the closing line, numbered by rank, green if it passed the stability
 test, red if not, grey if untested) and a 3-D view with the approach axes.
 ``plot_feature`` shows a grasp's 16 x 16 height map next to the cloud around it.
+``plot_recorded_scene`` redraws a recorded scene of a TAG dataset with its TAGs coloured by
+any per-TAG verdict (e.g. accepted or rejected by an affordance filter).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from domains.hooks.grasping.antipodal import GripperGeometry
 from domains.hooks.grasping.features import HeightMapConfig, yaw_axes
 from domains.hooks.grasping.protocol import GraspSet
 
-__all__ = ["plot_feature", "plot_grasps"]
+__all__ = ["plot_feature", "plot_grasps", "plot_recorded_scene"]
 
 
 def _figure(width: float, height: float):
@@ -53,8 +55,11 @@ def plot_grasps(
     table_z: float = 0.0,
     gripper: GripperGeometry | None = None,
     extent: float | None = None,
+    notes: list[str] | None = None,
+    top_title: str = "top view: open pads, closing line, rank",
 ) -> Path:
-    """Save the top and 3-D views of ``grasps`` on ``points_world`` (N, 3) to ``path``."""
+    """Save the top and 3-D views of ``grasps`` on ``points_world`` (N, 3) to ``path``;
+    green/red by ``stable`` (grey without), each grasp labelled by ``notes[i]`` (default: i)."""
     grip = gripper or GripperGeometry()
     plt, fig = _figure(12.0, 5.6)
     obj = points_world[:, 2] > table_z + 0.002
@@ -74,13 +79,14 @@ def plot_grasps(
             c = grasps.contacts_world[i]
             ax.plot(c[:, 0], c[:, 1], "-", color=colours[i], lw=1.2)
         p = grasps.position_world[i]
-        ax.annotate(str(i), p[:2], xytext=(4, 4), textcoords="offset points", fontsize=8, color="k")
+        ax.annotate(str(i) if notes is None else notes[i], p[:2], xytext=(4, 4), textcoords="offset points",
+                    fontsize=8, color="k")
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_aspect("equal")
     ax.set_xlabel("world x (m)")
     ax.set_ylabel("world y (m)")
-    ax.set_title("top view: open pads, closing line, rank")
+    ax.set_title(top_title)
 
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     sub = pts[:: max(1, pts.shape[0] // 6000)]
@@ -177,6 +183,38 @@ def scene_pictures(task: str, scene_id: int, out_dir: str | Path, *, seed: int =
         plot_grasps(world, grasps, out / f"{name}.png", stable=stable, title=title),
         plot_feature(world, grasps, 0, out / f"{name}_feature.png", title=f"{task}, scene {scene_id}, grasp 0"),
     ]
+
+
+def plot_recorded_scene(tags_path: str | Path, scene_id: int, verdict: dict[int, bool], path: str | Path, *,
+                        notes: dict[int, str] | None = None, title: str = "",
+                        top_title: str = "top view: green accepted, red rejected") -> Path:
+    """Redraw scene ``scene_id`` of the TAG dataset at ``tags_path`` from its recorded settled
+    state (the camera's point cloud, re-rendered) with the TAGs of ``verdict`` (dataset row ->
+    True for green, False for red) and their ``notes``; rows of other scenes are an error."""
+    from domains.hooks.errors import InvalidConfigError
+    from domains.hooks.grasping.collect import CollectConfig, _resolved_backend
+    from domains.hooks.grasping.dataset import TAGDataset
+    from domains.hooks.sim.camera import DepthCamera
+    from domains.hooks.sim.scene import HookScene
+
+    ds = TAGDataset.open(tags_path)
+    cfg = CollectConfig(**{**ds.manifest.collect_config, "task": ds.manifest.task})
+    sid = ds.column("scene_id")
+    rows = np.array(sorted(verdict), dtype=np.int64)
+    if rows.size == 0 or rows.min() < 0 or rows.max() >= sid.size or np.any(sid[rows] != scene_id):
+        raise InvalidConfigError(f"verdict must name rows of scene {scene_id} of {tags_path}")
+    table = ds.scene_table()
+    at = np.flatnonzero(table["scene_id"] == scene_id)
+    scene = HookScene.build(cfg.task, cfg.physics, cfg.scene)
+    scene.set_state(np.asarray(table["state"][at[0]]))
+    camera = DepthCamera(scene, "top", backend=_resolved_backend(cfg.camera_backend))
+    world = camera.point_cloud(frame="world").points
+    cols = {n: np.asarray(ds.column(n))[rows] for n in ("position_camera", "rotation_camera", "position_world",
+                                                         "rotation_world", "width", "score", "features")}
+    grasps = GraspSet(**cols)
+    return plot_grasps(world, grasps, path, stable=np.array([verdict[int(r)] for r in rows]), title=title,
+                       gripper=cfg.generator.gripper, top_title=top_title,
+                       notes=None if notes is None else [notes.get(int(r), "") for r in rows])
 
 
 if __name__ == "__main__":  # python -m domains.hooks.grasping.pictures TASK SCENE OUT_DIR

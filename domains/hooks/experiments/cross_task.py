@@ -1,0 +1,127 @@
+"""One MAP for several tasks: trained on some tasks' TAGs, scored on every task's test scenes.
+
+The paper trained the 3C+ and 3S filters on C-hook data (section 6.2). To measure what that
+costs, :func:`cross_task_maps` fits, per policy, one MAP on the TRAIN-split labels of the
+``sources`` tasks together (each task's own labels: SLM is the same policy everywhere, an
+agent is each task's own agent), chooses its length and learner on their VALIDATION splits
+exactly as the map stage does (:func:`~domains.hooks.experiments.map_training.fit_map`, lowest
+validation loss among ``MapSection.learners``, pose + latent input), and scores it beside each
+task's own deployed MAP on that task's held-out test scenes:
+
+* ``auc``: success AUC against the test labels (rate >= 0.5), as ``maps/metrics.json`` does;
+* ``cases``: each intent of ``intents`` applied offline to the realised test episodes of the
+  evaluation stage (``evaluation/outcomes-<policy>.npz``: the same inputs, the same fresh
+  rollouts, pooled over seeds like the evaluation). For the task's own MAP these are the
+  evaluation's own case figures, recomputed; for the cross-task MAP they are what the same
+  episodes would have given under its filter (no new rollout is needed: an episode's outcome
+  does not depend on which filter accepted it).
+
+Writes ``<out>/cross_task.json`` and ``<out>/cross_task/<policy>.npz`` (the fitted MAPs).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset, load_predictor
+from affordance.atomic import write_json_atomic
+from affordance.filters import IntentFilter
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import MapSection, RunConfig, parse_intent
+from domains.hooks.experiments.evaluation import case_counts, summarise_case
+from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+
+__all__ = ["cross_task_maps", "format_cross_task"]
+
+
+def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, intents: Sequence[str],
+           confidence: float) -> dict[str, Any]:
+    seeds = np.asarray(outcomes.extras["seed_index"])
+    cases = {}
+    for label in intents:
+        accept = IntentFilter(pred, parse_intent(label)).accept(np.asarray(outcomes.X))
+        per_seed = [case_counts(accept[seeds == k], np.asarray(outcomes.Y)[seeds == k]) for k in np.unique(seeds)]
+        c = summarise_case(per_seed, confidence)
+        c.pop("per_seed")
+        cases[label] = c
+    return {"auc": heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X)))["success_auc"],
+            "cases": cases}
+
+
+def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path, *,
+                    policies: Sequence[str] = ("SLM", "CM"), intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2"),
+                    section: MapSection | None = None, seed: int | None = None) -> dict[str, Any]:
+    """Fit the cross-task MAP of each policy on ``sources`` and score it on every task of
+    ``folders`` (module docstring); ``section`` and ``seed`` default to the first source's map
+    stage. Returns the results, also written to ``out/cross_task.json``."""
+    missing = [t for t in sources if t not in folders]
+    if not sources or missing:
+        raise InvalidConfigError(f"cross-task sources {list(sources)} must be tasks of the run ({', '.join(folders)})")
+    config = RunConfig.load(Path(folders[sources[0]]) / "config.json")
+    section = section or config.map
+    seed = config.resolved_seeds.map if seed is None else seed
+    confidence = config.evaluate.confidence
+    labels = {t: {p: AffordanceDataset.load(Path(f) / "labels" / f"{p}.npz") for p in policies}
+              for t, f in folders.items()}
+    (out / "cross_task").mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {"sources": list(sources), "policies": list(policies), "intents": list(intents),
+                              "confidence": confidence, "map_seed": seed, "by_policy": {}}
+    for policy in policies:
+        train = AffordanceDataset.concat([split_labels(labels[t][policy], "train") for t in sources])
+        val = AffordanceDataset.concat([split_labels(labels[t][policy], "validation") for t in sources])
+        best: tuple[float, str, Any, dict[str, Any]] | None = None
+        for learner in section.learners:
+            pred, selection = fit_map(train, val, section, seed, learner=learner)
+            loss = selection["val_loss"][selection["steps"]]
+            if best is None or loss < best[0]:
+                best = (loss, learner, pred, selection)
+        assert best is not None
+        loss, learner, cross, selection = best
+        cross.save(out / "cross_task" / f"{policy}.npz")
+        entry: dict[str, Any] = {"learner": learner, "steps": selection["steps"], "validation_loss": loss,
+                                 "n_train": len(train), "n_validation": len(val), "tasks": {}}
+        for task, folder in folders.items():
+            test = split_labels(labels[task][policy], "test")
+            outcomes = AffordanceDataset.load(Path(folder) / "evaluation" / f"outcomes-{policy}.npz")
+            own = load_predictor(Path(folder) / "maps" / f"{policy}.npz")
+            deployed = json.loads((Path(folder) / "maps" / "metrics.json").read_text())[policy]["deployed"]
+            entry["tasks"][task] = {"source": task in sources, "n_test": len(test), "episodes": len(outcomes),
+                                    "own": {"variant": deployed["variant"],
+                                            **_score(own, test, outcomes, intents, confidence)},
+                                    "cross": _score(cross, test, outcomes, intents, confidence)}
+        result["by_policy"][policy] = entry
+    write_json_atomic(out / "cross_task.json", result)
+    return result
+
+
+def _cell(c: dict[str, Any]) -> str:
+    if c["success_pct"] is None:
+        return f"- (0 of {c['drawn']})"
+    lo, hi = c["success_ci"]
+    return f"{c['success_pct']:.1f} [{lo:.1f}, {hi:.1f}] at {c['discarded_pct']:.0f} %"
+
+
+def format_cross_task(result: dict[str, Any]) -> str:
+    """Markdown: per policy, each task's own MAP beside the cross-task one (AUC; success among
+    accepted [interval] at % discarded, per intent)."""
+    lines = []
+    for policy, e in result["by_policy"].items():
+        lines.append(f"\n**{policy}**: one MAP ({e['learner']}, {e['steps']} steps) on the train scenes of "
+                     f"{' + '.join(result['sources'])} ({e['n_train']} TAGs), scored on each task's test scenes.\n")
+        head = "| task | test TAGs | AUC own | AUC cross | " + " | ".join(
+            f"{i} own | {i} cross" for i in result["intents"]) + " |"
+        lines += [head, "|---|---|---|---|" + "---|---|" * len(result["intents"])]
+        for task, t in e["tasks"].items():
+            def auc(x: float | None) -> str:
+                return "-" if x is None else f"{x:.3f}"
+            cells = [task + (" (source)" if t["source"] else ""), str(t["n_test"]), auc(t["own"]["auc"]),
+                     auc(t["cross"]["auc"])]
+            for i in result["intents"]:
+                cells += [_cell(t["own"]["cases"][i]), _cell(t["cross"]["cases"][i])]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
