@@ -82,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
     if tasks is not None:
         from domains.hooks.experiments.multi_task import run_tasks
 
+        cross = [] if args.cross_task.strip().lower() == "none" else parse_tasks(args.cross_task)
         run_tasks(config, tasks, runs_dir=args.runs_dir, stages=stages, workers=workers, force=args.force,
-                  progress=not args.no_progress, redo=redo)
+                  progress=not args.no_progress, redo=redo, cross_sources=cross)
         out = Path(args.runs_dir) / config.name / "summary.md"
         print(f"\ntasks {', '.join(tasks)}: wall {time.perf_counter() - t0:.1f} s")
         if out.exists():
@@ -114,6 +115,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default=None,
                    help="2C, 3C, 4C, 3C+ or 3S (default 3C); a comma-separated list or 'all' runs each task into "
                         "RUNS_DIR/NAME-TASK/ and writes RUNS_DIR/NAME/summary.md across them")
+    p.add_argument("--cross-task", default="2C,3C",
+                   help="with several tasks: the tasks one extra MAP is trained on together and scored on every "
+                        "task beside the task's own (default 2C,3C; 'none' skips it)")
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     p.add_argument("--stages", default=None, help="comma-separated subset of collect,train,label,map,evaluate,report")

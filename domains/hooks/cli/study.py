@@ -1,10 +1,16 @@
 """``gam study``: experiments beyond the pipeline, each writing into a run folder.
 
     gam study agents --run runs/NAME [--agents CM,HM] [--seeds 0,1,2] [--steps 20000] [--workers 2]
+    gam study signal --run runs/NAME [--policies SLM,CM] [--tags 200] [--perturbations 6] [--workers 2]
 
 ``agents``: SLM, RandomCM and the trained CM / HM agents (several training seeds; trained first
 when missing, on the run's train scenes) executed on every held-out test TAG of ``runs/NAME/tags``;
 writes ``runs/NAME/study-agents/`` (results.json, table.md, policies.png).
+
+``signal``: the ceilings on what a MAP can predict on a finished run (after ``gam run``):
+repeatability (held-out TAGs rolled out again with the grasp perturbed by 1e-4 m / 1e-3 rad) and
+a privileged MAP on simulator truth, beside the run's MAP variants
+(:mod:`domains.hooks.experiments.signal`); writes ``runs/NAME/signal/`` (signal.json, signal.md).
 """
 
 from __future__ import annotations
@@ -27,10 +33,27 @@ def _agents(args: argparse.Namespace) -> int:
     return 0
 
 
+def _signal(args: argparse.Namespace) -> int:
+    from domains.hooks.experiments.signal import format_signal, study_signal
+
+    workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
+    policies = None if args.policies is None else [p.strip() for p in args.policies.split(",") if p.strip()]
+    result = study_signal(args.run, policies=policies, n_tags=args.tags, k=args.perturbations,
+                          sigma_position=args.sigma_position, sigma_rotation=args.sigma_rotation, seed=args.seed,
+                          workers=workers, progress=not args.no_progress)
+    print(format_signal(result))
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    return _agents(args) if args.study == "agents" else _signal(args)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("study", help="experiments beyond the pipeline (agents on held-out test TAGs)",
+    p = sub.add_parser("study", help="experiments beyond the pipeline (agents on held-out test TAGs; "
+                       "the affordance signal's ceilings)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("agents",), help="which study")
+    p.add_argument("study", choices=("agents", "signal"), help="which study")
     p.add_argument("--run", required=True, help="run folder with tags/ (from gam collect or gam run)")
     p.add_argument("--agents", default="CM,HM", help="trained agents to compare (default CM,HM)")
     p.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
@@ -39,5 +62,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epsilon-decay-steps", type=int, default=10_000, help="default 10000")
     p.add_argument("--eval-interval", type=int, default=5_000, help="default 5000")
     p.add_argument("--workers", type=int, default=None, help="rollout workers (default: the usable CPUs)")
+    p.add_argument("--policies", default=None, help="signal: labelled policies to study (default: all of the run's)")
+    p.add_argument("--tags", type=int, default=200, help="signal: held-out TAGs rolled out again (default 200)")
+    p.add_argument("--perturbations", type=int, default=6, help="signal: perturbed rollouts per TAG (default 6)")
+    p.add_argument("--sigma-position", type=float, default=1e-4, help="signal: m per axis (default 1e-4)")
+    p.add_argument("--sigma-rotation", type=float, default=1e-3, help="signal: rad per axis (default 1e-3)")
+    p.add_argument("--seed", type=int, default=0, help="signal: seed of the TAG draw and perturbations")
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_agents)
+    p.set_defaults(func=_study)

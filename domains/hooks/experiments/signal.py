@@ -1,0 +1,271 @@
+"""Ceilings on what a MAP can predict (``gam study signal``): repeatability and simulator truth.
+
+Two bounds on the success AUC of any affordance model of a policy on a run's TAGs:
+
+* **Repeatability** (aleatoric noise). Each of ``n_tags`` TAGs of the held-out scenes
+  (validation + test, drawn with ``SeedSequence([seed, 0])``) is rolled out ``k`` more times
+  from its recorded post-grasp state with the grasp perturbed: the grasped hook's free joint
+  moved by N(0, ``sigma_position``^2) per axis (m) and turned by a rotation vector with
+  N(0, ``sigma_rotation``^2) components (rad), rollout j of row r drawn from
+  ``SeedSequence([seed, 1, r, j])`` (its rollout stream too, for a stochastic policy). Reported:
+  the fraction of TAGs whose k + 1 outcomes (the label's own rollout included, for a policy
+  labelled once) disagree on success, the mean per-TAG success variance, and the
+  **repeatability AUC**: for every rollout j, the AUC of the mean of the other k outcomes of
+  the TAG against outcome j, averaged over j. A model that knew each TAG's success probability
+  exactly would rank as well as that mean does with infinitely many rollouts; with k of them the
+  estimate is noisy, so the figure is a conservative (low) estimate of the ceiling.
+* **Privileged MAP** (what the simulator knows): the MAP input's pose columns plus every hook's
+  keypoints and quaternion in the gripper tip's frame (the grasped hook first, the others by
+  their distance to the tip), read from the recorded post-grasp state; fitted and chosen exactly
+  as the map stage does (:func:`~domains.hooks.experiments.map_training.fit_map`, train scenes,
+  length by validation loss) with each learner of ``MapSection.learners``; scored on the test
+  scenes beside the run's own MAP variants. An encoder of the depth image can at best recover
+  this state, so this bounds any deployable input from above (up to what the learner can fit).
+
+Writes ``<run>/signal/signal.json`` and ``signal.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic, write_text_atomic
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import RunConfig
+from domains.hooks.experiments.labels import (
+    ChunkResult,
+    RolloutJob,
+    RolloutTask,
+    TAGTable,
+    load_tags,
+    rollout_chunk,
+)
+from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.grasping.protocol import POSE_DIM
+from domains.hooks.grasping.split import SPLITS
+from domains.hooks.parallel import ExecutorOptions, executor_for, imap
+
+__all__ = ["perturb_grasp", "privileged_features", "repeatability", "study_signal"]
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def perturb_grasp(scene: Any, state: np.ndarray, hook: int, rng: np.random.Generator,
+                  sigma_position: float, sigma_rotation: float) -> np.ndarray:
+    """``state`` (a :meth:`HookScene.get_state` vector) with hook ``hook``'s free joint moved by
+    N(0, sigma_position^2) per axis and turned by exp(N(0, sigma_rotation^2 I)) (world frame)."""
+    import mujoco
+
+    if sigma_position == 0.0 and sigma_rotation == 0.0:
+        return np.array(state, dtype=np.float64)  # exactly the recorded state
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_setState(scene.model, data, np.asarray(state, dtype=np.float64), scene.STATE_SPEC)
+    adr = int(scene.hook_qpos_adr[hook])
+    data.qpos[adr:adr + 3] += rng.normal(0.0, sigma_position, 3)
+    v = rng.normal(0.0, sigma_rotation, 3)
+    angle = float(np.linalg.norm(v))
+    dq = np.r_[1.0, 0.0, 0.0, 0.0] if angle == 0.0 else np.r_[np.cos(angle / 2), np.sin(angle / 2) * v / angle]
+    q = _quat_mul(dq, data.qpos[adr + 3:adr + 7].copy())
+    data.qpos[adr + 3:adr + 7] = q / np.linalg.norm(q)
+    out = np.empty_like(np.asarray(state, dtype=np.float64))
+    mujoco.mj_getState(scene.model, data, out, scene.STATE_SPEC)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _PerturbedTask:
+    """Rollouts from perturbed TAG states: item (job, rows, replicate, sigmas, seed)."""
+
+    base: RolloutTask
+
+    def setup(self) -> Any:
+        return self.base.setup()
+
+    def run(self, state: tuple[Any, TAGTable], item: tuple[RolloutJob, np.ndarray, int, tuple[float, float], int]
+            ) -> ChunkResult:
+        job, rows, j, (sp, sr), seed = item
+        sim, table = state
+        states = table.states.copy()
+        for r in rows:
+            rng = np.random.default_rng(np.random.SeedSequence([seed, 1, int(r), j]))
+            states[r] = perturb_grasp(sim.env.scene, table.states[r], int(table.hooks[r]), rng, sp, sr)
+        return rollout_chunk(dataclasses.replace(job, seed=int(np.random.SeedSequence([seed, 2, j]).generate_state(1)[0])),
+                             rows, (sim, dataclasses.replace(table, states=states)))
+
+
+def _auc(y: np.ndarray, s: np.ndarray) -> float | None:
+    from sklearn.metrics import roc_auc_score
+
+    y = np.asarray(y) >= 0.5
+    return None if y.all() or not y.any() else float(roc_auc_score(y, s))
+
+
+def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int = 200, k: int = 6,
+                  sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
+                  workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
+    """The repeatability ceiling of ``policy`` on run folder ``folder`` (module docstring)."""
+    from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
+
+    if k < 2:
+        raise InvalidConfigError(f"repeatability needs k >= 2 perturbed rollouts per TAG, got {k}")
+    table = load_tags(folder / "tags")
+    held = np.concatenate([table.rows_of("validation"), table.rows_of("test")])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
+    rows = np.sort(rng.choice(held, size=min(n_tags, held.size), replace=False))
+    job = RolloutJob(tags_path=str(folder / "tags"), task=config.task, policy=policy,
+                     slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                     n_rollouts=1, seed=0, agent_path=agent_policy_path(RunFolder(folder), config, policy))
+    task = _PerturbedTask(RolloutTask.of(job))
+    step = config.label.chunk_rows
+    items = [(job, rows[i:i + step], j, (sigma_position, sigma_rotation), seed)
+             for j in range(k) for i in range(0, rows.size, step)]
+    Y = np.zeros((rows.size, k, 3))
+    pos = {int(r): i for i, r in enumerate(rows)}
+    for idx, (r, Yc, _s, _f) in imap(task, items, executor_for(workers), weight=lambda it: len(it[1]),
+                                      progress=progress, desc=f"repeatability {policy} ({k} perturbations)",
+                                      unit="rollout"):
+        j = items[idx][2]
+        for a, row in enumerate(r):
+            Y[pos[int(row)], j] = Yc[a]
+    labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
+    lab = {int(r): i for i, r in enumerate(labels.extras["row"])}
+    y0 = np.asarray(labels.Y)[[lab[int(r)] for r in rows], 0]  # (n,) the label's success rate
+    s = Y[:, :, 0]  # (n, k)
+    loo = [(_auc(s[:, j], (s.sum(axis=1) - s[:, j]) / (k - 1))) for j in range(k)]
+    loo_ok = [a for a in loo if a is not None]
+    once = config.label.rollouts[policy] == 1
+    all_outcomes = np.column_stack([s, y0]) if once else s
+    return {
+        "policy": policy, "n_tags": int(rows.size), "k": k, "sigma_position_m": sigma_position,
+        "sigma_rotation_rad": sigma_rotation, "seed": seed, "rows": rows.tolist(),
+        "success_rate_perturbed": float(s.mean()), "success_rate_label": float(y0.mean()),
+        "flip_fraction": float(np.mean(all_outcomes.min(axis=1) != all_outcomes.max(axis=1))),
+        "label_agreement": float(np.mean((s >= 0.5) == (y0[:, None] >= 0.5))),
+        "mean_tag_variance": float(np.mean(s.var(axis=1, ddof=1))),
+        "repeatability_auc": None if not loo_ok else float(np.mean(loo_ok)),
+        "repeatability_auc_vs_label": _auc(y0, s.mean(axis=1)),
+        "perturbed_success": s.tolist(),
+    }
+
+
+def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.ndarray:
+    """Simulator truth of each TAG row: every hook's keypoints (k, 3) and quaternion (4) in the
+    gripper tip's frame, the grasped hook first and the others by distance to the tip: (n, F)."""
+    from domains.hooks.rl.env import HookDisentangleEnv
+
+    env = HookDisentangleEnv(task=table.task)
+    scene, gripper = env.scene, env.gripper
+    rows = np.arange(len(table)) if rows is None else np.asarray(rows)
+    out = []
+    for r in rows:
+        scene.set_state(table.states[r])
+        tip, tq = gripper.tip_pose()
+        R = _rotation(tq)  # world_from_tip
+        kp = (scene.keypoints() - tip) @ R  # (n, k, 3) in the tip frame: R^T (p - tip)
+        inv = np.r_[tq[0], -tq[1:]]
+        quats = np.array([_quat_mul(inv, q) for q in scene.hook_quaternions()])
+        quats *= np.where(quats[:, :1] < 0, -1.0, 1.0)  # q ~ -q: w >= 0
+        h = int(table.hooks[r])
+        others = [i for i in np.argsort(np.linalg.norm(scene.hook_positions() - tip, axis=1)) if i != h]
+        order = [h, *others]
+        out.append(np.concatenate([kp[order].reshape(-1), quats[order].reshape(-1)]))
+    env.close()
+    return np.asarray(out, dtype=np.float64)
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    m = np.empty(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=np.float64))
+    return m.reshape(3, 3)
+
+
+def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> dict[str, Any]:
+    """The privileged MAP of ``policy``: pose + ``features`` (rows of the TAG table), each learner."""
+    labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
+    rows = np.asarray(labels.extras["row"])
+    X = np.concatenate([np.asarray(labels.X[:, :POSE_DIM]), features[rows]], axis=1)
+    ds = AffordanceDataset(X, labels.Y, labels.measurements, groups=labels.groups, metadata=labels.metadata,
+                           extras=labels.extras)
+    train, val, test = (split_labels(ds, s) for s in SPLITS)
+    out: dict[str, Any] = {"n_features": int(X.shape[1])}
+    for learner in config.map.learners:
+        pred, selection = fit_map(train, val, config.map, config.resolved_seeds.map, learner=learner)
+        out[learner] = {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
+                        "steps": selection["steps"]}
+    return out
+
+
+def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_tags: int = 200, k: int = 6,
+                 sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
+                 workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
+    """Both ceilings for every policy of ``policies`` (default: the run's labelled policies) on
+    run folder ``run``, beside the run's MAP variants (``maps/metrics.json``); writes
+    ``run/signal/signal.json`` and ``signal.md``."""
+    folder = Path(run)
+    config = RunConfig.load(folder / "config.json")
+    metrics = json.loads((folder / "maps" / "metrics.json").read_text())
+    policies = list(policies or config.label.policies)
+    bad = [p for p in policies if p not in config.label.policies]
+    if bad:
+        raise InvalidConfigError(f"policies {bad} were not labelled in {folder} (it has {list(config.label.policies)})")
+    table = load_tags(folder / "tags")
+    features = privileged_features(table)
+    result: dict[str, Any] = {"run": folder.name, "task": config.task, "policies": {}}
+    for p in policies:
+        variants = {name: {"success_auc": v["success_auc"], "validation_auc": v["validation"]["success_auc"]}
+                    for name, v in metrics[p].items() if isinstance(v, dict) and "success_auc" in v}
+        result["policies"][p] = {
+            "n_test": metrics[p]["n_test"], "deployed": metrics[p]["deployed"]["variant"], "variants": variants,
+            "privileged": privileged_ceiling(folder, config, p, features),
+            "repeatability": repeatability(folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position,
+                                           sigma_rotation=sigma_rotation, seed=seed, workers=workers,
+                                           progress=progress),
+        }
+    out = folder / "signal"
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "signal.json", result)
+    write_text_atomic(out / "signal.md", format_signal(result))
+    return result
+
+
+def format_signal(result: dict[str, Any]) -> str:
+    """Markdown: per policy, the test-scene success AUC of each MAP variant beside both ceilings."""
+    def f(x: float | None) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
+    names: list[str] = []
+    for e in result["policies"].values():
+        names += [n for n in e["variants"] if n not in names and n != "constant"]
+    lines = [f"# Affordance signal on `{result['run']}` (task {result['task']})\n",
+             "Test-scene success AUC against the labels (rate >= 0.5) of each MAP variant, beside the "
+             "privileged MAP (pose + every hook's keypoints and quaternion in the tip frame) and the "
+             "repeatability estimate (perturbed rollouts of held-out TAGs; a low estimate of the ceiling).\n",
+             "| policy | test TAGs | " + " | ".join(names) + " | privileged mlp | privileged gb | "
+             "repeatability AUC | outcome flips | label agreement |",
+             "|---|---|" + "---|" * (len(names) + 5)]
+    for p, e in result["policies"].items():
+        rep, priv = e["repeatability"], e["privileged"]
+        lines.append(f"| {p} | {e['n_test']} | " + " | ".join(f(e["variants"].get(n, {}).get("success_auc"))
+                                                              for n in names)
+                     + f" | {f(priv.get('mlp', {}).get('success_auc'))} | {f(priv.get('gb', {}).get('success_auc'))}"
+                     f" | {f(rep['repeatability_auc'])} | {rep['flip_fraction']:.1%} | {rep['label_agreement']:.1%} |")
+    p0 = next(iter(result["policies"].values()))["repeatability"]
+    lines.append(f"\nRepeatability: {p0['n_tags']} held-out TAGs x {p0['k']} rollouts with the grasped hook "
+                 f"moved by N(0, ({p0['sigma_position_m']:g} m)^2) per axis and turned by "
+                 f"N(0, ({p0['sigma_rotation_rad']:g} rad)^2) per axis; 'outcome flips' is the fraction of "
+                 "TAGs whose outcomes disagree on success.\n")
+    return "\n".join(lines)

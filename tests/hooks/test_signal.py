@@ -1,0 +1,70 @@
+"""``gam study signal``: grasp perturbations, simulator-truth features, the ceilings on a run."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.labels import load_tags
+from domains.hooks.experiments.signal import perturb_grasp, privileged_features, study_signal
+from domains.hooks.sim.scene import HookScene
+from tests.hooks.tiny_run import tiny_run
+
+
+def test_perturb_grasp_moves_only_the_grasped_hook_by_about_sigma() -> None:
+    _root, summary = tiny_run()
+    table = load_tags(summary.folder.tags)
+    scene = HookScene.build("2C")
+    state, hook = table.states[0], int(table.hooks[0])
+    same = perturb_grasp(scene, state, hook, np.random.default_rng(0), 0.0, 0.0)
+    np.testing.assert_array_equal(same, state)
+    moves, turns = [], []
+    for seed in range(40):
+        new = perturb_grasp(scene, state, hook, np.random.default_rng(seed), 1e-4, 1e-3)
+        scene.set_state(state)
+        p0, q0 = scene.hook_positions(), scene.hook_quaternions()
+        scene.set_state(new)
+        p1, q1 = scene.hook_positions(), scene.hook_quaternions()
+        others = [i for i in range(scene.n_hooks) if i != hook]
+        np.testing.assert_array_equal(p1[others], p0[others])
+        np.testing.assert_array_equal(q1[others], q0[others])
+        moves.append(np.linalg.norm(p1[hook] - p0[hook]))
+        turns.append(2 * np.arccos(min(1.0, abs(float(q1[hook] @ q0[hook])))))
+        assert np.linalg.norm(q1[hook]) == pytest.approx(1.0)
+    # |N(0, s^2 I_3)| has mean 1.596 s
+    assert np.mean(moves) == pytest.approx(1.596e-4, rel=0.25)
+    assert np.mean(turns) == pytest.approx(1.596e-3, rel=0.25)
+
+
+def test_privileged_features_put_the_grasped_hook_between_the_fingers() -> None:
+    _root, summary = tiny_run()
+    table = load_tags(summary.folder.tags)
+    F = privileged_features(table)
+    k = 3  # C-hook keypoints
+    assert F.shape == (len(table), 2 * (k * 3 + 4))
+    grasped = F[:, :k * 3].reshape(-1, k, 3)
+    other = F[:, k * 3:2 * k * 3].reshape(-1, k, 3)
+    near_g = np.linalg.norm(grasped, axis=2).min(axis=1)  # the grasped hook's nearest keypoint to the tip
+    assert np.all(near_g < 0.06)
+    assert np.all(np.linalg.norm(grasped.mean(axis=1), axis=1) <= np.linalg.norm(other.mean(axis=1), axis=1) + 0.05)
+
+
+def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_path: Path) -> None:
+    _root, summary = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run)
+    res = study_signal(run, policies=["SLM", "CM"], n_tags=4, k=2, sigma_position=0.0, sigma_rotation=0.0,
+                       progress=False)
+    for p in ("SLM", "CM"):
+        rep = res["policies"][p]["repeatability"]
+        assert rep["flip_fraction"] == 0.0 and rep["label_agreement"] == 1.0
+        assert "gb" in res["policies"][p]["privileged"] and "mlp" in res["policies"][p]["privileged"]
+    assert json.loads((run / "signal" / "signal.json").read_text())["task"] == "2C"
+    assert "| SLM |" in (run / "signal" / "signal.md").read_text()
+    with pytest.raises(InvalidConfigError, match="were not labelled"):
+        study_signal(run, policies=["XX"], progress=False)
