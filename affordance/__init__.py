@@ -24,6 +24,7 @@ __all__ = [
     "AffordancePredictor",
     "BaselinePolicy",
     "CallablePolicy",
+    "ConvAffordancePredictor",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
     "GradientBoostingAffordancePredictor",
@@ -38,6 +39,7 @@ __version__ = "0.1.0"
 
 if TYPE_CHECKING:
     from affordance.boosting import GradientBoostingAffordancePredictor
+    from affordance.conv import ConvAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.mlp import MLPAffordancePredictor
 
@@ -45,6 +47,7 @@ if TYPE_CHECKING:
 # `import affordance.intents` stays light.
 _LAZY = {
     "MLPAffordancePredictor": "affordance.mlp",
+    "ConvAffordancePredictor": "affordance.conv",
     "EnsembleAffordancePredictor": "affordance.ensemble",
     "GradientBoostingAffordancePredictor": "affordance.boosting",
 }

@@ -179,6 +179,8 @@ class MLPAffordancePredictor(BaseEstimator):
     ``train_seconds_`` (the optimisation loop alone).
     """
 
+    _FORMAT = PREDICTOR_FORMAT  # the archive format save() writes and load() reads
+
     def __init__(
         self,
         measurements: Sequence[Measurement],
@@ -319,7 +321,7 @@ class MLPAffordancePredictor(BaseEstimator):
 
         dev = check_device(self.device)
         gen = torch.Generator(device="cpu").manual_seed(seed)
-        net = MAPNetwork(X.shape[1], list(self.hidden_sizes), m).to(dev)
+        net = self._network(X.shape[1], m).to(dev)
         net.reset_parameters(gen)
         opt = torch.optim.Adam(net.parameters(), lr=float(self.learning_rate),
                                weight_decay=float(self.weight_decay), foreach=True)
@@ -404,6 +406,11 @@ class MLPAffordancePredictor(BaseEstimator):
         self.random_state_ = seed
         self.fit_seconds_ = time.perf_counter() - t0
         self.train_seconds_ = train_seconds
+
+    def _network(self, n_features: int, n_outputs: int) -> Any:
+        """The untrained network for ``n_features`` inputs and ``n_outputs`` heads (subclasses
+        with another architecture override this, ``_cpu_forward`` and ``_FORMAT``)."""
+        return MAPNetwork(n_features, list(self.hidden_sizes), n_outputs)
 
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "model_")
@@ -547,7 +554,7 @@ class MLPAffordancePredictor(BaseEstimator):
         ms = check_measurement_names(est.measurements)
         fitted = json_dict(fitted, "fitted")
         n_features = json_int(fitted.get("n_features_in"), "fitted.n_features_in", minimum=1)
-        net = MAPNetwork(n_features, list(est.hidden_sizes), len(ms))
+        net = est._network(n_features, len(ms))
         state = {k.removeprefix(f"{prefix}state."): torch.from_numpy(np.array(v))
                  for k, v in arrays.items() if k.startswith(f"{prefix}state.")}
         expected = net.state_dict()
@@ -576,7 +583,7 @@ class MLPAffordancePredictor(BaseEstimator):
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the fitted predictor to one pickle-free archive at ``path`` (atomic)."""
         self._check_fitted()
-        manifest = {"format": PREDICTOR_FORMAT, "format_version": PREDICTOR_FORMAT_VERSION,
+        manifest = {"format": type(self)._FORMAT, "format_version": PREDICTOR_FORMAT_VERSION,
                     "class": type(self).__name__, "params": self._params_json(),
                     "fitted": self._fitted_json()}
         return write_archive(path, manifest, self._state_arrays())
@@ -584,7 +591,7 @@ class MLPAffordancePredictor(BaseEstimator):
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MLPAffordancePredictor:
         """Read a predictor written by :meth:`save`, verifying checksums and shapes."""
-        manifest, arrays = read_archive(path, expected_format=PREDICTOR_FORMAT,
+        manifest, arrays = read_archive(path, expected_format=cls._FORMAT,
                                         supported_versions=[PREDICTOR_FORMAT_VERSION])
         where = repr(str(path))
         if not isinstance(manifest.get("class"), str):

@@ -17,11 +17,13 @@ from affordance.measurements import Measurement
 
 if TYPE_CHECKING:
     from affordance.boosting import GradientBoostingAffordancePredictor
+    from affordance.conv import ConvAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.mlp import MLPAffordancePredictor
 
 __all__ = [
     "AffordancePredictor",
+    "ConvAffordancePredictor",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
     "GradientBoostingAffordancePredictor",
@@ -62,6 +64,7 @@ class DistributionalPredictor(AffordancePredictor, Protocol):
 # (as filters and checks do) stays light.
 _LAZY = {
     "MLPAffordancePredictor": "affordance.mlp",
+    "ConvAffordancePredictor": "affordance.conv",
     "EnsembleAffordancePredictor": "affordance.ensemble",
     "GradientBoostingAffordancePredictor": "affordance.boosting",
 }
@@ -69,6 +72,7 @@ _LAZY = {
 
 _FORMATS = {  # archive format -> the predictor class that reads it
     "gam.mlp_affordance_predictor": "MLPAffordancePredictor",
+    "gam.conv_affordance_predictor": "ConvAffordancePredictor",
     "gam.gradient_boosting_affordance_predictor": "GradientBoostingAffordancePredictor",
     "gam.ensemble_affordance_predictor": "EnsembleAffordancePredictor",
 }

@@ -151,6 +151,20 @@ def _boosting_kind(tmp: Path) -> Kind:
     return Kind("boosting", est.save(tmp / "gb").read_bytes(), GradientBoostingAffordancePredictor.load, same)
 
 
+def _conv_kind(tmp: Path) -> Kind:
+    from affordance.conv import ConvAffordancePredictor
+
+    est = ConvAffordancePredictor(MS, image_shape=(1, 2), channels=(2,), hidden_sizes=(3,), max_steps=4, batch_size=8,
+                                  eval_every=2, validation_fraction=0.25, random_state=0).fit(X, Y)
+    ref = est.predict(X)
+
+    def same(back: Any) -> bool:
+        return (type(back) is ConvAffordancePredictor and _params_equal(back, est)
+                and _fitted_state_equal(back, est) and np.array_equal(back.predict(X), ref))
+
+    return Kind("conv", est.save(tmp / "conv").read_bytes(), ConvAffordancePredictor.load, same)
+
+
 def _any_predictor_kind(tmp: Path) -> Kind:
     """``affordance.load_predictor`` (reads the manifest's format first) on the MLP's file."""
     from affordance import load_predictor
@@ -159,14 +173,15 @@ def _any_predictor_kind(tmp: Path) -> Kind:
     return Kind("load_predictor", mlp.blob, load_predictor, mlp.same)
 
 
-KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble", "boosting", "load_predictor"]
+KIND_NAMES = ["dataset(compress=False)", "dataset(compress=True)", "mlp", "ensemble", "boosting", "conv",
+              "load_predictor"]
 
 
 @pytest.fixture(scope="module")
 def kinds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Kind]:
     tmp = tmp_path_factory.mktemp("archives")
     out = [_dataset_kind(False, tmp), _dataset_kind(True, tmp), _mlp_kind(tmp), _ensemble_kind(tmp),
-           _boosting_kind(tmp), _any_predictor_kind(tmp)]
+           _boosting_kind(tmp), _conv_kind(tmp), _any_predictor_kind(tmp)]
     return {k.name: k for k in out}
 
 
