@@ -150,3 +150,29 @@ def test_pipeline_reports_the_guarantee_cases():
         else:
             assert g["validation_lower_bound"] >= g["target"]
     assert "## Guarantee mode" in (summary.folder.report / "report.md").read_text()
+
+
+def test_a_deterministic_policy_counts_each_test_tag_once_over_seeds(tmp_path):
+    import shutil
+
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from tests.hooks.tiny_run import tiny_config
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    data = tiny_config().model_dump(mode="json")
+    data["evaluate"]["n_seeds"] = 2
+    data["seeds"]["evaluate"] = [13, 14]
+    out = run_pipeline(RunConfig(**data), runs_dir=tmp_path, force=True, progress=False, log=lambda _: None)
+    assert out.stages["evaluate"] == "ran" and out.stages["map"] == "skipped"
+    results = json.loads((out.folder.evaluation / "results.json").read_text())
+    n = results["n_test_tags"]
+    for c in results["cases"]:
+        if c["policy"] == "RandomCM":  # fresh random rollouts on each seed: 2 n episodes
+            assert c["drawn"] == 2 * n and c["pooled_over"] == "seeds"
+        else:  # SLM and the greedy agents repeat their episode on both seeds: n distinct ones
+            assert c["drawn"] == n and c["pooled_over"] == "distinct TAGs"
+            a, b = c["per_seed"]
+            assert a == b and a["executed"] == c["executed"]
+    for p in ("SLM", "CM"):
+        assert len(AffordanceDataset.load(out.folder.evaluation / f"outcomes-{p}.npz")) == n

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
-
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.multi_task import folder_name, parse_tasks, run_tasks
 from tests.hooks.tiny_run import tiny_config, tiny_run

@@ -22,12 +22,15 @@ among the accepted is >= t with probability ``guarantee_confidence``
 validation evidence and whether the realised test success met t. No threshold passing means the
 case accepts nothing.
 
-Reported per case, pooled over seeds: TAGs drawn, executed (n), success % and dropped % of the
-executed, with two-sided Clopper-Pearson intervals at ``confidence``
+Reported per case, pooled over seeds (``pooled_over``: "seeds"), except that a deterministic
+policy's seeds repeat the same episodes, so its figures count each distinct drawn TAG once
+("distinct TAGs"; its ``outcomes-<p>.npz`` holds those episodes once): TAGs drawn, executed (n),
+success % and dropped % of the executed, with two-sided Clopper-Pearson intervals at ``confidence``
 (``clopper_pearson_lower/upper`` at (1 + confidence) / 2), mean NGOM with a normal-approximation
 interval at the same ``confidence`` (mean +- z s / sqrt(n), z the (1 + confidence) / 2 standard
-normal quantile), discarded % of the drawn; and each seed's figures. The pooled intervals treat the
-K x n episodes as independent; the seeds share TAGs, so they are somewhat optimistic.
+normal quantile), discarded % of the drawn; and each seed's figures. For a stochastic policy the
+pooled intervals treat the K x n episodes as independent; the seeds share TAGs, so they are
+somewhat optimistic.
 """
 
 from __future__ import annotations
@@ -72,10 +75,15 @@ def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
             "ngom_sum": float(ex[:, 2].sum()), "ngom_sq_sum": float((ex[:, 2] ** 2).sum())}
 
 
-def summarise_case(per_seed: list[dict[str, Any]], confidence: float) -> dict[str, Any]:
-    """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates."""
-    tot = {k: sum(s[k] for s in per_seed) for k in ("drawn", "executed", "discarded", "successes", "drops",
-                                                    "ngom_sum", "ngom_sq_sum")}
+def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
+                   pooled: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates.
+
+    ``pooled`` (counts of :func:`case_counts`) replaces the sum over seeds as the basis of the
+    pooled figures: for a deterministic policy the seeds repeat the same episodes, and the
+    distinct episodes, counted once, are the evidence there is."""
+    keys = ("drawn", "executed", "discarded", "successes", "drops", "ngom_sum", "ngom_sq_sum")
+    tot = {k: sum(s[k] for s in per_seed) for k in keys} if pooled is None else {k: pooled[k] for k in keys}
     n, d = tot["executed"], tot["drawn"]
 
     def pct(k: int, m: int) -> float | None:
@@ -208,14 +216,24 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
             per_case[policy].append(case_counts(np.ones(drawn.size, dtype=bool), Y))
             for lab, acc in accepted.items():
                 per_case[f"{policy}-{lab}"].append(case_counts(acc[idx], Y))
-            rec_rows.append(drawn)
-            rec_Y.append(Y)
-            rec_seed.append(np.full(drawn.size, k))
+            if not deterministic:
+                rec_rows.append(drawn)
+                rec_Y.append(Y)
+                rec_seed.append(np.full(drawn.size, k))
+        pooled: dict[str, dict[str, Any]] = {}
+        if deterministic and once is not None:  # every seed repeats the same episodes: count each TAG once
+            union = np.unique(np.concatenate(draws))  # (u,) distinct drawn TAG rows
+            idx = np.array([pos[int(r)] for r in union])
+            pooled[policy] = case_counts(np.ones(union.size, dtype=bool), once[idx])
+            for lab, acc in accepted.items():
+                pooled[f"{policy}-{lab}"] = case_counts(acc[idx], once[idx])
+            rec_rows, rec_Y, rec_seed = [union], [once[idx]], [np.zeros(union.size, dtype=np.int64)]
         for name, counts in per_case.items():
             intent = None if name == policy else name[len(policy) + 1:]
             case = {"name": name, "policy": policy, "intent": intent,
                     "paper_threshold": intent is None or intent in PAPER_INTENTS,
-                    **summarise_case(counts, ev.confidence)}
+                    "pooled_over": "distinct TAGs" if name in pooled else "seeds",
+                    **summarise_case(counts, ev.confidence, pooled.get(name))}
             if intent in guarantees:
                 g = guarantees[intent]
                 case["paper_threshold"] = False

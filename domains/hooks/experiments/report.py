@@ -380,7 +380,8 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         f"map {seeds.map}.\n",
         "## Evaluation (ours)\n",
         "Success and dropped are % of executed TAGs with two-sided "
-        f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals (pooled over seeds); NGOM is the "
+        f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals, pooled over seeds (a deterministic "
+        "policy, SLM or a greedy agent, repeats its episodes on every seed: each distinct TAG counts once); NGOM is the "
         "mean translation of the other hooks over the episode (m, with a "
         f"{100 * results['confidence']:.0f} % normal interval); "
         "discarded is % of drawn TAGs the filter rejected. CM and HM are the double-DQN agents of this run "
