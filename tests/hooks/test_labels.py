@@ -97,3 +97,33 @@ def test_two_worker_processes_give_the_same_labels(tmp_path):
     two = label_policy(table, _job(), tmp_path / "two.npz", chunk_rows=5, workers=2, progress=False)
     np.testing.assert_array_equal(one.Y, two.Y)
     np.testing.assert_array_equal(one.extras["row"], two.extras["row"])
+
+
+def test_finished_labels_are_kept_unless_the_agent_changed(tmp_path, monkeypatch):
+    import shutil
+
+    from domains.hooks.experiments import labels as labels_module
+    from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
+    from domains.hooks.experiments.pipeline import agent_policy_path
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    _root, summary = tiny_run()
+    folder, config = summary.folder, tiny_config()
+    table = load_tags(folder.tags)
+    agent = tmp_path / "policy.npz"
+    shutil.copyfile(agent_policy_path(folder, config, "CM"), agent)
+    out = tmp_path / "CM.npz"
+    shutil.copyfile(folder.label_file("CM"), out)
+    job = RolloutJob(tags_path=str(folder.tags), task=config.task, policy="CM",
+                     slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                     n_rollouts=config.label.rollouts["CM"], seed=config.resolved_seeds.labels, agent_path=str(agent))
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("rollouts were run")
+
+    monkeypatch.setattr(labels_module, "run_rollouts", no_rollouts)
+    kept = label_policy(table, job, out, config.label.chunk_rows, progress=False)
+    assert np.array_equal(kept.Y, AffordanceDataset.load(folder.label_file("CM")).Y)
+    agent.write_bytes(agent.read_bytes() + b"\0")  # other weights: the labels are stale
+    with pytest.raises(AssertionError, match="rollouts were run"):
+        label_policy(table, job, out, config.label.chunk_rows, progress=False)

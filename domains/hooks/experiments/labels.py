@@ -194,12 +194,38 @@ def _labels_dataset(table: TAGTable, job: RolloutJob, rows: np.ndarray, Y: np.nd
     meta = {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts, "splits": list(SPLITS),
             "agent": job.agent_path,
             "task": table.task, "tags_seed": table.dataset_seed, "estimator": "monte_carlo_mean",
-            "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions}
+            "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions,
+            "agent_sha256": _agent_digest(job)}
     extras = {"Y_std": Y_std, "row": rows.astype(np.int64), "split": table.splits[rows].astype(np.int64),
               "n_rollouts": np.full(rows.shape[0], job.n_rollouts, dtype=np.int64),
               **{f"rate_{k}": v for k, v in flags.items()}}
     return AffordanceDataset(table.inputs[rows], Y, HOOK_MEASUREMENTS, groups=table.scene_ids[rows],
                              metadata=meta, extras=extras)
+
+
+def _agent_digest(job: RolloutJob) -> str | None:
+    import hashlib
+
+    return None if job.agent_path is None else hashlib.sha256(Path(job.agent_path).read_bytes()).hexdigest()
+
+
+def _finished_labels(table: TAGTable, job: RolloutJob, out: Path) -> AffordanceDataset | None:
+    """The labels at ``out`` if they are exactly what ``job`` would write for ``table``: every row,
+    the same inputs, seed, rollouts, settings and agent weights (by SHA-256); else None."""
+    if not out.exists():
+        return None
+    try:
+        ds = AffordanceDataset.load(out)
+    except DatasetError:
+        return None
+    m = ds.metadata
+    same = (len(ds) == len(table) and np.array_equal(ds.extras["row"], np.arange(len(table)))
+            and np.array_equal(ds.X, table.inputs)
+            and all(m.get(k) == v for k, v in (("policy", job.policy), ("seed", job.seed),
+                                               ("n_rollouts", job.n_rollouts), ("slm_lift_height", job.slm_lift_height),
+                                               ("max_actions", job.max_actions), ("task", table.task),
+                                               ("agent_sha256", _agent_digest(job)))))
+    return ds if same else None
 
 
 def label_policy(
@@ -215,9 +241,13 @@ def label_policy(
     Finished chunks are kept in ``out.parts/`` until the whole set is written, so a rerun after
     an interruption computes only the missing chunks (each chunk file is validated on load;
     a damaged one is recomputed)."""
+    n = len(table)
+    finished = _finished_labels(table, job, out)
+    if finished is not None:  # an interrupted stage had written this policy's labels already
+        return finished
     parts = out.with_name(out.stem + ".parts")
     parts.mkdir(parents=True, exist_ok=True)
-    n = len(table)
+    digest = _agent_digest(job)
     chunks = [np.arange(s, min(s + chunk_rows, n)) for s in range(0, n, chunk_rows)]
     done: dict[int, AffordanceDataset] = {}
     for k, rows in enumerate(chunks):
@@ -229,7 +259,7 @@ def label_policy(
                 f.unlink()
                 continue
             same = (part.metadata.get("seed") == job.seed and part.metadata.get("n_rollouts") == job.n_rollouts
-                    and np.array_equal(part.extras["row"], rows))
+                    and part.metadata.get("agent_sha256") == digest and np.array_equal(part.extras["row"], rows))
             if same:
                 done[k] = part
             else:
