@@ -14,6 +14,8 @@ Two bounds on the success AUC of any affordance model of a policy on a run's TAG
   the TAG against outcome j, averaged over j. A model that knew each TAG's success probability
   exactly would rank as well as that mean does with infinitely many rollouts; with k of them the
   estimate is noisy, so the figure is a conservative (low) estimate of the ceiling.
+* **A CNN encoder** of the height-map part of the MAP input (:data:`CONV_SETTINGS`,
+  :func:`conv_variant`), scored beside the run's MLP and boosting variants.
 * **Privileged MAP** (what the simulator knows): the MAP input's pose columns plus every hook's
   keypoints and quaternion in the gripper tip's frame (the grasped hook first, the others by
   their distance to the tip), read from the recorded post-grasp state; fitted and chosen exactly
@@ -209,6 +211,30 @@ def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: n
     return out
 
 
+CONV_SETTINGS: dict[str, Any] = {"image_shape": (16, 16), "channels": (8, 16), "hidden_sizes": (64,),
+                                 "max_steps": 1500, "batch_size": 128, "eval_every": 50, "patience": 8,
+                                 "weight_decay": 1e-4, "validation_fraction": 0.25, "n_threads": 1}
+"""The CNN encoder variant of the study (:class:`affordance.ConvAffordancePredictor` on the
+MAP input, its last 256 columns the 16 x 16 grasp-aligned height map)."""
+
+
+def conv_variant(folder: Path, config: RunConfig, policy: str) -> dict[str, Any]:
+    """The CNN-encoder MAP of ``policy``: fitted on the train scenes with the core's early
+    stopping on a quarter of them (grouped by scene; the MLP's length grid would cost four CNN
+    fits), scored on the validation and test scenes like the map stage's variants."""
+    from affordance import ConvAffordancePredictor
+
+    labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
+    train, val, test = (split_labels(labels, s) for s in SPLITS)
+    pred = ConvAffordancePredictor(labels.measurements, random_state=config.resolved_seeds.map,
+                                   **CONV_SETTINGS).fit(np.asarray(train.X), np.asarray(train.Y),
+                                                        groups=np.asarray(train.groups))
+    return {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
+            "validation": heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))),
+            "best_step": pred.best_step_, "settings": {k: list(v) if isinstance(v, tuple) else v
+                                                        for k, v in CONV_SETTINGS.items()}}
+
+
 def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_tags: int = 200, k: int = 6,
                  sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
                  workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
@@ -228,8 +254,12 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
     for p in policies:
         variants = {name: {"success_auc": v["success_auc"], "validation_auc": v["validation"]["success_auc"]}
                     for name, v in metrics[p].items() if isinstance(v, dict) and "success_auc" in v}
+        conv = conv_variant(folder, config, p)
+        variants["conv:pose+latent"] = {"success_auc": conv["success_auc"],
+                                        "validation_auc": conv["validation"]["success_auc"]}
         result["policies"][p] = {
             "n_test": metrics[p]["n_test"], "deployed": metrics[p]["deployed"]["variant"], "variants": variants,
+            "conv": conv,
             "privileged": privileged_ceiling(folder, config, p, features),
             "repeatability": repeatability(folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position,
                                            sigma_rotation=sigma_rotation, seed=seed, workers=workers,
@@ -250,6 +280,8 @@ def format_signal(result: dict[str, Any]) -> str:
     names: list[str] = []
     for e in result["policies"].values():
         names += [n for n in e["variants"] if n not in names and n != "constant"]
+    first = ["pose", "gb:pose", "pose+latent", "gb:pose+latent", "conv:pose+latent"]
+    names.sort(key=lambda n: (first.index(n) if n in first else len(first), n))
     lines = [f"# Affordance signal on `{result['run']}` (task {result['task']})\n",
              "Test-scene success AUC against the labels (rate >= 0.5) of each MAP variant, beside the "
              "privileged MAP (pose + every hook's keypoints and quaternion in the tip frame) and the "
