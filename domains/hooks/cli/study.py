@@ -2,6 +2,7 @@
 
     gam study agents --run runs/NAME [--agents CM,HM] [--seeds 0,1,2] [--steps 20000] [--workers 2]
     gam study signal --run runs/NAME [--policies SLM,CM] [--tags 200] [--perturbations 6] [--workers 2]
+    gam study scale --run runs/SCALE --agents-from runs/NAME [--policies SLM,CM] [--sizes 250,500,1000]
 
 ``agents``: SLM, RandomCM and the trained CM / HM agents (several training seeds; trained first
 when missing, on the run's train scenes) executed on every held-out test TAG of ``runs/NAME/tags``;
@@ -11,6 +12,11 @@ writes ``runs/NAME/study-agents/`` (results.json, table.md, policies.png).
 repeatability (held-out TAGs rolled out again with the grasp perturbed by 1e-4 m / 1e-3 rad) and
 a privileged MAP on simulator truth, beside the run's MAP variants
 (:mod:`domains.hooks.experiments.signal`); writes ``runs/NAME/signal/`` (signal.json, signal.md).
+
+``scale``: the MAP's test-scene AUC against the number of training TAGs, on a (larger) TAG
+dataset ``runs/SCALE/tags`` (``gam collect --task 3C --grasps 5000 --out runs/SCALE``) labelled by
+the agents and settings of a finished run (:mod:`domains.hooks.experiments.data_scale`); writes
+``runs/SCALE/labels/`` and ``runs/SCALE/scale/`` (scale.json, scale.md, scale.png).
 """
 
 from __future__ import annotations
@@ -45,15 +51,29 @@ def _signal(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scale(args: argparse.Namespace) -> int:
+    from domains.hooks.experiments.data_scale import format_scale, study_scale
+
+    if args.agents_from is None:
+        raise SystemExit("gam study scale needs --agents-from runs/NAME (a finished run of the same task)")
+    workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
+    policies = ["SLM", "CM"] if args.policies is None else [p.strip() for p in args.policies.split(",") if p.strip()]
+    result = study_scale(args.run, args.agents_from, policies=policies,
+                         sizes=[int(s) for s in args.sizes.split(",")], seed=args.seed, workers=workers,
+                         progress=not args.no_progress)
+    print(format_scale(result))
+    return 0
+
+
 def _study(args: argparse.Namespace) -> int:
-    return _agents(args) if args.study == "agents" else _signal(args)
+    return {"agents": _agents, "signal": _signal, "scale": _scale}[args.study](args)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("study", help="experiments beyond the pipeline (agents on held-out test TAGs; "
                        "the affordance signal's ceilings)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("agents", "signal"), help="which study")
+    p.add_argument("study", choices=("agents", "signal", "scale"), help="which study")
     p.add_argument("--run", required=True, help="run folder with tags/ (from gam collect or gam run)")
     p.add_argument("--agents", default="CM,HM", help="trained agents to compare (default CM,HM)")
     p.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
@@ -68,5 +88,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sigma-position", type=float, default=1e-4, help="signal: m per axis (default 1e-4)")
     p.add_argument("--sigma-rotation", type=float, default=1e-3, help="signal: rad per axis (default 1e-3)")
     p.add_argument("--seed", type=int, default=0, help="signal: seed of the TAG draw and perturbations")
+    p.add_argument("--agents-from", default=None, help="scale: the finished run whose agents and settings label --run")
+    p.add_argument("--sizes", default="250,500,1000,2000,3000", help="scale: train TAG counts (default 250,...,3000)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_study)

@@ -1,0 +1,159 @@
+"""How the MAP's test-scene AUC grows with the number of training TAGs (``gam study scale``).
+
+Given a TAG dataset (``<out>/tags``, from ``gam collect``) and a finished run folder ``agents_from``
+whose trained agents (and settings: SLM lift, N actions, MAP section and seeds) are used:
+
+1. every TAG is labelled by each policy of ``policies`` once (resumable:
+   :func:`~domains.hooks.experiments.labels.label_policy`; a trained agent's labels are that
+   fixed agent's greedy rollouts, so the study measures how well a MAP learns *that* policy's
+   affordances as data grows);
+2. the train scenes are put in a seeded order (``SeedSequence([seed, 0])``); for each size n of
+   ``sizes`` the MAP is fitted on the first train scenes holding at least n TAGs (nested:
+   every larger set contains the smaller), its length chosen on the fixed validation scenes,
+   with each learner of the run's ``MapSection.learners`` and both inputs (pose; pose + latent),
+   exactly as the map stage does (:func:`~domains.hooks.experiments.map_training.fit_map`);
+3. each model is scored on the fixed test scenes (success AUC against the label rate >= 0.5).
+
+Writes ``<out>/scale/scale.json``, ``scale.md`` and ``scale.png`` (AUC vs train TAGs, log x).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic, write_text_atomic
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import RunConfig
+from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
+from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.figures import save_figure
+from domains.hooks.grasping.protocol import POSE_DIM
+from domains.hooks.parallel import ExecutorOptions
+
+__all__ = ["format_scale", "study_scale"]
+
+
+def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> dict[int, AffordanceDataset]:
+    scenes = np.unique(np.asarray(train.groups))
+    order = np.random.default_rng(np.random.SeedSequence([seed, 0])).permutation(scenes)
+    counts = np.array([(np.asarray(train.groups) == s).sum() for s in order])
+    out = {}
+    for n in sizes:
+        k = int(np.searchsorted(np.cumsum(counts), n) + 1)
+        if k > order.size:
+            continue  # not enough train TAGs for this size
+        out[int(n)] = train.subset(np.isin(np.asarray(train.groups), order[:k]))
+    return out
+
+
+def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[str] = ("SLM", "CM"),
+                sizes: Sequence[int] = (250, 500, 1000, 2000, 3000), seed: int = 0,
+                workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
+    """Label ``out``'s TAGs and fit the MAP at every size (module docstring)."""
+    from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
+
+    out, src = Path(out), Path(agents_from)
+    config = RunConfig.load(src / "config.json")
+    table = load_tags(out / "tags")
+    if table.task != config.task:
+        raise InvalidConfigError(f"{out / 'tags'} holds task {table.task}, the agents of {src} were trained on "
+                                 f"{config.task}")
+    bad = [p for p in policies if p not in config.label.policies]
+    if bad:
+        raise InvalidConfigError(f"policies {bad} are not among {src}'s ({list(config.label.policies)})")
+    (out / "labels").mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {"task": table.task, "tags": len(table), "agents_from": src.name, "seed": seed,
+                              "label_seed": config.resolved_seeds.labels, "map_seed": config.resolved_seeds.map,
+                              "learners": list(config.map.learners), "policies": {}}
+    for p in policies:
+        job = RolloutJob(tags_path=str(out / "tags"), task=table.task, policy=p,
+                         slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                         n_rollouts=1, seed=config.resolved_seeds.labels,
+                         agent_path=agent_policy_path(RunFolder(src), config, p))
+        labels = label_policy(table, job, out / "labels" / f"{p}.npz", config.label.chunk_rows, workers=workers,
+                              progress=progress)
+        train, val, test = (split_labels(labels, s) for s in ("train", "validation", "test"))
+        rows: list[dict[str, Any]] = []
+        for n, part in _nested_train(train, sizes, seed).items():
+            entry: dict[str, Any] = {"size": n, "n_train": len(part),
+                                     "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
+            for learner in config.map.learners:
+                tag = "" if learner == "mlp" else f"{learner}:"
+                for variant, pose_only in (("pose+latent", False), ("pose", True)):
+                    pred, sel = fit_map(part, val, config.map, config.resolved_seeds.map, pose_only=pose_only,
+                                        learner=learner)
+                    X = np.asarray(test.X[:, :POSE_DIM] if pose_only else test.X)
+                    entry[tag + variant] = {**heldout_metrics(np.asarray(test.Y), pred.predict(X)),
+                                            "steps": sel["steps"]}
+            rows.append(entry)
+        result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
+                                 "test_scenes": int(np.unique(np.asarray(test.groups)).size),
+                                 "success_rate_test": float(np.mean(np.asarray(test.Y)[:, 0])), "sizes": rows}
+    dest = out / "scale"
+    dest.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(dest / "scale.json", result)
+    write_text_atomic(dest / "scale.md", format_scale(result))
+    _plot(result, dest / "scale.png")
+    return result
+
+
+def _variants(result: dict[str, Any]) -> list[str]:
+    names: list[str] = []
+    for e in result["policies"].values():
+        for row in e["sizes"]:
+            names += [k for k, v in row.items() if isinstance(v, dict) and k not in names]
+    return names
+
+
+def format_scale(result: dict[str, Any]) -> str:
+    """Markdown: per policy, test-scene success AUC of each variant at each train size."""
+    names = _variants(result)
+    lines = [f"# MAP test-scene success AUC vs training TAGs (task {result['task']}, {result['tags']} TAGs; "
+             f"agents of `{result['agents_from']}`)\n"]
+    for p, e in result["policies"].items():
+        lines += [f"\n**{p}** ({e['n_test']} test TAGs on {e['test_scenes']} scenes, success rate "
+                  f"{e['success_rate_test']:.2f}; {e['n_validation']} validation TAGs)\n",
+                  "| train TAGs | train scenes | " + " | ".join(names) + " |",
+                  "|---|---|" + "---|" * len(names)]
+        for row in e["sizes"]:
+            cells = ["-" if row.get(n, {}).get("success_auc") is None else f"{row[n]['success_auc']:.3f}"
+                     for n in names]
+            lines.append(f"| {row['n_train']} | {row['train_scenes']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    policies = list(result["policies"])
+    fig, axes = plt.subplots(1, len(policies), figsize=(5.0 * len(policies), 4.0), dpi=110, squeeze=False)
+    for ax, p in zip(axes[0], policies, strict=True):
+        rows = result["policies"][p]["sizes"]
+        for name in _variants(result):
+            xs = [r["n_train"] for r in rows if r.get(name, {}).get("success_auc") is not None]
+            ys = [r[name]["success_auc"] for r in rows if r.get(name, {}).get("success_auc") is not None]
+            ax.plot(xs, ys, "o-", ms=3, label=name)
+        ax.set_xscale("log")
+        ax.set_ylim(0.4, 1.0)
+        ax.set_xlabel("train TAGs")
+        ax.set_ylabel("test-scene success AUC")
+        ax.set_title(f"{result['task']}, {p}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def read_scale(path: str | Path) -> dict[str, Any]:
+    """``scale.json`` of a finished study."""
+    return json.loads(Path(path).read_text())
