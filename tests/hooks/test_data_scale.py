@@ -27,6 +27,12 @@ def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(tmp_
         assert [r["size"] for r in sizes] == [1, 2]  # 10,000 train TAGs do not exist: left out
         assert sizes[0]["n_train"] <= sizes[1]["n_train"] and sizes[0]["n_train"] >= 1
         assert {"pose", "pose+latent", "gb:pose", "gb:pose+latent"} <= set(sizes[0])
+        f = sizes[1]["filters"]  # deterministic policies: the test labels are the outcomes
+        test = AffordanceDataset.load(out / "labels" / f"{p}.npz")
+        test = test.subset(test.extras["split"] == 2)
+        assert f["unfiltered"]["executed"] == len(test)
+        assert f["unfiltered"]["successes"] == round(float(test.Y[:, 0].sum()))
+        assert f["I:0.8"]["executed"] + f["I:0.8"]["discarded"] == len(test)
     assert json.loads((out / "scale" / "scale.json").read_text())["agents_from"] == summary.folder.root.name
     assert (out / "scale" / "scale.png").read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(InvalidConfigError, match="not among"):

@@ -12,7 +12,13 @@ whose trained agents (and settings: SLM lift, N actions, MAP section and seeds) 
    every larger set contains the smaller), its length chosen on the fixed validation scenes,
    with each learner of the run's ``MapSection.learners`` and both inputs (pose; pose + latent),
    exactly as the map stage does (:func:`~domains.hooks.experiments.map_training.fit_map`);
-3. each model is scored on the fixed test scenes (success AUC against the label rate >= 0.5).
+3. each model is scored on the fixed test scenes (success AUC against the label rate >= 0.5);
+4. for a deterministic policy (SLM, a greedy agent) a test TAG's label IS its outcome (one
+   rollout, and a fresh rollout repeats it: the evaluation's ``SLM_fresh_equals_label`` check),
+   so the filter cases of ``intents`` are scored on the test labels directly: the pose + latent
+   model with the lower validation loss (the map stage's deployed choice) filters the test TAGs,
+   and the success among the accepted, its 95 % Clopper-Pearson interval and the discarded
+   fraction are reported beside the unfiltered rate.
 
 Writes ``<out>/scale/scale.json``, ``scale.md`` and ``scale.png`` (AUC vs train TAGs, log x).
 """
@@ -35,6 +41,7 @@ from domains.hooks.experiments.map_training import fit_map, heldout_metrics, spl
 from domains.hooks.figures import save_figure
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.parallel import ExecutorOptions
+from domains.hooks.rl.baselines import is_deterministic
 
 __all__ = ["format_scale", "study_scale"]
 
@@ -52,8 +59,25 @@ def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> 
     return out
 
 
+def _filter_cases(pred: Any, test: AffordanceDataset, intents: Sequence[str], config: RunConfig) -> dict[str, Any]:
+    from affordance.filters import IntentFilter
+    from domains.hooks.experiments.config import parse_intent
+    from domains.hooks.experiments.evaluation import case_counts, summarise_case
+
+    Y = np.asarray(test.Y)
+    out = {}
+    for label in (None, *intents):
+        accept = (np.ones(len(test), dtype=bool) if label is None
+                  else IntentFilter(pred, parse_intent(label)).accept(np.asarray(test.X)))
+        c = summarise_case([case_counts(accept, Y)], config.evaluate.confidence)
+        c.pop("per_seed")
+        out["unfiltered" if label is None else label] = c
+    return out
+
+
 def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[str] = ("SLM", "CM"),
                 sizes: Sequence[int] = (250, 500, 1000, 2000, 3000), seed: int = 0,
+                intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2", "IV:0.9-0.1"),
                 workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
     """Label ``out``'s TAGs and fit the MAP at every size (module docstring)."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
@@ -83,6 +107,7 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         for n, part in _nested_train(train, sizes, seed).items():
             entry: dict[str, Any] = {"size": n, "n_train": len(part),
                                      "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
+            deployable: list[tuple[float, str, Any]] = []
             for learner in config.map.learners:
                 tag = "" if learner == "mlp" else f"{learner}:"
                 for variant, pose_only in (("pose+latent", False), ("pose", True)):
@@ -91,6 +116,11 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                     X = np.asarray(test.X[:, :POSE_DIM] if pose_only else test.X)
                     entry[tag + variant] = {**heldout_metrics(np.asarray(test.Y), pred.predict(X)),
                                             "steps": sel["steps"]}
+                    if not pose_only:
+                        deployable.append((sel["val_loss"][sel["steps"]], tag + variant, pred))
+            if is_deterministic(p):
+                _loss, chosen, pred = min(deployable, key=lambda t: t[0])
+                entry["filters"] = {"deployed": chosen, **_filter_cases(pred, test, intents, config)}
             rows.append(entry)
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
@@ -125,6 +155,20 @@ def format_scale(result: dict[str, Any]) -> str:
             cells = ["-" if row.get(n, {}).get("success_auc") is None else f"{row[n]['success_auc']:.3f}"
                      for n in names]
             lines.append(f"| {row['n_train']} | {row['train_scenes']} | " + " | ".join(cells) + " |")
+        filtered = [r for r in e["sizes"] if "filters" in r]
+        if filtered:
+            cases = [k for k in filtered[0]["filters"] if k != "deployed"]
+            lines += [f"\n{p} on the test TAGs (labels = outcomes: a deterministic policy), filtered by the "
+                      "deployable MAP of each size: success % [95 % CI] (accepted / test TAGs)\n",
+                      "| train TAGs | deployed | " + " | ".join(cases) + " |", "|---|---|" + "---|" * len(cases)]
+            for r in filtered:
+                cells = []
+                for k in cases:
+                    c = r["filters"][k]
+                    cells.append("-" if c["success_pct"] is None else
+                                 f"{c['success_pct']:.1f} [{c['success_ci'][0]:.1f}, {c['success_ci'][1]:.1f}] "
+                                 f"({c['executed']} / {c['drawn']})")
+                lines.append(f"| {r['n_train']} | {r['filters']['deployed']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
