@@ -54,7 +54,7 @@ def test_privileged_features_put_the_grasped_hook_between_the_fingers() -> None:
     assert np.all(np.linalg.norm(grasped.mean(axis=1), axis=1) <= np.linalg.norm(other.mean(axis=1), axis=1) + 0.05)
 
 
-def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_path: Path) -> None:
+def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_path: Path, monkeypatch) -> None:
     _root, summary = tiny_run()
     run = tmp_path / "tiny"
     shutil.copytree(summary.folder.root, run)
@@ -68,3 +68,13 @@ def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_
     assert "| SLM |" in (run / "signal" / "signal.md").read_text()
     with pytest.raises(InvalidConfigError, match="were not labelled"):
         study_signal(run, policies=["XX"], progress=False)
+    from domains.hooks.experiments import signal as signal_module
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("repeatability rolled out again")
+
+    monkeypatch.setattr(signal_module, "repeatability", no_rollouts)  # same settings: reused
+    again = study_signal(run, policies=["SLM"], n_tags=4, k=2, sigma_position=0.0, sigma_rotation=0.0, progress=False)
+    assert again["policies"]["SLM"]["repeatability"] == res["policies"]["SLM"]["repeatability"]
+    with pytest.raises(AssertionError, match="rolled out again"):
+        study_signal(run, policies=["SLM"], n_tags=4, k=3, sigma_position=0.0, sigma_rotation=0.0, progress=False)

@@ -251,6 +251,14 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
     table = load_tags(folder / "tags")
     features = privileged_features(table)
     result: dict[str, Any] = {"run": folder.name, "task": config.task, "policies": {}}
+    earlier = {}  # repeatability rollouts of an earlier study with the same settings are reused
+    if (folder / "signal" / "signal.json").exists():
+        try:
+            earlier = json.loads((folder / "signal" / "signal.json").read_text()).get("policies", {})
+        except (OSError, ValueError):
+            earlier = {}
+    wanted = {"n_tags": n_tags, "k": k, "sigma_position_m": sigma_position, "sigma_rotation_rad": sigma_rotation,
+              "seed": seed}
     for p in policies:
         variants = {name: {"success_auc": v["success_auc"], "validation_auc": v["validation"]["success_auc"]}
                     for name, v in metrics[p].items() if isinstance(v, dict) and "success_auc" in v}
@@ -261,15 +269,21 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
             "n_test": metrics[p]["n_test"], "deployed": metrics[p]["deployed"]["variant"], "variants": variants,
             "conv": conv,
             "privileged": privileged_ceiling(folder, config, p, features),
-            "repeatability": repeatability(folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position,
-                                           sigma_rotation=sigma_rotation, seed=seed, workers=workers,
-                                           progress=progress),
+            "repeatability": _reused(earlier.get(p, {}).get("repeatability"), wanted) or repeatability(
+                folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position, sigma_rotation=sigma_rotation,
+                seed=seed, workers=workers, progress=progress),
         }
     out = folder / "signal"
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "signal.json", result)
     write_text_atomic(out / "signal.md", format_signal(result))
     return result
+
+
+def _reused(rep: Any, wanted: dict[str, Any]) -> dict[str, Any] | None:
+    if not isinstance(rep, dict) or any(rep.get(key) != v for key, v in wanted.items()):
+        return None
+    return rep
 
 
 def format_signal(result: dict[str, Any]) -> str:
