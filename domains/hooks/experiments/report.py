@@ -312,8 +312,9 @@ def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
 
 
 def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any]) -> tuple[str, str] | None:
-    """Draw the test scene with the most TAGs, each TAG green if the deployed filter of the
-    first filtered policy (CM if it has intents) accepts it, red if not, noted with its realised
+    """Draw the test scene with the most TAGs among those where the deployed filter of the first
+    filtered policy (CM if it has intents) accepts some TAGs and rejects others (else the scene
+    with the most TAGs), each TAG green if the filter accepts it, red if not, noted with its realised
     outcome on the first evaluation seed; return (file name, caption) or None."""
     from affordance import load_predictor
     from affordance.filters import IntentFilter
@@ -329,17 +330,23 @@ def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any]) -> 
     label = "IV:0.8-0.2" if "IV:0.8-0.2" in intents[policy] else intents[policy][0]
     table = load_tags(folder.tags)
     test = table.rows_of("test")
+    accept_all = IntentFilter(load_predictor(folder.maps / f"{policy}.npz"),
+                              parse_intent(label)).accept(table.inputs[test])  # (t,)
     scenes, counts = np.unique(table.scene_ids[test], return_counts=True)
-    scene = int(scenes[np.argmax(counts)])
-    rows = test[table.scene_ids[test] == scene]
-    accept = IntentFilter(load_predictor(folder.maps / f"{policy}.npz"), parse_intent(label)).accept(table.inputs[rows])
+    order = scenes[np.argsort(-counts, kind="stable")]  # most TAGs first
+    # the first scene where the filter both accepts and rejects (chosen from predictions alone)
+    mixed = [s for s in order if 0 < accept_all[table.scene_ids[test] == s].sum() < (table.scene_ids[test] == s).sum()]
+    scene = int(mixed[0] if mixed else order[0])
+    in_scene = table.scene_ids[test] == scene
+    rows, accept = test[in_scene], accept_all[in_scene]
     ds = _outcomes(folder, policy)
     first = np.asarray(ds.extras["seed_index"]) == 0
     realised = {int(r): y for r, y in zip(np.asarray(ds.extras["row"])[first], np.asarray(ds.Y)[first], strict=True)}
     notes = {int(r): ("S" if realised[int(r)][0] >= 0.5 else "F") + ("D" if realised[int(r)][1] >= 0.5 else "")
              for r in rows}
     name = "filtered_scene.png"
-    caption = (f"Test scene {scene} of task {config.task}: its {rows.size} TAGs, green where {policy}-{label} "
+    caption = (f"Test scene {scene} of task {config.task} (the one with the most TAGs where the filter both accepts "
+               f"and rejects, chosen from the predictions alone): its {rows.size} TAGs, green where {policy}-{label} "
                f"accepts ({int(accept.sum())}), red where it rejects; each marked with the realised outcome of "
                f"{policy} from it (S success, F failure, D dropped; evaluation seed {results['seeds'][0]}).")
     plot_recorded_scene(folder.tags, scene, {int(r): bool(a) for r, a in zip(rows, accept, strict=True)},
