@@ -176,3 +176,31 @@ def test_a_deterministic_policy_counts_each_test_tag_once_over_seeds(tmp_path):
             assert a == b and a["executed"] == c["executed"]
     for p in ("SLM", "CM"):
         assert len(AffordanceDataset.load(out.folder.evaluation / f"outcomes-{p}.npz")) == n
+
+
+def test_scene_bootstrap_widens_the_interval_when_outcomes_cluster_by_scene():
+    from domains.hooks.experiments.evaluation import scene_bootstrap_interval
+
+    rng = np.random.default_rng(0)
+    scenes = np.repeat(np.arange(20), 10)  # 20 scenes x 10 TAGs
+    clustered = np.repeat(rng.random(20) < 0.6, 10).astype(float)  # a scene's TAGs share their fate
+    independent = (rng.random(200) < 0.6).astype(float)
+    every = np.ones(200, dtype=bool)
+    for y, wider in ((clustered, True), (independent, False)):
+        lo, hi = scene_bootstrap_interval(scenes, every, y, 0.95)
+        cp_lo, cp_hi = binomial_interval(int(y.sum()), 200, 0.95)
+        assert lo <= 100 * y.mean() <= hi
+        ratio = (hi - lo) / (100 * (cp_hi - cp_lo))
+        assert ratio > 2.0 if wider else 0.7 < ratio < 1.4
+    assert scene_bootstrap_interval(scenes, np.zeros(200, dtype=bool), independent, 0.95) == [None, None]
+
+
+def test_every_case_carries_a_scene_bootstrap_interval_around_its_rate():
+    _root, summary = tiny_run()
+    results = json.loads((summary.folder.evaluation / "results.json").read_text())
+    for c in results["cases"]:
+        lo, hi = c["success_ci_scenes"]
+        if c["success_pct"] is None:
+            assert lo is None and hi is None
+        else:
+            assert lo <= c["success_pct"] + 1e-9 and c["success_pct"] - 1e-9 <= hi

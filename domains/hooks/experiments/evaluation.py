@@ -30,7 +30,10 @@ success % and dropped % of the executed, with two-sided Clopper-Pearson interval
 interval at the same ``confidence`` (mean +- z s / sqrt(n), z the (1 + confidence) / 2 standard
 normal quantile), discarded % of the drawn; and each seed's figures. For a stochastic policy the
 pooled intervals treat the K x n episodes as independent; the seeds share TAGs, so they are
-somewhat optimistic.
+somewhat optimistic. Every case also carries ``success_ci_scenes``: a 95 % (``confidence``)
+percentile interval from resampling whole test scenes (:func:`scene_bootstrap_interval`, 2,000
+resamples): the TAGs of one scene share its tangle, so the binomial interval, which treats them
+as independent, is narrower than the evidence warrants when outcomes cluster by scene.
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
 from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import is_deterministic
 
-__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "summarise_case"]
+__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "scene_bootstrap_interval",
+           "summarise_case"]
 
 
 def normal_quantile(level: float) -> float:
@@ -73,6 +77,26 @@ def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
     return {"drawn": int(accept.size), "executed": int(accept.sum()), "discarded": int((~accept).sum()),
             "successes": round(float(ex[:, 0].sum())), "drops": round(float(ex[:, 1].sum())),
             "ngom_sum": float(ex[:, 2].sum()), "ngom_sq_sum": float((ex[:, 2] ** 2).sum())}
+
+
+def scene_bootstrap_interval(scenes: np.ndarray, accept: np.ndarray, success: np.ndarray, confidence: float,
+                             n_boot: int = 2000, seed: int = 0) -> list[float | None]:
+    """Percentile interval (%) of the success rate among accepted episodes when whole scenes are
+    resampled with replacement (a cluster bootstrap: TAGs of one scene share its tangle, so
+    they are not independent trials). ``scenes``, ``accept``, ``success``: (e,) per episode.
+    Resamples that accept nothing are skipped; [None, None] if no episode is accepted."""
+    scenes, accept, success = np.asarray(scenes), np.asarray(accept, dtype=bool), np.asarray(success, dtype=float)
+    if not accept.any():
+        return [None, None]
+    ids, inv = np.unique(scenes, return_inverse=True)
+    k = np.bincount(inv, weights=success * accept, minlength=ids.size)  # (S,) accepted successes per scene
+    n = np.bincount(inv, weights=accept.astype(float), minlength=ids.size)  # (S,) accepted episodes per scene
+    rng = np.random.default_rng(np.random.SeedSequence([seed, ids.size]))
+    draw = rng.integers(0, ids.size, size=(n_boot, ids.size))  # (B, S) scene indices
+    kk, nn = k[draw].sum(axis=1), n[draw].sum(axis=1)
+    rates = kk[nn > 0] / nn[nn > 0]
+    lo, hi = np.quantile(rates, [0.5 - confidence / 2.0, 0.5 + confidence / 2.0])
+    return [100.0 * float(lo), 100.0 * float(hi)]
 
 
 def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
@@ -228,19 +252,29 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
             for lab, acc in accepted.items():
                 pooled[f"{policy}-{lab}"] = case_counts(acc[idx], once[idx])
             rec_rows, rec_Y, rec_seed = [union], [once[idx]], [np.zeros(union.size, dtype=np.int64)]
+        # the cluster bootstrap over test scenes of every case, on the episodes its figures count
+        ep_rows = np.concatenate(rec_rows)
+        ep_success = np.concatenate(rec_Y)[:, 0]
+        ep_idx = np.array([pos[int(r)] for r in ep_rows])
+        scene_ci = {policy: scene_bootstrap_interval(table.scene_ids[ep_rows], np.ones(ep_rows.size, dtype=bool),
+                                                     ep_success, ev.confidence)}
+        for lab, acc in accepted.items():
+            scene_ci[f"{policy}-{lab}"] = scene_bootstrap_interval(table.scene_ids[ep_rows], acc[ep_idx], ep_success,
+                                                                   ev.confidence)
         for name, counts in per_case.items():
             intent = None if name == policy else name[len(policy) + 1:]
             case = {"name": name, "policy": policy, "intent": intent,
                     "paper_threshold": intent is None or intent in PAPER_INTENTS,
                     "pooled_over": "distinct TAGs" if name in pooled else "seeds",
-                    **summarise_case(counts, ev.confidence, pooled.get(name))}
+                    **summarise_case(counts, ev.confidence, pooled.get(name)),
+                    "success_ci_scenes": scene_ci[name]}
             if intent in guarantees:
                 g = guarantees[intent]
                 case["paper_threshold"] = False
                 case["guarantee"] = {**g, "met_on_test": None if case["success_pct"] is None
                                      else case["success_pct"] >= 100.0 * g["target"]}
             cases.append(case)
-        rows = np.concatenate(rec_rows)
+        rows = ep_rows
         Yr = np.concatenate(rec_Y)
         AffordanceDataset(
             table.inputs[rows], Yr, labels[policy].measurements, groups=table.scene_ids[rows],
