@@ -94,8 +94,8 @@ def _cell(c: dict[str, Any] | None, key: str, ci: str | None) -> str:
         return "-"
     if ci is None:
         return f"{v:.3f}" + ("" if c.get("ngom_ci_half") is None else f" +- {c['ngom_ci_half']:.3f}")
-    lo, hi = c[ci]
-    return f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
+    lo, hi = c.get(ci) or (None, None)
+    return f"{v:.1f}" if lo is None else f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
 _BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM")
@@ -223,6 +223,8 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any
              "'paper' is the paper's Fig. 8 number for the same case (in-sample: its MAP was scored on "
              "the grasps it was trained on, and its NGOM adds quaternion components to metres).\n"]
     for metric, key, ci, paper_key in (("success %", "success_pct", "success_ci", "success_pct"),
+                                       ("success % with the scene-bootstrap interval (whole test scenes resampled)",
+                                        "success_pct", "success_ci_scenes", "success_pct"),
                                        ("dropped %", "dropped_pct", "dropped_ci", "dropped_pct"),
                                        ("NGOM (m)", "ngom_mean", None, "ngom"),
                                        ("discarded %", "discarded_pct", "discarded_ci", "discarded_pct")):
