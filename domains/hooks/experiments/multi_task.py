@@ -205,6 +205,38 @@ def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[s
     return names
 
 
+_PAPER_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-I:0.98", "CM-II:0.1", "CM-III:0.2", "CM-III:0.1",
+                "CM-IV:0.8-0.2", "CM-IV:0.9-0.1")
+
+
+def _paper_rows(results: dict[str, Any], table: dict[str, dict[str, Any]]) -> str:
+    """The paper's Fig. 8 rows, ours beside the paper's, one compact table per metric."""
+    tasks = list(results)
+    out = ["\n## The paper's rows: ours (held-out test scenes) / the paper's (in-sample)\n",
+           "Success and dropped with the 95 % Clopper-Pearson interval of ours; then the episodes (n) "
+           "ours rests on. RandomCM, the guarantee cases and the rest of the grid follow below.\n"]
+    for metric, key, ci, paper_key, fmt in (("success %", "success_pct", "success_ci", "success_pct", "{:.1f}"),
+                                            ("dropped %", "dropped_pct", "dropped_ci", "dropped_pct", "{:.1f}"),
+                                            ("NGOM (ours m; paper m + quaternion)", "ngom_mean", None, "ngom", "{:.3f}"),
+                                            ("discarded %", "discarded_pct", None, "discarded_pct", "{:.1f}")):
+        out += [f"\n**{metric}**\n", "| case | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+        for case in _PAPER_CASES:
+            cells = []
+            for t in tasks:
+                c = table[t].get(case)
+                paper = (results[t].get("paper") or {}).get(case, {}).get(paper_key)
+                ours = "-" if c is None or c.get(key) is None else fmt.format(c[key])
+                if c is not None and ci is not None and c.get(ci) and c[ci][0] is not None:
+                    ours += f" [{c[ci][0]:.0f}, {c[ci][1]:.0f}]"
+                cells.append(f"{ours} / {'-' if paper is None else fmt.format(paper)}")
+            out.append(f"| {case} | " + " | ".join(cells) + " |")
+    out += ["\n**episodes executed (ours)**\n", "| case | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for case in _PAPER_CASES:
+        out.append(f"| {case} | " + " | ".join("-" if table[t].get(case) is None else str(table[t][case]["executed"])
+                                               for t in tasks) + " |")
+    return "\n".join(out) + "\n"
+
+
 def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any] | None = None) -> dict[str, Any]:
     """``summary.md``, ``summary.json`` and the figures in ``out`` from each task folder's
     report (and the cross-task MAP's results ``cross``, if given)."""
@@ -218,7 +250,7 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any
     for t, r in results.items():
         by_name = {c["name"]: c for c in r["evaluation"]["cases"]}
         table[t] = {name: by_name.get(name) for name in cases}
-    lines = ["# GAM across tasks\n",
+    lines = ["# GAM across tasks\n", _paper_rows(results, table),
              "Held-out test scenes of each task's run folder; 95 % Clopper-Pearson intervals; "
              "'paper' is the paper's Fig. 8 number for the same case (in-sample: its MAP was scored on "
              "the grasps it was trained on, and its NGOM adds quaternion components to metres).\n"]
