@@ -35,6 +35,7 @@ from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import MapSection, RunConfig, parse_intent
 from domains.hooks.experiments.evaluation import case_counts, summarise_case
 from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.sim.geometry import TASKS
 
 __all__ = ["cross_task_maps", "format_cross_task"]
 
@@ -116,7 +117,9 @@ def format_cross_task(result: dict[str, Any]) -> str:
         head = "| task | test TAGs | AUC own | AUC cross | " + " | ".join(
             f"{i} own | {i} cross" for i in result["intents"]) + " |"
         lines += [head, "|---|---|---|---|" + "---|---|" * len(result["intents"])]
-        for task, t in e["tasks"].items():
+        order = [t for t in TASKS if t in e["tasks"]] + [t for t in e["tasks"] if t not in TASKS]
+        for task in order:  # the paper's order (the JSON file sorts its keys)
+            t = e["tasks"][task]
             def auc(x: float | None) -> str:
                 return "-" if x is None else f"{x:.3f}"
             cells = [task + (" (source)" if t["source"] else ""), str(t["n_test"]), auc(t["own"]["auc"]),
