@@ -116,10 +116,15 @@ def test_degenerate_clouds():
 def test_candidates_equal_the_recorded_reference(seed):
     """The generator's output on fixed scenes equals the one recorded before its stages were
     split into functions (seeds 1 and 3 have more antipodal pairs than max_pairs: the random
-    subsampling is covered)."""
+    subsampling is covered): the same grasps, in the same order, to a few ulps. Bit for bit
+    held with the libraries of the recording; a later numpy (2.4.6) moved one score of seed 0
+    by 1 ulp (1.1e-16), and a refactoring error would move far more, or reorder the grasps."""
     from antipodal_reference import REFERENCE, generate
 
     ref = np.load(REFERENCE)
     got = generate(seed)
     for name, value in got.items():
-        np.testing.assert_array_equal(value, ref[f"{seed}_{name}"], err_msg=name)  # bit for bit
+        want = ref[f"{seed}_{name}"]
+        assert value.shape == want.shape and value.dtype == want.dtype, name
+        rtol = 1e-6 if value.dtype == np.float32 else 1e-12
+        np.testing.assert_allclose(value, want, rtol=rtol, atol=0.0, err_msg=name)
