@@ -137,7 +137,7 @@ def _variants(result: dict[str, Any]) -> list[str]:
     names: list[str] = []
     for e in result["policies"].values():
         for row in e["sizes"]:
-            names += [k for k, v in row.items() if isinstance(v, dict) and k not in names]
+            names += [k for k, v in row.items() if isinstance(v, dict) and k != "filters" and k not in names]
     return names
 
 
