@@ -187,6 +187,9 @@ def _plot(result: dict[str, Any], path: Path) -> None:
             ys = [r[name]["success_auc"] for r in rows if r.get(name, {}).get("success_auc") is not None]
             ax.plot(xs, ys, "o-", ms=3, label=name)
         ax.set_xscale("log")
+        sizes = [r["n_train"] for r in rows]
+        ax.set_xticks(sizes, [f"{n:,}" for n in sizes], minor=False)
+        ax.set_xticks([], minor=True)
         ax.set_ylim(0.4, 1.0)
         ax.set_xlabel("train TAGs")
         ax.set_ylabel("test-scene success AUC")
