@@ -34,7 +34,12 @@ from affordance.filters import IntentFilter
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import MapSection, RunConfig, parse_intent
 from domains.hooks.experiments.evaluation import case_counts, summarise_case
-from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.experiments.map_training import (
+    deployed_variant,
+    fit_variants,
+    heldout_metrics,
+    split_labels,
+)
 from domains.hooks.sim.geometry import TASKS
 
 __all__ = ["cross_task_maps", "format_cross_task"]
@@ -75,14 +80,10 @@ def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path,
     for policy in policies:
         train = AffordanceDataset.concat([split_labels(labels[t][policy], "train") for t in sources])
         val = AffordanceDataset.concat([split_labels(labels[t][policy], "validation") for t in sources])
-        best: tuple[float, str, Any, dict[str, Any]] | None = None
-        for learner in section.learners:
-            pred, selection = fit_map(train, val, section, seed, learner=learner)
-            loss = selection["val_loss"][selection["steps"]]
-            if best is None or loss < best[0]:
-                best = (loss, learner, pred, selection)
-        assert best is not None
-        loss, learner, cross, selection = best
+        fits = fit_variants(train, val, section, seed, with_pose_only=False)
+        name, loss = deployed_variant(fits)
+        cross, selection = fits[name]
+        learner = "mlp" if ":" not in name else name.split(":")[0]
         cross.save(out / "cross_task" / f"{policy}.npz")
         entry: dict[str, Any] = {"learner": learner, "steps": selection["steps"], "validation_loss": loss,
                                  "n_train": len(train), "n_validation": len(val), "tasks": {}}

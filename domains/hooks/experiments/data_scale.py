@@ -25,7 +25,6 @@ Writes ``<out>/scale/scale.json``, ``scale.md`` and ``scale.png`` (AUC vs train 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -37,9 +36,14 @@ from affordance.atomic import write_json_atomic, write_text_atomic
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
-from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.experiments.map_training import (
+    deployed_variant,
+    fit_variants,
+    heldout_metrics,
+    split_labels,
+    variant_columns,
+)
 from domains.hooks.figures import save_figure
-from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import is_deterministic
 
@@ -107,20 +111,13 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         for n, part in _nested_train(train, sizes, seed).items():
             entry: dict[str, Any] = {"size": n, "n_train": len(part),
                                      "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
-            deployable: list[tuple[float, str, Any]] = []
-            for learner in config.map.learners:
-                tag = "" if learner == "mlp" else f"{learner}:"
-                for variant, pose_only in (("pose+latent", False), ("pose", True)):
-                    pred, sel = fit_map(part, val, config.map, config.resolved_seeds.map, pose_only=pose_only,
-                                        learner=learner)
-                    X = np.asarray(test.X[:, :POSE_DIM] if pose_only else test.X)
-                    entry[tag + variant] = {**heldout_metrics(np.asarray(test.Y), pred.predict(X)),
-                                            "steps": sel["steps"]}
-                    if not pose_only:
-                        deployable.append((sel["val_loss"][sel["steps"]], tag + variant, pred))
+            fits = fit_variants(part, val, config.map, config.resolved_seeds.map)
+            for name, (pred, sel) in fits.items():
+                entry[name] = {**heldout_metrics(np.asarray(test.Y), pred.predict(variant_columns(name, test.X))),
+                               "steps": sel["steps"]}
             if is_deterministic(p):
-                _loss, chosen, pred = min(deployable, key=lambda t: t[0])
-                entry["filters"] = {"deployed": chosen, **_filter_cases(pred, test, intents, config)}
+                chosen, _loss = deployed_variant(fits)
+                entry["filters"] = {"deployed": chosen, **_filter_cases(fits[chosen][0], test, intents, config)}
             rows.append(entry)
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
@@ -199,8 +196,3 @@ def _plot(result: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
-
-
-def read_scale(path: str | Path) -> dict[str, Any]:
-    """``scale.json`` of a finished study."""
-    return json.loads(Path(path).read_text())

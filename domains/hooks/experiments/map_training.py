@@ -43,7 +43,8 @@ from domains.hooks.experiments.config import MapSection, RunError
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
-__all__ = ["bce", "fit_map", "heldout_metrics", "split_labels", "train_maps"]
+__all__ = ["bce", "deployed_variant", "fit_map", "fit_variants", "heldout_metrics", "split_labels", "train_maps",
+           "variant_columns"]
 
 _EPS = 1e-6
 
@@ -118,6 +119,33 @@ def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: Ma
     return best[2], {"steps": best[1], "val_loss": losses, "learner": learner}
 
 
+def fit_variants(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
+                 with_pose_only: bool = True) -> dict[str, tuple[Any, dict[str, Any]]]:
+    """Every MAP variant of the map stage: name -> (predictor, selection) for each learner of
+    ``section.learners`` ("pose+latent", "gb:pose+latent", ...) and, with ``with_pose_only``,
+    its pose-only twin ("pose", "gb:pose"), in that order (:func:`fit_map` each)."""
+    fits: dict[str, tuple[Any, dict[str, Any]]] = {}
+    for learner in section.learners:
+        tag = "" if learner == "mlp" else f"{learner}:"
+        for variant, pose_only in (("pose+latent", False), ("pose", True))[:2 if with_pose_only else 1]:
+            fits[tag + variant] = fit_map(train, validation, section, seed, pose_only=pose_only, learner=learner)
+    return fits
+
+
+def deployed_variant(fits: dict[str, tuple[Any, dict[str, Any]]]) -> tuple[str, float]:
+    """The deployable (pose + latent) variant of ``fits`` with the lowest validation loss (the
+    first in learner order on a tie), and that loss."""
+    losses = {name: sel["val_loss"][sel["steps"]] for name, (_, sel) in fits.items() if name.endswith("pose+latent")}
+    name = min(losses, key=losses.__getitem__)
+    return name, losses[name]
+
+
+def variant_columns(name: str, X: Any) -> np.ndarray:
+    """The input columns variant ``name`` reads from MAP input rows ``X``: (n, 12) for a pose-only
+    variant, all of them otherwise (a writable copy for torch)."""
+    return np.array(X[:, :POSE_DIM] if name.endswith(":pose") or name == "pose" else X)
+
+
 def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
     """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3)."""
     return {"success_bce": bce(Y[:, 0], Y_hat[:, 0]), "success_auc": _auc(Y[:, 0], Y_hat[:, 0]),
@@ -147,24 +175,20 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             "constant": {**heldout_metrics(Y_te, prior),
                          "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
         }
-        deployable: list[tuple[float, str, Any]] = []
-        for learner in section.learners:
-            tag = "" if learner == "mlp" else f"{learner}:"
-            for variant, pose_only in (("pose+latent", False), ("pose", True)):
-                file = f"{policy}.{learner}.npz" if not pose_only else f"{policy}.{learner}.pose.npz"
-                pred, selection = fit_map(train, val, section, seed, pose_only=pose_only, learner=learner)
-                pred.save(out / file)
-                Y_va_hat = pred.predict(_columns(val, pose_only))
-                entry[tag + variant] = {**heldout_metrics(Y_te, pred.predict(_columns(test, pose_only))),
-                                        "validation": heldout_metrics(np.asarray(val.Y), Y_va_hat),
-                                        "selection": selection, "file": file, "learner": learner,
-                                        "n_features": int(pred.n_features_in_)}
-                if not pose_only:  # the filter scores the full feature row; its loss chose its length
-                    deployable.append((selection["val_loss"][selection["steps"]], tag + variant, pred))
-        loss, chosen, pred = min(deployable, key=lambda t: t[0])
-        pred.save(out / f"{policy}.npz")  # the run's MAP: the deployable variant best on validation scenes
+        fits = fit_variants(train, val, section, seed)
+        for name, (pred, selection) in fits.items():
+            learner = "mlp" if ":" not in name else name.split(":")[0]
+            file = f"{policy}.{learner}.npz" if name.endswith("pose+latent") else f"{policy}.{learner}.pose.npz"
+            pred.save(out / file)
+            entry[name] = {**heldout_metrics(Y_te, pred.predict(variant_columns(name, test.X))),
+                           "validation": heldout_metrics(np.asarray(val.Y), pred.predict(variant_columns(name, val.X))),
+                           "selection": selection, "file": file, "learner": learner,
+                           "n_features": int(pred.n_features_in_)}
+        chosen, loss = deployed_variant(fits)
+        fits[chosen][0].save(out / f"{policy}.npz")  # the run's MAP: the deployable variant best on validation scenes
         entry["deployed"] = {"variant": chosen, "learner": entry[chosen]["learner"], "file": f"{policy}.npz",
                              "validation_loss": loss,
-                             "candidates": {name: round(v, 6) for v, name, _ in deployable}}
+                             "candidates": {name: round(sel["val_loss"][sel["steps"]], 6)
+                                            for name, (_, sel) in fits.items() if name.endswith("pose+latent")}}
         metrics[policy] = entry
     return metrics

@@ -109,7 +109,7 @@ def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[s
     import matplotlib.pyplot as plt
 
     from affordance import AffordanceDataset
-    from affordance.calibration import reliability_curve
+    from domains.hooks.experiments.report import success_reliability
 
     tasks = list(results)
     names = []
@@ -153,48 +153,41 @@ def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[s
     plt.close(fig)
     names.append("bars.png")
 
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.6), dpi=110, squeeze=False)
-    for ax, t in zip(axes[0], tasks, strict=True):
+    def task_row(name: str, draw: Callable[[Any, str], None], xlabel: str, ylabel: str, xmax: float,
+                 title: str) -> None:
+        """One panel per task, ``draw(ax, task)`` filling each; saved as ``out/name``."""
+        fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.6), dpi=110, squeeze=False)
+        for ax, t in zip(axes[0], tasks, strict=True):
+            draw(ax, t)
+            ax.set_title(t)
+            ax.set_xlim(0, xmax)
+            ax.set_ylim(0, xmax)
+            ax.set_xlabel(xlabel)
+            ax.grid(alpha=0.3)
+        axes[0, 0].set_ylabel(ylabel)
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(title, fontsize=9)
+        fig.tight_layout()
+        save_figure(fig, out / name)
+        plt.close(fig)
+        names.append(name)
+
+    def coverage(ax: Any, t: str) -> None:
         for policy, c in (results[t].get("risk_coverage") or {}).items():
             ax.plot(100 * np.asarray(c["coverage"]), c["success_pct"], lw=1.3, label=policy)
-        ax.set_title(f"{t}")
-        ax.set_xlim(0, 100)
-        ax.set_ylim(0, 100)
-        ax.set_xlabel("accepted (% of test episodes)")
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("success among accepted (%)")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("risk-coverage on test scenes: accepting the best-predicted TAGs first (each policy's own MAP)",
-                 fontsize=9)
-    fig.tight_layout()
-    save_figure(fig, out / "risk_coverage.png")
-    plt.close(fig)
-    names.append("risk_coverage.png")
 
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.6), dpi=110, squeeze=False)
-    for ax, t in zip(axes[0], tasks, strict=True):
+    def reliability(ax: Any, t: str) -> None:
         ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--")
         for policy in results[t]["config"]["label"]["policies"]:
             f = Path(folders[t]) / "evaluation" / f"outcomes-{policy}.npz"
-            if not f.exists():
-                continue
-            ds = AffordanceDataset.load(f)
-            curve = reliability_curve(np.asarray(ds.Y[:, 0]) >= 0.5,
-                                      np.clip(np.asarray(ds.extras["predicted"][:, 0]), 0, 1), n_bins=5)
-            ok = curve.counts > 0
-            ax.plot(curve.mean_predicted[ok], curve.observed_rate[ok], "o-", ms=3, lw=1.2, label=policy)
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.set_title(t)
-        ax.set_xlabel("predicted P(success)")
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("realised success rate")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("reliability of the MAP's success head on test scenes (5 equal bins)", fontsize=9)
-    fig.tight_layout()
-    save_figure(fig, out / "reliability.png")
-    plt.close(fig)
-    names.append("reliability.png")
+            if f.exists():
+                xs, ys, _ = success_reliability(AffordanceDataset.load(f))
+                ax.plot(xs, ys, "o-", ms=3, lw=1.2, label=policy)
+
+    task_row("risk_coverage.png", coverage, "accepted (% of test episodes)", "success among accepted (%)", 100,
+             "risk-coverage on test scenes: accepting the best-predicted TAGs first (each policy's own MAP)")
+    task_row("reliability.png", reliability, "predicted P(success)", "realised success rate", 1,
+             "reliability of the MAP's success head on test scenes (5 equal bins)")
 
     for t in tasks:
         src = Path(folders[t]) / "report" / "filtered_scene.png"

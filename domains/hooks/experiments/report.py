@@ -177,12 +177,23 @@ def _paper_table(task: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) -> list[str]:
+def success_reliability(ds: AffordanceDataset, n_bins: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reliability points of the MAP's success head on realised outcomes ``ds``
+    (``evaluation/outcomes-<p>.npz``): mean predicted, observed rate and count of each
+    non-empty bin."""
+    curve = reliability_curve(np.asarray(ds.Y[:, 0]), np.clip(np.asarray(ds.extras["predicted"][:, 0]), 0.0, 1.0),
+                              n_bins=n_bins)
+    ok = curve.counts > 0
+    return curve.mean_predicted[ok], curve.observed_rate[ok], curve.counts[ok]
+
+
+def _figures(folder: Any, results: dict[str, Any], outcomes: dict[str, AffordanceDataset]) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    policies = tuple(outcomes)
     out = folder.report
     names = []
     fig, axes = plt.subplots(1, len(policies), figsize=(5.2 * len(policies), 4.6), dpi=110, squeeze=False)
@@ -214,13 +225,11 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
 
     fig, axes = plt.subplots(1, len(policies), figsize=(4.2 * len(policies), 4.0), dpi=110, squeeze=False)
     for ax, policy in zip(axes[0], policies, strict=True):
-        ds = AffordanceDataset.load(folder.evaluation / f"outcomes-{policy}.npz")
-        y, p = np.asarray(ds.Y[:, 0]), np.asarray(ds.extras["predicted"][:, 0])
-        curve = reliability_curve(y, np.clip(p, 0.0, 1.0), n_bins=5)
-        ok = curve.counts > 0
+        ds = outcomes[policy]
+        xs, ys, ns = success_reliability(ds)
         ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--", label="perfect")
-        ax.plot(curve.mean_predicted[ok], curve.observed_rate[ok], "o-", label="MAP success head")
-        for x, yy, n in zip(curve.mean_predicted[ok], curve.observed_rate[ok], curve.counts[ok], strict=True):
+        ax.plot(xs, ys, "o-", label="MAP success head")
+        for x, yy, n in zip(xs, ys, ns, strict=True):
             ax.annotate(str(int(n)), (x, yy), textcoords="offset points", xytext=(4, -10), fontsize=7)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
@@ -236,17 +245,12 @@ def _figures(folder: Any, results: dict[str, Any], policies: tuple[str, ...]) ->
     return names
 
 
-def _outcomes(folder: Any, policy: str) -> AffordanceDataset:
-    return AffordanceDataset.load(folder.evaluation / f"outcomes-{policy}.npz")
-
-
-def risk_coverage(folder: Any, policies: tuple[str, ...]) -> dict[str, Any]:
+def risk_coverage(outcomes: dict[str, AffordanceDataset]) -> dict[str, Any]:
     """Per policy, the risk-coverage curve of its test episodes ranked by the MAP's predicted
     P(success) (:func:`affordance.calibration.risk_coverage_curve`): coverage, threshold and
     realised success %, dropped % and mean NGOM (m) among the accepted."""
     out: dict[str, Any] = {}
-    for policy in policies:
-        ds = _outcomes(folder, policy)
+    for policy, ds in outcomes.items():
         c = risk_coverage_curve(np.asarray(ds.extras["predicted"][:, 0]), np.asarray(ds.Y))
         out[policy] = {"ranked_by": "predicted P(success)", "episodes": len(ds),
                        "threshold": np.round(c.thresholds, 6).tolist(), "coverage": np.round(c.coverage, 6).tolist(),
@@ -256,14 +260,13 @@ def risk_coverage(folder: Any, policies: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
-def calibration_on_test(folder: Any, policies: tuple[str, ...], n_bins: int = 10) -> dict[str, Any]:
+def calibration_on_test(outcomes: dict[str, AffordanceDataset], n_bins: int = 10) -> dict[str, Any]:
     """Per policy and probability head (success, drop): ECE (``n_bins`` equal bins), Brier and
     AUC of the MAP's prediction against the realised outcomes of the test episodes."""
     from sklearn.metrics import roc_auc_score
 
     out: dict[str, Any] = {}
-    for policy in policies:
-        ds = _outcomes(folder, policy)
+    for policy, ds in outcomes.items():
         P, Y = np.clip(np.asarray(ds.extras["predicted"]), 0.0, 1.0), np.asarray(ds.Y)
         entry: dict[str, Any] = {"episodes": len(ds)}
         for j, head in ((0, "success"), (1, "drop")):
@@ -312,7 +315,8 @@ def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any]) -> tuple[str, str] | None:
+def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any],
+                    outcomes: dict[str, AffordanceDataset]) -> tuple[str, str] | None:
     """Draw the test scene with the most TAGs among those where the deployed filter of the first
     filtered policy (CM if it has intents) accepts some TAGs and rejects others (else the scene
     with the most TAGs), each TAG green if the filter accepts it, red if not, noted with its realised
@@ -340,7 +344,7 @@ def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any]) -> 
     scene = int(mixed[0] if mixed else order[0])
     in_scene = table.scene_ids[test] == scene
     rows, accept = test[in_scene], accept_all[in_scene]
-    ds = _outcomes(folder, policy)
+    ds = outcomes[policy]
     first = np.asarray(ds.extras["seed_index"]) == 0
     realised = {int(r): y for r, y in zip(np.asarray(ds.extras["row"])[first], np.asarray(ds.Y)[first], strict=True)}
     notes = {int(r): ("S" if realised[int(r)][0] >= 0.5 else "F") + ("D" if realised[int(r)][1] >= 0.5 else "")
@@ -365,14 +369,15 @@ def write_report(folder: Any, config: RunConfig) -> Path:
     out: Path = folder.report
     out.mkdir(parents=True, exist_ok=True)
     table = format_table(results)
-    figures = _figures(folder, results, config.label.policies)
-    curves = risk_coverage(folder, config.label.policies)
+    outcomes = {p: AffordanceDataset.load(folder.evaluation / f"outcomes-{p}.npz") for p in config.label.policies}
+    figures = _figures(folder, results, outcomes)
+    curves = risk_coverage(outcomes)
     _plot_risk_coverage(curves, out / "risk_coverage.png",
                         f"task {config.task}, held-out test scenes: accepting the test TAGs best-predicted first "
                         "(each policy ranked by its own MAP)")
     figures.append("risk_coverage.png")
-    calibration = calibration_on_test(folder, config.label.policies)
-    scene = _filtered_scene(folder, config, results)
+    calibration = calibration_on_test(outcomes)
+    scene = _filtered_scene(folder, config, results, outcomes)
     if scene is not None:
         figures.append(scene[0])
     seeds = config.resolved_seeds

@@ -58,10 +58,12 @@ __all__ = ["perturb_grasp", "privileged_features", "repeatability", "study_signa
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    """The Hamilton product a b of (w, x, y, z) quaternions (MuJoCo's ``mju_mulQuat``)."""
+    import mujoco
+
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return out
 
 
 def perturb_grasp(scene: Any, state: np.ndarray, hook: int, rng: np.random.Generator,
@@ -166,6 +168,7 @@ def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.n
     """Simulator truth of each TAG row: every hook's keypoints (k, 3) and quaternion (4) in the
     gripper tip's frame, the grasped hook first and the others by distance to the tip: (n, F)."""
     from domains.hooks.rl.env import HookDisentangleEnv
+    from domains.hooks.sim.scene import quat_to_mat
 
     env = HookDisentangleEnv(task=table.task)
     scene, gripper = env.scene, env.gripper
@@ -174,7 +177,7 @@ def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.n
     for r in rows:
         scene.set_state(table.states[r])
         tip, tq = gripper.tip_pose()
-        R = _rotation(tq)  # world_from_tip
+        R = quat_to_mat(tq)  # world_from_tip
         kp = (scene.keypoints() - tip) @ R  # (n, k, 3) in the tip frame: R^T (p - tip)
         inv = np.r_[tq[0], -tq[1:]]
         quats = np.array([_quat_mul(inv, q) for q in scene.hook_quaternions()])
@@ -185,14 +188,6 @@ def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.n
         out.append(np.concatenate([kp[order].reshape(-1), quats[order].reshape(-1)]))
     env.close()
     return np.asarray(out, dtype=np.float64)
-
-
-def _rotation(q: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    m = np.empty(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=np.float64))
-    return m.reshape(3, 3)
 
 
 def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> dict[str, Any]:
