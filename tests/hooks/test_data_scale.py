@@ -15,25 +15,52 @@ from domains.hooks.experiments.data_scale import study_scale
 from tests.hooks.tiny_run import tiny_run
 
 
-def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(tmp_path: Path) -> None:
+def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import domains.hooks.experiments.data_scale as data_scale
+
+    monkeypatch.setattr(data_scale, "_CONV_MIN_SCENES", 2)  # the tiny run has 2 train scenes
     _root, summary = tiny_run()
     out = tmp_path / "scale"
     shutil.copytree(summary.folder.tags, out / "tags")
-    res = study_scale(out, summary.folder.root, policies=("SLM", "CM"), sizes=(1, 2, 10_000), progress=False)
+    res = study_scale(out, summary.folder.root, policies=("SLM", "CM"), sizes=(1, 5, 10_000), conv=True,
+                      conv_max_steps=20, privileged=True, progress=False)
     for p in ("SLM", "CM"):  # the same TAGs, seed and agent: the run's own labels, rollout for rollout
         np.testing.assert_array_equal(AffordanceDataset.load(out / "labels" / f"{p}.npz").Y,
                                       AffordanceDataset.load(summary.folder.label_file(p)).Y)
         sizes = res["policies"][p]["sizes"]
-        assert [r["size"] for r in sizes] == [1, 2]  # 10,000 train TAGs do not exist: left out
+        assert [r["size"] for r in sizes] == [1, 5]  # 10,000 train TAGs do not exist: left out
         assert sizes[0]["n_train"] <= sizes[1]["n_train"] and sizes[0]["n_train"] >= 1
-        assert {"pose", "pose+latent", "gb:pose", "gb:pose+latent"} <= set(sizes[0])
+        assert sizes[0]["train_scenes"] == 1 and sizes[1]["train_scenes"] == 2
+        assert {"pose", "pose+latent", "gb:pose", "gb:pose+latent", "privileged", "gb:privileged"} <= set(sizes[0])
+        assert "cnn:pose+latent" not in sizes[0]  # one scene: no grouped hold-out for its early stopping
+        assert sizes[1]["cnn:pose+latent"]["steps"] <= 20  # the CNN's step limit was honoured
         f = sizes[1]["filters"]  # deterministic policies: the test labels are the outcomes
         test = AffordanceDataset.load(out / "labels" / f"{p}.npz")
         test = test.subset(test.extras["split"] == 2)
         assert f["unfiltered"]["executed"] == len(test)
         assert f["unfiltered"]["successes"] == round(float(test.Y[:, 0].sum()))
         assert f["I:0.8"]["executed"] + f["I:0.8"]["discarded"] == len(test)
-    assert json.loads((out / "scale" / "scale.json").read_text())["agents_from"] == summary.folder.root.name
+    saved = json.loads((out / "scale" / "scale.json").read_text())
+    assert saved["agents_from"] == summary.folder.root.name
+    assert saved["conv_settings"]["max_steps"] == 20 and saved["privileged"] is True
     assert (out / "scale" / "scale.png").read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(InvalidConfigError, match="not among"):
         study_scale(out, summary.folder.root, policies=("XX",), progress=False)
+
+
+def test_privileged_splits_keep_the_pose_and_append_each_rows_features() -> None:
+    from domains.hooks.experiments.map_training import split_labels
+    from domains.hooks.experiments.signal import privileged_splits
+
+    _root, summary = tiny_run()
+    labels = AffordanceDataset.load(summary.folder.label_file("SLM"))
+    rows = np.asarray(labels.extras["row"])
+    features = np.arange(int(rows.max()) + 1, dtype=float)[:, None] * np.array([[1.0, -1.0]])  # row-identifying
+    for part, plain in zip(privileged_splits(labels, features), (split_labels(labels, s)
+                                                                 for s in ("train", "validation", "test")), strict=True):
+        X = np.asarray(part.X)
+        assert X.shape[1] == 12 + 2
+        np.testing.assert_array_equal(X[:, :12], np.asarray(plain.X)[:, :12])
+        np.testing.assert_array_equal(X[:, 12], np.asarray(plain.extras["row"], dtype=float))
+        np.testing.assert_array_equal(part.Y, plain.Y)

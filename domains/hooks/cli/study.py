@@ -65,7 +65,8 @@ def _scale(args: argparse.Namespace) -> int:
     workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
     policies = ["SLM", "CM"] if args.policies is None else [p.strip() for p in args.policies.split(",") if p.strip()]
     result = study_scale(args.run, args.agents_from, policies=policies,
-                         sizes=[int(s) for s in args.sizes.split(",")], seed=args.seed, workers=workers,
+                         sizes=[int(s) for s in args.sizes.split(",")], seed=args.seed, conv=args.conv,
+                         conv_max_steps=args.conv_max_steps, privileged=args.privileged, workers=workers,
                          progress=not args.no_progress)
     print(format_scale(result))
     return 0
@@ -110,5 +111,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="signal, drops: seed of the TAG draw and perturbations (rollouts)")
     p.add_argument("--agents-from", default=None, help="scale: the finished run whose agents and settings label --run")
     p.add_argument("--sizes", default="250,500,1000,2000,3000", help="scale: train TAG counts (default 250,...,3000)")
+    p.add_argument("--conv", action="store_true", help="scale: also fit the CNN-encoder MAP at every size")
+    p.add_argument("--conv-max-steps", type=int, default=None, help="scale: the CNN's step limit (default: the "
+                   "signal study's 1500)")
+    p.add_argument("--privileged", action="store_true", help="scale: also fit the privileged ceiling (simulator "
+                   "truth) at every size")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_study)

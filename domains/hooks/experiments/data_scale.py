@@ -12,11 +12,17 @@ whose trained agents (and settings: SLM lift, N actions, MAP section and seeds) 
    every larger set contains the smaller), its length chosen on the fixed validation scenes,
    with each learner of the run's ``MapSection.learners`` and both inputs (pose; pose + latent),
    exactly as the map stage does (:func:`~domains.hooks.experiments.map_training.fit_map`);
+   with ``conv``, also the CNN encoder of the signal study (``cnn:pose+latent``,
+   :data:`~domains.hooks.experiments.signal.CONV_SETTINGS` with ``conv_max_steps``: the core's
+   early stopping on a quarter of the train scenes); with ``privileged``, the privileged
+   ceiling of every learner (``privileged``, ``gb:privileged``: pose + every hook's keypoints
+   in the tip frame, :func:`~domains.hooks.experiments.signal.privileged_features`), fitted on
+   the same scenes;
 3. each model is scored on the fixed test scenes (success AUC against the label rate >= 0.5);
 4. for a deterministic policy (SLM, a greedy agent) a test TAG's label IS its outcome (one
    rollout, and a fresh rollout repeats it: the evaluation's ``SLM_fresh_equals_label`` check),
-   so the filter cases of ``intents`` are scored on the test labels directly: the pose + latent
-   model with the lower validation loss (the map stage's deployed choice) filters the test TAGs,
+   so the filter cases of ``intents`` are scored on the test labels directly: the deployable
+   (pose + latent) model with the lowest validation loss, the CNN included, filters the test TAGs,
    and the success among the accepted, its 95 % Clopper-Pearson interval and the discarded
    fraction are reported beside the unfiltered rate.
 
@@ -38,9 +44,11 @@ from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
 from domains.hooks.experiments.map_training import (
     deployed_variant,
+    fit_map,
     fit_variants,
     heldout_metrics,
     split_labels,
+    validation_loss,
     variant_columns,
 )
 from domains.hooks.figures import save_figure
@@ -82,9 +90,11 @@ def _filter_cases(pred: Any, test: AffordanceDataset, intents: Sequence[str], co
 def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[str] = ("SLM", "CM"),
                 sizes: Sequence[int] = (250, 500, 1000, 2000, 3000), seed: int = 0,
                 intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2", "IV:0.9-0.1"),
+                conv: bool = False, conv_max_steps: int | None = None, privileged: bool = False,
                 workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
     """Label ``out``'s TAGs and fit the MAP at every size (module docstring)."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
+    from domains.hooks.experiments.signal import privileged_features, privileged_splits
 
     out, src = Path(out), Path(agents_from)
     config = RunConfig.load(src / "config.json")
@@ -98,7 +108,11 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
     (out / "labels").mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"task": table.task, "tags": len(table), "agents_from": src.name, "seed": seed,
                               "label_seed": config.resolved_seeds.labels, "map_seed": config.resolved_seeds.map,
-                              "learners": list(config.map.learners), "policies": {}}
+                              "learners": list(config.map.learners), "conv": conv, "privileged": privileged,
+                              "policies": {}}
+    if conv:
+        result["conv_settings"] = _conv_settings(conv_max_steps)
+    features = privileged_features(table) if privileged else None
     for p in policies:
         job = RolloutJob(tags_path=str(out / "tags"), task=table.task, policy=p,
                          slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
@@ -107,14 +121,24 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         labels = label_policy(table, job, out / "labels" / f"{p}.npz", config.label.chunk_rows, workers=workers,
                               progress=progress)
         train, val, test = (split_labels(labels, s) for s in ("train", "validation", "test"))
+        priv = None if features is None else privileged_splits(labels, features)
+        priv_train = {} if priv is None else _nested_train(priv[0], sizes, seed)
         rows: list[dict[str, Any]] = []
         for n, part in _nested_train(train, sizes, seed).items():
             entry: dict[str, Any] = {"size": n, "n_train": len(part),
                                      "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
             fits = fit_variants(part, val, config.map, config.resolved_seeds.map)
+            if conv and entry["train_scenes"] >= _CONV_MIN_SCENES:
+                fits["cnn:pose+latent"] = _fit_conv(part, val, config, result["conv_settings"])
             for name, (pred, sel) in fits.items():
                 entry[name] = {**heldout_metrics(np.asarray(test.Y), pred.predict(variant_columns(name, test.X))),
                                "steps": sel["steps"]}
+            if priv is not None:
+                for learner in config.map.learners:
+                    pred, sel = fit_map(priv_train[n], priv[1], config.map, config.resolved_seeds.map, learner=learner)
+                    name = "privileged" if learner == "mlp" else f"{learner}:privileged"
+                    entry[name] = {**heldout_metrics(np.asarray(priv[2].Y), pred.predict(np.asarray(priv[2].X))),
+                                   "steps": sel["steps"]}
             if is_deterministic(p):
                 chosen, _loss = deployed_variant(fits)
                 entry["filters"] = {"deployed": chosen, **_filter_cases(fits[chosen][0], test, intents, config)}
@@ -128,6 +152,35 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
     write_text_atomic(dest / "scale.md", format_scale(result))
     _plot(result, dest / "scale.png")
     return result
+
+
+_CONV_MIN_SCENES = 4
+"""The CNN's early stopping holds out a quarter of the train scenes: below 4 it is not fitted."""
+
+
+def _conv_settings(max_steps: int | None) -> dict[str, Any]:
+    from domains.hooks.experiments.signal import CONV_SETTINGS
+
+    settings = dict(CONV_SETTINGS)
+    if max_steps is not None:
+        if max_steps < 1:
+            raise InvalidConfigError(f"conv_max_steps must be >= 1, got {max_steps}")
+        settings["max_steps"] = int(max_steps)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}
+
+
+def _fit_conv(train: AffordanceDataset, val: AffordanceDataset, config: RunConfig,
+              settings: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """The CNN-encoder MAP on ``train`` (its length by the core's early stopping on a quarter of
+    the train scenes) and its validation loss, in :func:`fit_map`'s selection format."""
+    from affordance import ConvAffordancePredictor
+
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
+    pred = ConvAffordancePredictor(train.measurements, random_state=config.resolved_seeds.map, **kwargs).fit(
+        np.asarray(train.X), np.asarray(train.Y), groups=np.asarray(train.groups))
+    scale = float(np.std(np.asarray(train.Y)[:, 2])) or 1.0
+    loss = validation_loss(np.asarray(val.Y), pred.predict(np.asarray(val.X)), scale)
+    return pred, {"steps": int(pred.best_step_), "val_loss": {int(pred.best_step_): loss}, "learner": "cnn"}
 
 
 def _variants(result: dict[str, Any]) -> list[str]:

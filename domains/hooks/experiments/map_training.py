@@ -74,7 +74,7 @@ def _columns(ds: AffordanceDataset, pose_only: bool) -> np.ndarray:
     return np.array(ds.X[:, :POSE_DIM] if pose_only else ds.X)  # a writable copy for torch
 
 
-def _val_loss(Y: np.ndarray, Y_hat: np.ndarray, ngom_scale: float) -> float:
+def validation_loss(Y: np.ndarray, Y_hat: np.ndarray, ngom_scale: float) -> float:
     return (bce(Y[:, 0], Y_hat[:, 0]) + bce(Y[:, 1], Y_hat[:, 1])
             + float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2]))) / ngom_scale)
 
@@ -112,7 +112,7 @@ def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: Ma
         else:
             assert full is not None
             pred = full.truncated(int(steps))
-        loss = _val_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
+        loss = validation_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
         losses[int(steps)] = loss
         if loss < best[0]:
             best = (loss, int(steps), pred)

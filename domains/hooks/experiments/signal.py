@@ -54,7 +54,7 @@ from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 from domains.hooks.parallel import ExecutorOptions, executor_for, imap
 
-__all__ = ["perturb_grasp", "privileged_features", "repeatability", "study_signal"]
+__all__ = ["perturb_grasp", "privileged_features", "privileged_splits", "repeatability", "study_signal"]
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -190,15 +190,23 @@ def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.n
     return np.asarray(out, dtype=np.float64)
 
 
-def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> dict[str, Any]:
-    """The privileged MAP of ``policy``: pose + ``features`` (rows of the TAG table), each learner."""
-    labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
+def privileged_splits(labels: AffordanceDataset, features: np.ndarray
+                      ) -> tuple[AffordanceDataset, AffordanceDataset, AffordanceDataset]:
+    """Train / validation / test of ``labels`` with the MAP input replaced by the pose and the
+    privileged ``features`` of each label's TAG row (:func:`privileged_features`)."""
     rows = np.asarray(labels.extras["row"])
     X = np.concatenate([np.asarray(labels.X[:, :POSE_DIM]), features[rows]], axis=1)
     ds = AffordanceDataset(X, labels.Y, labels.measurements, groups=labels.groups, metadata=labels.metadata,
                            extras=labels.extras)
     train, val, test = (split_labels(ds, s) for s in SPLITS)
-    out: dict[str, Any] = {"n_features": int(X.shape[1])}
+    return train, val, test
+
+
+def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> dict[str, Any]:
+    """The privileged MAP of ``policy``: pose + ``features`` (rows of the TAG table), each learner."""
+    labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
+    train, val, test = privileged_splits(labels, features)
+    out: dict[str, Any] = {"n_features": int(np.asarray(test.X).shape[1])}
     for learner in config.map.learners:
         pred, selection = fit_map(train, val, config.map, config.resolved_seeds.map, learner=learner)
         out[learner] = {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
