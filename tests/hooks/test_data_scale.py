@@ -41,10 +41,16 @@ def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
         assert f["unfiltered"]["executed"] == len(test)
         assert f["unfiltered"]["successes"] == round(float(test.Y[:, 0].sum()))
         assert f["I:0.8"]["executed"] + f["I:0.8"]["discarded"] == len(test)
+        budget = f["I@discard<=0.3"]  # the threshold comes from the validation scenes' predictions
+        assert budget["validation_discarded_pct"] <= 30.0
+        if budget["success_pct"] is not None:  # one test scene: every scene resample is that scene
+            assert budget["success_scene_ci"] == pytest.approx([budget["success_pct"]] * 2)
     saved = json.loads((out / "scale" / "scale.json").read_text())
     assert saved["agents_from"] == summary.folder.root.name
     assert saved["conv_settings"]["max_steps"] == 20 and saved["privileged"] is True
     assert (out / "scale" / "scale.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(InvalidConfigError, match=r"discard budgets must lie in \[0, 1\)"):
+        study_scale(out, summary.folder.root, discard_budgets=(1.5,), progress=False)
     with pytest.raises(InvalidConfigError, match="not among"):
         study_scale(out, summary.folder.root, policies=("XX",), progress=False)
 

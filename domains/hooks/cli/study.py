@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from typing import Any
 
 
 def _agents(args: argparse.Namespace) -> int:
@@ -57,6 +58,13 @@ def _signal(args: argparse.Namespace) -> int:
     return 0
 
 
+def _numbers(text: str, flag: str, kind: type) -> list[Any]:
+    try:
+        return [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"{flag} wants comma-separated {kind.__name__} values, got {text!r}") from None
+
+
 def _scale(args: argparse.Namespace) -> int:
     from domains.hooks.experiments.data_scale import format_scale, study_scale
 
@@ -65,7 +73,9 @@ def _scale(args: argparse.Namespace) -> int:
     workers = args.workers if args.workers is not None else len(os.sched_getaffinity(0))
     policies = ["SLM", "CM"] if args.policies is None else [p.strip() for p in args.policies.split(",") if p.strip()]
     result = study_scale(args.run, args.agents_from, policies=policies,
-                         sizes=[int(s) for s in args.sizes.split(",")], seed=args.seed, conv=args.conv,
+                         sizes=_numbers(args.sizes, "--sizes", int), seed=args.seed, conv=args.conv,
+                         intents=[x.strip() for x in args.intents.split(",") if x.strip()],
+                         discard_budgets=_numbers(args.discard_budgets, "--discard-budgets", float),
                          conv_max_steps=args.conv_max_steps, privileged=args.privileged, workers=workers,
                          progress=not args.no_progress)
     print(format_scale(result))
@@ -111,6 +121,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="signal, drops: seed of the TAG draw and perturbations (rollouts)")
     p.add_argument("--agents-from", default=None, help="scale: the finished run whose agents and settings label --run")
     p.add_argument("--sizes", default="250,500,1000,2000,3000", help="scale: train TAG counts (default 250,...,3000)")
+    p.add_argument("--intents", default="I:0.8,IV:0.8-0.2,IV:0.9-0.1", help="scale: filter cases scored on the "
+                   "test TAGs (default I:0.8,IV:0.8-0.2,IV:0.9-0.1)")
+    p.add_argument("--discard-budgets", default="0.3", help="scale: strategy I with its threshold set on the "
+                   "validation scenes to discard at most this fraction (default 0.3; comma-separated)")
     p.add_argument("--conv", action="store_true", help="scale: also fit the CNN-encoder MAP at every size")
     p.add_argument("--conv-max-steps", type=int, default=None, help="scale: the CNN's step limit (default: the "
                    "signal study's 1500)")

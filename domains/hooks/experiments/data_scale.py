@@ -71,32 +71,54 @@ def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> 
     return out
 
 
-def _filter_cases(pred: Any, test: AffordanceDataset, intents: Sequence[str], config: RunConfig) -> dict[str, Any]:
+def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceDataset, intents: Sequence[str],
+                  discard_budgets: Sequence[float], config: RunConfig, seed: int) -> dict[str, Any]:
+    """The filter cases on the test TAGs: unfiltered, each intent of ``intents``, and for each
+    budget b of ``discard_budgets`` strategy I with its threshold set on the *validation*
+    scenes to discard a fraction b of them (case ``I@discard<=b``: the b-quantile of the
+    validation P(success); the test discard is then whatever that threshold gives). Each case
+    has its Clopper-Pearson interval and a scene-bootstrap interval of the accepted success."""
     from affordance.filters import IntentFilter
     from domains.hooks.experiments.config import parse_intent
-    from domains.hooks.experiments.evaluation import case_counts, summarise_case
+    from domains.hooks.experiments.evaluation import (
+        case_counts,
+        scene_bootstrap_interval,
+        summarise_case,
+    )
 
-    Y = np.asarray(test.Y)
+    Y, X, scenes = np.asarray(test.Y), np.asarray(test.X), np.asarray(test.groups)
+    p_test = pred.predict(X)[:, 0]
+    p_val = pred.predict(np.asarray(validation.X))[:, 0]
+    cases: list[tuple[str, np.ndarray, dict[str, Any]]] = [("unfiltered", np.ones(len(test), dtype=bool), {})]
+    cases += [(label, IntentFilter(pred, parse_intent(label)).accept(X), {}) for label in intents]
+    for b in discard_budgets:
+        t = float(np.quantile(p_val, b, method="lower")) if b > 0 else -np.inf
+        cases.append((f"I@discard<={b:g}", p_test >= t, {"threshold": t,
+                      "validation_discarded_pct": 100.0 * float(np.mean(p_val < t))}))
     out = {}
-    for label in (None, *intents):
-        accept = (np.ones(len(test), dtype=bool) if label is None
-                  else IntentFilter(pred, parse_intent(label)).accept(np.asarray(test.X)))
+    for name, accept, extra in cases:
         c = summarise_case([case_counts(accept, Y)], config.evaluate.confidence)
         c.pop("per_seed")
-        out["unfiltered" if label is None else label] = c
+        c["success_scene_ci"] = scene_bootstrap_interval(scenes, accept, Y[:, 0], config.evaluate.confidence,
+                                                         seed=seed)
+        out[name] = {**c, **extra}
     return out
 
 
 def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[str] = ("SLM", "CM"),
                 sizes: Sequence[int] = (250, 500, 1000, 2000, 3000), seed: int = 0,
                 intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2", "IV:0.9-0.1"),
-                conv: bool = False, conv_max_steps: int | None = None, privileged: bool = False,
+                discard_budgets: Sequence[float] = (0.3,), conv: bool = False, conv_max_steps: int | None = None,
+                privileged: bool = False,
                 workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
     """Label ``out``'s TAGs and fit the MAP at every size (module docstring)."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
     from domains.hooks.experiments.signal import privileged_features, privileged_splits
 
     out, src = Path(out), Path(agents_from)
+    bad_budgets = [b for b in discard_budgets if not 0.0 <= b < 1.0]
+    if bad_budgets:
+        raise InvalidConfigError(f"discard budgets must lie in [0, 1), got {bad_budgets}")
     config = RunConfig.load(src / "config.json")
     table = load_tags(out / "tags")
     if table.task != config.task:
@@ -141,7 +163,8 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                                    "steps": sel["steps"]}
             if is_deterministic(p):
                 chosen, _loss = deployed_variant(fits)
-                entry["filters"] = {"deployed": chosen, **_filter_cases(fits[chosen][0], test, intents, config)}
+                entry["filters"] = {"deployed": chosen, **_filter_cases(
+                    fits[chosen][0], test, val, intents, discard_budgets, config, seed)}
             rows.append(entry)
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
