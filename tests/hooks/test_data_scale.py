@@ -45,6 +45,22 @@ def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
         assert budget["validation_discarded_pct"] <= 30.0
         if budget["success_pct"] is not None:  # one test scene: every scene resample is that scene
             assert budget["success_scene_ci"] == pytest.approx([budget["success_pct"]] * 2)
+    checked = 0
+    for p in ("SLM", "CM"):  # every AUC can be recomputed from the saved predictions, with numpy alone
+        with np.load(out / "scale" / f"test-predictions-{p}.npz") as z:
+            y = z["test_Y"][:, 0] >= 0.5
+            for row in res["policies"][p]["sizes"]:
+                for name in ("gb:pose+latent", "gb:privileged"):
+                    s = z[f"{row['size']}__{name.replace(':', '_').replace('+', '_')}"][:, 0]
+                    auc = row[name]["success_auc"]
+                    if auc is None:
+                        assert y.all() or not y.any()
+                        continue
+                    pos, neg = s[y], s[~y]
+                    mann_whitney = (np.mean(pos[:, None] > neg[None, :]) + 0.5 * np.mean(pos[:, None] == neg[None, :]))
+                    assert mann_whitney == pytest.approx(auc)
+                    checked += 1
+    assert checked >= 2  # the tiny run's CM test labels hold both outcomes
     saved = json.loads((out / "scale" / "scale.json").read_text())
     assert saved["agents_from"] == summary.folder.root.name
     assert saved["conv_settings"]["max_steps"] == 20 and saved["privileged"] is True

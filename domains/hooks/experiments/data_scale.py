@@ -26,7 +26,8 @@ whose trained agents (and settings: SLM lift, N actions, MAP section and seeds) 
    and the success among the accepted, its 95 % Clopper-Pearson interval and the discarded
    fraction are reported beside the unfiltered rate.
 
-Writes ``<out>/scale/scale.json``, ``scale.md`` and ``scale.png`` (AUC vs train TAGs, log x).
+Writes ``<out>/scale/scale.json``, ``scale.md``, ``scale.png`` (AUC vs train TAGs, log x) and
+``test-predictions-<policy>.npz`` (:data:`PREDICTIONS_FORMAT`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from affordance import AffordanceDataset
+from affordance.archive import write_archive
 from affordance.atomic import write_json_atomic, write_text_atomic
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
@@ -55,7 +57,13 @@ from domains.hooks.figures import save_figure
 from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import is_deterministic
 
-__all__ = ["format_scale", "study_scale"]
+__all__ = ["PREDICTIONS_FORMAT", "format_scale", "study_scale"]
+
+PREDICTIONS_FORMAT = "gam-scale-test-predictions"
+"""``scale/test-predictions-<policy>.npz`` (:mod:`affordance.archive`, a zip of ``.npy``):
+``test_rows``, ``test_scenes``, ``test_Y`` and each fitted model's test predictions (n, 3), named
+``<size>__<variant>`` with ``:`` and ``+`` as ``_`` (e.g. ``3000__gb_pose_latent``), so that
+every AUC of ``scale.json`` can be recomputed from the files alone."""
 
 
 def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> dict[int, AffordanceDataset]:
@@ -146,6 +154,8 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         priv = None if features is None else privileged_splits(labels, features)
         priv_train = {} if priv is None else _nested_train(priv[0], sizes, seed)
         rows: list[dict[str, Any]] = []
+        saved = {"test_rows": np.asarray(test.extras["row"]), "test_scenes": np.asarray(test.groups),
+                 "test_Y": np.asarray(test.Y, dtype=np.float64)}
         for n, part in _nested_train(train, sizes, seed).items():
             entry: dict[str, Any] = {"size": n, "n_train": len(part),
                                      "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
@@ -153,19 +163,28 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
             if conv and entry["train_scenes"] >= _CONV_MIN_SCENES:
                 fits["cnn:pose+latent"] = _fit_conv(part, val, config, result["conv_settings"])
             for name, (pred, sel) in fits.items():
-                entry[name] = {**heldout_metrics(np.asarray(test.Y), pred.predict(variant_columns(name, test.X))),
-                               "steps": sel["steps"]}
+                Y_hat = pred.predict(variant_columns(name, test.X))
+                entry[name] = {**heldout_metrics(np.asarray(test.Y), Y_hat), "steps": sel["steps"]}
+                saved[f"{n}/{name}"] = np.asarray(Y_hat, dtype=np.float64)
             if priv is not None:
                 for learner in config.map.learners:
                     pred, sel = fit_map(priv_train[n], priv[1], config.map, config.resolved_seeds.map, learner=learner)
                     name = "privileged" if learner == "mlp" else f"{learner}:privileged"
-                    entry[name] = {**heldout_metrics(np.asarray(priv[2].Y), pred.predict(np.asarray(priv[2].X))),
-                                   "steps": sel["steps"]}
+                    Y_hat = pred.predict(np.asarray(priv[2].X))
+                    entry[name] = {**heldout_metrics(np.asarray(priv[2].Y), Y_hat), "steps": sel["steps"]}
+                    saved[f"{n}/{name}"] = np.asarray(Y_hat, dtype=np.float64)
             if is_deterministic(p):
                 chosen, _loss = deployed_variant(fits)
                 entry["filters"] = {"deployed": chosen, **_filter_cases(
                     fits[chosen][0], test, val, intents, discard_budgets, config, seed)}
             rows.append(entry)
+        dest = out / "scale"
+        dest.mkdir(parents=True, exist_ok=True)
+        write_archive(dest / f"test-predictions-{p}.npz", {
+            "format": PREDICTIONS_FORMAT, "format_version": 1, "policy": p, "task": table.task,
+            "columns": [m.name for m in labels.measurements],
+            "contents": "test_rows, test_scenes, test_Y (labels) and '<size>/<variant>' (predictions), row-aligned"},
+            {k.replace("/", "__").replace(":", "_").replace("+", "_"): v for k, v in saved.items()})
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
                                  "success_rate_test": float(np.mean(np.asarray(test.Y)[:, 0])), "sizes": rows}
