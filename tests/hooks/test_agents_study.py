@@ -44,3 +44,30 @@ def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tm
     assert "| CM (seeds 7 pooled) |" in (out / "table.md").read_text()
     for fig in ("policies.png", "curves.png"):
         assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import domains.hooks.experiments.agents_study as agents_study
+
+    _root, summary = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run)
+    first = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
+    cache = run / "study-agents" / "outcomes"
+    assert sorted(p.name for p in cache.iterdir()) == ["CM-s7.npz", "RandomCM.npz", "SLM.npz"]
+    rolled: list[str] = []
+    real = agents_study.run_rollouts
+
+    def counting(work, keep, **kw):  # type: ignore[no-untyped-def]
+        rolled.append(work[0][0].policy)
+        return real(work, keep, **kw)
+
+    monkeypatch.setattr(agents_study, "run_rollouts", counting)
+    again = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
+    assert rolled == [] and again["per_tag_success"] == first["per_tag_success"]
+    # another rollout count is other rollouts; a damaged file is rolled out again, not trusted
+    (cache / "SLM.npz").write_bytes((cache / "SLM.npz").read_bytes()[:-40])
+    third = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=3, workers=1, progress=False)
+    assert rolled == ["SLM", "RandomCM"] and third["policies"]["RandomCM"]["episodes"] == 3 * third["n_test_tags"]
+    assert third["per_tag_success"]["SLM"] == first["per_tag_success"]["SLM"]

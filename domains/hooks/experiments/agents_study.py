@@ -19,7 +19,9 @@ Output ``runs/NAME/study-agents/``: ``results.json`` (config, per policy and see
 rates, the paired differences, the test rows and scenes and every policy's per-TAG success
 rate, from which an independent script can recompute every figure), ``table.md`` and
 ``policies.png`` (success, drop and NGOM bars with intervals) and ``curves.png`` (every agent's
-learning curve, one line per seed).
+learning curve, one line per seed), and ``outcomes/<policy>.npz`` (each policy's per-TAG
+outcomes, keyed by the TAG manifest, the rows, the rollout settings and the policy file: a
+rerun, e.g. with another agent added, rolls out only what is new).
 """
 
 from __future__ import annotations
@@ -42,11 +44,43 @@ from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 __all__ = ["study_agents"]
 
 
+OUTCOMES_FORMAT = "gam-agents-study-outcomes"
+"""``study-agents/outcomes/<policy>.npz``: one policy's per-TAG outcomes, reused by a later study
+whose rollouts would be the same (same TAG dataset, rows, policy file, rollouts and seed)."""
+
+
+def _outcomes_key(tags: Path, job: RolloutJob, rows: np.ndarray) -> str:
+    import dataclasses
+    import hashlib
+
+    h = hashlib.sha256()
+    h.update((tags / "manifest.json").read_bytes())
+    fields = {f.name: getattr(job, f.name) for f in dataclasses.fields(job) if f.name not in ("tags_path", "agent_path")}
+    h.update(json.dumps(fields, sort_keys=True, default=str).encode())
+    if job.agent_path is not None:
+        h.update(Path(job.agent_path).read_bytes())
+    h.update(np.asarray(rows, np.int64).tobytes())
+    return h.hexdigest()
+
+
 def _outcomes(tags: Path, task: str, policy: str, rows: np.ndarray, n_rollouts: int, seed: int,
-              agent_path: str | None, workers: int, progress: bool, chunk: int = 32) -> np.ndarray:
-    """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``policy`` from ``rows``."""
+              agent_path: str | None, workers: int, progress: bool, chunk: int = 32,
+              cache: Path | None = None) -> np.ndarray:
+    """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``policy`` from ``rows``;
+    with ``cache`` (a file), read from it when it holds these very rollouts, else run and write it."""
+    from affordance.archive import read_archive, write_archive
+    from affordance.errors import DatasetError
+
     job = RolloutJob(tags_path=str(tags), task=task, policy=policy, slm_lift_height=PAPER_SLM_LIFT_HEIGHT,
                      max_actions=3, n_rollouts=n_rollouts, seed=seed, agent_path=agent_path)
+    key = _outcomes_key(tags, job, rows) if cache is not None else ""
+    if cache is not None and cache.exists():
+        try:
+            manifest, arrays = read_archive(cache, expected_format=OUTCOMES_FORMAT, supported_versions=(1,))
+            if manifest.get("key") == key and arrays["outcomes"].shape == (rows.size, 3):
+                return np.asarray(arrays["outcomes"], np.float64)
+        except DatasetError:
+            pass  # damaged or foreign: roll out again and overwrite
     work = [(job, rows[i:i + chunk]) for i in range(0, rows.size, chunk)]
     out = np.zeros((rows.size, 3))
     pos = {int(r): i for i, r in enumerate(rows)}
@@ -57,6 +91,11 @@ def _outcomes(tags: Path, task: str, policy: str, rows: np.ndarray, n_rollouts: 
             out[pos[int(row)]] = Y[j]
 
     run_rollouts(work, keep, workers=workers, progress=progress, desc=f"test {policy}")
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        write_archive(cache, {"format": OUTCOMES_FORMAT, "format_version": 1, "key": key, "policy": policy,
+                              "n_rollouts": n_rollouts, "seed": seed},
+                      {"rows": np.asarray(rows, np.int64), "outcomes": out})
     return out
 
 
@@ -95,10 +134,12 @@ def study_agents(
     test = table.rows_of("test")
     if test.size == 0:
         raise InvalidConfigError(f"{run_dir}/tags has no test TAGs")
+    cache = run_dir / "study-agents" / "outcomes"  # a rerun (e.g. with another agent) reuses these
     policies: dict[str, dict[str, Any]] = {}
     success: dict[str, np.ndarray] = {}  # per test TAG: success rate (over rollouts, or seeds)
     for name, reps in (("SLM", 1), ("RandomCM", random_rollouts)):
-        Y = _outcomes(table.path, table.task, name, test, reps, rollout_seed, None, workers, progress)
+        Y = _outcomes(table.path, table.task, name, test, reps, rollout_seed, None, workers, progress,
+                      cache=cache / f"{name}.npz")
         policies[name] = {**_summary(Y, reps, confidence), "per_seed": [], "kind": "baseline"}
         success[name] = Y[:, 0]
     trained: dict[str, Any] = {}
@@ -113,7 +154,8 @@ def study_agents(
             meta = json.loads((d / "config.json").read_text())
             trained[f"{a}-s{s}"] = {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"],
                                     "observation": meta["meta"].get("observation", "world")}
-            Y = _outcomes(table.path, table.task, a, test, 1, rollout_seed, str(d / "policy.npz"), workers, progress)
+            Y = _outcomes(table.path, table.task, a, test, 1, rollout_seed, str(d / "policy.npz"), workers, progress,
+                          cache=cache / f"{a}-s{s}.npz")
             Ys.append(Y)
             per_seed.append({"seed": int(s), **_summary(Y, 1, confidence)})
         policies[a] = {**_summary(np.concatenate(Ys), 1, confidence), "per_seed": per_seed, "kind": "agent"}
