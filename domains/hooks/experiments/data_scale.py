@@ -280,7 +280,7 @@ def _plot(result: dict[str, Any], path: Path) -> None:
             ax.plot(xs, ys, "o-", ms=3, label=name)
         ax.set_xscale("log")
         sizes = [r["n_train"] for r in rows]
-        ax.set_xticks(sizes, [f"{n:,}" for n in sizes], minor=False)
+        ax.set_xticks(sizes, [f"{n:,}" for n in sizes], minor=False, rotation=45, fontsize=8)
         ax.set_xticks([], minor=True)
         ax.set_ylim(0.4, 1.0)
         ax.set_xlabel("train TAGs")
