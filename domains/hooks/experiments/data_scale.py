@@ -65,6 +65,9 @@ PREDICTIONS_FORMAT = "gam-scale-test-predictions"
 ``<size>__<variant>`` with ``:`` and ``+`` as ``_`` (e.g. ``3000__gb_pose_latent``), so that
 every AUC of ``scale.json`` can be recomputed from the files alone."""
 
+_CONV_MIN_SCENES = 4
+"""The CNN's early stopping holds out a quarter of the train scenes: below 4 it is not fitted."""
+
 
 def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> dict[int, AffordanceDataset]:
     scenes = np.unique(np.asarray(train.groups))
@@ -100,7 +103,7 @@ def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceData
     cases: list[tuple[str, np.ndarray, dict[str, Any]]] = [("unfiltered", np.ones(len(test), dtype=bool), {})]
     cases += [(label, IntentFilter(pred, parse_intent(label)).accept(X), {}) for label in intents]
     for b in discard_budgets:
-        t = float(np.quantile(p_val, b, method="lower")) if b > 0 else -np.inf
+        t = float(np.quantile(p_val, b, method="lower"))  # b = 0: the lowest, nothing discarded
         cases.append((f"I@discard<={b:g}", p_test >= t, {"threshold": t,
                       "validation_discarded_pct": 100.0 * float(np.mean(p_val < t))}))
     out = {}
@@ -151,8 +154,9 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         labels = label_policy(table, job, out / "labels" / f"{p}.npz", config.label.chunk_rows, workers=workers,
                               progress=progress)
         train, val, test = (split_labels(labels, s) for s in ("train", "validation", "test"))
-        priv = None if features is None else privileged_splits(labels, features)
-        priv_train = {} if priv is None else _nested_train(priv[0], sizes, seed)
+        if features is not None:
+            priv_train_all, priv_val, priv_test = privileged_splits(labels, features)
+            priv_train = _nested_train(priv_train_all, sizes, seed)
         rows: list[dict[str, Any]] = []
         saved = {"test_rows": np.asarray(test.extras["row"]), "test_scenes": np.asarray(test.groups),
                  "test_Y": np.asarray(test.Y, dtype=np.float64)}
@@ -165,14 +169,14 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
             for name, (pred, sel) in fits.items():
                 Y_hat = pred.predict(variant_columns(name, test.X))
                 entry[name] = {**heldout_metrics(np.asarray(test.Y), Y_hat), "steps": sel["steps"]}
-                saved[f"{n}/{name}"] = np.asarray(Y_hat, dtype=np.float64)
-            if priv is not None:
+                saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
+            if features is not None:
                 for learner in config.map.learners:
-                    pred, sel = fit_map(priv_train[n], priv[1], config.map, config.resolved_seeds.map, learner=learner)
+                    pred, sel = fit_map(priv_train[n], priv_val, config.map, config.resolved_seeds.map, learner=learner)
                     name = "privileged" if learner == "mlp" else f"{learner}:privileged"
-                    Y_hat = pred.predict(np.asarray(priv[2].X))
-                    entry[name] = {**heldout_metrics(np.asarray(priv[2].Y), Y_hat), "steps": sel["steps"]}
-                    saved[f"{n}/{name}"] = np.asarray(Y_hat, dtype=np.float64)
+                    Y_hat = pred.predict(np.asarray(priv_test.X))
+                    entry[name] = {**heldout_metrics(np.asarray(priv_test.Y), Y_hat), "steps": sel["steps"]}
+                    saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
             if is_deterministic(p):
                 chosen, _loss = deployed_variant(fits)
                 entry["filters"] = {"deployed": chosen, **_filter_cases(
@@ -183,8 +187,8 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         write_archive(dest / f"test-predictions-{p}.npz", {
             "format": PREDICTIONS_FORMAT, "format_version": 1, "policy": p, "task": table.task,
             "columns": [m.name for m in labels.measurements],
-            "contents": "test_rows, test_scenes, test_Y (labels) and '<size>/<variant>' (predictions), row-aligned"},
-            {k.replace("/", "__").replace(":", "_").replace("+", "_"): v for k, v in saved.items()})
+            "contents": "test_rows, test_scenes, test_Y (labels) and '<size>__<variant>' (predictions), row-aligned"},
+            saved)
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
                                  "success_rate_test": float(np.mean(np.asarray(test.Y)[:, 0])), "sizes": rows}
@@ -196,33 +200,29 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
     return result
 
 
-_CONV_MIN_SCENES = 4
-"""The CNN's early stopping holds out a quarter of the train scenes: below 4 it is not fitted."""
-
-
 def _conv_settings(max_steps: int | None) -> dict[str, Any]:
     from domains.hooks.experiments.signal import CONV_SETTINGS
 
-    settings = dict(CONV_SETTINGS)
-    if max_steps is not None:
-        if max_steps < 1:
-            raise InvalidConfigError(f"conv_max_steps must be >= 1, got {max_steps}")
-        settings["max_steps"] = int(max_steps)
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}
+    if max_steps is not None and max_steps < 1:
+        raise InvalidConfigError(f"conv_max_steps must be >= 1, got {max_steps}")
+    return {**CONV_SETTINGS, **({} if max_steps is None else {"max_steps": int(max_steps)})}
 
 
 def _fit_conv(train: AffordanceDataset, val: AffordanceDataset, config: RunConfig,
               settings: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
-    """The CNN-encoder MAP on ``train`` (its length by the core's early stopping on a quarter of
-    the train scenes) and its validation loss, in :func:`fit_map`'s selection format."""
-    from affordance import ConvAffordancePredictor
+    """The CNN-encoder MAP on ``train`` (:func:`~domains.hooks.experiments.signal.fit_conv`) and
+    its validation loss, in :func:`fit_map`'s selection format."""
+    from domains.hooks.experiments.signal import fit_conv
 
-    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
-    pred = ConvAffordancePredictor(train.measurements, random_state=config.resolved_seeds.map, **kwargs).fit(
-        np.asarray(train.X), np.asarray(train.Y), groups=np.asarray(train.groups))
+    pred = fit_conv(train, config.resolved_seeds.map, settings)
     scale = float(np.std(np.asarray(train.Y)[:, 2])) or 1.0
     loss = validation_loss(np.asarray(val.Y), pred.predict(np.asarray(val.X)), scale)
     return pred, {"steps": int(pred.best_step_), "val_loss": {int(pred.best_step_): loss}, "learner": "cnn"}
+
+
+def _prediction_key(size: int, variant: str) -> str:
+    """The archive name of one model's test predictions (:data:`PREDICTIONS_FORMAT`)."""
+    return f"{size}__{variant.replace(':', '_').replace('+', '_')}"
 
 
 def _variants(result: dict[str, Any]) -> list[str]:

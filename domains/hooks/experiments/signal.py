@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -221,17 +221,22 @@ CONV_SETTINGS: dict[str, Any] = {"image_shape": (16, 16), "channels": (8, 16), "
 MAP input, its last 256 columns the 16 x 16 grasp-aligned height map)."""
 
 
+def fit_conv(train: AffordanceDataset, seed: int, settings: Mapping[str, Any] = CONV_SETTINGS) -> Any:
+    """The CNN-encoder MAP fitted on ``train`` with the core's early stopping on a quarter of its
+    scenes (grouped by scene), under ``settings`` (:data:`CONV_SETTINGS` or a variant of it)."""
+    from affordance import ConvAffordancePredictor
+
+    return ConvAffordancePredictor(train.measurements, random_state=seed, **settings).fit(
+        np.asarray(train.X), np.asarray(train.Y), groups=np.asarray(train.groups))
+
+
 def conv_variant(folder: Path, config: RunConfig, policy: str) -> dict[str, Any]:
     """The CNN-encoder MAP of ``policy``: fitted on the train scenes with the core's early
     stopping on a quarter of them (grouped by scene; the MLP's length grid would cost four CNN
     fits), scored on the validation and test scenes like the map stage's variants."""
-    from affordance import ConvAffordancePredictor
-
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     train, val, test = (split_labels(labels, s) for s in SPLITS)
-    pred = ConvAffordancePredictor(labels.measurements, random_state=config.resolved_seeds.map,
-                                   **CONV_SETTINGS).fit(np.asarray(train.X), np.asarray(train.Y),
-                                                        groups=np.asarray(train.groups))
+    pred = fit_conv(train, config.resolved_seeds.map)
     return {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
             "validation": heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))),
             "best_step": pred.best_step_, "settings": {k: list(v) if isinstance(v, tuple) else v
