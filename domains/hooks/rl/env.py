@@ -87,9 +87,9 @@ def _gl_possible() -> bool:
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _canonical(quat: np.ndarray) -> np.ndarray:
-    """q or -q, whichever has w >= 0: (..., 4)."""
-    return np.where(quat[..., :1] < 0.0, -quat, quat)
+def _canonical(quat: list[float]) -> list[float]:
+    """q or -q, whichever has w >= 0, of one quaternion (w, x, y, z) given as floats."""
+    return [-v for v in quat] if quat[0] < 0.0 else quat
 
 
 class HookDisentangleEnv(gymnasium.Env):
@@ -261,7 +261,9 @@ class HookDisentangleEnv(gymnasium.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._start is None:
             raise InvalidConfigError("step() before reset(): call reset() first")
-        if not self.action_space.contains(action):
+        # a plain int in range passes at once; anything else is judged by the space
+        if not ((type(action) is int and 0 <= action < len(self.actions))
+                or self.action_space.contains(action)):
             raise InvalidConfigError(
                 f"action {action!r} is not in Discrete({len(self.actions)})")
         index = int(action)
@@ -317,23 +319,34 @@ class HookDisentangleEnv(gymnasium.Env):
 
     # -- observation ------------------------------------------------------------------------
     def _observation(self) -> np.ndarray:
-        scene = self.scene
-        keypoints = scene.keypoints()  # (n, k, 3) (all hooks of a task share k)
-        quats = _canonical(scene.hook_quaternions())  # (n, 4)
-        tip_pos, tip_quat = self.gripper.tip_pose()
+        # Built as one list of Python floats (a few dozen values, after every step) and cast
+        # once; every value is the double the array form computed before its float32 cast.
+        scene, gripper, grasped = self.scene, self.gripper, self._grasped
+        n = scene.n_hooks
+        poses = scene.data.qpos[scene.hook_qpos_idx]  # (n, 7): position, quaternion
+        keypoints = scene.keypoints_at(poses[:, :3], poses[:, 3:])  # (n, k, 3) (all hooks of a task share k)
+        tip_pos, tip_quat = gripper.tip_pose()
         if self.observation == "world":
-            onehot = np.zeros(scene.n_hooks)
-            onehot[self._grasped] = 1.0
+            order = list(range(n))
         else:  # egocentric: grasped hook first, keypoints relative to the tip
-            order = [self._grasped] + [i for i in range(scene.n_hooks) if i != self._grasped]
+            order = [grasped] + [i for i in range(n) if i != grasped]
             keypoints = keypoints[order] - tip_pos
-            quats = quats[order]
-            onehot = np.zeros(0)
-        per_hook = np.concatenate([keypoints.reshape(scene.n_hooks, -1), quats], axis=1)
-        obs = np.concatenate([per_hook.ravel(), tip_pos, _canonical(tip_quat),
-                              [self.gripper.finger_width()], onehot]).astype(np.float32)
-        obs = np.nan_to_num(obs, nan=0.0, posinf=_POS_BOUND, neginf=-_POS_BOUND)
-        return np.clip(obs, self._obs_low, self._obs_high)
+        per_hook = keypoints.reshape(n, -1).tolist()  # (n, 3k) in the order of ``order``
+        quats = poses[:, 3:].tolist()
+        values: list[float] = []
+        for row, i in zip(per_hook, order, strict=True):
+            values += row
+            values += _canonical(quats[i])
+        values += tip_pos.tolist()
+        values += _canonical(tip_quat.tolist())
+        values.append(gripper.finger_width())
+        if self.observation == "world":
+            values += [1.0 if i == grasped else 0.0 for i in range(n)]
+        obs = np.array(values, dtype=np.float32)
+        if not np.isfinite(obs).all():  # (nan_to_num leaves finite values as they are)
+            obs = np.nan_to_num(obs, nan=0.0, posinf=_POS_BOUND, neginf=-_POS_BOUND)
+        # np.clip's arithmetic (no NaN is left) without its Python wrapper
+        return np.minimum(np.maximum(obs, self._obs_low, out=obs), self._obs_high, out=obs)
 
     # -- rendering --------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

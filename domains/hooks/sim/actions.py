@@ -120,14 +120,18 @@ class CartesianActions(ActionSpace):
         self.angle = math.radians(angle_deg)
         self.names = tuple(f"{s}{a}" for a in ("x", "y", "z") for s in "+-") + tuple(
             f"{s}r{a}" for a in ("x", "y", "z") for s in "+-")
+        # per action, computed once: the world offset (translations) or the rotation
+        # quaternion about the tip's own axis (rotations)
+        axes = np.eye(3)
+        self._moves = [(1.0 if i % 2 == 0 else -1.0) * self.distance * axes[i // 2] for i in range(6)]
+        self._turns = [axis_angle_quat(axes[i // 2], (1.0 if i % 2 == 0 else -1.0) * self.angle)
+                       for i in range(6)]
 
     def target(self, index: int, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i = self.check_index(index)
-        axis = np.eye(3)[(i % 6) // 2]
-        sign = 1.0 if i % 2 == 0 else -1.0
         if i < 6:
-            return np.asarray(pos, dtype=float) + sign * self.distance * axis, np.asarray(quat, dtype=float)
-        return np.asarray(pos, dtype=float), _quat_mul(quat, axis_angle_quat(axis, sign * self.angle))
+            return np.asarray(pos, dtype=float) + self._moves[i], np.asarray(quat, dtype=float)
+        return np.asarray(pos, dtype=float), _quat_mul(quat, self._turns[i - 6])
 
 
 class HemisphereActions(ActionSpace):
@@ -194,10 +198,36 @@ def _lowest_point_offset(gripper: Gripper, quat: np.ndarray) -> float:
     return lowest
 
 
+def _lowest_point_estimate(gripper: Gripper, quat: np.ndarray) -> float:
+    """:func:`_lowest_point_offset` by fewer, larger array operations (rounding differs; it
+    agrees to ~1e-17 m): the corner z of a box with centre c, axes R and half-sizes h at
+    orientation ``quat`` is ``u . (c - base) +- sum_k |h_k (R^T u)_k|`` for the world
+    direction ``u = R_base R(quat)^T e_z``."""
+    data, base, ids = gripper.data, gripper.base_body, gripper.geom_ids
+    flat = np.empty(9)
+    mujoco.mju_quat2Mat(flat, quat)
+    u = data.xmat[base].reshape(3, 3) @ flat[6:9]  # (3,)
+    centre_z = (data.geom_xpos[ids] - data.xpos[base]) @ u  # (g,)
+    along_axes = u @ data.geom_xmat[ids].reshape(-1, 3, 3)  # (g, 3): R^T u per geom
+    half_extent = np.add.reduce(np.abs(along_axes * gripper.model.geom_size[ids]), axis=1)  # (g,)
+    return min(0.0, float(np.minimum.reduce(centre_z - half_extent)))
+
+
+_CLAMP_MARGIN = 1e-9
+"""m: how far above the estimated floor a target must be for the clamp to be inactive for
+certain (the estimate and the exact offset differ by rounding, ~1e-17 m)."""
+
+
 def clamp_above_plate(gripper: Gripper, pos: np.ndarray, quat: np.ndarray,
                       clearance: float) -> np.ndarray:
-    """``pos`` raised (if needed) so no gripper box is below ``PLATE_TOP_Z + clearance``."""
+    """``pos`` raised (if needed) so no gripper box is below ``PLATE_TOP_Z + clearance``.
+
+    A target clearly above the floor is returned as it is, after a cheap estimate of the
+    lowest point; only a target near or below it needs the exact offset, whose rounding sets
+    the raised height (the trajectory is bitwise that of always computing it)."""
     pos = np.array(pos, dtype=float)
+    if pos[2] > PLATE_TOP_Z + clearance - _lowest_point_estimate(gripper, quat) + _CLAMP_MARGIN:
+        return pos
     floor = PLATE_TOP_Z + clearance - _lowest_point_offset(gripper, quat)
     pos[2] = max(pos[2], floor)
     return pos

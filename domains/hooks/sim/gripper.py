@@ -32,6 +32,7 @@ Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is p
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -190,7 +191,8 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
     else:
         theta = np.arccos(dot)
         out = (np.sin((1.0 - s) * theta)[:, None] * q0 + np.sin(s * theta)[:, None] * q1) / np.sin(theta)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    # np.linalg.norm's arithmetic (sqrt of add.reduce of x * x) without its Python wrapper
+    return out / np.sqrt(np.add.reduce(out * out, axis=1, keepdims=True))
 
 
 def interpolate_poses(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray,
@@ -206,6 +208,17 @@ def interpolate_poses(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.nda
 def _smoothstep(t: np.ndarray) -> np.ndarray:
     """s(t) = 3 t^2 - 2 t^3: zero velocity at both ends of a motion."""
     return t * t * (3.0 - 2.0 * t)
+
+
+@functools.lru_cache(maxsize=64)
+def _chunk_schedule(n_steps: int, chunk: int) -> tuple[tuple[int, ...], np.ndarray]:
+    """Of a drive of ``n_steps`` in chunks of ``chunk``: the steps done after each chunk (m,)
+    and the smoothstep fraction of the motion there (m,), read-only (a motion repeats the
+    same few budgets, so they are computed once)."""
+    ends = np.minimum(np.arange(chunk, n_steps + chunk, chunk), n_steps)  # (m,) steps done
+    profile = _smoothstep(ends / n_steps)  # (m,) smoothstep of the fraction after each chunk
+    profile.flags.writeable = False
+    return tuple(ends.tolist()), profile
 
 
 class Gripper:
@@ -329,56 +342,82 @@ class Gripper:
             raise InvalidConfigError(f"n_steps must be >= 0, got {n_steps}")
         if n_steps == 0:
             return 0
-        chunk = self.config.chunk_steps
-        ends = np.minimum(np.arange(chunk, n_steps + chunk, chunk), n_steps)  # (m,) steps done
-        t = ends / n_steps  # (m,) fraction after each chunk
+        ends, profile = _chunk_schedule(n_steps, self.config.chunk_steps)
         mocap_path = None
         if pos is not None or quat is not None:
             p0, q0 = self.target_pose()
             p1 = p0 if pos is None else np.asarray(pos, dtype=float)
-            q1 = q0 if quat is None else np.asarray(quat, dtype=float) / np.linalg.norm(quat)
-            mocap_path = interpolate_poses(p0, q0, p1, q1, _smoothstep(t))
+            if quat is None:
+                q1 = q0
+            else:  # np.linalg.norm's arithmetic (sqrt of x.dot(x)) without its wrapper
+                q1 = np.asarray(quat, dtype=float)
+                q1 = q1 / math.sqrt(q1.dot(q1))
+            mocap_path = interpolate_poses(p0, q0, p1, q1, profile)
         finger_path = None
         if finger is not None:
             f0 = self.finger_command()
             fs = n_steps if finger_steps is None else max(1, finger_steps)
-            finger_path = f0 + np.minimum(ends / fs, 1.0) * (float(finger) - f0)  # (m,)
-        # the loop body does nothing but set controls and step: chunked mj_step runs in C.
-        # Row views of MjData's fixed-size arrays are made once (each ``data.<field>`` access
-        # builds a new array object): they read and write the same memory, so the values, and
-        # the trajectory, are those of indexing ``data`` every time.
+            finger_path = f0 + np.minimum(np.asarray(ends) / fs, 1.0) * (float(finger) - f0)  # (m,)
+        # The loop body sets controls, steps, and checks the motion in plain Python floats.
+        # Between two chunked ``mj_step`` calls (which run in C and evict the interpreter's
+        # caches) every numpy call costs several microseconds, so the checks read each array
+        # once (``tolist``) and do their few multiplications on floats. Row views of MjData's
+        # fixed-size arrays are made once (each ``data.<field>`` access builds a new array
+        # object): they read and write the same memory, so the states, and the trajectory, are
+        # those of indexing ``data`` every time (tests/hooks/test_drive_bitwise.py).
         model, data, (a0, a1) = self.model, self.data, self.actuators
         mocap_pos, mocap_quat = data.mocap_pos[self.mocap_id], data.mocap_quat[self.mocap_id]  # (3,), (4,)
         tip_pos, base_quat = data.site_xpos[self.tip_site], data.xquat[self.base_body]  # (3,), (4,)
         ctrl = data.ctrl
-        path_pos, path_quat = mocap_path if mocap_path is not None else (None, None)
+        # per chunk: the target rows written to the mocap, and the same values as floats
+        moves: list[tuple[np.ndarray, np.ndarray, list[float], list[float]]] | None = None
+        if mocap_path is not None:
+            moves = list(zip(mocap_path[0], mocap_path[1], mocap_path[0].tolist(),
+                             mocap_path[1].tolist(), strict=True))
+        goal_pos, goal_quat = mocap_pos.tolist(), mocap_quat.tolist()
         fingers = finger_path.tolist() if finger_path is not None else None
         step = mujoco.mj_step
-        max_lag2 = self.config.max_position_lag ** 2
-        min_cos = math.cos(self.config.max_rotation_lag / 2.0)
+        cfg = self.config
+        max_lag2 = cfg.max_position_lag ** 2
+        min_cos = math.cos(cfg.max_rotation_lag / 2.0)
+        max_force, max_torque = cfg.max_force, cfg.max_torque
+        weld_rows_first = self._weld_only
         self.blocked = False
         done = 0
-        back_pos, back_quat = tip_pos.copy(), base_quat.copy()
-        for k, end in enumerate(ends.tolist()):
-            if path_pos is not None:
-                mocap_pos[:] = path_pos[k]
-                mocap_quat[:] = path_quat[k]
+        back_pos, back_quat = tip_pos.tolist(), base_quat.tolist()
+        for k, end in enumerate(ends):
+            if moves is not None:
+                row_pos, row_quat, goal_pos, goal_quat = moves[k]
+                mocap_pos[:] = row_pos
+                mocap_quat[:] = row_quat
             if fingers is not None:
                 ctrl[a0] = ctrl[a1] = fingers[k]
             step(model, data, end - done)
             done = end
-            lag = tip_pos - mocap_pos
-            cos_half = abs(float(base_quat @ mocap_quat))
-            if (float(lag @ lag) > max_lag2 or cos_half < min_cos
-                    or self._weld_overloaded()):
+            # blocked: the tip lags its target by more than max_position_lag, or the base's
+            # orientation by more than max_rotation_lag (cos of half the angle, |<q, q'>|), or
+            # the weld's force or torque exceeds its limit (see weld_wrench)
+            tx, ty, tz = tip_pos.tolist()
+            qw, qx, qy, qz = base_quat.tolist()
+            dx, dy, dz = tx - goal_pos[0], ty - goal_pos[1], tz - goal_pos[2]
+            blocked = (dx * dx + dy * dy + dz * dz > max_lag2
+                       or abs(qw * goal_quat[0] + qx * goal_quat[1] + qy * goal_quat[2]
+                              + qz * goal_quat[3]) < min_cos)
+            if not blocked:
+                if weld_rows_first and data.ne == 6:
+                    f0, f1, f2, f3, f4, f5 = data.efc_force[:6].tolist()
+                    blocked = (math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) > max_force
+                               or math.sqrt(f3 * f3 + f4 * f4 + f5 * f5) > max_torque)
+                else:
+                    blocked = self._weld_overloaded()
+            if blocked:
                 mocap_pos[:] = back_pos
                 mocap_quat[:] = back_quat
                 self.blocked = True
                 break
             if stop is not None and stop():
                 break
-            back_pos[:] = tip_pos
-            back_quat[:] = base_quat
+            back_pos, back_quat = [tx, ty, tz], [qw, qx, qy, qz]
         return done
 
     def weld_wrench(self) -> tuple[float, float]:

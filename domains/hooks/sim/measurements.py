@@ -30,6 +30,7 @@ The episode outcome is defined from these readings (docs/reference.md, *Workspac
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -60,6 +61,8 @@ WORKSPACE_MAX_HEIGHT = 0.3
 """The tip rising more than this above the plate top is out of the workspace (m)."""
 MAX_PENETRATION = 0.008
 """A contact deeper than this (m; more than half a 14 mm bar) counts as unstable physics."""
+_NUMBER = operator.attrgetter("number")  # a warning's counter
+
 UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -95,18 +98,27 @@ class Movement:
 def movement(before: HookPoses, after: HookPoses, grasped: int | None) -> Movement:
     """NGOM of the hooks other than ``grasped`` (all hooks if None); zeros if there are none."""
     n = before.positions.shape[0]
-    keep = np.ones(n, dtype=bool)
-    if grasped is not None:
-        keep[grasped] = False
-    if not keep.any():
+    keep = [i for i in range(n) if i != grasped]
+    if not keep:
         return Movement(0.0, 0.0, 0.0)
-    dp = after.positions[keep] - before.positions[keep]  # (m, 3)
-    q0, q1 = before.quaternions[keep], after.quaternions[keep]  # (m, 4)
-    cos_half = np.clip(np.abs(np.sum(q0 * q1, axis=1)), 0.0, 1.0)  # (m,)
-    angle = 2.0 * np.arccos(cos_half)  # (m,)
-    combined = np.linalg.norm(np.concatenate([dp, q1 - q0], axis=1), axis=1)  # (m,)
-    return Movement(float(np.linalg.norm(dp, axis=1).mean()), float(angle.mean()),
-                    float(combined.mean()))
+    # On Python floats (this runs after every action, on a few hooks), in the order of the
+    # array form it replaces: per hook, sums of squares left to right, then the mean over
+    # hooks (tests/hooks/test_measurements.py checks the two agree bitwise).
+    p0, p1 = before.positions.tolist(), after.positions.tolist()
+    q0, q1 = before.quaternions.tolist(), after.quaternions.tolist()
+    translation = rotation = paper = 0.0
+    for i in keep:
+        (x0, y0, z0), (x1, y1, z1) = p0[i], p1[i]
+        (a0, a1, a2, a3), (b0, b1, b2, b3) = q0[i], q1[i]
+        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+        e0, e1, e2, e3 = b0 - a0, b1 - a1, b2 - a2, b3 - a3
+        cos_half = min(max(abs(a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3), 0.0), 1.0)
+        squared = dx * dx + dy * dy + dz * dz
+        translation += math.sqrt(squared)
+        rotation += 2.0 * math.acos(cos_half)
+        paper += math.sqrt(squared + e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+    m = len(keep)
+    return Movement(translation / m, rotation / m, paper / m)
 
 
 class HookMeasurements:
@@ -125,6 +137,7 @@ class HookMeasurements:
         self._n = scene.n_hooks
         self._model = model
         self._data = scene.data
+        self._warnings = [scene.data.warning[w] for w in UNSTABLE_WARNINGS]  # views of the counters
 
     # -- gripper -----------------------------------------------------------------------------
     def finger_width(self) -> float:
@@ -183,18 +196,20 @@ class HookMeasurements:
         with anything else (the paper's "exist and only exist" rule)."""
         if not self.holds():
             return False
-        owners = self.contact_owners()
-        left, right = self._finger_touches(owners)
-        if left[hook] == 0 or right[hook] == 0:
-            return False
-        gripper_side = owners <= _LEFT  # (ncon, 2): left, right or other gripper geom
-        hook_side = owners == hook
-        involves_hook = hook_side.any(axis=1)
-        involves_gripper = gripper_side.any(axis=1)
-        hook_with_gripper = (hook_side[:, 0] & gripper_side[:, 1]) | (hook_side[:, 1] & gripper_side[:, 0])
-        gripper_self = gripper_side.all(axis=1)
-        clean = np.where(involves_hook | involves_gripper, hook_with_gripper | gripper_self, True)
-        return bool(clean.all())
+        # one pass over the contacts on Python ints (this runs after every episode):
+        # every contact that involves the hook or a gripper geom must be hook-gripper or
+        # gripper-gripper, and the hook must touch both fingers
+        touches_left = touches_right = False
+        for a, b in self.contact_owners().tolist():
+            a_gripper, b_gripper = a <= _LEFT, b <= _LEFT
+            if (a == hook or b == hook or a_gripper or b_gripper) and not (
+                    (a == hook and b_gripper) or (b == hook and a_gripper) or (a_gripper and b_gripper)):
+                return False
+            if (a == hook and b == _LEFT) or (b == hook and a == _LEFT):
+                touches_left = True
+            if (a == hook and b == _RIGHT) or (b == hook and a == _RIGHT):
+                touches_right = True
+        return touches_left and touches_right
 
     # -- hooks -------------------------------------------------------------------------------
     def hook_poses(self) -> HookPoses:
@@ -204,36 +219,41 @@ class HookMeasurements:
     # -- physics health ----------------------------------------------------------------------
     def warning_counts(self) -> tuple[int, ...]:
         """The counters of :data:`UNSTABLE_WARNINGS` (a baseline for :meth:`unstable`)."""
-        return tuple(int(self._data.warning[w].number) for w in UNSTABLE_WARNINGS)
+        return tuple(map(_NUMBER, self._warnings))
 
     def unstable(self, baseline: tuple[int, ...]) -> bool:
         """A new instability warning since ``baseline``, non-finite state, or a contact
         deeper than ``MAX_PENETRATION``."""
         if self.warning_counts() != baseline:
             return True
-        d = self._data
-        if not (math.isfinite(float(d.qpos.sum())) and math.isfinite(float(d.qvel.sum()))
-                and math.isfinite(float(d.qacc.sum()))):
+        d, total = self._data, np.add.reduce
+        if not (math.isfinite(float(total(d.qpos))) and math.isfinite(float(total(d.qvel)))
+                and math.isfinite(float(total(d.qacc)))):
             return True
-        return bool(d.ncon and d.contact.dist.min() < -MAX_PENETRATION)
+        return bool(d.ncon and np.minimum.reduce(d.contact.dist) < -MAX_PENETRATION)
 
     def stop_predicate(self, baseline: tuple[int, ...]) -> Callable[[], bool]:
-        """A cheap check for the motion controller: dropped, or a new instability warning, or
-        non-finite ``qacc`` (evaluated between physics chunks)."""
+        """A cheap check for the motion controller, evaluated between physics chunks: dropped,
+        or a new instability warning.
+
+        Non-finite accelerations need no test of their own here: ``mj_step`` checks ``qacc``
+        after computing it (``mj_checkAcc``: any NaN, inf or |x| > 1e10), and a bad one raises
+        ``mjWARN_BADQACC`` (one of :data:`UNSTABLE_WARNINGS`) and resets the state, so the
+        ``qacc`` it leaves is finite. :meth:`unstable` still checks it after each motion.
+        """
         data, gripper = self._data, self.gripper
-        warnings = [data.warning[w] for w in UNSTABLE_WARNINGS]
+        warnings, number, before = self._warnings, _NUMBER, tuple(baseline)
         lo, hi = DROP_WIDTH
-        # views made once (it runs after every control chunk); the same sums as
-        # Gripper.finger_width and ndarray.sum, so the same decisions
-        qpos, qacc, add = data.qpos, data.qacc, np.add.reduce
+        # views made once (it runs after every control chunk); the same double additions as
+        # Gripper.finger_width, on Python floats, so the same decisions
+        item = data.qpos.item
         (left, right), pad = gripper.finger_qpos, 2.0 * gripper.config.pad_half_size[1]
+        left, right = int(left), int(right)
 
         def stop() -> bool:
-            w = float(qpos[left] + qpos[right] + pad)
+            w = item(left) + item(right) + pad
             if not lo <= w <= hi:
                 return True
-            if tuple(x.number for x in warnings) != baseline:
-                return True
-            return not math.isfinite(float(add(qacc)))
+            return tuple(map(number, warnings)) != before  # the counts, read in C
 
         return stop

@@ -20,6 +20,7 @@ World geoms are in ``geometry.WORLD_GROUP``. Keypoint sites are in site group 4 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -213,13 +214,31 @@ def build_spec(
 
 
 def quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    """Rotation matrices of unit quaternions (w, x, y, z): (..., 4) -> (..., 3, 3)."""
-    w, x, y, z = np.moveaxis(np.asarray(quat, dtype=np.float64), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    """Rotation matrices of unit quaternions (w, x, y, z): (..., 4) -> (..., 3, 3).
+
+    A few quaternions (every step's observation: one per hook) are done on Python floats,
+    more as arrays; each entry is the same double operations either way, so the results are
+    bitwise the same (tests/hooks/test_scene.py)."""
+    q = np.asarray(quat, dtype=np.float64)
+    if q.ndim == 2 and q.shape[0] <= _FEW_QUATERNIONS and q.shape[1] == 4:
+        rows = [_quat_rows(w, x, y, z) for w, x, y, z in q.tolist()]
+        return np.array(rows, dtype=np.float64).reshape(q.shape[0], 3, 3)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    out = np.empty((*q.shape[:-1], 3, 3))
+    for (i, j), entry in zip(_ENTRIES, _quat_rows(w, x, y, z), strict=True):
+        out[..., i, j] = entry
+    return out
+
+
+_FEW_QUATERNIONS = 32
+_ENTRIES = [(i, j) for i in range(3) for j in range(3)]
+
+
+def _quat_rows(w: Any, x: Any, y: Any, z: Any) -> list[Any]:
+    """The nine entries of R(q), row by row, of floats or of arrays alike."""
+    return [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
 
 
 class HookScene:
@@ -295,9 +314,13 @@ class HookScene:
 
         p_world = p_hook + R(q_hook) p_local.
         """
-        rot = quat_to_mat(self.hook_quaternions())  # (n, 3, 3)
-        return self.hook_positions()[:, None, :] + np.einsum(
-            "nij,nkj->nki", rot, self._keypoints_local)
+        return self.keypoints_at(self.hook_positions(), self.hook_quaternions())
+
+    def keypoints_at(self, positions: np.ndarray, quaternions: np.ndarray) -> np.ndarray:
+        """Keypoints of every hook at the given poses, positions (n, 3) and unit quaternions
+        (n, 4): (n, k, 3), as :meth:`keypoints` computes them."""
+        rot = quat_to_mat(quaternions)  # (n, 3, 3)
+        return positions[:, None, :] + np.einsum("nij,nkj->nki", rot, self._keypoints_local)
 
     def set_hook_poses(self, pos: np.ndarray, quat: np.ndarray, *, forward: bool = True) -> None:
         """Place every hook (positions (n, 3), quaternions (n, 4), normalised here), zero their
