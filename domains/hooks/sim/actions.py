@@ -199,23 +199,31 @@ def _lowest_point_offset(gripper: Gripper, quat: np.ndarray) -> float:
 
 
 def _lowest_point_estimate(gripper: Gripper, quat: np.ndarray) -> float:
-    """:func:`_lowest_point_offset` by fewer, larger array operations (rounding differs; it
-    agrees to ~1e-17 m): the corner z of a box with centre c, axes R and half-sizes h at
+    """:func:`_lowest_point_offset` on Python floats, arranged differently (rounding differs;
+    it agrees to ~1e-16 m): the corner z of a box with centre c, axes R and half-sizes h at
     orientation ``quat`` is ``u . (c - base) +- sum_k |h_k (R^T u)_k|`` for the world
     direction ``u = R_base R(quat)^T e_z``."""
     data, base, ids = gripper.data, gripper.base_body, gripper.geom_ids
-    flat = np.empty(9)
-    mujoco.mju_quat2Mat(flat, quat)
-    u = data.xmat[base].reshape(3, 3) @ flat[6:9]  # (3,)
-    centre_z = (data.geom_xpos[ids] - data.xpos[base]) @ u  # (g,)
-    along_axes = u @ data.geom_xmat[ids].reshape(-1, 3, 3)  # (g, 3): R^T u per geom
-    half_extent = np.add.reduce(np.abs(along_axes * gripper.model.geom_size[ids]), axis=1)  # (g,)
-    return min(0.0, float(np.minimum.reduce(centre_z - half_extent)))
+    w, x, y, z = np.asarray(quat, dtype=float).tolist()
+    r0, r1, r2 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)  # R(quat)'s last row
+    b = data.xmat[base].tolist()
+    u0, u1, u2 = (b[0] * r0 + b[1] * r1 + b[2] * r2, b[3] * r0 + b[4] * r1 + b[5] * r2,
+                  b[6] * r0 + b[7] * r1 + b[8] * r2)
+    bx, by, bz = data.xpos[base].tolist()
+    lowest = 0.0
+    for (cx, cy, cz), m, (h0, h1, h2) in zip(data.geom_xpos[ids].tolist(), data.geom_xmat[ids].tolist(),
+                                             gripper.model.geom_size[ids].tolist(), strict=True):
+        low = ((cx - bx) * u0 + (cy - by) * u1 + (cz - bz) * u2
+               - abs(h0 * (m[0] * u0 + m[3] * u1 + m[6] * u2))
+               - abs(h1 * (m[1] * u0 + m[4] * u1 + m[7] * u2))
+               - abs(h2 * (m[2] * u0 + m[5] * u1 + m[8] * u2)))
+        lowest = min(lowest, low)
+    return lowest
 
 
 _CLAMP_MARGIN = 1e-9
 """m: how far above the estimated floor a target must be for the clamp to be inactive for
-certain (the estimate and the exact offset differ by rounding, ~1e-17 m)."""
+certain (the estimate and the exact offset differ by rounding, ~1e-16 m)."""
 
 
 def clamp_above_plate(gripper: Gripper, pos: np.ndarray, quat: np.ndarray,

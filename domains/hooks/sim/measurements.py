@@ -61,8 +61,6 @@ WORKSPACE_MAX_HEIGHT = 0.3
 """The tip rising more than this above the plate top is out of the workspace (m)."""
 MAX_PENETRATION = 0.008
 """A contact deeper than this (m; more than half a 14 mm bar) counts as unstable physics."""
-_NUMBER = operator.attrgetter("number")  # a warning's counter
-
 UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -70,6 +68,8 @@ UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_CONTACTFULL,
     mujoco.mjtWarning.mjWARN_CNSTRFULL,
 )
+_PICK_UNSTABLE = operator.itemgetter(*[int(w) for w in UNSTABLE_WARNINGS])
+"""the counts of :data:`UNSTABLE_WARNINGS` (a tuple: there are several) out of all counts"""
 
 # owner codes of geoms that are not hooks (hooks own codes 0 .. n-1)
 _WORLD, _LEFT, _RIGHT, _GRIPPER = -1, -2, -3, -4
@@ -137,7 +137,7 @@ class HookMeasurements:
         self._n = scene.n_hooks
         self._model = model
         self._data = scene.data
-        self._warnings = [scene.data.warning[w] for w in UNSTABLE_WARNINGS]  # views of the counters
+        self._warning_numbers = scene.data.warning.number  # (mjNWARNING,) a view of every counter
 
     # -- gripper -----------------------------------------------------------------------------
     def finger_width(self) -> float:
@@ -219,7 +219,7 @@ class HookMeasurements:
     # -- physics health ----------------------------------------------------------------------
     def warning_counts(self) -> tuple[int, ...]:
         """The counters of :data:`UNSTABLE_WARNINGS` (a baseline for :meth:`unstable`)."""
-        return tuple(map(_NUMBER, self._warnings))
+        return _PICK_UNSTABLE(self._warning_numbers.tolist())
 
     def unstable(self, baseline: tuple[int, ...]) -> bool:
         """A new instability warning since ``baseline``, non-finite state, or a contact
@@ -242,7 +242,7 @@ class HookMeasurements:
         ``qacc`` it leaves is finite. :meth:`unstable` still checks it after each motion.
         """
         data, gripper = self._data, self.gripper
-        warnings, number, before = self._warnings, _NUMBER, tuple(baseline)
+        counts, pick, before = self._warning_numbers.tolist, _PICK_UNSTABLE, tuple(baseline)
         lo, hi = DROP_WIDTH
         # views made once (it runs after every control chunk); the same double additions as
         # Gripper.finger_width, on Python floats, so the same decisions
@@ -254,6 +254,6 @@ class HookMeasurements:
             w = item(left) + item(right) + pad
             if not lo <= w <= hi:
                 return True
-            return tuple(map(number, warnings)) != before  # the counts, read in C
+            return pick(counts()) != before  # the counts, read in C
 
         return stop
