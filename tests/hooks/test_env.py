@@ -212,3 +212,19 @@ def test_egocentric_observation_is_the_world_one_seen_from_the_tip():
             np.testing.assert_array_equal(e_hooks[slot, 3 * k:], w_hooks[hook, 3 * k:])
     with pytest.raises(InvalidConfigError, match="observation must be one of"):
         HookDisentangleEnv("2C", observation="tip")
+
+
+def test_a_second_automatic_reset_is_still_unstable():
+    """MuJoCo's automatic reset after a bad acceleration zeroes every warning counter and then
+    counts its own: the second one in an env's life must not pass as stable physics."""
+    env = HookDisentangleEnv(task="2C")
+    try:
+        env.reset(seed=0)
+        start = env.current_start
+        for _ in range(2):
+            env.reset(options={"start": start})
+            env.scene.data.qfrc_applied[0] = np.nan  # the first chunk computes a NaN qacc
+            _, reward, terminated, _, info = env.step(0)
+            assert info["unstable"] and terminated and reward == 0.0
+    finally:
+        env.close()

@@ -127,7 +127,7 @@ class HookRolloutSimulator:
                 f"{self._scene.scene_id}")
         obs, _ = self.env.reset(seed=self._seed, options={"start": action.start})
         self._hook = int(action.start.hook)
-        self._baseline = self.env.measure.warning_counts()
+        self._baseline = self.env.measure.watch_warnings()
         self._outcome = {"success": 0.0, "drop": 0.0, "ngom": 0.0, "ngom_rotation": 0.0, "unstable": 0.0,
                          "out_of_workspace": 0.0}
         self._phase = "running"

@@ -149,7 +149,7 @@ class StabilityTest:
         hook = meas.grasped_hook()
         if hook is None or not meas.holds():
             return StabilityResult("grasp", hook, None, None, steps)
-        baseline = meas.warning_counts()
+        baseline = meas.watch_warnings()
         target, tquat = gripper.target_pose()
         steps += move_to(gripper, target + np.array([0.0, 0.0, cfg.lift_height]), tquat,
                          cfg.lift_steps, cfg.lift_hold_steps, clearance=cfg.plate_clearance,
@@ -161,7 +161,7 @@ class StabilityTest:
     def motion(self, post_grasp_state: np.ndarray, hook: int, index: int) -> tuple[bool, int]:
         """CM action ``index`` from ``post_grasp_state``: (hook still held, physics steps)."""
         self.restore(post_grasp_state)
-        baseline = self.measurements.warning_counts()
+        baseline = self.measurements.watch_warnings()
         steps = execute(self.actions, index, self.gripper, self._motion,
                         stop=self.measurements.stop_predicate(baseline))
         return self._held(hook, baseline), steps

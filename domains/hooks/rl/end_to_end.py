@@ -188,7 +188,7 @@ class EndToEndHookEnv(HookDisentangleEnv):
         self.scene.set_state(np.asarray(start.state, dtype=np.float64))
         height = self._place_gripper()
         self._t = 0
-        self._baseline = self.measure.warning_counts()
+        self._baseline = self.measure.watch_warnings()
         self._scene_start = start
         self._held = self._held_hook()
         info = {"held_hook": -1 if self._held is None else self._held, "start_source": start.source,

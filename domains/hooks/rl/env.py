@@ -241,7 +241,7 @@ class HookDisentangleEnv(gymnasium.Env):
         mujoco.mj_forward(self.scene.model, self.scene.data)
         self._grasped = int(start.hook)
         self._t = 0
-        self._baseline = self.measure.warning_counts()
+        self._baseline = self.measure.watch_warnings()
         self._start = start
         info = {"grasped_hook": self._grasped, "start_source": start.source,
                 "start_attempts": attempts, **start.meta}

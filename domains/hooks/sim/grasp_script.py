@@ -125,7 +125,7 @@ def scripted_grasp(scene: HookScene, gripper: Gripper, hook: int,
             continue
         grasped = scene.get_state()
         if cfg.test_lift > 0.0:
-            baseline = meas.warning_counts()
+            baseline = meas.watch_warnings()
             steps += lift(gripper, cfg.test_lift, motion, stop=meas.stop_predicate(baseline))
             ok = meas.holds() and meas.grasped_hook() == hook and not meas.unstable(baseline)
             scene.set_state(grasped)

@@ -68,7 +68,8 @@ UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_CONTACTFULL,
     mujoco.mjtWarning.mjWARN_CNSTRFULL,
 )
-_PICK_UNSTABLE = operator.itemgetter(*[int(w) for w in UNSTABLE_WARNINGS])
+_UNSTABLE_INDEX = [int(w) for w in UNSTABLE_WARNINGS]
+_PICK_UNSTABLE = operator.itemgetter(*_UNSTABLE_INDEX)
 """the counts of :data:`UNSTABLE_WARNINGS` (a tuple: there are several) out of all counts"""
 
 # owner codes of geoms that are not hooks (hooks own codes 0 .. n-1)
@@ -218,8 +219,20 @@ class HookMeasurements:
 
     # -- physics health ----------------------------------------------------------------------
     def warning_counts(self) -> tuple[int, ...]:
-        """The counters of :data:`UNSTABLE_WARNINGS` (a baseline for :meth:`unstable`)."""
+        """The counters of :data:`UNSTABLE_WARNINGS`, as they are."""
         return _PICK_UNSTABLE(self._warning_numbers.tolist())
+
+    def watch_warnings(self) -> tuple[int, ...]:
+        """Zero the counters of :data:`UNSTABLE_WARNINGS` and return them: the baseline for
+        :meth:`unstable` and :meth:`stop_predicate` from here on.
+
+        Zeroed because MuJoCo's automatic reset after a bad ``qpos``, ``qvel`` or ``qacc``
+        (``mj_resetData``) sets every counter to zero and then the one it raises to 1: from a
+        baseline in which that warning had counted once and nothing else had, the counters
+        after the reset would equal the baseline and the instability would pass unseen.
+        """
+        self._warning_numbers[_UNSTABLE_INDEX] = 0
+        return self.warning_counts()
 
     def unstable(self, baseline: tuple[int, ...]) -> bool:
         """A new instability warning since ``baseline``, non-finite state, or a contact
