@@ -9,6 +9,7 @@ Messages name the offending value and what was expected.
 from __future__ import annotations
 
 __all__ = [
+    "AgentMismatchWarning",
     "HookDomainError",
     "InvalidConfigError",
     "RenderingUnavailableError",
@@ -43,3 +44,8 @@ class TangleGenerationError(HookDomainError, RuntimeError):
 
 class RenderingUnavailableError(HookDomainError, RuntimeError):
     """An OpenGL rendering context could not be created (and no fallback applies)."""
+
+
+class AgentMismatchWarning(UserWarning):
+    """A trained agent is rolled out in an environment that differs from its training one in a
+    way that is allowed (an experiment may want it) but changes what its outcomes mean."""

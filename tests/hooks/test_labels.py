@@ -212,3 +212,35 @@ def test_run_config_gripper_changes_the_train_fingerprint_only_when_set():
     assert RunConfig(**weak.model_dump(mode="json")) == weak  # config.json round trip
     with pytest.raises(InvalidConfigError, match="not GripperConfig fields"):
         RunConfig(gripper={"grip": 1.0})
+
+
+def test_an_agent_rolled_out_with_another_gripper_is_warned_about(tmp_path):
+    """Rollouts of a trained agent with another gripper than its training one are allowed (a
+    transfer experiment) but warned about; with its own gripper, and for a baseline, not."""
+    import warnings
+
+    from domains.hooks.errors import AgentMismatchWarning
+    from domains.hooks.experiments.labels import agent_gripper, run_rollouts
+    from domains.hooks.experiments.pipeline import agent_policy_path
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    _root, summary = tiny_run()
+    folder, config = summary.folder, tiny_config()
+    agent = str(agent_policy_path(folder, config, "CM"))
+    assert agent_gripper(agent) == {}  # the tiny run trains with the default gripper
+
+    def job(policy: str, gripper: tuple = (), agent_path: str | None = agent) -> RolloutJob:
+        return RolloutJob(tags_path=str(folder.tags), task=config.task, policy=policy, slm_lift_height=0.15,
+                          max_actions=config.label.max_actions, n_rollouts=1, seed=0, agent_path=agent_path,
+                          gripper=gripper)
+
+    results = []
+    weak = (("grip_force", 6.0),)
+    with pytest.warns(AgentMismatchWarning, match="default gripper.*'grip_force': 6.0"):
+        run_rollouts([(job("CM", weak), [0]), (job("CM", weak), [1])], lambda k, r: results.append(k),
+                     progress=False)
+    assert sorted(results) == [0, 1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", AgentMismatchWarning)
+        run_rollouts([(job("CM"), [0])], lambda k, r: None, progress=False)
+        run_rollouts([(job("SLM", weak, None), [0])], lambda k, r: None, progress=False)

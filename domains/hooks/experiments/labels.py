@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import os
 import shutil
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.errors import DatasetError
-from domains.hooks.errors import InvalidConfigError
+from domains.hooks.errors import AgentMismatchWarning, InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.protocol import map_inputs
 from domains.hooks.grasping.split import SPLITS, assign_splits
@@ -114,19 +115,47 @@ class RolloutJob:
 
 
 @functools.lru_cache(maxsize=64)
-def _agent_observation(path: str, mtime_ns: int) -> str:
+def _agent_meta(path: str, mtime_ns: int) -> dict[str, Any]:
     from domains.hooks.rl.agent import DQNPolicy
 
-    return str(DQNPolicy.load(path).meta.get("observation", "world"))
+    return DQNPolicy.load(path).meta
 
 
-def agent_observation(agent_path: str) -> str:
-    """The observation a trained agent's ``policy.npz`` was trained on (cached per file version)."""
+def _read_agent_meta(agent_path: str) -> dict[str, Any]:
+    """A trained agent's ``policy.npz`` meta (cached per file version)."""
     try:
         mtime = Path(agent_path).stat().st_mtime_ns
     except OSError as err:
         raise InvalidConfigError(f"cannot read the agent {agent_path!r}: {err}") from err
-    return _agent_observation(str(agent_path), mtime)
+    return _agent_meta(str(agent_path), mtime)
+
+
+def agent_observation(agent_path: str) -> str:
+    """The observation a trained agent's ``policy.npz`` was trained on."""
+    return str(_read_agent_meta(agent_path).get("observation", "world"))
+
+
+def agent_gripper(agent_path: str) -> dict[str, Any]:
+    """The GripperConfig overrides a trained agent was trained with, as its meta holds them
+    (JSON: tuples as lists); ``{}`` for the default gripper (and agents older than the option)."""
+    return dict(_read_agent_meta(agent_path).get("gripper", {}))
+
+
+def warn_on_other_gripper(job: RolloutJob) -> None:
+    """Warn (:class:`~domains.hooks.errors.AgentMismatchWarning`) when ``job`` rolls a trained
+    agent out with another gripper than the one it was trained with: allowed, as a transfer
+    experiment, but its outcomes are then not those of the agent's own setting."""
+    if job.agent_path is None:
+        return
+    trained = agent_gripper(job.agent_path)
+    if trained != job.gripper_overrides:
+        def describe(overrides: dict[str, Any]) -> str:
+            return f"the overrides {overrides}" if overrides else "the default gripper"
+
+        warnings.warn(
+            f"the agent {job.agent_path!r} was trained with {describe(trained)}, and these rollouts "
+            f"use {describe(job.gripper_overrides)}: its outcomes measure a transfer to another gripper",
+            AgentMismatchWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)
@@ -219,6 +248,8 @@ def run_rollouts(
     tasks = {RolloutTask.of(job) for job, _ in work}
     if len(tasks) > 1:
         raise InvalidConfigError(f"one run_rollouts call serves one TAG dataset and environment, got {sorted(map(str, tasks))}")
+    for job in dict.fromkeys(job for job, _ in work):  # each distinct job once, in order
+        warn_on_other_gripper(job)
     for k, result in imap(tasks.pop(), work, options, weight=lambda it: len(it[1]) * it[0].n_rollouts,
                           progress=progress, desc=desc, unit="rollout"):
         on_chunk(k, result)
