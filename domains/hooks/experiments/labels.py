@@ -100,7 +100,9 @@ class RolloutJob:
     @property
     def gripper_overrides(self) -> dict[str, Any]:
         """``gripper`` as JSON would hold it (a dict, tuples as lists): what the labels record."""
-        return {k: list(v) if isinstance(v, tuple | list) else v for k, v in self.gripper}
+        from domains.hooks.rl.hook_training import gripper_json
+
+        return gripper_json(self.gripper)
 
     @property
     def action_space(self) -> str:

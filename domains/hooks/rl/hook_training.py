@@ -28,7 +28,7 @@ Agent folders: ``runs/NAME/agents/<ACTIONS>-s<SEED>/`` (``config.json``, ``check
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -103,6 +103,13 @@ def gripper_items(overrides: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
     return tuple((k, tuple(v) if isinstance(v, list | tuple) else v) for k, v in sorted(overrides.items()))
 
 
+def gripper_json(overrides: Mapping[str, Any] | Iterable[tuple[str, Any]]) -> dict[str, Any]:
+    """``overrides`` (a mapping, or :func:`gripper_items`) as JSON holds them, in their order,
+    sequences as lists: what an agent's meta and a labels file record."""
+    pairs = overrides.items() if isinstance(overrides, Mapping) else overrides
+    return {k: list(v) if isinstance(v, tuple | list) else v for k, v in pairs}
+
+
 def hook_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, float]:
     """success (after the final lift), drop, out of workspace, unstable, NGOM (m: the episode's
     mean translation of the other hooks, its actions and the lift summed), of one episode."""
@@ -172,8 +179,7 @@ def train_hook_agent(
     finally:
         probe.close()
     meta = {"task": task, "actions": actions, "max_actions": max_actions, "observation": observation,
-            "policy_name": actions, **({"gripper": {k: (list(v) if isinstance(v, tuple) else v)
-                                                    for k, v in grip.items()}} if grip else {}),
+            "policy_name": actions, **({"gripper": gripper_json(grip)} if grip else {}),
             "tags": str(tags), "title": f"double DQN, {task}, {actions} actions, seed {config.seed}",
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
