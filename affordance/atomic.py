@@ -4,8 +4,9 @@ Each writer creates the parent folders, writes to a temporary file in the destin
 (``.<name>.<random>.tmp``, so the final rename stays on one file system), flushes and fsyncs
 it, and moves it into place with ``os.replace``. The file gets the permissions a plain
 ``open(path, "w")`` would give it: those of the file it replaces, or ``0o666`` less the
-process's umask for a new one (``mkstemp`` alone would leave every result readable by its
-owner only). On any exception the temporary file is removed and the destination is left
+process's umask for a new one (the temporary file is created with ``0o666`` and the kernel
+applies the umask; ``mkstemp`` would leave every result readable by its owner only, and
+reading the umask means setting it, a race with other threads). On any exception the temporary file is removed and the destination is left
 untouched. A path that cannot be written (a parent that is
 a file, a directory at the path, no permission, a full disk) raises
 :class:`~affordance.errors.PersistenceError`, which is also an ``OSError``, naming the path.
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -27,18 +28,23 @@ from affordance.errors import InvalidInputError, PersistenceError
 __all__ = ["write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 
-def _new_file_mode() -> int:
-    """``0o666`` less the umask: the mode ``open(path, "w")`` gives a new file."""
-    umask = os.umask(0o022)  # the only portable way to read it is to set it ...
-    os.umask(umask)  # ... and put it back at once
-    return 0o666 & ~umask
+_TEMP_ATTEMPTS = 100
+_TEMP_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_CLOEXEC", 0)
 
 
-def _mode_for(target: Path) -> int:
-    try:
-        return target.stat().st_mode & 0o7777  # replacing a file keeps its permissions
-    except OSError:
-        return _new_file_mode()
+def _create_temp(folder: Path, name: str) -> tuple[int, str]:
+    """A new ``.<name>.<random>.tmp`` in ``folder``, open for writing: (fd, path).
+
+    Created with mode ``0o666``, which the kernel reduces by the umask exactly as for
+    ``open(path, "w")``: no need to read the umask (which only setting it can do, a race with
+    other threads)."""
+    for _ in range(_TEMP_ATTEMPTS):
+        tmp = folder / f".{name}.{secrets.token_hex(8)}.tmp"
+        try:
+            return os.open(tmp, _TEMP_FLAGS, 0o666), str(tmp)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name for {name!r} in {str(folder)!r} after {_TEMP_ATTEMPTS} tries")
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
@@ -56,12 +62,17 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
         raise PersistenceError(f"cannot write {where}: it is a directory")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        fd, tmp = _create_temp(target.parent, target.name)
     except OSError as exc:
         raise PersistenceError(f"cannot write {where}: {exc}") from exc
     try:
         if hasattr(os, "fchmod"):  # POSIX; Windows has no permission bits to set
-            os.fchmod(fd, _mode_for(target))
+            try:
+                mode = target.stat().st_mode & 0o7777  # replacing a file keeps its permissions
+            except OSError:
+                mode = None  # a new file keeps the mode it was created with
+            if mode is not None:
+                os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

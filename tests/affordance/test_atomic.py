@@ -130,3 +130,28 @@ def test_permissions_are_those_open_would_give(tmp_path: Path) -> None:
         assert (tmp_path / "new.txt").read_text() == "y"
     finally:
         os.umask(old)
+
+
+def test_writes_never_touch_the_process_umask(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The umask is process-wide: setting it to read it would race with other threads'
+    file creation. New files get their mode from the kernel, as with ``open``."""
+    def no_umask(mask: int) -> int:
+        raise AssertionError("os.umask was called")
+
+    monkeypatch.setattr(os, "umask", no_umask)
+    write_text_atomic(tmp_path / "a.txt", "x")
+    write_text_atomic(tmp_path / "a.txt", "y")  # and when replacing
+    assert (tmp_path / "a.txt").read_text() == "y"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]  # no temporary file is left
+
+
+def test_a_taken_temporary_name_is_skipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Temporary names are created exclusively: one that exists already is never reused."""
+    import secrets
+
+    names = iter(["aaaa", "aaaa", "bbbb"])
+    monkeypatch.setattr(secrets, "token_hex", lambda n: next(names))
+    (tmp_path / ".out.txt.aaaa.tmp").write_text("someone else's")
+    write_text_atomic(tmp_path / "out.txt", "mine")
+    assert (tmp_path / "out.txt").read_text() == "mine"
+    assert (tmp_path / ".out.txt.aaaa.tmp").read_text() == "someone else's"
