@@ -257,3 +257,24 @@ def test_paired_scene_bootstrap_centres_on_the_mean_difference_and_widens_with_c
     assert (hi_c - lo_c) > 2.0 * (hi_s - lo_s)  # whole scenes moving together: far less evidence
     with pytest.raises(InvalidConfigError, match="equal, non-empty"):
         paired_scene_bootstrap(scenes, spread[:-1], 0.95)
+
+
+def test_a_pooled_guarantee_is_bounded_by_its_weakest_accepting_agent():
+    """Pooled over agents, each with its own threshold: the validation rate counts every
+    accepted episode; the bound is the smallest bound among the agents that accept anything,
+    holding jointly with 1 - k (1 - confidence) over those k agents."""
+    from domains.hooks.experiments.evaluation import pooled_guarantee_bound
+
+    def agent(threshold, accepted, rate, bound):
+        return {"threshold": threshold, "validation_accepted": accepted, "validation_rate": rate,
+                "validation_lower_bound": bound}
+
+    got = pooled_guarantee_bound([agent(0.7, 100, 0.90, 0.84), agent(None, 0, None, None),
+                                  agent(0.6, 50, 0.86, 0.78)], 0.95)
+    assert got["validation_rate"] == pytest.approx((90 + 43) / 150)
+    assert got["validation_lower_bound"] == 0.78  # the weaker of the two accepting agents
+    assert got["joint_confidence"] == pytest.approx(0.90)  # two agents, 5 % each
+    nothing = pooled_guarantee_bound([agent(None, 0, None, None)] * 3, 0.95)
+    assert nothing == {"validation_rate": None, "validation_lower_bound": None, "joint_confidence": None}
+    many = pooled_guarantee_bound([agent(0.5, 10, 1.0, 0.7)] * 30, 0.95)  # 30 x 5 % > 1: no joint claim
+    assert many["joint_confidence"] == 0.0

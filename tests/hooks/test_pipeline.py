@@ -225,6 +225,11 @@ def test_several_agent_seeds_are_trained_labelled_and_pooled(tmp_path):
         assert [x["executed"] for x in p["per_agent"]] == [a["executed"], b["executed"]]
         for k in ("executed", "successes", "drops", "success_pct", "discarded_pct"):  # seed 0 = the one-seed run
             assert a[k] == ref_cases[name][k], (name, k)
+    for name, p in pooled.items():  # a pooled guarantee case carries the pooled validation bound
+        if "guarantee" in p and p.get("pooled_over") == "agent seeds":
+            bounds = [own[(agent, name)]["guarantee"]["validation_lower_bound"] for agent in p["agents"]
+                      if own[(agent, name)]["guarantee"]["validation_accepted"]]
+            assert p["guarantee"]["validation_lower_bound"] == (min(bounds) if bounds else None), name
     assert (folder.evaluation / "outcomes-CM.1.npz").exists()
     report = (folder.report / "report.md").read_text()
     assert "Each training seed's agent alone" in report and "CM.1 (seed" in report

@@ -38,6 +38,7 @@ as independent, is narrower than the evidence warrants when outcomes cluster by 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from statistics import NormalDist
 from typing import Any
@@ -243,6 +244,27 @@ def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, co
                             min_accepted=min(min_accepted, scores.size))
 
 
+def pooled_guarantee_bound(agents: Sequence[dict[str, Any]], confidence: float) -> dict[str, Any]:
+    """The validation figures of a guarantee case pooled over agents, each filtered by its own
+    threshold (``agents``: each one's ``guarantee`` entry).
+
+    ``validation_rate``: success among every accepted validation episode of every agent.
+    ``validation_lower_bound``: the smallest bound of the agents that accept anything. Each
+    agent's bound holds with probability ``confidence``; when all of them hold, every agent's
+    rate is at least its bound, so any mix of their accepted episodes (the validation's, the
+    test's) succeeds at least as often as the smallest: with probability at least
+    ``joint_confidence`` = 1 - k (1 - confidence) over the k agents (the union bound). None
+    when no agent accepts anything."""
+    accepting = [g for g in agents if g["validation_accepted"] and g["validation_lower_bound"] is not None]
+    if not accepting:
+        return {"validation_rate": None, "validation_lower_bound": None, "joint_confidence": None}
+    accepted = sum(g["validation_accepted"] for g in accepting)
+    successes = sum(g["validation_rate"] * g["validation_accepted"] for g in accepting)
+    return {"validation_rate": successes / accepted,
+            "validation_lower_bound": min(g["validation_lower_bound"] for g in accepting),
+            "joint_confidence": round(max(0.0, 1.0 - len(accepting) * (1.0 - confidence)), 12)}
+
+
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
                       config: RunConfig, out: Path, workers: int | ExecutorOptions = 1,
                       progress: bool = True,
@@ -314,7 +336,7 @@ def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], conf
                                  "threshold": [g["threshold"] for g in gs],
                                  "validation_episodes": sum(g["validation_episodes"] for g in gs),
                                  "validation_accepted": sum(g["validation_accepted"] for g in gs),
-                                 "validation_rate": None, "validation_lower_bound": None,
+                                 **pooled_guarantee_bound(gs, first["guarantee"]["confidence"]),
                                  "met_on_test": None if case["success_pct"] is None
                                  else case["success_pct"] >= 100.0 * first["guarantee"]["target"]}
         pooled.append(case)

@@ -107,7 +107,10 @@ def _guarantee_table(cases: list[dict[str, Any]]) -> str:
         else:
             thr = "none passed" if g["threshold"] is None else f"{g['threshold']:.3f}"
         met = {True: "yes", False: "NO", None: "(nothing accepted)"}[g["met_on_test"]]
-        lines.append(f"| {c['name']} | {g['target']:g} | {g['confidence']:g} | {thr} | {g['validation_accepted']} / "
+        conf = f"{g['confidence']:g}"
+        if g.get("joint_confidence") is not None:  # pooled: the smallest agent bound holds jointly
+            conf += f" each, {g['joint_confidence']:g} jointly"
+        lines.append(f"| {c['name']} | {g['target']:g} | {conf} | {thr} | {g['validation_accepted']} / "
                      f"{g['validation_episodes']}, {_f(g['validation_lower_bound'], 3)} | {_f(c['success_pct'])}"
                      f"{_ci(c['success_ci'])} | {_f(c['discarded_pct'])} | {met} |")
     return "\n".join(lines) + "\n"
