@@ -289,16 +289,17 @@ def test_movement_on_floats_is_bitwise_the_array_formula():
 
 
 def test_clamp_estimate_never_skips_a_raise():
-    """Random orientations and targets within a millimetre of the floor: the clamp raises
-    exactly as the exact offset says, and the estimate is within 1e-15 m of it."""
+    """Random orientations (unit or not, as a caller may pass them) and targets within a
+    millimetre of the floor: the clamp raises exactly as the exact offset says, and the
+    estimate is within 1e-15 m of it."""
     env = HookDisentangleEnv(task="2C")
     try:
         env.reset(seed=0)
         gripper = env.gripper
         rng = np.random.default_rng(5)
-        for _ in range(200):
+        for trial in range(300):
             quat = rng.standard_normal(4)
-            quat /= np.linalg.norm(quat)
+            quat *= (1.0 if trial % 3 else rng.uniform(0.5, 2.0)) / np.linalg.norm(quat)  # and not unit
             exact = _lowest_point_offset(gripper, quat)
             assert abs(_lowest_point_estimate(gripper, quat) - exact) < 1e-15
             pos = np.array([0.0, 0.0, PLATE_TOP_Z + 0.001 - exact + rng.uniform(-1e-3, 1e-3)])

@@ -205,7 +205,8 @@ def _lowest_point_estimate(gripper: Gripper, quat: np.ndarray) -> float:
     direction ``u = R_base R(quat)^T e_z``."""
     data, base, ids = gripper.data, gripper.base_body, gripper.geom_ids
     w, x, y, z = np.asarray(quat, dtype=float).tolist()
-    r0, r1, r2 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)  # R(quat)'s last row
+    # the last row of mju_quat2Mat(quat), as MuJoCo forms it (for any norm, like the exact offset)
+    r0, r1, r2 = 2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z
     b = data.xmat[base].tolist()
     u0, u1, u2 = (b[0] * r0 + b[1] * r1 + b[2] * r2, b[3] * r0 + b[4] * r1 + b[5] * r2,
                   b[6] * r0 + b[7] * r1 + b[8] * r2)
