@@ -326,3 +326,28 @@ def test_stop_catches_a_non_finite_acceleration_through_its_warning():
         assert env.measure.unstable(env._baseline)
     finally:
         env.close()
+
+
+def test_success_on_ints_is_the_array_rule_on_random_contact_tables(monkeypatch):
+    """Random contact tables (hooks 0-2, world, left, right and other gripper geoms): the
+    one-pass rule decides as the array form did, and both kinds of answer occur."""
+    env = HookDisentangleEnv(task="3C")
+    try:
+        meas = env.measure
+        monkeypatch.setattr(meas, "holds", lambda: True)
+        rng = np.random.default_rng(6)
+        answers = set()
+        for trial in range(3000):
+            n = int(rng.integers(0, 7))
+            # mostly hook-finger contacts, so that clean grasps are common enough to compare
+            pool = np.array([0, 1, 2, -1, -2, -3, -4])
+            weights = np.array([4, 1, 1, 1, 3, 3, 1], dtype=float)
+            owners = rng.choice(pool, size=(n, 2), p=weights / weights.sum())
+            monkeypatch.setattr(meas, "contact_owners", lambda owners=owners: owners)
+            hook = int(rng.integers(0, 3))
+            got = meas.success(hook)
+            assert got == _reference_success(meas, hook), (trial, owners.tolist(), hook)
+            answers.add(got)
+        assert answers == {True, False}
+    finally:
+        env.close()
