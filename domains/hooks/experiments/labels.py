@@ -258,14 +258,14 @@ def run_rollouts(
 
 
 def _labels_dataset(table: TAGTable, job: RolloutJob, rows: np.ndarray, Y: np.ndarray, Y_std: np.ndarray,
-                    flags: dict[str, np.ndarray]) -> AffordanceDataset:
+                    flags: dict[str, np.ndarray], agent_sha256: str | None) -> AffordanceDataset:
     from domains.hooks.experiments.rollouts import EPISODE_FLAGS, HOOK_MEASUREMENTS
 
     meta = {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts, "splits": list(SPLITS),
             "agent": job.agent_path,
             "task": table.task, "tags_seed": table.dataset_seed, "estimator": "monte_carlo_mean",
             "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions,
-            "agent_sha256": _agent_digest(job),
+            "agent_sha256": agent_sha256,
             **({"gripper": job.gripper_overrides} if job.gripper else {})}
     extras = {"Y_std": Y_std, "row": rows.astype(np.int64), "split": table.splits[rows].astype(np.int64),
               "n_rollouts": np.full(rows.shape[0], job.n_rollouts, dtype=np.int64),
@@ -280,7 +280,7 @@ def _agent_digest(job: RolloutJob) -> str | None:
     return None if job.agent_path is None else hashlib.sha256(Path(job.agent_path).read_bytes()).hexdigest()
 
 
-def _earlier_labels(table: TAGTable, job: RolloutJob, out: Path) -> AffordanceDataset | None:
+def _earlier_labels(table: TAGTable, job: RolloutJob, out: Path, agent_sha256: str | None) -> AffordanceDataset | None:
     """The labels at ``out`` if they label rows ``0 .. m - 1`` of ``table`` (m >= 1: all of them,
     or a prefix when the collection has grown since, new shards appending rows) exactly as
     ``job`` would: the same inputs, scenes, splits, seed, rollouts, settings and agent weights
@@ -295,7 +295,7 @@ def _earlier_labels(table: TAGTable, job: RolloutJob, out: Path) -> AffordanceDa
     same = (0 < n <= len(table) and np.array_equal(ds.extras["row"], np.arange(n))
             and np.array_equal(ds.X, table.inputs[:n]) and np.array_equal(ds.groups, table.scene_ids[:n])
             and np.array_equal(ds.extras["split"], table.splits[:n])
-            and _same_settings(m, job, table.task, _agent_digest(job)))
+            and _same_settings(m, job, table.task, agent_sha256))
     return ds if same else None
 
 
@@ -327,12 +327,12 @@ def label_policy(
     rollout ``r`` of row ``i`` is seeded by ``(i, r)`` alone, so they are what a fresh labelling
     would give."""
     n = len(table)
-    prefix = _earlier_labels(table, job, out)
+    digest = _agent_digest(job)  # the agent's weights, hashed once for every check and chunk
+    prefix = _earlier_labels(table, job, out, digest)
     if prefix is not None and len(prefix) == n:  # an interrupted stage had written this policy's labels already
         return prefix
     parts = out.with_name(out.stem + ".parts")
     parts.mkdir(parents=True, exist_ok=True)
-    digest = _agent_digest(job)
     chunks = [np.arange(s, min(s + chunk_rows, n)) for s in range(0, n, chunk_rows)]
     done: dict[int, AffordanceDataset] = {}
     for k, rows in enumerate(chunks):
@@ -355,7 +355,7 @@ def label_policy(
     def keep(i: int, result: ChunkResult) -> None:
         k = todo[i]
         rows, Y, Y_std, flags = result
-        part = _labels_dataset(table, job, rows, Y, Y_std, flags)
+        part = _labels_dataset(table, job, rows, Y, Y_std, flags, digest)
         part.save(parts / f"part-{int(rows[0]):07d}-{int(rows[-1]):07d}.npz")
         done[k] = part
 
