@@ -261,9 +261,7 @@ class HookDisentangleEnv(gymnasium.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._start is None:
             raise InvalidConfigError("step() before reset(): call reset() first")
-        # a plain int in range passes at once; anything else is judged by the space
-        if not ((type(action) is int and 0 <= action < len(self.actions))
-                or self.action_space.contains(action)):
+        if not self.action_space.contains(action):
             raise InvalidConfigError(
                 f"action {action!r} is not in Discrete({len(self.actions)})")
         index = int(action)

@@ -396,7 +396,8 @@ class Gripper:
             done = end
             # blocked: the tip lags its target by more than max_position_lag, or the base's
             # orientation by more than max_rotation_lag (cos of half the angle, |<q, q'>|), or
-            # the weld's force or torque exceeds its limit (see weld_wrench). The sums round as
+            # the weld's force or torque exceeds its limit (weld_wrench's reading, inlined:
+            # a method call per chunk costs 0.5 % of env.step here). The sums round as
             # Python floats, where numpy's dot products may use fused multiply-adds: a
             # comparison could only differ within a rounding of its limit.
             tx, ty, tz = tip_pos.tolist()
