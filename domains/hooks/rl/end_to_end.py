@@ -49,7 +49,7 @@ from domains.hooks.sim.actions import MotionConfig, execute, lift
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.gripper import TOP_DOWN_QUAT, GripperConfig
-from domains.hooks.sim.measurements import UNSTABLE_WARNINGS, Movement, movement
+from domains.hooks.sim.measurements import Movement, movement
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
 __all__ = ["DEFAULT_GRASP_REWARD", "DEFAULT_START_HEIGHT", "END_TO_END_ACTIONS", "EndToEndHookEnv", "SceneStart"]
@@ -208,14 +208,13 @@ class EndToEndHookEnv(HookDisentangleEnv):
         return self.measure.grasped_hook() if self.measure.holds() else None
 
     def _unstable_stop(self) -> Callable[[], bool]:
-        """Stop a motion on a new instability warning or a non-finite qacc (not on the finger
-        width: an open gripper is not a drop here)."""
-        data, baseline = self.scene.data, self._baseline
-        warnings = [data.warning[w] for w in UNSTABLE_WARNINGS]
+        """Stop a motion on a new instability warning (not on the finger width: an open gripper
+        is not a drop here). A non-finite qacc always comes with one: see
+        :meth:`~domains.hooks.sim.measurements.HookMeasurements.stop_predicate`."""
+        counts, baseline = self.measure.warning_counts, self._baseline
 
         def stop() -> bool:
-            return (tuple(x.number for x in warnings) != baseline
-                    or not math.isfinite(float(data.qacc.sum())))
+            return counts() != baseline
 
         return stop
 
