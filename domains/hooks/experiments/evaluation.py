@@ -40,14 +40,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
 from affordance import AffordanceDataset
-from affordance.calibration import clopper_pearson_lower, clopper_pearson_upper
 from affordance.filters import PAPER_INTENTS, IntentFilter
+from affordance.statistics import (
+    binomial_interval,
+    cluster_bootstrap_rate,
+    cluster_bootstrap_ratio,
+    normal_quantile,
+    paired_cluster_bootstrap,
+)
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
@@ -57,19 +62,6 @@ from domains.hooks.rl.baselines import is_deterministic
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
            "scene_bootstrap_interval",
            "summarise_case"]
-
-
-def normal_quantile(level: float) -> float:
-    """The standard normal quantile z with P(Z <= z) = ``level`` (1.96 at 0.975)."""
-    return float(NormalDist().inv_cdf(level))
-
-
-def binomial_interval(k: int, n: int, confidence: float) -> tuple[float | None, float | None]:
-    """Two-sided exact (Clopper-Pearson) interval for k successes in n trials; None if n = 0."""
-    if n == 0:
-        return None, None
-    level = 0.5 + confidence / 2.0
-    return float(clopper_pearson_lower(k, n, level)), float(clopper_pearson_upper(k, n, level))
 
 
 def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
@@ -88,43 +80,29 @@ def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
 
 def _scene_ratio_interval(scenes: np.ndarray, numerator: np.ndarray, denominator: np.ndarray, confidence: float,
                           n_boot: int, seed: int, stream: tuple[int, ...] = ()) -> list[float]:
-    """Percentile interval (%) of sum(numerator) / sum(denominator) over the episodes of whole
-    scenes resampled with replacement (draws from ``SeedSequence([seed, n_scenes, *stream])``);
-    resamples whose denominator is 0 are skipped. (e,) per-episode inputs."""
-    ids, inv = np.unique(scenes, return_inverse=True)
-    k = np.bincount(inv, weights=numerator, minlength=ids.size)  # (S,) per scene
-    n = np.bincount(inv, weights=denominator, minlength=ids.size)  # (S,)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, ids.size, *stream]))
-    draw = rng.integers(0, ids.size, size=(n_boot, ids.size))  # (B, S) scene indices
-    kk, nn = k[draw].sum(axis=1), n[draw].sum(axis=1)
-    rates = kk[nn > 0] / nn[nn > 0]
-    lo, hi = np.quantile(rates, [0.5 - confidence / 2.0, 0.5 + confidence / 2.0])
-    return [100.0 * float(lo), 100.0 * float(hi)]
+    """:func:`affordance.statistics.cluster_bootstrap_ratio` over scenes, in %."""
+    lo, hi = cluster_bootstrap_ratio(scenes, numerator, denominator, confidence, n_boot, seed, stream)
+    return [100.0 * lo, 100.0 * hi]
 
 
 def scene_bootstrap_interval(scenes: np.ndarray, accept: np.ndarray, success: np.ndarray, confidence: float,
                              n_boot: int = 2000, seed: int = 0) -> list[float | None]:
-    """Percentile interval (%) of the success rate among accepted episodes when whole scenes are
-    resampled with replacement (a cluster bootstrap: TAGs of one scene share its tangle, so
-    they are not independent trials). ``scenes``, ``accept``, ``success``: (e,) per episode.
-    Resamples that accept nothing are skipped; [None, None] if no episode is accepted."""
-    scenes, accept, success = np.asarray(scenes), np.asarray(accept, dtype=bool), np.asarray(success, dtype=float)
-    if not accept.any():
-        return [None, None]
-    return list(_scene_ratio_interval(scenes, success * accept, accept.astype(float), confidence, n_boot, seed))
+    """:func:`affordance.statistics.cluster_bootstrap_rate` over scenes (TAGs of one scene share its
+    tangle, so they are not independent trials), in %; [None, None] if no episode is accepted."""
+    lo, hi = cluster_bootstrap_rate(scenes, accept, success, confidence, n_boot, seed)
+    return [None, None] if lo is None or hi is None else [100.0 * lo, 100.0 * hi]
 
 
 def paired_scene_bootstrap(scenes: np.ndarray, diff: np.ndarray, confidence: float, n_boot: int = 2000,
                            seed: int = 0) -> list[float]:
-    """Percentile interval (points, %) of the mean of a per-TAG difference ``diff`` (e.g. one
-    policy's success rate minus another's from the same TAGs) when whole scenes are resampled
-    with replacement. Pairing by TAG removes the between-TAG spread two separate intervals
-    carry; resampling scenes keeps the TAGs of one tangle together. (t,) inputs."""
+    """:func:`affordance.statistics.paired_cluster_bootstrap` of a per-TAG difference ``diff`` over
+    scenes, in points (%). (t,) inputs."""
     scenes, diff = np.asarray(scenes), np.asarray(diff, dtype=float)
     if diff.size == 0 or diff.shape != scenes.shape:
         raise InvalidConfigError(f"paired_scene_bootstrap needs equal, non-empty (t,) arrays, got "
                                  f"{scenes.shape} and {diff.shape}")
-    return _scene_ratio_interval(scenes, diff, np.ones(diff.size), confidence, n_boot, seed, stream=(1,))
+    lo, hi = paired_cluster_bootstrap(scenes, diff, confidence, n_boot, seed)
+    return [100.0 * lo, 100.0 * hi]
 
 
 _COUNT_KEYS = ("drawn", "executed", "discarded", "successes", "drops", "ngom_sum", "ngom_sq_sum",
