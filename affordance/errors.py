@@ -8,13 +8,15 @@ Messages name the offending value and what was expected.
 
 from __future__ import annotations
 
-from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
+import threading
+from typing import TYPE_CHECKING, Any
 
 __all__ = [
     "AffordanceError",
     "CheckFailedError",
     "DatasetError",
     "DatasetIntegrityError",
+    "FolderLockedError",
     "IncompatibleLayoutError",
     "InvalidInputError",
     "InvalidIntentError",
@@ -23,8 +25,12 @@ __all__ = [
     "NonFiniteError",
     "NotFittedError",
     "PersistenceError",
+    "RayStartError",
+    "RayUnavailableError",
     "ShapeError",
     "UnknownMeasurementError",
+    "WorkerFailedError",
+    "WorkerTimeoutError",
 ]
 
 
@@ -63,8 +69,37 @@ class MeasurementMismatchError(AffordanceError, ValueError):
     """Two objects that must agree on their measurements do not."""
 
 
-class NotFittedError(AffordanceError, _SklearnNotFittedError):
-    """A predictor was used before ``fit``. Also a scikit-learn ``NotFittedError``."""
+_NOT_FITTED_DOC = """A predictor was used before ``fit``. Also a scikit-learn ``NotFittedError``
+(so ``except sklearn.exceptions.NotFittedError`` and ``except ValueError`` catch it).
+
+The class is made on first access of ``affordance.errors.NotFittedError``, so that
+``import affordance`` does not import scikit-learn (about a second on a busy machine)."""
+
+if TYPE_CHECKING:
+    from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
+
+    class NotFittedError(AffordanceError, _SklearnNotFittedError):
+        """A predictor was used before ``fit``. Also a scikit-learn ``NotFittedError``."""
+
+_LAZY_LOCK = threading.Lock()
+
+
+def __getattr__(name: str) -> Any:
+    # PEP 562: ``NotFittedError`` derives from scikit-learn's, whose import is deferred to here
+    if name != "NotFittedError":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    with _LAZY_LOCK:
+        made = globals().get("NotFittedError")
+        if made is None:
+            from sklearn.exceptions import NotFittedError as sklearn_not_fitted
+
+            made = type(
+                "NotFittedError",
+                (AffordanceError, sklearn_not_fitted),
+                {"__doc__": _NOT_FITTED_DOC, "__module__": __name__, "__qualname__": "NotFittedError"},
+            )
+            globals()["NotFittedError"] = made
+    return made
 
 
 class PersistenceError(AffordanceError, OSError):
@@ -87,5 +122,30 @@ class IncompatibleLayoutError(DatasetIntegrityError):
     scikit-learn) does not read, e.g. trees written with another scikit-learn version."""
 
 
+class FolderLockedError(AffordanceError, RuntimeError):
+    """A folder is in use by another process (:class:`affordance.locking.FolderLock`); the
+    message names the holder's pid and host."""
+
+
 class CheckFailedError(AffordanceError, AssertionError):
     """A conformance check in :mod:`affordance.checks` found a violation."""
+
+
+class WorkerFailedError(AffordanceError, RuntimeError):
+    """A work item of :mod:`affordance.execution` lost its worker more often than the retry
+    limit allows (the worker was killed, ran out of memory, crashed in native code, or could
+    not start); the message names the item and what the last worker left (exit code, the end
+    of its error output)."""
+
+
+class WorkerTimeoutError(WorkerFailedError, TimeoutError):
+    """A work item of :mod:`affordance.execution` ran past its timeout on every attempt; each
+    time its worker was killed. Also a ``TimeoutError``."""
+
+
+class RayUnavailableError(AffordanceError, ImportError):
+    """The Ray backend was asked for but Ray is not installed (or cannot be imported)."""
+
+
+class RayStartError(AffordanceError, RuntimeError):
+    """Ray is installed but could not start a local instance or reach the cluster."""
