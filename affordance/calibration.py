@@ -73,6 +73,7 @@ __all__ = [
     "clopper_pearson_upper",
     "expected_calibration_error",
     "format_calibration_report",
+    "quantile_thresholds",
     "reliability_curve",
     "risk_coverage_curve",
 ]
@@ -295,6 +296,32 @@ class ThresholdResult:
         return s >= self.threshold if self.direction == "at_least" else s <= self.threshold
 
 
+def quantile_thresholds(scores: Any, n_thresholds: int = 100,
+                        direction: Literal["at_least", "at_most"] = "at_least") -> np.ndarray:
+    """Candidate thresholds at score quantiles, in testing order (strictest first).
+
+    For ``"at_least"`` (accept score >= t) the j-th threshold is the score of the
+    ceil(j n / n_thresholds)-th best row, j = 1..n_thresholds, so it accepts about j / n_thresholds
+    of the rows (ties enter together; repeated thresholds are dropped); ``"at_most"`` mirrors it
+    from the smallest scores. The grid depends on the scores only, never on the outcomes, as
+    fixed-sequence testing requires.
+
+    >>> quantile_thresholds([0.1, 0.9, 0.5, 0.7], n_thresholds=2).tolist()
+    [0.7, 0.1]
+    """
+    s = as_float_array(scores, "scores").reshape(-1)
+    if s.size == 0 or not np.isfinite(s).all():
+        raise InvalidInputError("scores must be a non-empty array of finite numbers")
+    n_thresholds = check_int(n_thresholds, "n_thresholds", minimum=1)
+    if direction not in ("at_least", "at_most"):
+        raise InvalidInputError(f"direction must be 'at_least' or 'at_most', got {direction!r}")
+    ordered = np.sort(s)[::-1] if direction == "at_least" else np.sort(s)  # best first
+    counts = np.ceil(np.arange(1, n_thresholds + 1) * s.size / n_thresholds).astype(np.int64)
+    grid = ordered[np.clip(counts, 1, s.size) - 1]
+    _, first = np.unique(grid, return_index=True)
+    return grid[np.sort(first)]
+
+
 def choose_threshold(
     p_hat_heldout: Any,
     outcomes_heldout: Any,
@@ -303,6 +330,7 @@ def choose_threshold(
     direction: Literal["at_least", "at_most"] = "at_least",
     thresholds: Sequence[float] | np.ndarray | None = None,
     min_accepted: int = 50,
+    n_thresholds: int = 100,
 ) -> ThresholdResult:
     """Acceptance threshold with a Clopper-Pearson guarantee, by fixed-sequence testing.
 
@@ -314,8 +342,13 @@ def choose_threshold(
         confidence: 1 - alpha, in (0, 1).
         direction: ``"at_least"`` accepts score >= t and returns the smallest passing t;
             ``"at_most"`` accepts score <= t and returns the largest passing t.
-        thresholds: the grid, fixed before looking at outcomes. Default: 1001 equally spaced
-            points over [0, 1] when the scores lie in [0, 1], else over [min, max] of the scores.
+        thresholds: the grid, fixed before looking at outcomes. Default
+            (:func:`quantile_thresholds`): ``n_thresholds`` score quantiles, the scores at which
+            1/n_thresholds, 2/n_thresholds, ... of the held-out rows are accepted, so each step of
+            the sequence adds about n / n_thresholds rows. (A dense fixed grid, e.g. 1,001 points
+            over [0, 1], adds a row or two per step near the target, and the first dip of the
+            bound ends the sequence: it accepted 66 rows where 100 points accepted 553.)
+        n_thresholds: size of the default quantile grid (ignored with ``thresholds``).
         min_accepted: the sequence starts at the first grid threshold (in testing order)
             accepting at least this many held-out rows (a few rows cannot pass the bound, and a
             failed first test would end the sequence).
@@ -336,9 +369,9 @@ def choose_threshold(
     target_rate = check_real(target_rate, "target_rate", low=0.0, high=1.0, low_open=True, high_open=True)
     confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
     min_accepted = check_int(min_accepted, "min_accepted", minimum=1)
+    n_thresholds = check_int(n_thresholds, "n_thresholds", minimum=1)
     if thresholds is None:
-        lo, hi = (0.0, 1.0) if (s.min() >= 0 and s.max() <= 1) else (float(s.min()), float(s.max()))
-        grid = np.linspace(lo, hi, 1001)
+        grid = np.sort(quantile_thresholds(s, n_thresholds, direction))
     else:
         grid = np.unique(as_float_array(thresholds, "thresholds").reshape(-1))
         if grid.size == 0 or not np.isfinite(grid).all():

@@ -5,6 +5,9 @@
   the paper's tables is ``n_discarded / n_drawn`` summed over episodes).
 - :func:`best_ranked` ranks a batch by the filter's score or by one predicted measurement.
 - :func:`pareto_front` keeps the predictions no other prediction dominates.
+
+These are the building blocks of the decision rules of :mod:`affordance.selection`, which use
+the same first-accepted, ranking-key and dominance helpers below over many states at once.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from affordance.filters.base import Filter, validate_features
 from affordance.filters.intent_filter import IntentFilter
 from affordance.measurements import Measurement, measurement_index
 
-__all__ = ["Selection", "Sense", "best_ranked", "first_accepted", "pareto_front"]
+__all__ = ["Selection", "Sense", "best_ranked", "first_accepted", "first_true", "measurement_key", "nondominated",
+           "pareto_front"]
 
 Sense = Literal["max", "min"]
 _ARRAY_BATCH = 1024
@@ -56,6 +60,23 @@ def _positive_int(name: str, value: int | None) -> int | None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise InvalidInputError(f"{name} must be a positive integer or None, got {value!r}")
     return int(value)
+
+
+def first_true(mask: np.ndarray) -> np.ndarray:
+    """Position of the first True along the last axis of ``mask`` (..., n), -1 where none is."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape[-1] == 0:
+        return np.full(mask.shape[:-1], -1, dtype=np.int64)
+    return np.where(mask.any(axis=-1), np.argmax(mask, axis=-1), -1).astype(np.int64)
+
+
+def measurement_key(Y: np.ndarray, measurements: Sequence[Measurement], by: str, sense: Sense | None) -> np.ndarray:
+    """``(n,)`` ranking key of predictions ``Y`` (n, m) by measurement ``by``: smaller is better
+    (``-y`` for ``sense="max"``, ``y`` for ``"min"``)."""
+    if sense not in ("max", "min"):
+        raise InvalidInputError(f"ranking by {by!r} needs sense='max' or 'min', got {sense!r}")
+    j = measurement_index(measurements, by)
+    return -Y[:, j] if sense == "max" else Y[:, j]
 
 
 def _mask(flt: Filter, X: np.ndarray) -> np.ndarray:
@@ -100,9 +121,9 @@ def first_accepted(
             X = X[:limit]
         step = batch or _ARRAY_BATCH
         for start in range(0, X.shape[0], step):
-            hits = np.flatnonzero(_mask(flt, X[start : start + step]))
-            if hits.size:
-                i = start + int(hits[0])
+            hit = int(first_true(_mask(flt, X[start : start + step])))
+            if hit >= 0:
+                i = start + hit
                 return Selection(index=i, candidate=X[i].copy(), n_drawn=i + 1)
         return Selection(index=None, candidate=None, n_drawn=X.shape[0])
     step = batch or 1
@@ -122,9 +143,8 @@ def first_accepted(
                 f"candidates must be 1-D feature rows of equal length, got shapes {[r.shape for r in rows]}"
             )
         X = validate_features(np.stack(rows))
-        hits = np.flatnonzero(_mask(flt, X))
-        if hits.size:
-            j = int(hits[0])
+        j = int(first_true(_mask(flt, X)))
+        if j >= 0:
             return Selection(index=drawn + j, candidate=X[j].copy(), n_drawn=drawn + j + 1)
         drawn += len(rows)
         if len(rows) < want:
@@ -167,9 +187,9 @@ def best_ranked(
     else:
         if sense not in ("max", "min"):
             raise InvalidInputError(f"ranking by {by!r} needs sense='max' or 'min', got {sense!r}")
-        j = measurement_index(flt.measurements, by)
+        measurement_index(flt.measurements, by)  # an unknown name fails before predicting
         Y = flt.predict(X)  # (n, m)
-        key = -Y[:, j] if sense == "max" else Y[:, j]
+        key = measurement_key(Y, flt.measurements, by, sense)
         # reuse the point predictions for the accept mask unless the metric reads samples
         scores = (flt.scores(X) if flt.metric.uses_samples
                   else flt.metric.distance(flt.intent, Y, flt.measurements))
@@ -220,12 +240,25 @@ def pareto_front(
         raise InvalidInputError("pareto_front needs at least one column with a sense")
     sign = np.array([-1.0 if s == "max" else 1.0 for s in dirs])
     Z = Y[:, cols] * sign  # (n, c), smaller is better everywhere
-    n = Z.shape[0]
-    front = np.ones(n, dtype=bool)
-    chunk = max(1, 2**20 // max(1, n * len(cols)))
-    for start in range(0, n, chunk):
-        zi = Z[start : start + chunk, None, :]  # (b, 1, c)
-        no_worse = np.all(Z[None, :, :] <= zi, axis=2)  # (b, n): j no worse than i everywhere
-        better = np.any(Z[None, :, :] < zi, axis=2)  # (b, n): j strictly better somewhere
-        front[start : start + chunk] = ~np.any(no_worse & better, axis=1)
+    return nondominated(Z[None])[0]
+
+
+def nondominated(Z: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Pareto fronts of many candidate sets at once: ``Z`` (b, n, c), smaller is better in
+    every column; ``valid`` (b, n) bool marks the candidates taking part (default all).
+
+    Returns ``(b, n)`` bool: True for a valid row that no valid row of its set dominates (no
+    worse in every column and strictly better in one). Identical rows do not dominate each other.
+    """
+    Z = np.asarray(Z, dtype=float)
+    b, n, c = Z.shape
+    ok = np.ones((b, n), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    front = ok.copy()
+    rows = max(1, 2**20 // max(1, b * n * c))  # candidates i compared per step, bounding memory
+    for start in range(0, n, rows):
+        zi = Z[:, start : start + rows, None, :]  # (b, r, 1, c)
+        no_worse = np.all(Z[:, None, :, :] <= zi, axis=3)  # (b, r, n): j no worse than i everywhere
+        better = np.any(Z[:, None, :, :] < zi, axis=3)  # (b, r, n): j strictly better somewhere
+        dominated = np.any(no_worse & better & ok[:, None, :], axis=2)  # (b, r)
+        front[:, start : start + rows] &= ~dominated
     return front

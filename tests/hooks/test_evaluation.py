@@ -165,7 +165,7 @@ def test_guarantee_threshold_counts_every_label_rollout_of_the_validation_scenes
     # the same answer as the chooser on the episodes spelled out by hand
     scores = np.repeat(Oracle().predict(X[val])[:, 0], r)
     outcomes = np.concatenate([[1.0] * w + [0.0] * (r - w) for w in wins[val]])
-    ref = choose_threshold(scores, outcomes, 0.8, confidence=0.9, min_accepted=30)
+    ref = choose_threshold(scores, outcomes, 0.8, confidence=0.9, min_accepted=30, thresholds=np.linspace(0, 1, 1001))
     assert g.threshold == ref.threshold and g.n_accepted == ref.n_accepted and g.n_events == ref.n_events
     assert g.threshold is not None and g.bound >= 0.8
     # and on the held-out rows the accepted TAGs' true rate clears the target
