@@ -1,11 +1,15 @@
 """Pickle-free archives: a zip of ``.npy`` arrays plus a JSON manifest, written atomically.
 
-Used by :mod:`affordance.data` (datasets) and :mod:`affordance.mlp` (fitted predictors). An
-archive is a plain zip file, readable by ``numpy.load(path, allow_pickle=False)`` for its
-arrays and by ``unzip -p path manifest.json`` for its manifest. The manifest records, for
-every array, its dtype, shape and the SHA-256 of its ``.npy`` bytes; :func:`read_archive`
-checks all three, so a truncated, bit-flipped or tampered archive raises
-:class:`~affordance.errors.DatasetIntegrityError` naming the file and the entry.
+Used by :mod:`affordance.data` (datasets), the predictors and, through
+:mod:`affordance.archive`, other packages. An archive is a plain zip file, readable by
+``numpy.load(path, allow_pickle=False)`` for its arrays and by ``unzip -p path manifest.json``
+for its manifest. The manifest records, for every array, its dtype, shape and the SHA-256 of
+its ``.npy`` bytes, and (archive version 2) its own digest ``manifest_sha256``, the SHA-256 of
+the canonical JSON of all its other keys (:func:`manifest_digest`). :func:`read_archive` checks
+all of them, so a truncated, bit-flipped or tampered archive, a hand-edited manifest included,
+raises :class:`~affordance.errors.DatasetIntegrityError` naming the file and what failed. The
+digest is an integrity check, not a signature: whoever rewrites a file on purpose can
+recompute it.
 
 Writes go through :func:`affordance.atomic.write_bytes_atomic` (temporary file in the
 destination folder, fsync, ``os.replace``), so a reader never sees a half-written archive.
@@ -25,6 +29,7 @@ import json
 import math
 import os
 import struct
+import warnings
 import zipfile
 import zlib
 from collections.abc import Mapping, Sequence
@@ -34,14 +39,16 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_bytes_atomic
-from affordance.errors import DatasetError, DatasetIntegrityError, InvalidInputError
+from affordance.errors import DatasetError, DatasetIntegrityError, InvalidInputError, LegacyArchiveWarning
 from affordance.measurements import Measurement
 
 __all__ = [
+    "ARCHIVE_VERSION",
     "MANIFEST_NAME",
     "json_dict",
     "json_int",
     "json_list",
+    "manifest_digest",
     "measurements_from_json",
     "measurements_to_json",
     "read_archive",
@@ -52,8 +59,26 @@ __all__ = [
 MANIFEST_NAME = "manifest.json"
 
 
+ARCHIVE_VERSION = 2
+"""The container's version: 2 puts the manifest under :data:`DIGEST_KEY`; 1 (no digest, the
+archives written before 2026-12-20) is still read, with a :class:`LegacyArchiveWarning`."""
+ARCHIVE_VERSION_KEY = "archive_version"
+DIGEST_KEY = "manifest_sha256"
+RESERVED_KEYS = ("arrays", ARCHIVE_VERSION_KEY, DIGEST_KEY)
+
+
 def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def manifest_digest(manifest: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON of ``manifest`` without its :data:`DIGEST_KEY`: keys
+    sorted, no whitespace, UTF-8, numbers as Python writes them. The digest is of the values,
+    not of the bytes on disk, so re-indenting the file (or re-zipping it) keeps it valid, while
+    any change of a key or a value does not. Raises ValueError/TypeError for non-JSON values."""
+    body = {k: v for k, v in manifest.items() if k != DIGEST_KEY}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+    return sha256_hex(text.encode())
 
 
 def _encode_float(x: float) -> float | str:
@@ -140,6 +165,15 @@ def _npy_bytes(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _member(name: str, method: int) -> zipfile.ZipInfo:
+    """A zip member with a fixed timestamp, so equal contents give equal bytes (the default
+    stamps the wall clock, and two runs of one job would differ)."""
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.compress_type = method
+    info.external_attr = 0o644 << 16
+    return info
+
+
 def write_archive(
     path: str | os.PathLike[str],
     manifest: Mapping[str, Any],
@@ -147,14 +181,20 @@ def write_archive(
     *,
     compress: bool = False,
 ) -> Path:
-    """Write ``arrays`` and ``manifest`` (plus per-array checksums) to ``path`` atomically.
+    """Write ``arrays`` and ``manifest`` (plus per-array checksums and the manifest's digest)
+    to ``path`` atomically.
 
-    The manifest gains an ``"arrays"`` entry: ``{name: {"dtype", "shape", "sha256"}}``.
-    Returns the path written.
+    The manifest gains an ``"arrays"`` entry, ``{name: {"dtype", "shape", "sha256"}}``,
+    ``"archive_version"`` (:data:`ARCHIVE_VERSION`) and ``"manifest_sha256"``, the SHA-256 of
+    the canonical JSON of everything else in it (:func:`manifest_digest`); these three keys are
+    reserved. Returns the path written.
     """
     path = Path(path)
     if path.is_dir():
         raise DatasetError(f"cannot write archive to {str(path)!r}: it is a directory")
+    reserved = sorted(set(manifest) & set(RESERVED_KEYS))
+    if reserved:
+        raise InvalidInputError(f"manifest keys {reserved} are reserved for the archive itself")
     blobs = {name: _npy_bytes(np.asarray(a)) for name, a in arrays.items()}
     full = dict(manifest)
     full["arrays"] = {
@@ -163,16 +203,18 @@ def write_archive(
                "sha256": sha256_hex(blob)}
         for name, blob in blobs.items()
     }
+    full[ARCHIVE_VERSION_KEY] = ARCHIVE_VERSION
     try:
+        full[DIGEST_KEY] = manifest_digest(full)
         manifest_bytes = json.dumps(full, indent=2, sort_keys=True, allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"manifest for {str(path)!r} is not JSON-serialisable: {exc}") from None
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=method) as zf:
-        zf.writestr(MANIFEST_NAME, manifest_bytes)
+        zf.writestr(_member(MANIFEST_NAME, method), manifest_bytes)
         for name, blob in blobs.items():
-            zf.writestr(f"{name}.npy", blob)
+            zf.writestr(_member(f"{name}.npy", method), blob)
     write_bytes_atomic(path, buf.getvalue())
     return path
 
@@ -231,7 +273,42 @@ def _manifest(zf: zipfile.ZipFile, names: set[str], where: str) -> dict[str, Any
         raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is corrupted: {type(exc).__name__}: {exc}") from None
     if not isinstance(manifest, dict):
         raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is not a JSON object")
-    return manifest
+    return _verify_digest(manifest, where)
+
+
+def _verify_digest(manifest: dict[str, Any], where: str) -> dict[str, Any]:
+    """``manifest`` without its archive keys once its digest matches; DatasetIntegrityError if
+    it does not; a :class:`LegacyArchiveWarning` for an archive of version 1 (no digest)."""
+    version = manifest.get(ARCHIVE_VERSION_KEY)
+    digest = manifest.get(DIGEST_KEY)
+    if version is None and digest is None:  # written before archive version 2
+        warnings.warn(
+            f"{where} was written by an earlier version of this library (archive version 1, no "
+            "manifest digest): its arrays are verified against their SHA-256, its manifest only "
+            "for consistency with them; load and save it again to add the digest",
+            LegacyArchiveWarning, stacklevel=4,
+        )
+        return manifest
+    if not isinstance(digest, str):
+        raise DatasetIntegrityError(
+            f"{where}: the manifest's {DIGEST_KEY!r} is missing or not a string (got {digest!r}); "
+            "the manifest was edited or damaged"
+        )
+    try:
+        actual = manifest_digest(manifest)
+    except (TypeError, ValueError) as exc:  # e.g. 1e999 parsed as infinity
+        raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} holds a value JSON cannot restate: {exc}") from None
+    if actual != digest:
+        raise DatasetIntegrityError(
+            f"{where}: {MANIFEST_NAME} does not match its {DIGEST_KEY} (the manifest was edited or "
+            "damaged after it was written; write the file again from its source)"
+        )
+    if isinstance(version, bool) or not isinstance(version, int) or version != ARCHIVE_VERSION:
+        if isinstance(version, int) and not isinstance(version, bool) and version > ARCHIVE_VERSION:
+            raise DatasetError(f"{where} has archive_version {version}; this library reads "
+                               f"archive versions 1 and {ARCHIVE_VERSION} (upgrade it)")
+        raise DatasetIntegrityError(f"{where}: archive_version must be {ARCHIVE_VERSION}, got {version!r}")
+    return {k: v for k, v in manifest.items() if k not in (ARCHIVE_VERSION_KEY, DIGEST_KEY)}
 
 
 def archive_format(path: str | os.PathLike[str]) -> str:
@@ -251,16 +328,23 @@ def read_archive(
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read and verify an archive written by :func:`write_archive`.
 
-    Checks, in order: the file exists; it is a complete zip; the manifest parses and names
-    ``expected_format`` at a supported ``format_version``; its ``"arrays"`` entry is well
-    formed; every array it lists is present, its SHA-256 matches, and its dtype and shape
+    Checks, in order: the file exists; it is a complete zip; the manifest parses, and its
+    ``manifest_sha256`` matches the canonical JSON of the rest of it (:func:`manifest_digest`);
+    it names ``expected_format`` at a supported ``format_version``; its ``"arrays"`` entry is
+    well formed; every array it lists is present, its SHA-256 matches, and its dtype and shape
     match the manifest. Zip entries carry a CRC-32, so a flipped byte anywhere in an entry
-    fails here too.
+    fails here too. An archive of version 1 (written before the manifest digest, with neither
+    ``archive_version`` nor ``manifest_sha256``) is read with a
+    :class:`~affordance.errors.LegacyArchiveWarning`: its arrays are verified as above, its
+    manifest only by the caller's consistency checks.
+
+    Returns the manifest as written (with ``"arrays"``, without the two archive keys) and the
+    arrays.
 
     Raises:
         DatasetError: the file is missing or not of the expected format/version.
-        DatasetIntegrityError: truncated, corrupted or tampered content (never a foreign
-            ``zlib.error``, ``KeyError``, ...).
+        DatasetIntegrityError: truncated, corrupted or tampered content, a manifest edited by
+            hand included (never a foreign ``zlib.error``, ``KeyError``, ...).
     """
     path = Path(path)
     where = repr(str(path))
