@@ -26,6 +26,7 @@ would. The root seed and the policy name are recorded in the dataset metadata.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
@@ -36,9 +37,40 @@ from tqdm.auto import tqdm
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, ShapeError, UnknownMeasurementError
 from affordance.measurements import Measurement, check_measurement_names
-from affordance.policies import BaselinePolicy
+from affordance.policies import BaselinePolicy, CallablePolicy
 
-__all__ = ["RolloutSimulator", "estimate_consequences", "rollout_outcome"]
+__all__ = ["RolloutSimulator", "as_policy", "estimate_consequences", "rollout_outcome"]
+
+PolicyLike = BaselinePolicy | Callable[..., Any]
+
+
+def _positional_arity(fn: Callable[..., Any]) -> int | None:
+    """How many positional arguments ``fn`` takes at most (None: any number or unknown)."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):  # some builtins have no signature
+        return None
+    if any(p.kind is p.VAR_POSITIONAL for p in params):
+        return None
+    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params)
+
+
+def as_policy(policy: PolicyLike) -> BaselinePolicy:
+    """A :class:`BaselinePolicy` for ``policy``: a policy is returned as it is; a bare callable
+    ``fn(observation, rng) -> action`` or ``fn(observation) -> action`` (one that takes a single
+    positional argument gets no generator) is wrapped in a :class:`CallablePolicy` named after
+    the function."""
+    if isinstance(policy, BaselinePolicy):
+        return policy
+    if not callable(policy):
+        raise InvalidInputError(
+            f"a policy must have name and act(observation, rng), or be a callable fn(observation, rng) -> action; "
+            f"got {type(policy).__name__}")
+    name = str(getattr(policy, "__qualname__", None) or getattr(policy, "__name__", None) or type(policy).__name__)
+    if _positional_arity(policy) == 1:
+        fn = policy
+        return CallablePolicy(lambda obs, rng: fn(obs), name=name)
+    return CallablePolicy(policy, name=name)
 
 
 @runtime_checkable
@@ -105,7 +137,7 @@ def _check_extras(outcome: Mapping[str, Any], names: Sequence[str], where: str) 
 
 def rollout_outcome(
     simulator: RolloutSimulator,
-    policy: BaselinePolicy,
+    policy: PolicyLike,
     state: Any,
     action: Any,
     measurements: Sequence[Measurement],
@@ -114,7 +146,7 @@ def rollout_outcome(
     where: str = "rollout",
 ) -> np.ndarray:
     """One rollout: restore ``state``, apply ``action``, follow ``policy`` until done; ``(m,)`` outcomes."""
-    return _check_outcome(_run_episode(simulator, policy, state, action, rng, max_policy_steps, where),
+    return _check_outcome(_run_episode(simulator, as_policy(policy), state, action, rng, max_policy_steps, where),
                           measurements, where)
 
 
@@ -139,7 +171,7 @@ def _run_episode(simulator: RolloutSimulator, policy: BaselinePolicy, state: Any
 
 def estimate_consequences(
     simulator: RolloutSimulator,
-    policy: BaselinePolicy,
+    policy: PolicyLike,
     states: Sequence[Any],
     actions: Sequence[Any],
     featurize: Callable[[Any, Any], Any],
@@ -157,7 +189,8 @@ def estimate_consequences(
 
     Args:
         simulator: a :class:`RolloutSimulator`.
-        policy: the baseline policy followed after the first action.
+        policy: the baseline policy followed after the first action: a :class:`BaselinePolicy`
+            or a bare callable (:func:`as_policy`).
         states, actions: equal-length sequences; row i is (states[i], actions[i]).
         featurize: ``featurize(state, action) -> (d,)`` feature vector, X's row i.
         measurements: the measurements to record (Y's columns).
@@ -184,6 +217,7 @@ def estimate_consequences(
             repeats a name, is a measurement, or is ``"Y_std"`` / ``"n_rollouts"``.
     """
     ms = check_measurement_names(measurements)
+    policy = as_policy(policy)
     if len(states) != len(actions):
         raise ShapeError(f"states and actions must have the same length, got {len(states)} and {len(actions)}")
     if len(states) == 0:
