@@ -22,20 +22,26 @@ Randomness: rollout r of the row with id i uses its own generator,
 per (row, rollout)). Row ids default to positions 0..n-1; passing ``row_ids`` lets a large job
 be split into shards (or reordered) and still give each row exactly the values the single run
 would. The root seed and the policy name are recorded in the dataset metadata.
+
+Real jobs (:mod:`affordance.labelling`): ``workers=``, ``backend=`` and ``store=`` spread the
+rows' chunks over processes or a Ray cluster and keep each finished chunk on disk, so a killed
+job resumes; the result is byte-identical whatever the worker count. The labels' noise is
+measured from the spread over each row's rollouts and a warning says when it dominates.
 """
 
 from __future__ import annotations
 
 import inspect
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, ShapeError, UnknownMeasurementError
+from affordance.labelling import RolloutChunkTask, resolve_simulator, run_chunked, warn_label_noise
 from affordance.measurements import Measurement, check_measurement_names
 from affordance.policies import BaselinePolicy, CallablePolicy
 
@@ -184,6 +190,12 @@ def estimate_consequences(
     metadata: Mapping[str, Any] | None = None,
     row_ids: Sequence[int] | None = None,
     extras: Sequence[str] = (),
+    *,
+    workers: int | Any = 1,
+    backend: str | None = None,
+    store: str | os.PathLike[str] | None = None,
+    chunk_rows: int | None = None,
+    warn_noise: bool = True,
 ) -> AffordanceDataset:
     """Estimate y^pi_hat(s_i, a_i) for every pair by ``n_rollouts`` rollouts each.
 
@@ -204,6 +216,21 @@ def estimate_consequences(
             (default ``0..n-1``); a shard of rows 100..199 passes ``range(100, 200)``.
         extras: names of further entries of ``measure()``'s mapping (finite numbers, not
             measurements) to average over each row's rollouts into ``dataset.extras[name]`` (n,).
+        workers: a count of workers (1: in this process) or
+            :class:`~affordance.execution.ExecutorOptions` (backend, Ray address, retries, item
+            timeout). With more than one worker, ``simulator`` is built in each worker: pass a
+            zero-argument factory of it (picklable, e.g. a module-level function or a
+            ``functools.partial``), and the policy, states and actions must pickle.
+        backend: ``"local"`` or ``"ray"`` (shorthand for ``ExecutorOptions(workers, backend)``).
+        store: a folder for finished chunks (:class:`affordance.store.ChunkStore`), locked while
+            the job runs (:class:`affordance.locking.FolderLock`): a job killed at any moment
+            and run again with the same arguments computes only the missing chunks. Needs an
+            int ``seed``.
+        chunk_rows: rows per chunk (default: all rows in one chunk with one worker and no
+            store, else :data:`affordance.labelling.DEFAULT_CHUNK_ROWS`). Results do not depend
+            on it, nor on ``workers`` or ``backend``: byte for byte.
+        warn_noise: warn (:class:`affordance.labelling.LabelNoiseWarning`) when a measurement's
+            labels are mostly rollout noise (:func:`affordance.labelling.label_noise`).
 
     Returns:
         An :class:`AffordanceDataset` with X (n, d), Y (n, m) = mean outcomes,
@@ -233,11 +260,15 @@ def estimate_consequences(
         raise InvalidInputError(
             f"extras must be distinct names other than the measurements, 'Y_std' and 'n_rollouts', "
             f"got {extra_names}")
+    if store is not None and seed is None:
+        raise InvalidInputError("a store resumes a job only under a fixed seed: pass seed=<int> with store=")
     root = int(np.random.SeedSequence().entropy) if seed is None else int(seed)  # type: ignore[arg-type]
-    n, m = len(states), len(ms)
+    n = len(states)
     ids = list(range(n)) if row_ids is None else [int(i) for i in row_ids]
     if len(ids) != n or len(set(ids)) != n or min(ids) < 0:
         raise InvalidInputError(f"row_ids must be {n} distinct non-negative ints, got {list(row_ids or [])[:10]}...")
+    if chunk_rows is not None and (isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1):
+        raise InvalidInputError(f"chunk_rows must be an integer >= 1 or None, got {chunk_rows!r}")
     rows: list[np.ndarray] = []
     for i in range(n):
         x = np.asarray(featurize(states[i], actions[i]), dtype=np.float64).reshape(-1)
@@ -245,33 +276,40 @@ def estimate_consequences(
             raise ShapeError(f"featurize returned {x.shape[0]} features for row {i}, {rows[0].shape[0]} for row 0")
         rows.append(x)
     X = np.stack(rows)  # (n, d)
-    total = np.zeros((n, m))  # (n, m) sum of outcomes
-    total_sq = np.zeros((n, m))  # (n, m) sum of squared outcomes
-    total_extra = np.zeros((n, len(extra_names)))  # (n, e) sum of the extras
-    bar = tqdm(total=n * n_rollouts, disable=not progress, desc=f"rollouts ({policy.name})", unit="rollout")
-    try:
-        for i in range(n):
-            for r in range(n_rollouts):
-                rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(ids[i], r)))
-                where = f"row {i}, rollout {r}"
-                outcome = _run_episode(simulator, policy, states[i], actions[i], rng, max_policy_steps, where)
-                o = _check_outcome(outcome, ms, where)
-                total_extra[i] += _check_extras(outcome, extra_names, where)
-                total[i] += o
-                total_sq[i] += o * o
-                bar.update(1)
-    finally:
-        bar.close()
-    mean = total / n_rollouts
-    var = np.maximum(total_sq / n_rollouts - mean * mean, 0.0)
-    for j, mm in enumerate(ms):  # rounding may step an average a hair outside the bounds
-        lo, hi = mm.resolved_bounds
-        mean[:, j] = np.clip(mean[:, j], lo, hi)
+    g = None if groups is None else np.asarray(groups)
+    if g is not None and g.shape != (n,):
+        raise ShapeError(f"groups must have shape ({n},), got {g.shape}")
     meta: dict[str, Any] = {"policy": policy.name, "seed": root, "n_rollouts": n_rollouts,
                             "estimator": "monte_carlo_mean"}
     meta.update(dict(metadata or {}))
-    return AffordanceDataset(
-        X, mean, ms, groups=groups, metadata=meta,
-        extras={"Y_std": np.sqrt(var), "n_rollouts": np.full(n, n_rollouts, dtype=np.int64),
-                **{e: total_extra[:, k] / n_rollouts for k, e in enumerate(extra_names)}},
-    )
+    options = _executor_options(workers, backend)
+    task = RolloutChunkTask(resolve_simulator(simulator), policy, ms, n_rollouts, root, max_policy_steps,
+                            tuple(extra_names))
+    lock = None
+    if store is not None:
+        from affordance.locking import FolderLock
+
+        lock = FolderLock(store, purpose=f"estimate_consequences ({policy.name})").acquire()
+    try:
+        ds = run_chunked(task, X, states, actions, ids, g, meta, options, store, chunk_rows, progress,
+                         desc=f"rollouts ({policy.name})")
+    finally:
+        if lock is not None:
+            lock.release()
+    if warn_noise:
+        warn_label_noise(ds, bool(getattr(policy, "deterministic", False)))
+    return ds
+
+
+def _executor_options(workers: Any, backend: str | None) -> Any:
+    """``workers`` (a count or :class:`~affordance.execution.ExecutorOptions`) and ``backend``
+    as executor options."""
+    from affordance.execution import ExecutorOptions, executor_for
+
+    if backend is None:
+        return executor_for(workers)
+    if isinstance(workers, ExecutorOptions):
+        if workers.backend != backend:
+            raise InvalidInputError(f"backend={backend!r} contradicts the executor options' backend {workers.backend!r}")
+        return workers
+    return ExecutorOptions(workers=workers, backend=backend)  # type: ignore[arg-type]
