@@ -1,26 +1,39 @@
-"""The executor (:mod:`domains.hooks.parallel`): the same results for any worker count and
-backend, a killed worker's item retried exactly once-recorded, clear errors."""
+"""The executor (:mod:`affordance.execution`): the same results for any worker count, a
+killed worker's item retried and recorded once, hung items timed out with nothing left
+running, workers that end with their parent (SIGKILL included), clear errors."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
 import sys
+import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
-from parallel_tasks import KILL_MARKER_VAR, SeededSums
+from execution_tasks import Hanging, QuickItems, SeededSums, Unbounded
 
-from domains.hooks.errors import HookDomainError, InvalidConfigError
-from domains.hooks.grasping.collect import CollectConfig, collect, dataset_path
-from domains.hooks.grasping.dataset import TAGDataset
-from domains.hooks.parallel import (
-    ExecutorOptions,
+from affordance.errors import (
+    AffordanceError,
+    InvalidInputError,
     RayUnavailableError,
     WorkerFailedError,
+    WorkerTimeoutError,
+)
+from affordance.execution import (
+    DEFAULT_ITEM_TIMEOUT,
+    ExecutorOptions,
     WorkerPool,
     imap,
+    item_timeout_of,
 )
 
 ITEMS = list(range(12))
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
 
 
 def _expected(seed: int = 0) -> dict[int, float]:
@@ -33,6 +46,39 @@ def _values(pairs) -> dict[int, float]:
         assert index not in out, f"item {index} yielded twice"
         out[index] = value
     return out
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (an orphan's zombie is dead: it only
+    waits for its new parent to read its status)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return stat.rpartition(")")[2].split()[0] not in ("Z", "X")
+
+
+def _children() -> set[int]:
+    """Live child processes of this one (from /proc; empty where there is none)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[1]) == os.getpid() and fields[0] not in ("Z", "X"):
+            out.add(int(stat.parent.name))
+    return out
+
+
+def _pids(folder: Path) -> set[int]:
+    return {int(p.name) for p in folder.iterdir()}
 
 
 def test_one_and_two_workers_give_the_same_results():
@@ -54,8 +100,10 @@ def test_a_killed_worker_costs_only_its_item(tmp_path):
 
 def test_a_worker_dying_on_every_attempt_ends_in_a_clear_error(tmp_path):
     task = SeededSums(kill_item=2, kill_marker=str(tmp_path / "m"), always_kill=True)
-    with pytest.raises(WorkerFailedError, match=r"work item 2 lost its worker 2 times \(retry limit 1\)"):
+    with pytest.raises(WorkerFailedError, match=r"work item 2 lost its worker 2 times \(retry limit 1\)") as info:
         list(imap(task, ITEMS, ExecutorOptions(workers=2, max_retries=1)))
+    assert "the item: 2;" in str(info.value) and "killed by SIGKILL" in str(info.value)
+    assert isinstance(info.value, AffordanceError) and isinstance(info.value, RuntimeError)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
@@ -76,82 +124,132 @@ def test_workers_keep_their_state_between_maps_and_stop_early():
 
 
 def test_options_are_validated():
-    with pytest.raises(InvalidConfigError, match="workers must be an integer >= 1, got 0"):
+    with pytest.raises(InvalidInputError, match="workers must be an integer >= 1, got 0"):
         ExecutorOptions(workers=0)
-    with pytest.raises(InvalidConfigError, match="backend must be one of local, ray, got 'dask'"):
+    with pytest.raises(InvalidInputError, match="backend must be one of local, ray, got 'dask'"):
         ExecutorOptions(backend="dask")  # type: ignore[arg-type]
-    with pytest.raises(InvalidConfigError, match="add --backend ray"):
+    with pytest.raises(InvalidInputError, match="address 'auto' is only used by the ray backend"):
         ExecutorOptions(address="auto")
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "1"):
+        with pytest.raises(InvalidInputError, match="item_timeout must be a positive number of seconds or None"):
+            ExecutorOptions(item_timeout=bad)  # type: ignore[arg-type]
 
 
 def test_asking_for_ray_without_ray_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
     with pytest.raises(RayUnavailableError, match=r"pip install 'gam\[ray\]'") as info:
         list(imap(SeededSums(), ITEMS, ExecutorOptions(workers=2, backend="ray")))
-    assert isinstance(info.value, HookDomainError) and isinstance(info.value, ImportError)
+    assert isinstance(info.value, AffordanceError) and isinstance(info.value, ImportError)
 
 
-def test_cli_reports_missing_ray_in_one_line(monkeypatch, tmp_path, capsys):
-    from domains.hooks.cli import main
-
-    monkeypatch.setitem(sys.modules, "ray", None)
-    rc = main(["collect", "--task", "2C", "--grasps", "1", "--out", str(tmp_path), "--backend", "ray",
-               "--no-progress"])
-    err = capsys.readouterr().err
-    assert rc == 2 and err.startswith("gam collect: the ray backend needs Ray") and err.count("\n") == 1
-
-
-# -- collection through the executor -------------------------------------------------------------
-TARGET = 6
+# -- timeouts ------------------------------------------------------------------------------------
+def test_the_item_timeout_comes_from_the_caller_then_the_task_then_the_default(tmp_path):
+    plain, unbounded, quick = Hanging(str(tmp_path)), Unbounded(str(tmp_path)), QuickItems(str(tmp_path))
+    assert item_timeout_of(ExecutorOptions(), plain) == DEFAULT_ITEM_TIMEOUT
+    assert item_timeout_of(ExecutorOptions(), unbounded) is None
+    assert item_timeout_of(ExecutorOptions(), quick) == 0.5
+    assert item_timeout_of(ExecutorOptions(item_timeout=7), unbounded) == 7.0
+    assert item_timeout_of(ExecutorOptions(item_timeout=None), quick) is None
 
 
-def _config(**update) -> CollectConfig:
-    return CollectConfig(task="2C", seed=11, scenes_per_shard=1, grasps_per_scene=3,
-                         camera_backend="raycast").model_copy(update=update)
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_hung_item_ends_the_map_with_a_timeout_error_and_nothing_left_running(tmp_path, workers):
+    task = Hanging(str(tmp_path), hang=(3,))
+    options = ExecutorOptions(workers=workers, item_timeout=1.0, max_retries=1)
+    got: list[int] = []
+    before = _children()
+    with WorkerPool(task, options) as pool:
+        started = set(pool.pids)
+        with pytest.raises(WorkerTimeoutError, match=r"work item 3 ran past its timeout of 1 s on 2 attempt") as info:
+            got.extend(i for i, _ in pool.imap(range(8)))
+        left = _children() - before  # the failed map itself stopped every worker
+    assert "The item: 3." in str(info.value)
+    assert isinstance(info.value, TimeoutError) and isinstance(info.value, WorkerFailedError)
+    assert 3 not in got
+    if workers > 1:  # every process that ever ran an item of this pool is gone, and no other is left
+        ran = _pids(tmp_path) | started
+        assert len(ran) == 2 and not [pid for pid in ran if _alive(pid)]
+        assert not left
 
 
-def _records(path) -> dict[str, object]:
-    """A TAG dataset's content: every shard's arrays as (dtype, shape, bytes), and its record
-    without the archive checksum (a zip entry carries its write time)."""
-    ds = TAGDataset.open(path)
-    out: dict[str, object] = {}
-    for rec in ds.manifest.shards:
-        arrays, states = ds.shard_paths(rec.index)
-        with np.load(arrays, allow_pickle=False) as z:
-            for name in sorted(z.files):
-                a = z[name]
-                out[f"{rec.index}/{name}"] = (a.dtype.str, a.shape, a.tobytes())
-        out[f"{rec.index}/states"] = states.read_bytes()
-        out[f"{rec.index}/record"] = rec.model_dump(exclude={"arrays"})
-    return out
+def test_a_slow_item_within_its_timeout_is_kept_and_a_timed_out_one_retried_on_a_fresh_worker(tmp_path):
+    task = Hanging(str(tmp_path), slow=(1,), slow_s=0.3)
+    got = dict(imap(task, range(4), ExecutorOptions(workers=2, item_timeout=5.0)))
+    assert got == {i: i for i in range(4)}
 
 
-@pytest.fixture(scope="module")
-def local_records(tmp_path_factory):
-    out = tmp_path_factory.mktemp("local")
-    collect(_config(), out, TARGET, workers=2, progress=False)
-    return _records(dataset_path(out))
+# -- lifetimes -----------------------------------------------------------------------------------
+_ORPHAN_SCRIPT = """
+import sys, threading
+from affordance.execution import ExecutorOptions, WorkerPool
+from execution_tasks import Hanging
+
+def main():
+    with WorkerPool(Hanging(sys.argv[1], hang=(0, 1)), ExecutorOptions(workers=2, item_timeout=None)) as pool:
+        print(" ".join(map(str, pool.pids)), flush=True)
+        for _ in pool.imap(range(2)):  # both workers busy in an item that never ends
+            pass
+
+if __name__ == "__main__":
+    if sys.argv[2] == "thread":  # no parent-death signal: the watchdog alone ends the workers
+        t = threading.Thread(target=main)
+        t.start()
+        t.join()
+    else:
+        main()
+"""
 
 
-def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(local_records, tmp_path, monkeypatch):
-    marker = tmp_path / "killed"
-    monkeypatch.setenv(KILL_MARKER_VAR, str(marker))
-    out = tmp_path / "run"
-    summary = collect(_config(generator_factory="parallel_tasks:killing_generator"), out, TARGET,
-                      workers=2, progress=False)
-    assert marker.exists()  # a worker died inside a shard
-    ds = TAGDataset.open(summary.path)
-    assert ds.shard_indices == sorted(set(ds.shard_indices))  # each shard recorded once
-    pairs = list(zip(ds.column("scene_id").tolist(), ds.column("rank").tolist(), strict=True))
-    assert len(pairs) == len(set(pairs))
-    got = _records(summary.path)
-    assert got.keys() == local_records.keys()
-    assert all(got[k] == local_records[k] for k in got)
+def _env() -> dict[str, str]:
+    path = os.pathsep.join([str(HERE), str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
+    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
 
 
-def test_ray_backend_records_equal_the_local_pool_byte_for_byte(local_records, tmp_path):
-    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
-    collect(_config(), tmp_path, TARGET, workers=ExecutorOptions(workers=2, backend="ray"), progress=False)
-    got = _records(dataset_path(tmp_path))
-    assert got.keys() == local_records.keys()
-    assert all(got[k] == local_records[k] for k in got)
+@pytest.mark.parametrize("where", ["main", "thread"])
+def test_workers_end_when_their_parent_is_killed(tmp_path, where):
+    script = tmp_path / "orphans.py"
+    script.write_text(_ORPHAN_SCRIPT)
+    pid_folder = tmp_path / "pids"
+    pid_folder.mkdir()
+    parent = subprocess.Popen([sys.executable, str(script), str(pid_folder), where], stdout=subprocess.PIPE,
+                              text=True, env=_env(), cwd=tmp_path)
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert len(workers) == 2
+        deadline = time.monotonic() + 60
+        while len(_pids(pid_folder)) < 2 and time.monotonic() < deadline:  # both inside their item
+            time.sleep(0.05)
+        assert all(_alive(pid) for pid in workers)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if _alive(pid)]
+
+
+_NO_MAIN_GUARD = """
+from affordance.errors import WorkerFailedError
+from affordance.execution import ExecutorOptions, imap
+from execution_tasks import SeededSums
+
+try:
+    print(sorted(imap(SeededSums(), range(4), ExecutorOptions(workers=2))))
+except WorkerFailedError as err:
+    print(repr(str(err)))
+    raise SystemExit(3)
+"""
+
+
+def test_a_script_without_a_main_guard_is_reported_with_the_workers_own_error(tmp_path):
+    script = tmp_path / "unguarded.py"
+    script.write_text(textwrap.dedent(_NO_MAIN_GUARD))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=_env(),
+                          cwd=tmp_path, timeout=120)
+    assert done.returncode == 3, done.stderr
+    error = eval(done.stdout.strip().splitlines()[-1])  # the WorkerFailedError's message
+    assert error.startswith("a worker process could not start, so work item")
+    assert "RuntimeError" in error and "bootstrapping phase" in error  # the worker's own Python error
+    assert 'put its top-level work under `if __name__ == "__main__":`' in error
+    assert "died without" not in error

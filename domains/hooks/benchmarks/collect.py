@@ -109,10 +109,10 @@ def _run(task: str, grasps: int, workers: int, sps: int, backend: str, root: Pat
 
 
 def steady(task: str, sps: int, backend: str, options: Any, n_blocks: int) -> float:
-    """Candidates/s of ``n_blocks`` shards on warmed-up workers (:mod:`domains.hooks.parallel`
+    """Candidates/s of ``n_blocks`` shards on warmed-up workers (:mod:`affordance.execution`
     with ``options``: start-up and each worker's first shard excluded)."""
+    from affordance.execution import WorkerPool
     from domains.hooks.grasping.collect import CollectConfig, CollectTask
-    from domains.hooks.parallel import WorkerPool
 
     cfg = CollectConfig(task=task, scenes_per_shard=sps, camera_backend=backend).model_dump_json()
     with WorkerPool(CollectTask(cfg), options) as pool:
@@ -126,8 +126,8 @@ def steady(task: str, sps: int, backend: str, options: Any, n_blocks: int) -> fl
 
 def pass_rates(n_scenes: int, workers: int, backend: str) -> None:
     """Stability-test outcomes of the first ``n_scenes`` scenes of every task."""
+    from affordance.execution import ExecutorOptions, imap
     from domains.hooks.grasping.collect import CollectConfig, CollectTask
-    from domains.hooks.parallel import ExecutorOptions, imap
     from domains.hooks.sim.geometry import TASKS
 
     tasks = list(TASKS)
@@ -188,7 +188,7 @@ def main(argv: list[str]) -> int:
         speedup = (res[2]["candidates"] / res[2]["wall"]) / (res[1]["candidates"] / res[1]["wall"])
         print(f"2-worker / 1-worker candidates/s, whole job: {speedup:.2f}x (wall time includes spawning "
               "the workers and the shard past the target that was running when it was reached)")
-    from domains.hooks.parallel import ExecutorOptions
+    from affordance.execution import ExecutorOptions
 
     n_blocks = 1 if args.smoke else 4
     steady_rate = {w: steady(args.task, args.scenes_per_shard, args.camera_backend, ExecutorOptions(workers=w),

@@ -2,7 +2,7 @@
 
 Measured in one run:
 
-1. **Executor scaling** (:mod:`domains.hooks.parallel`) on collection shards, warmed-up
+1. **Executor scaling** (:mod:`affordance.execution`) on collection shards, warmed-up
    workers (start-up and each worker's first shard excluded): candidates/s of 2 local workers
    over 1, and of 2 Ray actors on a local Ray instance (2 CPUs) over 2 local workers (Ray's
    start-up is reported apart);
@@ -57,8 +57,8 @@ class UnitCosts:
 
 def _steady(task: str, sps: int, options: Any, n_blocks: int) -> tuple[float, float, float]:
     """(candidates/s, stable TAGs/s, seconds) of ``n_blocks`` shards on warmed-up workers."""
+    from affordance.execution import WorkerPool
     from domains.hooks.grasping.collect import CollectConfig, CollectTask
-    from domains.hooks.parallel import WorkerPool
 
     cfg = CollectConfig(task=task, scenes_per_shard=sps, camera_backend="raycast").model_dump_json()
     with WorkerPool(CollectTask(cfg), options) as pool:
@@ -74,13 +74,13 @@ def _steady(task: str, sps: int, options: Any, n_blocks: int) -> tuple[float, fl
 def executor_scaling(task: str, sps: int, n_blocks: int, ray: bool, again: bool = True) -> dict[str, float]:
     """Steady-state collection rates: 1 local, 2 local, 2 Ray (when ``ray``; then, with
     ``again``, 2 local once more and the better of the two local figures is kept)."""
-    from domains.hooks.parallel import ExecutorOptions
+    from affordance.execution import ExecutorOptions
 
     out: dict[str, float] = {}
     out["local1_cand_s"], out["local1_tag_s"], _ = _steady(task, sps, ExecutorOptions(workers=1), n_blocks)
     out["local2_cand_s"], _, _ = _steady(task, sps, ExecutorOptions(workers=2), n_blocks)
     if ray:
-        from domains.hooks.parallel import RayStartError, start_ray
+        from affordance.execution import RayStartError, start_ray
 
         t0 = time.perf_counter()
         try:
@@ -149,11 +149,11 @@ def unit_costs(task: str, local1_tag_s: float, n_tags: int, episodes: int, updat
     """Per-unit costs (module docstring); ``local1_tag_s``: stable TAGs/s of one worker."""
     import torch
 
+    from affordance.execution import single_threaded_blas
     from domains.hooks.benchmarks.sim import _episodes
     from domains.hooks.experiments.labels import RolloutJob, RolloutTask, load_tags, rollout_chunk
     from domains.hooks.grasping.collect import CollectConfig, collect, dataset_path
     from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
-    from domains.hooks.threads import single_threaded_blas
 
     with tempfile.TemporaryDirectory() as tmp, single_threaded_blas():
         torch_threads = torch.get_num_threads()

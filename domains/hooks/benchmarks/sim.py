@@ -185,9 +185,9 @@ class _EpisodesTask:
 
 
 def processes(task: str, n_starts: int, episodes: int, seed: int) -> dict[str, float]:
-    """Actions/s of 1 and of 2 spawned workers (:mod:`domains.hooks.parallel`); each worker
+    """Actions/s of 1 and of 2 spawned workers (:mod:`affordance.execution`); each worker
     times its own episodes (start generation excluded), throughput = sum of their rates."""
-    from domains.hooks.parallel import ExecutorOptions, imap
+    from affordance.execution import ExecutorOptions, imap
 
     rates = {}
     for n in (1, 2):

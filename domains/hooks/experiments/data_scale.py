@@ -46,6 +46,7 @@ import numpy as np
 from affordance import AffordanceDataset
 from affordance.archive import write_archive
 from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
@@ -59,7 +60,6 @@ from domains.hooks.experiments.map_training import (
     variant_columns,
 )
 from domains.hooks.figures import save_figure
-from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import is_deterministic
 
 __all__ = ["PREDICTIONS_FORMAT", "format_scale", "study_scale"]

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.execution import ExecutorOptions, executor_for, imap
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.evaluation import binomial_interval
@@ -43,7 +44,6 @@ from domains.hooks.experiments.labels import (
     RolloutTask,
     load_tags,
 )
-from domains.hooks.parallel import ExecutorOptions, executor_for, imap
 from domains.hooks.rl.hook_training import gripper_items
 from domains.hooks.sim.gripper import GripperConfig
 

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from affordance import AffordanceDataset
+from affordance.execution import ExecutorOptions
 from affordance.filters import PAPER_INTENTS, IntentFilter
 from affordance.statistics import (
     binomial_interval,
@@ -56,7 +57,6 @@ from affordance.statistics import (
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
-from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.rl.baselines import is_deterministic
 
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",

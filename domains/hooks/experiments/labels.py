@@ -15,7 +15,7 @@ whatever the chunking or the worker count. The label set of policy p is saved as
 
 Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` as it
 finishes, so an interrupted stage resumes at the first missing chunk. ``workers > 1`` spreads
-chunks over workers (:mod:`domains.hooks.parallel`: spawned processes or Ray); each builds its
+chunks over workers (:mod:`affordance.execution`: spawned processes or Ray); each builds its
 own environment once. Only the parent writes.
 """
 
@@ -34,11 +34,11 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.errors import DatasetError
+from affordance.execution import ExecutorOptions, executor_for, imap
 from domains.hooks.errors import AgentMismatchWarning, InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.protocol import map_inputs
 from domains.hooks.grasping.split import SPLITS, assign_splits
-from domains.hooks.parallel import ExecutorOptions, executor_for, imap
 
 __all__ = ["RolloutJob", "RolloutTask", "TAGTable", "label_policy", "load_tags", "rollout_chunk", "run_rollouts"]
 
@@ -162,7 +162,7 @@ def warn_on_other_gripper(job: RolloutJob) -> None:
 
 @dataclass(frozen=True)
 class RolloutTask:
-    """The rollouts' :class:`~domains.hooks.parallel.WorkerTask`: ``setup`` builds the
+    """The rollouts' :class:`~affordance.execution.WorkerTask`: ``setup`` builds the
     environment of (``task``, ``max_actions``) and reads the TAG dataset at ``tags_path`` once
     per worker; ``run(state, (job, rows))`` is :func:`rollout_chunk`."""
 
@@ -240,7 +240,7 @@ def run_rollouts(
     desc: str = "rollouts",
 ) -> None:
     """Run every work item ``(job, rows)`` (:func:`rollout_chunk`) on ``workers`` (a count of
-    local processes, in-process for 1, or :class:`~domains.hooks.parallel.ExecutorOptions`)
+    local processes, in-process for 1, or :class:`~affordance.execution.ExecutorOptions`)
     and hand each result to ``on_chunk(item_index, result)`` in the parent as soon as it
     finishes. One pool serves every item, so each worker builds its environment and reads the
     TAG dataset once; every job must share ``tags_path``, ``task`` and ``max_actions``."""

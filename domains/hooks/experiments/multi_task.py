@@ -32,11 +32,11 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
 from domains.hooks.figures import save_figure
-from domains.hooks.parallel import ExecutorOptions
 from domains.hooks.sim.geometry import TASKS
 
 __all__ = ["folder_name", "parse_tasks", "run_tasks", "write_task_summary"]

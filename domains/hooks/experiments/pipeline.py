@@ -28,14 +28,14 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
+from affordance.execution import ExecutorOptions, executor_for
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
-from domains.hooks.parallel import ExecutorOptions, executor_for
 
 __all__ = ["RunFolder", "RunSummary", "run_pipeline"]
 
@@ -177,7 +177,7 @@ def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOption
 
 @dataclass(frozen=True)
 class TrainAgentTask:
-    """The train stage's :class:`~domains.hooks.parallel.WorkerTask`: one item = one agent,
+    """The train stage's :class:`~affordance.execution.WorkerTask`: one item = one agent,
     trained (or resumed from its checkpoint) by :func:`~domains.hooks.rl.hook_training.train_hook_agent`
     inside the worker; returns ``(steps, seconds)``. A worker killed mid-training is retried
     by the executor and resumes from the agent's last checkpoint to the same result."""
@@ -188,6 +188,7 @@ class TrainAgentTask:
     fingerprint: str
     observation: str
     gripper: tuple[tuple[str, Any], ...] = ()
+    item_timeout: ClassVar[float | None] = None  # an agent trains for hours: no executor time limit
 
     def setup(self) -> None:
         return None
@@ -213,7 +214,7 @@ def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions,
     single process: its environment and its learner); with more env workers per agent they
     train one after the other in this process, each with its own ``n_envs`` env processes
     (a pool's workers cannot start processes of their own)."""
-    from domains.hooks.parallel import imap
+    from affordance.execution import imap
     from domains.hooks.rl.hook_training import train_hook_agent
 
     fp = config.fingerprint("train")

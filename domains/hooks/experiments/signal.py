@@ -39,6 +39,7 @@ import numpy as np
 
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.execution import ExecutorOptions, executor_for, imap
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import (
@@ -52,7 +53,6 @@ from domains.hooks.experiments.labels import (
 from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
-from domains.hooks.parallel import ExecutorOptions, executor_for, imap
 
 __all__ = ["perturb_grasp", "privileged_features", "privileged_splits", "repeatability", "study_signal"]
 

@@ -36,6 +36,7 @@ from typing import Any, Literal, cast
 import numpy as np
 from pydantic import Field
 
+from affordance.execution import ExecutorOptions, WorkerPool, executor_for
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.antipodal import AntipodalConfig
 from domains.hooks.grasping.collect_options import CollectOptions
@@ -50,7 +51,6 @@ from domains.hooks.grasping.dataset import (
 from domains.hooks.grasping.protocol import TAGGenerator
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.grasping.stability import StabilityConfig
-from domains.hooks.parallel import ExecutorOptions, WorkerPool, executor_for
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
 from domains.hooks.sim.geometry import get_task
 from domains.hooks.sim.tangles import TangleConfig
@@ -243,7 +243,7 @@ class _Worker:
 
 @dataclass(frozen=True)
 class CollectTask:
-    """The collection's :class:`~domains.hooks.parallel.WorkerTask`: ``setup`` builds the
+    """The collection's :class:`~affordance.execution.WorkerTask`: ``setup`` builds the
     simulator objects of ``config_json`` (a CollectConfig as JSON) once per worker;
     ``run(worker, index)`` computes shard ``index`` and returns it with the seconds it took."""
 
@@ -337,8 +337,8 @@ def collect(
 ) -> CollectSummary:
     """Collect at least ``target`` stable TAGs into ``dataset_path(out)`` (resumable).
 
-    ``workers`` (a count of local processes, or :class:`~domains.hooks.parallel.ExecutorOptions`
-    for Ray) compute whole shards through :mod:`domains.hooks.parallel`; 1 runs in this process.
+    ``workers`` (a count of local processes, or :class:`~affordance.execution.ExecutorOptions`
+    for Ray) compute whole shards through :mod:`affordance.execution`; 1 runs in this process.
     ``max_shards`` (default: ``max(16, 4 ceil(target / scenes_per_shard))``, i.e. at least one
     stable TAG per four scenes) bounds the block ids tried; reaching it raises TAGDatasetError.
     """
