@@ -232,7 +232,7 @@ def run_chunked(task: RolloutChunkTask, X: np.ndarray, states: Sequence[Any], ac
         return chunk_dataset(X[rows], sums, task.measurements, task.n_rollouts, task.extras,
                              None if groups is None else groups[rows], metadata)
 
-    items = [([int(i) for i in ids_arr[chunks[k]]], [states[i] for i in chunks[k]], [actions[i] for i in chunks[k]])
+    items = [([int(i) for i in ids_arr[chunks[k]]], [states[int(i)] for i in chunks[k]], [actions[int(i)] for i in chunks[k]])
              for k in todo]
     if items:
         for pos, sums in imap(task, items, opts, weight=lambda it: len(it[0]) * task.n_rollouts,
