@@ -2,11 +2,12 @@
 
 :func:`evaluate` runs, for every held-out state s_i and evaluation seed e:
 
-1. the proposals: ``simulator.reset_to(s_i, g)`` and ``proposals(observation, g)`` -> the k
-   candidate actions a_1..a_k, with ``g = default_rng(SeedSequence(e, spawn_key=(i, 1)))``;
+1. the proposals: ``proposals(s_i, g)`` -> the k candidate actions a_1..a_k, with
+   ``g = default_rng(SeedSequence(e, spawn_key=(i, 1)))``;
 2. the rule's choice ``rule.choose(X)`` on their rows ``X[j] = features(s_i, a_j)`` (k, d);
 3. the *unfiltered* action: the first proposal a_1 (``reference="first"``), or the baseline
-   policy's own action in s_i (``reference="baseline"``, drawn from ``g`` after the proposals);
+   policy's own action in s_i (``reference="baseline"``: the observation from
+   ``simulator.reset_to(s_i, g)``, the action drawn from ``g`` after the proposals);
 4. two FRESH episodes: restore s_i, take the chosen (resp. the unfiltered) action, follow the
    baseline policy until done, read the measurements. Both use the same rollout generator,
    ``default_rng(SeedSequence(e, spawn_key=(i, 0)))``: common random numbers, so the two
@@ -75,7 +76,9 @@ FigureKind = Literal["risk_coverage", "reliability"]
 
 # ---------------------------------------------------------------------- proposals
 class Proposals:
-    """The candidate actions of a state: ``Proposals(source, k)(observation, rng) -> [actions]``.
+    """The candidate actions of a state: ``Proposals(source, k)(state, rng) -> [actions]``, the
+    form :func:`evaluate`, :func:`affordance.calibration.calibration_set` and
+    :class:`~affordance.adapters.gym.AffordanceWrapper` take.
 
     ``source`` is one of:
 
@@ -83,7 +86,9 @@ class Proposals:
       (``Box`` with finite bounds: uniform from ``rng`` directly; ``Discrete``: integers from
       ``rng``; other spaces are reseeded from ``rng`` and sampled);
     - a policy (:class:`~affordance.BaselinePolicy` or a callable ``fn(observation, rng)``):
-      k draws of its action in the observation (the paper's proposals of pi_hat);
+      k draws of its action (the paper's proposals of pi_hat), given the state's
+      ``observation`` attribute (a :class:`~affordance.adapters.gym.GymState`'s) or else the
+      state itself;
     - a sequence of actions: the same candidates in every state (``k`` must be None), e.g.
       ``range(4)`` for all moves of a ``Discrete(4)`` space.
     """
@@ -105,10 +110,11 @@ class Proposals:
         self._policy = None if is_space or self._fixed is not None else as_policy(source)
         self._source = source
 
-    def __call__(self, observation: Any, rng: np.random.Generator) -> list[Any]:
+    def __call__(self, state: Any, rng: np.random.Generator) -> list[Any]:
         if self._fixed is not None:
             return list(self._fixed)
         if self._policy is not None:
+            observation = getattr(state, "observation", state)
             return [self._policy.act(observation, rng) for _ in range(self.k)]
         space = self._space
         low, high = getattr(space, "low", None), getattr(space, "high", None)
@@ -386,8 +392,8 @@ def evaluate(
             :class:`~affordance.adapters.gym.GymSimulator`).
         states: the held-out states (never used to fit or calibrate the rule).
         baseline: the policy followed after the first action (a policy or a bare callable).
-        proposals: ``proposals(observation, rng) -> candidate actions`` (e.g.
-            :class:`Proposals`), or a sequence of actions used in every state.
+        proposals: ``proposals(state, rng) -> candidate actions`` (e.g. :class:`Proposals`),
+            or a sequence of actions used in every state.
         features: ``features(state, action) -> (d,)``, as for ``estimate_consequences``.
         seeds: evaluation seeds (a count n means 0..n-1); each adds one decision per state.
         confidence: two-sided level of every interval.
@@ -438,8 +444,7 @@ def evaluate(
         for i, state in enumerate(states):
             where = f"state {i}, seed {e}"
             g = np.random.default_rng(np.random.SeedSequence(e, spawn_key=(i, 1)))
-            obs = simulator.reset_to(state, g)
-            candidates = list(propose(obs, g))
+            candidates = list(propose(state, g))
             if not candidates:
                 raise InvalidInputError(f"{where}: proposals returned no candidate action")
             rows = [np.asarray(features(state, a), dtype=np.float64).reshape(-1) for a in candidates]
@@ -449,7 +454,7 @@ def evaluate(
             if reference == "first":
                 ref_action, ref_row, ref_index = candidates[0], rows[0], 0
             else:
-                ref_action = policy.act(obs, g)
+                ref_action = policy.act(simulator.reset_to(state, g), g)
                 ref_row = np.asarray(features(state, ref_action), dtype=np.float64).reshape(-1)
                 ref_index = -1
 

@@ -328,7 +328,7 @@ class AffordanceWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
     """Apply a decision rule in an agent's loop.
 
     Every ``step(action)``: the candidates are the agent's ``action`` followed by the
-    proposals (``proposals(observation, rng) -> actions``, e.g.
+    proposals (``proposals(state, rng) -> actions``, e.g.
     :class:`~affordance.evaluation.Proposals`; default: ``k - 1`` actions drawn from the action
     space), their feature rows are ``features(state, a)`` with ``state`` the current
     :class:`GymState`, and the env executes the candidate ``rule.choose(X)`` picks. When the
@@ -367,9 +367,9 @@ class AffordanceWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         self._obs, self._t = obs, 0
         return obs, info
 
-    def _candidates(self, action: Any) -> list[Any]:
+    def _candidates(self, state: GymState, action: Any) -> list[Any]:
         if self.proposals is not None:
-            return [action, *self.proposals(self._obs, self._rng)]
+            return [action, *self.proposals(state, self._rng)]
         space = self.env.action_space
         space.seed(_seed_from(self._rng))
         return [action, *(space.sample() for _ in range(self.k - 1))]
@@ -380,7 +380,7 @@ class AffordanceWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         if self._get is None:
             self._get = state_accessors(self.env)[0]
         state = GymState(observation=self._obs, physics=self._get(self.env.unwrapped), step=self._t)
-        candidates = self._candidates(action)
+        candidates = self._candidates(state, action)
         choice = self.rule.choose(_candidate_rows(self.features, state, candidates))
         index = None if choice.index is None else int(choice.index)
         executed = action if index is None else candidates[index]

@@ -182,7 +182,7 @@ class _PreferAction:
 
 def test_the_wrapper_executes_the_rules_choice_and_reports_it() -> None:
     env = AffordanceWrapper(gym.make("CartPole-v1"), _PreferAction(1.0), features=lambda s, a: [*s.observation, a],
-                            proposals=lambda obs, rng: [0, 1])
+                            proposals=lambda state, rng: [0, 1])
     env.reset(seed=0)
     _, _, _, _, info = env.step(0)  # the agent asks for 0; the rule prefers 1, the second candidate
     assert info["affordance"] == {"chosen": 2, "accepted": True, "n_drawn": 3, "replaced": True, "action": 1}
@@ -199,7 +199,7 @@ def test_the_wrapped_env_passes_gymnasiums_env_checker() -> None:
     from gymnasium.utils.env_checker import check_env
 
     env = AffordanceWrapper(gym.make("FrozenLake-v1").unwrapped, _PreferAction(2.0),
-                            features=lambda s, a: [s.observation, a], proposals=lambda obs, rng: [2])
+                            features=lambda s, a: [s.observation, a], proposals=lambda state, rng: [2])
     check_env(env, skip_render_check=True)
 
 

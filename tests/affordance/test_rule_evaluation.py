@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from affordance import Measurement
+from affordance.adapters.gym import GymState
 from affordance.errors import InvalidInputError
 from affordance.evaluation import Evaluation, Interval, Proposals, evaluate
 
@@ -49,7 +50,7 @@ class Best:
 def _evaluate(rule: Any, **kw: Any) -> Evaluation:
     states = list(range(150))
     return evaluate(rule, CoinSimulator(), states, baseline=lambda obs, rng: 0.0,
-                    proposals=lambda obs, rng: list(rng.random(4)), features=lambda s, a: [a],
+                    proposals=lambda state, rng: list(rng.random(4)), features=lambda s, a: [a],
                     measurements=MEASUREMENTS, groups=[s // 10 for s in states], **kw)
 
 
@@ -114,7 +115,7 @@ def test_the_reliability_figure_uses_the_rules_predictor(tmp_path: Any) -> None:
     rule = Best()
     rule.score = SimpleNamespace(predictor=Oracle())  # type: ignore[attr-defined]
     report = evaluate(rule, CoinSimulator(), list(range(100)), baseline=lambda obs, rng: 0.0,
-                      proposals=lambda obs, rng: list(rng.random(3)), features=lambda s, a: [a])
+                      proposals=lambda state, rng: list(rng.random(3)), features=lambda s, a: [a])
     assert report.success == "success"  # measurements read from the rule's predictor
     assert np.allclose(report.episodes.p_rule, report.episodes.rule[:, 1])
     report.figure("reliability", path=tmp_path / "reliability.png")
@@ -130,6 +131,7 @@ def test_proposals_from_spaces_policies_and_sequences() -> None:
     disc = Proposals(gym.spaces.Discrete(3, start=2), k=50)(None, rng)
     assert set(disc) == {2, 3, 4}
     assert Proposals(lambda obs, rng: obs + 1, k=2)(1, rng) == [2, 2]
+    assert Proposals(lambda obs: obs * 10, k=2)(GymState(observation=3, physics=None), rng) == [30, 30]
     assert Proposals(range(4))(None, rng) == [0, 1, 2, 3]
     with pytest.raises(InvalidInputError, match="k >= 1"):
         Proposals(gym.spaces.Discrete(3))
