@@ -1,8 +1,8 @@
 """Checks and splits of the training inputs every predictor shares (torch-free).
 
 ``check_features`` validates X (n, d), ``check_targets`` validates Y (n, m) against the
-measurements, and ``split_validation`` draws the (optionally grouped) early-stopping split
-that :class:`~affordance.MLPAffordancePredictor` and
+measurements, and ``split_validation`` (:func:`affordance.splits.random_group_split`) draws the
+(optionally grouped) early-stopping split that :class:`~affordance.MLPAffordancePredictor` and
 :class:`~affordance.GradientBoostingAffordancePredictor` both use.
 """
 
@@ -16,6 +16,7 @@ import numpy as np
 from affordance.data import validate_targets
 from affordance.errors import InvalidInputError, NonFiniteError, ShapeError
 from affordance.measurements import Measurement
+from affordance.splits import random_group_split as split_validation
 
 __all__ = ["check_features", "check_targets", "split_validation"]
 
@@ -57,25 +58,3 @@ def check_targets(Y: Any, ms: Sequence[Measurement], n: int) -> np.ndarray:
         )
     validate_targets(arr, ms)
     return arr
-
-
-def split_validation(
-    n: int, fraction: float, groups: np.ndarray | None, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """(train_idx, val_idx); grouped (no group on both sides) when ``groups`` is given."""
-    if groups is None:
-        perm = rng.permutation(n)
-        n_val = max(1, round(fraction * n))
-        return np.sort(perm[n_val:]), np.sort(perm[:n_val])
-    uniq, codes = np.unique(groups, return_inverse=True)
-    codes = codes.reshape(-1)
-    if uniq.shape[0] < 2:
-        raise InvalidInputError("a grouped validation split needs at least 2 distinct groups")
-    sizes = np.bincount(codes)
-    order = rng.permutation(uniq.shape[0])
-    cum = np.cumsum(sizes[order])
-    n_val_groups = min(max(int(np.searchsorted(cum, max(1, round(fraction * n))) + 1), 1), uniq.shape[0] - 1)
-    is_val = np.zeros(uniq.shape[0], dtype=bool)
-    is_val[order[:n_val_groups]] = True
-    val_rows = is_val[codes]
-    return np.flatnonzero(~val_rows), np.flatnonzero(val_rows)

@@ -32,7 +32,7 @@ from affordance._persist import (
     read_archive,
     write_archive,
 )
-from affordance._validation import check_int, check_real
+from affordance._validation import check_real
 from affordance.errors import (
     DatasetIntegrityError,
     InvalidInputError,
@@ -242,34 +242,19 @@ class AffordanceDataset:
         )
 
     # ------------------------------------------------------------------ grouped splits
-    def _group_codes(self) -> tuple[np.ndarray, np.ndarray]:
-        """(codes (n,), sizes (n_groups,)): each row's group index and each group's row count."""
-        if self.groups is None:
-            return np.arange(len(self)), np.ones(len(self), dtype=np.int64)
-        _, codes = np.unique(self.groups, return_inverse=True)
-        return codes.reshape(-1), np.bincount(codes.reshape(-1))
-
+    # (the routines live in affordance.splits, imported here at call time: it imports this module)
     def train_test_indices(self, test_size: float, seed: int | np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Row indices (train, test) with no group on both sides.
 
         Groups are visited in a random order (from ``seed``) and moved to the test side until it
-        holds at least ``round(test_size * n)`` rows; each side keeps at least one group.
+        holds at least ``round(test_size * n)`` rows; each side keeps at least one group
+        (:func:`affordance.splits.random_group_split`; the hash-stable split is
+        :func:`affordance.splits.group_split`).
         """
+        from affordance.splits import random_group_split
+
         test_size = check_real(test_size, "test_size", low=0.0, high=1.0, low_open=True, high_open=True)
-        codes, sizes = self._group_codes()
-        n_groups = sizes.shape[0]
-        if n_groups < 2:
-            raise InvalidInputError(f"a grouped split needs at least 2 groups, the dataset has {n_groups}")
-        rng = np.random.default_rng(seed)
-        order = rng.permutation(n_groups)
-        want = max(1, round(float(test_size) * len(self)))
-        cum = np.cumsum(sizes[order])
-        n_test_groups = int(np.searchsorted(cum, want) + 1)
-        n_test_groups = min(max(n_test_groups, 1), n_groups - 1)
-        is_test = np.zeros(n_groups, dtype=bool)
-        is_test[order[:n_test_groups]] = True
-        test_rows = is_test[codes]
-        return np.flatnonzero(~test_rows), np.flatnonzero(test_rows)
+        return random_group_split(len(self), test_size, self.groups, seed)
 
     def train_test_split(
         self, test_size: float, seed: int | np.random.Generator
@@ -282,25 +267,11 @@ class AffordanceDataset:
         """Yield k (train_idx, test_idx) pairs; each group is in exactly one test fold.
 
         Groups are shuffled by ``seed`` and then assigned, largest first, to the fold with the
-        fewest rows so far, which balances fold sizes.
+        fewest rows so far, which balances fold sizes (:func:`affordance.splits.group_kfold`).
         """
-        k = check_int(k, "k", minimum=2)
-        codes, sizes = self._group_codes()
-        n_groups = sizes.shape[0]
-        if n_groups < k:
-            raise InvalidInputError(f"group_kfold(k={k}) needs at least {k} groups, the dataset has {n_groups}")
-        rng = np.random.default_rng(seed)
-        order = rng.permutation(n_groups)
-        order = order[np.argsort(-sizes[order], kind="stable")]
-        fold_of_group = np.empty(n_groups, dtype=np.int64)
-        load = np.zeros(k, dtype=np.int64)
-        for g in order:
-            f = int(np.argmin(load))
-            fold_of_group[g] = f
-            load[f] += sizes[g]
-        fold_of_row = fold_of_group[codes]
-        for f in range(k):
-            yield np.flatnonzero(fold_of_row != f), np.flatnonzero(fold_of_row == f)
+        from affordance.splits import group_kfold
+
+        yield from group_kfold(len(self), k, self.groups, seed)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike[str], *, compress: bool = False) -> Path:

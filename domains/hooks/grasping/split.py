@@ -1,7 +1,9 @@
 """Scene-level train / validation / test split of a TAG dataset.
 
 Every TAG of a scene lands in the same split, so no later stage sees a test scene's hooks in
-training. A scene's split is a pure function of its id, the split seed and the fractions:
+training. A scene's split is the core's hash-stable group split
+(:func:`affordance.splits.group_assignment`) with the scene id as the group: a pure function of
+the id, the split seed and the fractions,
 
     u(i) = int(sha256(f"gam-split:{seed}:{i}")[:8], big-endian) / 2**64      in [0, 1)
     split(i) = train if u < f_train, validation if u < f_train + f_validation, else test
@@ -13,15 +15,14 @@ in the dataset manifest when the dataset is created and cannot change afterwards
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 from pydantic import Field, model_validator
 
+from affordance.splits import group_assignment
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["SPLITS", "SplitConfig", "assign_splits", "split_index", "split_uniform"]
+__all__ = ["SPLITS", "SplitConfig", "assign_splits", "split_index"]
 
 SPLITS = ("train", "validation", "test")
 """Split names; :func:`assign_splits` returns their indices into this tuple."""
@@ -53,23 +54,11 @@ class SplitConfig(FrozenConfig):
         return self
 
 
-def split_uniform(scene_ids: np.ndarray, seed: int) -> np.ndarray:
-    """The hash value ``u(i)`` in [0, 1) of each scene id: (n,) float64."""
-    ids = np.asarray(scene_ids, dtype=np.int64).reshape(-1)
-    out = np.empty(ids.shape[0], dtype=np.float64)
-    for k, i in enumerate(ids.tolist()):
-        digest = hashlib.sha256(f"gam-split:{seed}:{i}".encode()).digest()
-        out[k] = int.from_bytes(digest[:8], "big") / 2.0**64
-    return out
-
-
 def assign_splits(scene_ids: np.ndarray, config: SplitConfig) -> np.ndarray:
     """Split index (0 train, 1 validation, 2 test; see :data:`SPLITS`) of each scene: (n,) int8."""
-    u = split_uniform(scene_ids, config.seed)
-    out = np.full(u.shape[0], 2, dtype=np.int8)
-    out[u < config.train + config.validation] = 1
-    out[u < config.train] = 0
-    return out
+    ids = np.asarray(scene_ids, dtype=np.int64).reshape(-1)
+    fractions = (config.train, config.validation, config.test)
+    return group_assignment(ids, fractions, config.seed).astype(np.int8)
 
 
 def split_index(name: str) -> int:
