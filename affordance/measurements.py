@@ -17,7 +17,11 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from affordance.errors import InvalidMeasurementError, MeasurementMismatchError
+from affordance.errors import (
+    InvalidMeasurementError,
+    MeasurementMismatchError,
+    UnknownMeasurementError,
+)
 
 __all__ = ["Measurement", "MeasurementKind", "check_measurement_names", "measurement_index"]
 
@@ -81,8 +85,6 @@ class Measurement(BaseModel):
 
 def measurement_index(measurements: Sequence[Measurement], name: str) -> int:
     """Column of ``name`` in ``measurements``; raises ``UnknownMeasurementError`` listing the valid names."""
-    from affordance.errors import UnknownMeasurementError
-
     for i, m in enumerate(measurements):
         if m.name == name:
             return i

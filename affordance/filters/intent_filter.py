@@ -6,15 +6,23 @@ predictor of y^pi_hat(s, a), an intent with desired set Y+, a metric d and a pre
     accept(x)  <=>  d(Y+, predictor(x)) <= epsilon          (Definition 2)
 
 With the default ``SetDistance`` and ``epsilon = 0`` this is exactly the paper's rule.
+
+The distance is the intent's (:meth:`~affordance.intents.Intent.distance`): the metric's for a
+set or distribution intent, the intent's own for one that is not a union of boxes. A relative
+intent (:class:`~affordance.intents.NearBest`, :class:`~affordance.intents.TopK`) compares the
+candidates of one state: ``accept(X, groups)`` takes the state label of each row, and without
+``groups`` all rows of ``X`` are one state's candidates.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
 from affordance.errors import InvalidInputError, NonFiniteError, ShapeError
 from affordance.filters.base import validate_features
-from affordance.intents.base import Intent, check_epsilon
+from affordance.intents.base import Intent, check_epsilon, intent_distance, state_codes
 from affordance.intents.metrics import Metric, SetDistance
 from affordance.measurements import Measurement, check_measurement_names
 from affordance.predictors import AffordancePredictor, DistributionalPredictor
@@ -35,7 +43,9 @@ class IntentFilter:
     Raises:
         UnknownMeasurementError: the intent names a measurement the predictor lacks.
         MeasurementMismatchError: the predictor's measurements are empty or repeat a name.
-        InvalidIntentError: a threshold does not fit a measurement, or epsilon < 0.
+        InvalidIntentError: a threshold does not fit a measurement, the desired set is empty
+            within the measurements' bounds, the intent cannot be measured with the metric, or
+            epsilon < 0.
         InvalidInputError: the predictor, intent or metric has the wrong type.
     """
 
@@ -63,10 +73,16 @@ class IntentFilter:
             )
         self.measurements: tuple[Measurement, ...] = check_measurement_names(predictor.measurements)
         intent.check_measurements(self.measurements)
+        intent.check_metric(metric)
         self.predictor = predictor
         self.intent = intent
         self.metric = metric
         self.epsilon = check_epsilon(epsilon)
+
+    @property
+    def relative(self) -> bool:
+        """Whether the intent compares the candidates of a state (see :meth:`scores`)."""
+        return self.intent.relative
 
     def __repr__(self) -> str:
         return (
@@ -104,11 +120,27 @@ class IntentFilter:
                 "NaN/inf values"
             )
 
-    def scores(self, X: np.ndarray) -> np.ndarray:
-        """``d(Y+, y_hat(x))`` per row of ``X`` (n, d): ``(n,)`` floats >= 0 (lower is better)."""
-        Y = self.predict_samples(X) if self.metric.uses_samples else self.predict(X)
-        return self.metric.distance(self.intent, Y, self.measurements)
+    def scores(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
+        """``d(Y+, y_hat(x))`` per row of ``X`` (n, d): ``(n,)`` floats >= 0 (lower is better).
 
-    def accept(self, X: np.ndarray) -> np.ndarray:
-        """``d(Y+, y_hat(x)) <= epsilon`` per row of ``X`` (n, d): ``(n,)`` bool."""
-        return self.scores(X) <= self.epsilon
+        ``groups`` matters for a relative intent (:attr:`relative`): the state label of each
+        row, rows with equal labels being the candidates of one state; None (the default) takes
+        all rows as the candidates of one state. Other intents score each row on its own.
+        """
+        Y = self.predict_samples(X) if self.metric.uses_samples else self.predict(X)
+        return self.score_predictions(Y, groups)
+
+    def score_predictions(self, Y: np.ndarray, groups: Any = None) -> np.ndarray:
+        """The scores of predictions already made: ``Y`` is ``predict(X)`` (n, m), or
+        ``predict_samples(X)`` (k, n, m) when the metric reads samples; ``groups`` as in
+        :meth:`scores`. Through the intent's own distance when it has one."""
+        arr = np.asarray(Y, dtype=float)
+        if groups is not None:
+            state_codes(groups, arr.shape[-2] if arr.ndim >= 2 else -1)
+        return intent_distance(self.intent, arr, self.measurements, self.metric, groups)
+
+    def accept(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
+        """``d(Y+, y_hat(x)) <= epsilon`` per row of ``X`` (n, d): ``(n,)`` bool; ``groups`` as
+        in :meth:`scores`."""
+        scores = self.scores(X) if groups is None else self.scores(X, groups)  # a subclass may take X only
+        return scores <= self.epsilon

@@ -17,6 +17,7 @@ from affordance.intents.metrics import (
     Wasserstein1,
     metric_from_dict,
 )
+from affordance.intents.relative import NearBest, RelativeIntent, TopK
 from affordance.intents.sets import AtLeast, AtMost, SingleMeasurementIntent, Within
 
 __all__ = [
@@ -30,8 +31,11 @@ __all__ = [
     "Interval",
     "MatchesDistribution",
     "Metric",
+    "NearBest",
+    "RelativeIntent",
     "SetDistance",
     "SingleMeasurementIntent",
+    "TopK",
     "TotalVariation",
     "ViolationProbability",
     "Wasserstein1",

@@ -8,6 +8,12 @@ Both keep Y+ as a union of boxes (AllOf multiplies its children's unions out, dr
 intersections), so set metrics measure the exact combined set. An ``AllOf`` whose set is empty
 (``AtLeast("x", 0.8)`` and ``AtMost("x", 0.2)``) is rejected at construction.
 
+A composite with a component that measures itself (an intent with its own ``distance()``, such
+as a relative intent) has no joint set to measure: its distance combines the components'
+distances, the max for ``AllOf`` and the min for ``AnyOf`` (so at epsilon = 0 ``AllOf`` is
+satisfied exactly when every component is, ``AnyOf`` when one is). It is relative when a
+component is, and then passes ``groups`` to the relative components.
+
 ``intent_from_json`` / ``Intent.model_validate_json`` restore any intent, nested or not, from
 the ``type`` tag every intent carries: built-in ones and any user-defined subclass of
 :class:`~affordance.intents.base.Intent` that declares its own ``type`` tag (subclasses register
@@ -19,11 +25,20 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Literal
 
-from pydantic import Field, SerializeAsAny, field_validator, model_validator
+import numpy as np
+from pydantic import Field, SerializeAsAny, ValidationInfo, field_validator, model_validator
 
 from affordance.errors import InvalidIntentError
-from affordance.intents.base import Box, Intent, intent_from_tagged, intersect_boxes
-from affordance.intents.distribution import MatchesDistribution
+from affordance.intents.base import (
+    AllowImport,
+    Box,
+    DistanceMetric,
+    Intent,
+    _allow_import_of,
+    intent_distance,
+    intent_from_tagged,
+    intersect_boxes,
+)
 from affordance.measurements import Measurement
 
 __all__ = ["MAX_BOXES", "AllOf", "AnyIntent", "AnyOf", "intent_from_dict", "intent_from_json"]
@@ -50,14 +65,6 @@ def _unique_names(intents: Sequence[Intent]) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _is_set_intent(intent: Intent) -> bool:
-    if isinstance(intent, MatchesDistribution):
-        return False
-    if isinstance(intent, AllOf | AnyOf):
-        return all(_is_set_intent(c) for c in intent.intents)
-    return True
-
-
 AnyIntent = SerializeAsAny[Intent]
 """Any intent, built-in or user-defined, serialised with its own fields and ``type`` tag."""
 
@@ -67,17 +74,18 @@ class _Composite(Intent):
 
     @field_validator("intents", mode="before")
     @classmethod
-    def _restore_children(cls, value: Any) -> Any:
+    def _restore_children(cls, value: Any, info: ValidationInfo) -> Any:
         # dicts (from JSON) become the intent class their ``type`` tag names
         if isinstance(value, list | tuple):
-            return tuple(intent_from_dict(v) if isinstance(v, Mapping) else v for v in value)
+            allow = _allow_import_of(info.context)
+            return tuple(intent_from_dict(v, allow) if isinstance(v, Mapping) else v for v in value)
         return value
 
     @model_validator(mode="after")
     def _check_children(self) -> _Composite:
         if len(self.intents) == 0:
             raise ValueError(f"{type(self).__name__} needs at least one intent")
-        if _is_set_intent(self) and len(self.boxes()) == 0:
+        if self.has_boxes and len(self.boxes()) == 0:
             raise ValueError(
                 f"the desired set is empty: no value satisfies all of {list(self.intents)!r}"
             )
@@ -87,9 +95,44 @@ class _Composite(Intent):
     def measurement_names(self) -> tuple[str, ...]:
         return _unique_names(self.intents)
 
+    @property
+    def has_boxes(self) -> bool:
+        return all(c.has_boxes for c in self.intents)
+
+    @property
+    def own_distance(self) -> bool:
+        return any(c.own_distance for c in self.intents)
+
+    @property
+    def relative(self) -> bool:
+        return any(c.relative for c in self.intents)
+
     def _check_against(self, measurements: Sequence[Measurement]) -> None:
         for child in self.intents:
             child._check_against(measurements)
+
+    def _check_nonempty(self, measurements: Sequence[Measurement]) -> None:
+        super()._check_nonempty(measurements)  # the joint set
+        for child in self.intents:  # and each component's own (one no value can reach is a mistake)
+            child._check_nonempty(measurements)
+
+    def check_metric(self, metric: DistanceMetric | None) -> None:
+        for child in self.intents:
+            child.check_metric(metric)
+
+    def distance(
+        self,
+        Y: np.ndarray,
+        measurements: Sequence[Measurement],
+        metric: DistanceMetric | None = None,
+        *,
+        groups: Any = None,
+    ) -> np.ndarray:
+        if not self.own_distance:  # the metric measures the whole tree (its joint set)
+            return super().distance(Y, measurements, metric)
+        self._bind(measurements)
+        parts = np.stack([intent_distance(c, Y, measurements, metric, groups) for c in self.intents])
+        return parts.max(axis=0) if isinstance(self, AllOf) else parts.min(axis=0)
 
 
 class AllOf(_Composite):
@@ -136,16 +179,22 @@ class AnyOf(_Composite):
         return tuple(out)
 
 
-def intent_from_json(text: str | bytes | bytearray) -> Intent:
+def intent_from_json(text: str | bytes | bytearray, allow_import: AllowImport = False) -> Intent:
     """Restore an intent (any registered type, nested) from ``intent.model_dump_json()``.
+
+    A user-defined intent's JSON names the module defining its class (``"module"``). If that
+    class is not defined in this process, loading fails with an error saying which module to
+    import, unless ``allow_import`` is True or a collection holding the module's name: then the
+    module is imported (which runs its code: allow only modules you trust).
 
     Raises:
         InvalidIntentError: malformed JSON, an unknown ``type`` tag, or invalid values.
     """
-    out: Intent = Intent.model_validate_json(text)
+    out: Intent = Intent.model_validate_json(text, context={"allow_import": allow_import})
     return out
 
 
-def intent_from_dict(data: Any) -> Intent:
-    """Restore an intent from ``intent.model_dump()`` (a dict with ``type`` tags)."""
-    return intent_from_tagged(data)
+def intent_from_dict(data: Any, allow_import: AllowImport = False) -> Intent:
+    """Restore an intent from ``intent.model_dump()`` (a dict with ``type`` tags); see
+    :func:`intent_from_json` for ``allow_import``."""
+    return intent_from_tagged(data, allow_import)

@@ -103,6 +103,10 @@ class MatchesDistribution(SingleMeasurementIntent):
         )
 
     @property
+    def has_boxes(self) -> bool:
+        return False
+
+    @property
     def interval(self) -> tuple[float, float]:
         raise InvalidIntentError(f"{self!r} has no desired interval")
 

@@ -48,7 +48,6 @@ from affordance.intents.base import (
 )
 from affordance.intents.compose import AllOf, AnyOf
 from affordance.intents.distribution import MatchesDistribution
-from affordance.intents.sets import SingleMeasurementIntent
 from affordance.measurements import Measurement, measurement_index
 
 __all__ = [
@@ -113,7 +112,7 @@ class Metric(BaseModel, ABC):
             UnknownMeasurementError, InvalidIntentError: the intent does not fit the measurements,
                 or this metric cannot measure this kind of intent.
         """
-        ms = intent.check_measurements(measurements)
+        ms = intent._bind(measurements)
         arr = validate_samples(Y, ms) if self.sample_input else validate_points(Y, ms)
         return self._distance(intent, arr, ms)
 
@@ -252,18 +251,17 @@ def _set_boxes(intent: Intent) -> tuple[Box, ...] | None:
     return None if _names_distribution(intent) else intent.boxes()
 
 
-def _combine_leaves(
-    intent: Intent, leaf: Callable[[SingleMeasurementIntent], np.ndarray]
-) -> np.ndarray:
-    """Evaluate ``leaf`` on each single-measurement intent; AllOf -> max, AnyOf -> min."""
+def _combine_leaves(intent: Intent, leaf: Callable[[Intent], np.ndarray]) -> np.ndarray:
+    """Evaluate ``leaf`` on each component that is a target distribution or a set of boxes;
+    AllOf -> max, AnyOf -> min."""
     if isinstance(intent, AllOf | AnyOf):
         parts = np.stack([_combine_leaves(c, leaf) for c in intent.intents])  # (r, n)
         return parts.max(axis=0) if isinstance(intent, AllOf) else parts.min(axis=0)
-    if isinstance(intent, SingleMeasurementIntent):
+    if isinstance(intent, MatchesDistribution) or intent.has_boxes:
         return leaf(intent)
     raise InvalidIntentError(
-        f"distribution metrics measure AllOf/AnyOf trees of single-measurement intents, got "
-        f"{type(intent).__name__}"
+        f"distribution metrics measure AllOf/AnyOf trees of target distributions and sets of "
+        f"boxes, got {type(intent).__name__}"
     )
 
 
@@ -307,12 +305,13 @@ class TotalVariation(Metric):
             inside = boxes_contain(boxes, Y.reshape(k * n, m), measurements).reshape(k, n)
             return (~inside).mean(axis=0)  # (n,) the mass outside Y+
 
-        def leaf_tv(leaf: SingleMeasurementIntent) -> np.ndarray:
+        def leaf_tv(leaf: Intent) -> np.ndarray:
+            if not isinstance(leaf, MatchesDistribution):  # a set: its mass outside
+                k, n, m = Y.shape
+                inside = boxes_contain(leaf.boxes(), Y.reshape(k * n, m), measurements)
+                return (~inside.reshape(k, n)).mean(axis=0)
             j = measurement_index(measurements, leaf.measurement)
             col = Y[:, :, j]  # (k, n)
-            if not isinstance(leaf, MatchesDistribution):
-                lo, hi = leaf.interval
-                return ((col < lo) | (col > hi)).mean(axis=0)
             if leaf.bernoulli is not None:
                 return _bernoulli_gap(col, leaf.bernoulli)
             values, probs = leaf.target()
@@ -382,11 +381,12 @@ class Wasserstein1(Metric):
             d = SetDistance(norm=self.norm)._distance(intent, Y.reshape(k * n, m), measurements)
             return d.reshape(k, n).mean(axis=0)  # (n,) mean distance of the samples to Y+
 
-        def leaf_w1(leaf: SingleMeasurementIntent) -> np.ndarray:
+        def leaf_w1(leaf: Intent) -> np.ndarray:
+            if not isinstance(leaf, MatchesDistribution):  # a set: the samples' mean distance
+                k, n, m = Y.shape
+                d = SetDistance(norm=self.norm)._distance(leaf, Y.reshape(k * n, m), measurements)
+                return d.reshape(k, n).mean(axis=0)
             col = Y[:, :, measurement_index(measurements, leaf.measurement)]  # (k, n)
-            if not isinstance(leaf, MatchesDistribution):
-                lo, hi = leaf.interval
-                return _interval_distance(col, lo, hi).mean(axis=0)
             if leaf.bernoulli is not None:
                 return _bernoulli_gap(col, leaf.bernoulli)
             values, probs = leaf.target()
