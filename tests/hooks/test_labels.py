@@ -49,13 +49,20 @@ def test_saved_labels_equal_a_fresh_labelling(tmp_path):
     np.testing.assert_array_equal(saved.Y[rows], Y)
 
 
+def _chunk_store(parts, job, table):
+    """The chunk store label_policy keeps for ``job`` (the core's ChunkStore, keyed by its settings)."""
+    from affordance.store import ChunkStore
+    from domains.hooks.experiments import labels
+
+    return ChunkStore(parts, labels._settings_key(job, table.task, labels._agent_digest(job)))
+
+
 def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
     table = _table()
     job = _job()
     first = label_policy(table, job, tmp_path / "a.npz", chunk_rows=4)
     parts = tmp_path / "b.parts"
-    parts.mkdir()
-    first.subset(np.arange(4)).save(parts / "part-0000000-0000003.npz")  # chunk 0 already done
+    _chunk_store(parts, job, table).save(np.arange(4), first.subset(np.arange(4)))  # chunk 0 already done
     calls = []
     import domains.hooks.experiments.labels as labels
 
@@ -77,8 +84,7 @@ def test_a_finished_chunk_of_other_settings_is_recomputed(tmp_path, monkeypatch)
     other = dataclasses.replace(job, max_actions=2)
     first = label_policy(table, other, tmp_path / "a.npz", chunk_rows=4)
     parts = tmp_path / "b.parts"
-    parts.mkdir()
-    first.subset(np.arange(4)).save(parts / "part-0000000-0000003.npz")
+    _chunk_store(parts, other, table).save(np.arange(4), first.subset(np.arange(4)))  # made with max_actions=2
     calls = []
     import domains.hooks.experiments.labels as labels
 

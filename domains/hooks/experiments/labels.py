@@ -13,7 +13,8 @@ whatever the chunking or the worker count. The label set of policy p is saved as
   (0 train, 1 validation, 2 test, :data:`~domains.hooks.grasping.split.SPLITS`);
 * metadata: policy, seed, n_rollouts, split names, task, the TAG dataset's seed.
 
-Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` as it
+Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` (the
+core's :class:`affordance.store.ChunkStore`, keyed by the labelling's settings) as it
 finishes, so an interrupted stage resumes at the first missing chunk. ``workers > 1`` spreads
 chunks over workers (:mod:`affordance.execution`: spawned processes or Ray); each builds its
 own environment once. Only the parent writes.
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import os
-import shutil
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +35,8 @@ import numpy as np
 from affordance import AffordanceDataset
 from affordance.errors import DatasetError
 from affordance.execution import ExecutorOptions, executor_for, imap
+from affordance.labelling import warn_label_noise
+from affordance.store import ChunkStore
 from domains.hooks.errors import AgentMismatchWarning, InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.grasping.protocol import map_inputs
@@ -143,6 +145,34 @@ def agent_gripper(agent_path: str) -> dict[str, Any]:
     return dict(_read_agent_meta(agent_path).get("gripper", {}))
 
 
+@functools.lru_cache(maxsize=64)
+def _agent_n_actions(path: str, mtime_ns: int) -> int:
+    from domains.hooks.rl.agent import DQNPolicy
+
+    return DQNPolicy.load(path).n_actions
+
+
+def check_agent_actions(job: RolloutJob) -> None:
+    """Refuse a trained agent rolled out in another action space than its own (e.g. the HM
+    agent's ``policy.npz`` given as the CM agent): the message names the policy, the agent's
+    file and both action spaces, before any rollout (a worker would only see an action index
+    outside the space)."""
+    if job.agent_path is None:
+        return
+    from domains.hooks.sim.actions import make_action_space
+
+    meta = _read_agent_meta(job.agent_path)
+    n_agent = _agent_n_actions(str(job.agent_path), Path(job.agent_path).stat().st_mtime_ns)
+    n_env = len(make_action_space(job.action_space))
+    trained = str(meta.get("actions", "")).upper()
+    if n_agent != n_env or (trained and trained != job.action_space):
+        own = f"the {trained} action space" if trained else "another action space"
+        raise InvalidConfigError(
+            f"the agent {job.agent_path!r} given for policy {job.policy!r} was trained in {own} ({n_agent} "
+            f"actions), but {job.policy} acts in the {job.action_space} action space ({n_env} actions); "
+            f"give the {job.policy} agent's own policy.npz")
+
+
 def warn_on_other_gripper(job: RolloutJob) -> None:
     """Warn (:class:`~domains.hooks.errors.AgentMismatchWarning`) when ``job`` rolls a trained
     agent out with another gripper than the one it was trained with: allowed, as a transfer
@@ -215,6 +245,8 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray,
     from domains.hooks.rl.baselines import make_policy
     from domains.hooks.rl.env import GraspStart
 
+    if state is None:  # called directly (run_rollouts checked its jobs already)
+        check_agent_actions(job)
     sim, table = state if state is not None else RolloutTask.of(job).setup()
     policy = make_policy(job.policy, slm_lift_height=job.slm_lift_height, agent_path=job.agent_path)
     if job.observation != sim.env.observation:
@@ -226,7 +258,7 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray,
     ds = estimate_consequences(
         sim, policy, states, actions, featurize=lambda s, a: [a.row], measurements=HOOK_MEASUREMENTS,
         n_rollouts=job.n_rollouts, seed=job.seed, progress=False, row_ids=row_list,
-        extras=EPISODE_EXTRAS,
+        extras=EPISODE_EXTRAS, warn_noise=False,  # per chunk; the stage reports the whole set
     )
     flags = {name: np.asarray(ds.extras[name]) for name in EPISODE_EXTRAS}
     return np.asarray(row_list), np.asarray(ds.Y), np.asarray(ds.extras["Y_std"]), flags
@@ -251,6 +283,7 @@ def run_rollouts(
     if len(tasks) > 1:
         raise InvalidConfigError(f"one run_rollouts call serves one TAG dataset and environment, got {sorted(map(str, tasks))}")
     for job in dict.fromkeys(job for job, _ in work):  # each distinct job once, in order
+        check_agent_actions(job)
         warn_on_other_gripper(job)
     for k, result in imap(tasks.pop(), work, options, weight=lambda it: len(it[1]) * it[0].n_rollouts,
                           progress=progress, desc=desc, unit="rollout"):
@@ -310,6 +343,14 @@ def _same_settings(meta: dict[str, Any], job: RolloutJob, task: str, agent_sha25
             and meta.get("gripper", {}) == job.gripper_overrides)
 
 
+def _settings_key(job: RolloutJob, task: str, agent_sha256: str | None) -> dict[str, Any]:
+    """What decides a chunk's labels (the chunk store's key): the settings
+    :func:`_same_settings` compares."""
+    return {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts,
+            "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions, "task": task,
+            "agent_sha256": agent_sha256, "gripper": job.gripper_overrides}
+
+
 def label_policy(
     table: TAGTable,
     job: RolloutJob,
@@ -320,7 +361,7 @@ def label_policy(
 ) -> AffordanceDataset:
     """Label every TAG of ``table`` with ``job.policy``; write ``out`` (a ``.npz`` archive).
 
-    Finished chunks are kept in ``out.parts/`` until the whole set is written, so a rerun after
+    Finished chunks are kept in ``out.parts/`` (a :class:`~affordance.store.ChunkStore`) until the whole set is written, so a rerun after
     an interruption computes only the missing chunks (each chunk file is validated on load;
     a damaged one is recomputed). When ``out`` labels the first rows of ``table`` with the same
     settings (the collection has grown since), the chunks inside those rows are taken from it:
@@ -331,40 +372,31 @@ def label_policy(
     prefix = _earlier_labels(table, job, out, digest)
     if prefix is not None and len(prefix) == n:  # an interrupted stage had written this policy's labels already
         return prefix
-    parts = out.with_name(out.stem + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)
+    store = ChunkStore(out.with_name(out.stem + ".parts"), _settings_key(job, table.task, digest))
     chunks = [np.arange(s, min(s + chunk_rows, n)) for s in range(0, n, chunk_rows)]
     done: dict[int, AffordanceDataset] = {}
     for k, rows in enumerate(chunks):
         if prefix is not None and rows[-1] < len(prefix):
             done[k] = prefix.subset(rows)
             continue
-        f = parts / f"part-{int(rows[0]):07d}-{int(rows[-1]):07d}.npz"
-        if f.exists():
-            try:
-                part = AffordanceDataset.load(f)
-            except DatasetError:
-                f.unlink()
-                continue
-            if _same_settings(part.metadata, job, table.task, digest) and np.array_equal(part.extras["row"], rows):
-                done[k] = part
-            else:
-                f.unlink()
+        part = store.load(rows)  # a damaged chunk, or one made otherwise, is removed
+        if part is not None:
+            done[k] = part
     todo = [k for k in range(len(chunks)) if k not in done]
 
     def keep(i: int, result: ChunkResult) -> None:
         k = todo[i]
         rows, Y, Y_std, flags = result
         part = _labels_dataset(table, job, rows, Y, Y_std, flags, digest)
-        part.save(parts / f"part-{int(rows[0]):07d}-{int(rows[-1]):07d}.npz")
+        store.save(rows, part)
         done[k] = part
 
     if todo:
         run_rollouts([(job, chunks[k]) for k in todo], keep, workers=workers, progress=progress,
                      desc=f"label {job.policy} ({len(todo)}/{len(chunks)} chunks)")
-    merged = AffordanceDataset.concat([done[k] for k in range(len(chunks))])
-    merged = AffordanceDataset(merged.X, merged.Y, merged.measurements, groups=merged.groups,
-                               metadata=done[0].metadata, extras=merged.extras)
+    merged = ChunkStore.merge([done[k] for k in range(len(chunks))])
+    if job.n_rollouts > 1:  # one rollout: the configuration says the policy and physics are deterministic
+        warn_label_noise(merged, deterministic=False)
     merged.save(out)
-    shutil.rmtree(parts)
+    store.clear()
     return merged
