@@ -15,7 +15,8 @@ How it works: ``fcntl.flock(LOCK_EX | LOCK_NB)`` on the file ``.lock`` inside th
 kernel drops the lock when its holder's process ends in any way, ``kill -9`` included, so a
 lock never outlives its process and nothing has to be cleaned up by hand. The file also records
 the holder's pid, host, start time and purpose (JSON), for the message above; a clean release
-empties it. A record found in a lock that is free was left by a holder that ended without
+empties it (and removes it, with the folder, when the lock made the folder and nothing else was
+written there: a job that fails before it writes leaves nothing behind). A record found in a lock that is free was left by a holder that ended without
 releasing (it was killed): the lock is taken over, with a notice naming that holder
 (:class:`StaleLockWarning`, or the ``notice`` callable given).
 
@@ -47,6 +48,7 @@ import errno
 import json
 import os
 import socket
+import sys
 import threading
 import time
 import warnings
@@ -67,6 +69,7 @@ __all__ = ["LOCK_NAME", "FolderLock", "LockHolder", "StaleLockWarning", "read_ho
 LOCK_NAME = ".lock"
 """The lock file's name inside the locked folder."""
 
+_ATTEMPTS = 10
 _READ_ONLY_ERRNOS = {errno.EROFS, errno.EACCES, errno.EPERM}
 
 
@@ -104,9 +107,25 @@ def read_holder(folder: str | os.PathLike[str]) -> LockHolder | None:
         return None
 
 
+def _command_line(limit: int = 80) -> str:
+    """This process's command (``gam run --name x``, ``python train.py``), at most ``limit`` characters."""
+    argv = list(sys.argv) or ["python"]
+    text = " ".join([os.path.basename(argv[0]) or "python", *argv[1:]])
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class _Held:
-    def __init__(self, fd: int | None, thread: int) -> None:
-        self.fd, self.thread, self.count, self.pid = fd, thread, 1, os.getpid()
+    def __init__(self, fd: int | None, thread: int, created: bool) -> None:
+        self.fd, self.thread, self.created, self.count, self.pid = fd, thread, created, 1, os.getpid()
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` still names the file open as ``fd`` (a releasing holder may remove it)."""
+    try:
+        a, b = os.fstat(fd), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
 
 
 _HELD: dict[tuple[int, int], _Held] = {}  # (st_dev, st_ino) of a folder -> this process's hold on it
@@ -118,16 +137,16 @@ class FolderLock:
     or with :meth:`acquire` / :meth:`release`.
 
     ``create``: make the folder (and its parents) if missing. ``purpose``: a few words shown to
-    a refused process (e.g. the command). ``notice``: called with one line when a stale lock is
-    taken over (default: a :class:`StaleLockWarning`).
+    a refused process (default: this process's command line, shortened). ``notice``: called
+    with one line when a stale lock is taken over (default: a :class:`StaleLockWarning`).
     """
 
-    def __init__(self, folder: str | os.PathLike[str], *, purpose: str = "", create: bool = True,
+    def __init__(self, folder: str | os.PathLike[str], *, purpose: str | None = None, create: bool = True,
                  notice: Callable[[str], None] | None = None) -> None:
         if not isinstance(folder, str | os.PathLike):
             raise InvalidInputError(f"FolderLock needs a folder path, got {type(folder).__name__} {folder!r}")
         self.folder = Path(folder)
-        self.purpose = str(purpose)
+        self.purpose = _command_line() if purpose is None else str(purpose)
         self.create = bool(create)
         self.notice = notice
         self.read_only = False
@@ -151,6 +170,7 @@ class FolderLock:
         """Take the lock, or raise :class:`~affordance.errors.FolderLockedError` at once."""
         if self._key is not None:
             raise InvalidInputError(f"{self!r} is already held by this object")
+        created = self.create and not self.folder.exists()
         if self.create:
             self.folder.mkdir(parents=True, exist_ok=True)
         st = self.folder.stat()
@@ -167,7 +187,7 @@ class FolderLock:
                 self._key = key
                 return self
             fd = self._lock_file()
-            _HELD[key] = _Held(fd, threading.get_ident())
+            _HELD[key] = _Held(fd, threading.get_ident(), created)
             self._key = key
         return self
 
@@ -176,29 +196,35 @@ class FolderLock:
         if _fcntl is None:  # pragma: no cover - Windows
             return None
         flags = getattr(os, "O_CLOEXEC", 0)
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | flags, 0o644)
-            writable = True
-        except OSError as err:
-            if err.errno not in _READ_ONLY_ERRNOS:
-                raise
-            self.read_only = True
+        for _ in range(_ATTEMPTS):
             try:
-                fd = os.open(self.path, os.O_RDONLY | flags)
-            except FileNotFoundError:
-                return None  # a read-only folder without a lock file: nothing can be written here
-            writable = False
-        try:
-            _fcntl.flock(fd, _fcntl.LOCK_EX | _fcntl.LOCK_NB)
-        except OSError as err:
-            os.close(fd)
-            if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                raise
-            holder = read_holder(self.folder)
-            who = holder.describe() if holder is not None else "another process (it has not recorded itself)"
-            how = f"kill {holder.pid}" if holder is not None else "end it"
-            raise FolderLockedError(f"{self.folder} is in use by {who}; wait for it to end, or end it "
-                                    f"({how}) if it hangs") from None
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | flags, 0o644)
+                writable = True
+            except OSError as err:
+                if err.errno not in _READ_ONLY_ERRNOS:
+                    raise
+                self.read_only = True
+                try:
+                    fd = os.open(self.path, os.O_RDONLY | flags)
+                except FileNotFoundError:
+                    return None  # a read-only folder without a lock file: nothing can be written here
+                writable = False
+            try:
+                _fcntl.flock(fd, _fcntl.LOCK_EX | _fcntl.LOCK_NB)
+            except OSError as err:
+                os.close(fd)
+                if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                    raise
+                holder = read_holder(self.folder)
+                who = holder.describe() if holder is not None else "another process (it has not recorded itself)"
+                how = f"kill {holder.pid}" if holder is not None else "end it"
+                raise FolderLockedError(f"{self.folder} is in use by {who}; wait for it to end, or end it "
+                                        f"({how}) if it hangs") from None
+            if _same_file(fd, self.path):
+                break
+            os.close(fd)  # its holder removed the file (and the folder it made) as we opened it: again
+        else:
+            raise FolderLockedError(f"{self.folder}: its lock file kept being replaced ({_ATTEMPTS} tries)")
         try:
             stale = _parse_holder(os.pread(fd, 4096, 0).decode("utf-8", errors="replace"))
             if stale is not None:
@@ -221,7 +247,9 @@ class FolderLock:
             warnings.warn(line, StaleLockWarning, stacklevel=4)
 
     def release(self) -> None:
-        """Give the lock back (a no-op when not held). The lock file stays, emptied."""
+        """Give the lock back (a no-op when not held). The lock file stays, emptied; a folder
+        this lock created is removed when the lock file is all it holds (a job that failed
+        before writing leaves nothing behind)."""
         key, self._key = self._key, None
         if key is None:
             return
@@ -236,9 +264,13 @@ class FolderLock:
             if held.fd is None:
                 return
             try:
-                os.ftruncate(held.fd, 0)  # a clean release leaves no holder on record
+                if held.created and os.listdir(self.folder) == [LOCK_NAME]:
+                    os.unlink(self.path)  # still locked: a newcomer that opened it retries (_same_file)
+                    os.rmdir(self.folder)
+                else:
+                    os.ftruncate(held.fd, 0)  # a clean release leaves no holder on record
             except OSError:
-                pass  # opened read-only: the record was never ours
+                pass  # opened read-only (the record was never ours), or the folder filled meanwhile
             finally:
                 os.close(held.fd)  # closing the descriptor drops the flock
 

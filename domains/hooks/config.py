@@ -52,10 +52,12 @@ def describe_validation_error(err: ValidationError) -> str:
 
 
 class FrozenConfig(BaseModel):
-    """Base of every domain config: frozen, ``extra="forbid"``, JSON round-trips through
-    ``model_dump_json``; a bad value raises :class:`InvalidConfigError` naming the model."""
+    """Base of every domain config: frozen, ``extra="forbid"``, finite numbers only (NaN and
+    infinity are refused by every float field, ``allow_inf_nan=False``: no physical or learning
+    parameter here means anything at infinity), JSON round-trips through ``model_dump_json``; a
+    bad value raises :class:`InvalidConfigError` naming the model."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     def __init__(self, **data: Any) -> None:
         try:

@@ -144,3 +144,15 @@ def test_a_read_only_folder_is_opened_without_a_lock(tmp_path: Path, monkeypatch
     with FolderLock(tmp_path) as lock:  # an existing lock file is locked through a read-only descriptor
         assert lock.read_only
     assert (tmp_path / LOCK_NAME).read_text() == ""
+
+
+def test_a_folder_the_lock_made_is_removed_when_nothing_was_written(tmp_path: Path) -> None:
+    with FolderLock(tmp_path / "a" / "new"):
+        assert (tmp_path / "a" / "new" / LOCK_NAME).exists()
+    assert not (tmp_path / "a" / "new").exists() and (tmp_path / "a").is_dir()
+    with FolderLock(tmp_path / "kept"):
+        (tmp_path / "kept" / "result.txt").write_text("1")
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [LOCK_NAME, "result.txt"]
+    with FolderLock(tmp_path / "kept"):  # an existing folder is never removed
+        (tmp_path / "kept" / "result.txt").unlink()
+    assert (tmp_path / "kept").is_dir()

@@ -5,11 +5,17 @@ Each subcommand lives in its own module of this package and exposes
 parsed namespace and returning an exit code). Modules keep heavy imports inside ``func`` so
 ``gam --help`` stays fast.
 
-Errors: :func:`main` is the one wrapper of every command. A library error
+Errors: :func:`main` is the one wrapper of every command. A mistake on the command line (an
+unknown flag, a value of the wrong type), a library error
 (:class:`~affordance.errors.AffordanceError`, :class:`~domains.hooks.errors.HookDomainError`) or
 an operating-system error (a path that cannot be read, written or created) ends the command
 with one line ``gam COMMAND: message`` on stderr and exit status 2; anything else is a bug and
-keeps its traceback.
+keeps its traceback. ``tests/hooks/test_cli_mistakes.py`` holds the table of mistakes this
+promise is checked on.
+
+A command that writes into a run folder holds the folder's lock
+(:class:`affordance.locking.FolderLock`) from before it deletes or writes anything until it
+ends: a second command on the same folder is refused at once, naming the first one's process.
 """
 
 from __future__ import annotations
@@ -19,12 +25,21 @@ import importlib
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 __all__ = ["build_parser", "main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its usage errors on one line (``gam run: error: ...``) instead of
+    the usage text followed by the error; the subcommands' parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gam",
         description="General affordance-based manipulation: the hook-disentangling pipeline.",
     )

@@ -9,8 +9,11 @@ check the benchmarks still work. Benchmarks measure and print; they assert nothi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Iterator
+from typing import NoReturn
 
 
 def run(args: argparse.Namespace) -> int:
@@ -22,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         extra = list(args.bench_args) + (["--smoke"] if args.smoke else [])
-        return int(load(args.name).main(extra) or 0)
+        with _one_line_usage_errors(f"gam bench {args.name}"):
+            return int(load(args.name).main(extra) or 0)
     if args.bench_args:
         print(f"gam bench: arguments {args.bench_args} need a benchmark name", file=sys.stderr)
         return 2
@@ -35,6 +39,22 @@ def run(args: argparse.Namespace) -> int:
           + (" (smoke run: sizes too small to mean anything)" if args.smoke else "")
           + (f"; FAILED: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
+
+
+@contextlib.contextmanager
+def _one_line_usage_errors(prog: str) -> Iterator[None]:
+    """While a benchmark parses its arguments with its own ``argparse`` parser, its usage errors
+    are one line, as every other ``gam`` command's (:mod:`domains.hooks.cli`)."""
+    original = argparse.ArgumentParser.error
+
+    def error(self: argparse.ArgumentParser, message: str) -> NoReturn:
+        self.exit(2, f"{prog}: error: {' '.join(message.split())} (see {prog} --help)\n")
+
+    argparse.ArgumentParser.error = error  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        argparse.ArgumentParser.error = original  # type: ignore[method-assign]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

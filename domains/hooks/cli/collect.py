@@ -12,6 +12,7 @@ import argparse
 
 
 def run(args: argparse.Namespace) -> int:
+    from domains.hooks.cli._options import hold_run_folder
     from domains.hooks.grasping.collect import CollectConfig, collect
     from domains.hooks.grasping.collect_options import CollectOptions
     from domains.hooks.grasping.split import SplitConfig
@@ -21,8 +22,10 @@ def run(args: argparse.Namespace) -> int:
     given = {k: getattr(args, k) for k in ("seed", "generator_factory") if getattr(args, k) is not None}
     config = CollectConfig(task=args.task, split=split, **given,
                            **{k: getattr(args, k) for k in CollectOptions.model_fields})
-    summary = collect(config, args.out, args.grasps, workers=executor_options(args),
-                      progress=not args.no_progress, max_shards=args.max_shards)
+    workers = executor_options(args)
+    with hold_run_folder(args.out, "collect"):  # every value checked above: now the folder is written
+        summary = collect(config, args.out, args.grasps, workers=workers,
+                          progress=not args.no_progress, max_shards=args.max_shards)
     rate = summary.candidates / summary.seconds if summary.seconds > 0 else 0.0
     print(f"{summary.path}: {summary.rows} stable TAGs in {summary.shards} shards "
           f"({summary.new_shards} new, {summary.new_rows} new TAGs, {summary.candidates} candidates "
@@ -32,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from domains.hooks.cli._options import add_field_flag
+    from domains.hooks.cli._options import add_field_flag, positive_int
     from domains.hooks.grasping.collect_options import CollectOptions
     from domains.hooks.grasping.split import SplitConfig
     from domains.hooks.parallel import add_executor_arguments
@@ -40,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("collect", help="record stable TAGs (grasp pose, latent, simulator state)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help="2C, 3C, 4C, 3C+ or 3S")
-    p.add_argument("--grasps", type=int, required=True,
+    p.add_argument("--grasps", type=positive_int, required=True,
                    help="stop once at least this many stable TAGs are recorded (whole shards)")
     p.add_argument("--out", required=True, help="run folder; the dataset goes to OUT/tags")
     add_executor_arguments(p)  # --workers, --backend, --address
@@ -53,6 +56,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_field_flag(p, SplitConfig, "seed", flag="--split-seed", dest="split_seed")
     p.add_argument("--generator", dest="generator_factory", default=None, metavar="MODULE:CALLABLE",
                    help="TAG generator factory (importable by the workers); default: antipodal")
-    p.add_argument("--max-shards", type=int, default=None, help="give up after this many blocks")
+    p.add_argument("--max-shards", type=positive_int, default=None, help="give up after this many blocks")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -29,15 +29,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.cli._options import nonnegative_int, positive_int
     from domains.hooks.rl.registration import TASK_IDS
 
     p = sub.add_parser("render", help="save pictures of a tangled start",
                        description="Generate a tangled start and save side/top/depth PNGs.")
     p.add_argument("--task", default="3C", choices=TASK_IDS, help="task (default 3C)")
-    p.add_argument("--seed", type=int, default=0, help="tangle seed (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="tangle seed (default 0)")
     p.add_argument("--out", default=".", help="output folder (default: current folder)")
-    p.add_argument("--width", type=int, default=320, help="picture width in pixels")
-    p.add_argument("--height", type=int, default=240, help="picture height in pixels")
+    p.add_argument("--width", type=positive_int, default=320, help="picture width in pixels")
+    p.add_argument("--height", type=positive_int, default=240, help="picture height in pixels")
     p.add_argument("--composite", default=None, help="also write the three views side by side here")
     p.add_argument("--episode", default=None, metavar="PNG",
                    help="instead: run one episode (scripted grasp, then actions) and save a strip here")

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -69,15 +70,14 @@ def run(args: argparse.Namespace) -> int:
     if args.agent_seeds is not None:  # the recorded seeds of a --config keep theirs; missing ones are derived
         data["train"] = {**data.get("train", {}), "seeds": args.agent_seeds}
     config = RunConfig(**data)
+    workers = executor_options(args)  # --workers checked before a plan or a run
     if args.plan:
-        import os
-
         from domains.hooks.experiments.cost import MEASURED_COSTS, format_cost, run_cost
 
         if tasks is not None:
             print(f"{len(tasks)} tasks ({', '.join(tasks)}), each costing about what one task costs below "
                   f"(measured on 3C):")
-        n = args.workers or len(os.sched_getaffinity(0))
+        n = workers.workers
         print(f"run {config.name!r}: task {config.task}, {config.grasps:,} TAGs, agents {list(config.train.agents)} "
               f"x {config.train.steps:,} steps x {config.train.seeds} seed(s), labels {list(config.label.policies)}, MAP "
               f"{'-'.join(map(str, config.map.hidden_sizes))} x {list(config.map.steps_grid)} steps, "
@@ -89,10 +89,8 @@ def run(args: argparse.Namespace) -> int:
               f"{c.per_rollout} per rollout, {1e3 * (c.per_env_step + c.per_dqn_update):.1f} ms per RL step; "
               "`gam bench scale` measures yours; nothing was run)")
         return 0
-    stages = None if args.stages is None else [s.strip() for s in args.stages.split(",") if s.strip()]
-    redo = [] if args.redo is None else [s.strip() for s in args.redo.split(",") if s.strip()]
+    stages, redo = args.stages, args.redo or []
     t0 = time.perf_counter()
-    workers = executor_options(args)
     if tasks is not None:
         from domains.hooks.experiments.multi_task import run_tasks
 
@@ -117,9 +115,23 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stage_names(known: tuple[str, ...], names: Callable[[str], list[str]]) -> Callable[[str], list[str]]:
+    """An argparse type: a comma-separated list of stage names among ``known``."""
+    def parse(text: str) -> list[str]:
+        stages = names(text)
+        bad = [s for s in stages if s not in known]
+        if bad:
+            raise argparse.ArgumentTypeError(f"unknown stage(s) {', '.join(map(repr, bad))} in {text!r}; expected "
+                                             f"a comma-separated subset of {','.join(known)}")
+        return stages
+
+    parse.__name__ = "stage names"
+    return parse
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    from domains.hooks.cli._options import add_field_flag
-    from domains.hooks.experiments.config import EvaluateSection, RunConfig, TrainSection
+    from domains.hooks.cli._options import add_field_flag, comma_list, finite_float
+    from domains.hooks.experiments.config import STAGES, EvaluateSection, RunConfig, TrainSection
     from domains.hooks.parallel import add_executor_arguments
 
     p = sub.add_parser("run", help="the end-to-end GAM pipeline (collect, label, map, evaluate, report)",
@@ -134,14 +146,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "task beside the task's own (default 2C,3C; 'none' skips it)")
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     add_field_flag(p, TrainSection, "seeds", flag="--agent-seeds", dest="agent_seeds", keep_default=False)
-    p.add_argument("--grip-force", type=float, default=None,
+    p.add_argument("--grip-force", type=finite_float, default=None,
                    help="N per finger in every episode after the grasp (default 20; RunConfig.gripper)")
-    p.add_argument("--pad-friction", type=float, default=None,
+    p.add_argument("--pad-friction", type=finite_float, default=None,
                    help="the pads' sliding friction in every episode after the grasp (default 1.0); the hold is "
                         "about 2 x grip force x friction (docs/affordance-signal.md, Drops)")
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
-    p.add_argument("--stages", default=None, help="comma-separated subset of collect,train,label,map,evaluate,report")
-    p.add_argument("--redo", default=None, help="comma-separated stages to rerun even if finished")
+    stage = _stage_names(STAGES, comma_list(what="stage names"))
+    p.add_argument("--stages", default=None, type=stage, help=f"comma-separated subset of {','.join(STAGES)}")
+    p.add_argument("--redo", default=None, type=stage, help="comma-separated stages to rerun even if finished")
     p.add_argument("--force", action="store_true", help="allow a changed configuration; recompute what changed")
     p.add_argument("--runs-dir", default="runs", help="parent folder of run folders (default runs)")
     p.add_argument("--config", default=None, help="a RunConfig JSON file to start from")

@@ -26,6 +26,8 @@ import types
 import typing
 from typing import Any
 
+from domains.hooks.cli._options import finite_float, hold_run_folder
+
 _SKIP = {"total_steps", "seed", "target_clip", "hidden_sizes"}  # given by dedicated flags
 
 
@@ -47,7 +49,8 @@ def add_config_flags(p: argparse.ArgumentParser, model: Any, skip: set[str]) -> 
         if name in skip or kind is None:
             continue
         help_text = f"{field.description + '; ' if field.description else ''}default {field.default}"
-        p.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", type=kind, default=None, help=help_text)
+        p.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", type=finite_float if kind is float else kind,
+                       default=None, help=help_text)
         names.append(name)
     return names
 
@@ -61,7 +64,7 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
         if v is not None:
             data[n] = v
     if args.hidden_sizes is not None:
-        data["hidden_sizes"] = tuple(int(h) for h in args.hidden_sizes.split(","))
+        data["hidden_sizes"] = tuple(args.hidden_sizes)
     return DQNConfig(**data)
 
 
@@ -78,12 +81,38 @@ def _train(args: argparse.Namespace) -> int:
     if args.grasp_reward is not None and not args.end_to_end:
         print("gam train: --grasp-reward needs --end-to-end", file=sys.stderr)
         return 2
+    if args.task is not None and args.actions is None:
+        print("gam train: --task needs --actions cm or hm", file=sys.stderr)
+        return 2
+    if args.task is not None:
+        from domains.hooks.sim.geometry import get_task
+
+        get_task(args.task)  # an unknown task is refused before the folder is made
+    if args.env_id is not None:
+        try:
+            gymnasium.spec(args.env_id)
+        except gymnasium.error.Error as err:
+            print(f"gam train: unknown gymnasium id {args.env_id!r}: {_one_line(str(err))}", file=sys.stderr)
+            return 2
+    with hold_run_folder(args.out, "train"):  # every value checked above: now the folder is written
+        result = _train_in(args, config)
+    last = result.curve[-1] if result.curve else {}
+    summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes") and v is not None)
+    print(f"{result.out}: {result.steps} steps ({'resumed at ' + str(result.resumed_from) if result.resumed_from else 'from scratch'}), "
+          f"{result.seconds:.1f} s; last evaluation: {summary or 'none'}")
+    return 0
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _train_in(args: argparse.Namespace, config: Any) -> Any:
+    import gymnasium
+
     if args.task is not None:
         from domains.hooks.rl.hook_training import train_hook_agent
 
-        if args.actions is None:
-            print("gam train: --task needs --actions cm or hm", file=sys.stderr)
-            return 2
         if args.end_to_end:
             result = _train_end_to_end(args, config)
         else:
@@ -94,20 +123,11 @@ def _train(args: argparse.Namespace) -> int:
     else:
         from domains.hooks.rl.dqn import train_dqn
 
-        try:
-            gymnasium.spec(args.env_id)
-        except gymnasium.error.Error as err:
-            print(f"gam train: unknown gymnasium id {args.env_id!r}: {err}", file=sys.stderr)
-            return 2
         result = train_dqn(functools.partial(gymnasium.make, args.env_id), config, args.out,
                            meta={"env_id": args.env_id, "policy_name": args.env_id,
                                  "title": f"double DQN, {args.env_id}, seed {config.seed}"},
                            progress=not args.no_progress)
-    last = result.curve[-1] if result.curve else {}
-    summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes") and v is not None)
-    print(f"{result.out}: {result.steps} steps ({'resumed at ' + str(result.resumed_from) if result.resumed_from else 'from scratch'}), "
-          f"{result.seconds:.1f} s; last evaluation: {summary or 'none'}")
-    return 0
+    return result
 
 
 def _train_end_to_end(args: argparse.Namespace, config: Any) -> Any:
@@ -119,6 +139,7 @@ def _train_end_to_end(args: argparse.Namespace, config: Any) -> Any:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.cli._options import comma_list, finite_float, positive_int
     from domains.hooks.rl.dqn import DQNConfig
 
     p = sub.add_parser("train", help="double DQN on a hook task (from TAGs) or any gymnasium env",
@@ -126,20 +147,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default=None, help="hook task (2C, 3C, 4C, 3C+, 3S); starts from OUT/tags")
     p.add_argument("--actions", default=None, type=str.upper, choices=("CM", "HM"), help="cm or hm")
     p.add_argument("--env-id", default=None, help="a registered gymnasium id instead of a hook task")
-    p.add_argument("--steps", type=int, required=True, help="environment steps (the paper: 2e6)")
+    p.add_argument("--steps", type=positive_int, required=True, help="environment steps (the paper: 2e6)")
     p.add_argument("--seed", type=int, default=0, help="every random choice derives from it")
     p.add_argument("--out", required=True, help="run folder (hook task) or output folder (--env-id)")
-    p.add_argument("--max-actions", type=int, default=None,
+    p.add_argument("--max-actions", type=positive_int, default=None,
                    help="N actions per hook episode (the paper: 3; 30 with --end-to-end)")
     p.add_argument("--end-to-end", action="store_true",
                    help="the end-to-end variant (grasp and separate, paper 6.1); needs --task")
-    p.add_argument("--grasp-reward", type=float, default=None,
+    p.add_argument("--grasp-reward", type=finite_float, default=None,
                    help="c, reward per step with a hook held (--end-to-end; default 0.1)")
     p.add_argument("--observation", default=None,
                    help="hook agents' observation (HookDisentangleEnv checks it): egocentric (the default: "
                         "grasped hook first, keypoints relative to the tip) or world (the paper's state "
                         "with a one-hot)")
-    p.add_argument("--hidden-sizes", default=None, help="Q network layers, e.g. 256,256,256 (default)")
+    p.add_argument("--hidden-sizes", default=None, type=comma_list(int, minimum=1, what="layer widths"), help="Q network layers, e.g. 256,256,256 (default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     names = add_config_flags(p, DQNConfig, _SKIP)
     p.set_defaults(func=_train, config_fields=names)

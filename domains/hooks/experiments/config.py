@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -146,6 +147,7 @@ class TrainSection(_Section):
         if bad:
             raise ValueError(f"train.dqn cannot set {bad} (steps, seed and n_envs have their own fields; "
                              f"the others must be DQNConfig fields)")
+        DQNConfig(**v)  # every value checked here (NaN, a bad bound), not after an agent folder is deleted
         return v
 
     def dqn_config(self, seed: int) -> Any:
@@ -302,7 +304,8 @@ class Seeds(_Section):
 class RunConfig(_Section):
     """The whole ``gam run`` configuration (``config.json``)."""
 
-    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$", description="run folder name")
+    name: str = Field(default="default", description="run folder name: letters, digits, '_', '.' and '-' "
+                      "(not '.' or '..')")
     task: str = Field(default="3C", description="2C, 3C, 4C, 3C+ or 3S")
     grasps: int = Field(default=1200, ge=1, description="stable TAGs to collect (rounded up to whole shards)")
     seed: int = Field(default=0, ge=0, description="root seed; every stage seed derives from it")
@@ -316,6 +319,15 @@ class RunConfig(_Section):
         "labels, evaluation; e.g. {'grip_force': 10, 'pad_friction': [0.3, 0.005, 0.0001]}): the TAGs are "
         "collected with the default gripper, and a weaker hold acts from the first control step")
     seeds: Seeds | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _plain_folder_name(cls, v: str) -> str:
+        # '.' and '..' as a folder would name the runs folder itself or its parent
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", v) or v in (".", ".."):
+            raise ValueError(f"the run name must be a plain folder name (letters, digits, '_', '.', '-'; "
+                             f"not '.' or '..'), got {v!r}")
+        return v
 
     @field_validator("gripper")
     @classmethod
@@ -421,7 +433,6 @@ class RunConfig(_Section):
         return self.model_dump(mode="json", exclude={"name"})
 
     @classmethod
-    @classmethod
     def at_scale(cls, scale: str, **fields: Any) -> RunConfig:
         """The configuration of a named scale (:data:`SCALES`), with ``fields`` overriding it."""
         if scale not in SCALES:
@@ -430,12 +441,27 @@ class RunConfig(_Section):
 
     @classmethod
     def load(cls, path: str | Path) -> RunConfig:
+        """The RunConfig a JSON file holds (e.g. a run folder's ``config.json``); a file that is
+        not UTF-8 JSON of an object raises :class:`RunError`, a bad field
+        :class:`~domains.hooks.errors.InvalidConfigError`."""
         p = Path(path)
         try:
-            data = json.loads(p.read_text())
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as err:
+            raise RunError(f"cannot read run config {str(p)!r}: not UTF-8 text (byte "
+                           f"{err.object[err.start:err.start + 1]!r} at offset {err.start})") from None
         except (OSError, json.JSONDecodeError) as err:
             raise RunError(f"cannot read run config {str(p)!r}: {err}") from err
+        if not isinstance(data, dict):
+            raise RunError(f"run config {str(p)!r} holds a JSON {_json_kind(data)}, expected an object of "
+                           f"RunConfig fields (like a run folder's config.json)")
         return cls(**data)
+
+
+def _json_kind(value: Any) -> str:
+    """The JSON type name of a parsed value (for messages)."""
+    names = {dict: "object", list: "list", str: "string", bool: "boolean", type(None): "null"}
+    return names.get(type(value), "number")
 
 
 def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

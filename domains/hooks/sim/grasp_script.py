@@ -38,7 +38,7 @@ __all__ = ["GraspScriptConfig", "ScriptedGrasp", "grasp_candidates", "scripted_g
 class GraspScriptConfig(BaseModel):
     """Parameters of the scripted top-down grasp (SI units, physics steps)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # finite numbers only
 
     approach_height: float = Field(0.06, gt=0.0, description="start above the bar centre (m)")
     descend_steps: int = Field(80, ge=1)

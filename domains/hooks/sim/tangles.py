@@ -56,7 +56,7 @@ acceptance checks the settled state exactly)."""
 class TangleConfig(BaseModel):
     """Parameters of the tangled-start generator (SI units)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)  # finite numbers only
 
     centre_height: float = Field(default=0.1, gt=0.0, le=0.5, description="pile centre above the plate (m)")
     spread: float = Field(default=0.01, ge=0.0, le=0.1, description="radius of the start-offset ball (m)")
