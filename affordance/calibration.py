@@ -44,7 +44,8 @@ the binomial with the same mean).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
@@ -52,22 +53,33 @@ import numpy as np
 from scipy.stats import beta as beta_dist
 
 from affordance._validation import as_float_array, check_int, check_real
+from affordance.consequences import RolloutSimulator, estimate_consequences
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     InvalidInputError,
+    InvalidIntentError,
     MeasurementMismatchError,
     NonFiniteError,
     ShapeError,
 )
+from affordance.measurements import Measurement, measurement_index
+from affordance.policies import BaselinePolicy
 from affordance.predictors import AffordancePredictor
+from affordance.selection import DecisionRule, IntentMargin, PredictedMeasurement
 
 __all__ = [
+    "SCOPES",
+    "CalibratedRule",
     "CalibrationRow",
     "ReliabilityCurve",
     "RiskCoverageCurve",
+    "RuleGuarantee",
+    "Scope",
     "ThresholdResult",
     "brier_score",
+    "calibrate",
     "calibration_report",
+    "calibration_set",
     "choose_threshold",
     "clopper_pearson_lower",
     "clopper_pearson_upper",
@@ -407,3 +419,317 @@ def choose_threshold(
     n_acc, k_acc = int(n_t[chosen]), int(k_t[chosen])
     return ThresholdResult(float(grid[chosen]), direction, float(target_rate), float(confidence),
                            n_acc, k_acc, k_acc / n_acc, float(bound[chosen]), int(s.size), n_tested)
+
+
+# ---------------------------------------------------------------------- the deployed rule
+Scope = Literal["accepted", "acted"]
+SCOPES: tuple[str, ...] = ("accepted", "acted")
+
+
+@dataclass(frozen=True)
+class RuleGuarantee:
+    """What :func:`calibrate` established for a decision rule (see :func:`calibrate`).
+
+    Attributes:
+        threshold: the rule's raw threshold, or None when no candidate threshold passed (then
+            the calibrated rule accepts nothing and only its fallback acts).
+        target, confidence: the required success rate and the confidence 1 - alpha.
+        scope: ``"accepted"`` (success of the chosen action among the states where the rule
+            accepted a candidate) or ``"acted"`` (among the states where it acted at all,
+            fallback choices included).
+        success: what counted as success (a measurement name, or the intent's desired set).
+        n_states: validation states used.
+        n_in_scope, n_successes: validation states in scope at the threshold, and how many of
+            their chosen actions succeeded in their fresh rollout.
+        empirical_rate, bound: n_successes / n_in_scope, and its one-sided Clopper-Pearson lower
+            bound at ``confidence`` (>= target when the threshold passed; nan when none did).
+        coverage: fraction of the validation states in scope at the threshold.
+        n_tested: candidate thresholds tested (the sequence stops at the first failure).
+    """
+
+    threshold: float | None
+    target: float
+    confidence: float
+    scope: str
+    success: str
+    n_states: int
+    n_in_scope: int
+    n_successes: int
+    empirical_rate: float
+    bound: float
+    coverage: float
+    n_tested: int
+
+    @property
+    def passed(self) -> bool:
+        return self.threshold is not None
+
+    def statement(self) -> str:
+        """The guarantee in one sentence (or why there is none)."""
+        if self.threshold is None:
+            return (f"no threshold met the target {self.target} at confidence {self.confidence} on "
+                    f"{self.n_states} validation states: the rule accepts nothing")
+        where = ("in the states where it accepts a candidate" if self.scope == "accepted"
+                 else "in the states where it acts (fallback choices included)")
+        return (f"with probability >= {self.confidence} over the {self.n_states} validation states, the rule's chosen "
+                f"action succeeds ({self.success}) with probability >= {self.target} {where}, for a new state "
+                f"drawn from the validation states' distribution (validation: {self.n_successes}/{self.n_in_scope}, "
+                f"lower bound {self.bound:.4f}, coverage {self.coverage:.3f})")
+
+
+class CalibratedRule(DecisionRule):
+    """A decision rule at its calibrated threshold, with the :class:`RuleGuarantee` it carries.
+
+    It chooses exactly as ``rule.with_threshold(guarantee threshold)`` (``inf``-strict when
+    none passed); :meth:`with_threshold` returns the plain rule at another threshold, which no
+    longer carries the guarantee."""
+
+    def __init__(self, rule: DecisionRule, guarantee: RuleGuarantee) -> None:
+        if not isinstance(rule, DecisionRule):
+            raise InvalidInputError(f"rule must be a DecisionRule, got {type(rule).__name__}")
+        self.rule, self.guarantee = rule, guarantee
+        self.score, self.k, self.fallback, self.threshold = rule.score, rule.k, rule.fallback, rule.threshold
+
+    def __repr__(self) -> str:
+        return f"CalibratedRule({self.rule!r}, target={self.guarantee.target}, confidence={self.guarantee.confidence})"
+
+    def with_threshold(self, threshold: float) -> DecisionRule:  # type: ignore[override]
+        return self.rule.with_threshold(threshold)
+
+    def table(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
+        return self.rule.table(X, groups)
+
+    def _decide(self, T: np.ndarray, valid: np.ndarray, keys: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.rule._decide(T, valid, keys)
+
+
+def calibration_set(
+    simulator: RolloutSimulator,
+    policy: BaselinePolicy,
+    states: Sequence[Any],
+    proposals: Sequence[Sequence[Any]] | Callable[[Any, np.random.Generator], Sequence[Any]],
+    featurize: Callable[[Any, Any], Any],
+    measurements: Sequence[Measurement],
+    seed: int,
+    *,
+    progress: bool = False,
+    max_policy_steps: int = 10_000,
+) -> AffordanceDataset:
+    """The single-rollout calibration set of :func:`calibrate`: for every validation state, its
+    candidate actions, each rolled out ONCE (restore the state, apply the candidate, follow
+    ``policy``), by :func:`~affordance.consequences.estimate_consequences` with ``n_rollouts=1``.
+
+    Args:
+        simulator, policy, featurize, measurements: as for ``estimate_consequences``.
+        states: the validation states: drawn from the distribution the rule will meet, and not
+            used to fit the predictor.
+        proposals: each state's candidates in the order they are drawn (a sequence per state), or
+            ``proposals(state, rng) -> candidates``, called with its own stream per state,
+            ``SeedSequence(seed, spawn_key=(i,))``, distinct from the rollouts'
+            ``(row, 0)`` streams. Draw them as the deployed agent will (the same k and order).
+        seed: root seed of the proposals and the rollouts. Use another seed than the labels the
+            predictor was fitted on: the outcomes must be fresh.
+
+    Returns:
+        An :class:`~affordance.AffordanceDataset` with one row per (state, candidate), in state
+        order and, within a state, in the order drawn; ``groups`` = the state's position in
+        ``states``, ``extras["candidate"]`` = the candidate's position, ``Y`` = the 0/1 (or
+        measured) outcome of the single rollout, ``metadata["calibration_set"] = True``.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InvalidInputError(f"seed must be a non-negative int (the calibration set is seeded), got {seed!r}")
+    if len(states) == 0:
+        raise InvalidInputError("calibration_set needs at least one validation state")
+    if not callable(proposals) and len(proposals) != len(states):
+        raise ShapeError(f"proposals must hold one sequence of candidates per state: {len(states)} states, "
+                         f"{len(proposals)} proposal lists")
+    flat_states: list[Any] = []
+    flat_actions: list[Any] = []
+    state_of: list[int] = []
+    position: list[int] = []
+    for i, state in enumerate(states):
+        if callable(proposals):
+            cands = list(proposals(state, np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(i,)))))
+        else:
+            cands = list(proposals[i])
+        if not cands:
+            raise InvalidInputError(f"state {i} has no candidate actions")
+        for j, a in enumerate(cands):
+            flat_states.append(state)
+            flat_actions.append(a)
+            state_of.append(i)
+            position.append(j)
+    with warnings.catch_warnings():  # one rollout per row is the point here, not a label-noise problem
+        warnings.filterwarnings("ignore", message="one rollout per row")
+        data = estimate_consequences(simulator, policy, flat_states, flat_actions, featurize, measurements,
+                                     n_rollouts=1, seed=int(seed), groups=state_of,
+                                     progress=progress, max_policy_steps=max_policy_steps,
+                                     metadata={"calibration_set": True})
+    return AffordanceDataset(data.X, data.Y, data.measurements, groups=data.groups, metadata=data.metadata,
+                             extras={**data.extras, "candidate": np.asarray(position, dtype=np.int64)})
+
+
+def _success_rows(rule: DecisionRule, data: AffordanceDataset,
+                  success: str | Callable[[np.ndarray, Sequence[Measurement]], Any] | None) -> tuple[np.ndarray, str]:
+    """``(N,)`` 0/1 success of each row's single rollout, and a description of the event."""
+    ms = data.measurements
+    Y = np.asarray(data.Y, dtype=np.float64)
+    if callable(success):
+        out = np.asarray(success(Y, ms))
+        if out.shape != (Y.shape[0],) or not np.isin(out, (0, 1, True, False)).all():
+            raise InvalidInputError(f"success(Y, measurements) must return ({Y.shape[0]},) 0/1 or bool, got "
+                                    f"shape {out.shape}")
+        return out.astype(np.float64), getattr(success, "__name__", "success(Y)")
+    probability = [m.name for m in ms if m.is_probability]
+
+    def binary(name: str) -> np.ndarray:
+        col = Y[:, measurement_index(ms, name)]
+        if not np.isin(col, (0.0, 1.0)).all():
+            raise InvalidInputError(
+                f"measurement {name!r} must be a 0/1 outcome of ONE rollout per candidate (calibration_set makes "
+                f"such a set); got values such as {np.unique(col)[:5].tolist()}")
+        return col
+
+    if success is not None:
+        if not isinstance(success, str):
+            raise InvalidInputError(f"success must be a measurement name or a callable, got {success!r}")
+        return binary(success), f"{success} = 1"
+    score = rule.score
+    if isinstance(score, IntentMargin):
+        intent = score.filter.intent
+        for name in intent.measurement_names:
+            if name in probability:
+                binary(name)
+        try:
+            return intent.contains(Y, ms).astype(np.float64), f"outcome in {intent!r}"
+        except InvalidIntentError:
+            raise InvalidInputError(f"the intent {intent!r} is not a set of outcomes; pass success=<measurement "
+                                    "name> or success=fn(Y, measurements)") from None
+    if isinstance(score, PredictedMeasurement) and score.name in probability:
+        col = binary(score.name)
+        return (col, f"{score.name} = 1") if score.sense == "max" else (1.0 - col, f"{score.name} = 0")
+    if len(probability) == 1:
+        return binary(probability[0]), f"{probability[0]} = 1"
+    raise InvalidInputError(f"which outcome is a success? pass success=<one of {probability}> or "
+                            "success=fn(Y, measurements)")
+
+
+def calibrate(
+    rule: DecisionRule,
+    data: AffordanceDataset,
+    target: float,
+    confidence: float = 0.9,
+    *,
+    success: str | Callable[[np.ndarray, Sequence[Measurement]], Any] | None = None,
+    scope: Scope = "accepted",
+    thresholds: Sequence[float] | np.ndarray | None = None,
+    n_thresholds: int = 100,
+    min_states: int = 30,
+) -> CalibratedRule:
+    """The rule's threshold, chosen so that the action it CHOOSES succeeds at a rate >= ``target``
+    per state, with probability >= ``confidence``: state-level fixed-sequence testing.
+
+    Let t be the rule's threshold and, for a state s with candidates drawn as deployed,
+    c_t(s) the rule's choice. With ``scope="accepted"`` the quantity is
+
+        r(t) = P( the chosen action succeeds | the rule accepted a candidate at t ),
+
+    over a new state s, its candidates and the rollout of the choice (``"acted"``: given that
+    the rule acted, fallback choices included; abstentions are never counted). On the n
+    validation states, let n_t be those in scope at t and k_t the successes among their chosen
+    candidates' single fresh rollouts; H_t: r(t) < target is rejected when the Clopper-Pearson
+    lower bound L(k_t, n_t) >= target. Thresholds are tested from the strictest down, starting
+    at the first that puts at least ``min_states`` states in scope, and the sequence stops at
+    the first H_t not rejected; the loosest rejected t is returned. (This is Learn-then-Test
+    with fixed-sequence testing: Angelopoulos et al., 2021.)
+
+    Guarantee: P( r(t_hat) >= target ) >= confidence over the draw of the validation states and
+    their rollouts, when (1) the validation states are i.i.d. from the distribution the rule
+    will meet (exchangeable with the test states), with candidates drawn as deployed (same
+    proposal process, k and order); (2) the predictor and everything else in the rule were fixed
+    without these states' outcomes (fitted on other data); (3) each outcome is one fresh
+    rollout, independent of the labels the predictor saw, under the policy that will follow the
+    action. Given which states are in scope (a function of the features only), their outcomes
+    are i.i.d. Bernoulli(r(t)), so the exact binomial test applies; the order of the tested
+    thresholds depends on the scores only, so fixed-sequence testing needs no union bound. It
+    is a rate over states, not a promise for each state, and says nothing about the states
+    where the rule abstains (report the coverage beside it).
+
+    Args:
+        rule: a :class:`~affordance.selection.DecisionRule` (its threshold is replaced).
+        data: the calibration set (:func:`calibration_set`): one row per (state, candidate),
+            ``groups`` naming the state, a state's rows in the order drawn, single-rollout
+            outcomes.
+        target, confidence: in (0, 1).
+        success: what counts as success of one rollout: a 0/1 probability measurement's name, or
+            ``fn(Y, measurements) -> (N,) bool``. Default: the outcome lies in the rule's intent
+            (e.g. ``AtMost("drop", 0.2)``: drop = 0), else the rule's predicted probability
+            measurement (1 for sense "max", 0 for "min"), else the only probability measurement.
+        scope: ``"accepted"`` or ``"acted"`` (see above).
+        thresholds: raw candidate thresholds to test (any order; tested strictest first).
+            Default: ``n_thresholds`` quantiles of each state's best candidate score.
+        min_states: the sequence starts where at least this many states are in scope.
+
+    Returns:
+        A :class:`CalibratedRule`; its ``guarantee`` says what holds (or that nothing passed).
+    """
+    if not isinstance(rule, DecisionRule):
+        raise InvalidInputError(f"rule must be a DecisionRule (affordance.selection), got {type(rule).__name__}")
+    if isinstance(rule, CalibratedRule):
+        rule = rule.rule
+    if not isinstance(data, AffordanceDataset):
+        raise InvalidInputError(f"data must be an AffordanceDataset (calibration_set makes one), got "
+                                f"{type(data).__name__}")
+    if data.groups is None:
+        raise InvalidInputError("the calibration set needs groups naming each row's state (calibration_set sets them)")
+    if "n_rollouts" in data.extras and not np.all(np.asarray(data.extras["n_rollouts"]) == 1):
+        raise InvalidInputError("calibrate needs ONE fresh rollout per candidate (n_rollouts=1, as calibration_set "
+                                f"makes); this set has n_rollouts {np.unique(data.extras['n_rollouts']).tolist()}")
+    target = check_real(target, "target", low=0.0, high=1.0, low_open=True, high_open=True)
+    confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
+    if scope not in SCOPES:
+        raise InvalidInputError(f"scope must be one of {list(SCOPES)}, got {scope!r}")
+    min_states = check_int(min_states, "min_states", minimum=1)
+    n_thresholds = check_int(n_thresholds, "n_thresholds", minimum=1)
+    ok, event = _success_rows(rule, data, success)  # (N,)
+    T, valid, rows, _states = rule.padded_table(data.X, data.groups)  # (n, k, c), (n, k), (n, k)
+    n = T.shape[0]
+    outcome = np.where(valid, ok[np.maximum(rows, 0)], 0.0)  # (n, k) success of each candidate
+    sign = rule.score.sign
+    considered = valid if rule.k is None else valid & (np.cumsum(valid, axis=1) <= rule.k)
+    if thresholds is None:
+        best = np.where(considered, T[..., 0], -np.inf).max(axis=1)  # (n,) each state's best key
+        keys = quantile_thresholds(best, n_thresholds, "at_least")
+    else:
+        raw = as_float_array(thresholds, "thresholds").reshape(-1)
+        if raw.size == 0 or np.isnan(raw).any():
+            raise InvalidInputError("thresholds must be a non-empty sequence of numbers")
+        keys = np.unique(sign * raw)[::-1]
+    n_in = np.zeros(keys.size, dtype=np.int64)  # (J,) states in scope at each threshold
+    k_in = np.zeros(keys.size, dtype=np.int64)  # (J,) their successes
+    step = max(1, 2**20 // max(1, T.shape[0] * T.shape[1]))  # thresholds decided at once
+    for j in range(0, keys.size, step):
+        index, accepted, _ = rule.decide_many(T, valid, keys[j:j + step] * sign)  # (J', n)
+        in_scope = accepted if scope == "accepted" else index >= 0
+        hit = np.take_along_axis(np.broadcast_to(outcome, (index.shape[0], *outcome.shape)),
+                                 np.maximum(index, 0)[..., None], axis=2)[..., 0]  # (J', n)
+        n_in[j:j + step] = in_scope.sum(axis=1)
+        k_in[j:j + step] = (hit * in_scope).sum(axis=1)
+    bound = clopper_pearson_lower(k_in, n_in, confidence)  # (J,)
+    # the fixed sequence: from the first threshold with min_states in scope (scores only), stop at
+    # the first bound below the target (outcomes are read only along this sequence)
+    start = int(np.argmax(n_in >= min_states)) if (n_in >= min_states).any() else keys.size
+    fails = np.flatnonzero(bound[start:] < target)
+    stop = start + (int(fails[0]) if fails.size else keys.size - start)  # first failure (or the end)
+    n_tested = min(stop + 1, keys.size) - start
+    chosen = None
+    if stop > start:
+        j = stop - 1
+        chosen = (float(keys[j]), int(n_in[j]), int(k_in[j]), float(bound[j]), float(n_in[j]) / n)
+    if chosen is None:
+        none = RuleGuarantee(None, target, confidence, scope, event, n, 0, 0, math.nan, math.nan, 0.0, n_tested)
+        return CalibratedRule(rule.with_threshold(math.inf * sign), none)
+    key, n_t, k_t, lower, coverage = chosen
+    g = RuleGuarantee(key * sign, target, confidence, scope, event, n, n_t, k_t, k_t / n_t, lower, coverage, n_tested)
+    return CalibratedRule(rule.with_threshold(key * sign), g)

@@ -1,26 +1,36 @@
-"""Calibration scores and the threshold chooser's statistical guarantee."""
+"""Calibration scores, the row-level threshold chooser and the deployed rule's guarantee."""
 
 from __future__ import annotations
 
+import importlib.util
+import math
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 from affordance.calibration import (
+    CalibratedRule,
     brier_score,
+    calibrate,
     calibration_report,
+    calibration_set,
     choose_threshold,
     clopper_pearson_lower,
     clopper_pearson_upper,
     expected_calibration_error,
     format_calibration_report,
+    quantile_thresholds,
     reliability_curve,
     risk_coverage_curve,
 )
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, MeasurementMismatchError, ShapeError
+from affordance.intents import AtMost
 from affordance.measurements import Measurement
+from affordance.selection import BestOfK, FirstAccepted
 
 
 def test_perfectly_calibrated_has_small_ece() -> None:
@@ -251,3 +261,221 @@ def test_risk_coverage_rejects_bad_input() -> None:
         risk_coverage_curve([], [])
     with pytest.raises(InvalidInputError, match="direction"):
         risk_coverage_curve([0.1], [1], direction="up")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------- the default grid
+def test_quantile_thresholds_accept_even_fractions_of_the_rows() -> None:
+    s = np.random.default_rng(0).random(1000)
+    grid = quantile_thresholds(s, 100)
+    assert grid.size == 100 and np.all(np.diff(grid) < 0)  # strictest first
+    accepted = (s[None, :] >= grid[:, None]).sum(axis=1)
+    assert accepted.tolist() == list(range(10, 1001, 10))
+    low = quantile_thresholds(s, 4, "at_most")
+    assert (s[None, :] <= low[:, None]).sum(axis=1).tolist() == [250, 500, 750, 1000]
+    # tied scores enter together, and a repeated threshold is tested once
+    assert quantile_thresholds([0.5, 0.5, 0.5, 0.9], 4).tolist() == [0.9, 0.5]
+
+
+def test_the_default_grid_steps_by_quantiles_and_an_explicit_grid_is_kept() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.random(2000)
+    y = (rng.random(2000) < p).astype(float)
+    res = choose_threshold(p, y, 0.8, 0.9)
+    assert res.threshold in set(quantile_thresholds(p, 100).tolist()) and res.n_tested <= 100
+    dense = choose_threshold(p, y, 0.8, 0.9, thresholds=np.linspace(0, 1, 1001))
+    assert dense.threshold is not None and round(dense.threshold * 1000) == dense.threshold * 1000
+    assert res.n_tested < dense.n_tested  # each quantile step adds n / 100 = 20 rows
+    assert res.bound >= 0.8 and dense.bound >= 0.8
+
+
+# ---------------------------------------------------------------------- the deployed rule
+SUCCESS = (Measurement("success", kind="probability"),)
+
+
+class _P:
+    """P(success) is the candidate's only feature."""
+
+    measurements = SUCCESS
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return np.asarray(X)[:, :1]
+
+
+def _toy_set(rng: np.random.Generator, n: int = 300, k: int = 5) -> tuple[AffordanceDataset, np.ndarray]:
+    """n states x k candidates; the prediction is the true success probability plus noise."""
+    z = rng.normal(0.5, 1.5, (n, 1)) + rng.normal(0, 1, (n, k))
+    p = 1 / (1 + np.exp(-z))
+    ph = 1 / (1 + np.exp(-(z + rng.normal(0, 0.8, (n, k)))))
+    y = (rng.random((n, k)) < p).astype(float)
+    data = AffordanceDataset(ph.reshape(-1, 1), y.reshape(-1, 1), SUCCESS, groups=np.repeat(np.arange(n), k))
+    return data, p
+
+
+def _brute_force(rule: Any, data: AffordanceDataset, target: float, conf: float, scope: str, min_states: int):
+    """The fixed sequence spelled out with choose_batch at each quantile threshold."""
+    T, valid, _rows, _ = rule.padded_table(data.X, data.groups)
+    considered = valid[:, : rule.k or valid.shape[1]]  # every state has all its candidates here
+    best = np.where(considered, T[:, : considered.shape[1], 0], -np.inf).max(axis=1)  # over the k considered
+    out = None
+    started = False
+    for key in quantile_thresholds(best, 100):
+        c = rule.with_threshold(key * rule.score.sign).choose_batch(data.X, data.groups)
+        scope_mask = c.accepted if scope == "accepted" else c.acted
+        if not started and scope_mask.sum() < min_states:
+            continue
+        started = True
+        k = data.Y[c.row[scope_mask], 0].sum()
+        if clopper_pearson_lower(k, scope_mask.sum(), conf) < target:
+            break
+        out = (key * rule.score.sign, int(scope_mask.sum()), int(k))
+    return out
+
+
+@pytest.mark.parametrize("scope", ["accepted", "acted"])
+@pytest.mark.parametrize("make", [lambda: FirstAccepted(_P(), by="success"),
+                                  lambda: FirstAccepted(_P(), by="success", fallback="best", k=3),
+                                  lambda: BestOfK(_P(), by="success", fallback="abstain")], ids=["fa", "fa-best-k3", "bok"])
+def test_calibrate_is_the_fixed_sequence_over_the_chosen_actions(make, scope) -> None:
+    data, _ = _toy_set(np.random.default_rng(2))
+    rule = make()
+    cal = calibrate(rule, data, 0.75, 0.9, scope=scope, min_states=30)
+    want = _brute_force(rule, data, 0.75, 0.9, scope, 30)
+    g = cal.guarantee
+    assert (None if g.threshold is None else (g.threshold, g.n_in_scope, g.n_successes)) == want
+    if scope == "accepted":  # (acting in every state with the best of 3, the rate is below 0.75)
+        assert want is not None
+    if want is None:
+        return
+    assert g.bound >= 0.75 and g.n_states == 300 and g.confidence == 0.9 and g.scope == scope
+    assert isinstance(cal, CalibratedRule) and cal.threshold == g.threshold
+    # the calibrated rule chooses exactly as the rule at that threshold
+    X = np.random.default_rng(3).random((40, 5, 1))
+    a, b = cal.choose_batch(X), rule.with_threshold(g.threshold).choose_batch(X)
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.accepted, b.accepted)
+    assert cal.choose(X[0]) == rule.with_threshold(g.threshold).choose(X[0])
+
+
+def test_with_a_fallback_every_state_is_in_the_acted_scope() -> None:
+    data, _ = _toy_set(np.random.default_rng(4))
+    cal = calibrate(BestOfK(_P(), by="success", fallback="best"), data, 0.5, 0.9, scope="acted")
+    assert cal.guarantee.n_in_scope == 300 and cal.guarantee.coverage == 1.0
+
+
+def test_no_threshold_means_the_rule_accepts_nothing_and_says_so() -> None:
+    data, _ = _toy_set(np.random.default_rng(5), n=60)
+    cal = calibrate(FirstAccepted(_P(), by="success"), data, 0.999, 0.9)
+    assert cal.guarantee.threshold is None and not cal.guarantee.passed
+    assert cal.threshold == math.inf and cal.choose(np.array([[1.0]])).index is None
+    assert "no threshold met the target 0.999" in cal.guarantee.statement()
+
+
+def test_the_guarantee_reads_as_a_sentence_with_its_evidence() -> None:
+    data, _ = _toy_set(np.random.default_rng(6))
+    g = calibrate(FirstAccepted(_P(), by="success"), data, 0.7, 0.9).guarantee
+    text = g.statement()
+    assert f"{g.n_successes}/{g.n_in_scope}" in text and "probability >= 0.9" in text and "success = 1" in text
+
+
+def test_success_follows_the_intent_and_must_be_one_rollout() -> None:
+    ms = (Measurement("success", kind="probability"), Measurement("drop", kind="probability"))
+
+    class P2:
+        measurements = ms
+
+        def predict(self, X: np.ndarray) -> np.ndarray:
+            return np.asarray(X)[:, :2]
+
+    rng = np.random.default_rng(7)
+    n, k = 200, 4
+    X = rng.random((n * k, 2))
+    drop = (rng.random(n * k) < X[:, 1]).astype(float)
+    data = AffordanceDataset(X, np.column_stack([np.ones(n * k), drop]), ms, groups=np.repeat(np.arange(n), k))
+    g = calibrate(FirstAccepted(P2(), AtMost("drop", 0.2)), data, 0.7, 0.9).guarantee
+    assert g.success.startswith("outcome in AtMost") and g.passed
+    c = FirstAccepted(P2(), AtMost("drop", 0.2)).with_threshold(g.threshold).choose_batch(X, data.groups)
+    assert g.n_successes == int((drop[c.row[c.accepted]] == 0).sum())  # success = no drop
+    with pytest.raises(InvalidInputError, match=r"which outcome is a success\? pass success=<one of \['success', 'drop'\]>"):
+        calibrate(FirstAccepted(lambda Z: Z[:, 0]), data, 0.7)
+    rates = AffordanceDataset(X, np.column_stack([np.full(n * k, 0.5), drop]), ms, groups=data.groups)
+    with pytest.raises(InvalidInputError, match=r"measurement 'success' must be a 0/1 outcome of ONE rollout"):
+        calibrate(FirstAccepted(P2(), by="success"), rates, 0.7)
+    with pytest.raises(InvalidInputError, match=r"needs groups naming each row's state"):
+        calibrate(FirstAccepted(P2(), by="success"), AffordanceDataset(X, data.Y, ms), 0.7)
+
+
+class _CoinSimulator:
+    """A state is a difficulty; an action a in [0, 1] succeeds with probability a * (1 - state)."""
+
+    def reset_to(self, state: Any, rng: np.random.Generator) -> Any:
+        self.state, self.rng, self.outcome = float(state), rng, 0.0
+        return self.state
+
+    def step(self, action: Any) -> tuple[Any, bool]:
+        self.outcome = float(self.rng.random() < float(action) * (1 - self.state))
+        return self.state, True
+
+    def measure(self) -> dict[str, float]:
+        return {"success": self.outcome}
+
+
+class _Idle:
+    name = "idle"
+
+    def act(self, observation: Any, rng: np.random.Generator) -> Any:  # never called: one step ends it
+        raise AssertionError("the episode ends after the first action")
+
+
+def test_calibration_set_rolls_each_candidate_out_once_and_calibrate_reads_it() -> None:
+    states = np.random.default_rng(8).random(120) * 0.3
+
+    def proposals(state: float, rng: np.random.Generator) -> list[float]:
+        return list(rng.random(4))
+
+    def featurize(state: float, action: float) -> list[float]:
+        return [action * (1 - state)]  # a perfect predictor's input
+
+    data = calibration_set(_CoinSimulator(), _Idle(), list(states), proposals, featurize, SUCCESS, seed=3)
+    assert len(data) == 480 and data.groups is not None
+    assert np.array_equal(data.groups, np.repeat(np.arange(120), 4))
+    assert np.array_equal(data.extras["candidate"], np.tile(np.arange(4), 120))
+    assert set(np.unique(data.Y).tolist()) <= {0.0, 1.0} and data.metadata["calibration_set"] is True
+    again = calibration_set(_CoinSimulator(), _Idle(), list(states), proposals, featurize, SUCCESS, seed=3)
+    assert np.array_equal(again.X, data.X) and np.array_equal(again.Y, data.Y)  # seeded
+    other = calibration_set(_CoinSimulator(), _Idle(), list(states), proposals, featurize, SUCCESS, seed=4)
+    assert not np.array_equal(other.X, data.X)
+    fixed = calibration_set(_CoinSimulator(), _Idle(), list(states[:2]), [[0.1, 0.9], [0.5]], featurize, SUCCESS,
+                            seed=0)
+    assert fixed.groups.tolist() == [0, 0, 1] and np.allclose(fixed.X[:, 0], [0.1 * (1 - states[0]),
+                                                                            0.9 * (1 - states[0]),
+                                                                            0.5 * (1 - states[1])])
+    cal = calibrate(BestOfK(_P(), by="success", fallback="abstain"), data, 0.6, 0.9)
+    assert cal.guarantee.passed and cal.guarantee.n_states == 120
+    with pytest.raises(InvalidInputError, match=r"seed must be a non-negative int"):
+        calibration_set(_CoinSimulator(), _Idle(), list(states), proposals, featurize, SUCCESS, seed=None)  # type: ignore[arg-type]
+    with pytest.raises(ShapeError, match=r"one sequence of candidates per state: 120 states, 2 proposal lists"):
+        calibration_set(_CoinSimulator(), _Idle(), list(states), [[0.1], [0.2]], featurize, SUCCESS, seed=0)
+
+
+# ---------------------------------------------------------------------- issue 22's simulation
+def _benchmark() -> Any:
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "rule_guarantees.py"
+    spec = importlib.util.spec_from_file_location("rule_guarantees", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_deployed_rules_meet_their_target_where_the_row_level_threshold_does_not() -> None:
+    """200 draws at confidence 0.9: the library's state-level calibration meets the target in at
+    least 90 % of draws for FirstAccepted and BestOfK; the row-level chooser applied to the same
+    rules misses it in more than 10 % of draws (docs/concepts.md reports these figures)."""
+    bench = _benchmark()
+    rows = {(o.rule, o.chooser.split()[0]): o for o in bench.simulate(200, seed=0)}
+    for rule in ("FirstAccepted", "BestOfK"):
+        assert rows[rule, "calibrate"].met >= 0.9, rows[rule, "calibrate"]
+        assert rows[rule, "choose_threshold"].met < 0.9, rows[rule, "choose_threshold"]
+        assert rows[rule, "calibrate"].no_threshold == 0
+    # the row-level threshold is looser: it accepts in more states, and succeeds less in them
+    assert rows["FirstAccepted", "choose_threshold"].mean_success < 0.8 < rows["FirstAccepted", "calibrate"].mean_success
