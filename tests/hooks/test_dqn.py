@@ -124,6 +124,26 @@ def test_continuing_a_run_equals_a_longer_run(tmp_path):
     assert (tmp_path / "long" / "curve.csv").read_text() == (tmp_path / "two" / "curve.csv").read_text()
 
 
+def test_resume_between_evaluations_is_byte_identical(tmp_path):
+    """A run interrupted at a checkpoint between two evaluations (step 600; the evaluations
+    at 400 and 800) and resumed writes the same curve.csv bytes and the same policy and
+    checkpoint as one uninterrupted run: the checkpoint holds the losses since the last
+    evaluation, the return window and the counters the curve reads."""
+    cfg = dict(checkpoint_interval=300, eval_interval=400)
+    train_chain(tmp_path / "straight", total_steps=900, **cfg)
+    for total in (600, 900):
+        res = train_chain(tmp_path / "parts", total_steps=total, **cfg)
+    assert res.resumed_from == 600
+    straight, parts = (tmp_path / n for n in ("straight", "parts"))
+    assert (parts / "curve.csv").read_bytes() == (straight / "curve.csv").read_bytes()
+    rows = (straight / "curve.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows] == ["step", "400", "800"]
+    a, b = _policy_arrays(parts / "policy.npz"), _policy_arrays(straight / "policy.npz")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    a, b = _policy_arrays(parts / "checkpoint.npz"), _policy_arrays(straight / "checkpoint.npz")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
 _KILL_SCRIPT = """
 import sys
 from pathlib import Path

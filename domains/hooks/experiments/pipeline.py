@@ -28,13 +28,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, executor_for
-from affordance.locking import FolderLock
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
 
@@ -85,23 +84,12 @@ class RunFolder:
         return self.labels / f"{policy}.npz"
 
     def read_status(self) -> dict[str, Any]:
-        """``status.json``: per finished stage a record with its ``fingerprint``; {} when absent.
-        A file that is not such a record raises :class:`RunError` saying to delete it."""
         if not self.status.exists():
             return {}
-        hint = "delete it to rerun every stage"
         try:
-            data = json.loads(self.status.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as err:  # ValueError: not JSON, not UTF-8
-            raise RunError(f"cannot read {str(self.status)!r}: {err}; {hint}") from err
-        if not isinstance(data, dict):
-            raise RunError(f"{str(self.status)!r} holds a JSON {type(data).__name__}, expected an object of "
-                           f"stage records; {hint}")
-        for stage, record in data.items():
-            if not (isinstance(record, dict) and isinstance(record.get("fingerprint"), str)):
-                raise RunError(f"{str(self.status)!r}: stage {stage!r} has the record {record!r}, expected an "
-                               f"object with a \"fingerprint\" string; {hint}")
-        return data
+            return dict(json.loads(self.status.read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"cannot read {str(self.status)!r}: {err}; delete it to rerun every stage") from err
 
 
 @dataclass
@@ -116,19 +104,9 @@ class RunSummary:
 
 
 def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
-    """Check ``config`` against the folder's ``config.json`` (with ``force``: delete the TAGs a
-    changed collection invalidates) and write it when it differs: a finished run whose
-    configuration is unchanged is not written to, so it reopens from a read-only copy."""
     folder.root.mkdir(parents=True, exist_ok=True)
-    new = config.model_dump(mode="json")
     if folder.config.exists():
-        try:
-            old = RunConfig.load(folder.config)
-        except HookDomainError as err:
-            raise RunError(f"the run folder's configuration cannot be used: {err}; delete "
-                           f"{str(folder.config)!r} to start the folder over") from None
-        if old.model_dump(mode="json") == new and json.loads(folder.config.read_text(encoding="utf-8")) == new:
-            return  # nothing changed: leave the file (and a read-only folder) alone
+        old = RunConfig.load(folder.config)
         if old.comparable() != config.comparable():
             if not force:
                 a, b = old.comparable(), config.comparable()
@@ -147,21 +125,23 @@ def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
 
 
 # -- stage outputs and their validation ------------------------------------------------------
-def _validate(stage: str, folder: RunFolder, config: RunConfig) -> bool:
-    """True when ``stage``'s outputs exist and load (checksums, shapes, contents)."""
+def _validate(stage: str, folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    """True when ``stage``'s outputs exist and load (checksums, shapes, contents); ``log``
+    hears why the train stage's are not valid."""
     try:
         if stage == "collect":
             from domains.hooks.grasping.dataset import TAGDataset
 
             ds = TAGDataset.open(folder.tags)
             return ds.manifest.complete and len(ds) >= config.grasps
-        if stage == "train":
-            from domains.hooks.rl.agent import DQNPolicy
+        if stage == "train":  # each agent's recorded configuration and step count are this run's
+            from domains.hooks.experiments.train_stage import train_mismatches
 
-            for a in config.train.agents:
-                for seed in config.agent_seeds:
-                    DQNPolicy.load(folder.agent(a, seed) / "policy.npz")
-            return True
+            problems = train_mismatches(folder.root, config)
+            if problems and log is not None:
+                more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+                log(f"[train] the agents do not match the configuration: {problems[0]}{more}; training again")
+            return not problems
         if stage == "label":
             for inst in config.instances():
                 AffordanceDataset.load(folder.label_file(inst.name))
@@ -197,75 +177,12 @@ def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOption
     collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
 
 
-@dataclass(frozen=True)
-class TrainAgentTask:
-    """The train stage's :class:`~affordance.execution.WorkerTask`: one item = one agent,
-    trained (or resumed from its checkpoint) by :func:`~domains.hooks.rl.hook_training.train_hook_agent`
-    inside the worker; returns ``(steps, seconds)``. A worker killed mid-training is retried
-    by the executor and resumes from the agent's last checkpoint to the same result."""
-
-    run_dir: str
-    task: str
-    max_actions: int
-    fingerprint: str
-    observation: str
-    gripper: tuple[tuple[str, Any], ...] = ()
-    item_timeout: ClassVar[float | None] = None  # an agent trains for hours: no executor time limit
-
-    def setup(self) -> None:
-        return None
-
-    def run(self, state: None, item: tuple[str, str, str]) -> tuple[int, float]:
-        from domains.hooks.rl.dqn import DQNConfig
-        from domains.hooks.rl.hook_training import train_hook_agent
-
-        agent, config_json, out = item
-        result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
-                                  max_actions=self.max_actions, observation=self.observation, out=out,
-                                  progress=False, extra_meta={"run_fingerprint": self.fingerprint},
-                                  gripper=dict(self.gripper))
-        return result.steps, result.seconds
-
-
 def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
-    """Train (or resume) each agent of ``config.train``. An agent folder left by another
-    configuration (its recorded train fingerprint differs) is deleted first; one with this
-    fingerprint resumes from its checkpoint.
+    """Train (or resume) each agent of ``config.train`` in a staging folder of this invocation
+    and commit it to ``agents/`` when it returns (:mod:`domains.hooks.experiments.train_stage`)."""
+    from domains.hooks.experiments.train_stage import train_agents
 
-    With ``train.n_envs == 1`` the agents train side by side, one per executor worker (each a
-    single process: its environment and its learner); with more env workers per agent they
-    train one after the other in this process, each with its own ``n_envs`` env processes
-    (a pool's workers cannot start processes of their own)."""
-    from affordance.execution import imap
-    from domains.hooks.rl.hook_training import train_hook_agent
-
-    fp = config.fingerprint("train")
-    items = []
-    for a in config.train.agents:
-        for seed in config.agent_seeds:
-            out = folder.agent(a, seed)
-            recorded = None
-            try:
-                recorded = json.loads((out / "config.json").read_text())["meta"].get("run_fingerprint")
-            except (OSError, ValueError, KeyError, TypeError, AttributeError):
-                pass
-            if out.exists() and recorded != fp:
-                shutil.rmtree(out)
-            items.append((a, config.train.dqn_config(seed).model_dump_json(), str(out)))
-    if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
-        task = TrainAgentTask(str(folder.root), config.task, config.label.max_actions, fp, config.train.observation,
-                              config.gripper_items())
-        options = ExecutorOptions(workers=min(workers.workers, len(items)), backend=workers.backend,
-                                  address=workers.address, max_retries=workers.max_retries)
-        for _ in imap(task, items, options, progress=progress, desc="train agents", unit="agent"):
-            pass
-        return
-    from domains.hooks.rl.dqn import DQNConfig
-
-    for a, config_json, out in items:
-        train_hook_agent(folder.root, config.task, a, DQNConfig.model_validate_json(config_json),
-                         max_actions=config.label.max_actions, observation=config.train.observation, out=out,
-                         progress=progress, extra_meta={"run_fingerprint": fp}, gripper=config.gripper)
+    train_agents(folder.root, config, workers, progress)
 
 
 def _tags(folder: RunFolder) -> Any:
@@ -353,20 +270,12 @@ def run_pipeline(
         raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
     workers = executor_for(workers)  # a count of local processes, or the executor (Ray)
     folder = RunFolder(Path(runs_dir) / config.name)
-    # one process per run folder: a second is refused before it deletes or writes anything
-    with FolderLock(folder.root, notice=log):
-        return _run_stages(folder, config, wanted, redo, workers, force, progress, log)
-
-
-def _run_stages(folder: RunFolder, config: RunConfig, wanted: Sequence[str], redo: Sequence[str],
-                workers: ExecutorOptions, force: bool, progress: bool, log: Callable[[str], None]) -> RunSummary:
-    """:func:`run_pipeline`'s work, with the run folder's lock held."""
     _prepare(folder, config, force)
     summary = RunSummary(folder, config)
     for stage in (s for s in STAGES if s in wanted):
         status = folder.read_status()
         fp = config.fingerprint(stage)
-        if stage not in redo and status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config):
+        if stage not in redo and status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config, log):
             summary.stages[stage] = "skipped"
             log(f"[{stage}] done earlier and valid: skipped")
             continue

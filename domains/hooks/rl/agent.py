@@ -32,7 +32,8 @@ class DQNPolicy:
     deterministic = True
 
     def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], shift: np.ndarray, scale: np.ndarray,
-                 name: str = "DQN", meta: Mapping[str, Any] | None = None) -> None:
+                 name: str = "DQN", meta: Mapping[str, Any] | None = None,
+                 training_config: Mapping[str, Any] | None = None) -> None:
         if not weights:
             raise InvalidConfigError("DQNPolicy needs at least one layer")
         self._layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in weights]
@@ -42,10 +43,18 @@ class DQNPolicy:
         self.n_actions = int(self._layers[-1][0].shape[0])
         self._name = str(name)
         self.meta = dict(meta or {})
+        self.training_config = None if training_config is None else dict(training_config)
+        """The :class:`~domains.hooks.rl.dqn.DQNConfig` (as JSON) of the run that trained it;
+        None for a policy file written before it was recorded."""
 
     @property
     def name(self) -> str:
         return self._name
+
+    @property
+    def hidden_sizes(self) -> tuple[int, ...]:
+        """Widths of the hidden ReLU layers."""
+        return tuple(int(w.shape[0]) for w, _ in self._layers[:-1])
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], name: str | None = None) -> DQNPolicy:
@@ -76,7 +85,9 @@ class DQNPolicy:
                 raise DQNTrainingError(f"{str(p)!r}: layer shapes do not chain ({w1.shape} then {w2.shape})")
         meta = manifest.get("meta", {})
         label = name or str(meta.get("policy_name", "DQN"))
-        return cls(layers, shift, scale, name=label, meta=meta)
+        trained = manifest.get("dqn_config" if prefix == "q." else "config")
+        return cls(layers, shift, scale, name=label, meta=meta,
+                   training_config=trained if isinstance(trained, dict) else None)
 
     def q_values(self, observations: Any) -> np.ndarray:
         """Q values (B, n_actions) of observations (B, obs_dim) or (obs_dim,) -> (n_actions,)."""
@@ -97,5 +108,5 @@ class DQNPolicy:
         return int(np.argmax(self.q_values(observation)))
 
     def __repr__(self) -> str:
-        sizes = [w.shape[0] for w, _ in self._layers[:-1]]
-        return f"DQNPolicy(name={self._name!r}, obs_dim={self.obs_dim}, hidden={sizes}, n_actions={self.n_actions})"
+        return (f"DQNPolicy(name={self._name!r}, obs_dim={self.obs_dim}, hidden={list(self.hidden_sizes)}, "
+                f"n_actions={self.n_actions})")

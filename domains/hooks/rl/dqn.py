@@ -34,11 +34,13 @@ same configuration are bitwise identical (one torch thread by default).
 
 **Checkpoints and resume.** Every ``checkpoint_interval`` steps (and at the end)
 ``checkpoint.npz`` is written atomically in the core's checksummed, pickle-free archive:
-networks, Adam state, the replay buffer, the generator state, the learning curve so far, and
-per environment copy the index of the running episode and the actions taken in it. A resumed
-run rebuilds the environments and *replays* each running episode (reset with its seed, then its
-actions), checks that the observation equals the recorded one, and continues: a run killed and
-resumed ends bitwise equal to an uninterrupted one. Asking an existing folder for more steps
+networks, Adam state, the replay buffer, the generator state, the learning curve so far, all
+the state its next rows read (the losses since the last evaluation, the recent training
+returns, the update, episode and per-copy return counters), and per environment copy the index
+of the running episode and the actions taken in it. A resumed run rebuilds the environments and
+*replays* each running episode (reset with its seed, then its actions), checks that the
+observation equals the recorded one, and continues: a run killed and resumed ends bitwise equal
+to an uninterrupted one (networks, optimiser, replay, and ``curve.csv`` byte for byte). Asking an existing folder for more steps
 continues it (the schedule does not depend on the total), which equals a longer run from the
 start.
 """
@@ -341,10 +343,12 @@ def _load_optimizer(opt: Any, meta: Mapping[str, Any], arrays: Mapping[str, np.n
 
 
 def save_policy(path: Path, net: Any, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int],
-                meta: Mapping[str, Any]) -> Path:
-    """The greedy policy alone (network + scaling): what :class:`DQNPolicy` loads."""
+                meta: Mapping[str, Any], config: DQNConfig | None = None) -> Path:
+    """The greedy policy alone (network + scaling): what :class:`DQNPolicy` loads; ``config``
+    (the training run's, recorded as ``dqn_config``) lets a reader check which run made it."""
     manifest = {"format": POLICY_FORMAT, "format_version": _VERSION, "obs_dim": obs_dim,
-                "n_actions": n_actions, "hidden_sizes": list(hidden_sizes), "meta": dict(meta)}
+                "n_actions": n_actions, "hidden_sizes": list(hidden_sizes), "meta": dict(meta),
+                **({"dqn_config": config.model_dump(mode="json")} if config is not None else {})}
     return write_archive(path, manifest, _tensors_to_arrays("q", net.state_dict()))
 
 
@@ -436,7 +440,10 @@ def train_dqn(
             rng.bit_generator.state = manifest["rng"]
             step, n_updates, episodes = manifest["step"], manifest["updates"], manifest["episodes"]
             curve = manifest["curve"]
-            recent_returns = list(manifest["recent_returns"])
+            recent_returns = [float(r) for r in manifest["recent_returns"]]
+            # the losses since the last evaluation (older checkpoints lack them: their next
+            # curve row averages the losses after the resume only)
+            losses = [float(v) for v in arrays.get("losses", ())]
             ep_return = np.asarray(manifest["episode_return"], np.float64)
             positions = {i: (int(e), [int(a) for a in acts]) for i, (e, acts) in enumerate(manifest["positions"])}
             obs = np.stack(envs.call("replay", positions)).astype(np.float32)
@@ -464,7 +471,8 @@ def train_dqn(
                         "obs_dim": obs_dim, "n_actions": n_actions}
             arrays = {**_tensors_to_arrays("online", online.state_dict()),
                       **_tensors_to_arrays("target", target.state_dict()), **opt_arrays,
-                      **{f"replay.{k}": v for k, v in buffer.state_arrays().items()}, "obs": obs}
+                      **{f"replay.{k}": v for k, v in buffer.state_arrays().items()}, "obs": obs,
+                      "losses": np.asarray(losses, np.float64)}
             write_archive(ckpt_path, manifest, arrays)
             if on_checkpoint is not None:
                 on_checkpoint(step)
@@ -545,7 +553,7 @@ def train_dqn(
                 save_checkpoint()
         bar.close()
         save_policy(out / "policy.npz", online, obs_dim, n_actions, config.hidden_sizes,
-                    {**meta, "steps": step, "seed": config.seed})
+                    {**meta, "steps": step, "seed": config.seed}, config)
         return TrainResult(out, step, curve, time.perf_counter() - t_start, resumed_from, timing)
     finally:
         envs.close()

@@ -44,6 +44,7 @@ __all__ = [
     "ACTION_SPACES",
     "DEFAULT_OBSERVATION",
     "agent_dir",
+    "agent_mismatches",
     "end_to_end_agent_dir",
     "end_to_end_episode_metrics",
     "hook_episode_metrics",
@@ -184,6 +185,58 @@ def train_hook_agent(
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
                      episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress)
+
+
+def agent_mismatches(
+    folder: str | Path,
+    task: str,
+    actions: str,
+    config: DQNConfig,
+    *,
+    max_actions: int = 3,
+    observation: str = DEFAULT_OBSERVATION,
+    gripper: Mapping[str, Any] | None = None,
+    extra_meta: Mapping[str, Any] | None = None,
+) -> list[str]:
+    """What differs between the agent in ``folder`` (its ``policy.npz``) and the one
+    :func:`train_hook_agent` writes with these arguments: ``[]`` when it is that agent.
+
+    Compared: the training configuration the policy records (every
+    :class:`~domains.hooks.rl.dqn.DQNConfig` field: learning rate, hidden sizes, seed, total
+    steps ...), the network's hidden sizes, the step count it reached, the task, action space,
+    ``max_actions``, observation, gripper overrides and each ``extra_meta`` entry (e.g. the
+    run's fingerprint). A missing or damaged file is one entry saying so. A policy written
+    before the configuration was recorded is judged by the rest (a run's fingerprint in
+    ``extra_meta`` covers the configuration)."""
+    from affordance.errors import AffordanceError
+    from domains.hooks.errors import HookDomainError
+    from domains.hooks.rl.agent import DQNPolicy
+
+    path = Path(folder) / "policy.npz"
+    if not path.is_file():
+        return [f"{str(path)!r} does not exist"]
+    try:
+        policy = DQNPolicy.load(path)
+    except (OSError, ValueError, AffordanceError, HookDomainError) as err:
+        return [f"{str(path)!r} does not load: {err}"]
+    problems = []
+    want = config.model_dump(mode="json")
+    got = policy.training_config
+    if got is not None:
+        for k in sorted(set(want) | set(got)):
+            if got.get(k) != want.get(k):
+                problems.append(f"dqn {k} is {got.get(k)!r}, expected {want.get(k)!r}")
+    if policy.hidden_sizes != tuple(config.hidden_sizes):
+        problems.append(f"the network's hidden sizes are {list(policy.hidden_sizes)}, "
+                        f"expected {list(config.hidden_sizes)}")
+    grip = dict(gripper or {})
+    expected = {"task": task, "actions": actions.upper(), "max_actions": max_actions, "observation": observation,
+                "steps": config.total_steps, "seed": config.seed, "gripper": gripper_json(grip) if grip else None,
+                **(extra_meta or {})}
+    for k, v in expected.items():
+        if policy.meta.get(k) != v:
+            problems.append(f"{k} is {policy.meta.get(k)!r}, expected {v!r}")
+    return [f"{str(path)!r}: {p}" for p in problems]
 
 
 # -- the end-to-end variant (paper 4.4 "End-to-end baselines", 6.1) ---------------------------------

@@ -1,0 +1,204 @@
+"""The ``gam run`` train stage: each agent trained in a folder of its own invocation, then
+committed by the parent.
+
+A worker never writes a run's final outputs. Each invocation of the stage draws a token
+(its process id and 8 random hex digits) and trains agent ``<A>-s<seed>`` in
+``agents/.staging/<A>-s<seed>.<token>/``; when the agent's training returns, this process
+checks the staged ``policy.npz`` against the configuration
+(:func:`~domains.hooks.rl.hook_training.agent_mismatches`) and moves the folder to
+``agents/<A>-s<seed>/`` (the old folder, if any, is moved aside first and then deleted; both
+are renames on one file system). A stale process of an earlier invocation (an orphaned worker
+of a killed ``gam run``) writes only into its own token's folder, whose path no later
+invocation commits from, so it can never overwrite what a later invocation committed.
+
+Resume: before training, the agent's most advanced checkpoint of this configuration (the
+train fingerprint recorded in its meta, the same :class:`~domains.hooks.rl.dqn.DQNConfig`
+but for the total) among the agent's final folder and its staging folders is moved into this
+invocation's folder, and training continues from it (bitwise the same as uninterrupted,
+:mod:`domains.hooks.rl.dqn`); the other folders are deleted. An agent whose final folder
+already holds this configuration's finished agent is not trained again.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from affordance.archive import read_archive
+from affordance.errors import AffordanceError
+from affordance.execution import ExecutorOptions, imap
+from domains.hooks.errors import HookDomainError
+from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.rl.hook_training import agent_dir, agent_mismatches
+
+__all__ = ["STAGING", "TrainAgentTask", "train_agents", "train_mismatches"]
+
+STAGING = ".staging"
+"""The folder under ``agents/`` that holds each invocation's agents while they train."""
+
+
+@dataclass(frozen=True)
+class _Agent:
+    """One agent of the stage: its action space, seed, configuration (JSON) and folders."""
+
+    actions: str
+    seed: int
+    dqn_json: str
+    final: Path
+    work: Path
+
+
+@dataclass(frozen=True)
+class TrainAgentTask:
+    """The train stage's :class:`~affordance.execution.WorkerTask`: one item = one agent,
+    trained (or resumed from its checkpoint) by :func:`~domains.hooks.rl.hook_training.train_hook_agent`
+    inside the worker into the item's staging folder; returns ``(steps, seconds)``. A worker
+    killed mid-training is retried by the executor and resumes from the folder's last
+    checkpoint to the same result."""
+
+    run_dir: str
+    task: str
+    max_actions: int
+    fingerprint: str
+    observation: str
+    gripper: tuple[tuple[str, Any], ...] = ()
+    item_timeout: ClassVar[float | None] = None  # an agent trains for hours: no executor time limit
+
+    def setup(self) -> None:
+        return None
+
+    def run(self, state: None, item: tuple[str, str, str]) -> tuple[int, float]:
+        from domains.hooks.rl.dqn import DQNConfig
+        from domains.hooks.rl.hook_training import train_hook_agent
+
+        agent, config_json, out = item
+        result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
+                                  max_actions=self.max_actions, observation=self.observation, out=out,
+                                  progress=False, extra_meta={"run_fingerprint": self.fingerprint},
+                                  gripper=dict(self.gripper))
+        return result.steps, result.seconds
+
+
+def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> list[str]:
+    return agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
+                            max_actions=config.label.max_actions, observation=config.train.observation,
+                            gripper=config.gripper, extra_meta={"run_fingerprint": config.fingerprint("train")})
+
+
+def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
+    """What in the run folder ``root``'s agents differs from what ``config`` asks (each agent's
+    recorded configuration, step count, task, actions, observation, gripper and train
+    fingerprint): ``[]`` when every agent is this configuration's."""
+    return [p for a in config.train.agents for seed in config.agent_seeds
+            for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
+
+
+def _checkpoint_step(folder: Path, fingerprint: str, dqn: Any) -> int | None:
+    """The step of ``folder``'s checkpoint when it is one of this configuration's run (and
+    loads), else None."""
+    from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, DQNConfig
+
+    path = folder / "checkpoint.npz"
+    if not path.is_file():
+        return None
+    try:
+        manifest, _ = read_archive(path, expected_format=CHECKPOINT_FORMAT, supported_versions=(1,))
+        same = (manifest["meta"].get("run_fingerprint") == fingerprint
+                and DQNConfig(**manifest["config"]).without_total() == dqn.without_total())
+        step = int(manifest["step"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, AffordanceError, HookDomainError):
+        return None
+    return step if same and step <= dqn.total_steps else None
+
+
+def _remove(path: Path) -> None:
+    # an orphan of an earlier invocation may still write here (the atomic writer recreates its
+    # folder): what it leaves is under its own token's name, never committed
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def _stage_folder(agent: _Agent, fingerprint: str, dqn: Any) -> None:
+    """Move the agent's most advanced checkpoint of this configuration into ``agent.work``
+    (none: a fresh start) and delete its other folders."""
+    staging = agent.work.parent
+    candidates = [agent.final, *sorted(p for p in staging.glob(f"{agent.final.name}.*") if p != agent.work)]
+    best, best_step = None, -1
+    for folder in candidates:
+        step = _checkpoint_step(folder, fingerprint, dqn)
+        if step is not None and step > best_step:
+            best, best_step = folder, step
+    if best is not None:
+        staging.mkdir(parents=True, exist_ok=True)
+        os.replace(best, agent.work)
+    for folder in candidates:
+        if folder != best and folder.exists():
+            _remove(folder)
+
+
+def _commit(agent: _Agent, config: RunConfig) -> None:
+    """Check the staged agent against ``config`` and move it to its final folder."""
+    problems = _mismatches(agent.work, agent.actions, agent.seed, config)
+    if problems:
+        raise RunError(f"agent {agent.final.name} trained in {str(agent.work)!r} does not match the run's "
+                       f"configuration: {'; '.join(problems)}")
+    for tmp in agent.work.glob(".*.tmp"):  # an interrupted writer's temporary (an earlier process's)
+        tmp.unlink(missing_ok=True)
+    aside = agent.work.with_name(agent.work.name + ".replaced")
+    if agent.final.exists():
+        os.replace(agent.final, aside)
+    os.replace(agent.work, agent.final)
+    _remove(aside)
+
+
+def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, progress: bool = True,
+                 log: Callable[[str], None] | None = None) -> None:
+    """Train (or resume) each agent of ``config.train`` into the run folder ``root`` (module
+    docstring). With ``train.n_envs == 1`` the agents train side by side, one per executor
+    worker (each a single process: its environment and its learner); with more env workers per
+    agent they train one after the other in this process, each with its own ``n_envs`` env
+    processes (a pool's workers cannot start processes of their own)."""
+    from domains.hooks.rl.dqn import DQNConfig
+    from domains.hooks.rl.hook_training import train_hook_agent
+
+    root = Path(root)
+    fp = config.fingerprint("train")
+    token = f"{os.getpid()}-{secrets.token_hex(4)}"
+    staging = root / "agents" / STAGING
+    agents: list[_Agent] = []
+    for a in config.train.agents:
+        for seed in config.agent_seeds:
+            final = agent_dir(root, a, seed)
+            dqn = config.train.dqn_config(seed)
+            agent = _Agent(a, seed, dqn.model_dump_json(), final, staging / f"{final.name}.{token}")
+            if not _mismatches(final, a, seed, config):  # this configuration's agent, finished earlier
+                for stale in staging.glob(f"{final.name}.*"):
+                    _remove(stale)
+                continue
+            _stage_folder(agent, fp, dqn)
+            agents.append(agent)
+    if log is not None and len(agents) < len(config.train.agents) * len(config.agent_seeds):
+        log(f"[train] {', '.join(a.final.name for a in agents) or 'no agent'} to train; the others are finished")
+    items = [(a.actions, a.dqn_json, str(a.work)) for a in agents]
+    if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
+        task = TrainAgentTask(str(root), config.task, config.label.max_actions, fp, config.train.observation,
+                              config.gripper_items())
+        options = ExecutorOptions(workers=min(workers.workers, len(items)), backend=workers.backend,
+                                  address=workers.address, max_retries=workers.max_retries)
+        for index, _result in imap(task, items, options, progress=progress, desc="train agents", unit="agent"):
+            _commit(agents[index], config)
+    else:
+        for agent in agents:
+            train_hook_agent(root, config.task, agent.actions, DQNConfig.model_validate_json(agent.dqn_json),
+                             max_actions=config.label.max_actions, observation=config.train.observation,
+                             out=agent.work, progress=progress, extra_meta={"run_fingerprint": fp},
+                             gripper=config.gripper)
+            _commit(agent, config)
+    try:
+        staging.rmdir()  # empty unless an orphan still writes there
+    except OSError:
+        pass
