@@ -423,7 +423,7 @@ def choose_threshold(
 
 # ---------------------------------------------------------------------- the deployed rule
 Scope = Literal["accepted", "acted"]
-SCOPES: tuple[str, ...] = ("accepted", "acted")
+SCOPES: tuple[str, ...] = ("acted", "accepted")
 
 
 @dataclass(frozen=True)
@@ -622,7 +622,7 @@ def calibrate(
     confidence: float = 0.9,
     *,
     success: str | Callable[[np.ndarray, Sequence[Measurement]], Any] | None = None,
-    scope: Scope = "accepted",
+    scope: Scope = "acted",
     thresholds: Sequence[float] | np.ndarray | None = None,
     n_thresholds: int = 100,
     min_states: int = 30,
@@ -631,12 +631,14 @@ def calibrate(
     per state, with probability >= ``confidence``: state-level fixed-sequence testing.
 
     Let t be the rule's threshold and, for a state s with candidates drawn as deployed,
-    c_t(s) the rule's choice. With ``scope="accepted"`` the quantity is
+    c_t(s) the rule's choice. With ``scope="acted"`` (the default) the quantity is
 
-        r(t) = P( the chosen action succeeds | the rule accepted a candidate at t ),
+        r(t) = P( the chosen action succeeds | the rule acts at t ),
 
-    over a new state s, its candidates and the rollout of the choice (``"acted"``: given that
-    the rule acted, fallback choices included; abstentions are never counted). On the n
+    over a new state s, its candidates and the rollout of the choice: every action the deployed
+    rule executes counts, fallback choices included, abstentions not (they execute nothing).
+    ``scope="accepted"`` conditions on the rule having accepted a candidate instead (fallback
+    choices excluded). With ``fallback="abstain"`` the two coincide. On the n
     validation states, let n_t be those in scope at t and k_t the successes among their chosen
     candidates' single fresh rollouts; H_t: r(t) < target is rejected when the Clopper-Pearson
     lower bound L(k_t, n_t) >= target. Thresholds are tested from the strictest down, starting
@@ -666,7 +668,8 @@ def calibrate(
             ``fn(Y, measurements) -> (N,) bool``. Default: the outcome lies in the rule's intent
             (e.g. ``AtMost("drop", 0.2)``: drop = 0), else the rule's predicted probability
             measurement (1 for sense "max", 0 for "min"), else the only probability measurement.
-        scope: ``"accepted"`` or ``"acted"`` (see above).
+        scope: ``"acted"`` or ``"accepted"`` (see above). ``"acted"`` is what
+            :func:`affordance.evaluation.evaluate` reports as the rule's success.
         thresholds: raw candidate thresholds to test (any order; tested strictest first).
             Default: ``n_thresholds`` quantiles of each state's best candidate score.
         min_states: the sequence starts where at least this many states are in scope.

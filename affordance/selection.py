@@ -432,8 +432,12 @@ class DecisionRule(ABC):
 
     # -- one state, many states ----------------------------------------------------------------
     def choose(self, X: np.ndarray) -> Choice:
-        """The rule's choice among one state's candidates ``X`` (k, d), in the order drawn."""
+        """The rule's choice among one state's candidates ``X`` (k, d), in the order drawn (only
+        the first ``self.k`` rows are scored when ``k`` is set)."""
         X = validate_features(X)
+        if X.shape[0] == 0:
+            raise InvalidInputError("choose needs at least one candidate row, got X of shape (0, d)")
+        X = X[: self.k] if self.k is not None else X
         T = self.table(X)[None]  # (1, k, c)
         index, accepted, n_drawn = self.decide(T, np.ones((1, X.shape[0]), dtype=bool))
         i = int(index[0])
@@ -460,15 +464,17 @@ class DecisionRule(ABC):
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The rule's :meth:`table` of rows grouped by state, padded to ``(n, kmax, c)``, with
         ``valid`` (n, kmax), ``rows`` (n, kmax) (row of ``X``, -1 = padding) and the state
-        labels (n,)."""
+        labels (n,). Only a state's first ``self.k`` rows are scored when ``k`` is set (so a
+        relative intent compares the candidates the rule considers)."""
         arr = np.asarray(X, dtype=float)
         if arr.ndim == 3:
             if groups is not None:
                 raise InvalidInputError("groups apply to 2-D rows X (N, d); an (n, k, d) X is grouped already")
-            n, k, d = arr.shape
-            T = self.table(arr.reshape(n * k, d), np.repeat(np.arange(n), k))
-            return (T.reshape(n, k, -1), np.ones((n, k), dtype=bool), np.arange(n * k).reshape(n, k),
-                    np.arange(n))
+            n, k_all, d = arr.shape
+            k = k_all if self.k is None else min(self.k, k_all)
+            T = self.table(arr[:, :k].reshape(n * k, d), np.repeat(np.arange(n), k))
+            rows3 = np.arange(n * k_all).reshape(n, k_all)[:, :k]
+            return T.reshape(n, k, -1), np.ones((n, k), dtype=bool), rows3, np.arange(n)
         if arr.ndim != 2 or groups is None:
             raise ShapeError(f"choose_batch takes X (n, k, d), or X (N, d) with groups (N,); got X of shape "
                              f"{arr.shape} and groups={'None' if groups is None else 'given'}")
@@ -485,14 +491,17 @@ class DecisionRule(ABC):
         counts = np.bincount(sid, minlength=order.size)
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         pos[by_state] = np.arange(arr.shape[0]) - np.repeat(starts, counts)
-        T = self.table(arr, sid)  # (N, c)
-        n, kmax = order.size, int(counts.max()) if counts.size else 0
+        keep = np.flatnonzero(pos < (self.k if self.k is not None else arr.shape[0] + 1))  # rows considered
+        sid, pos = sid[keep], pos[keep]
+        T = self.table(arr[keep], sid)  # (N', c)
+        n = order.size
+        kmax = int(pos.max()) + 1 if pos.size else 0
         padded = np.zeros((n, kmax, T.shape[1]))
         padded[sid, pos] = T
         valid = np.zeros((n, kmax), dtype=bool)
         valid[sid, pos] = True
         rows = np.full((n, kmax), -1, dtype=np.int64)
-        rows[sid, pos] = np.arange(arr.shape[0])
+        rows[sid, pos] = keep
         return padded, valid, rows, states[order]
 
 

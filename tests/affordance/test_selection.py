@@ -15,6 +15,7 @@ from affordance.intents import (
     AnyOf,
     AtLeast,
     AtMost,
+    NearBest,
     SetDistance,
     ViolationProbability,
     Within,
@@ -171,7 +172,8 @@ def _rules():
     return [FirstAccepted(flt), FirstAccepted(PRED, by="success", threshold=0.7, fallback="best", k=3),
             BestOfK(PRED, by="success", threshold=0.8, fallback="abstain"), BestOfK(flt, fallback="first", k=4),
             IntentThenBest(flt, by="ngom", sense="min", fallback="best"),
-            ParetoChoice(flt, senses), ParetoChoice(PRED, senses, pick="compromise", fallback="best")]
+            ParetoChoice(flt, senses), ParetoChoice(PRED, senses, pick="compromise", fallback="best"),
+            FirstAccepted(IntentFilter(PRED, NearBest("success", 0.05)), k=5)]
 
 
 @pytest.mark.parametrize("rule", _rules(), ids=lambda r: type(r).__name__)
@@ -216,6 +218,15 @@ def test_decide_many_equals_decide_at_each_threshold() -> None:
                 assert np.array_equal(a[j], b)
 
 
+def test_a_relative_intent_compares_the_candidates_a_rule_considers() -> None:
+    near = IntentFilter(PRED, NearBest("success", 0.05))
+    X = rows(0.5, 0.62, 0.7, 0.99)
+    assert FirstAccepted(near).choose(X).index == 3  # within 0.05 of the best, 0.99
+    assert FirstAccepted(near, k=3).choose(X).index == 2  # of the first three, 0.7 is the best
+    many = FirstAccepted(near, k=3).choose_batch(np.concatenate([X, X[:2]]), [0, 0, 0, 0, 1, 1])
+    assert many.index.tolist() == [2, 1] and many.n_drawn.tolist() == [3, 2]
+
+
 # ---------------------------------------------------------------------- mistakes
 def test_mistakes_are_typed_errors_that_say_what_was_expected() -> None:
     with pytest.raises(InvalidInputError, match=r"fallback must be one of \['abstain', 'first', 'best'\], got 'none'"):
@@ -236,3 +247,5 @@ def test_mistakes_are_typed_errors_that_say_what_was_expected() -> None:
         BestOfK(CallableScore(lambda X: np.array([np.nan, 1.0]), name="bad")).choose(rows(0.1, 0.2))
     with pytest.raises(InvalidInputError, match=r"a score is a Score, an IntentFilter"):
         BestOfK(3)
+    with pytest.raises(InvalidInputError, match=r"choose needs at least one candidate row"):
+        BestOfK(PRED, by="success").choose(np.zeros((0, 3)))
