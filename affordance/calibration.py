@@ -39,6 +39,15 @@ only on the predictions, never on the outcomes. Given the features, the accepted
 independent Bernoulli with possibly different means; the binomial test stays valid for their
 average in the tail it uses (Hoeffding, 1956: a Poisson-binomial sum is no more spread out than
 the binomial with the same mean).
+
+The row-level guarantee is about a random accepted row. A decision rule executes one candidate
+per state (:mod:`affordance.selection`), and its success is not the rows' success: the first
+accepted candidate of a hard state is often a false positive, while easy states, with many
+accepted rows, dominate the row average. :func:`calibrate` therefore sets a rule's threshold by
+the same fixed-sequence Clopper-Pearson test applied to STATES: the success of the candidate the
+rule chooses in each validation state, from one fresh rollout of every candidate
+(:func:`calibration_set` makes them). Its guarantee and assumptions are in its docstring; the
+facts are in docs/reference.md, *Statistics of the guarantees*.
 """
 
 from __future__ import annotations
@@ -644,7 +653,7 @@ def calibrate(
     lower bound L(k_t, n_t) >= target. Thresholds are tested from the strictest down, starting
     at the first that puts at least ``min_states`` states in scope, and the sequence stops at
     the first H_t not rejected; the loosest rejected t is returned. (This is Learn-then-Test
-    with fixed-sequence testing: Angelopoulos et al., 2021.)
+    with fixed-sequence testing; docs/reference.md, *Statistics of the guarantees*.)
 
     Guarantee: P( r(t_hat) >= target ) >= confidence over the draw of the validation states and
     their rollouts, when (1) the validation states are i.i.d. from the distribution the rule

@@ -13,6 +13,9 @@ candidate with p_hat >= t) and BestOfK (take the candidate with the largest p_ha
 - ``calibrate`` (state level): the chosen action's success per state, fixed-sequence tested;
 - ``choose_threshold`` (row level): success among all accepted candidate rows.
 
+The row-level threshold does keep its own promise: the row "all accepted rows" is the mean true
+success over every candidate it accepts (its coverage there is the fraction of rows accepted).
+
 The realised success of a rule at threshold t, r(t) = E[p(chosen) | the rule accepts], is
 computed from the true p on a fixed population of ``n_population`` states (the exact target
 of the guarantee, up to the population's sampling error). A draw meets the target when
@@ -35,6 +38,7 @@ from affordance.calibration import calibrate, choose_threshold
 from affordance.selection import BestOfK, DecisionRule, FirstAccepted
 
 MEASUREMENTS = (Measurement("success", kind="probability"),)
+STATE, ROW = "calibrate (state level)", "choose_threshold (row level)"
 
 
 class NoisyPredictor:
@@ -103,10 +107,14 @@ def simulate(n_draws: int = 200, *, n_states: int = 400, n_population: int = 20_
         y = (rng.random(p.shape) < p).astype(float)  # one fresh rollout of every candidate
         data = AffordanceDataset(ph.reshape(-1, 1), y.reshape(-1, 1), MEASUREMENTS, groups=groups)
         row = choose_threshold(ph.reshape(-1), y.reshape(-1), target, confidence=confidence)
+        if row.threshold is None:
+            stats.setdefault(("all accepted rows", ROW), []).append((float("nan"), 0.0, 1.0))
+        else:  # what the row-level guarantee is about: every candidate row it accepts
+            acc = ph_pop >= row.threshold
+            stats.setdefault(("all accepted rows", ROW), []).append((float(p_pop[acc].mean()), float(acc.mean()), 0.0))
         for name, rule in rules.items():
             cal = calibrate(rule, data, target, confidence)
-            for chooser, t in (("calibrate (state level)", cal.guarantee.threshold),
-                               ("choose_threshold (row level)", row.threshold)):
+            for chooser, t in ((STATE, cal.guarantee.threshold), (ROW, row.threshold)):
                 r, cov = realised(rule, T_pop, p_pop, t)
                 stats.setdefault((name, chooser), []).append((r, cov, float(t is None)))
     out = []
