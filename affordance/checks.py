@@ -27,17 +27,14 @@ from sklearn.exceptions import NotFittedError as SklearnNotFittedError
 from affordance.errors import AffordanceError, CheckFailedError, InvalidInputError
 from affordance.filters.base import Filter
 from affordance.filters.intent_filter import IntentFilter
-from affordance.intents.base import Intent
-from affordance.intents.compose import AllOf, AnyOf, intent_from_json
-from affordance.intents.distribution import MatchesDistribution
-from affordance.intents.metrics import Metric, SetDistance
-from affordance.intents.sets import AtLeast, AtMost, Within
+from affordance.intents.base import Intent, intent_distance, intent_types
+from affordance.intents.compose import AnyOf, intent_from_json
+from affordance.intents.metrics import Metric, SetDistance, TotalVariation, Wasserstein1
 from affordance.measurements import Measurement, check_measurement_names
 from affordance.predictors import AffordancePredictor, DistributionalPredictor
 
 __all__ = ["check_filter", "check_intent", "check_measurement", "check_predictor"]
 
-_BUILTIN_INTENTS = (AtLeast, AtMost, Within, MatchesDistribution, AllOf, AnyOf)
 _EPSILONS = (0.0, 1e-3, 0.05, 0.2, 1.0, math.inf)
 
 
@@ -121,15 +118,20 @@ def _check_intent_names(intent: Intent) -> None:
 
 def _check_intent_binds(intent: Intent, ms: Sequence[Measurement]) -> None:
     try:
-        intent.check_measurements(ms)
+        intent._bind(ms)
     except AffordanceError as exc:
         raise _fail("intent", "binds_to_measurements", str(exc)) from None
+
+
+def _is_registered(intent: Intent) -> bool:
+    tag = getattr(intent, "type", None)
+    return isinstance(tag, str) and intent_types().get(tag) is type(intent)
 
 
 def _check_intent_json(intent: Intent) -> None:
     text = intent.model_dump_json()
     loaders: list[Callable[[str], Any]] = [type(intent).model_validate_json]
-    if type(intent) in _BUILTIN_INTENTS:
+    if _is_registered(intent):  # its type tag restores it, alone and nested
         loaders += [intent_from_json, Intent.model_validate_json]
     for load in loaders:
         try:
@@ -138,6 +140,11 @@ def _check_intent_json(intent: Intent) -> None:
             raise _fail("intent", "json_round_trip", f"{text} does not load back: {exc}") from None
         if type(back) is not type(intent) or back != intent:
             raise _fail("intent", "json_round_trip", f"{intent!r} came back as {back!r}")
+    if _is_registered(intent):
+        nested = AnyOf([intent])
+        back = intent_from_json(nested.model_dump_json())
+        if back != nested or not isinstance(back, AnyOf) or type(back.intents[0]) is not type(intent):
+            raise _fail("intent", "json_round_trip", f"AnyOf([{intent!r}]) came back as {back!r}")
 
 
 def _check_intent_hash(intent: Intent) -> None:
@@ -150,18 +157,28 @@ def _check_intent_hash(intent: Intent) -> None:
         raise _fail("intent", "hash_stable", f"equal copies of {intent!r} hash differently")
 
 
-def _is_set_intent(intent: Intent) -> bool:
+def _check_boxes_declared(intent: Intent) -> None:
+    names = set(intent.measurement_names)
+    for box in intent.boxes():
+        extra = sorted(set(box) - names)
+        if extra:
+            raise _fail(
+                "intent", "boxes_declared",
+                f"a box constrains {extra}, which measurement_names {intent.measurement_names!r} do not list",
+            )
+
+
+def _check_box_set_nonempty(intent: Intent, ms: Sequence[Measurement]) -> None:
     try:
-        intent.boxes()
-    except AffordanceError:
-        return False
-    return True
+        intent._check_nonempty(ms)
+    except AffordanceError as exc:
+        raise _fail("intent", "desired_set_nonempty", str(exc)) from None
 
 
 def _probe_points(intent: Intent, ms: Sequence[Measurement], rng: np.random.Generator, n: int) -> np.ndarray:
     """Points (n, m) spread over the measurements' ranges and around the intent's boundaries."""
     edges: dict[str, list[float]] = {m.name: [] for m in ms}
-    if _is_set_intent(intent):
+    if intent.has_boxes:
         for box in intent.boxes():
             for name, (lo, hi) in box.items():
                 edges[name].extend(v for v in (lo, hi) if math.isfinite(v))
@@ -199,9 +216,13 @@ def _inside_points(intent: Intent, ms: Sequence[Measurement], Y: np.ndarray) -> 
     return np.concatenate(out) if out else Y[:0]
 
 
-def _as_input(metric: Metric, Y: np.ndarray, rng: np.random.Generator, ms: Sequence[Measurement], k: int) -> np.ndarray:
+def _reads_samples(metric: Metric | None) -> bool:
+    return metric is not None and metric.sample_input
+
+
+def _as_input(metric: Metric | None, Y: np.ndarray, rng: np.random.Generator, ms: Sequence[Measurement], k: int) -> np.ndarray:
     """Point predictions for point metrics; k noisy samples around them for sample metrics."""
-    if not metric.sample_input:
+    if not _reads_samples(metric):
         return Y
     lo = np.array([m.resolved_bounds[0] for m in ms])
     hi = np.array([m.resolved_bounds[1] for m in ms])
@@ -209,49 +230,82 @@ def _as_input(metric: Metric, Y: np.ndarray, rng: np.random.Generator, ms: Seque
     return np.clip(noisy, lo, hi)
 
 
-def _rows(metric: Metric, Y: np.ndarray, i: int) -> np.ndarray:
-    return Y[:, i : i + 1] if metric.sample_input else Y[i : i + 1]
+def _take(metric: Metric | None, Y: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    return Y[:, rows] if _reads_samples(metric) else Y[rows]
 
 
-def _check_distance_values(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric) -> np.ndarray:
-    n = Y.shape[1] if metric.sample_input else Y.shape[0]
+def _distance(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric | None,
+              groups: np.ndarray | None, check: str = "distance_computes") -> np.ndarray:
+    """The intent's distance as IntentFilter computes it; any error becomes a CheckFailedError."""
     try:
-        d = np.asarray(intent.distance(Y, ms, metric))
-    except AffordanceError as exc:
-        raise _fail("intent", "distance_computes", f"{metric!r} raised {type(exc).__name__}: {exc}") from None
+        return np.asarray(intent_distance(intent, Y, ms, metric, groups))
+    except CheckFailedError:
+        raise
+    except Exception as exc:  # a user's distance may raise anything: report it as a failed check
+        raise _fail("intent", check, f"{metric!r} raised {type(exc).__name__}: {exc}") from exc
+
+
+def _check_distance_values(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric | None,
+                           groups: np.ndarray | None) -> np.ndarray:
+    n = Y.shape[1] if _reads_samples(metric) else Y.shape[0]
+    d = _distance(intent, Y, ms, metric, groups)
     if d.shape != (n,):
         raise _fail("intent", "distance_shape", f"{metric!r} returned shape {d.shape}, expected ({n},)")
-    if not np.all(np.isfinite(d)):
+    if not np.issubdtype(d.dtype, np.number) or not np.all(np.isfinite(d)):
         raise _fail("intent", "distance_finite", f"{metric!r} returned non-finite distances {d[~np.isfinite(d)][:5]}")
     if np.any(d < 0.0):
         raise _fail("intent", "distance_nonnegative", f"{metric!r} returned negative distances {d[d < 0][:5]}")
     return d
 
 
-def _check_zero_inside(intent: Intent, inside: np.ndarray, ms: Sequence[Measurement], metric: Metric) -> None:
+def _check_zero_at(intent: Intent, inside: np.ndarray, ms: Sequence[Measurement], metric: Metric | None,
+                   what: str) -> None:
     if inside.shape[0] == 0:
         return
-    Y = np.broadcast_to(inside, (3, *inside.shape)).copy() if metric.sample_input else inside
-    d = np.asarray(intent.distance(Y, ms, metric))
-    if np.any(d != 0.0):
-        i = int(np.flatnonzero(d != 0.0)[0])
+    Y = np.broadcast_to(inside, (3, *inside.shape)).copy() if _reads_samples(metric) else inside
+    d = _distance(intent, Y, ms, metric, None, "zero_inside")
+    if d.shape != (inside.shape[0],) or np.any(d != 0.0):
+        i = int(np.flatnonzero(d != 0.0)[0]) if d.shape == (inside.shape[0],) else 0
         raise _fail(
             "intent", "zero_inside",
-            f"{metric!r} gives d = {float(d[i])!r} at {inside[i].tolist()}, a point inside the desired set",
+            f"{metric!r} gives d = {float(np.ravel(d)[i])!r} at {inside[i].tolist()}, a point {what}",
         )
 
 
-def _check_vectorised(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric, d: np.ndarray) -> None:
-    looped = np.array([np.asarray(intent.distance(_rows(metric, Y, i), ms, metric))[0] for i in range(d.size)])
+def _check_vectorised(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric | None, d: np.ndarray) -> None:
+    looped = np.array([_distance(intent, _take(metric, Y, np.array([i])), ms, metric, None)[0] for i in range(d.size)])
     if not np.allclose(d, looped, rtol=1e-12, atol=1e-12):
         i = int(np.flatnonzero(~np.isclose(d, looped, rtol=1e-12, atol=1e-12))[0])
         raise _fail("intent", "vectorised_equals_rows", f"{metric!r}: row {i} gives {float(d[i])!r} in a batch but {float(looped[i])!r} alone")
 
 
-def _check_monotone_epsilon(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric, d: np.ndarray) -> None:
+def _check_states(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric | None, d: np.ndarray,
+                  groups: np.ndarray, rng: np.random.Generator) -> None:
+    """A relative intent: each state's candidates scored alone (groups=None) give the batch's
+    answers, and permuting the rows (and their labels) permutes the answers."""
+    for g in np.unique(groups):
+        rows = np.flatnonzero(groups == g)
+        alone = _distance(intent, _take(metric, Y, rows), ms, metric, None)
+        if not np.allclose(alone, d[rows], rtol=1e-12, atol=1e-12):
+            raise _fail("intent", "states_independent",
+                        f"{metric!r}: state {g!r} scored alone differs from the same state in a batch of states")
+    perm = rng.permutation(d.size)
+    permuted = _distance(intent, _take(metric, Y, perm), ms, metric, groups[perm])
+    if not np.allclose(permuted, d[perm], rtol=1e-12, atol=1e-12):
+        raise _fail("intent", "permutation_equivariant", f"{metric!r}: permuted candidates do not get the permuted distances")
+
+
+def _check_monotone_epsilon(intent: Intent, Y: np.ndarray, ms: Sequence[Measurement], metric: Metric | None,
+                            d: np.ndarray, groups: np.ndarray | None) -> None:
     prev: np.ndarray | None = None
     for eps in _EPSILONS:
-        sat = np.asarray(intent.satisfied(Y, ms, eps, metric))
+        try:
+            if intent.relative:
+                sat = np.asarray(intent.satisfied(Y, ms, eps, metric, groups=groups))
+            else:
+                sat = np.asarray(intent.satisfied(Y, ms, eps, metric))
+        except Exception as exc:  # a user's satisfied() may raise anything
+            raise _fail("intent", "satisfied_mask", f"satisfied(epsilon={eps}) raised {type(exc).__name__}: {exc}") from exc
         if sat.shape != d.shape or sat.dtype != bool:
             raise _fail("intent", "satisfied_mask", f"satisfied returned {sat.dtype} {sat.shape}, expected bool {d.shape}")
         if not np.array_equal(sat, d <= eps):
@@ -263,54 +317,120 @@ def _check_monotone_epsilon(intent: Intent, Y: np.ndarray, ms: Sequence[Measurem
         raise _fail("intent", "satisfied_monotone_in_epsilon", "not every point is satisfied at epsilon=inf")
 
 
+def _default_metrics(intent: Intent) -> list[Metric]:
+    if intent.has_boxes or intent.own_distance:
+        return [SetDistance()]  # what IntentFilter passes when given no metric
+    return [TotalVariation(), Wasserstein1()]  # a target distribution
+
+
 def check_intent(
     intent: Intent,
     measurements: Sequence[Measurement],
     *,
     metrics: Sequence[Metric] | None = None,
+    inside: Any = None,
     n: int = 64,
     seed: int = 0,
 ) -> tuple[str, ...]:
     """Check an intent against measurements, with each metric in ``metrics``.
 
-    Properties: JSON round trip restores an equal object of the same type, hash stable,
-    binds to the measurements, and for every metric on ``n`` probe points (drawn from
-    ``numpy.random.default_rng(seed)``): distances of shape (n,), finite, >= 0; 0 at points
-    inside Y+ (set intents, except Bernoulli violation which is not 0 inside); the vectorised
-    distance equals the row-by-row one; ``satisfied`` equals ``distance <= epsilon`` and is
-    monotone in epsilon. ``metrics`` defaults to ``[SetDistance()]`` for a set intent and to
-    the metrics a distribution intent needs otherwise (pass them).
+    Properties: the measurement names are a tuple without repeats; the JSON round trip
+    restores an equal object of the same type (also through ``intent_from_json`` and nested in
+    ``AnyOf`` when its tag is registered); the hash is stable; the intent binds to the
+    measurements; a set intent's boxes name only its measurements and its desired set meets
+    the measurements' bounds; and for every metric, on ``n`` probe points drawn from
+    ``numpy.random.default_rng(seed)`` (in 8 states for a relative intent): distances of shape
+    (n,), finite, >= 0; 0 inside Y+ (set intents, except under Bernoulli violation, and at the
+    rows of ``inside``); the vectorised distance equals the row-by-row one (for a relative
+    intent: each state alone equals the batch, and permuting rows permutes distances);
+    ``satisfied`` equals ``distance <= epsilon`` and is monotone in epsilon. For an intent
+    that is not a union of boxes, its desired set counts as non-empty when a probe point or a
+    row of ``inside`` has distance 0. Distances are computed as ``IntentFilter`` does (the
+    intent's own distance when it has one). ``metrics`` defaults to ``[SetDistance()]``, or
+    ``[TotalVariation(), Wasserstein1()]`` for a target distribution.
+
+    Args:
+        inside: optional points ``(r, m)`` known to be in Y+ (a small desired set the probe
+            points may miss); not for relative intents.
+
+    Raises:
+        CheckFailedError: naming the property that failed; every defect of the intent, an
+            exception raised by its own code included, is reported this way.
+        InvalidInputError: ``inside`` has the wrong shape or is given for a relative intent.
     """
     _check_intent_type(intent)
-    ms = check_measurement_names(measurements)
+    try:
+        ms = check_measurement_names(measurements)
+    except AffordanceError as exc:
+        raise _fail("intent", "measurements", str(exc)) from None
     ran = ["intent_type"]
-    for name, fn in (
-        ("measurement_names", _check_intent_names),
-        ("json_round_trip", _check_intent_json),
-        ("hash_stable", _check_intent_hash),
-    ):
-        fn(intent)
-        ran.append(name)
-    _check_intent_binds(intent, ms)
-    ran.append("binds_to_measurements")
-    is_set = _is_set_intent(intent)
+
+    def run(name: str, fn: Callable[[], Any], record: bool = True) -> Any:
+        try:
+            out = fn()
+        except CheckFailedError:
+            raise
+        except Exception as exc:  # the intent's own code raised: that is a failed check too
+            raise _fail("intent", name, f"{type(exc).__name__}: {exc}") from exc
+        if record:
+            ran.append(name)
+        return out
+
+    run("measurement_names", lambda: _check_intent_names(intent))
+    run("json_round_trip", lambda: _check_intent_json(intent))
+    run("hash_stable", lambda: _check_intent_hash(intent))
+    run("binds_to_measurements", lambda: _check_intent_binds(intent, ms))
+    has_boxes = bool(run("set_kind", lambda: intent.has_boxes, record=False))
+    relative = bool(run("set_kind", lambda: intent.relative, record=False))
+    if has_boxes:
+        run("boxes_declared", lambda: _check_boxes_declared(intent))
+        run("desired_set_nonempty", lambda: _check_box_set_nonempty(intent, ms))
+    extra_inside = None
+    if inside is not None:
+        if relative:
+            raise InvalidInputError(f"{intent!r} is relative: whether a point is desired depends on the other candidates, so inside= does not apply")
+        extra_inside = np.asarray(inside, dtype=float)
+        if extra_inside.ndim != 2 or extra_inside.shape[1] != len(ms):
+            raise InvalidInputError(f"inside must have shape (r, {len(ms)}), got {extra_inside.shape}")
     if metrics is None:
-        if not is_set:
-            raise InvalidInputError(f"{intent!r} is not a set intent: pass metrics=[TotalVariation(), ...]")
-        metrics = [SetDistance()]
+        metrics = run("default_metrics", lambda: _default_metrics(intent), record=False)
     rng = np.random.default_rng(seed)
-    probe = _probe_points(intent, ms, rng, n)
-    inside = _inside_points(intent, ms, probe) if is_set else probe[:0]
+    probe = run("probe_points", lambda: _probe_points(intent, ms, rng, n), record=False)
+    groups = rng.integers(0, 8, size=n) if relative else None
+    box_inside = run("zero_inside", lambda: _inside_points(intent, ms, probe), record=False) if has_boxes else probe[:0]
     zero_inside_ran = False
+    nonempty_seen = False
     for metric in metrics:
+        try:
+            intent.check_metric(metric)
+        except Exception as exc:  # the intent refuses this metric
+            raise _fail("intent", "accepts_metric", f"{type(exc).__name__}: {exc}") from exc
         Y = _as_input(metric, probe, rng, ms, k=5)
-        d = _check_distance_values(intent, Y, ms, metric)
-        if is_set and not getattr(metric, "bernoulli", False):
-            _check_zero_inside(intent, inside, ms, metric)
+        d = _check_distance_values(intent, Y, ms, metric, groups)
+        if has_boxes and not relative and not getattr(metric, "bernoulli", False):
+            _check_zero_at(intent, box_inside, ms, metric, "inside the desired set")
             zero_inside_ran = True
-        _check_vectorised(intent, Y, ms, metric, d)
-        _check_monotone_epsilon(intent, Y, ms, metric, d)
-    ran += ["distance_values", *(["zero_inside"] if zero_inside_ran else []), "vectorised_equals_rows",
+        if extra_inside is not None and not getattr(metric, "bernoulli", False):
+            _check_zero_at(intent, extra_inside, ms, metric, "passed as inside=")
+            zero_inside_ran = True
+        if not has_boxes and not nonempty_seen and not _reads_samples(metric):
+            nonempty_seen = bool(np.any(d == 0.0)) or extra_inside is not None
+        if relative:
+            assert groups is not None
+            _check_states(intent, Y, ms, metric, d, groups, rng)
+        else:
+            _check_vectorised(intent, Y, ms, metric, d)
+        _check_monotone_epsilon(intent, Y, ms, metric, d, groups)
+    if not has_boxes and (intent.own_distance or relative):
+        if not nonempty_seen:
+            raise _fail(
+                "intent", "desired_set_nonempty",
+                f"no probe point within the measurements' bounds has distance 0 to {intent!r}, so its desired "
+                "set looks empty; if it is small, pass points of it as inside=[[...]]",
+            )
+        ran.append("desired_set_nonempty")
+    ran += ["distance_values", *(["zero_inside"] if zero_inside_ran else []),
+            *(["states_independent", "permutation_equivariant"] if relative else ["vectorised_equals_rows"]),
             "satisfied_monotone_in_epsilon"]
     return tuple(ran)
 
@@ -538,6 +658,9 @@ def check_filter(flt: Filter, X: np.ndarray, *, seed: int = 0, skip: Collection[
     Properties: ``accept`` returns a bool mask of shape (n,); the same mask twice; does not
     modify X; row-independent (a permuted or one-row batch gives the permuted / same answers,
     permutation from ``numpy.random.default_rng(seed)``); an empty batch gives an empty mask;
+    for an ``IntentFilter`` of a relative intent, whose rows are one state's candidates,
+    instead: permuted rows give the permuted mask, and ``accept(X, groups)`` equals each
+    state's rows accepted alone;
     X with NaN raises ``InvalidInputError``. For an ``IntentFilter`` also: ``scores`` >= 0 and
     ``accept == scores <= epsilon``.
     """
@@ -572,6 +695,22 @@ def check_filter(flt: Filter, X: np.ndarray, *, seed: int = 0, skip: Collection[
         if _check_filter_mask(flt, X[:0]).shape != (0,):
             raise _fail("filter", "row_independent", "an empty batch did not give an empty mask")
 
+    def states_independent() -> None:
+        # a relative intent's filter: the rows of X are the candidates of one state
+        rng = np.random.default_rng(seed)
+        perm = rng.permutation(X.shape[0])
+        if not np.array_equal(_check_filter_mask(flt, X[perm]), mask[perm]):
+            raise _fail("filter", "permutation_equivariant", "accept on permuted candidates is not the permuted mask")
+        groups = rng.integers(0, 3, size=X.shape[0])
+        batch = np.asarray(flt.accept(X, groups))  # type: ignore[call-arg]
+        for g in np.unique(groups):
+            rows = np.flatnonzero(groups == g)
+            if not np.array_equal(_check_filter_mask(flt, X[rows]), batch[rows]):
+                raise _fail("filter", "states_independent",
+                            f"state {int(g)} accepted alone differs from the same state in a batch with groups")
+        if _check_filter_mask(flt, X[:0]).shape != (0,):
+            raise _fail("filter", "states_independent", "an empty batch did not give an empty mask")
+
     def rejects_nan() -> None:
         bad = X.copy()
         bad[0, 0] = np.nan
@@ -590,7 +729,10 @@ def check_filter(flt: Filter, X: np.ndarray, *, seed: int = 0, skip: Collection[
             raise _fail("filter", "scores_consistent", "accept differs from scores <= epsilon or scores < 0")
 
     run("deterministic", deterministic)
-    run("row_independent", row_independent)
+    if isinstance(flt, IntentFilter) and flt.relative:
+        run("states_independent", states_independent)
+    else:
+        run("row_independent", row_independent)
     run("rejects_nan", rejects_nan)
     if isinstance(flt, IntentFilter):
         run("scores_consistent", scores_consistent)

@@ -30,6 +30,7 @@ import json
 import math
 from abc import ABC
 from collections.abc import Callable, Collection, Mapping, Sequence
+from contextvars import ContextVar
 from numbers import Real
 from typing import Annotated, Any, Protocol
 
@@ -602,9 +603,16 @@ def intent_type(tag: Any, module: Any = None, allow_import: AllowImport = False)
     return cls
 
 
+_ALLOW_IMPORT: ContextVar[AllowImport] = ContextVar("affordance_allow_import", default=False)
+"""The ``allow_import`` of the load under way: nested intents are validated through their
+class's ``__init__``, which pydantic's validation context does not reach."""
+
+
 def _allow_import_of(context: Any) -> AllowImport:
-    value = context.get("allow_import", False) if isinstance(context, Mapping) else False
-    return value if isinstance(value, bool | Collection) and not isinstance(value, str) else False
+    value = context.get("allow_import") if isinstance(context, Mapping) else None
+    if isinstance(value, bool | Collection) and not isinstance(value, str):
+        return value
+    return _ALLOW_IMPORT.get()
 
 
 def intent_from_tagged(data: Any, allow_import: AllowImport = False) -> Intent:
@@ -621,5 +629,9 @@ def intent_from_tagged(data: Any, allow_import: AllowImport = False) -> Intent:
             f"{allow_import!r}; write allow_import={{{allow_import!r}}}"
         )
     cls = intent_type(data["type"], data.get(MODULE_KEY), allow_import)
-    out: Intent = cls.model_validate(dict(data), context={"allow_import": allow_import})
+    token = _ALLOW_IMPORT.set(allow_import)
+    try:
+        out: Intent = cls.model_validate(dict(data), context={"allow_import": allow_import})
+    finally:
+        _ALLOW_IMPORT.reset(token)
     return out

@@ -27,7 +27,9 @@ from affordance.intents import (
     Intent,
     MatchesDistribution,
     Metric,
+    NearBest,
     SetDistance,
+    TopK,
     TotalVariation,
     ViolationProbability,
     Wasserstein1,
@@ -87,7 +89,8 @@ def test_check_measurement_fails(m: Any, match: str) -> None:
 def test_check_intent_passes_on_paper_intents(case: str) -> None:
     ran = check_intent(PAPER_INTENTS[case], PAPER_MS, metrics=ALL_METRICS)
     assert ran == ("intent_type", "measurement_names", "json_round_trip", "hash_stable", "binds_to_measurements",
-                   "distance_values", "zero_inside", "vectorised_equals_rows", "satisfied_monotone_in_epsilon")
+                   "boxes_declared", "desired_set_nonempty", "distance_values", "zero_inside", "vectorised_equals_rows",
+                   "satisfied_monotone_in_epsilon")
 
 
 @pytest.mark.parametrize(
@@ -105,12 +108,14 @@ def test_check_intent_passes_on_composites(intent: Intent) -> None:
 def test_check_intent_on_distribution_intents() -> None:
     intent = AllOf([MatchesDistribution("ngom", samples=[0.1, 0.3]), MatchesDistribution("success", bernoulli=0.9)])
     check_intent(intent, PAPER_MS, metrics=[TotalVariation(), Wasserstein1(), Wasserstein1(samples=False)])
-    with pytest.raises(InvalidInputError, match=r"is not a set intent: pass metrics=\[TotalVariation\(\), ...\]"):
-        check_intent(intent, PAPER_MS)
+    # without metrics: the two a target distribution needs
+    assert check_intent(intent, PAPER_MS) == ("intent_type", "measurement_names", "json_round_trip", "hash_stable",
+                                              "binds_to_measurements", "distance_values", "vectorised_equals_rows",
+                                              "satisfied_monotone_in_epsilon")
 
 
 class UnregisteredIntent(AtLeast):
-    """A user intent with its own tag: its own class restores it, intent_from_json cannot nest it."""
+    """A user intent with its own tag: it registers itself, so intent_from_json restores it too."""
 
     type: Literal["unregistered"] = Field("unregistered", repr=False)  # type: ignore[assignment]
 
@@ -475,3 +480,116 @@ def test_check_predictor_leaves_the_callers_estimator_unfitted() -> None:
     est = RidgePredictor(random_state=0)
     check_predictor(est, X, Y)
     assert not hasattr(est, "coef_")
+
+
+# ----------------------------------------------------------------------------- user intents: only CheckFailedError
+
+
+class UndeclaredBox(AtLeast):
+    """Broken: a box on a measurement its names do not list (leaked KeyError from checks.py once)."""
+
+    type: Literal["g_undeclared_box"] = Field("g_undeclared_box", repr=False)  # type: ignore[assignment]
+
+    def boxes(self) -> tuple[dict[str, tuple[float, float]], ...]:
+        return ({self.measurement: (self.threshold, np.inf), "ngom": (-np.inf, 0.2)},)
+
+
+class Raising(Intent):
+    """Broken: its own distance raises a KeyError."""
+
+    type: Literal["g_raising"] = "g_raising"
+
+    @property
+    def measurement_names(self) -> tuple[str, ...]:
+        return ("success",)
+
+    def distance(self, Y: Any, measurements: Any, metric: Any = None) -> np.ndarray:
+        raise KeyError("oops")
+
+
+class Unreachable(Intent):
+    """y_success + y_drop >= limit: with limit 3 no probability pair reaches it."""
+
+    type: Literal["g_unreachable"] = "g_unreachable"
+    limit: float
+
+    @property
+    def measurement_names(self) -> tuple[str, ...]:
+        return ("success", "drop")
+
+    def distance(self, Y: Any, measurements: Any, metric: Any = None) -> np.ndarray:
+        y = self.columns(Y, measurements)
+        return np.maximum(self.limit - y["success"] - y["drop"], 0.0)
+
+
+class PeekingRelative(AtLeast):
+    """Broken relative intent: a candidate's distance depends on its position, not on its state."""
+
+    type: Literal["g_peeking"] = Field("g_peeking", repr=False)  # type: ignore[assignment]
+
+    @property
+    def relative(self) -> bool:
+        return True
+
+    def distance(self, Y: Any, measurements: Any, metric: Any = None, *, groups: Any = None) -> np.ndarray:
+        d = super().distance(Y, measurements, metric)
+        return d + (np.arange(d.size) == 0)
+
+
+ILLEGAL_MS = (Measurement("illegal", kind="value", bounds=(0.0, 30.0)),)
+
+
+@pytest.mark.parametrize(
+    ("intent", "ms", "kw", "match"),
+    [
+        (UndeclaredBox("success", 0.5), PAPER_MS, {},
+         r"^intent boxes_declared: a box constrains \['ngom'\], which measurement_names \('success',\) do not list"),
+        (AtMost("illegal", -5), ILLEGAL_MS, {},
+         r"^intent desired_set_nonempty: the desired set of .* is empty within the measurements' bounds: it needs "
+         r"illegal <= -5.0 but 'illegal' takes values in \[0.0, 30.0\]"),
+        (AllOf([AtLeast("illegal", 10), AtMost("ngom", 1)]), (*ILLEGAL_MS, PAPER_MS[2]), {"n": 8}, None),
+        (AnyOf([AtMost("illegal", -1), AtLeast("illegal", 40)]), ILLEGAL_MS, {}, r"^intent desired_set_nonempty: "),
+        (Raising(), PAPER_MS, {}, r"^intent distance_computes: SetDistance.* raised KeyError: 'oops'"),
+        (Unreachable(limit=3.0), PAPER_MS, {},
+         r"^intent desired_set_nonempty: no probe point .* has distance 0 .*pass points of it as inside="),
+        (Unreachable(limit=1.5), PAPER_MS, {"inside": [[0.5, 0.5, 0.0]]},
+         r"^intent zero_inside: SetDistance.* gives d = 0.5 at \[0.5, 0.5, 0.0\], a point passed as inside="),
+        (PeekingRelative("success", 0.5), PAPER_MS, {}, r"^intent states_independent: "),
+        (NearBest("success", 0.1), PAPER_MS, {"metrics": [ViolationProbability()]},
+         r"^intent accepts_metric: InvalidIntentError: .*measure it with SetDistance"),
+        (AtLeast("success", 0.5), [PAPER_MS[0], PAPER_MS[0]], {}, r"^intent measurements: .*repeated"),
+    ],
+)
+def test_check_intent_raises_only_check_failed_errors(intent: Intent, ms: Any, kw: dict[str, Any], match: str | None) -> None:
+    if match is None:  # the control case: a reachable set on a bounded measurement passes
+        assert "desired_set_nonempty" in check_intent(intent, ms, **kw)
+        return
+    with pytest.raises(CheckFailedError, match=match):
+        check_intent(intent, ms, **kw)
+
+
+def test_check_intent_on_intents_that_are_not_boxes() -> None:
+    ran = check_intent(Unreachable(limit=1.5), PAPER_MS)  # reachable: success + drop >= 1.5
+    assert ran == ("intent_type", "measurement_names", "json_round_trip", "hash_stable", "binds_to_measurements",
+                   "desired_set_nonempty", "distance_values", "vectorised_equals_rows", "satisfied_monotone_in_epsilon")
+    ran = check_intent(Unreachable(limit=1.99), PAPER_MS, inside=[[1.0, 1.0, 0.0]])  # too small for the probes
+    assert "zero_inside" in ran and "desired_set_nonempty" in ran
+    with pytest.raises(CheckFailedError, match=r"^intent desired_set_nonempty"):
+        check_intent(Unreachable(limit=1.99), PAPER_MS, n=8)
+    ran = check_intent(AllOf([AtLeast("success", 0.6), NearBest("success", 0.05)]), PAPER_MS)
+    assert ran[-3:] == ("states_independent", "permutation_equivariant", "satisfied_monotone_in_epsilon")
+    with pytest.raises(InvalidInputError, match=r"is relative: .*inside= does not apply"):
+        check_intent(NearBest("success", 0.05), PAPER_MS, inside=[[1.0, 0.0, 0.0]])
+
+
+def test_check_filter_on_a_relative_filter_can_fail() -> None:
+    X = np.random.default_rng(1).uniform(0, 1, (10, 3))
+    good = IntentFilter(IdentityPredictor(), TopK("success", 2))
+    assert check_filter(good, X)[4] == "states_independent"
+
+    class IgnoresGroups(IntentFilter):
+        def accept(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
+            return super().accept(X)  # scores the whole batch as one state
+
+    with pytest.raises(CheckFailedError, match=r"^filter states_independent: state \d accepted alone differs"):
+        check_filter(IgnoresGroups(IdentityPredictor(), TopK("success", 2)), X)

@@ -2,15 +2,29 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 import pytest
-from intent_fakes import PAPER_MS, IdentityPredictor
+from intent_fakes import PAPER_MS, IdentityPredictor, ShiftedSamplesPredictor
 from pydantic import ValidationError
 
 from affordance import Measurement
-from affordance.errors import InvalidIntentError, MeasurementMismatchError, UnknownMeasurementError
+from affordance.checks import check_filter, check_intent
+from affordance.errors import (
+    InvalidInputError,
+    InvalidIntentError,
+    MeasurementMismatchError,
+    ShapeError,
+    UnknownMeasurementError,
+)
 from affordance.filters import IntentFilter
 from affordance.intents import (
     AllOf,
@@ -19,6 +33,12 @@ from affordance.intents import (
     AtMost,
     Intent,
     MatchesDistribution,
+    NearBest,
+    SetDistance,
+    TopK,
+    TotalVariation,
+    ViolationProbability,
+    Wasserstein1,
     Within,
     intent_from_dict,
     intent_from_json,
@@ -232,7 +252,6 @@ def test_base_model_validate_restores_the_subclass() -> None:
 
 
 def test_user_defined_intent_nests_and_round_trips() -> None:
-    from typing import Literal
 
     from pydantic import Field
 
@@ -260,7 +279,6 @@ def test_user_defined_intent_nests_and_round_trips() -> None:
 
 
 def test_a_second_class_cannot_take_a_used_tag() -> None:
-    from typing import Literal
 
     from pydantic import Field
 
@@ -278,3 +296,252 @@ def test_euclidean_set_distance_of_a_tiny_violation_is_positive() -> None:
     ms = [Measurement(name="p", kind="probability")]
     d = AtLeast("p", 1e-222).distance(np.zeros((1, 1)), ms, metric=SetDistance(norm="euclidean"))
     assert d[0] > 0  # squaring 1e-222 underflows; the scaled norm must not
+
+
+# -- the documented recipe: a direct subclass of Intent with a type tag and boxes() -----------
+
+
+class Band(Intent):
+    """low <= y <= high on one measurement and y_other <= cap: a user's set intent, written
+    as docs/concepts.md says (a tag and boxes(), nothing else)."""
+
+    type: Literal["g_band"] = "g_band"
+    name: str
+    low: float
+    high: float
+    other: str
+    cap: float
+
+    def boxes(self) -> tuple[dict[str, tuple[float, float]], ...]:
+        return ({self.name: (self.low, self.high), self.other: (-math.inf, self.cap)},)
+
+
+class Budget(Intent):
+    """sum_j w_j y_j <= budget: a linear constraint on expected values, not a union of boxes."""
+
+    type: Literal["g_budget"] = "g_budget"
+    weights: dict[str, float]
+    budget: float
+
+    @property
+    def measurement_names(self) -> tuple[str, ...]:
+        return tuple(self.weights)
+
+    def distance(self, Y: Any, measurements: Any, metric: Any = None) -> np.ndarray:
+        y = self.columns(Y, measurements)
+        return np.maximum(sum(w * y[name] for name, w in self.weights.items()) - self.budget, 0.0)
+
+    def __hash__(self) -> int:
+        return hash((self.type, tuple(sorted(self.weights.items())), self.budget))
+
+
+COST_MS = (
+    Measurement("success", kind="probability"),
+    Measurement("drop", kind="probability"),
+    Measurement("steps", kind="value", bounds=(0.0, 200.0)),
+)
+
+
+def test_a_direct_subclass_with_a_tag_and_boxes_works_everywhere() -> None:
+    band = Band(name="steps", low=5.0, high=12.0, other="drop", cap=0.1)
+    assert band.measurement_names == ("steps", "drop")  # derived from the boxes
+    assert band.has_boxes and not band.own_distance and not band.relative
+    Y = np.array([[0.9, 0.05, 6.0], [0.9, 0.2, 6.0], [0.9, 0.05, 13.0]])
+    assert band.contains(Y, COST_MS).tolist() == [True, False, False]
+    assert IntentFilter(IdentityPredictor(COST_MS), band).scores(Y).tolist() == [0.0, pytest.approx(0.1), 1.0]
+    ran = check_intent(band, COST_MS, metrics=[SetDistance(), ViolationProbability(), TotalVariation(), Wasserstein1()])
+    assert "desired_set_nonempty" in ran and "zero_inside" in ran
+    # its JSON names its module, and it nests and round-trips like a built-in intent
+    assert json.loads(band.model_dump_json())["module"] == type(band).__module__
+    nested = AllOf([AtLeast("success", 0.5), AnyOf([band, AtMost("steps", 1.0)])])
+    assert intent_from_json(nested.model_dump_json()) == nested
+    # a mixed tree with a target distribution: the distribution metrics measure the band too
+    mixed = AllOf([band, MatchesDistribution("success", bernoulli=0.9)])
+    d = mixed.distance(Y[None], COST_MS, TotalVariation())
+    assert d.tolist() == [pytest.approx(0.0), pytest.approx(1.0), pytest.approx(1.0)]
+
+
+def test_a_class_that_defines_no_desired_set_is_refused_at_definition() -> None:
+    with pytest.raises(InvalidIntentError, match=r"g_nothing.*must define boxes\(\) .* or distance\(\)"):
+
+        class Nothing(Intent):
+            type: Literal["g_nothing"] = "g_nothing"
+
+    with pytest.raises(InvalidIntentError, match=r"defines distance\(\) but no boxes\(\), so it must also define the measurement_names"):
+
+        class NoNames(Intent):
+            type: Literal["g_no_names"] = "g_no_names"
+
+            def distance(self, Y: Any, measurements: Any, metric: Any = None) -> np.ndarray:
+                return np.zeros(len(Y))
+
+    with pytest.raises(InvalidIntentError, match=r"field named 'module', which is reserved"):
+
+        class Moduled(AtLeast):
+            type: Literal["g_moduled"] = "g_moduled"  # type: ignore[assignment]
+            module: str = "x"
+
+
+# -- intents that are not boxes: their own distance is the one used ----------------------------
+
+
+def test_a_user_distance_is_honoured_by_the_filter_and_in_composites() -> None:
+    budget = Budget(weights={"drop": 100.0, "steps": 1.0}, budget=30.0)  # expected cost <= 30
+    Y = np.array([[0.9, 0.1, 15.0], [0.9, 0.2, 15.0], [0.4, 0.0, 29.0], [0.9, 0.0, 31.0]])
+    flt = IntentFilter(IdentityPredictor(COST_MS), budget)
+    assert flt.scores(Y).tolist() == pytest.approx([0.0, 5.0, 0.0, 1.0])
+    assert flt.accept(Y).tolist() == [True, False, True, False]
+    assert np.array_equal(flt.score_predictions(flt.predict(Y)), flt.scores(Y))
+    both = AllOf([AtLeast("success", 0.5), budget])  # max of the components' distances
+    assert both.own_distance and not both.has_boxes
+    assert IntentFilter(IdentityPredictor(COST_MS), both).scores(Y).tolist() == pytest.approx([0.0, 5.0, 0.1, 1.0])
+    either = AnyOf([AtLeast("success", 0.95), budget])  # min
+    assert IntentFilter(IdentityPredictor(COST_MS), either).scores(Y).tolist() == pytest.approx([0.0, 0.05, 0.0, 0.05])
+    assert either.contains(Y, COST_MS).tolist() == [True, False, True, False]
+    check_intent(budget, COST_MS)
+    check_intent(both, COST_MS)
+    assert intent_from_json(both.model_dump_json()) == both
+    # a metric asked to measure it directly says what to call instead
+    with pytest.raises(InvalidIntentError, match=r"Budget defines no boxes\(\).*intent.distance\(Y, measurements\)"):
+        SetDistance().distance(budget, Y, COST_MS)
+
+
+# -- relative intents ---------------------------------------------------------------------------
+
+
+def test_near_best_and_top_k_compare_the_candidates_of_each_state() -> None:
+    ms = COST_MS
+    Y = np.array([[0.90, 0, 3.0], [0.86, 0, 1.0], [0.50, 0, 2.0], [0.70, 0, 9.0], [0.72, 0, 8.0]])
+    states = np.array(["a", "a", "a", "b", "b"])
+    near = NearBest("success", 0.05)
+    assert near.distance(Y, ms, groups=states).tolist() == pytest.approx([0, 0, 0.35, 0, 0])
+    assert near.distance(Y, ms).tolist() == pytest.approx([0, 0, 0.35, 0.15, 0.13])  # one state of 5
+    assert TopK("success", 1).distance(Y, ms, groups=states).tolist() == pytest.approx([0, 0.04, 0.4, 0.02, 0])
+    assert TopK("steps", 2, sense="min").distance(Y, ms, groups=states).tolist() == pytest.approx([1, 0, 0, 0, 0])
+    assert TopK("success", 9).distance(Y, ms, groups=states).tolist() == [0.0] * 5  # k >= the state's size
+    ties = np.array([[0.5, 0, 0], [0.5, 0, 0], [0.4, 0, 0]])
+    assert TopK("success", 1).satisfied(ties, ms).tolist() == [True, True, False]  # ties with the k-th enter
+    assert NearBest("steps", 1.0, sense="min").distance(Y, ms, SetDistance(scale={"steps": 2.0}), groups=states).tolist() \
+        == pytest.approx([0.5, 0, 0, 0, 0])
+    # the filter: per state without groups, or a batch of states with them
+    flt = IntentFilter(IdentityPredictor(ms), AllOf([AtLeast("success", 0.6), near]))
+    assert flt.relative
+    assert flt.accept(Y, groups=states).tolist() == [True, True, False, True, True]
+    assert flt.accept(Y[:3]).tolist() == [True, True, False]
+    assert flt.accept(Y).tolist() == [True, True, False, False, False]
+    for intent in (near, TopK("steps", 2, sense="min"), AllOf([AtLeast("success", 0.6), near])):
+        assert intent_from_json(intent.model_dump_json()) == intent
+        assert "states_independent" in check_intent(intent, ms)
+    assert "states_independent" in check_filter(flt, np.random.default_rng(0).uniform(0, 1, (12, 3)))
+
+
+@pytest.mark.parametrize(
+    ("make", "error", "match"),
+    [
+        (lambda: NearBest("success", -0.1), InvalidIntentError, r"delta must be finite and >= 0"),
+        (lambda: TopK("success", 0), InvalidIntentError, r"k: Input should be greater than or equal to 1"),
+        (lambda: IntentFilter(ShiftedSamplesPredictor(np.zeros((2, 3))), NearBest("success", 0.1), ViolationProbability()),
+         InvalidIntentError, r"compares point predictions within a state; measure it with SetDistance\(\)"),
+        (lambda: IntentFilter(IdentityPredictor(), TopK("success", 2)).accept(np.zeros((3, 3)), groups=[0, 1]),
+         ShapeError, r"groups must hold one state label per row, shape \(3,\), got shape \(2,\)"),
+        (lambda: IntentFilter(IdentityPredictor(), AtLeast("success", 0.2)).accept(np.zeros((3, 3)), groups=[[0, 1, 2]]),
+         ShapeError, r"groups must hold one state label per row"),
+    ],
+)
+def test_relative_intent_mistakes_are_named(make: Any, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        make()
+
+
+# -- a desired set no value can reach -----------------------------------------------------------
+
+
+def test_an_empty_desired_set_within_the_bounds_is_rejected_where_it_is_bound() -> None:
+    ms = [Measurement("illegal", kind="value", bounds=(0.0, 30.0))]
+    with pytest.raises(InvalidIntentError, match=r"desired set of AtMost\(measurement='illegal', threshold=-5.0\) is empty "
+                                                 r"within the measurements' bounds: it needs illegal <= -5.0 but 'illegal' takes values in \[0.0, 30.0\]"):
+        IntentFilter(IdentityPredictor(ms), AtMost("illegal", -5))
+    with pytest.raises(InvalidIntentError, match=r"AtLeast\(measurement='illegal', threshold=31.0\) is empty"):
+        IntentFilter(IdentityPredictor(ms), AnyOf([AtMost("illegal", 3), AtLeast("illegal", 31)]))  # a dead branch
+    assert IntentFilter(IdentityPredictor(ms), Within("illegal", 30, 40)).accept(np.array([[30.0]])).tolist() == [True]
+
+
+# -- a user intent's JSON in a fresh process ------------------------------------------------------
+
+USER_MODULE = '''
+from typing import Literal
+import numpy as np
+from affordance.intents import Intent
+
+class Cap(Intent):
+    type: Literal["fresh_cap"] = "fresh_cap"
+    name: str
+    cap: float
+
+    def boxes(self):
+        return ({self.name: (-np.inf, self.cap)},)
+'''
+
+LOADER = '''
+import sys
+from affordance.intents import AllOf, AtLeast, intent_from_json
+text = sys.argv[1]
+how = sys.argv[2]
+try:
+    if how == "import_first":
+        import g_user_intents
+        intent = intent_from_json(text)
+    elif how == "allow":
+        intent = intent_from_json(text, allow_import={"g_user_intents"})
+    elif how == "allow_other":
+        intent = intent_from_json(text, allow_import={"elsewhere"})
+    else:
+        intent = intent_from_json(text)
+    print("LOADED", type(intent.intents[1]).__module__, intent.model_dump_json() == text)
+except Exception as exc:
+    print("ERROR", type(exc).__name__, exc)
+'''
+
+
+@pytest.mark.parametrize(
+    ("how", "expected"),
+    [
+        ("plain", r"^ERROR InvalidIntentError .*unknown intent type 'fresh_cap': it is defined in module 'g_user_intents'; "
+                  r"run `import g_user_intents` before loading, or pass allow_import=\{'g_user_intents'\}"),
+        ("allow_other", r"^ERROR InvalidIntentError .*unknown intent type 'fresh_cap': it is defined in module 'g_user_intents'"),
+        ("import_first", r"^LOADED g_user_intents True$"),
+        ("allow", r"^LOADED g_user_intents True$"),
+    ],
+)
+def test_a_user_intents_json_loads_in_a_fresh_process_only_as_allowed(tmp_path: Path, how: str, expected: str) -> None:
+    (tmp_path / "g_user_intents.py").write_text(USER_MODULE)
+    text = json.dumps({"intents": [{"measurement": "success", "type": "at_least", "threshold": 0.5},
+                                   {"type": "fresh_cap", "module": "g_user_intents", "name": "steps", "cap": 4.0}],
+                       "type": "all_of"}, separators=(",", ":"))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", LOADER, text, how], capture_output=True, text=True, env=env,
+                         timeout=120, check=True)
+    assert re.search(expected, out.stdout.strip()), out.stdout + out.stderr
+
+
+@pytest.mark.parametrize(
+    ("data", "allow", "error", "match"),
+    [
+        ({"type": "g_nowhere", "module": "__main__"}, True, InvalidIntentError, r"defined in a script's __main__"),
+        ({"type": "g_nowhere", "module": "g_no_such_module_here"}, True, InvalidIntentError,
+         r"importing its module 'g_no_such_module_here' failed: ModuleNotFoundError"),
+        ({"type": "g_nowhere", "module": "json"}, True, InvalidIntentError,
+         r"module 'json' was imported but defines no intent with that type tag"),
+        ({"type": "g_nowhere"}, False, InvalidIntentError, r"unknown intent type 'g_nowhere'; known types: .*import the module"),
+        ({"type": "g_nowhere", "module": "json"}, "json", InvalidInputError, r"write allow_import=\{'json'\}"),
+        ({"type": "at_least", "module": 3, "measurement": "s", "threshold": 1}, False, InvalidIntentError,
+         r"'module' must name a module, got 3"),
+    ],
+)
+def test_loading_names_the_module_or_why_it_failed(data: dict[str, Any], allow: Any, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        intent_from_dict(data, allow_import=allow)
+
+
+def test_built_in_intents_write_no_module_key() -> None:
+    assert "module" not in AllOf([AtLeast("s", 0.5), NearBest("s", 0.1)]).model_dump_json()
