@@ -28,9 +28,9 @@ from affordance.calibration import (
 )
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, MeasurementMismatchError, ShapeError
-from affordance.intents import AtMost
+from affordance.intents import AtLeast, AtMost
 from affordance.measurements import Measurement
-from affordance.selection import BestOfK, FirstAccepted
+from affordance.selection import BestOfK, FirstAccepted, IntentThenBest, ParetoChoice
 
 
 def test_perfectly_calibrated_has_small_ece() -> None:
@@ -334,7 +334,10 @@ def _brute_force(rule: Any, data: AffordanceDataset, target: float, conf: float,
 @pytest.mark.parametrize("scope", ["accepted", "acted"])
 @pytest.mark.parametrize("make", [lambda: FirstAccepted(_P(), by="success"),
                                   lambda: FirstAccepted(_P(), by="success", fallback="best", k=3),
-                                  lambda: BestOfK(_P(), by="success", fallback="abstain")], ids=["fa", "fa-best-k3", "bok"])
+                                  lambda: BestOfK(_P(), by="success", fallback="abstain"),
+                                  lambda: IntentThenBest(_P(), AtLeast("success", 0.5), by="success"),
+                                  lambda: ParetoChoice(_P(), {"success": "max"}, AtLeast("success", 0.5))],
+                         ids=["fa", "fa-best-k3", "bok", "intent-then-best", "pareto"])
 def test_calibrate_is_the_fixed_sequence_over_the_chosen_actions(make, scope) -> None:
     data, _ = _toy_set(np.random.default_rng(2))
     rule = make()
@@ -353,6 +356,44 @@ def test_calibrate_is_the_fixed_sequence_over_the_chosen_actions(make, scope) ->
     a, b = cal.choose_batch(X), rule.with_threshold(g.threshold).choose_batch(X)
     assert np.array_equal(a.index, b.index) and np.array_equal(a.accepted, b.accepted)
     assert cal.choose(X[0]) == rule.with_threshold(g.threshold).choose(X[0])
+
+
+def test_the_default_grid_depends_on_the_ranks_of_the_scores_only() -> None:
+    """A predictor whose scores crowd into a narrow band gets the same thresholds, in rank terms,
+    as one whose scores spread over [0, 1]; a fixed grid over [0, 1] would get a handful."""
+    rng = np.random.default_rng(9)
+    p = rng.random(1500)
+    y = (rng.random(1500) < p).astype(float)
+    squeezed = 0.9 + p / 100  # the same ranking in [0.9, 0.91]
+    a, b = choose_threshold(p, y, 0.8, 0.9), choose_threshold(squeezed, y, 0.8, 0.9)
+    assert (a.n_accepted, a.n_events, a.n_tested) == (b.n_accepted, b.n_events, b.n_tested)
+    dense = choose_threshold(squeezed, y, 0.8, 0.9, thresholds=np.linspace(0, 1, 1001))
+    assert dense.n_tested <= 11 < a.n_tested  # ten grid points fall in the band
+
+
+def test_explicit_thresholds_of_an_upper_limit_score_and_recalibration() -> None:
+    ms = (Measurement("drop", kind="probability"),)
+
+    class Drop:
+        measurements = ms
+
+        def predict(self, X: np.ndarray) -> np.ndarray:
+            return np.asarray(X)[:, :1]
+
+    rng = np.random.default_rng(10)
+    X = rng.random((1200, 1)) * 0.6
+    drop = (rng.random(1200) < X[:, 0]).astype(float)
+    data = AffordanceDataset(X, drop[:, None], ms, groups=np.repeat(np.arange(300), 4))
+    rule = FirstAccepted(Drop(), by="drop", sense="min")  # accept predicted drop <= t
+    cal = calibrate(rule, data, 0.8, 0.9, thresholds=[0.05, 0.1, 0.2, 0.3, 0.4])
+    g = cal.guarantee
+    assert g.success == "drop = 0" and g.threshold in (0.05, 0.1, 0.2, 0.3, 0.4)
+    c = cal.choose_batch(X, data.groups)
+    assert np.all(X[c.row[c.accepted], 0] <= g.threshold) and g.n_in_scope == int(c.acted.sum())
+    assert g.n_successes == int((drop[c.row[c.acted]] == 0).sum())
+    # a calibrated rule recalibrates as its rule; at another threshold it is the plain rule again
+    again = calibrate(cal, data, 0.8, 0.9, thresholds=[0.05, 0.1, 0.2, 0.3, 0.4])
+    assert again.guarantee == g and type(cal.with_threshold(0.3)) is FirstAccepted
 
 
 def test_with_a_fallback_every_state_is_in_the_acted_scope() -> None:
