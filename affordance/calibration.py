@@ -441,7 +441,8 @@ class RuleGuarantee:
 
     Attributes:
         threshold: the rule's raw threshold, or None when no candidate threshold passed (then
-            the calibrated rule accepts nothing and only its fallback acts).
+            the calibrated rule accepts nothing; with scope "acted" it also abstains instead of
+            falling back, since the fallback's actions were part of what failed).
         target, confidence: the required success rate and the confidence 1 - alpha.
         scope: ``"accepted"`` (success of the chosen action among the states where the rule
             accepted a candidate) or ``"acted"`` (among the states where it acted at all,
@@ -476,8 +477,10 @@ class RuleGuarantee:
     def statement(self) -> str:
         """The guarantee in one sentence (or why there is none)."""
         if self.threshold is None:
+            acts = ("accepts nothing and abstains everywhere" if self.scope == "acted"
+                    else "accepts nothing (its fallback still acts, outside the guarantee)")
             return (f"no threshold met the target {self.target} at confidence {self.confidence} on "
-                    f"{self.n_states} validation states: the rule accepts nothing")
+                    f"{self.n_states} validation states: the calibrated rule {acts}")
         where = ("in the states where it accepts a candidate" if self.scope == "accepted"
                  else "in the states where it acts (fallback choices included)")
         return (f"with probability >= {self.confidence} over the {self.n_states} validation states, the rule's chosen "
@@ -684,7 +687,9 @@ def calibrate(
         min_states: the sequence starts where at least this many states are in scope.
 
     Returns:
-        A :class:`CalibratedRule`; its ``guarantee`` says what holds (or that nothing passed).
+        A :class:`CalibratedRule`; its ``guarantee`` says what holds. When no threshold passes a
+        ``UserWarning`` says so and the rule accepts nothing (with ``scope="acted"`` it abstains
+        everywhere: the fallback's actions were part of what failed).
     """
     if not isinstance(rule, DecisionRule):
         raise InvalidInputError(f"rule must be a DecisionRule (affordance.selection), got {type(rule).__name__}")
@@ -741,7 +746,11 @@ def calibrate(
         chosen = (float(keys[j]), int(n_in[j]), int(k_in[j]), float(bound[j]), float(n_in[j]) / n)
     if chosen is None:
         none = RuleGuarantee(None, target, confidence, scope, event, n, 0, 0, math.nan, math.nan, 0.0, n_tested)
-        return CalibratedRule(rule.with_threshold(math.inf * sign), none)
+        strict = rule.with_threshold(math.inf * sign)
+        if scope == "acted":  # its fallback's actions failed too: act nowhere rather than unguaranteed
+            strict.fallback = "abstain"
+        warnings.warn(f"calibrate: {none.statement()}", UserWarning, stacklevel=2)
+        return CalibratedRule(strict, none)
     key, n_t, k_t, lower, coverage = chosen
     g = RuleGuarantee(key * sign, target, confidence, scope, event, n, n_t, k_t, k_t / n_t, lower, coverage, n_tested)
     return CalibratedRule(rule.with_threshold(key * sign), g)

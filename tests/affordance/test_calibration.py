@@ -331,6 +331,7 @@ def _brute_force(rule: Any, data: AffordanceDataset, target: float, conf: float,
     return out
 
 
+@pytest.mark.filterwarnings("ignore:calibrate. no threshold met")  # fa-best-k3 acting everywhere misses 0.75
 @pytest.mark.parametrize("scope", ["accepted", "acted"])
 @pytest.mark.parametrize("make", [lambda: FirstAccepted(_P(), by="success"),
                                   lambda: FirstAccepted(_P(), by="success", fallback="best", k=3),
@@ -404,10 +405,18 @@ def test_with_a_fallback_every_state_is_in_the_acted_scope() -> None:
 
 def test_no_threshold_means_the_rule_accepts_nothing_and_says_so() -> None:
     data, _ = _toy_set(np.random.default_rng(5), n=60)
-    cal = calibrate(FirstAccepted(_P(), by="success"), data, 0.999, 0.9)
+    with pytest.warns(UserWarning, match=r"no threshold met the target 0\.999 at confidence 0\.9 on 60 validation"):
+        cal = calibrate(FirstAccepted(_P(), by="success"), data, 0.999, 0.9)
     assert cal.guarantee.threshold is None and not cal.guarantee.passed
     assert cal.threshold == math.inf and cal.choose(np.array([[1.0]])).index is None
-    assert "no threshold met the target 0.999" in cal.guarantee.statement()
+    # a rule that would fall back acts nowhere once its fallback failed the target too ...
+    with pytest.warns(UserWarning, match=r"abstains everywhere"):
+        cal = calibrate(BestOfK(_P(), by="success", fallback="best"), data, 0.999, 0.9)
+    assert cal.choose(np.array([[0.3], [1.0]])).index is None
+    # ... but keeps its fallback when only accepted candidates were in the guarantee's scope
+    with pytest.warns(UserWarning, match=r"its fallback still acts, outside the guarantee"):
+        cal = calibrate(BestOfK(_P(), by="success", fallback="best"), data, 0.999, 0.9, scope="accepted")
+    assert cal.choose(np.array([[0.3], [1.0]])).index == 1
 
 
 def test_the_guarantee_reads_as_a_sentence_with_its_evidence() -> None:
