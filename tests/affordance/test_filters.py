@@ -365,3 +365,37 @@ def test_strategy_label_grammar_round_trips_and_builds_the_paper_presets() -> No
             parse_strategy_label(bad)
     with pytest.raises(InvalidIntentError, match="threshold pair"):
         strategy_label("IV", 0.8)
+
+
+def test_scores_go_through_the_intents_own_distance_and_take_state_groups() -> None:
+    from typing import Any, Literal
+
+    from affordance.intents import Intent, NearBest
+
+    class SumAtLeast(Intent):
+        """success + drop >= total: not a union of boxes."""
+
+        type: Literal["g_filters_sum"] = "g_filters_sum"
+        total: float
+
+        @property
+        def measurement_names(self) -> tuple[str, ...]:
+            return ("success", "drop")
+
+        def distance(self, Y: Any, measurements: Any, metric: Any = None) -> np.ndarray:
+            y = self.columns(Y, measurements)
+            return np.maximum(self.total - y["success"] - y["drop"], 0.0)
+
+    X = np.array([[0.5, 0.5, 0.0], [0.2, 0.3, 0.0], [0.9, 0.0, 0.0]])
+    flt = IntentFilter(IdentityPredictor(), SumAtLeast(total=0.9))
+    assert not flt.relative
+    assert flt.scores(X).tolist() == pytest.approx([0.0, 0.4, 0.0])
+    assert np.array_equal(flt.score_predictions(X), flt.scores(X))
+    assert flt.accept(X, groups=[0, 0, 1]).tolist() == [True, False, True]  # groups ignored: not relative
+    near = IntentFilter(IdentityPredictor(), NearBest("success", 0.1))
+    assert near.relative
+    assert near.accept(X).tolist() == [False, False, True]  # one state of three candidates
+    assert near.accept(X, groups=["s1", "s1", "s2"]).tolist() == [True, False, True]
+    assert near.score_predictions(X, groups=["s1", "s1", "s2"]).tolist() == pytest.approx([0.0, 0.2, 0.0])
+    with pytest.raises(ShapeError, match=r"groups must hold one state label per row, shape \(3,\)"):
+        flt.score_predictions(X, groups=[0, 1])
