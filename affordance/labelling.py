@@ -43,7 +43,8 @@ from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError
 from affordance.measurements import Measurement
 
-__all__ = ["RELIABILITY_WARNING", "LabelNoise", "LabelNoiseWarning", "RolloutChunkTask", "label_noise"]
+__all__ = ["RELIABILITY_WARNING", "LabelNoise", "LabelNoiseWarning", "RolloutChunkTask", "add_rollouts", "allocate_rollouts",
+           "label_noise"]
 
 RELIABILITY_WARNING = 0.5
 """Below this reliability :func:`estimate_consequences` warns that the labels are mostly noise."""
@@ -158,14 +159,19 @@ class RolloutChunkTask:
                                         "reset_to(state, rng), step(action) and measure()")
         return sim
 
-    def run(self, simulator: Any, item: tuple[Sequence[int], Sequence[Any], Sequence[Any]]) -> ChunkResult:
+    def run(self, simulator: Any, item: tuple[Any, ...]) -> ChunkResult:
+        """``item`` = (row ids, states, actions) runs rollouts 0..R-1 of each row; a fourth and
+        fifth entry (first rollout, count) per row run rollouts first..first+count-1 instead
+        (:func:`add_rollouts`)."""
         from affordance.consequences import _check_extras, _check_outcome, _run_episode
 
-        ids, states, actions = item
+        ids, states, actions = item[:3]
         k, m, e = len(ids), len(self.measurements), len(self.extras)
+        first = item[3] if len(item) > 3 else [0] * k
+        count = item[4] if len(item) > 4 else [self.n_rollouts] * k
         total, total_sq, total_extra = np.zeros((k, m)), np.zeros((k, m)), np.zeros((k, e))
         for i in range(k):
-            for r in range(self.n_rollouts):
+            for r in range(int(first[i]), int(first[i]) + int(count[i])):
                 rng = np.random.default_rng(np.random.SeedSequence(self.root, spawn_key=(int(ids[i]), r)))
                 where = f"row {int(ids[i])}, rollout {r}"
                 outcome = _run_episode(simulator, self.policy, states[i], actions[i], rng, self.max_policy_steps,
@@ -258,3 +264,111 @@ def resolve_simulator(simulator: Any) -> Callable[[], Any] | Any:
         return simulator
     raise InvalidInputError(f"simulator must be a RolloutSimulator (reset_to, step, measure) or a zero-argument "
                             f"factory of one, got {type(simulator).__name__}")
+
+
+# ----------------------------------------------------------------------------- more rollouts where they tell most
+
+
+def _mean_variance(dataset: AffordanceDataset, j: int) -> np.ndarray:
+    """(n,) estimated variance of a single rollout's outcome of measurement j per row. For a
+    probability the smoothed Bernoulli variance p'(1 - p') with p' = (k + 1/2) / (R + 1), so a row
+    whose rollouts all agree still counts as uncertain; for a value the unbiased sample variance
+    (the mean over rows where a row has one rollout)."""
+    R = np.asarray(dataset.extras["n_rollouts"], dtype=np.float64)
+    y = dataset.Y[:, j]
+    if dataset.measurements[j].kind == "probability":
+        p = (y * R + 0.5) / (R + 1.0)
+        return p * (1.0 - p)
+    std = np.asarray(dataset.extras["Y_std"], dtype=np.float64)[:, j]
+    var = np.where(R > 1, std**2 * R / np.maximum(R - 1.0, 1.0), np.nan)
+    fill = float(np.nanmean(var)) if np.isfinite(var).any() else 1.0
+    return np.where(np.isfinite(var), var, fill)
+
+
+def allocate_rollouts(dataset: AffordanceDataset, budget: int, measurement: str | None = None) -> np.ndarray:
+    """(n,) extra rollouts per row, ``budget`` in all, each given where it shrinks the standard
+    error of a row's label most: one at a time to the row with the largest drop of
+    ``var_i / R_i - var_i / (R_i + 1)`` (:func:`_mean_variance` of ``measurement``, default the
+    first probability measurement, else the first)."""
+    import heapq
+
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
+        raise InvalidInputError(f"budget must be an integer >= 0, got {budget!r}")
+    names = dataset.measurement_names
+    if measurement is None:
+        probs = [m.name for m in dataset.measurements if m.kind == "probability"]
+        measurement = probs[0] if probs else names[0]
+    if measurement not in names:
+        raise InvalidInputError(f"unknown measurement {measurement!r}; expected one of {names}")
+    var = _mean_variance(dataset, names.index(measurement))
+    R = np.asarray(dataset.extras["n_rollouts"], dtype=np.int64).copy()
+    extra = np.zeros(len(dataset), dtype=np.int64)
+    heap = [(-(v / r - v / (r + 1)), i) for i, (v, r) in enumerate(zip(var, R, strict=True))]
+    heapq.heapify(heap)
+    for _ in range(budget):
+        _, i = heapq.heappop(heap)
+        extra[i] += 1
+        r = R[i] + extra[i]
+        heapq.heappush(heap, (-(var[i] / r - var[i] / (r + 1)), i))
+    return extra
+
+
+def add_rollouts(dataset: AffordanceDataset, simulator: Any, policy: Any, states: Sequence[Any],
+                 actions: Sequence[Any], budget: int, measurement: str | None = None, *,
+                 row_ids: Sequence[int] | None = None, workers: int | Any = 1, progress: bool = False,
+                 max_policy_steps: int = 10_000) -> AffordanceDataset:
+    """``dataset`` (made by :func:`~affordance.estimate_consequences` from ``states`` and
+    ``actions``) with ``budget`` more rollouts, placed by :func:`allocate_rollouts`. Row i's new
+    rollouts continue its streams (``SeedSequence(seed, spawn_key=(i, r))`` for r = R_i, R_i + 1,
+    ...), so a row brought from 4 to 8 rollouts holds what 8 rollouts from the start would give
+    (up to rounding in the sums). ``extras["n_rollouts"]`` records each row's count."""
+    from affordance.consequences import as_policy
+    from affordance.execution import executor_for, imap
+
+    pol = as_policy(policy)
+    if len(states) != len(dataset) or len(actions) != len(dataset):
+        raise InvalidInputError(f"states and actions must be the dataset's {len(dataset)} rows, "
+                                f"got {len(states)} and {len(actions)}")
+    meta = dataset.metadata
+    if meta.get("estimator") != "monte_carlo_mean" or not isinstance(meta.get("seed"), int):
+        raise InvalidInputError("add_rollouts extends a dataset made by estimate_consequences (its metadata "
+                                "records the estimator and the seed)")
+    if meta.get("policy") != pol.name:
+        raise InvalidInputError(f"the dataset was labelled with policy {meta.get('policy')!r}, not {pol.name!r}")
+    extra = allocate_rollouts(dataset, budget, measurement)
+    ids = list(range(len(dataset))) if row_ids is None else [int(i) for i in row_ids]
+    reserved = {"Y_std", "n_rollouts", *dataset.measurement_names}
+    extra_names = tuple(k for k in dataset.extras if k not in reserved and np.asarray(dataset.extras[k]).ndim == 1
+                        and np.asarray(dataset.extras[k]).dtype.kind == "f")
+    R = np.asarray(dataset.extras["n_rollouts"], dtype=np.int64)
+    task = RolloutChunkTask(resolve_simulator(simulator), pol, dataset.measurements, 0, int(meta["seed"]),
+                            max_policy_steps, extra_names)
+    rows = np.flatnonzero(extra > 0)
+    size = DEFAULT_CHUNK_ROWS
+    chunks = [rows[s:s + size] for s in range(0, rows.size, size)]
+    items = [([ids[i] for i in c], [states[int(i)] for i in c], [actions[int(i)] for i in c],
+              [int(R[i]) for i in c], [int(extra[i]) for i in c]) for c in chunks]
+    Y = np.array(dataset.Y, dtype=np.float64)
+    std = np.array(dataset.extras["Y_std"], dtype=np.float64)
+    total = Y * R[:, None]
+    total_sq = (std**2 + Y**2) * R[:, None]
+    ex_total = {k: np.asarray(dataset.extras[k], dtype=np.float64) * R for k in extra_names}
+    for pos, (s, sq, se) in imap(task, items, executor_for(workers), progress=progress, desc="more rollouts",
+                                 unit="row"):
+        c = chunks[pos]
+        total[c] += s
+        total_sq[c] += sq
+        for q, k in enumerate(extra_names):
+            ex_total[k][c] += se[:, q]
+    n_new = R + extra
+    mean = total / n_new[:, None]
+    var = np.maximum(total_sq / n_new[:, None] - mean * mean, 0.0)
+    for j, mm in enumerate(dataset.measurements):
+        lo, hi = mm.resolved_bounds
+        mean[:, j] = np.clip(mean[:, j], lo, hi)
+    extras = dict(dataset.extras)
+    extras.update({"Y_std": np.sqrt(var), "n_rollouts": n_new, **{k: ex_total[k] / n_new for k in extra_names}})
+    return AffordanceDataset(dataset.X, mean, dataset.measurements, groups=dataset.groups,
+                             metadata={**meta, "n_rollouts": "varies" if len(set(n_new.tolist())) > 1 else int(n_new[0]),
+                                       "added_rollouts": int(budget) + int(meta.get("added_rollouts", 0))},
+                             extras=extras)

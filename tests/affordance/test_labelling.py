@@ -186,3 +186,22 @@ def test_one_rollout_per_row_warns_unless_the_policy_is_deterministic():
     with pytest.warns(LabelNoiseWarning, match="one rollout per row"):
         estimate_consequences(CoinSimulator(), POLICY, STATES, ACTIONS, featurize, COIN_MEASUREMENTS,
                               n_rollouts=1, seed=7, progress=False)
+
+
+def test_added_rollouts_go_to_uncertain_rows_and_continue_their_streams():
+    from affordance.labelling import add_rollouts, allocate_rollouts
+
+    states = [0.0, 0.12, 0.5, 1.0] * 5  # success about 0, 0.5, 1, 1 over up to 5 flips
+    ds = _estimate(states=states, actions=[0.0] * 20, groups=None, n_rollouts=4)
+    extra = allocate_rollouts(ds, 40)
+    assert extra.sum() == 40
+    assert extra[1::4].sum() > extra[3::4].sum()  # rows whose labels disagree get the rollouts
+    more = add_rollouts(ds, CoinSimulator(), POLICY, states, [0.0] * 20, budget=40)
+    np.testing.assert_array_equal(more.extras["n_rollouts"], 4 + extra)
+    for i in np.flatnonzero(extra)[:3]:
+        fresh = _estimate(states=[states[i]], actions=[0.0], groups=None, row_ids=[int(i)],
+                          n_rollouts=int(4 + extra[i]))
+        np.testing.assert_allclose(more.Y[i], fresh.Y[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(more.extras["Y_std"][i], fresh.extras["Y_std"][0], rtol=0, atol=1e-9)
+    with pytest.raises(InvalidInputError, match="policy"):
+        add_rollouts(ds, CoinSimulator(), CallablePolicy(zero_policy, name="other"), states, [0.0] * 20, budget=1)
