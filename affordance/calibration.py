@@ -55,7 +55,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
@@ -474,6 +474,16 @@ class RuleGuarantee:
     def passed(self) -> bool:
         return self.threshold is not None
 
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-able values (nan becomes None), with ``passed`` and the
+        ``statement``, for a run's results file."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = None if isinstance(v, float) and math.isnan(v) else v
+        out.update(passed=self.passed, statement=self.statement())
+        return out
+
     def statement(self) -> str:
         """The guarantee in one sentence (or why there is none)."""
         if self.threshold is None:
@@ -555,7 +565,8 @@ def calibration_set(
         raise InvalidInputError("calibration_set needs at least one validation state")
     if not callable(proposals) and len(proposals) != len(states):
         raise ShapeError(f"proposals must hold one sequence of candidates per state: {len(states)} states, "
-                         f"{len(proposals)} proposal lists")
+                         f"{len(proposals)} proposal lists (for the same candidates in every state pass "
+                         "affordance.evaluation.Proposals(actions) or a function (state, rng) -> actions)")
     flat_states: list[Any] = []
     flat_actions: list[Any] = []
     state_of: list[int] = []

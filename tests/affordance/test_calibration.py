@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import sys
 from pathlib import Path
@@ -424,6 +425,8 @@ def test_the_guarantee_reads_as_a_sentence_with_its_evidence() -> None:
     g = calibrate(FirstAccepted(_P(), by="success"), data, 0.7, 0.9).guarantee
     text = g.statement()
     assert f"{g.n_successes}/{g.n_in_scope}" in text and "probability >= 0.9" in text and "success = 1" in text
+    record = json.loads(json.dumps(g.to_dict(), allow_nan=False))
+    assert record["threshold"] == g.threshold and record["passed"] and record["statement"] == text
 
 
 def test_success_follows_the_intent_and_must_be_one_rollout() -> None:
