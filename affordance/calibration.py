@@ -621,14 +621,21 @@ def _success_rows(rule: DecisionRule, data: AffordanceDataset,
     score = rule.score
     if isinstance(score, IntentMargin):
         intent = score.filter.intent
-        for name in intent.measurement_names:
-            if name in probability:
-                binary(name)
-        try:
-            return intent.contains(Y, ms).astype(np.float64), f"outcome in {intent!r}"
-        except InvalidIntentError:
-            raise InvalidInputError(f"the intent {intent!r} is not a set of outcomes; pass success=<measurement "
-                                    "name> or success=fn(Y, measurements)") from None
+        relative_name = getattr(intent, "measurement", None) if getattr(intent, "relative", False) else None
+        if relative_name is not None:  # "near the state's best": success is that measurement's event
+            if relative_name in probability:
+                col = binary(relative_name)
+                if getattr(intent, "sense", "max") == "max":
+                    return col, f"{relative_name} = 1"
+                return 1.0 - col, f"{relative_name} = 0"
+        else:
+            for name in intent.measurement_names:
+                if name in probability:
+                    binary(name)
+            try:
+                return intent.contains(Y, ms).astype(np.float64), f"outcome in {intent!r}"
+            except InvalidIntentError:  # a distribution or an intent with its own distance: not a set
+                pass
     if isinstance(score, PredictedMeasurement) and score.name in probability:
         col = binary(score.name)
         return (col, f"{score.name} = 1") if score.sense == "max" else (1.0 - col, f"{score.name} = 0")
@@ -689,8 +696,10 @@ def calibrate(
         target, confidence: in (0, 1).
         success: what counts as success of one rollout: a 0/1 probability measurement's name, or
             ``fn(Y, measurements) -> (N,) bool``. Default: the outcome lies in the rule's intent
-            (e.g. ``AtMost("drop", 0.2)``: drop = 0), else the rule's predicted probability
-            measurement (1 for sense "max", 0 for "min"), else the only probability measurement.
+            (e.g. ``AtMost("drop", 0.2)``: drop = 0; for a relative intent such as
+            ``NearBest("success", d)``, its measurement's event), else the rule's predicted
+            probability measurement (1 for sense "max", 0 for "min"), else the only probability
+            measurement.
         scope: ``"acted"`` or ``"accepted"`` (see above). ``"acted"`` is what
             :func:`affordance.evaluation.evaluate` reports as the rule's success.
         thresholds: raw candidate thresholds to test (any order; tested strictest first).

@@ -29,7 +29,7 @@ from affordance.calibration import (
 )
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, MeasurementMismatchError, ShapeError
-from affordance.intents import AtLeast, AtMost
+from affordance.intents import AtLeast, AtMost, NearBest
 from affordance.measurements import Measurement
 from affordance.selection import BestOfK, FirstAccepted, IntentThenBest, ParetoChoice
 
@@ -447,6 +447,9 @@ def test_success_follows_the_intent_and_must_be_one_rollout() -> None:
     assert g.success.startswith("outcome in AtMost") and g.passed
     c = FirstAccepted(P2(), AtMost("drop", 0.2)).with_threshold(g.threshold).choose_batch(X, data.groups)
     assert g.n_successes == int((drop[c.row[c.accepted]] == 0).sum())  # success = no drop
+    # a relative intent's success is its measurement's event, not "the outcome is near the best"
+    near = calibrate(FirstAccepted(P2(), NearBest("success", 0.1)), data, 0.7, 0.9).guarantee
+    assert near.success == "success = 1" and near.n_successes == near.n_in_scope  # success is always 1 here
     with pytest.raises(InvalidInputError, match=r"which outcome is a success\? pass success=<one of \['success', 'drop'\]>"):
         calibrate(FirstAccepted(lambda Z: Z[:, 0]), data, 0.7)
     rates = AffordanceDataset(X, np.column_stack([np.full(n * k, 0.5), drop]), ms, groups=data.groups)
