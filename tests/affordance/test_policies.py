@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from affordance.errors import InvalidInputError
-from affordance.policies import BaselinePolicy, CallablePolicy, RandomPolicy
+from affordance.policies import BaselinePolicy, CallablePolicy, RandomPolicy, is_deterministic
 
 
 def draws(policy: RandomPolicy, seed: int, k: int = 50) -> list:
@@ -53,3 +53,26 @@ def test_callable_policy() -> None:
         CallablePolicy(lambda o, r: 0, name="")
     with pytest.raises(InvalidInputError, match="callable"):
         CallablePolicy(3, name="x")  # type: ignore[arg-type]
+
+
+def test_policies_declare_whether_they_read_the_generator() -> None:
+    assert RandomPolicy(3).deterministic is False and is_deterministic(RandomPolicy(3)) is False
+    greedy = CallablePolicy(lambda obs, rng: 0, name="greedy", deterministic=True)
+    assert greedy.deterministic is True and is_deterministic(greedy) is True
+    assert is_deterministic(CallablePolicy(lambda obs, rng: 0, name="default")) is False
+    with pytest.raises(InvalidInputError, match="deterministic must be True or False, got 'yes'"):
+        CallablePolicy(lambda o, r: 0, name="x", deterministic="yes")  # type: ignore[arg-type]
+
+    class Undeclared:  # written before the attribute existed: still a policy, read as stochastic
+        name = "old"
+
+        def act(self, observation, rng):
+            return 0
+
+    assert isinstance(Undeclared(), BaselinePolicy) and is_deterministic(Undeclared()) is False
+
+    class Odd(Undeclared):
+        deterministic = "sometimes"
+
+    with pytest.raises(InvalidInputError, match=r"policy 'old' declares deterministic='sometimes'; expected True or False"):
+        is_deterministic(Odd())

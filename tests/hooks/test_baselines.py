@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from affordance import BaselinePolicy
+from affordance.policies import is_deterministic
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import RolloutJob, load_tags, rollout_chunk
+from domains.hooks.rl.agent import DQNPolicy
 from domains.hooks.rl.baselines import BASELINES, SLM, FinalLift, RandomCM, make_baseline
 from tests.hooks.tiny_run import tiny_run
 
@@ -49,6 +51,9 @@ def test_baselines_are_baseline_policies_with_names():
         pol = make_baseline(name)
         assert isinstance(pol, BaselinePolicy) and pol.name == name
     assert SLM.deterministic and not RandomCM.deterministic
+    # what the evaluation and the scale study read (the name rule they replaced: all but RandomCM)
+    assert {n: is_deterministic(make_baseline(n)) for n in BASELINES} == {"SLM": True, "RandomCM": False}
+    assert is_deterministic(DQNPolicy)  # the greedy trained agents (CM, HM)
     with pytest.raises(InvalidConfigError, match="unknown baseline policy 'DQN'; expected one of SLM, RandomCM"):
         make_baseline("DQN")
 

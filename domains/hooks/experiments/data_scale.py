@@ -47,6 +47,8 @@ from affordance import AffordanceDataset
 from affordance.archive import write_archive
 from affordance.atomic import write_json_atomic, write_text_atomic
 from affordance.execution import ExecutorOptions
+from affordance.model_selection import KindLoss
+from affordance.policies import is_deterministic
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
@@ -56,11 +58,10 @@ from domains.hooks.experiments.map_training import (
     fit_variants,
     heldout_metrics,
     split_labels,
-    validation_loss,
     variant_columns,
 )
 from domains.hooks.figures import save_figure
-from domains.hooks.rl.baselines import is_deterministic
+from domains.hooks.rl.baselines import make_policy
 
 __all__ = ["PREDICTIONS_FORMAT", "format_scale", "study_scale"]
 
@@ -169,6 +170,7 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                          slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
                          n_rollouts=1, seed=config.resolved_seeds.labels,
                          agent_path=agent_policy_path(RunFolder(src), config, p), gripper=config.gripper_items())
+        deterministic = is_deterministic(make_policy(p, slm_lift_height=job.slm_lift_height, agent_path=job.agent_path))
         labels = label_policy(table, job, out / "labels" / f"{p}.npz", config.label.chunk_rows, workers=workers,
                               progress=progress)
         train, val, test = (split_labels(labels, s) for s in ("train", "validation", "test"))
@@ -195,7 +197,7 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                     Y_hat = pred.predict(np.asarray(priv_test.X))
                     entry[name] = {**heldout_metrics(np.asarray(priv_test.Y), Y_hat), "steps": sel["steps"]}
                     saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
-            if is_deterministic(p):
+            if deterministic:
                 chosen, _loss = deployed_variant(fits)
                 entry["filters"] = {"deployed": chosen, **_filter_cases(
                     fits[chosen][0], test, val, intents, discard_budgets, config, seed)}
@@ -241,8 +243,7 @@ def _fit_conv(train: AffordanceDataset, val: AffordanceDataset, config: RunConfi
     from domains.hooks.experiments.signal import fit_conv
 
     pred = fit_conv(train, config.resolved_seeds.map, settings)
-    scale = float(np.std(np.asarray(train.Y)[:, 2])) or 1.0
-    loss = validation_loss(np.asarray(val.Y), pred.predict(np.asarray(val.X)), scale)
+    loss = KindLoss.fitted_to(train)(val, pred.predict(np.asarray(val.X)))  # the map stage's loss
     return pred, {"steps": int(pred.best_step_), "val_loss": {int(pred.best_step_): loss}, "learner": "cnn"}
 
 

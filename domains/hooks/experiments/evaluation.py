@@ -47,6 +47,7 @@ import numpy as np
 from affordance import AffordanceDataset
 from affordance.execution import ExecutorOptions
 from affordance.filters import PAPER_INTENTS, IntentFilter
+from affordance.policies import is_deterministic
 from affordance.statistics import (
     binomial_interval,
     cluster_bootstrap_rate,
@@ -57,7 +58,7 @@ from affordance.statistics import (
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
-from domains.hooks.rl.baselines import is_deterministic
+from domains.hooks.rl.baselines import make_policy
 
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
            "scene_bootstrap_interval",
@@ -333,7 +334,9 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     cases: list[dict[str, Any]] = []
     P = pred.predict(np.array(table.inputs[test]))  # (t, 3) predictions of every test TAG
     pos = {int(r): k for k, r in enumerate(test)}
-    deterministic = is_deterministic(policy)
+    # the policy's own declaration (SLM and the greedy agents: True; RandomCM: False)
+    deterministic = is_deterministic(make_policy(policy, slm_lift_height=config.label.slm_lift_height,
+                                                 agent_path=agent))
     filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
     accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
     guarantees = {}

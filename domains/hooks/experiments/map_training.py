@@ -12,9 +12,12 @@ TRAIN-split rows only:
 The run's MAP (``<policy>.npz``, the one the filters use) is the pose+latent model of the
 learner with the lower validation loss (below); ``metrics.json`` names it (``"deployed"``).
 
-Training length: each ``steps`` in ``steps_grid`` (MLP) or ``gb_iter_grid`` (boosting) is fitted (no internal early stopping: the
-core's fit would hold out a random part of its *own* rows) and the one with the lowest loss on
-the VALIDATION-split scenes is kept,
+Training length and learner: the core's learner selection
+(:func:`affordance.model_selection.select_learner`, one :class:`~affordance.model_selection.Candidate`
+per learner, :func:`map_candidates`) fits each ``steps`` in ``steps_grid`` (MLP) or
+``gb_iter_grid`` (boosting; one fit, truncated) with no internal early stopping (the core's fit
+would hold out a random part of its *own* rows) and keeps the one with the lowest loss on the
+VALIDATION-split scenes, the core's :class:`~affordance.model_selection.KindLoss`
 
     L_val = BCE(success) + BCE(drop) + MAE(ngom) / sd_train(ngom),
 
@@ -32,28 +35,30 @@ check that no test scene was used) and ``metrics.json``.
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from affordance import AffordanceDataset
+from affordance import AffordanceDataset, Measurement
+from affordance.model_selection import (
+    Candidate,
+    CandidateFit,
+    Selected,
+    binary_cross_entropy,
+    lowest_loss,
+    select_learner,
+)
 from domains.hooks.experiments.config import MapSection, RunError
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
-__all__ = ["bce", "deployed_variant", "fit_map", "fit_variants", "heldout_metrics", "split_labels", "train_maps",
-           "variant_columns"]
+__all__ = ["deployed_variant", "fit_map", "fit_variants", "heldout_metrics", "map_candidates", "split_labels",
+           "train_maps", "variant_columns"]
 
-_EPS = 1e-6
-
-
-def bce(y: np.ndarray, p: np.ndarray) -> float:
-    """Binary cross-entropy of rates ``y`` (n,) under predictions ``p`` (n,), nats."""
-    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
-    y = np.asarray(y, dtype=np.float64)
-    return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log(1.0 - p)))
+Selection = dict[str, Any]
+"""How a variant was chosen, as metrics.json records it: {"steps", "val_loss": {steps: loss}, "learner"}."""
 
 
 def _auc(y: np.ndarray, p: np.ndarray) -> float | None:
@@ -70,73 +75,86 @@ def split_labels(labels: AffordanceDataset, split: str) -> AffordanceDataset:
     return labels.subset(labels.extras["split"] == SPLITS.index(split))
 
 
-def _columns(ds: AffordanceDataset, pose_only: bool) -> np.ndarray:
-    return np.array(ds.X[:, :POSE_DIM] if pose_only else ds.X)  # a writable copy for torch
+def _pose_only(ds: AffordanceDataset) -> AffordanceDataset:
+    """``ds`` with the pose columns of X alone (the first 12)."""
+    return AffordanceDataset(ds.X[:, :POSE_DIM], ds.Y, ds.measurements, groups=ds.groups)
 
 
-def validation_loss(Y: np.ndarray, Y_hat: np.ndarray, ngom_scale: float) -> float:
-    return (bce(Y[:, 0], Y_hat[:, 0]) + bce(Y[:, 1], Y_hat[:, 1])
-            + float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2]))) / ngom_scale)
+def map_candidates(section: MapSection, measurements: Sequence[Measurement], seed: int,
+                   learners: Sequence[str] | None = None) -> list[Candidate]:
+    """The MAP learners of ``section`` (``section.learners`` unless ``learners``) as the core's
+    candidates, in that order: ``mlp`` at each of ``steps_grid``, ``gb`` at each of
+    ``gb_iter_grid`` (one fit of the longest, truncated), seeded by ``seed``."""
+    from affordance import GradientBoostingAffordancePredictor, MLPAffordancePredictor
+
+    out = []
+    for learner in section.learners if learners is None else learners:
+        if learner == "mlp":
+            mlp = MLPAffordancePredictor(
+                measurements=measurements, hidden_sizes=tuple(section.hidden_sizes),
+                learning_rate=section.learning_rate, batch_size=section.batch_size,
+                weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
+                n_threads=section.n_threads, random_state=seed)
+            grid = tuple({"max_steps": int(s), "eval_every": max(1, int(s))} for s in section.steps_grid)
+            out.append(Candidate("mlp", mlp, grid))
+        else:
+            gb = GradientBoostingAffordancePredictor(
+                measurements=measurements, learning_rate=section.gb_learning_rate,
+                max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
+                early_stopping=False, n_threads=section.n_threads, random_state=seed)
+            out.append(Candidate("gb", gb, tuple({"max_iter": int(i)} for i in section.gb_iter_grid),
+                                 truncate="max_iter"))
+    return out
+
+
+def _selection(fit: CandidateFit, learner: str) -> Selection:
+    """A candidate's fit in metrics.json's selection format."""
+    key = "max_steps" if learner == "mlp" else "max_iter"
+    losses = {int(setting[key]): loss for setting, loss in zip(fit.grid, fit.losses, strict=True)}
+    return {"steps": int(fit.params[key]), "val_loss": losses, "learner": learner}
+
+
+def _select(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
+            learners: Sequence[str] | None = None) -> Selected:
+    return select_learner(train, validation, map_candidates(section, train.measurements, seed, learners))
 
 
 def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
-            pose_only: bool = False, learner: str = "mlp") -> tuple[Any, dict[str, Any]]:
+            pose_only: bool = False, learner: str = "mlp") -> tuple[Any, Selection]:
     """Fit one MAP per length in the grid (``section.steps_grid`` for the MLP,
     ``section.gb_iter_grid`` for gradient boosting) on ``train``; keep the best on ``validation``.
 
     Returns (predictor, {"steps": chosen, "val_loss": {steps: loss}, "learner": learner})."""
-    from affordance import GradientBoostingAffordancePredictor, MLPAffordancePredictor
-
-    X_tr, X_va = _columns(train, pose_only), _columns(validation, pose_only)
-    scale = float(np.std(train.Y[:, 2])) or 1.0
-    losses: dict[int, float] = {}
-    best: tuple[float, int, Any] = (math.inf, 0, None)
-    grid = section.steps_grid if learner == "mlp" else section.gb_iter_grid
-    full = None
-    if learner == "gb":  # one fit at the longest length; shorter ones are its first trees
-        # no internal early stopping: its random hold-out would mix scenes; the length is
-        # chosen on the validation scenes instead, as for the MLP
-        full = GradientBoostingAffordancePredictor(
-            measurements=train.measurements, learning_rate=section.gb_learning_rate, max_iter=int(max(grid)),
-            max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
-            early_stopping=False, n_threads=section.n_threads, random_state=seed,
-        ).fit(X_tr, train.Y)
-    for steps in grid:
-        if learner == "mlp":
-            pred: Any = MLPAffordancePredictor(
-                measurements=train.measurements, hidden_sizes=tuple(section.hidden_sizes),
-                learning_rate=section.learning_rate, batch_size=section.batch_size, max_steps=int(steps),
-                weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
-                eval_every=max(1, int(steps)), n_threads=section.n_threads, random_state=seed,
-            ).fit(X_tr, train.Y)
-        else:
-            assert full is not None
-            pred = full.truncated(int(steps))
-        loss = validation_loss(np.asarray(validation.Y), pred.predict(X_va), scale)
-        losses[int(steps)] = loss
-        if loss < best[0]:
-            best = (loss, int(steps), pred)
-    return best[2], {"steps": best[1], "val_loss": losses, "learner": learner}
+    if pose_only:
+        train, validation = _pose_only(train), _pose_only(validation)
+    fit = _select(train, validation, section, seed, (learner,)).fits[learner]
+    return fit.predictor, _selection(fit, learner)
 
 
 def fit_variants(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
-                 with_pose_only: bool = True) -> dict[str, tuple[Any, dict[str, Any]]]:
+                 with_pose_only: bool = True) -> dict[str, tuple[Any, Selection]]:
     """Every MAP variant of the map stage: name -> (predictor, selection) for each learner of
     ``section.learners`` ("pose+latent", "gb:pose+latent", ...) and, with ``with_pose_only``,
-    its pose-only twin ("pose", "gb:pose"), in that order (:func:`fit_map` each)."""
-    fits: dict[str, tuple[Any, dict[str, Any]]] = {}
+    its pose-only twin ("pose", "gb:pose"), in that order; each learner's length chosen on
+    ``validation`` by the core's learner selection."""
+    columns = {"pose+latent": (train, validation)}
+    if with_pose_only:
+        columns["pose"] = (_pose_only(train), _pose_only(validation))
+    chosen = {variant: _select(tr, va, section, seed) for variant, (tr, va) in columns.items()}
+    fits: dict[str, tuple[Any, Selection]] = {}
     for learner in section.learners:
         tag = "" if learner == "mlp" else f"{learner}:"
-        for variant, pose_only in (("pose+latent", False), ("pose", True))[:2 if with_pose_only else 1]:
-            fits[tag + variant] = fit_map(train, validation, section, seed, pose_only=pose_only, learner=learner)
+        for variant, selected in chosen.items():
+            fit = selected.fits[learner]
+            fits[tag + variant] = (fit.predictor, _selection(fit, learner))
     return fits
 
 
-def deployed_variant(fits: dict[str, tuple[Any, dict[str, Any]]]) -> tuple[str, float]:
+def deployed_variant(fits: dict[str, tuple[Any, Selection]]) -> tuple[str, float]:
     """The deployable (pose + latent) variant of ``fits`` with the lowest validation loss (the
-    first in learner order on a tie), and that loss."""
+    first in learner order on a tie; the core's rule), and that loss."""
     losses = {name: sel["val_loss"][sel["steps"]] for name, (_, sel) in fits.items() if name.endswith("pose+latent")}
-    name = min(losses, key=losses.__getitem__)
+    name = lowest_loss(losses)
     return name, losses[name]
 
 
@@ -148,8 +166,8 @@ def variant_columns(name: str, X: Any) -> np.ndarray:
 
 def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
     """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3)."""
-    return {"success_bce": bce(Y[:, 0], Y_hat[:, 0]), "success_auc": _auc(Y[:, 0], Y_hat[:, 0]),
-            "drop_bce": bce(Y[:, 1], Y_hat[:, 1]),
+    return {"success_bce": binary_cross_entropy(Y[:, 0], Y_hat[:, 0]), "success_auc": _auc(Y[:, 0], Y_hat[:, 0]),
+            "drop_bce": binary_cross_entropy(Y[:, 1], Y_hat[:, 1]),
             "ngom_mae": float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2])))}
 
 

@@ -6,12 +6,13 @@ and are followed after a grasp (a TAG) in :mod:`domains.hooks.experiments.rollou
 * ``SLM`` (straight lift motion, paper section 5): no manipulation action; the grasped hook is
   lifted straight up by ``lift_height`` (0.15 m in the paper, 0.10 m in the authors' code;
   docs/reference.md, *RL*). Its single action is a :class:`FinalLift`, which the rollout adapter
-  executes and which ends the episode. Deterministic: the generator is not read.
+  executes and which ends the episode. Deterministic (``deterministic = True``, read by
+  :func:`affordance.policies.is_deterministic`): the generator is not read.
 * ``RandomCM``: uniform random CM actions, a_t ~ U{0, ..., 11}, drawn from the generator
   passed to ``act``; the environment ends the episode after N of them (N = 3) with its own
   scripted 0.1 m lift. A stochastic stand-in for the paper's double-DQN CM agent (which is
   trained in a later stage of the project), so its consequences are estimated from several
-  rollouts per TAG.
+  rollouts per TAG (``deterministic = False``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 from affordance.policies import RandomPolicy
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "is_deterministic", "make_baseline", "make_policy"]
+__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline", "make_policy"]
 
 PAPER_SLM_LIFT_HEIGHT = 0.15  # m, the paper; the authors' code lifted 0.10 m
 N_CM_ACTIONS = 12  # +-x, +-y, +-z, +-rx, +-ry, +-rz
@@ -102,8 +103,3 @@ def make_policy(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT, ag
     from domains.hooks.rl.agent import DQNPolicy
 
     return DQNPolicy.load(agent_path, name=name)
-
-
-def is_deterministic(name: str) -> bool:
-    """Whether policy ``name`` reads no randomness (SLM and the greedy trained agents)."""
-    return name != "RandomCM"

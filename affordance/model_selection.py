@@ -1,0 +1,324 @@
+"""Learner selection on grouped validation: fit candidate learners, keep the best on held-out groups.
+
+:func:`select_learner` fits each :class:`Candidate` (an unfitted predictor and the settings to
+try, e.g. its training length) on the training rows, scores every fit on the validation rows
+and returns the lowest-loss fit as :class:`Selected`. Split the rows by group first
+(:func:`affordance.splits.group_split`), so that the validation rows are states no fit has seen
+and the choice is not rewarded for memorising them.
+
+The default loss (:class:`KindLoss`) reads each measurement by name and scores it by kind:
+
+    L = sum over probability measurements j of BCE(y_j, p_j)
+      + sum over value measurements j of MAE(y_j, y_hat_j) / sd_train(y_j)
+
+with BCE(y, p) = -mean(y log p + (1 - y) log(1 - p)) on the rates y (p clipped to
+[1e-6, 1 - 1e-6]) and sd_train the population standard deviation of the training column (1 when
+it is 0), so a value measurement counts in units of its own spread. Lower is better; a fit whose
+loss is not finite never wins; ties go to the first (candidate order, then grid order).
+
+A candidate's ``grid`` lists the parameter settings tried (``set_params`` on a clone). With
+``truncate="max_iter"`` (boosting) the candidate is fitted once at the largest value and each
+setting is read from it with ``truncated(value)``, which equals a fit of that length for
+:class:`~affordance.GradientBoostingAffordancePredictor` without early stopping.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from affordance._validation import check_int
+from affordance.data import AffordanceDataset
+from affordance.errors import InvalidInputError, MeasurementMismatchError, NonFiniteError
+from affordance.measurements import Measurement
+
+__all__ = [
+    "Candidate",
+    "CandidateFit",
+    "KindLoss",
+    "Selected",
+    "binary_cross_entropy",
+    "default_candidates",
+    "fit_candidate",
+    "lowest_loss",
+    "select_learner",
+]
+
+_EPS = 1e-6  # BCE clips predictions to [eps, 1 - eps]: a confident miss costs ~13.8 nats, not inf
+
+Metric = Callable[[AffordanceDataset, np.ndarray], float]
+"""``metric(validation, Y_hat) -> loss``: ``Y_hat`` (n, m) in the column order of
+``validation.measurements``; lower is better."""
+
+
+def binary_cross_entropy(y: Any, p: Any) -> float:
+    """BCE of rates ``y`` (n,) under predicted probabilities ``p`` (n,), in nats (p clipped)."""
+    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
+    y = np.asarray(y, dtype=np.float64)
+    return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log(1.0 - p)))
+
+
+@dataclass(frozen=True)
+class KindLoss:
+    """The validation loss by measurement kind (module docstring), read by name.
+
+    Args:
+        value_scales: divisor of each value measurement's mean absolute error, by name
+            (:meth:`fitted_to` takes them from the training rows).
+        names: the measurements summed (all of the validation set's when None).
+    """
+
+    value_scales: Mapping[str, float] = field(default_factory=dict)
+    names: tuple[str, ...] | None = None
+
+    @classmethod
+    def fitted_to(cls, train: AffordanceDataset, names: Sequence[str] | None = None) -> KindLoss:
+        """The loss with each value measurement scaled by its training standard deviation."""
+        scales = {m.name: float(np.std(train.column(m.name))) or 1.0
+                  for m in train.measurements if not m.is_probability}
+        return cls(value_scales=scales, names=None if names is None else tuple(names))
+
+    def terms(self, validation: AffordanceDataset, Y_hat: np.ndarray) -> dict[str, float]:
+        """Each summed measurement's term, by name: BCE, or MAE over its scale."""
+        by_name = {m.name: j for j, m in enumerate(validation.measurements)}
+        names = validation.measurement_names if self.names is None else list(self.names)
+        out: dict[str, float] = {}
+        for name in names:
+            if name not in by_name:
+                raise MeasurementMismatchError(
+                    f"the loss reads measurement {name!r}; the validation rows have {validation.measurement_names}")
+            m: Measurement = validation.measurements[by_name[name]]
+            y, y_hat = validation.column(name), Y_hat[:, by_name[name]]
+            if m.is_probability:
+                out[name] = binary_cross_entropy(y, y_hat)
+            else:
+                if name not in self.value_scales:
+                    raise InvalidInputError(f"KindLoss has no scale for value measurement {name!r}; "
+                                            f"it has {sorted(self.value_scales)} (use KindLoss.fitted_to(train))")
+                out[name] = float(np.mean(np.abs(y - y_hat))) / self.value_scales[name]
+        return out
+
+    def __call__(self, validation: AffordanceDataset, Y_hat: np.ndarray) -> float:
+        loss = 0.0
+        for term in self.terms(validation, Y_hat).values():  # in measurement order
+            loss += term
+        return loss
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A learner to try: a name, an unfitted predictor, and the settings of its ``grid``.
+
+    Args:
+        name: how the learner is reported (``"mlp"``).
+        estimator: an unfitted predictor following scikit-learn's conventions
+            (``get_params``/``set_params``, so it can be cloned); it is never fitted itself.
+        grid: parameter settings tried in turn, e.g. ``({"max_steps": 500}, {"max_steps": 2000})``;
+            the default tries the estimator as it is.
+        truncate: a parameter that every setting of the grid sets alone (``"max_iter"``): fit
+            once at its largest value and read each setting with ``truncated(value)``.
+    """
+
+    name: str
+    estimator: Any
+    grid: tuple[Mapping[str, Any], ...] = ({},)
+    truncate: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise InvalidInputError(f"Candidate needs a non-empty name, got {self.name!r}")
+        missing = [f"{a}()" for a in ("fit", "predict", "get_params", "set_params")
+                   if not callable(getattr(self.estimator, a, None))]
+        if missing:
+            raise InvalidInputError(f"candidate {self.name!r}: the estimator needs fit, predict, get_params and "
+                                    f"set_params (scikit-learn's conventions); {type(self.estimator).__name__} "
+                                    f"lacks {', '.join(missing)}")
+        grid = tuple(self.grid)
+        if not grid or not all(isinstance(g, Mapping) for g in grid):
+            raise InvalidInputError(f"candidate {self.name!r}: grid must be a non-empty sequence of "
+                                    f"parameter dicts, got {self.grid!r}")
+        known = set(self.estimator.get_params(deep=False))
+        for g in grid:
+            unknown = sorted(set(g) - known)
+            if unknown:
+                raise InvalidInputError(f"candidate {self.name!r}: grid sets unknown parameters {unknown}; "
+                                        f"{type(self.estimator).__name__} has {sorted(known)}")
+        if self.truncate is not None:
+            if not callable(getattr(self.estimator, "truncated", None)):
+                raise InvalidInputError(f"candidate {self.name!r}: truncate={self.truncate!r} needs an "
+                                        "estimator with a truncated(n) method")
+            if any(set(g) != {self.truncate} for g in grid):
+                raise InvalidInputError(f"candidate {self.name!r}: with truncate={self.truncate!r} every "
+                                        f"grid setting must set {self.truncate!r} alone, got {list(grid)}")
+            for g in grid:
+                check_int(g[self.truncate], f"candidate {self.name!r}: {self.truncate}", minimum=1)
+        object.__setattr__(self, "grid", grid)
+
+
+class CandidateFit(NamedTuple):
+    """A candidate's best fit: the fitted predictor, its grid setting and validation loss; and
+    every setting tried (``grid``) with its loss (``losses``, in grid order)."""
+
+    predictor: Any
+    params: Mapping[str, Any]
+    loss: float
+    grid: tuple[Mapping[str, Any], ...]
+    losses: tuple[float, ...]
+
+
+def lowest_loss(scores: Mapping[str, float]) -> str:
+    """The name of the lowest finite loss in ``scores`` (the first on a tie; NaN never wins)."""
+    finite = {name: float(v) for name, v in scores.items() if math.isfinite(float(v))}
+    if not finite:
+        raise NonFiniteError(f"no finite loss to choose from: {dict(scores)}")
+    return min(finite, key=finite.__getitem__)
+
+
+@dataclass(frozen=True)
+class Selected:
+    """The chosen learner: ``predictor`` (fitted), its candidate ``name`` and validation
+    ``loss``; ``scores`` each candidate's best loss and ``fits`` each candidate's best fit, in
+    candidate order."""
+
+    predictor: Any
+    name: str
+    loss: float
+    scores: dict[str, float]
+    fits: dict[str, CandidateFit]
+
+    @classmethod
+    def best_of(cls, fits: Mapping[str, CandidateFit]) -> Selected:
+        """The lowest-loss fit of ``fits`` (the first on a tie)."""
+        if not fits:
+            raise InvalidInputError("nothing to select from: no candidate fits")
+        scores = {name: f.loss for name, f in fits.items()}
+        name = lowest_loss(scores)
+        return cls(fits[name].predictor, name, scores[name], scores, dict(fits))
+
+
+def _aligned_predictions(predictor: Any, X: np.ndarray, validation: AffordanceDataset, name: str) -> np.ndarray:
+    """``predictor.predict(X)`` with its columns in ``validation``'s measurement order (by name)."""
+    raw = np.asarray(predictor.predict(X), dtype=np.float64)
+    have = [m.name for m in getattr(predictor, "measurements", validation.measurements)]
+    missing = [n for n in validation.measurement_names if n not in have]
+    if missing:
+        raise MeasurementMismatchError(f"candidate {name!r} predicts {have}, not {missing} of the validation rows")
+    if raw.ndim != 2 or raw.shape != (X.shape[0], len(have)):
+        raise MeasurementMismatchError(f"candidate {name!r} predicted shape {raw.shape}, expected "
+                                       f"({X.shape[0]}, {len(have)})")
+    if have == validation.measurement_names:
+        return raw
+    return raw[:, [have.index(n) for n in validation.measurement_names]]
+
+
+def fit_candidate(candidate: Candidate, train: AffordanceDataset, validation: AffordanceDataset,
+                  metric: Metric | None = None) -> CandidateFit:
+    """Fit ``candidate`` at every setting of its grid on ``train`` (with its groups), score each
+    on ``validation`` and return the best (the first on a tie)."""
+    from sklearn.base import clone
+
+    _check_pair(train, validation)
+    loss_of = KindLoss.fitted_to(train) if metric is None else metric
+    X_tr, X_va = np.array(train.X), np.array(validation.X)  # writable copies (torch wants them)
+    key, full = candidate.truncate, None
+    if key is not None:  # one fit at the longest length serves the whole grid
+        full = clone(candidate.estimator).set_params(**{key: max(int(g[key]) for g in candidate.grid)})
+        full.fit(X_tr, train.Y, groups=train.groups)
+    best: tuple[float, int, Any] = (math.inf, -1, None)
+    losses: list[float] = []
+    for k, setting in enumerate(candidate.grid):
+        if key is not None and full is not None:
+            pred = full.truncated(int(setting[key]))
+        else:
+            pred = clone(candidate.estimator).set_params(**setting)
+            pred.fit(X_tr, train.Y, groups=train.groups)
+        loss = float(loss_of(validation, _aligned_predictions(pred, X_va, validation, candidate.name)))
+        losses.append(loss)
+        if loss < best[0]:  # NaN never wins
+            best = (loss, k, pred)
+    if best[2] is None:
+        raise NonFiniteError(f"candidate {candidate.name!r}: no setting scored a finite validation loss "
+                             f"(losses {losses} for grid {list(candidate.grid)})")
+    return CandidateFit(best[2], dict(candidate.grid[best[1]]), best[0], candidate.grid, tuple(losses))
+
+
+def _check_pair(train: AffordanceDataset, validation: AffordanceDataset) -> None:
+    for what, ds in (("train", train), ("validation", validation)):
+        if not isinstance(ds, AffordanceDataset):
+            raise InvalidInputError(f"{what} must be an AffordanceDataset, got {type(ds).__name__}")
+        if len(ds) == 0:
+            raise InvalidInputError(f"the {what} rows are empty; a learner needs rows to fit and to score")
+    if train.measurement_names != validation.measurement_names:
+        raise MeasurementMismatchError(f"train has measurements {train.measurement_names}, validation has "
+                                       f"{validation.measurement_names}")
+    if train.n_features != validation.n_features:
+        raise InvalidInputError(f"train has {train.n_features} features, validation has {validation.n_features}")
+
+
+def default_candidates(measurements: Sequence[Measurement], n_rows: int, seed: int = 0) -> list[Candidate]:
+    """The MLP and gradient boosting, sized for ``n_rows`` training rows, seeded by ``seed``.
+
+    * ``"mlp"``: :class:`~affordance.MLPAffordancePredictor` with two ReLU layers of 64, batch
+      up to 256, weight decay 1e-4, trained 10, 30 and 100 epochs (each between 50 and 10,000
+      steps), no internal hold-out (the validation rows choose the length);
+    * ``"gb"``: :class:`~affordance.GradientBoostingAffordancePredictor`, learning rate 0.1,
+      25, 50, 100 and 200 iterations read from one fit of 200, no early stopping.
+    """
+    from affordance.boosting import GradientBoostingAffordancePredictor
+    from affordance.mlp import MLPAffordancePredictor
+
+    n_rows = check_int(n_rows, "n_rows", minimum=2)
+    seed = check_int(seed, "seed", minimum=0)
+    batch = min(256, n_rows)
+    per_epoch = max(1, n_rows // batch)  # the MLP drops each epoch's short tail
+    steps = sorted({min(10_000, max(50, e * per_epoch)) for e in (10, 30, 100)})
+    mlp = MLPAffordancePredictor(measurements=measurements, hidden_sizes=(64, 64), batch_size=batch,
+                                 weight_decay=1e-4, validation_fraction=0.0, early_stopping=False,
+                                 random_state=seed)
+    gb = GradientBoostingAffordancePredictor(measurements=measurements, learning_rate=0.1, max_iter=200,
+                                             min_samples_leaf=min(20, max(1, n_rows // 10)),
+                                             early_stopping=False, random_state=seed)
+    return [
+        Candidate("mlp", mlp, tuple({"max_steps": s, "eval_every": s} for s in steps)),
+        Candidate("gb", gb, tuple({"max_iter": i} for i in (25, 50, 100, 200)), truncate="max_iter"),
+    ]
+
+
+def select_learner(train: AffordanceDataset, validation: AffordanceDataset,
+                   candidates: Sequence[Candidate] | None = None, *, metric: Metric | None = None,
+                   seed: int = 0) -> Selected:
+    """Fit every candidate on ``train``, score it on ``validation``, return the best.
+
+    Args:
+        train, validation: rows of the same measurements and features, split by group
+            (:func:`affordance.splits.group_split`); ``train``'s groups reach each fit, so a
+            candidate's own early stopping is grouped too.
+        candidates: the learners; by default :func:`default_candidates` for ``train``.
+        metric: ``metric(validation, Y_hat) -> loss`` (lower is better); by default
+            :class:`KindLoss` scaled on ``train``.
+        seed: the default candidates' ``random_state`` (a candidate you pass keeps its own).
+
+    Returns:
+        :class:`Selected`: the fitted predictor of the lowest validation loss, its name, loss,
+        and every candidate's best loss and fit.
+
+    Example:
+        >>> train, val, test = group_split(data, by="episode", fractions=(0.6, 0.2, 0.2))
+        >>> chosen = select_learner(train, val)
+        >>> chosen.name, chosen.scores   # e.g. ('gb', {'mlp': 0.71, 'gb': 0.64})
+    """
+    _check_pair(train, validation)
+    if candidates is None:
+        candidates = default_candidates(train.measurements, len(train), seed)
+    cands = list(candidates)
+    if not cands or not all(isinstance(c, Candidate) for c in cands):
+        raise InvalidInputError(f"candidates must be a non-empty sequence of Candidate, got {candidates!r}")
+    names = [c.name for c in cands]
+    if len(set(names)) != len(names):
+        raise InvalidInputError(f"candidate names must be distinct, got {names}")
+    loss_of = KindLoss.fitted_to(train) if metric is None else metric
+    return Selected.best_of({c.name: fit_candidate(c, train, validation, loss_of) for c in cands})
