@@ -82,3 +82,25 @@ def test_one_default_for_split_and_grasps_per_scene() -> None:
     assert section.split_config(cc.split.seed) == cc.split
     for name in CollectOptions.model_fields:
         assert getattr(section, name) == getattr(cc, name)
+
+
+def test_the_paper_scale_plan_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """``RunConfig.at_scale`` on the code path a user takes (a double ``@classmethod`` on it
+    raised TypeError on Python 3.13); nothing is run or written."""
+    assert main(["run", "--scale", "paper", "--plan", "--workers", "64", "--runs-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "250,000 TAGs" in out and "2,000,000 steps x 3 seed(s)" in out and "nothing was run" in out
+    assert RunConfig.at_scale("paper", grasps=1000).grasps == 1000
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only the library's typed errors and OS errors become one line; anything else is a bug."""
+    import domains.hooks.cli.run as run_command
+
+    def broken(args: object) -> int:
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(run_command, "run", broken)
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        main(["run", "--no-progress"])

@@ -377,3 +377,58 @@ def test_every_float_field_of_every_config_refuses_nan_and_infinity() -> None:
     assert {"GripperConfig", "DQNConfig", "PhysicsConfig", "MapSection", "CollectSection"} <= {
         m.__name__ for m in models}
     assert checked >= 40, checked
+
+
+# -- a trained agent given for the other action space ---------------------------------------------
+def _fake_policy(path: Path, n_actions: int, actions: str) -> Path:
+    """A ``policy.npz`` of a (zero) Q network with ``n_actions`` outputs, as training writes it."""
+    import torch
+
+    from domains.hooks.rl.dqn import save_policy
+
+    obs_dim = 8
+
+    class Net:
+        def state_dict(self) -> dict[str, Any]:
+            return {"mlp.0.weight": torch.zeros(n_actions, obs_dim), "mlp.0.bias": torch.zeros(n_actions),
+                    "shift": torch.zeros(obs_dim), "scale": torch.ones(obs_dim)}
+
+    return save_policy(path, Net(), obs_dim, n_actions, [], {"task": "2C", "actions": actions})
+
+
+def test_an_hm_agent_given_as_the_cm_agent_names_the_agent_its_file_and_the_spaces(tmp_path: Path) -> None:
+    from domains.hooks.errors import InvalidConfigError
+    from domains.hooks.experiments.labels import RolloutJob, check_agent_actions, run_rollouts
+    from domains.hooks.sim.actions import make_action_space
+
+    n_cm, n_hm = len(make_action_space("CM")), len(make_action_space("HM"))
+    hm = _fake_policy(tmp_path / "HM-s0" / "policy.npz", n_hm, "HM")
+    job = RolloutJob(tags_path=str(tmp_path / "tags"), task="2C", policy="CM", slm_lift_height=0.1, max_actions=3,
+                     n_rollouts=1, seed=0, agent_path=str(hm))
+    with pytest.raises(InvalidConfigError) as info:
+        run_rollouts([(job, [0])], lambda k, r: None)  # refused before any worker or rollout
+    message = str(info.value)
+    assert str(hm) in message and "'CM'" in message
+    assert f"HM action space ({n_hm} actions)" in message and f"CM action space ({n_cm} actions)" in message
+    check_agent_actions(RolloutJob(**{**job.__dict__, "policy": "HM"}))  # its own action space: accepted
+    relabelled = _fake_policy(tmp_path / "odd" / "policy.npz", n_hm, "CM")  # meta and network disagree
+    with pytest.raises(InvalidConfigError, match=f"{n_hm} actions"):
+        check_agent_actions(RolloutJob(**{**job.__dict__, "agent_path": str(relabelled)}))
+
+
+@pytest.mark.slow
+def test_a_run_whose_cm_agent_is_the_hm_agent_is_refused_by_the_cli(tmp_path: Path) -> None:
+    from tests.hooks.tiny_run import tiny_run
+
+    root, _ = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(root / "tiny", run)
+    cm, hm = (next((run / "agents").glob(f"{a}-s*")) / "policy.npz" for a in ("CM", "HM"))
+    shutil.copyfile(hm, cm)
+    done = subprocess.run([*_gam(), "study", "drops", "--run", str(run), "--policies", "CM", "--tags", "2",
+                           "--no-progress", "--workers", "1"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600, check=False)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert str(cm) in lines[0] and "HM action space" in lines[0] and "CM action space" in lines[0]
+    assert not (run / "drops").exists()

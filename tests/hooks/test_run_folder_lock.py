@@ -64,3 +64,41 @@ def test_a_second_run_on_a_folder_in_use_is_refused_and_the_first_is_unharmed(tm
         assert json.loads((folder / rel).read_text()) == json.loads((alone_folder / rel).read_text()), rel
     assert (folder / "report" / "table.md").read_text() == (alone_folder / "report" / "table.md").read_text()
     assert read_holder(folder) is None  # released cleanly
+
+
+def _read_only_mount(src: Path, mnt: Path, *command: str) -> list[str]:
+    """``command`` run with ``src`` bind-mounted read-only at ``mnt`` (a private mount namespace
+    of an unprivileged user namespace: ``unshare -rm``)."""
+    script = 'mount --bind -o ro "$0" "$1" && shift && exec "$@"'
+    return ["unshare", "-rm", "sh", "-c", script, str(src), str(mnt), *command]
+
+
+def _can_mount_read_only(tmp_path: Path) -> bool:
+    (tmp_path / "probe-src").mkdir()
+    (tmp_path / "probe-mnt").mkdir()
+    if shutil.which("unshare") is None:
+        return False
+    probe = subprocess.run(_read_only_mount(tmp_path / "probe-src", tmp_path / "probe-mnt", "sh", "-c",
+                                            "touch \"$0\"/x 2>/dev/null && exit 3 || exit 0", str(tmp_path / "probe-mnt")),
+                           capture_output=True, timeout=60, check=False)
+    return probe.returncode == 0
+
+
+@pytest.mark.slow
+def test_a_finished_run_reopens_from_a_read_only_mount(tmp_path: Path) -> None:
+    if not _can_mount_read_only(tmp_path):
+        pytest.skip("no read-only bind mount here (unshare -rm and mount --bind -o ro)")
+    alone, _ = tiny_run()
+    src, mnt = tmp_path / "src", tmp_path / "mnt"
+    shutil.copytree(alone, src)
+    mnt.mkdir()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    reopen = ("run", "--config", str(src / "tiny" / "config.json"), "--runs-dir", str(mnt), "--no-progress")
+    done = subprocess.run(_read_only_mount(src, mnt, *_gam(*reopen)), env=env, capture_output=True, text=True,
+                          timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.count("done earlier and valid: skipped") == 6, done.stdout
+    changed = subprocess.run(_read_only_mount(src, mnt, *_gam(*reopen, "--grasps", "12", "--force")), env=env,
+                             capture_output=True, text=True, timeout=600, check=False)
+    lines = changed.stderr.strip().splitlines()
+    assert changed.returncode == 2 and len(lines) == 1 and "Read-only file system" in lines[0], changed.stderr

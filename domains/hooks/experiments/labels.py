@@ -245,8 +245,7 @@ def rollout_chunk(job: RolloutJob, rows: Sequence[int] | np.ndarray,
     from domains.hooks.rl.baselines import make_policy
     from domains.hooks.rl.env import GraspStart
 
-    if state is None:  # called directly (run_rollouts checked its jobs already)
-        check_agent_actions(job)
+    check_agent_actions(job)  # every path to a rollout (cached per file version: a stat per chunk)
     sim, table = state if state is not None else RolloutTask.of(job).setup()
     policy = make_policy(job.policy, slm_lift_height=job.slm_lift_height, agent_path=job.agent_path)
     if job.observation != sim.env.observation:

@@ -2,7 +2,9 @@
 
 Run folder ``runs/<name>/``::
 
-    config.json          the RunConfig (every seed included)
+    .lock                the folder's lock while a process works in it (affordance.locking;
+                         a second gam run on the folder is refused naming the first)
+    config.json          the RunConfig (every seed included; written only when it changes)
     status.json          per finished stage: its fingerprint, outputs, wall seconds
     tags/                the TAG dataset (domains.hooks.grasping.collect, resumable, sharded)
     agents/<A>-s<seed>/  each trained double-DQN agent (domains.hooks.rl.hook_training: config,
