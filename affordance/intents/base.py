@@ -183,6 +183,13 @@ class Intent(BaseModel, ABC):
             )
         _INTENT_TYPES[tag] = cls
 
+    def __init__(self, **data: Any) -> None:
+        # a user's subclass gets InvalidIntentError for bad arguments, as the built-in ones do
+        cls = type(self)
+        if not cls.__pydantic_complete__:  # names left unresolved: look in the caller's namespace
+            cls.model_rebuild(_parent_namespace_depth=3, raise_errors=False)  # as pydantic's __init__ does
+        init_checked(self, data)
+
     def _init_checked(self, data: dict[str, Any]) -> None:
         """Run pydantic's ``__init__`` and turn a ``ValidationError`` into ``InvalidIntentError``."""
         init_checked(self, data)
@@ -190,6 +197,8 @@ class Intent(BaseModel, ABC):
     @model_validator(mode="before")
     @classmethod
     def _drop_module_key(cls, data: Any) -> Any:
+        if cls is Intent:
+            raise ValueError("Intent is the base class: instantiate a subclass (AtLeast, AllOf, your own, ...)")
         # the JSON of a user-defined intent names its module; the class itself has no such field
         if isinstance(data, Mapping) and MODULE_KEY in data and MODULE_KEY not in cls.model_fields:
             module = data[MODULE_KEY]

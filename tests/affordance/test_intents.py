@@ -545,3 +545,10 @@ def test_loading_names_the_module_or_why_it_failed(data: dict[str, Any], allow: 
 
 def test_built_in_intents_write_no_module_key() -> None:
     assert "module" not in AllOf([AtLeast("s", 0.5), NearBest("s", 0.1)]).model_dump_json()
+
+
+def test_a_user_subclass_reports_bad_arguments_as_invalid_intent_errors() -> None:
+    with pytest.raises(InvalidIntentError, match=r"^invalid Band\(name='steps', low='x'\): low: Input should be a valid number"):
+        Band(name="steps", low="x")
+    with pytest.raises(InvalidIntentError, match=r"Intent is the base class: instantiate a subclass"):
+        Intent()
