@@ -15,6 +15,9 @@ candidate when s(x) >= t for its **threshold** t. Scores (:func:`as_score`):
       margin(y) = max over boxes B of Y+ of  min over the finite sides of B of the slack
                   (y_j - lo_j or hi_j - y_j, divided by the metric's scale_j),
 
+  where a side at the measurement's own bound (``drop >= 0``) counts only where a prediction
+  crosses it,
+
   positive inside Y+ (how deep), negative outside (minus the set distance d); so
   ``margin >= -epsilon`` accepts exactly what ``IntentFilter.accept`` accepts (``d <= epsilon``),
   and a threshold t > 0 asks for a safety margin inside Y+. For other metrics and intents the
@@ -208,12 +211,14 @@ class IntentMargin(Score):
         for box in self._boxes:
             slack = np.full(Y.shape[0], np.inf)  # (n,)
             for name, (lo, hi) in box.items():
-                y = Y[:, measurement_index(ms, name)]
-                s = scale.get(name, 1.0)
-                if math.isfinite(lo):
-                    slack = np.minimum(slack, (y - lo) / s)
-                if math.isfinite(hi):
-                    slack = np.minimum(slack, (hi - y) / s)
+                j = measurement_index(ms, name)
+                y, s = Y[:, j], scale.get(name, 1.0)
+                m_lo, m_hi = ms[j].resolved_bounds
+                # a side at the measurement's own bound (drop >= 0) is no constraint inside it: it
+                # counts only where a prediction crosses it, as it does for the set distance
+                for side, at_bound in ((y - lo, lo <= m_lo), (hi - y, hi >= m_hi)):
+                    if np.isfinite(side).any():
+                        slack = np.minimum(slack, np.where(at_bound & (side >= 0), np.inf, side) / s)
             best = np.maximum(best, slack)
         return best
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from affordance.intents import (
     AnyOf,
     AtLeast,
     AtMost,
+    Intent,
     NearBest,
     SetDistance,
     ViolationProbability,
@@ -37,6 +39,32 @@ PRED = IdentityPredictor()  # features are the predicted (success, drop, ngom)
 
 def rows(*success: float, drop: float = 0.0, ngom: float = 0.1) -> np.ndarray:
     return np.array([[s, drop, ngom] for s in success])
+
+
+class _Safe(Intent):
+    """A user's set intent: drop at most max_drop and ngom at most max_ngom."""
+
+    type: Literal["selection_test_safe"] = "selection_test_safe"
+    max_drop: float
+    max_ngom: float
+
+    def boxes(self):
+        return ({"drop": (0.0, self.max_drop), "ngom": (0.0, self.max_ngom)},)
+
+
+class _Budget(Intent):
+    """A user's intent with a distance of its own: 10 * drop + ngom <= budget."""
+
+    type: Literal["selection_test_budget"] = "selection_test_budget"
+    budget: float
+
+    @property
+    def measurement_names(self):
+        return ("drop", "ngom")
+
+    def distance(self, Y, measurements, metric=None):
+        y = self.columns(Y, measurements)
+        return np.maximum(10 * y["drop"] + y["ngom"] - self.budget, 0.0)
 
 
 # ---------------------------------------------------------------------- one state
@@ -126,8 +154,10 @@ def test_pareto_choice_picks_from_the_front_of_the_accepted() -> None:
 # ---------------------------------------------------------------------- scores
 def test_the_intents_margin_accepts_what_the_filter_accepts() -> None:
     rng = np.random.default_rng(1)
-    Y = np.column_stack([rng.random(400), rng.random(400), rng.random(400) * 0.5])
-    intents = [AtLeast("success", 0.6), AtMost("ngom", 0.2), Within("drop", 0.2, 0.6),
+    # a value head may predict a little below the measurement's bound 0 (ngom < 0)
+    Y = np.column_stack([rng.random(400), rng.random(400), rng.uniform(-0.05, 0.5, 400)])
+    intents = [AtLeast("success", 0.6), AtMost("ngom", 0.2), Within("drop", 0.2, 0.6), Within("ngom", 0.0, 0.3),
+               _Safe(max_drop=0.3, max_ngom=0.2),
                AllOf([AtLeast("success", 0.7), AtMost("ngom", 0.25)]),
                AnyOf([AtLeast("success", 0.9), AllOf([AtLeast("success", 0.5), AtMost("drop", 0.1)])])]
     for intent in intents:
@@ -146,6 +176,16 @@ def test_the_margin_by_hand() -> None:
     m = IntentMargin(IntentFilter(PRED, AllOf([AtLeast("success", 0.7), AtMost("ngom", 0.2)])))
     Y = np.array([[0.9, 0, 0.15], [0.75, 0, 0.0], [0.6, 0, 0.1], [0.6, 0, 0.5]])
     assert np.allclose(m.raw(Y), [0.05, 0.05, -0.1, -0.3])
+
+
+def test_user_intents_score_by_their_boxes_or_their_own_distance() -> None:
+    X = np.array([[0.9, 0.01, 0.05], [0.9, 0.2, 0.05], [0.9, 0.03, 0.3]])
+    safe = IntentMargin(IntentFilter(PRED, _Safe(max_drop=0.05, max_ngom=0.1)))
+    assert np.allclose(safe.raw(X), [0.04, -0.15, -0.2])  # the signed margin of its box
+    own = IntentFilter(PRED, _Budget(budget=0.7))
+    assert np.allclose(IntentMargin(own).raw(X), [0.0, -1.35, 0.0])  # -d
+    assert np.array_equal(IntentMargin(own).raw(X), -own.scores(X))
+    assert FirstAccepted(own).choose(X[1:]).index == 1 and BestOfK(own).choose(X).index == 0
 
 
 def test_other_metrics_score_by_minus_their_distance() -> None:
