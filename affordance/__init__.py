@@ -28,6 +28,7 @@ __all__ = [
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
     "GradientBoostingAffordancePredictor",
+    "IntentFilter",
     "MLPAffordancePredictor",
     "Measurement",
     "RandomPolicy",
@@ -41,15 +42,22 @@ if TYPE_CHECKING:
     from affordance.boosting import GradientBoostingAffordancePredictor
     from affordance.conv import ConvAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
+    from affordance.filters.intent_filter import IntentFilter
     from affordance.mlp import MLPAffordancePredictor
 
-# The concrete predictors (torch, scikit-learn's boosting) load on first use, so
-# `import affordance.intents` stays light.
+# Names loaded on first use (public name -> module), so `import affordance` and
+# `import affordance.intents` stay light: the concrete predictors need torch or scikit-learn's
+# boosting, the filters the intents. Each name here is also in __all__ and in dir(affordance).
 _LAZY = {
+    # predictors
     "MLPAffordancePredictor": "affordance.mlp",
     "ConvAffordancePredictor": "affordance.conv",
     "EnsembleAffordancePredictor": "affordance.ensemble",
     "GradientBoostingAffordancePredictor": "affordance.boosting",
+    # filtering
+    "IntentFilter": "affordance.filters.intent_filter",
+    # decision rules (affordance.selection) and evaluation (affordance.evaluation, `evaluate`):
+    # add their public names here, in __all__ and under TYPE_CHECKING above.
 }
 
 
@@ -57,5 +65,11 @@ def __getattr__(name: str) -> object:
     if name in _LAZY:
         import importlib
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value  # later look-ups skip this function
+        return value
     raise AttributeError(f"module 'affordance' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

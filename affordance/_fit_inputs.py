@@ -23,7 +23,10 @@ __all__ = ["check_features", "check_targets", "split_validation"]
 
 def check_features(X: Any, n_features: int | None = None, what: str = "X", dtype: Any = np.float64) -> np.ndarray:
     """``X`` as a finite ``(n, d)`` array of ``dtype`` (float64, or float32 for a network's
-    input); ``d`` must equal ``n_features`` when given."""
+    input); ``d`` must equal ``n_features`` when given. Complex input is refused, not cast."""
+    if np.iscomplexobj(X):
+        raise InvalidInputError(f"{what} must be real, got complex values (dtype {np.asarray(X).dtype}); "
+                                "pass the real and imaginary parts as separate features")
     try:
         with np.errstate(over="ignore"):  # a value beyond a float32 range becomes inf: named below
             arr = np.asarray(X, dtype=dtype)

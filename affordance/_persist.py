@@ -39,12 +39,19 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_bytes_atomic
-from affordance.errors import DatasetError, DatasetIntegrityError, InvalidInputError, LegacyArchiveWarning
+from affordance.errors import (
+    DatasetError,
+    DatasetIntegrityError,
+    InvalidInputError,
+    InvalidTypeError,
+    LegacyArchiveWarning,
+)
 from affordance.measurements import Measurement
 
 __all__ = [
     "ARCHIVE_VERSION",
     "MANIFEST_NAME",
+    "as_path",
     "json_dict",
     "json_int",
     "json_list",
@@ -174,6 +181,19 @@ def _member(name: str, method: int) -> zipfile.ZipInfo:
     return info
 
 
+def as_path(path: Any, what: str = "path") -> Path:
+    """``path`` as a Path if it is a ``str`` or an ``os.PathLike`` of one; InvalidTypeError
+    naming the value otherwise (``None``, a number, bytes)."""
+    try:
+        text = os.fspath(path)
+    except TypeError:
+        text = None
+    if not isinstance(text, str) or not text:
+        raise InvalidTypeError(f"{what} must be a file path (a non-empty str or os.PathLike), "
+                               f"got {type(path).__name__}: {path!r}")
+    return Path(text)
+
+
 def write_archive(
     path: str | os.PathLike[str],
     manifest: Mapping[str, Any],
@@ -189,7 +209,7 @@ def write_archive(
     the canonical JSON of everything else in it (:func:`manifest_digest`); these three keys are
     reserved. Returns the path written.
     """
-    path = Path(path)
+    path = as_path(path)
     if path.is_dir():
         raise DatasetError(f"cannot write archive to {str(path)!r}: it is a directory")
     reserved = sorted(set(manifest) & set(RESERVED_KEYS))
@@ -264,7 +284,7 @@ def _open_zip(path: Path, where: str) -> zipfile.ZipFile:
         ) from None
 
 
-def _manifest(zf: zipfile.ZipFile, names: set[str], where: str) -> dict[str, Any]:
+def _manifest(zf: zipfile.ZipFile, names: set[str], where: str, *, warn: bool = True) -> dict[str, Any]:
     if MANIFEST_NAME not in names:
         raise DatasetIntegrityError(f"{where} has no {MANIFEST_NAME}; entries: {sorted(names)}")
     try:
@@ -273,15 +293,17 @@ def _manifest(zf: zipfile.ZipFile, names: set[str], where: str) -> dict[str, Any
         raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is corrupted: {type(exc).__name__}: {exc}") from None
     if not isinstance(manifest, dict):
         raise DatasetIntegrityError(f"{where}: {MANIFEST_NAME} is not a JSON object")
-    return _verify_digest(manifest, where)
+    return _verify_digest(manifest, where, warn=warn)
 
 
-def _verify_digest(manifest: dict[str, Any], where: str) -> dict[str, Any]:
+def _verify_digest(manifest: dict[str, Any], where: str, *, warn: bool = True) -> dict[str, Any]:
     """``manifest`` without its archive keys once its digest matches; DatasetIntegrityError if
     it does not; a :class:`LegacyArchiveWarning` for an archive of version 1 (no digest)."""
     version = manifest.get(ARCHIVE_VERSION_KEY)
     digest = manifest.get(DIGEST_KEY)
     if version is None and digest is None:  # written before archive version 2
+        if not warn:
+            return manifest
         warnings.warn(
             f"{where} was written by an earlier version of this library (archive version 1, no "
             "manifest digest): its arrays are verified against their SHA-256, its manifest only "
@@ -314,10 +336,10 @@ def _verify_digest(manifest: dict[str, Any], where: str) -> dict[str, Any]:
 def archive_format(path: str | os.PathLike[str]) -> str:
     """The ``format`` an archive's manifest names (its arrays are not read or verified here:
     :func:`read_archive` does that). Raises DatasetError / DatasetIntegrityError as it does."""
-    path = Path(path)
+    path = as_path(path)
     where = repr(str(path))
     with _open_zip(path, where) as zf:
-        fmt = _manifest(zf, set(zf.namelist()), where).get("format")
+        fmt = _manifest(zf, set(zf.namelist()), where, warn=False).get("format")  # read_archive warns
     if not isinstance(fmt, str):
         raise DatasetIntegrityError(f"{where}: the manifest names no format (got {fmt!r})")
     return fmt
@@ -346,7 +368,7 @@ def read_archive(
         DatasetIntegrityError: truncated, corrupted or tampered content, a manifest edited by
             hand included (never a foreign ``zlib.error``, ``KeyError``, ...).
     """
-    path = Path(path)
+    path = as_path(path)
     where = repr(str(path))
     zf = _open_zip(path, where)
     with zf:

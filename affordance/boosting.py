@@ -259,6 +259,10 @@ def _positive_and_negative(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return rows[keep], labels[keep], weights[keep]
 
 
+def _key(m: Measurement) -> tuple[str, str, tuple[float, float]]:
+    return (m.name, m.kind, m.resolved_bounds)
+
+
 class GradientBoostingAffordancePredictor(BaseEstimator):
     """Histogram gradient boosting, one model per measurement, scikit-learn conventions.
 
@@ -435,6 +439,7 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
             trees.append(TreeEnsemble.from_sklearn(model))
             n_iter.append(int(model.n_iter_))
         self.trees_ = trees
+        self.measurements_ = ms
         self.n_iter_ = np.asarray(n_iter, dtype=np.int64)
         self.n_features_in_ = int(Xa.shape[1])
         self.random_state_ = seed
@@ -448,12 +453,24 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
         if not hasattr(self, "trees_"):
             raise NotFittedError(f"this {type(self).__name__} is not fitted yet; call fit(X, Y) before predict")
 
+    def _fitted_measurements(self) -> tuple[Measurement, ...]:
+        """The measurements, checked to be those fitted (name, kind, bounds); NotFittedError if
+        a ``set_params`` changed them since (each model would be read under the wrong name)."""
+        self._check_fitted()
+        ms = check_measurement_names(self.measurements)
+        fitted = self.measurements_
+        if ms != fitted and [_key(m) for m in ms] != [_key(m) for m in fitted]:
+            raise NotFittedError(
+                f"this {type(self).__name__} was fitted for measurements {[_key(m) for m in fitted]} "
+                f"but its measurements are now {[_key(m) for m in ms]} (changed by set_params?); call fit again"
+            )
+        return ms
+
     def predict(self, X: Any) -> np.ndarray:
         """Predicted consequences ``(n, m)`` float64: probabilities for probability measurements,
         values (clipped to the bounds) for value measurements."""
-        self._check_fitted()
+        ms = self._fitted_measurements()
         Xa = check_features(X, self.n_features_in_)
-        ms = check_measurement_names(self.measurements)
         out = np.empty((Xa.shape[0], len(ms)))
         for j, (m, trees) in enumerate(zip(ms, self.trees_, strict=True)):
             z = trees.raw_predict(Xa)
@@ -467,9 +484,18 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
     def truncated(self, n_iter: int) -> GradientBoostingAffordancePredictor:
         """A copy that uses only the first ``n_iter`` boosting iterations of every measurement:
         with ``early_stopping=False`` and ``max_features=1.0`` it predicts exactly as a fit with
-        ``max_iter=n_iter`` (one fit serves a whole grid of lengths)."""
+        ``max_iter=n_iter`` (one fit serves a whole grid of lengths).
+
+        Raises InvalidInputError when ``n_iter`` exceeds the iterations fitted (the longest
+        measurement's ``n_iter_``): such a copy would not be the longer model it names."""
         self._check_fitted()
         n_iter = check_int(n_iter, "n_iter", minimum=1)
+        fitted = int(self.n_iter_.max()) if self.n_iter_.size else 0
+        if fitted and n_iter > fitted:
+            raise InvalidInputError(
+                f"truncated({n_iter}): the model has only {fitted} boosting iterations "
+                f"(n_iter_ = {[int(i) for i in self.n_iter_]}); refit with max_iter >= {n_iter} for a longer one"
+            )
         out = copy.copy(self)
         out.trees_ = [t.first(n_iter) for t in self.trees_]
         out.n_iter_ = np.minimum(self.n_iter_, n_iter)
@@ -477,22 +503,50 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
         return out
 
     # ------------------------------------------------------------------ persistence
+    def _params_json(self) -> dict[str, Any]:
+        params = {k: v.item() if isinstance(v, np.generic) else v for k, v in self.get_params(deep=False).items()}
+        ms = self._fitted_measurements() if hasattr(self, "trees_") else check_measurement_names(self.measurements)
+        params["measurements"] = measurements_to_json(ms)
+        return params
+
+    def _fitted_json(self) -> dict[str, Any]:
+        return {"n_features_in": self.n_features_in_, "random_state_used": self.random_state_,
+                "n_iter": [int(i) for i in self.n_iter_]}
+
+    def _state_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        self._check_fitted()
+        arrays: dict[str, np.ndarray] = {
+            f"{prefix}baseline": np.array([t.baseline for t in self.trees_], dtype=np.float64)}
+        for j, t in enumerate(self.trees_):
+            arrays.update(t.to_arrays(f"{prefix}m{j}."))
+        return arrays
+
+    @staticmethod
+    def _layout_json() -> dict[str, Any]:
+        """The manifest entries that name the stored node layout (top level of an archive)."""
+        return {"node_layout": [list(f) for f in NODE_LAYOUT], "layout_checked_with": LAYOUT_CHECKED_WITH}
+
+    @staticmethod
+    def _check_layout(manifest: dict[str, Any], where: str) -> None:
+        layout = manifest.get("node_layout")
+        if not isinstance(layout, list) or [tuple(f) if isinstance(f, list) else f for f in layout] != list(NODE_LAYOUT):
+            raise IncompatibleLayoutError(
+                f"{where} stores trees in node layout {layout!r} (written with "
+                f"{manifest.get('layout_checked_with')!r}); this library reads {[list(f) for f in NODE_LAYOUT]} "
+                f"({LAYOUT_CHECKED_WITH})"
+            )
+        if not isinstance(manifest.get("layout_checked_with"), str):
+            raise DatasetIntegrityError(f"{where}: manifest entry 'layout_checked_with' must be a string")
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the fitted predictor to one pickle-free archive at ``path`` (atomic)."""
         self._check_fitted()
-        params = {k: v.item() if isinstance(v, np.generic) else v for k, v in self.get_params(deep=False).items()}
-        params["measurements"] = measurements_to_json(check_measurement_names(self.measurements))
-        arrays: dict[str, np.ndarray] = {"baseline": np.array([t.baseline for t in self.trees_], dtype=np.float64)}
-        for j, t in enumerate(self.trees_):
-            arrays.update(t.to_arrays(f"m{j}."))
         manifest = {
             "format": BOOSTING_FORMAT, "format_version": BOOSTING_FORMAT_VERSION,
-            "class": type(self).__name__, "params": params,
-            "node_layout": [list(f) for f in NODE_LAYOUT], "layout_checked_with": LAYOUT_CHECKED_WITH,
-            "fitted": {"n_features_in": self.n_features_in_, "random_state_used": self.random_state_,
-                       "n_iter": [int(i) for i in self.n_iter_]},
+            "class": type(self).__name__, "params": self._params_json(), **self._layout_json(),
+            "fitted": self._fitted_json(),
         }
-        return write_archive(path, manifest, arrays)
+        return write_archive(path, manifest, self._state_arrays())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> GradientBoostingAffordancePredictor:
@@ -505,23 +559,21 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
         manifest, arrays = read_archive(path, expected_format=BOOSTING_FORMAT,
                                         supported_versions=[BOOSTING_FORMAT_VERSION])
         where = repr(str(path))
-        layout = manifest.get("node_layout")
-        if not isinstance(layout, list) or [tuple(f) if isinstance(f, list) else f for f in layout] != list(NODE_LAYOUT):
-            raise IncompatibleLayoutError(
-                f"{where} stores trees in node layout {layout!r} (written with "
-                f"{manifest.get('layout_checked_with')!r}); this library reads {[list(f) for f in NODE_LAYOUT]} "
-                f"({LAYOUT_CHECKED_WITH})"
+        cls._check_layout(manifest, where)
+        if manifest.get("class") != cls.__name__:
+            raise DatasetIntegrityError(
+                f"{where}: the manifest's class is {manifest.get('class')!r}, expected {cls.__name__!r} "
+                f"(the class of format {BOOSTING_FORMAT!r})"
             )
         try:
-            return cls._from_archive(manifest, arrays)
+            return cls._from_parts(manifest.get("params"), manifest.get("fitted"), arrays, "", where)
         except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:
             raise DatasetIntegrityError(f"{where}: contents are inconsistent: {exc}") from None
 
     @classmethod
-    def _from_archive(cls, manifest: dict[str, Any], arrays: dict[str, np.ndarray]) -> GradientBoostingAffordancePredictor:
-        if not isinstance(manifest.get("class"), str) or not isinstance(manifest.get("layout_checked_with"), str):
-            raise InvalidInputError("manifest entries 'class' and 'layout_checked_with' must be strings")
-        p = dict(json_dict(manifest.get("params"), "params"))
+    def _from_params_json(cls, params: Any) -> GradientBoostingAffordancePredictor:
+        """An unfitted estimator from :meth:`_params_json`'s output (validated)."""
+        p = dict(json_dict(params, "params"))
         if sorted(p) != sorted(cls._get_param_names()):
             raise InvalidInputError(f"params must name exactly {cls._get_param_names()}, got {sorted(p)}")
         p["measurements"] = list(measurements_from_json(p["measurements"]))
@@ -529,28 +581,45 @@ class GradientBoostingAffordancePredictor(BaseEstimator):
             if isinstance(p[name], bool) or not isinstance(p[name], int | float):
                 raise InvalidInputError(f"params.{name} must be a number, got {p[name]!r}")
         est = cls(**p)
-        ms = est._validate_params()
-        fitted = json_dict(manifest.get("fitted"), "fitted")
+        est._validate_params()
+        return est
+
+    @classmethod
+    def _from_parts(cls, params: Any, fitted: Any, arrays: dict[str, np.ndarray], prefix: str,
+                    where: str) -> GradientBoostingAffordancePredictor:
+        """A fitted estimator from its manifest entries and the arrays under ``prefix``;
+        InvalidInputError for anything malformed or inconsistent."""
+        est = cls._from_params_json(params)
+        ms = check_measurement_names(est.measurements)
+        fitted = json_dict(fitted, "fitted")
         n_features = json_int(fitted.get("n_features_in"), "fitted.n_features_in", minimum=1)
         n_iter = [json_int(i, "fitted.n_iter[]", minimum=0) for i in json_list(fitted.get("n_iter"), "fitted.n_iter")]
         if len(n_iter) != len(ms):
             raise InvalidInputError(f"fitted.n_iter lists {len(n_iter)} measurements, the params {len(ms)}")
-        baseline = arrays.get("baseline")
+        own = {k.removeprefix(prefix): v for k, v in arrays.items() if k.startswith(prefix)}
+        baseline = own.get("baseline")
         if baseline is None or baseline.dtype != np.float64 or baseline.shape != (len(ms),):
-            raise InvalidInputError(f"baseline must be float64 of shape ({len(ms)},)")
+            raise InvalidInputError(f"{prefix}baseline must be float64 of shape ({len(ms)},)")
         known = {"baseline"} | {f"m{j}.{s}" for j in range(len(ms))
                                 for s in ["tree_offsets", *(f"nodes.{f}" for f, _ in NODE_LAYOUT)]}
-        stray = sorted(set(arrays) - known)
+        stray = sorted(f"{prefix}{k}" for k in set(own) - known)
         if stray:
             raise InvalidInputError(f"unexpected arrays {stray}")
         trees = []
         for j, m in enumerate(ms):
-            t = TreeEnsemble.from_arrays(arrays, f"m{j}.", float(baseline[j]))
+            t = TreeEnsemble.from_arrays(own, f"m{j}.", float(baseline[j]))
             t.validate(n_features)
             if not math.isfinite(t.baseline) and not m.is_probability:
                 raise InvalidInputError(f"value measurement {m.name!r} has an infinite baseline")
+            if t.n_trees != n_iter[j]:
+                raise InvalidInputError(f"measurement {m.name!r} has {t.n_trees} trees but fitted.n_iter "
+                                        f"says {n_iter[j]}")
+            if n_iter[j] > int(est.max_iter):
+                raise InvalidInputError(f"measurement {m.name!r} has {n_iter[j]} iterations, more than "
+                                        f"params.max_iter = {est.max_iter}")
             trees.append(t)
         est.trees_ = trees
+        est.measurements_ = ms
         est.n_iter_ = np.asarray(n_iter, dtype=np.int64)
         est.n_features_in_ = n_features
         est.random_state_ = json_int(fitted.get("random_state_used"), "fitted.random_state_used", minimum=0)

@@ -130,6 +130,9 @@ class AffordanceDataset:
         extras: Mapping[str, Any] | None = None,
     ) -> None:
         self.measurements: tuple[Measurement, ...] = check_measurement_names(measurements)
+        for name, value in (("X", X), ("Y", Y)):
+            if np.iscomplexobj(value):
+                raise InvalidInputError(f"{name} must be real, got complex values (dtype {np.asarray(value).dtype})")
         try:
             X_arr = np.array(X, dtype=np.float64)
             Y_arr = np.array(Y, dtype=np.float64)
@@ -185,7 +188,9 @@ class AffordanceDataset:
         return self.Y[:, measurement_index(self.measurements, name)]
 
     def subset(self, idx: Any) -> AffordanceDataset:
-        """Rows ``idx`` (integer indices or a boolean mask of length n) as a new dataset."""
+        """Rows ``idx`` (integer indices in [0, n) or a boolean mask of length n) as a new
+        dataset. Negative indices are refused: counting from the end is rarely meant for row
+        numbers, and a wrong index would select a real row silently."""
         index = np.asarray(idx)
         if index.dtype == bool:
             if index.shape != (len(self),):
@@ -194,8 +199,11 @@ class AffordanceDataset:
         elif index.dtype.kind not in "iu":
             raise InvalidInputError(f"subset index must be integers or a boolean mask, got dtype {index.dtype}")
         index = index.reshape(-1)
-        if index.size and (index.min() < -len(self) or index.max() >= len(self)):
-            raise InvalidInputError(f"subset index out of range for a dataset of {len(self)} rows")
+        if index.size and (index.min() < 0 or index.max() >= len(self)):
+            bad = index[(index < 0) | (index >= len(self))]
+            raise InvalidInputError(f"subset indices out of range: they must be in [0, {len(self)}) for a dataset of "
+                                    f"{len(self)} rows; "
+                                    f"got {bad[:5].tolist()}{' ...' if bad.size > 5 else ''}")
         return AffordanceDataset(
             self.X[index], self.Y[index], self.measurements,
             groups=None if self.groups is None else self.groups[index],
@@ -275,7 +283,8 @@ class AffordanceDataset:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike[str], *, compress: bool = False) -> Path:
-        """Write the dataset to one archive at ``path`` (atomic; see module docstring)."""
+        """Write the dataset to one archive at ``path`` (atomic; see module docstring).
+        ``path`` must be a str or an os.PathLike (InvalidTypeError otherwise)."""
         arrays: dict[str, np.ndarray] = {"X": self.X, "Y": self.Y}
         if self.groups is not None:
             arrays["groups"] = self.groups

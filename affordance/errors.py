@@ -21,6 +21,8 @@ __all__ = [
     "InvalidInputError",
     "InvalidIntentError",
     "InvalidMeasurementError",
+    "InvalidTypeError",
+    "LegacyArchiveWarning",
     "MeasurementMismatchError",
     "NonFiniteError",
     "NotFittedError",
@@ -40,6 +42,12 @@ class AffordanceError(Exception):
 
 class InvalidInputError(AffordanceError, ValueError):
     """An argument has the wrong value, type or shape."""
+
+
+class InvalidTypeError(InvalidInputError, TypeError):
+    """An argument has the wrong type (a path that is ``None`` or a number, ...). Both a
+    ``TypeError``, as Python reports a wrong type, and, as every bad argument here, a
+    ``ValueError``."""
 
 
 class ShapeError(InvalidInputError):
@@ -149,3 +157,9 @@ class RayUnavailableError(AffordanceError, ImportError):
 
 class RayStartError(AffordanceError, RuntimeError):
     """Ray is installed but could not start a local instance or reach the cluster."""
+
+
+class LegacyArchiveWarning(FutureWarning):
+    """An archive written by an earlier version of the library (archive version 1, whose
+    manifest has no digest) was read: its arrays were verified, its manifest only for
+    consistency with them. Loading and saving it again writes the current version."""

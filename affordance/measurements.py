@@ -29,6 +29,18 @@ MeasurementKind = Literal["probability", "value"]
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 
 
+def _one_line(data: dict[str, Any], exc: ValidationError) -> str:
+    """pydantic's multi-line report as one line: which measurement, each bad field and value,
+    and what was expected."""
+    parts = []
+    for err in exc.errors(include_url=False):
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"{loc} = {err.get('input')!r}: {msg}" if loc else msg)
+    who = f"{data['name']!r}" if isinstance(data.get("name"), str) else f"{data!r}"
+    return f"invalid Measurement {who}: " + "; ".join(parts)
+
+
 class Measurement(BaseModel):
     """A named, typed consequence of an action under a policy.
 
@@ -55,7 +67,7 @@ class Measurement(BaseModel):
         try:
             super().__init__(**data)
         except ValidationError as exc:
-            raise InvalidMeasurementError(f"invalid Measurement {data!r}: {exc}") from None
+            raise InvalidMeasurementError(_one_line(data, exc)) from None
 
     @model_validator(mode="after")
     def _validate(self) -> Measurement:

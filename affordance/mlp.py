@@ -15,10 +15,15 @@ Loss, summed over heads, each averaged over the batch:
   ``standardize_values``; otherwise mu = 0, sigma = 1).
 
 Training: Adam, minibatches drawn by a ``torch.Generator`` seeded from ``random_state`` (no
-global seeding), ``max_steps`` steps. With ``early_stopping`` a validation split
-(``validation_fraction``, grouped when ``groups`` are given) is scored every ``eval_every``
-steps; training stops after ``patience`` evaluations without improvement and the best weights
-are restored.
+global seeding). The budget is counted in epochs by default, as scikit-learn's MLP counts it
+(one epoch = ``n_train // batch`` steps, the short tail dropped): at most ``max_epochs`` (200
+when neither ``max_epochs`` nor ``max_steps`` is given), with ``early_stopping`` a validation
+split (``validation_fraction``, grouped when ``groups`` are given) scored once per epoch, and
+training stopped after ``patience`` epochs without improvement, the best weights restored. So
+a small problem costs a few hundred steps and a large one is bounded by its epochs.
+``max_steps`` caps the steps instead (or as well); given alone it is the earlier step budget,
+evaluated every ``eval_every`` (default 200) steps, which fits exactly as before (the paper's
+scale: ``max_steps=10_000`` at ``batch_size=1024``).
 
 Persistence: :meth:`save` writes a pickle-free archive (``.npy`` tensors + JSON manifest with
 parameters, normalisation and SHA-256 checksums, see :mod:`affordance._persist`).
@@ -63,6 +68,11 @@ __all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_de
 
 PREDICTOR_FORMAT = "gam.mlp_affordance_predictor"
 PREDICTOR_FORMAT_VERSION = 1
+DEFAULT_MAX_EPOCHS = 200
+"""The epoch budget when neither ``max_epochs`` nor ``max_steps`` is given (scikit-learn's MLP
+default ``max_iter``)."""
+_STEP_MODE_EVAL_EVERY = 200
+"""``eval_every`` when it is None and only ``max_steps`` is given (the earlier default)."""
 _SMALL_BATCH = 64
 """Inputs of at most this many rows (one filtering decision) are predicted on one torch thread:
 at that size intra-op threads cost more in synchronisation than they save."""
@@ -147,6 +157,33 @@ def _history_from_json(history: Any) -> dict[str, list[float]]:
     return out
 
 
+def _keys(ms: Sequence[Measurement]) -> list[tuple[str, str, tuple[float, float]]]:
+    """What a head's meaning depends on: each measurement's (name, kind, bounds)."""
+    return [(m.name, m.kind, m.resolved_bounds) for m in ms]
+
+
+def _check_normalisation(ms: Sequence[Measurement], mean: np.ndarray, scale: np.ndarray,
+                         standardized: bool, where: str) -> None:
+    """The stored value normalisation must be what fitting these measurements writes: mean 0,
+    scale 1 for a probability head (and for every head without ``standardize_values``), a
+    finite mean and a positive finite scale for a value head. Catches a head whose kind was
+    changed after the fit (DatasetIntegrityError)."""
+    for j, m in enumerate(ms):
+        mu, sd = float(mean[j]), float(scale[j])
+        if m.is_probability or not standardized:
+            if mu != 0.0 or sd != 1.0:
+                why = "a probability head" if m.is_probability else "a head fitted without standardize_values"
+                raise DatasetIntegrityError(
+                    f"{where}value normalisation of {m.name!r} is (mean {mu}, scale {sd}), but {why} "
+                    "stores (0, 1): the measurement's kind does not match the fitted head"
+                )
+        elif not (math.isfinite(mu) and math.isfinite(sd) and sd > 0):
+            raise DatasetIntegrityError(
+                f"{where}value normalisation of {m.name!r} is (mean {mu}, scale {sd}); a value head "
+                "needs a finite mean and a positive finite scale"
+            )
+
+
 class MLPAffordancePredictor(BaseEstimator):
     """The MAP network as a scikit-learn style estimator with one head per measurement.
 
@@ -155,13 +192,18 @@ class MLPAffordancePredictor(BaseEstimator):
         hidden_sizes: widths of the ReLU layers.
         learning_rate: Adam step size.
         batch_size: minibatch size (capped at the number of training rows).
-        max_steps: number of Adam steps (the paper: 10_000 at batch 1024).
+        max_steps: at most this many Adam steps, or None (the paper: 10_000 at batch 1024).
+            Given without ``max_epochs``, it alone is the budget (the earlier behaviour).
+        max_epochs: at most this many epochs (passes over the training rows), or None. When
+            both are None the budget is 200 epochs (:data:`DEFAULT_MAX_EPOCHS`); when both are
+            given, whichever ends first.
         weight_decay: Adam L2 weight decay.
         validation_fraction: fraction of rows held out to score early stopping (0 disables).
         early_stopping: stop after ``patience`` evaluations without a better validation loss
             and restore the best weights. Needs ``validation_fraction > 0``.
-        patience: evaluations without improvement before stopping.
-        eval_every: steps between evaluations (history entries).
+        patience: evaluations without improvement before stopping (epochs, by default).
+        eval_every: steps between evaluations (history entries), or None: once per epoch, or
+            every 200 steps when only ``max_steps`` is given (the earlier default).
         value_loss_beta: the smooth-L1 beta (transition from quadratic to linear), in
             standardised units when ``standardize_values``.
         standardize_values: fit value heads on (y - mean) / std of the training targets.
@@ -173,7 +215,9 @@ class MLPAffordancePredictor(BaseEstimator):
         device: torch device string: "cpu", "cuda", "cuda:<index>" or "mps" (checked at fit).
         verbose: print the losses at each evaluation.
 
-    Fitted attributes: ``n_features_in_``, ``model_``, ``history_`` (dict of lists ``step``,
+    Fitted attributes: ``n_features_in_``, ``measurements_`` (the measurements fitted; a
+    ``set_params`` that changes their names, kinds or bounds makes ``predict`` ask for a new
+    fit), ``model_``, ``history_`` (dict of lists ``step``,
     ``train_loss``, ``val_loss``), ``best_step_``, ``n_steps_``, ``value_mean_``,
     ``value_scale_`` (m,), ``random_state_``, ``fit_seconds_`` (whole fit) and
     ``train_seconds_`` (the optimisation loop alone).
@@ -187,12 +231,13 @@ class MLPAffordancePredictor(BaseEstimator):
         hidden_sizes: Sequence[int] = (512, 512, 256),
         learning_rate: float = 1e-3,
         batch_size: int = 1024,
-        max_steps: int = 10_000,
+        max_steps: int | None = None,
+        max_epochs: int | None = None,
         weight_decay: float = 0.0,
         validation_fraction: float = 0.1,
         early_stopping: bool = True,
         patience: int = 10,
-        eval_every: int = 200,
+        eval_every: int | None = None,
         value_loss_beta: float = 1.0,
         standardize_values: bool = True,
         n_threads: int | None = None,
@@ -205,6 +250,7 @@ class MLPAffordancePredictor(BaseEstimator):
         self.learning_rate = learning_rate
         self.batch_size = batch_size
         self.max_steps = max_steps
+        self.max_epochs = max_epochs
         self.weight_decay = weight_decay
         self.validation_fraction = validation_fraction
         self.early_stopping = early_stopping
@@ -226,8 +272,13 @@ class MLPAffordancePredictor(BaseEstimator):
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < minimum:
                 raise InvalidInputError(f"{name} must be an integer >= {minimum}, got {v!r}")
 
-        for name in ("batch_size", "max_steps", "patience", "eval_every"):
+        for name in ("batch_size", "patience"):
             positive_int(name)
+        for name in ("max_steps", "max_epochs", "eval_every"):
+            if getattr(self, name) is not None:
+                if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int | np.integer) \
+                        or getattr(self, name) < 1:
+                    raise InvalidInputError(f"{name} must be an integer >= 1 or None, got {getattr(self, name)!r}")
         if not self.hidden_sizes or any(
             isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1 for h in self.hidden_sizes
         ):
@@ -347,6 +398,7 @@ class MLPAffordancePredictor(BaseEstimator):
 
         n_tr = x_tr.shape[0]
         bs = min(int(self.batch_size), n_tr)
+        total, every = self._budget(n_tr // bs)
         history: dict[str, list[float]] = {"step": [], "train_loss": [], "val_loss": []}
         best_val, best_step, best_state, bad_evals = math.inf, 0, None, 0
         running = torch.zeros((), device=dev)  # summed train loss since the last evaluation (no sync)
@@ -355,7 +407,7 @@ class MLPAffordancePredictor(BaseEstimator):
         pos = 0
         step = 0
         t_loop = time.perf_counter()
-        for step in range(1, int(self.max_steps) + 1):
+        for step in range(1, total + 1):
             if pos + bs > n_tr:  # new epoch; the short tail is dropped (BatchNorm needs > 1 row)
                 perm = torch.randperm(n_tr, generator=gen).to(dev)
                 pos = 0
@@ -368,7 +420,7 @@ class MLPAffordancePredictor(BaseEstimator):
             opt.step()
             running += loss.detach()
             count += 1
-            if step % int(self.eval_every) == 0 or step == int(self.max_steps):
+            if step % every == 0 or step == total:
                 train_loss = float(running) / count
                 running.zero_()
                 count = 0
@@ -397,6 +449,7 @@ class MLPAffordancePredictor(BaseEstimator):
             best_step = step
         net.eval()
         self.model_ = net
+        self.measurements_ = ms
         self.n_features_in_ = int(X.shape[1])
         self.history_ = history
         self.best_step_ = int(best_step)
@@ -406,6 +459,22 @@ class MLPAffordancePredictor(BaseEstimator):
         self.random_state_ = seed
         self.fit_seconds_ = time.perf_counter() - t0
         self.train_seconds_ = train_seconds
+
+    def _budget(self, steps_per_epoch: int) -> tuple[int, int]:
+        """(total steps, steps between evaluations) for epochs of ``steps_per_epoch`` steps."""
+        per_epoch = max(1, int(steps_per_epoch))
+        caps = []
+        if self.max_steps is not None:
+            caps.append(int(self.max_steps))
+        if self.max_epochs is not None or self.max_steps is None:
+            epochs = DEFAULT_MAX_EPOCHS if self.max_epochs is None else int(self.max_epochs)
+            caps.append(epochs * per_epoch)
+        step_mode = self.max_steps is not None and self.max_epochs is None
+        if self.eval_every is not None:
+            every = int(self.eval_every)
+        else:
+            every = _STEP_MODE_EVAL_EVERY if step_mode else per_epoch
+        return min(caps), every
 
     def _network(self, n_features: int, n_outputs: int) -> Any:
         """The untrained network for ``n_features`` inputs and ``n_outputs`` heads (subclasses
@@ -421,12 +490,24 @@ class MLPAffordancePredictor(BaseEstimator):
                 f"this {type(self).__name__} is not fitted yet; call fit(X, Y) before predict"
             )
 
+    def _fitted_measurements(self) -> tuple[Measurement, ...]:
+        """The measurements, once checked to be those the model was fitted for (by name, kind
+        and bounds; units and descriptions may change). NotFittedError if a ``set_params``
+        changed them since: the heads would be read under the wrong names."""
+        self._check_fitted()
+        ms = check_measurement_names(self.measurements)
+        if ms != self.measurements_ and _keys(ms) != _keys(self.measurements_):
+            raise NotFittedError(
+                f"this {type(self).__name__} was fitted for measurements {_keys(self.measurements_)} "
+                f"but its measurements are now {_keys(ms)} (changed by set_params?); call fit again"
+            )
+        return ms
+
     def predict(self, X: Any) -> np.ndarray:
         """Predicted consequences ``(n, m)`` float64: probabilities for probability heads,
         values in the measurement's units for value heads."""
-        self._check_fitted()
+        ms = self._fitted_measurements()
         Xa = check_features(X, self.n_features_in_, dtype=np.float32)
-        ms = check_measurement_names(self.measurements)
         is_prob = np.array([mm.is_probability for mm in ms])
         if check_device(self.device).type == "cpu":
             z = self._cpu_forward(Xa)
@@ -513,7 +594,9 @@ class MLPAffordancePredictor(BaseEstimator):
     def _params_json(self) -> dict[str, Any]:
         # numpy scalars (np.float32(1e-3) is a valid learning rate) as the Python numbers JSON holds
         params = {k: v.item() if isinstance(v, np.generic) else v for k, v in self.get_params(deep=False).items()}
-        params["measurements"] = measurements_to_json(check_measurement_names(self.measurements))
+        fitted = hasattr(self, "model_")  # an ensemble's base is unfitted
+        ms = self._fitted_measurements() if fitted else check_measurement_names(self.measurements)
+        params["measurements"] = measurements_to_json(ms)
         params["hidden_sizes"] = [int(h) for h in self.hidden_sizes]
         return params
 
@@ -537,6 +620,7 @@ class MLPAffordancePredictor(BaseEstimator):
     def _from_params_json(cls, params: Any) -> MLPAffordancePredictor:
         """An unfitted estimator from :meth:`_params_json`'s output (validated)."""
         p = dict(json_dict(params, "params"))
+        p.setdefault("max_epochs", None)  # files written before it existed: None is what they meant
         if sorted(p) != sorted(cls._get_param_names()):  # a missing one would load a default silently
             raise InvalidInputError(f"params must name exactly {cls._get_param_names()}, got {sorted(p)}")
         p["measurements"] = list(measurements_from_json(p.get("measurements")))
@@ -567,6 +651,7 @@ class MLPAffordancePredictor(BaseEstimator):
             raise DatasetIntegrityError(f"{where}: stored weights do not fit the network: {exc}") from None
         net.to(check_device(est.device)).eval()
         est.model_ = net
+        est.measurements_ = ms
         est.n_features_in_ = n_features
         est.best_step_ = json_int(fitted.get("best_step"), "fitted.best_step", minimum=0)
         est.n_steps_ = json_int(fitted.get("n_steps"), "fitted.n_steps", minimum=0)
@@ -576,6 +661,8 @@ class MLPAffordancePredictor(BaseEstimator):
         for name, a in (("value_mean", mean), ("value_scale", scale)):
             if a is None or a.dtype != np.float64 or a.shape != (len(ms),):
                 raise DatasetIntegrityError(f"{where}: {prefix}{name} must be float64 of shape ({len(ms)},)")
+        assert mean is not None and scale is not None  # checked just above
+        _check_normalisation(ms, mean, scale, bool(est.standardize_values), f"{where}: {prefix}")
         est.value_mean_ = np.array(mean)
         est.value_scale_ = np.array(scale)
         return est
@@ -594,8 +681,11 @@ class MLPAffordancePredictor(BaseEstimator):
         manifest, arrays = read_archive(path, expected_format=cls._FORMAT,
                                         supported_versions=[PREDICTOR_FORMAT_VERSION])
         where = repr(str(path))
-        if not isinstance(manifest.get("class"), str):
-            raise DatasetIntegrityError(f"{where}: manifest entry 'class' must name the saved class")
+        if manifest.get("class") != cls.__name__:
+            raise DatasetIntegrityError(
+                f"{where}: the manifest's class is {manifest.get('class')!r}, expected {cls.__name__!r} "
+                f"(the class of format {cls._FORMAT!r})"
+            )
         try:
             return cls._from_parts(manifest["params"], manifest["fitted"], arrays, "", where)
         except (KeyError, TypeError, InvalidInputError, MeasurementMismatchError) as exc:

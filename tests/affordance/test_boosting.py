@@ -15,6 +15,7 @@ from sklearn.metrics import roc_auc_score
 from threadpoolctl import threadpool_limits
 
 from affordance import GradientBoostingAffordancePredictor
+from affordance.archive import manifest_digest
 from affordance.boosting import IncompatibleLayoutError, TreeEnsemble
 from affordance.checks import check_predictor
 from affordance.data import AffordanceDataset
@@ -149,6 +150,7 @@ def test_archive_of_another_layout_is_refused(
     manifest = json.loads(entries["manifest.json"])
     manifest["node_layout"][2] = ["feature_idx", "<i4"]
     manifest["layout_checked_with"] = "scikit-learn 9.9"
+    manifest["manifest_sha256"] = manifest_digest(manifest)  # as that other version would write it
     entries["manifest.json"] = json.dumps(manifest).encode()
     with zipfile.ZipFile(path, "w") as zf:
         for n, b in entries.items():
@@ -183,6 +185,7 @@ def test_damaged_tree_arrays_are_refused(tmp_path: Path, fitted: tuple[GradientB
     entries["m0.nodes.left.npy"] = buf.getvalue()
     manifest = json.loads(entries["manifest.json"])
     manifest["arrays"]["m0.nodes.left"]["sha256"] = sha256_hex(buf.getvalue())
+    manifest["manifest_sha256"] = manifest_digest(manifest)
     entries["manifest.json"] = json.dumps(manifest).encode()
     with zipfile.ZipFile(path, "w") as zf:
         for n, b in entries.items():
@@ -282,7 +285,8 @@ def test_truncated_equals_a_shorter_fit_and_rollout_rates_skip_weights() -> None
         cut = full.truncated(it)
         np.testing.assert_array_equal(cut.predict(X), short.predict(X))
         assert list(cut.n_iter_) == list(short.n_iter_)
-    assert full.truncated(1000).predict(X).tolist() == full.predict(X).tolist()
+    with pytest.raises(InvalidInputError, match=r"truncated\(1000\): the model has only 40 boosting iterations"):
+        full.truncated(1000)  # a 1000-iteration model it is not
     # rates k/3 are fitted on the rollout rows themselves: the plain classifier on the
     # expanded data, no sample weights
     from affordance.boosting import _positive_and_negative

@@ -9,17 +9,26 @@ the ensemble, the gradient-boosting predictor) a small archive is saved once, th
 - junk appended or prepended;
 - the manifest hand-edited: every node replaced by a value of another JSON type, every
   object key removed, plus the structural edits seen in the field (``"arrays"`` not an
-  object, a measurement that is a string, bounds of length 3, ``history: null``).
+  object, a measurement that is a string, bounds of length 3, ``history: null``);
+- the manifest edited so that it stays well typed but says something else (measurements
+  swapped or renamed, a value head turned into a probability, bounds changed, the class
+  renamed, ``metadata.policy`` changed): the manifest digest refuses every edit.
+
+Each manifest edit is also made to a file of archive version 1 (the digest keys removed, as
+files written before the digest have them): the loaders' own type and consistency checks
+must still refuse what they can see, with a LegacyArchiveWarning for the old file.
 
 The oracle: ``load`` raises an :class:`~affordance.errors.AffordanceError`, or returns an
 object equal to the saved one (same arrays, parameters, fitted state and predictions). The
-free-form ``metadata`` of a dataset is not edited (any JSON is valid there).
+free-form ``metadata`` of a dataset is not edited node by node (any JSON is valid there; the
+digest covers it, tested by the ``metadata.policy`` edit).
 """
 
 from __future__ import annotations
 
 import io
 import json
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -32,14 +41,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from affordance.data import AffordanceDataset
-from affordance.errors import AffordanceError
+from affordance.errors import AffordanceError, DatasetIntegrityError, LegacyArchiveWarning
 from affordance.measurements import Measurement
 
 MS = [Measurement("success", kind="probability"),
       Measurement("ngom", kind="value", unit="m", bounds=(0.0, 10.0))]
 _RNG = np.random.default_rng(0)
 X = _RNG.normal(size=(16, 3))
-Y = np.column_stack([_RNG.random(16), _RNG.random(16)])
+Y = np.column_stack([_RNG.random(16), 10 * _RNG.random(16)])  # ngom spans its bounds (0, 10)
 
 
 @dataclass(frozen=True)
@@ -188,11 +197,13 @@ def kinds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Kind]:
 def check_damaged(kind: Kind, data: bytes, where: Path) -> str:
     """Write ``data``, load it: "error" (own error), "same" (identical) or "differs" (loaded
     without an error but not what was saved: a failure for every caller); a foreign error
-    fails the test."""
+    fails the test. A LegacyArchiveWarning (a version-1 file) is expected, not an error."""
     path = where / "damaged"
     path.write_bytes(data)
     try:
-        back = kind.load(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LegacyArchiveWarning)
+            back = kind.load(path)
     except AffordanceError:
         return "error"
     except Exception as exc:  # a foreign error escaped: the bug this file is about
@@ -338,9 +349,29 @@ def _valid_alternative(path: Path_, new: Any) -> bool:
     """Values of another JSON type the format allows at ``path`` (they load what they say)."""
     if path[-1] in ("bounds",) or (len(path) > 2 and path[-3] == "history"):
         return new is None  # default bounds; a NaN loss
-    if path[-1] in ("random_state", "n_threads", "max_leaf_nodes", "max_depth"):  # int or None
+    if path[-1] in ("random_state", "n_threads", "max_leaf_nodes", "max_depth", "max_steps", "max_epochs",
+                    "eval_every"):  # int or None
         return new is None or (isinstance(new, int) and not isinstance(new, bool) and new >= 0)
     return False
+
+
+_ARCHIVE_KEYS = ("archive_version", "manifest_sha256")
+
+
+def _as_version_1(doc: Any) -> Any:
+    """A manifest as the library wrote it before the digest: no archive keys; no
+    ``max_epochs`` among a network's params; no ``class``/``base_class`` in an ensemble's."""
+    doc = json.loads(json.dumps(doc))
+    for key in _ARCHIVE_KEYS:
+        doc.pop(key, None)
+    if doc.get("format") == "gam.ensemble_affordance_predictor":
+        doc.pop("class")
+        doc.pop("base_class")
+        for params in [doc["base_params"], *(m["params"] for m in doc["members"])]:
+            params.pop("max_epochs")
+    elif isinstance(doc.get("params"), dict):
+        doc["params"].pop("max_epochs", None)
+    return doc
 
 
 def manifest_edits(blob: bytes) -> Iterator[tuple[str, Any]]:
@@ -361,10 +392,15 @@ def manifest_edits(blob: bytes) -> Iterator[tuple[str, Any]]:
             yield f"del {path}", _delete(doc, path)
 
 
+@pytest.mark.parametrize("version", [2, 1])
 @pytest.mark.parametrize("name", KIND_NAMES)
-def test_every_wrong_type_in_the_manifest_is_an_own_error(name: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+def test_every_wrong_type_in_the_manifest_is_an_own_error(name: str, version: int, kinds: dict[str, Kind],
+                                                          tmp_path: Path) -> None:
+    """Version 2 (the digest refuses every edit) and version 1 (no digest: the loaders' own
+    checks must refuse every wrong type and every missing key)."""
     kind = kinds[name]
-    outcomes = {what: check_damaged(kind, _rezip(kind.blob, doc), tmp_path) for what, doc in manifest_edits(kind.blob)}
+    blob = kind.blob if version == 2 else _rezip(kind.blob, _as_version_1(_manifest(kind.blob)))
+    outcomes = {what: check_damaged(kind, _rezip(blob, doc), tmp_path) for what, doc in manifest_edits(blob)}
     assert len(outcomes) > 50
     # Every edit here changes a value's type or removes a key: none may load silently.
     silent = sorted(f"{what}: {v}" for what, v in outcomes.items() if v != "error")
@@ -416,3 +452,138 @@ def test_the_oracle_accepts_an_undamaged_file(kinds: dict[str, Kind], tmp_path: 
     for kind in kinds.values():
         assert check_damaged(kind, kind.blob, tmp_path) == "same"
         assert check_damaged(kind, _rezip(kind.blob, _manifest(kind.blob)), tmp_path) == "same"
+
+
+# ---------------------------------------------------------------------------- edits that keep the types
+
+
+def _measurement_lists(doc: Any) -> list[list[Any]]:
+    """Every list of measurements in a manifest (an ensemble has one per member and the base)."""
+    return [node for path, node in _nodes(doc) if path[-1] == "measurements"]
+
+
+def _edit_measurements(doc: Any, change: Callable[[list[Any]], None]) -> Any:
+    doc = json.loads(json.dumps(doc))
+    for ms in _measurement_lists(doc):
+        change(ms)
+    return doc
+
+
+def _swap(ms: list[Any]) -> None:
+    ms[0], ms[1] = ms[1], ms[0]
+
+
+def _rename(ms: list[Any]) -> None:
+    ms[0]["name"] = "renamed"
+
+
+def _to_probability(ms: list[Any]) -> None:  # ngom, a value head, declared a probability
+    ms[1]["kind"], ms[1]["bounds"] = "probability", [0.0, 1.0]
+
+
+def _narrower_bounds(ms: list[Any]) -> None:
+    ms[1]["bounds"] = [0.0, 5.0]
+
+
+def _duplicate(ms: list[Any]) -> None:
+    ms[1]["name"] = ms[0]["name"]
+
+
+_OTHER_CLASS = {"MLPAffordancePredictor": "ConvAffordancePredictor",
+                "ConvAffordancePredictor": "MLPAffordancePredictor",
+                "GradientBoostingAffordancePredictor": "MLPAffordancePredictor"}
+
+
+def semantic_edit(doc: Any, edit: str) -> Any | None:
+    """The manifest with one well-typed field changed, or None if the archive has no such field."""
+    if edit in ("swap", "rename", "to_probability", "narrower_bounds", "duplicate"):
+        change = {"swap": _swap, "rename": _rename, "to_probability": _to_probability,
+                  "narrower_bounds": _narrower_bounds, "duplicate": _duplicate}[edit]
+        return _edit_measurements(doc, change)
+    if edit == "class":
+        key = "base_class" if "base_class" in doc else "class"
+        if key not in doc:
+            return None
+        return _set(doc, (key,), _OTHER_CLASS[doc[key]])
+    assert edit == "metadata_policy"
+    if "metadata" not in doc:
+        return None
+    return _set(doc, ("metadata", "policy"), "CM")
+
+
+SEMANTIC_EDITS = ["swap", "rename", "to_probability", "narrower_bounds", "duplicate", "class", "metadata_policy"]
+_NETWORKS = {"mlp", "conv", "ensemble", "load_predictor"}
+_DATASETS = {"dataset(compress=False)", "dataset(compress=True)"}
+CAUGHT_WITHOUT_DIGEST: dict[str, set[str]] = {
+    # what the loaders' consistency checks see in a version-1 file, where no digest helps:
+    "swap": _NETWORKS | _DATASETS,  # a probability head's stored scale (0, 1) / Y beyond [0, 1]
+    "to_probability": _NETWORKS | _DATASETS,  # a value head's normalisation / Y beyond [0, 1]
+    "narrower_bounds": _DATASETS,  # Y beyond the new bounds
+    "duplicate": set(KIND_NAMES),  # names must be unique
+    "class": {"mlp", "conv", "boosting", "load_predictor"},  # the class recorded must be the one loading
+}
+
+
+def _has_field(name: str, edit: str) -> bool:
+    """Whether the archive kind has the field the edit changes (only datasets have metadata,
+    only predictors a class)."""
+    if edit == "metadata_policy":
+        return name in _DATASETS
+    return edit != "class" or name not in _DATASETS
+
+
+@pytest.mark.parametrize(("name", "edit"), [(n, e) for n in KIND_NAMES for e in SEMANTIC_EDITS if _has_field(n, e)])
+def test_a_well_typed_manifest_edit_is_refused(name: str, edit: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    """Issue 21 item 6: measurements swapped or renamed, a value head made a probability, bounds
+    changed, the class renamed, a labels file's policy changed: each loaded and predicted wrong
+    values before the manifest was covered by the digest; now each raises, naming the digest."""
+    kind = kinds[name]
+    doc = semantic_edit(_manifest(kind.blob), edit)
+    assert doc is not None
+    path = tmp_path / "edited"
+    path.write_bytes(_rezip(kind.blob, doc))
+    with pytest.raises(DatasetIntegrityError, match="does not match its manifest_sha256"):
+        kind.load(path)
+
+
+@pytest.mark.parametrize(("name", "edit"), [(n, e) for e in SEMANTIC_EDITS for n in sorted(CAUGHT_WITHOUT_DIGEST.get(e, ()))])
+def test_a_version_1_file_is_checked_for_consistency(name: str, edit: str, kinds: dict[str, Kind],
+                                                     tmp_path: Path) -> None:
+    """Without a digest (files written before it), the edits the arrays contradict still raise;
+    the others (a rename, a policy, a value head's bounds) only the digest sees, as
+    affordance/archive.py says."""
+    kind = kinds[name]
+    doc = semantic_edit(_as_version_1(_manifest(kind.blob)), edit)
+    assert doc is not None
+    assert check_damaged(kind, _rezip(kind.blob, doc), tmp_path) == "error"
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+def test_a_version_1_file_loads_with_a_warning(name: str, kinds: dict[str, Kind], tmp_path: Path) -> None:
+    """Files users already have (archive version 1) load as saved, with a LegacyArchiveWarning
+    naming the file; saving them again writes version 2."""
+    kind = kinds[name]
+    path = tmp_path / "old"
+    path.write_bytes(_rezip(kind.blob, _as_version_1(_manifest(kind.blob))))
+    with pytest.warns(LegacyArchiveWarning, match=r"old'? was written by an earlier version"):
+        back = kind.load(path)
+    assert kind.same(back)
+    resaved = back.save(tmp_path / "new")
+    assert _manifest(resaved.read_bytes())["archive_version"] == 2
+
+
+def test_the_digest_ignores_formatting(kinds: dict[str, Kind], tmp_path: Path) -> None:
+    """Re-indenting the manifest (another JSON writer, a pretty-printer) keeps it valid: the
+    digest is of the values. Changing a number's spelling to another value does not."""
+    kind = kinds["mlp"]
+    with zipfile.ZipFile(io.BytesIO(kind.blob)) as zf:
+        entries = {i.filename: zf.read(i) for i in zf.infolist()}
+    doc = json.loads(entries["manifest.json"])
+    for text, outcome in ((json.dumps(doc, indent=7), "same"),
+                          (json.dumps(doc, separators=(",", ":")), "same"),
+                          (json.dumps(_set(doc, ("params", "learning_rate"), 0.0010000001)), "error")):
+        out = io.BytesIO()
+        with zipfile.ZipFile(out, "w") as zw:
+            for k, v in entries.items():
+                zw.writestr(k, text.encode() if k == "manifest.json" else v)
+        assert check_damaged(kind, out.getvalue(), tmp_path) == outcome

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from affordance.archive import manifest_digest
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     DatasetError,
@@ -202,10 +203,12 @@ def test_wrong_version_and_format(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         manifest = json.loads(zf.read("manifest.json"))
     manifest["format_version"] = 99
+    manifest["manifest_sha256"] = manifest_digest(manifest)  # a file a newer version wrote
     _rewrite(path, {"manifest.json": json.dumps(manifest).encode()})
     with pytest.raises(DatasetError, match="format_version 99"):
         AffordanceDataset.load(path)
     manifest["format_version"], manifest["format"] = 1, "something.else"
+    manifest["manifest_sha256"] = manifest_digest(manifest)
     _rewrite(path, {"manifest.json": json.dumps(manifest).encode()})
     with pytest.raises(DatasetError, match=r"something\.else"):
         AffordanceDataset.load(path)
@@ -216,6 +219,7 @@ def test_inconsistent_shapes_detected(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         manifest = json.loads(zf.read("manifest.json"))
     manifest["n_rows"] = 41
+    manifest["manifest_sha256"] = manifest_digest(manifest)  # the semantic check, past the digest
     _rewrite(path, {"manifest.json": json.dumps(manifest).encode()})
     with pytest.raises(DatasetIntegrityError, match="manifest says"):
         AffordanceDataset.load(path)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
+from affordance.archive import manifest_digest
 from affordance.data import AffordanceDataset
 from affordance.errors import (
     DatasetIntegrityError,
@@ -80,7 +81,8 @@ def test_protocol_and_fitted_attributes(fitted: tuple[MLPAffordancePredictor, np
 def test_sklearn_conventions() -> None:
     est = MLPAffordancePredictor(MS, hidden_sizes=(8,), random_state=3)
     params = est.get_params()
-    assert params["hidden_sizes"] == (8,) and params["random_state"] == 3 and params["max_steps"] == 10_000
+    assert params["hidden_sizes"] == (8,) and params["random_state"] == 3 and params["max_steps"] is None \
+        and params["max_epochs"] is None
     c = clone(est)
     assert c.get_params()["hidden_sizes"] == (8,) and not hasattr(c, "model_")
     c.set_params(learning_rate=0.01)
@@ -156,6 +158,7 @@ def test_load_detects_tampering(tmp_path: Path, fitted: tuple[MLPAffordancePredi
         entries = {n: zf.read(n) for n in zf.namelist()}
     manifest = json.loads(entries["manifest.json"])
     manifest["arrays"]["state.heads.bias"]["sha256"] = "0" * 64
+    manifest["manifest_sha256"] = manifest_digest(manifest)  # an editor who restates the digest
     entries["manifest.json"] = json.dumps(manifest).encode()
     with zipfile.ZipFile(path, "w") as zf:
         for n, b in entries.items():
@@ -305,3 +308,122 @@ def test_load_predictor_reads_every_predictor_format(tmp_path: Path) -> None:
         load_predictor(data)
     with pytest.raises(DatasetError, match="no such file"):
         load_predictor(tmp_path / "missing.npz")
+
+
+# ---------------------------------------------------------------------------- ensembles of any member
+
+
+@pytest.mark.parametrize("member", ["mlp", "conv", "boosting"])
+def test_ensemble_of_any_predictor_round_trips(member: str, tmp_path: Path) -> None:
+    """Issue 23 item 4: an ensemble of ConvAffordancePredictor saved but did not load ("params
+    must name exactly"); every member class now round-trips, predictions bit for bit."""
+    from affordance import (
+        ConvAffordancePredictor,
+        GradientBoostingAffordancePredictor,
+        load_predictor,
+    )
+
+    X, Y, _, _ = synthetic(120, 8)
+    base = {"mlp": lambda: MLPAffordancePredictor(MS, hidden_sizes=(4,), max_steps=6, batch_size=32, eval_every=3),
+            "conv": lambda: ConvAffordancePredictor(MS, image_shape=(2, 2), channels=(2,), hidden_sizes=(4,),
+                                                    max_steps=6, batch_size=32, eval_every=3),
+            "boosting": lambda: GradientBoostingAffordancePredictor(MS, max_iter=4, min_samples_leaf=5,
+                                                                    n_threads=1)}[member]()
+    ens = EnsembleAffordancePredictor(base, n_members=2, bootstrap=True, random_state=1).fit(X, Y)
+    path = ens.save(tmp_path / "ens")
+    for back in (EnsembleAffordancePredictor.load(path), load_predictor(path)):
+        assert isinstance(back, EnsembleAffordancePredictor) and type(back.base) is type(base)
+        assert all(type(m) is type(base) for m in back.members_)
+        np.testing.assert_array_equal(back.predict_samples(X), ens.predict_samples(X))
+        assert back.member_seeds_ == ens.member_seeds_
+
+
+def test_ensemble_refuses_a_member_class_it_could_not_load(tmp_path: Path) -> None:
+    class MyMLP(MLPAffordancePredictor):
+        pass
+
+    X, Y, _, _ = synthetic(60, 9)
+    ens = EnsembleAffordancePredictor(MyMLP(MS, hidden_sizes=(2,), max_steps=2, batch_size=16), n_members=2,
+                                      random_state=0).fit(X, Y)  # fitting a subclass is fine
+    with pytest.raises(InvalidInputError, match="cannot save an ensemble of MyMLP"):
+        ens.save(tmp_path / "ens")
+    with pytest.raises(InvalidInputError, match="base must be one of"):
+        EnsembleAffordancePredictor(object(), n_members=2).fit(X, Y)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------- the training budget
+
+# Predictions of fits with explicit step budgets, recorded with the code before the epoch budget
+# (commit d1398e0) on this data: the hook domain's construction (map_training.fit_map: explicit
+# max_steps, no early stopping, eval_every = steps) and an explicit step budget with early
+# stopping. The same arguments must give the same model (bitwise here; a tolerance far below the
+# effect of one Adam step leaves room for another CPU's float rounding).
+_GOLDEN_DOMAIN = [[0.5102222518687132, 0.7049493100440342], [0.4770033336385828, 0.8376589271243461],
+                  [0.5285561223059525, 0.7377155956193625], [0.49209379836165906, 0.7691522717884491],
+                  [0.495792098504319, 0.7360547401586218]]
+_GOLDEN_EARLY_STOPPING = [[0.7060029035683125, 0.782883357713302], [0.28720286866733824, 1.1456596428400903],
+                          [0.8206046123884018, 0.8388156807734762], [0.5723218268179692, 0.9515044296274828],
+                          [0.42075232588436373, 0.7204577464184341]]
+
+
+def _golden_data() -> tuple[list[Measurement], np.ndarray, np.ndarray, np.ndarray]:
+    ms = [Measurement("success", kind="probability"), Measurement("cost", kind="value", bounds=(0.0, 5.0))]
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(200, 6))
+    Y = np.column_stack([rng.random(200) < 1 / (1 + np.exp(-X[:, 0])), np.clip(np.abs(X[:, 1]), 0, 5)])
+    return ms, X, Y, rng.normal(size=(5, 6))
+
+
+def test_explicit_step_budgets_fit_as_before() -> None:
+    ms, X, Y, Xq = _golden_data()
+    domain = MLPAffordancePredictor(
+        measurements=ms, hidden_sizes=(16, 16), learning_rate=1e-3, batch_size=32, max_steps=40, weight_decay=0.0,
+        validation_fraction=0.0, early_stopping=False, eval_every=40, n_threads=1, random_state=3).fit(X, Y)
+    assert domain.n_steps_ == 40
+    np.testing.assert_allclose(domain.predict(Xq), _GOLDEN_DOMAIN, rtol=1e-6, atol=1e-7)
+    es = MLPAffordancePredictor(ms, hidden_sizes=(16,), batch_size=16, max_steps=300, eval_every=5, patience=3,
+                                validation_fraction=0.2, n_threads=1, random_state=4).fit(X, Y)
+    assert (es.n_steps_, es.best_step_) == (300, 295)
+    np.testing.assert_allclose(es.predict(Xq), _GOLDEN_EARLY_STOPPING, rtol=1e-6, atol=1e-7)
+
+
+def test_the_default_budget_is_in_epochs() -> None:
+    """Issue 22 item 10: by default the budget is 200 epochs with early stopping evaluated once
+    per epoch (patience 10 epochs), not 10,000 steps whatever the data size."""
+    ms, X, Y, _ = _golden_data()
+    est = MLPAffordancePredictor(ms, hidden_sizes=(8,), batch_size=60, n_threads=1, random_state=0).fit(X, Y)
+    per_epoch = 180 // 60  # 180 training rows after the 10 % validation split
+    steps = est.history_["step"]
+    assert steps[:3] == [3.0, 6.0, 9.0] and all(s % per_epoch == 0 for s in steps)
+    assert est.n_steps_ <= 200 * per_epoch
+    if est.n_steps_ < 200 * per_epoch:  # stopped early: 10 epochs without a better validation loss
+        assert est.n_steps_ - est.best_step_ == 10 * per_epoch
+    capped = MLPAffordancePredictor(ms, hidden_sizes=(8,), batch_size=60, max_epochs=4, early_stopping=False,
+                                    n_threads=1, random_state=0).fit(X, Y)
+    assert capped.n_steps_ == 4 * per_epoch and capped.history_["step"] == [3.0, 6.0, 9.0, 12.0]
+    both = MLPAffordancePredictor(ms, hidden_sizes=(8,), batch_size=60, max_epochs=4, max_steps=5,
+                                  early_stopping=False, n_threads=1, random_state=0).fit(X, Y)
+    assert both.n_steps_ == 5  # whichever ends first
+    with pytest.raises(InvalidInputError, match="max_epochs must be an integer >= 1 or None, got 0"):
+        MLPAffordancePredictor(ms, max_epochs=0).fit(X, Y)
+
+
+def test_a_file_without_max_epochs_loads_as_a_step_budget(tmp_path: Path) -> None:
+    """Predictors saved before ``max_epochs`` existed had a step budget: they load with None."""
+    ms, X, Y, Xq = _golden_data()
+    est = MLPAffordancePredictor(ms, hidden_sizes=(4,), max_steps=5, n_threads=1, random_state=0).fit(X, Y)
+    path = est.save(tmp_path / "p")
+    with zipfile.ZipFile(path) as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    manifest = json.loads(entries["manifest.json"])
+    del manifest["params"]["max_epochs"], manifest["archive_version"], manifest["manifest_sha256"]
+    entries["manifest.json"] = json.dumps(manifest).encode()
+    with zipfile.ZipFile(path, "w") as zf:
+        for n, b in entries.items():
+            zf.writestr(n, b)
+    from affordance.errors import LegacyArchiveWarning
+
+    with pytest.warns(LegacyArchiveWarning):
+        back = MLPAffordancePredictor.load(path)
+    assert back.max_epochs is None and back.max_steps == 5
+    np.testing.assert_array_equal(back.predict(Xq), est.predict(Xq))
