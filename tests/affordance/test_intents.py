@@ -13,6 +13,8 @@ from typing import Any, Literal
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from intent_fakes import PAPER_MS, IdentityPredictor, ShiftedSamplesPredictor
 from pydantic import ValidationError
 
@@ -552,3 +554,30 @@ def test_a_user_subclass_reports_bad_arguments_as_invalid_intent_errors() -> Non
         Band(name="steps", low="x")
     with pytest.raises(InvalidIntentError, match=r"Intent is the base class: instantiate a subclass"):
         Intent()
+
+
+# -- relative intents against their definitions, on random states --------------------------------
+
+_VALUES = st.lists(st.integers(0, 20).map(lambda i: i / 20), min_size=1, max_size=12)  # ties are common
+
+
+@settings(max_examples=80, deadline=None)
+@given(values=_VALUES, labels=st.lists(st.integers(0, 3), min_size=12, max_size=12),
+       k=st.integers(1, 5), delta=st.integers(0, 10).map(lambda i: i / 20), sense=st.sampled_from(["max", "min"]))
+def test_relative_intents_match_their_definitions(values: list[float], labels: list[int], k: int, delta: float,
+                                                  sense: str) -> None:
+    y = np.asarray(values)
+    groups = np.asarray(labels[: y.size])
+    Y = np.stack([y, np.zeros_like(y), np.zeros_like(y)], axis=1)
+    near = NearBest("success", delta, sense=sense).distance(Y, COST_MS, groups=groups)
+    top = TopK("success", k, sense=sense).distance(Y, COST_MS, groups=groups)
+    sign = 1.0 if sense == "max" else -1.0
+    for i in range(y.size):
+        mine = sign * y[groups == groups[i]]  # this state's candidates, larger is better
+        best, me = mine.max(), sign * y[i]
+        assert near[i] == pytest.approx(max(best - delta - me, 0.0), abs=1e-12)
+        kth = np.sort(mine)[::-1][min(k, mine.size) - 1]
+        assert top[i] == pytest.approx(max(kth - me, 0.0), abs=1e-12)
+        assert (top[i] == 0.0) == (np.sum(mine > me) < k)  # in the top k: fewer than k are better
+    for g in np.unique(groups):  # every state keeps its best candidate
+        assert np.any(near[groups == g] == 0.0) and np.any(top[groups == g] == 0.0)
