@@ -11,7 +11,8 @@ whose consequence could not be measured is left out of the dataset, not stored a
 
 On disk a dataset is one pickle-free archive (see :mod:`affordance._persist`): a zip holding
 ``X.npy``, ``Y.npy``, optionally ``groups.npy`` and ``extras.<name>.npy``, and ``manifest.json``
-with the format version, the measurement definitions, the metadata and a SHA-256 per array.
+with the format version, the measurement definitions, the metadata, a SHA-256 per array and
+the manifest's own digest (:mod:`affordance.archive` says exactly what is checked).
 """
 
 from __future__ import annotations

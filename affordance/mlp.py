@@ -26,7 +26,9 @@ evaluated every ``eval_every`` (default 200) steps, which fits exactly as before
 scale: ``max_steps=10_000`` at ``batch_size=1024``).
 
 Persistence: :meth:`save` writes a pickle-free archive (``.npy`` tensors + JSON manifest with
-parameters, normalisation and SHA-256 checksums, see :mod:`affordance._persist`).
+parameters, normalisation, SHA-256 checksums and the manifest's digest, see
+:mod:`affordance.archive`); :meth:`load` also checks the recorded class and that each head's
+stored normalisation fits its measurement's kind.
 """
 
 from __future__ import annotations
