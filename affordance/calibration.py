@@ -366,9 +366,10 @@ def choose_threshold(
         thresholds: the grid, fixed before looking at outcomes. Default
             (:func:`quantile_thresholds`): ``n_thresholds`` score quantiles, the scores at which
             1/n_thresholds, 2/n_thresholds, ... of the held-out rows are accepted, so each step of
-            the sequence adds about n / n_thresholds rows. (A dense fixed grid, e.g. 1,001 points
-            over [0, 1], adds a row or two per step near the target, and the first dip of the
-            bound ends the sequence: it accepted 66 rows where 100 points accepted 553.)
+            the sequence adds about n / n_thresholds rows, and the grid depends on the scores'
+            ranks only (scores crowded into a narrow band get as many steps). A dense fixed grid,
+            e.g. 1,001 points over [0, 1], may add a row or two per step near the target, where
+            the first dip of the bound ends the sequence.
         n_thresholds: size of the default quantile grid (ignored with ``thresholds``).
         min_accepted: the sequence starts at the first grid threshold (in testing order)
             accepting at least this many held-out rows (a few rows cannot pass the bound, and a
