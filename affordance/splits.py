@@ -16,7 +16,8 @@ dataset grown later keeps every earlier group on its side. The fractions are fra
 
 **Random** (:func:`random_group_split`): groups are visited in a random order drawn from the
 seed and moved to the held-out side until it holds at least ``round(fraction * n)`` rows; each
-side keeps at least one group. This is the early-stopping split of
+side keeps at least one group (:func:`nested_group_subsets` takes the same kind of random
+order for a learning curve's nested training sets). This is the early-stopping split of
 :class:`~affordance.MLPAffordancePredictor` and
 :class:`~affordance.GradientBoostingAffordancePredictor` and the one behind
 :meth:`AffordanceDataset.train_test_split <affordance.AffordanceDataset.train_test_split>`.
@@ -39,7 +40,8 @@ from affordance._validation import check_int, check_real, is_integer
 from affordance.data import AffordanceDataset, _as_groups
 from affordance.errors import InvalidInputError
 
-__all__ = ["group_assignment", "group_kfold", "group_split", "hash_uniform", "random_group_split"]
+__all__ = ["group_assignment", "group_kfold", "group_split", "hash_uniform", "nested_group_subsets",
+           "random_group_split"]
 
 _HASH_PREFIX = "gam-split"  # changing it moves every group of every saved split: never
 
@@ -180,13 +182,40 @@ def random_group_split(n: int, fraction: float, groups: Any, seed: int | np.rand
     if n_groups < 2:
         raise InvalidInputError(f"a grouped split needs at least 2 groups, the data have {n_groups}")
     order = np.random.default_rng(seed).permutation(n_groups)
-    want = max(1, round(fraction * n))
-    n_held = int(np.searchsorted(np.cumsum(sizes[order]), want) + 1)  # groups until `want` rows
-    n_held = min(max(n_held, 1), n_groups - 1)
+    n_held = min(max(_groups_until(sizes[order], max(1, round(fraction * n))), 1), n_groups - 1)
     is_held = np.zeros(n_groups, dtype=np.int64)
     is_held[order[:n_held]] = 1
     rest, held = _rows_of_parts(is_held[codes], 2)
     return rest, held
+
+
+def _groups_until(sizes_in_order: np.ndarray, rows: int) -> int:
+    """How many groups, taken in this order, first hold at least ``rows`` rows (one more than
+    there are when all of them hold fewer)."""
+    return int(np.searchsorted(np.cumsum(sizes_in_order), rows) + 1)
+
+
+def nested_group_subsets(n: int, sizes: Sequence[int], groups: Any, seed: int | np.random.Generator
+                         ) -> dict[int, np.ndarray]:
+    """Sorted row indices of nested training subsets by group, for a learning curve.
+
+    The groups are put in one random order (from ``seed``); the subset of size ``s`` is the
+    first groups of that order until they hold at least ``s`` rows, so every subset contains the
+    smaller ones and no group is split. A size needing more rows than there are is left out of
+    the returned ``{size: rows}``.
+    """
+    n = check_int(n, "n", minimum=0)
+    g = None if groups is None else _labels(groups)
+    if g is not None and g.shape[0] != n:
+        raise InvalidInputError(f"groups must have shape ({n},), got {g.shape}")
+    _, codes, counts = _group_codes(g, n)
+    order = np.random.default_rng(seed).permutation(counts.shape[0])
+    out: dict[int, np.ndarray] = {}
+    for size in sizes:
+        k = _groups_until(counts[order], check_int(size, "size", minimum=1))
+        if k <= order.shape[0]:
+            out[int(size)] = np.flatnonzero(np.isin(codes, order[:k]))
+    return out
 
 
 def group_kfold(n: int, k: int, groups: Any, seed: int | np.random.Generator

@@ -20,6 +20,7 @@ from affordance.splits import (
     group_kfold,
     group_split,
     hash_uniform,
+    nested_group_subsets,
     random_group_split,
 )
 
@@ -203,3 +204,25 @@ def test_group_kfold_equals_the_dataset_method_recorded_before_the_move() -> Non
     assert digest(arrays) == RECORDED_KFOLD
     with pytest.raises(InvalidInputError, match=r"group_kfold\(k=3\) needs at least 3 groups, the data have 2"):
         group_kfold(4, 3, np.array([0, 0, 1, 1]), 0)
+
+
+# ------------------------------------------------------------------ nested subsets (learning curves)
+RECORDED_NESTED = "dbff821b4bae42be015a895fb88b1958fdb582bdd4f4536a135efe9513363951"
+
+
+def test_nested_subsets_equal_the_scale_studys_recorded_before_the_move() -> None:
+    rng = np.random.default_rng(11)
+    arrays = []
+    for n in (5, 40, 300):
+        for seed in (0, 3, 12):
+            groups = rng.integers(0, max(2, n // 3), size=n) * 7 + 100
+            sizes = (1, 5, 10, 50, 10_000, n)
+            subsets = nested_group_subsets(n, sizes, groups, np.random.default_rng(np.random.SeedSequence([seed, 0])))
+            assert 10_000 not in subsets and n in subsets and len(subsets[n]) == n
+            previous: set[int] = set()
+            for size, rows in subsets.items():  # nested, whole groups, at least `size` rows
+                assert len(rows) >= size and previous <= set(rows.tolist())
+                assert set(np.flatnonzero(np.isin(groups, groups[rows])).tolist()) == set(rows.tolist())
+                previous = set(rows.tolist())
+                arrays.append(rows.astype(np.int64))
+    assert digest(arrays) == RECORDED_NESTED

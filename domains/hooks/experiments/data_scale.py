@@ -49,6 +49,7 @@ from affordance.atomic import write_json_atomic, write_text_atomic
 from affordance.execution import ExecutorOptions
 from affordance.model_selection import KindLoss
 from affordance.policies import is_deterministic
+from affordance.splits import nested_group_subsets
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import RolloutJob, label_policy, load_tags
@@ -76,16 +77,11 @@ _CONV_MIN_SCENES = 4
 
 
 def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> dict[int, AffordanceDataset]:
-    scenes = np.unique(np.asarray(train.groups))
-    order = np.random.default_rng(np.random.SeedSequence([seed, 0])).permutation(scenes)
-    counts = np.array([(np.asarray(train.groups) == s).sum() for s in order])
-    out = {}
-    for n in sizes:
-        k = int(np.searchsorted(np.cumsum(counts), n) + 1)
-        if k > order.size:
-            continue  # not enough train TAGs for this size
-        out[int(n)] = train.subset(np.isin(np.asarray(train.groups), order[:k]))
-    return out
+    """The nested train sets by scene (the core's :func:`~affordance.splits.nested_group_subsets`);
+    a size beyond the train TAGs is left out."""
+    rows = nested_group_subsets(len(train), sizes, train.groups,
+                                np.random.default_rng(np.random.SeedSequence([seed, 0])))
+    return {n: train.subset(r) for n, r in rows.items()}
 
 
 def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceDataset, intents: Sequence[str],
