@@ -587,3 +587,28 @@ def test_the_digest_ignores_formatting(kinds: dict[str, Kind], tmp_path: Path) -
             for k, v in entries.items():
                 zw.writestr(k, text.encode() if k == "manifest.json" else v)
         assert check_damaged(kind, out.getvalue(), tmp_path) == outcome
+
+
+# ---------------------------------------------------------------------------- files users already have
+
+V1 = Path(__file__).resolve().parent / "data" / "archive-v1"
+
+
+@pytest.mark.parametrize("name", ["mlp", "conv", "gb", "ens"])
+def test_predictors_written_before_the_digest_load_and_predict_as_then(name: str) -> None:
+    """Files written by commit d1398e0 (archive version 1, data/archive-v1/make_v1_archives.py)
+    load with a LegacyArchiveWarning and predict exactly what that code predicted."""
+    from affordance import load_predictor
+
+    X_old = np.load(V1 / "X.npy")
+    with pytest.warns(LegacyArchiveWarning, match=r"archive version 1, no manifest digest"):
+        pred = load_predictor(V1 / f"{name}.npz")
+    with np.load(V1 / "predictions.npz") as expected:
+        np.testing.assert_array_equal(pred.predict(X_old), expected[name])
+
+
+def test_a_dataset_written_before_the_digest_loads() -> None:
+    with pytest.warns(LegacyArchiveWarning):
+        ds = AffordanceDataset.load(V1 / "ds.npz")
+    assert len(ds) == 40 and ds.measurement_names == ["success", "ngom"] and ds.metadata == {"policy": "SLM"}
+    np.testing.assert_array_equal(ds.X, np.load(V1 / "X.npy"))
