@@ -6,7 +6,7 @@ imports the command line once for the whole table) in a temporary working folder
 ``runs/``; the oracle, for every case: a non-zero exit, exactly one line on stderr, no
 traceback, the line saying what the case expects it to say, and nothing created, changed or
 deleted in the working folder outside the case's run folder (``writes``; most cases may write
-nothing at all). A few cases also run through the real ``gam`` entry point, and every float
+nothing at all; a folder's ``.lock`` file, the lock's own record, is not counted). A few cases also run through the real ``gam`` entry point, and every float
 field of every configuration model is checked to refuse NaN and infinity.
 
 The ``why`` of a case names the item of issue 21's Why list it reproduces ("" for the cases
@@ -29,6 +29,7 @@ from typing import Any
 
 import pytest
 
+from affordance.locking import LOCK_NAME
 from tests.hooks.tiny_run import tiny_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -72,20 +73,26 @@ CASES: list[Case] = [
     Case("run-config-unknown-field", (*RUN, "--config", "c.json"), ("bogus", "unknown field"),
          files=(("c.json", b'{"bogus": 1}'),)),
     Case("run-folder-config-list", (*RUN, "--name", "r"), ("config.json", "JSON list", "delete"),
-         files=(("runs/r/config.json", b"[]"),), writes="runs/r", why="4: a JSON list as the folder's config.json"),
+         files=(("runs/r/config.json", b"[]"),), why="4: a JSON list as the folder's config.json"),
     Case("run-folder-config-null", (*RUN, "--name", "r"), ("JSON null", "delete"),
-         files=(("runs/r/config.json", b"null"),), writes="runs/r", why="4: null as the folder's config.json"),
+         files=(("runs/r/config.json", b"null"),), why="4: null as the folder's config.json"),
     Case("run-status-list", ON_R, ("status.json", "delete it"), files=(("runs/r/status.json", b"[]"),),
-         run_folder=True, writes="runs/r", why="4: a status.json that is a list"),
+         run_folder=True, why="4: a status.json that is a list"),
     Case("run-status-string", ON_R, ("status.json", "delete it"), files=(("runs/r/status.json", b'"done"'),),
-         run_folder=True, writes="runs/r", why="4: a status.json that is a string"),
+         run_folder=True, why="4: a status.json that is a string"),
     Case("run-status-stage-string", ON_R, ("status.json", "'collect'", "delete it"),
-         files=(("runs/r/status.json", b'{"collect": "done"}'),), run_folder=True, writes="runs/r",
+         files=(("runs/r/status.json", b'{"collect": "done"}'),), run_folder=True,
          why='4: a status.json {"collect": "done"}'),
     Case("run-status-not-json", ON_R, ("status.json", "delete it"), files=(("runs/r/status.json", b"{"),),
-         run_folder=True, writes="runs/r"),
-    Case("run-folder-in-use", ON_R, ("in use by process", "on host"), run_folder=True, writes="runs/r",
+         run_folder=True),
+    Case("run-folder-in-use", ON_R, ("in use by process", "on host"), run_folder=True,
          why="2: a second process on a run folder in use"),
+    Case("run-force-stage-without-inputs-keeps-the-tags", (*ON_R, "--seed", "4", "--force", "--stages", "label"),
+         ("needs stage 'collect'",), run_folder=True,
+         files=(("runs/r/status.json", _json({"collect": {"fingerprint": tiny_config(name="r").fingerprint("collect"),
+                                                           "seconds": 1.0, "finished": 0.0}})),
+                ("runs/r/tags/shard.npz", b"kept")),
+         why="5: values checked before --force deletes anything"),
     # -- gam run: numbers ----------------------------------------------------------------------
     Case("run-grasps-zero", (*RUN, "--grasps", "0"), ("grasps = 0", ">= 1")),
     Case("run-grasps-negative", (*RUN, "--grasps", "-5"), ("grasps = -5",)),
@@ -219,6 +226,8 @@ def _snapshot(root: Path) -> dict[str, tuple[Any, ...]]:
         for d in dirnames:
             out[os.path.relpath(os.path.join(dirpath, d), root)] = ("dir",)
         for f in filenames:
+            if f == LOCK_NAME:
+                continue
             p = os.path.join(dirpath, f)
             out[os.path.relpath(p, root)] = ("file", hashlib.sha256(Path(p).read_bytes()).hexdigest())
     return out

@@ -36,6 +36,7 @@ from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, executor_for
+from affordance.locking import FolderLock
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
 
@@ -86,12 +87,23 @@ class RunFolder:
         return self.labels / f"{policy}.npz"
 
     def read_status(self) -> dict[str, Any]:
+        """``status.json``: per finished stage a record with its ``fingerprint``; {} when absent.
+        A file that is not such a record raises :class:`RunError` saying to delete it."""
         if not self.status.exists():
             return {}
+        hint = "delete it to rerun every stage"
         try:
-            return dict(json.loads(self.status.read_text()))
-        except (OSError, json.JSONDecodeError) as err:
-            raise RunError(f"cannot read {str(self.status)!r}: {err}; delete it to rerun every stage") from err
+            data = json.loads(self.status.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:  # ValueError: not JSON, not UTF-8
+            raise RunError(f"cannot read {str(self.status)!r}: {err}; {hint}") from err
+        if not isinstance(data, dict):
+            raise RunError(f"{str(self.status)!r} holds a JSON {type(data).__name__}, expected an object of "
+                           f"stage records; {hint}")
+        for stage, record in data.items():
+            if not (isinstance(record, dict) and isinstance(record.get("fingerprint"), str)):
+                raise RunError(f"{str(self.status)!r}: stage {stage!r} has the record {record!r}, expected an "
+                               f"object with a \"fingerprint\" string; {hint}")
+        return data
 
 
 @dataclass
@@ -105,10 +117,34 @@ class RunSummary:
     table: str = ""
 
 
+def _check_inputs(folder: RunFolder, config: RunConfig, wanted: Sequence[str]) -> None:
+    """Every stage of ``wanted`` that is not finished with this configuration has its inputs:
+    each upstream stage runs in this call too or is finished with this configuration (also
+    checked as each stage starts; here before anything is deleted or written)."""
+    status = folder.read_status()  # a damaged status.json is reported before the folder is touched
+    for stage in (s for s in STAGES if s in wanted):
+        if status.get(stage, {}).get("fingerprint") == config.fingerprint(stage):
+            continue  # finished: skipped if its outputs still validate
+        for up in STAGES[:STAGES.index(stage)]:
+            if up not in wanted and status.get(up, {}).get("fingerprint") != config.fingerprint(up):
+                raise RunError(f"stage {stage!r} needs stage {up!r} of this configuration first; "
+                               f"run with --stages {up},{stage} (or all stages)")
+
+
 def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
+    """Check ``config`` against the folder's ``config.json`` (with ``force``: delete the TAGs a
+    changed collection invalidates) and write it when it differs: a finished run whose
+    configuration is unchanged is not written to, so it reopens from a read-only copy."""
     folder.root.mkdir(parents=True, exist_ok=True)
+    new = config.model_dump(mode="json")
     if folder.config.exists():
-        old = RunConfig.load(folder.config)
+        try:
+            old = RunConfig.load(folder.config)
+        except HookDomainError as err:
+            raise RunError(f"the run folder's configuration cannot be used: {err}; delete "
+                           f"{str(folder.config)!r} to start the folder over") from None
+        if old.model_dump(mode="json") == new and json.loads(folder.config.read_text(encoding="utf-8")) == new:
+            return  # nothing changed: leave the file (and a read-only folder) alone
         if old.comparable() != config.comparable():
             if not force:
                 a, b = old.comparable(), config.comparable()
@@ -272,6 +308,15 @@ def run_pipeline(
         raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
     workers = executor_for(workers)  # a count of local processes, or the executor (Ray)
     folder = RunFolder(Path(runs_dir) / config.name)
+    # one process per run folder: a second is refused before it deletes or writes anything
+    with FolderLock(folder.root, notice=log):
+        return _run_stages(folder, config, wanted, redo, workers, force, progress, log)
+
+
+def _run_stages(folder: RunFolder, config: RunConfig, wanted: Sequence[str], redo: Sequence[str],
+                workers: ExecutorOptions, force: bool, progress: bool, log: Callable[[str], None]) -> RunSummary:
+    """:func:`run_pipeline`'s work, with the run folder's lock held."""
+    _check_inputs(folder, config, wanted)  # before _prepare deletes or writes anything
     _prepare(folder, config, force)
     summary = RunSummary(folder, config)
     for stage in (s for s in STAGES if s in wanted):
