@@ -263,27 +263,31 @@ def default_candidates(measurements: Sequence[Measurement], n_rows: int, seed: i
     """The MLP and gradient boosting, sized for ``n_rows`` training rows, seeded by ``seed``.
 
     * ``"mlp"``: :class:`~affordance.MLPAffordancePredictor` with two ReLU layers of 64, batch
-      up to 256, weight decay 1e-4, trained 10, 30 and 100 epochs (each between 50 and 10,000
-      steps), no internal hold-out (the validation rows choose the length);
+      ``n_rows / 10`` within [16, 256], weight decay 1e-4, trained 10, 30 and 100 epochs (at most
+      10,000 steps; settings the cap makes equal are tried once), no internal hold-out (the
+      validation rows choose the length);
     * ``"gb"``: :class:`~affordance.GradientBoostingAffordancePredictor`, learning rate 0.1,
-      25, 50, 100 and 200 iterations read from one fit of 200, no early stopping.
+      25, 50, 100 and 200 iterations read from one fit of 200, no early stopping, leaves of at
+      least ``min(20, n_rows / 10)`` rows.
     """
     from affordance.boosting import GradientBoostingAffordancePredictor
     from affordance.mlp import MLPAffordancePredictor
 
     n_rows = check_int(n_rows, "n_rows", minimum=2)
     seed = check_int(seed, "seed", minimum=0)
-    batch = min(256, n_rows)
-    per_epoch = max(1, n_rows // batch)  # the MLP drops each epoch's short tail
-    steps = sorted({min(10_000, max(50, e * per_epoch)) for e in (10, 30, 100)})
+    batch, max_steps = min(256, max(16, n_rows // 10)), 10_000
+    per_epoch = max(1, n_rows // min(batch, n_rows))  # the MLP drops each epoch's short tail
+    epochs: dict[int, int] = {}  # steps -> the fewest epochs that train that many
+    for e in (10, 30, 100):
+        epochs.setdefault(min(max_steps, e * per_epoch), e)
     mlp = MLPAffordancePredictor(measurements=measurements, hidden_sizes=(64, 64), batch_size=batch,
-                                 weight_decay=1e-4, validation_fraction=0.0, early_stopping=False,
-                                 random_state=seed)
+                                 max_steps=max_steps, weight_decay=1e-4, validation_fraction=0.0,
+                                 early_stopping=False, random_state=seed)
     gb = GradientBoostingAffordancePredictor(measurements=measurements, learning_rate=0.1, max_iter=200,
                                              min_samples_leaf=min(20, max(1, n_rows // 10)),
                                              early_stopping=False, random_state=seed)
     return [
-        Candidate("mlp", mlp, tuple({"max_steps": s, "eval_every": s} for s in steps)),
+        Candidate("mlp", mlp, tuple({"max_epochs": e} for e in epochs.values())),
         Candidate("gb", gb, tuple({"max_iter": i} for i in (25, 50, 100, 200)), truncate="max_iter"),
     ]
 

@@ -91,17 +91,21 @@ def test_select_learner_default_candidates_pick_the_lower_validation_loss() -> N
     loss = KindLoss.fitted_to(train)
     const = np.tile([train.column("success").mean(), np.median(train.column("cost"))], (len(test), 1))
     assert loss(test, chosen.predictor.predict(test.X)) < 0.8 * loss(test, const)
-    again = select_learner(train, val, seed=3)
-    np.testing.assert_array_equal(again.predictor.predict(test.X), chosen.predictor.predict(test.X))
+    again = fit_candidate(default_candidates(MS, len(train), seed=3)[1], train, val)  # seeded: the same fit
+    np.testing.assert_array_equal(again.predictor.predict(test.X), chosen.fits["gb"].predictor.predict(test.X))
 
 
 def test_default_candidates_are_sized_by_the_data() -> None:
     mlp, gb = default_candidates(MS, n_rows=5_000, seed=7)
-    assert [g["max_steps"] for g in mlp.grid] == [190, 570, 1900]  # 10, 30, 100 epochs of 19 batches
+    assert [g["max_epochs"] for g in mlp.grid] == [10, 30, 100]  # 190, 570, 1900 steps of 256 rows
     assert mlp.estimator.random_state == 7 and mlp.estimator.batch_size == 256
+    assert mlp.estimator.max_steps == 10_000 and not mlp.estimator.early_stopping
     assert gb.truncate == "max_iter" and [g["max_iter"] for g in gb.grid] == [25, 50, 100, 200]
-    small, _ = default_candidates(MS, n_rows=40)
-    assert [g["max_steps"] for g in small.grid] == [50, 100]  # at least 50 steps
+    assert gb.estimator.random_state == 7 and gb.estimator.min_samples_leaf == 20
+    small, small_gb = default_candidates(MS, n_rows=40)
+    assert small.estimator.batch_size == 16 and small_gb.estimator.min_samples_leaf == 4
+    huge, _ = default_candidates(MS, n_rows=2_000_000)  # every epoch count hits the step cap: one fit
+    assert [g["max_epochs"] for g in huge.grid] == [10]
 
 
 def test_predictions_are_read_by_name_and_groups_reach_the_fit() -> None:
