@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from affordance.errors import InvalidIntentError
-from affordance.intents.base import Box, Number
+from affordance.intents.base import Box, DistanceMetric, Number
 from affordance.intents.sets import SingleMeasurementIntent
 from affordance.measurements import Measurement, measurement_index
 
@@ -105,6 +105,14 @@ class MatchesDistribution(SingleMeasurementIntent):
     @property
     def has_boxes(self) -> bool:
         return False
+
+    def check_metric(self, metric: DistanceMetric | None) -> None:
+        kind = getattr(metric, "kind", None)
+        if metric is None or kind in ("set_distance", "violation_probability"):
+            raise InvalidIntentError(
+                f"{self!r} names a target distribution, which {metric!r} cannot measure (it needs a "
+                "desired set); measure it with TotalVariation or Wasserstein1"
+            )
 
     @property
     def interval(self) -> tuple[float, float]:

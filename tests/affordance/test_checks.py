@@ -200,7 +200,8 @@ def test_user_defined_intent_passes_top_level_checks() -> None:
         (AtLeast("success", 0.5), [NaNMetric()], r"^intent distance_finite: NaNMetric"),
         (StrictSatisfied("success", 0.5), None, r"^intent satisfied_matches_distance: .*satisfied\(epsilon=[0-9.]+\) differs from distance <= "),
         (NonMonotone("success", 0.5), None, r"^intent satisfied_matches_distance|^intent satisfied_monotone_in_epsilon"),
-        (MatchesDistribution("success", bernoulli=0.5), [SetDistance()], r"^intent distance_computes: SetDistance.* raised InvalidIntentError"),
+        (MatchesDistribution("success", bernoulli=0.5), [SetDistance()],
+         r"^intent accepts_metric: InvalidIntentError: .*names a target distribution, which SetDistance.* cannot measure"),
     ],
 )
 def test_check_intent_fails(intent: Any, metrics: list[Metric] | None, match: str) -> None:
