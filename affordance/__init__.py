@@ -34,7 +34,9 @@ __all__ = [
     "RandomPolicy",
     "RolloutSimulator",
     "estimate_consequences",
+    "group_split",
     "load_predictor",
+    "select_learner",
 ]
 __version__ = "0.1.0"
 
@@ -44,6 +46,8 @@ if TYPE_CHECKING:
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.filters.intent_filter import IntentFilter
     from affordance.mlp import MLPAffordancePredictor
+    from affordance.model_selection import select_learner
+    from affordance.splits import group_split
 
 # Names loaded on first use (public name -> module), so `import affordance` and
 # `import affordance.intents` stay light: the concrete predictors need torch or scikit-learn's
@@ -56,6 +60,9 @@ _LAZY = {
     "GradientBoostingAffordancePredictor": "affordance.boosting",
     # filtering
     "IntentFilter": "affordance.filters.intent_filter",
+    # splits by group and learner selection on grouped validation
+    "group_split": "affordance.splits",
+    "select_learner": "affordance.model_selection",
     # decision rules (affordance.selection) and evaluation (affordance.evaluation, `evaluate`):
     # add their public names here, in __all__ and under TYPE_CHECKING above.
 }

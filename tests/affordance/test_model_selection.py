@@ -177,3 +177,11 @@ def test_candidates_and_inputs_are_checked() -> None:
         select_learner(train, val, [Candidate("n", narrow)])
     with pytest.raises(InvalidInputError, match="the validation rows are empty"):
         select_learner(train, val.subset(np.zeros(0, dtype=int)), [Candidate("a", est)])
+
+
+def test_the_package_exports_the_workflow_names() -> None:
+    import affordance
+    from affordance.splits import group_split as direct_split
+
+    assert affordance.select_learner is select_learner and affordance.group_split is direct_split
+    assert {"select_learner", "group_split"} <= set(affordance.__all__) & set(dir(affordance))
