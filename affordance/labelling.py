@@ -149,7 +149,7 @@ class RolloutChunkTask:
     extras: tuple[str, ...]
 
     def setup(self) -> Any:
-        from affordance.consequences import RolloutSimulator
+        from affordance.rollouts import RolloutSimulator
 
         sim = self.simulator
         if not isinstance(sim, RolloutSimulator):
@@ -163,7 +163,7 @@ class RolloutChunkTask:
         """``item`` = (row ids, states, actions) runs rollouts 0..R-1 of each row; a fourth and
         fifth entry (first rollout, count) per row run rollouts first..first+count-1 instead
         (:func:`add_rollouts`)."""
-        from affordance.consequences import _check_extras, _check_outcome, _run_episode
+        from affordance.rollouts import check_extras, check_outcome, run_episode
 
         ids, states, actions = item[:3]
         k, m, e = len(ids), len(self.measurements), len(self.extras)
@@ -174,10 +174,10 @@ class RolloutChunkTask:
             for r in range(int(first[i]), int(first[i]) + int(count[i])):
                 rng = np.random.default_rng(np.random.SeedSequence(self.root, spawn_key=(int(ids[i]), r)))
                 where = f"row {int(ids[i])}, rollout {r}"
-                outcome = _run_episode(simulator, self.policy, states[i], actions[i], rng, self.max_policy_steps,
+                outcome = run_episode(simulator, self.policy, states[i], actions[i], rng, self.max_policy_steps,
                                        where)
-                o = _check_outcome(outcome, self.measurements, where)
-                total_extra[i] += _check_extras(outcome, list(self.extras), where)
+                o = check_outcome(outcome, self.measurements, where)
+                total_extra[i] += check_extras(outcome, list(self.extras), where)
                 total[i] += o
                 total_sq[i] += o * o
         return total, total_sq, total_extra
@@ -258,7 +258,7 @@ def run_chunked(task: RolloutChunkTask, X: np.ndarray, states: Sequence[Any], ac
 
 def resolve_simulator(simulator: Any) -> Callable[[], Any] | Any:
     """``simulator`` as the task takes it (an instance or a zero-argument factory)."""
-    from affordance.consequences import RolloutSimulator
+    from affordance.rollouts import RolloutSimulator
 
     if isinstance(simulator, RolloutSimulator) or callable(simulator):
         return simulator
@@ -322,8 +322,8 @@ def add_rollouts(dataset: AffordanceDataset, simulator: Any, policy: Any, states
     rollouts continue its streams (``SeedSequence(seed, spawn_key=(i, r))`` for r = R_i, R_i + 1,
     ...), so a row brought from 4 to 8 rollouts holds what 8 rollouts from the start would give
     (up to rounding in the sums). ``extras["n_rollouts"]`` records each row's count."""
-    from affordance.consequences import as_policy
     from affordance.execution import executor_for, imap
+    from affordance.rollouts import as_policy
 
     pol = as_policy(policy)
     if len(states) != len(dataset) or len(actions) != len(dataset):
