@@ -229,7 +229,7 @@ class Evaluation:
         """A markdown table: success, paired difference, coverage, discards and every measurement."""
         c = f"{100 * self.confidence:g} %"
         lines = [
-            f"| {self.n_states} held-out states x {len(self.seeds)} seeds | rule | unfiltered | rule - unfiltered ({c}, "
+            f"| {self.n_states} held-out states x {len(self.seeds)} seed{'s' if len(self.seeds) > 1 else ''} | rule | unfiltered | rule - unfiltered ({c}, "
             f"cluster bootstrap over {self.n_groups} groups) |",
             "|---|---|---|---|",
             f"| success `{self.success}` ({c}, Clopper-Pearson) | {self.rule_success} | {self.unfiltered_success} "
@@ -278,15 +278,16 @@ class Evaluation:
             ax.set_ylabel(f"realised {self.success}")
             ax.set_xlim(0, 1)
         elif kind == "reliability":
+            if not np.isfinite(ep.p_unfiltered).any():
+                raise InvalidInputError("reliability needs predicted success (evaluate(..., predictor=...) or "
+                                        "a rule scored by a predictor)")
             for name, p, y, mask in (("rule", ep.p_rule, ep.rule[:, j], ep.acted),
                                      ("unfiltered", ep.p_unfiltered, ep.unfiltered[:, j], np.ones_like(ep.acted))):
                 keep = mask & np.isfinite(p)
-                if not keep.any():
-                    raise InvalidInputError("reliability needs predicted success (evaluate(..., predictor=...) or "
-                                            "a rule scored by a predictor)")
-                rc = reliability_curve(y[keep], p[keep], n_bins=10)
-                filled = rc.counts > 0
-                ax.plot(rc.mean_predicted[filled], rc.observed_rate[filled], "o-", label=name)
+                if keep.any():  # a rule that never acted has no points
+                    rc = reliability_curve(y[keep], p[keep], n_bins=10)
+                    filled = rc.counts > 0
+                    ax.plot(rc.mean_predicted[filled], rc.observed_rate[filled], "o-", label=f"{name} ({keep.sum()})")
             ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
             ax.set_xlabel(f"predicted {self.success}")
             ax.set_ylabel(f"realised {self.success}")

@@ -1,27 +1,67 @@
-"""docs/tutorial.md is executed block by block; its claims are checked on the numbers it prints."""
+"""docs/tutorial.md and docs/tutorial-continuous.md are executed block by block; their claims are
+checked on what the code computed, and each user program stays within 40 lines."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
-import numpy as np
+import pytest
 
-TUTORIAL = Path(__file__).resolve().parents[2] / "docs" / "tutorial.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+PROBLEM = "# The problem's own"  # first line of the blocks that hold the problem's own policy and measurement
+MAX_USER_LINES = 40
 
 
-def test_tutorial_runs_and_filter_beats_baseline_on_held_out_maps() -> None:
-    blocks = re.findall(r"```python\n(.*?)```", TUTORIAL.read_text(), flags=re.S)
-    assert len(blocks) == 5
-    ns: dict[str, object] = {"__name__": "tutorial"}
-    exec(compile("\n".join(blocks), str(TUTORIAL), "exec"), ns)
-    results = ns["results"]
-    assert isinstance(results, dict)
-    base = results["unfiltered"][:, 0].astype(float)
-    for name in ("reach", "reach-fast"):
-        filtered = results[name][:, 0].astype(float)
-        se = np.sqrt(base.var() / base.size + filtered.var() / filtered.size)
-        # the improvement must be large against its standard error, not a fluke
-        assert filtered.mean() - base.mean() > 5 * se, (name, filtered.mean(), base.mean(), se)
-    # the held-out maps really are disjoint from the training maps
-    assert not set(ns["train_groups"]) & set(range(1000, 1100))  # type: ignore[arg-type]
+def _blocks(name: str) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", (DOCS / name).read_text(), flags=re.S)
+
+
+def user_program_lines(name: str) -> int:
+    """Non-blank, non-comment lines of the tutorial's code outside the problem's own functions."""
+    return sum(1 for block in _blocks(name) if not block.startswith(PROBLEM)
+               for line in block.splitlines() if line.strip() and not line.strip().startswith("#"))
+
+
+def _run(name: str, where: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
+    monkeypatch.chdir(where)  # the figures are written to the working folder
+    ns: dict[str, Any] = {"__name__": "tutorial"}
+    exec(compile("\n".join(_blocks(name)), str(DOCS / name), "exec"), ns)
+    return ns
+
+
+@pytest.mark.parametrize("name", ["tutorial.md", "tutorial-continuous.md"])
+def test_each_user_program_is_at_most_40_lines(name: str) -> None:
+    assert any(b.startswith(PROBLEM) for b in _blocks(name))
+    assert 10 < user_program_lines(name) <= MAX_USER_LINES
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::affordance.labelling.LabelNoiseWarning")
+def test_frozenlake_tutorial_runs_and_its_claims_hold(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ns = _run("tutorial.md", tmp_path, monkeypatch)
+    rule, report = ns["rule"], ns["report"]
+    # held-out states come from other episodes than the training states
+    assert not {s.group for s in ns["train"]} & {s.group for s in ns["test"]}
+    assert rule.guarantee.passed and report.meets(rule.guarantee.target)
+    assert report.rule_success.low > report.unfiltered_success.high  # where it acts, far above pi_hat's average
+    assert 0.0 < report.coverage.estimate < 0.5
+    assert (tmp_path / "lake-reliability.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_continuous_tutorial_meets_its_target_on_test_states(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gym = pytest.importorskip("gymnasium")
+    try:
+        gym.make("InvertedDoublePendulum-v5").close()
+    except Exception as exc:  # gymnasium's MuJoCo envs need imageio: pip install "gymnasium[mujoco]"
+        pytest.skip(f"Gymnasium's MuJoCo envs do not load: {exc}")
+    ns = _run("tutorial-continuous.md", tmp_path, monkeypatch)
+    rule, report = ns["rule"], ns["report"]
+    assert not {s.group for s in ns["train"]} & ({s.group for s in ns["val"]} | {s.group for s in ns["test"]})
+    assert rule.guarantee.passed and rule.guarantee.target == 0.9
+    assert report.meets(0.9), report.table()  # the calibrated rule meets its target on the test states
+    assert report.difference.low > 0.0  # and beats an unfiltered random force, paired by state
+    for figure in ("pendulum-risk-coverage.png", "pendulum-reliability.png"):
+        assert (tmp_path / figure).stat().st_size > 0
