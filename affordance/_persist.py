@@ -308,7 +308,7 @@ def _verify_digest(manifest: dict[str, Any], where: str, *, warn: bool = True) -
             f"{where} was written by an earlier version of this library (archive version 1, no "
             "manifest digest): its arrays are verified against their SHA-256, its manifest only "
             "for consistency with them; load and save it again to add the digest",
-            LegacyArchiveWarning, stacklevel=4,
+            LegacyArchiveWarning, stacklevel=5,
         )
         return manifest
     if not isinstance(digest, str):

@@ -35,8 +35,9 @@ def test_readme_quickstart_runs() -> None:
     # the filter is strategy IV on the predictions, recomputed by hand
     np.testing.assert_array_equal(mask, (Y_hat[:, 0] >= 0.8) & (Y_hat[:, 2] <= 0.2))
     # and the predictor learned the planted signal: P(success) = sigmoid(x0), ngom = 0.1 |x1|
-    # (0/1 outcomes of a weak signal among 16 features: the default MLP reaches a correlation of
-    # 0.41 with the true probability here, a predictor that learned nothing about 0)
-    assert np.corrcoef(Y_hat[:, 0], 1 / (1 + np.exp(-X[:, 0])))[0, 1] > 0.3
+    # (0/1 outcomes of a weak signal among 16 features: the default MLP, 200 epochs with early
+    # stopping, reaches a correlation of 0.94 with the true probability here (0.41 with the
+    # earlier fixed 10,000-step budget, which overfitted); a predictor that learned nothing, about 0)
+    assert np.corrcoef(Y_hat[:, 0], 1 / (1 + np.exp(-X[:, 0])))[0, 1] > 0.8
     assert np.mean(np.abs(Y_hat[:, 2] - 0.1 * np.abs(X[:, 1]))) < 0.02
     assert 0.0 < mask.mean() < 0.5  # the intent is selective, and some candidates pass
