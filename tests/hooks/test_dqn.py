@@ -144,6 +144,23 @@ def test_resume_between_evaluations_is_byte_identical(tmp_path):
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+def test_training_reports_its_progress(tmp_path):
+    """``report`` hears where the run stands (steps, rate, epsilon, the last greedy return)
+    during training and at the end; the result is the run's without it."""
+    seen = []
+    train_chain(tmp_path / "quiet", total_steps=300, eval_interval=100)
+    train_dqn(Chain, chain_config(total_steps=300, eval_interval=100), tmp_path / "told", progress=False,
+              report=seen.append)
+    last = seen[-1]
+    assert (last.step, last.total_steps) == (300, 300) and last.steps_per_s > 0
+    assert last.epsilon == pytest.approx(linear_schedule(1.0, 0.05, 600, 300))
+    assert last.success is None and last.greedy_return is not None  # the chain reports no success
+    assert last.text() == f"300/300 {last.steps_per_s:.0f}/s eps 0.53 return {last.greedy_return:.2f}"
+    assert last.text(steps=False).startswith("eps 0.53")
+    a, b = _policy_arrays(tmp_path / "quiet" / "policy.npz"), _policy_arrays(tmp_path / "told" / "policy.npz")
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
 _KILL_SCRIPT = """
 import sys
 from pathlib import Path

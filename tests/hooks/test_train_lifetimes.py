@@ -236,3 +236,41 @@ def test_a_killed_invocations_staging_folder_is_resumed(tmp_path):
     assert (root / "agents" / "CM-s7" / "curve.csv").read_bytes() == (ref / "curve.csv").read_bytes()
     assert (root / "agents" / "CM-s7" / "came-from").read_text() == "CM-s7.1-dead"  # resumed, not restarted
     assert not staging.exists()
+
+
+def test_the_train_bar_sums_the_agents_and_shows_each(tmp_path):
+    """The parent's bar reads each worker's progress file (in its staging folder, or in the
+    final folder once committed): the steps are summed, each agent gets its line."""
+    from domains.hooks.experiments.train_stage import PROGRESS_FILE, _Agent, _Board
+
+    cm = _Agent("CM", 7, "{}", tmp_path / "CM-s7", tmp_path / "staging" / "CM-s7.1-x")
+    hm = _Agent("HM", 7, "{}", tmp_path / "HM-s7", tmp_path / "staging" / "HM-s7.1-x")
+    for folder, step, success in ((cm.work, 100, 0.25), (hm.final, 400, None)):
+        folder.mkdir(parents=True)
+        (folder / PROGRESS_FILE).write_text(json.dumps(
+            {"step": step, "total_steps": 400, "steps_per_s": 9.6, "epsilon": 0.5, "success": success,
+             "greedy_return": -1.0 if success is None else 2.0}))
+    board = _Board([cm, hm], [400, 400], enabled=False)
+    board.refresh()
+    assert board.bar.n == 500
+    assert board.bar.postfix == "CM-s7 100/400 10/s eps 0.50 success 0.25 | HM-s7 400/400 10/s eps 0.50 return -1.00"
+    board.close()
+
+
+def test_an_agent_folder_linked_in_is_replaced_but_its_target_kept(tmp_path):
+    """An agent folder that is a symbolic link to another run's agent of another
+    configuration: the stage trains this run's agent in a real folder and leaves the link's
+    target as it was."""
+    from domains.hooks.experiments.pipeline import run_pipeline
+
+    root = _copy_of_tiny_run(tmp_path)
+    config = tiny_config()
+    elsewhere = tmp_path / "elsewhere" / "CM-s7"
+    shutil.rmtree(root / "agents" / "CM-s7")
+    _train(root, "CM", config.train.dqn_config(7).model_copy(update={"learning_rate": 5e-4}), elsewhere)
+    before = _contents(elsewhere)
+    (root / "agents" / "CM-s7").symlink_to(elsewhere, target_is_directory=True)
+    out = run_pipeline(config, runs_dir=tmp_path, stages=["collect", "train"], progress=False, log=lambda _: None)
+    assert out.stages["train"] == "ran"
+    assert not (root / "agents" / "CM-s7").is_symlink() and train_mismatches(root, config) == []
+    assert _contents(elsewhere) == before

@@ -17,29 +17,39 @@ but for the total) among the agent's final folder and its staging folders is mov
 invocation's folder, and training continues from it (bitwise the same as uninterrupted,
 :mod:`domains.hooks.rl.dqn`); the other folders are deleted. An agent whose final folder
 already holds this configuration's finished agent is not trained again.
+
+Progress: each worker rewrites ``progress.json`` in its folder about once a second (a
+:class:`~domains.hooks.rl.dqn.TrainProgress`); the parent's bar sums the agents' steps and
+shows each agent's steps, rate, epsilon and last greedy success.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import secrets
 import shutil
-from collections.abc import Callable
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 from affordance.archive import read_archive
+from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, imap
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.rl.dqn import TrainProgress
 from domains.hooks.rl.hook_training import agent_dir, agent_mismatches
 
 __all__ = ["STAGING", "TrainAgentTask", "train_agents", "train_mismatches"]
 
 STAGING = ".staging"
 """The folder under ``agents/`` that holds each invocation's agents while they train."""
+PROGRESS_FILE = "progress.json"
+"""A worker's :class:`~domains.hooks.rl.dqn.TrainProgress`, rewritten about once a second."""
 
 
 @dataclass(frozen=True)
@@ -77,11 +87,57 @@ class TrainAgentTask:
         from domains.hooks.rl.hook_training import train_hook_agent
 
         agent, config_json, out = item
+
+        def report(p: TrainProgress) -> None:  # read by the parent's bar (_Board)
+            write_json_atomic(Path(out) / PROGRESS_FILE, dataclasses.asdict(p))
+
         result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
                                   max_actions=self.max_actions, observation=self.observation, out=out,
                                   progress=False, extra_meta={"run_fingerprint": self.fingerprint},
-                                  gripper=dict(self.gripper))
+                                  gripper=dict(self.gripper), report=report)
         return result.steps, result.seconds
+
+
+class _Board:
+    """One bar over the steps of every agent training in a worker, with each agent's line
+    (steps, rate, epsilon, last greedy success), read once a second from the progress file
+    each worker writes in its folder."""
+
+    def __init__(self, agents: list[_Agent], totals: list[int], enabled: bool) -> None:
+        from tqdm.auto import tqdm
+
+        self.agents = agents
+        self.bar = tqdm(total=sum(totals), desc="train", unit="step", disable=not enabled, dynamic_ncols=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True) if enabled else None
+        if self._thread is not None:
+            self._thread.start()
+
+    def _poll(self) -> None:
+        while not self._stop.wait(1.0):
+            self.refresh()
+
+    def refresh(self) -> None:
+        lines, steps = [], 0
+        for agent in self.agents:
+            for folder in (agent.work, agent.final):  # the final folder once committed
+                try:
+                    p = TrainProgress(**json.loads((folder / PROGRESS_FILE).read_text()))
+                except (OSError, ValueError, TypeError):
+                    continue
+                steps += p.step
+                lines.append(f"{agent.final.name} {p.text()}")
+                break
+        self.bar.n = steps
+        self.bar.set_postfix_str(" | ".join(lines), refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self.refresh()
+        self.bar.close()
 
 
 def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> list[str]:
@@ -117,6 +173,9 @@ def _checkpoint_step(folder: Path, fingerprint: str, dqn: Any) -> int | None:
 
 
 def _remove(path: Path) -> None:
+    if path.is_symlink():  # an agent folder linked in from elsewhere: drop the link, keep its target
+        path.unlink()
+        return
     # an orphan of an earlier invocation may still write here (the atomic writer recreates its
     # folder): what it leaves is under its own token's name, never committed
     shutil.rmtree(path, ignore_errors=True)
@@ -132,11 +191,14 @@ def _stage_folder(agent: _Agent, fingerprint: str, dqn: Any) -> None:
         step = _checkpoint_step(folder, fingerprint, dqn)
         if step is not None and step > best_step:
             best, best_step = folder, step
-    if best is not None:
+    if best is not None and best.is_symlink():  # resume in a copy: never write through a link
+        staging.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(best, agent.work)
+    elif best is not None:
         staging.mkdir(parents=True, exist_ok=True)
         os.replace(best, agent.work)
     for folder in candidates:
-        if folder != best and folder.exists():
+        if folder != best and (folder.exists() or folder.is_symlink()):
             _remove(folder)
 
 
@@ -149,14 +211,13 @@ def _commit(agent: _Agent, config: RunConfig) -> None:
     for tmp in agent.work.glob(".*.tmp"):  # an interrupted writer's temporary (an earlier process's)
         tmp.unlink(missing_ok=True)
     aside = agent.work.with_name(agent.work.name + ".replaced")
-    if agent.final.exists():
+    if agent.final.exists() or agent.final.is_symlink():
         os.replace(agent.final, aside)
     os.replace(agent.work, agent.final)
     _remove(aside)
 
 
-def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, progress: bool = True,
-                 log: Callable[[str], None] | None = None) -> None:
+def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, progress: bool = True) -> None:
     """Train (or resume) each agent of ``config.train`` into the run folder ``root`` (module
     docstring). With ``train.n_envs == 1`` the agents train side by side, one per executor
     worker (each a single process: its environment and its learner); with more env workers per
@@ -181,16 +242,18 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
                 continue
             _stage_folder(agent, fp, dqn)
             agents.append(agent)
-    if log is not None and len(agents) < len(config.train.agents) * len(config.agent_seeds):
-        log(f"[train] {', '.join(a.final.name for a in agents) or 'no agent'} to train; the others are finished")
     items = [(a.actions, a.dqn_json, str(a.work)) for a in agents]
     if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
         task = TrainAgentTask(str(root), config.task, config.label.max_actions, fp, config.train.observation,
                               config.gripper_items())
         options = ExecutorOptions(workers=min(workers.workers, len(items)), backend=workers.backend,
                                   address=workers.address, max_retries=workers.max_retries)
-        for index, _result in imap(task, items, options, progress=progress, desc="train agents", unit="agent"):
-            _commit(agents[index], config)
+        board = _Board(agents, [config.train.steps] * len(agents), progress)
+        try:
+            for index, _result in imap(task, items, options):
+                _commit(agents[index], config)
+        finally:
+            board.close()
     else:
         for agent in agents:
             train_hook_agent(root, config.task, agent.actions, DQNConfig.model_validate_json(agent.dqn_json),

@@ -74,6 +74,7 @@ __all__ = [
     "DQNTrainingError",
     "EpisodeSeeding",
     "ObservationScaling",
+    "TrainProgress",
     "TrainResult",
     "double_q_targets",
     "linear_schedule",
@@ -366,6 +367,30 @@ class TrainResult:
     environments (with worker processes the two overlap)."""
 
 
+@dataclass(frozen=True)
+class TrainProgress:
+    """Where a training run stands (reported about once a second): the step reached, the
+    steps per second since this call started, epsilon now, and the last greedy evaluation's
+    success rate and mean return (None before the first)."""
+
+    step: int
+    total_steps: int
+    steps_per_s: float
+    epsilon: float
+    success: float | None
+    greedy_return: float | None
+
+    def text(self, steps: bool = True) -> str:
+        """One line: ``1200/10000 31/s eps 0.77 success 0.40`` (without the steps: from eps)."""
+        parts = [f"{self.step}/{self.total_steps}", f"{self.steps_per_s:.0f}/s"] if steps else []
+        parts.append(f"eps {self.epsilon:.2f}")
+        if self.success is not None:
+            parts.append(f"success {self.success:.2f}")
+        elif self.greedy_return is not None:
+            parts.append(f"return {self.greedy_return:.2f}")
+        return " ".join(parts)
+
+
 def _curve_csv(rows: list[dict[str, float | None]]) -> str:
     rest = sorted({k for r in rows for k in r} - {"step", "return"})
     keys = ["step", "return", *rest]
@@ -390,6 +415,7 @@ def train_dqn(
     meta: Mapping[str, Any] | None = None,
     progress: bool = True,
     on_checkpoint: Callable[[int], None] | None = None,
+    report: Callable[[TrainProgress], None] | None = None,
 ) -> TrainResult:
     """Train double DQN on ``make_env()`` copies into folder ``out`` (module docstring).
 
@@ -397,6 +423,8 @@ def train_dqn(
     ``functools.partial`` of one). ``scaling`` defaults to :meth:`ObservationScaling.from_box`.
     ``meta`` (JSON) is stored with the checkpoint and the policy (task, action space...).
     Writes ``config.json``, ``checkpoint.npz``, ``policy.npz``, ``curve.csv``, ``curve.png``.
+    ``report`` hears a :class:`TrainProgress` about once a second and at the end (the bar of
+    ``progress`` shows the same); it changes nothing in the training.
     """
     import torch
     from tqdm.auto import tqdm
@@ -497,9 +525,22 @@ def train_dqn(
 
         overlap = hasattr(envs, "step_async")  # AsyncVectorEnv: workers step while we learn
         timing = {"learner": 0.0, "env_wait": 0.0}
-        bar = tqdm(total=config.total_steps, initial=step, unit="step", desc="train", disable=not progress,
+        desc = f"train {meta['policy_name']}" if "policy_name" in meta else "train"
+        bar = tqdm(total=config.total_steps, initial=step, unit="step", desc=desc, disable=not progress,
                    dynamic_ncols=True)
         n = config.n_envs
+        t_loop, step_loop, next_report = time.monotonic(), step, 0.0
+
+        def tell() -> None:
+            last = curve[-1] if curve else {}
+            now = time.monotonic()
+            info = TrainProgress(step, config.total_steps, (step - step_loop) / max(now - t_loop, 1e-9),
+                                 linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps,
+                                                 step), last.get("success"), last.get("return"))
+            bar.set_postfix_str(info.text(steps=False), refresh=False)
+            if report is not None:
+                report(info)
+
         while step < config.total_steps:
             # -- act: epsilon-greedy (uniform during warm-up)
             eps = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, step)
@@ -551,6 +592,11 @@ def train_dqn(
             bar.update(n)
             if step % config.checkpoint_interval < n or step >= config.total_steps:
                 save_checkpoint()
+            if (progress or report is not None) and time.monotonic() >= next_report:
+                tell()
+                next_report = time.monotonic() + 1.0
+        if progress or report is not None:
+            tell()
         bar.close()
         save_policy(out / "policy.npz", online, obs_dim, n_actions, config.hidden_sizes,
                     {**meta, "steps": step, "seed": config.seed}, config)

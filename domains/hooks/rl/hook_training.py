@@ -28,7 +28,7 @@ Agent folders: ``runs/NAME/agents/<ACTIONS>-s<SEED>/`` (``config.json``, ``check
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -36,7 +36,13 @@ import numpy as np
 
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
-from domains.hooks.rl.dqn import DQNConfig, ObservationScaling, TrainResult, train_dqn
+from domains.hooks.rl.dqn import (
+    DQNConfig,
+    ObservationScaling,
+    TrainProgress,
+    TrainResult,
+    train_dqn,
+)
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.sim.gripper import GripperConfig
 
@@ -159,13 +165,14 @@ def train_hook_agent(
     progress: bool = True,
     extra_meta: Mapping[str, Any] | None = None,
     gripper: Mapping[str, Any] | None = None,
+    report: Callable[[TrainProgress], None] | None = None,
 ) -> TrainResult:
     """Train a CM or HM agent on the TAGs of ``run_dir/tags`` (train scenes), evaluating on the
     validation scenes; writes :func:`agent_dir` (or ``out``). ``observation`` is the env's
     (:data:`~domains.hooks.rl.env.OBSERVATIONS`), recorded in the policy's meta so that rollouts
     build the same one. ``gripper``: GripperConfig overrides of the episodes (the TAGs' recorded
     post-grasp states are restored as they are; the overrides act from the first control step),
-    recorded in the meta when given."""
+    recorded in the meta when given. ``report``: :func:`~domains.hooks.rl.dqn.train_dqn`'s."""
     actions, tags = _checked_inputs(run_dir, task, actions)
     grip = dict(gripper or {})
     make_train = functools.partial(make_hook_env, task, actions, str(tags), "train", max_actions, observation, grip)
@@ -184,7 +191,8 @@ def train_hook_agent(
             "tags": str(tags), "title": f"double DQN, {task}, {actions} actions, seed {config.seed}",
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
-                     episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress)
+                     episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress,
+                     report=report)
 
 
 def agent_mismatches(
