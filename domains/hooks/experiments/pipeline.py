@@ -8,7 +8,9 @@ Run folder ``runs/<name>/``::
     status.json          per finished stage: its fingerprint, outputs, wall seconds
     tags/                the TAG dataset (domains.hooks.grasping.collect, resumable, sharded)
     agents/<A>-s<seed>/  each trained double-DQN agent (domains.hooks.rl.hook_training: config,
-                         checkpoint, policy.npz, learning curve csv + png; resumable)
+                         checkpoint, policy.npz, learning curve csv + png; resumable), trained in
+                         agents/.staging/ and moved into place by this process
+                         (domains.hooks.experiments.train_stage)
     labels/<policy>.npz  AffordanceDataset of each policy's rollouts from every TAG (an agent's
                          2nd, 3rd ... training seed: labels/<policy>.<k>.npz, RunConfig.instances)
     maps/                fitted MAPs (pose+latent and pose-only), their training rows, metrics.json
