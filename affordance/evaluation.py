@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from affordance.consequences import (
     PolicyLike,
@@ -384,6 +385,7 @@ def evaluate(
     predictor: Any = None,
     n_boot: int = 2000,
     max_policy_steps: int = 10_000,
+    progress: bool = False,
 ) -> Evaluation:
     """Evaluate ``rule`` against the unfiltered choice on held-out ``states`` (module docstring).
 
@@ -408,6 +410,7 @@ def evaluate(
             (default: the rule's own, when it scores with one).
         n_boot: bootstrap resamples.
         max_policy_steps: an episode not done after this many policy actions is an error.
+        progress: show a tqdm bar over the decisions.
     """
     if not callable(getattr(rule, "choose", None)):
         raise InvalidInputError(f"rule must have choose(X) -> Choice, got {type(rule).__name__}")
@@ -441,8 +444,10 @@ def evaluate(
     rec: dict[str, list[Any]] = {k: [] for k in ("state", "seed", "acted", "accepted", "chosen", "n_drawn", "score",
                                                  "rule", "unfiltered", "p_rule", "p_unfiltered")}
     nan_row = np.full(len(ms), np.nan)
+    bar = tqdm(total=len(seed_list) * len(states), disable=not progress, desc="evaluate", unit="decision")
     for e in seed_list:
         for i, state in enumerate(states):
+            bar.update(1)
             where = f"state {i}, seed {e}"
             g = np.random.default_rng(np.random.SeedSequence(e, spawn_key=(i, 1)))
             candidates = list(propose(state, g))
@@ -483,6 +488,7 @@ def evaluate(
             rec["unfiltered"].append(unfiltered)
             rec["p_rule"].append(p_rule)
             rec["p_unfiltered"].append(p_ref)
+    bar.close()
 
     def arr(key: str, dtype: Any = None) -> np.ndarray:
         a = np.asarray(rec[key], dtype=dtype)

@@ -213,3 +213,21 @@ def test_the_action_mask_allows_the_accepted_actions_and_never_none() -> None:
     assert action_mask(_PreferAction(9.0), lambda s, a: [s.observation, a])(env).all()  # nothing accepted: all allowed
     with pytest.raises(InvalidInputError, match="Discrete action space"):
         action_mask(_PreferAction(1.0), lambda s, a: [0.0])(gym.make("Pendulum-v1"))
+
+
+def test_the_wrapper_draws_proposals_from_a_box_action_space_reproducibly() -> None:
+    class Smallest:  # choose the candidate with the smallest |force|
+        def choose(self, X: np.ndarray) -> Any:
+            from types import SimpleNamespace
+
+            return SimpleNamespace(index=int(np.argmin(np.abs(X[:, -1]))), accepted=True, n_drawn=X.shape[0])
+
+    forces = []
+    for _ in range(2):
+        env = AffordanceWrapper(gym.make("Pendulum-v1"), Smallest(), features=lambda s, a: [*s.observation, *a], k=5)
+        env.reset(seed=4)
+        _, _, _, _, info = env.step(np.array([2.0], dtype=np.float32))
+        forces.append(info["affordance"]["action"])
+        assert info["affordance"]["replaced"] and np.abs(forces[-1]).max() <= 2.0
+        assert env.action_space.contains(forces[-1])
+    assert np.array_equal(forces[0], forces[1])  # reset(seed=...) reseeds the proposals
