@@ -19,7 +19,8 @@ loss is not finite never wins; ties go to the first (candidate order, then grid 
 A candidate's ``grid`` lists the parameter settings tried (``set_params`` on a clone). With
 ``truncate="max_iter"`` (boosting) the candidate is fitted once at the largest value and each
 setting is read from it with ``truncated(value)``, which equals a fit of that length for
-:class:`~affordance.GradientBoostingAffordancePredictor` without early stopping.
+:class:`~affordance.GradientBoostingAffordancePredictor` without early stopping and with
+``max_features=1.0``.
 """
 
 from __future__ import annotations
