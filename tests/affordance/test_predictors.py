@@ -365,6 +365,10 @@ _GOLDEN_EARLY_STOPPING = [[0.7060029035683125, 0.782883357713302], [0.2872028686
                           [0.8206046123884018, 0.8388156807734762], [0.5723218268179692, 0.9515044296274828],
                           [0.42075232588436373, 0.7204577464184341]]
 
+_GOLDEN_STEPS_ONLY = [[0.7034373571252449, 0.7873648130817932], [0.22961554552827917, 1.2889336144795425],
+                      [0.9021365572422835, 0.4806826639893028], [0.6596497697185987, 1.2152560072519059],
+                      [0.2979221038748155, 0.21379812130601883]]  # max_steps alone: evaluated every 200 steps
+
 
 def _golden_data() -> tuple[list[Measurement], np.ndarray, np.ndarray, np.ndarray]:
     ms = [Measurement("success", kind="probability"), Measurement("cost", kind="value", bounds=(0.0, 5.0))]
@@ -385,6 +389,10 @@ def test_explicit_step_budgets_fit_as_before() -> None:
                                 validation_fraction=0.2, n_threads=1, random_state=4).fit(X, Y)
     assert (es.n_steps_, es.best_step_) == (300, 295)
     np.testing.assert_allclose(es.predict(Xq), _GOLDEN_EARLY_STOPPING, rtol=1e-6, atol=1e-7)
+    steps_only = MLPAffordancePredictor(ms, hidden_sizes=(16,), batch_size=16, max_steps=650, patience=2,
+                                        n_threads=1, random_state=5).fit(X, Y)
+    assert steps_only.history_["step"] == [200.0, 400.0, 600.0, 650.0]
+    np.testing.assert_allclose(steps_only.predict(Xq), _GOLDEN_STEPS_ONLY, rtol=1e-6, atol=1e-7)
 
 
 def test_the_default_budget_is_in_epochs() -> None:
