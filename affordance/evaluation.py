@@ -54,15 +54,9 @@ from typing import Any, Literal
 import numpy as np
 from tqdm.auto import tqdm
 
-from affordance.consequences import (
-    PolicyLike,
-    RolloutSimulator,
-    _check_outcome,
-    _run_episode,
-    as_policy,
-)
 from affordance.errors import InvalidInputError, ShapeError
 from affordance.measurements import Measurement, check_measurement_names
+from affordance.rollouts import PolicyLike, RolloutSimulator, as_policy, check_outcome, run_episode
 from affordance.statistics import (
     binomial_interval,
     cluster_bootstrap_rate,
@@ -466,7 +460,7 @@ def evaluate(
 
             def episode(action: Any, where: str = where, i: int = i, e: int = e, state: Any = state) -> np.ndarray:
                 rng = np.random.default_rng(np.random.SeedSequence(e, spawn_key=(i, 0)))
-                return _check_outcome(_run_episode(simulator, policy, state, action, rng, max_policy_steps, where),
+                return check_outcome(run_episode(simulator, policy, state, action, rng, max_policy_steps, where),
                                       ms, where)
 
             unfiltered = episode(ref_action)

@@ -35,6 +35,20 @@ def _positional_arity(fn: Callable[..., Any]) -> int | None:
     return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params)
 
 
+class _ObservationOnly:
+    """``fn(observation)`` called as ``fn(observation, rng)``; picklable when ``fn`` is (a lambda
+    here would not be, and worker processes receive the policy by pickle)."""
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+
+    def __call__(self, observation: Any, rng: np.random.Generator) -> Any:
+        return self.fn(observation)
+
+    def __repr__(self) -> str:
+        return f"_ObservationOnly({self.fn!r})"
+
+
 def as_policy(policy: PolicyLike) -> BaselinePolicy:
     """A :class:`BaselinePolicy` for ``policy``: a policy is returned as it is; a bare callable
     ``fn(observation, rng) -> action`` or ``fn(observation) -> action`` (one that takes a single
@@ -48,8 +62,7 @@ def as_policy(policy: PolicyLike) -> BaselinePolicy:
             f"got {type(policy).__name__}")
     name = str(getattr(policy, "__qualname__", None) or getattr(policy, "__name__", None) or type(policy).__name__)
     if _positional_arity(policy) == 1:
-        fn = policy
-        return CallablePolicy(lambda obs, rng: fn(obs), name=name)
+        return CallablePolicy(_ObservationOnly(policy), name=name)
     return CallablePolicy(policy, name=name)
 
 

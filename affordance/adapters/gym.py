@@ -43,8 +43,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from affordance.consequences import PolicyLike, as_policy
 from affordance.errors import InvalidInputError
+from affordance.rollouts import PolicyLike, as_policy
 
 __all__ = ["AffordanceWrapper", "Episode", "GymSimulator", "GymState", "action_mask", "state_accessors"]
 

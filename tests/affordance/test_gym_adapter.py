@@ -231,3 +231,26 @@ def test_the_wrapper_draws_proposals_from_a_box_action_space_reproducibly() -> N
         assert info["affordance"]["replaced"] and np.abs(forces[-1]).max() <= 2.0
         assert env.action_space.contains(forces[-1])
     assert np.array_equal(forces[0], forces[1])  # reset(seed=...) reseeds the proposals
+
+
+def _cartpole_measure(ep: Any) -> dict[str, float]:
+    return {"survives": float(not ep.terminated)}
+
+
+def _push_right(obs: np.ndarray) -> int:
+    return int(obs[2] > 0)
+
+
+def test_the_gym_simulator_labels_identically_in_worker_processes() -> None:
+    sim = GymSimulator(_make_cartpole, _cartpole_measure, horizon=30)  # a factory: each worker makes its env
+    states = sim.sample_states(_push_right, n_episodes=2, seed=0, every=8)
+    pairs = [(s, a) for s in states for a in (0, 1)]
+    ms = [Measurement(name="survives", kind="probability")]
+    runs = [estimate_consequences(sim, _push_right, [s for s, _ in pairs], [a for _, a in pairs],
+                                  _cartpole_features, ms, n_rollouts=2, seed=3, progress=False, workers=w,
+                                  chunk_rows=3, warn_noise=False) for w in (1, 2)]
+    assert np.array_equal(runs[0].Y, runs[1].Y) and np.array_equal(runs[0].X, runs[1].X)
+
+
+def _cartpole_features(state: GymState, action: int) -> list[float]:
+    return [*state.observation, action]

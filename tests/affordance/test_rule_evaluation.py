@@ -148,3 +148,18 @@ def test_mistakes_are_named() -> None:
         _evaluate(Best(), success="effort")
     with pytest.raises(InvalidInputError, match="reference"):
         _evaluate(Best(), reference="best")  # type: ignore[arg-type]
+
+
+def test_first_accepted_of_the_library_counts_its_draws_as_discards() -> None:
+    from affordance.selection import CallableScore, FirstAccepted
+
+    rule = FirstAccepted(CallableScore(lambda X: X[:, 0]), threshold=0.5, fallback="first")
+    report = _evaluate(rule, seeds=1)
+    ep = report.episodes
+    assert ep.acted.all()
+    accepted = ep.accepted
+    # the first candidate >= 0.5 is taken: n_drawn is its position + 1, and a fallback examined all 4
+    assert np.array_equal(ep.n_drawn[accepted], ep.chosen[accepted] + 1) and (ep.n_drawn[~accepted] == 4).all()
+    assert report.fallback_rate == pytest.approx((~accepted).mean())
+    assert report.discard_rate == pytest.approx((ep.n_drawn.sum() - ep.n_drawn.size) / ep.n_drawn.sum())
+    assert report.rule_success.contains(0.75 * 15 / 16 + 0.25 / 16)  # P(success) of the taken action
