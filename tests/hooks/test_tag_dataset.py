@@ -186,3 +186,12 @@ def test_split_function_is_deterministic_and_fractional():
     assert (other != a).mean() > 0.3
     with pytest.raises(InvalidConfigError, match="must sum to 1"):
         SplitConfig(train=0.8, validation=0.1, test=0.2)
+
+
+def test_scene_splits_equal_those_recorded_before_the_split_moved_to_the_core():
+    # assign_splits as it was at d1398e0 (its own sha256 loop) gave these; it now calls
+    # affordance.splits.group_assignment (more ids and seeds: tests/affordance/test_splits.py)
+    assert assign_splits(np.arange(16), SplitConfig(seed=0)).tolist() == \
+        [0, 0, 2, 1, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 1, 0]
+    five = assign_splits(np.arange(16), SplitConfig.leaving_test(0.5, 0.25, seed=5))
+    assert five.dtype == np.int8 and five.tolist() == [2, 0, 0, 1, 0, 2, 1, 1, 0, 0, 2, 0, 0, 0, 0, 2]
