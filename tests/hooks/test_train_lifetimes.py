@@ -154,6 +154,41 @@ def test_sigkill_during_training_leaves_no_process_and_the_next_run_owns_its_age
                 pass
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc to find the processes")
+def test_sigkill_during_training_with_environment_workers_leaves_no_process(tmp_path):
+    """One agent at a time in the parent with two environment worker processes each
+    (train.n_envs = 2, gymnasium's AsyncVectorEnv): after SIGKILL of the parent the
+    environment workers end too (their pipe closes), within 5 s."""
+    marker = uuid.uuid4().hex
+    base = tiny_config()
+    config = tiny_config(name="life", train={**base.train.model_dump(), "steps": 100_000, "n_envs": 2})
+    (tmp_path / "envs.json").write_text(json.dumps(config.model_dump(mode="json")))
+    cmd, env = _gam(["run", "--runs-dir", str(tmp_path / "runs"), "--name", "life", "--stages", "collect,train",
+                     "--no-progress", "--config", str(tmp_path / "envs.json")], marker)
+    try:
+        with open(tmp_path / "run.log", "wb") as log:
+            proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + 600
+        agents = tmp_path / "runs" / "life" / "agents"
+        while time.monotonic() < deadline and proc.poll() is None and not list(agents.rglob("checkpoint.npz")):
+            time.sleep(0.2)
+        assert proc.poll() is None, (tmp_path / "run.log").read_text()[-2000:]
+        assert len(_marked(marker)) >= 3  # the parent and its two environment workers
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and _marked(marker):
+            time.sleep(0.1)
+        assert _marked(marker) == []
+    finally:
+        for p in _marked(marker):
+            try:
+                os.kill(p, signal.SIGKILL)
+            except OSError:
+                pass
+
+
 def _copy_of_tiny_run(tmp_path: Path) -> Path:
     from tests.hooks.tiny_run import tiny_run
 
