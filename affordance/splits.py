@@ -23,8 +23,9 @@ order for a learning curve's nested training sets). This is the early-stopping s
 :meth:`AffordanceDataset.train_test_split <affordance.AffordanceDataset.train_test_split>`.
 Without groups every row is its own group. :func:`group_kfold` gives k folds the same way.
 
-All of them work on group labels (integers or strings) and return sorted row indices; the
-dataset forms return datasets (:meth:`AffordanceDataset.subset`).
+All of them return sorted row indices (the dataset forms, datasets:
+:meth:`AffordanceDataset.subset`). The hash-stable split needs integer or string group ids (it
+hashes their text); the random ones only compare labels, so any finite numbers do.
 """
 
 from __future__ import annotations
@@ -54,6 +55,21 @@ def _labels(groups: Any, what: str = "groups") -> np.ndarray:
     out = _as_groups(g, g.shape[0])
     assert out is not None
     return out
+
+
+def _any_labels(groups: Any, n: int) -> np.ndarray | None:
+    """``groups`` as a 1-D array of n labels of any sortable dtype (only their equality matters:
+    the random splits), or None."""
+    if groups is None:
+        return None
+    g = np.asarray(groups)
+    if g.shape != (n,):
+        raise InvalidInputError(f"groups must have shape ({n},), got {g.shape}")
+    if g.dtype.kind not in "biufUS":
+        return _labels(g)  # objects: as strings, or the error naming the dtype
+    if g.dtype.kind == "f" and not np.isfinite(g).all():
+        raise InvalidInputError("groups hold NaN or infinite values; a group label must be a value it equals")
+    return g
 
 
 def _group_codes(groups: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -174,10 +190,7 @@ def random_group_split(n: int, fraction: float, groups: Any, seed: int | np.rand
     """
     n = check_int(n, "n", minimum=0)
     fraction = check_real(fraction, "fraction", low=0.0, high=1.0, low_open=True, high_open=True)
-    g = None if groups is None else _labels(groups)
-    if g is not None and g.shape[0] != n:
-        raise InvalidInputError(f"groups must have shape ({n},), got {g.shape}")
-    _, codes, sizes = _group_codes(g, n)
+    _, codes, sizes = _group_codes(_any_labels(groups, n), n)
     n_groups = sizes.shape[0]
     if n_groups < 2:
         raise InvalidInputError(f"a grouped split needs at least 2 groups, the data have {n_groups}")
@@ -205,10 +218,7 @@ def nested_group_subsets(n: int, sizes: Sequence[int], groups: Any, seed: int | 
     the returned ``{size: rows}``.
     """
     n = check_int(n, "n", minimum=0)
-    g = None if groups is None else _labels(groups)
-    if g is not None and g.shape[0] != n:
-        raise InvalidInputError(f"groups must have shape ({n},), got {g.shape}")
-    _, codes, counts = _group_codes(g, n)
+    _, codes, counts = _group_codes(_any_labels(groups, n), n)
     order = np.random.default_rng(seed).permutation(counts.shape[0])
     out: dict[int, np.ndarray] = {}
     for size in sizes:
@@ -227,10 +237,7 @@ def group_kfold(n: int, k: int, groups: Any, seed: int | np.random.Generator
     """
     n = check_int(n, "n", minimum=0)
     k = check_int(k, "k", minimum=2)
-    g = None if groups is None else _labels(groups)
-    if g is not None and g.shape[0] != n:
-        raise InvalidInputError(f"groups must have shape ({n},), got {g.shape}")
-    _, codes, sizes = _group_codes(g, n)
+    _, codes, sizes = _group_codes(_any_labels(groups, n), n)
     n_groups = sizes.shape[0]
     if n_groups < k:
         raise InvalidInputError(f"group_kfold(k={k}) needs at least {k} groups, the data have {n_groups}")

@@ -186,6 +186,13 @@ def test_random_split_leaves_a_group_on_each_side_and_rejects_bad_input() -> Non
         random_group_split(5, 0.2, np.arange(4), 0)
     with pytest.raises(ShapeError):
         AffordanceDataset(np.zeros((5, 1)), np.zeros(5), MS, groups=np.arange(4))
+    # the random split only compares labels: float ids split as the integers they equal
+    ids = np.repeat(np.arange(6), 3)
+    for a, b in zip(random_group_split(18, 0.3, ids.astype(float), 2), random_group_split(18, 0.3, ids, 2),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(InvalidInputError, match="groups hold NaN"):
+        random_group_split(3, 0.3, np.array([0.0, np.nan, 1.0]), 0)
 
 
 def test_group_kfold_equals_the_dataset_method_recorded_before_the_move() -> None:
