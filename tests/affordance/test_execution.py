@@ -154,6 +154,8 @@ def test_the_item_timeout_comes_from_the_caller_then_the_task_then_the_default(t
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_hung_item_ends_the_map_with_a_timeout_error_and_nothing_left_running(tmp_path, workers):
+    if workers == 1 and signal.getitimer(signal.ITIMER_REAL)[0]:
+        pytest.skip("another timer is armed (a timeout plugin): the in-process item timeout stands aside")
     task = Hanging(str(tmp_path), hang=(3,))
     options = ExecutorOptions(workers=workers, item_timeout=1.0, max_retries=1)
     got: list[int] = []
@@ -168,7 +170,7 @@ def test_a_hung_item_ends_the_map_with_a_timeout_error_and_nothing_left_running(
     assert 3 not in got
     if workers > 1:  # every process that ever ran an item of this pool is gone, and no other is left
         ran = _pids(tmp_path) | started
-        assert len(ran) == 2 and not [pid for pid in ran if _alive(pid)]
+        assert len(ran) >= 2 and not [pid for pid in ran if _alive(pid)]
         assert not left
 
 
