@@ -115,8 +115,18 @@ def _command_line(limit: int = 80) -> str:
 
 
 class _Held:
-    def __init__(self, fd: int | None, thread: int, created: bool) -> None:
+    def __init__(self, fd: int | None, thread: int, created: list[Path]) -> None:
         self.fd, self.thread, self.created, self.count, self.pid = fd, thread, created, 1, os.getpid()
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """``folder`` and its ancestors that do not exist yet, innermost first."""
+    missing = []
+    for p in (folder, *folder.parents):
+        if p.exists():
+            break
+        missing.append(p)
+    return missing
 
 
 def _same_file(fd: int, path: Path) -> bool:
@@ -170,7 +180,7 @@ class FolderLock:
         """Take the lock, or raise :class:`~affordance.errors.FolderLockedError` at once."""
         if self._key is not None:
             raise InvalidInputError(f"{self!r} is already held by this object")
-        created = self.create and not self.folder.exists()
+        created = _missing_folders(self.folder) if self.create else []
         if self.create:
             self.folder.mkdir(parents=True, exist_ok=True)
         st = self.folder.stat()
@@ -248,8 +258,8 @@ class FolderLock:
 
     def release(self) -> None:
         """Give the lock back (a no-op when not held). The lock file stays, emptied; a folder
-        this lock created is removed when the lock file is all it holds (a job that failed
-        before writing leaves nothing behind)."""
+        this lock created (with the parents it created for it) is removed when the lock file is
+        all it holds (a job that failed before writing leaves nothing behind)."""
         key, self._key = self._key, None
         if key is None:
             return
@@ -266,7 +276,8 @@ class FolderLock:
             try:
                 if held.created and os.listdir(self.folder) == [LOCK_NAME]:
                     os.unlink(self.path)  # still locked: a newcomer that opened it retries (_same_file)
-                    os.rmdir(self.folder)
+                    for made in held.created:  # the folder, then the parents made for it, while empty
+                        os.rmdir(made)
                 else:
                     os.ftruncate(held.fd, 0)  # a clean release leaves no holder on record
             except OSError:

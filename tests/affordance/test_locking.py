@@ -149,7 +149,11 @@ def test_a_read_only_folder_is_opened_without_a_lock(tmp_path: Path, monkeypatch
 def test_a_folder_the_lock_made_is_removed_when_nothing_was_written(tmp_path: Path) -> None:
     with FolderLock(tmp_path / "a" / "new"):
         assert (tmp_path / "a" / "new" / LOCK_NAME).exists()
-    assert not (tmp_path / "a" / "new").exists() and (tmp_path / "a").is_dir()
+    assert not (tmp_path / "a").exists()  # the folder and the parent made for it are gone
+    (tmp_path / "a").mkdir()
+    with FolderLock(tmp_path / "a" / "new"):
+        pass
+    assert list((tmp_path / "a").iterdir()) == []  # a parent that existed before stays
     with FolderLock(tmp_path / "kept"):
         (tmp_path / "kept" / "result.txt").write_text("1")
     assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [LOCK_NAME, "result.txt"]

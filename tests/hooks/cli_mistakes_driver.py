@@ -7,7 +7,7 @@ changes to ``cwd``, sends its stdout and stderr to files, and runs
 an exception that escapes is printed with its traceback by the interpreter's hook, exit 1).
 Each child is a real process with its own exit status and file descriptors; forking saves the
 1-3 s of imports a fresh ``gam`` would pay per case. Prints a JSON list of
-``{"code", "stderr", "stdout"}`` (``code`` None: killed after the time limit).
+``{"code", "stderr", "stdout", "seconds"}`` (``code`` None: killed after the time limit).
 """
 
 from __future__ import annotations
@@ -21,6 +21,11 @@ import time
 import traceback
 
 LIMIT_S = 60.0
+_PRELOAD = ("gymnasium", "torch", "domains.hooks.experiments.pipeline", "domains.hooks.experiments.drop_fidelity",
+            "domains.hooks.experiments.agents_study", "domains.hooks.experiments.signal",
+            "domains.hooks.experiments.data_scale", "domains.hooks.experiments.refeaturize",
+            "domains.hooks.experiments.multi_task", "domains.hooks.grasping.collect", "domains.hooks.rl.hook_training",
+            "domains.hooks.benchmarks.map")
 
 
 def _child(argv: list[str], cwd: str, out: str, err: str) -> None:
@@ -60,6 +65,10 @@ def main() -> int:
     from domains.hooks.cli import build_parser
 
     build_parser()  # every command module imported once, before the forks
+    import importlib
+
+    for name in _PRELOAD:  # what the commands import lazily: once here, not once per child
+        importlib.import_module(name)
     results = []
     with tempfile.TemporaryDirectory(prefix="gam-mistakes-") as logs:
         for k, case in enumerate(cases):
@@ -67,7 +76,8 @@ def main() -> int:
             pid = os.fork()
             if pid == 0:
                 _child(case["argv"], case["cwd"], out, err)
-            deadline = time.monotonic() + LIMIT_S
+            started = time.monotonic()
+            deadline = started + LIMIT_S
             status = None
             while time.monotonic() < deadline:
                 done, status = os.waitpid(pid, os.WNOHANG)
@@ -80,7 +90,8 @@ def main() -> int:
                 status = None
             code = None if status is None else os.waitstatus_to_exitcode(status)
             with open(out, errors="replace") as fo, open(err, errors="replace") as fe:
-                results.append({"code": code, "stdout": fo.read(), "stderr": fe.read()})
+                results.append({"code": code, "stdout": fo.read(), "stderr": fe.read(),
+                                "seconds": round(time.monotonic() - started, 3)})
     json.dump(results, sys.stdout)
     return 0
 

@@ -87,6 +87,8 @@ CASES: list[Case] = [
          run_folder=True),
     Case("run-folder-in-use", ON_R, ("in use by process", "on host"), run_folder=True,
          why="2: a second process on a run folder in use"),
+    Case("run-stage-without-inputs-leaves-no-folder", ("run", "--runs-dir", "fresh/runs", "--stages", "label",
+                                                        "--no-progress"), ("needs stage 'collect'",)),
     Case("run-force-stage-without-inputs-keeps-the-tags", (*ON_R, "--seed", "4", "--force", "--stages", "label"),
          ("needs stage 'collect'",), run_folder=True,
          files=(("runs/r/status.json", _json({"collect": {"fingerprint": tiny_config(name="r").fingerprint("collect"),

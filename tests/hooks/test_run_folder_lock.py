@@ -102,3 +102,16 @@ def test_a_finished_run_reopens_from_a_read_only_mount(tmp_path: Path) -> None:
                              capture_output=True, text=True, timeout=600, check=False)
     lines = changed.stderr.strip().splitlines()
     assert changed.returncode == 2 and len(lines) == 1 and "Read-only file system" in lines[0], changed.stderr
+
+
+def test_config_json_is_written_only_when_the_configuration_changes(tmp_path: Path) -> None:
+    from domains.hooks.experiments.pipeline import RunFolder, _prepare
+
+    folder = RunFolder(tmp_path / "tiny")
+    _prepare(folder, tiny_config(), force=False)
+    first = folder.config.stat()
+    _prepare(folder, tiny_config(), force=False)  # the same configuration: the file is left alone
+    again = folder.config.stat()
+    assert (again.st_ino, again.st_mtime_ns) == (first.st_ino, first.st_mtime_ns)
+    _prepare(folder, tiny_config(grasps=12), force=True)  # a changed one is written (atomically: a new file)
+    assert json.loads(folder.config.read_text())["grasps"] == 12 and folder.config.stat().st_ino != first.st_ino
