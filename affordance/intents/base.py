@@ -133,6 +133,12 @@ def init_checked(model: BaseModel, data: dict[str, Any]) -> None:
         ) from None
 
 
+def _given(**keywords: Any) -> dict[str, Any]:
+    """The keywords a caller gave (not None), so a call forwards only what this pydantic knows:
+    ``extra`` arrived in 2.11 and ``by_alias``/``by_name`` in 2.11-2.12, after the declared floor."""
+    return {k: v for k, v in keywords.items() if v is not None}
+
+
 class Intent(BaseModel, ABC):
     """A general intent: the desired set Y+ over one or more named measurements.
 
@@ -240,10 +246,8 @@ class Intent(BaseModel, ABC):
                 raise InvalidIntentError(f"invalid intent JSON {json_data!r}: {exc}") from None
             return intent_from_tagged(data, allow_import=_allow_import_of(context))
         try:
-            return super().model_validate_json(
-                json_data, strict=strict, extra=extra, context=context, by_alias=by_alias,
-                by_name=by_name,
-            )
+            return super().model_validate_json(json_data, **_given(
+                strict=strict, extra=extra, context=context, by_alias=by_alias, by_name=by_name))
         except ValidationError as exc:
             raise reraise_intent_error(exc, f"invalid {cls.__name__} JSON") from None
 
@@ -267,10 +271,9 @@ class Intent(BaseModel, ABC):
         if cls is Intent:
             return intent_from_tagged(obj, allow_import=_allow_import_of(context))
         try:
-            return super().model_validate(
-                obj, strict=strict, extra=extra, from_attributes=from_attributes, context=context,
-                by_alias=by_alias, by_name=by_name,
-            )
+            return super().model_validate(obj, **_given(
+                strict=strict, extra=extra, from_attributes=from_attributes, context=context, by_alias=by_alias,
+                by_name=by_name))
         except ValidationError as exc:
             raise reraise_intent_error(exc, f"invalid {cls.__name__}") from None
 
