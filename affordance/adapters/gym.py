@@ -53,11 +53,14 @@ StateSetter = Callable[[Any, Any], None]
 Features = Callable[[Any, Any], Any]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GymState:
     """A saved environment state: ``physics`` (what the getter returned), the ``observation``
     the agent saw in it, the reset seed of the episode it came from (``group``, None if
-    unknown) and the number of actions taken in that episode before it (``step``)."""
+    unknown) and the number of actions taken in that episode before it (``step``).
+
+    States compare and hash by identity (their arrays have no single truth value), so they
+    can key a cache or a set."""
 
     observation: Any
     physics: Any
@@ -65,7 +68,7 @@ class GymState:
     step: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Episode:
     """One rollout from ``start``: T actions, T + 1 observations (the start's first), T rewards
     and infos; ``terminated`` / ``truncated`` as the env reported its last step (``truncated``
@@ -115,6 +118,7 @@ def _mujoco_get(unwrapped: Any) -> np.ndarray:
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     buf = np.empty(mujoco.mj_stateSize(unwrapped.model, spec))  # (size,)
     mujoco.mj_getState(unwrapped.model, unwrapped.data, buf, spec)
+    buf.setflags(write=False)  # a saved state is never changed in place
     return buf
 
 

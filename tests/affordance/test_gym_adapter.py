@@ -254,3 +254,15 @@ def test_the_gym_simulator_labels_identically_in_worker_processes() -> None:
 
 def _cartpole_features(state: GymState, action: int) -> list[float]:
     return [*state.observation, action]
+
+
+def test_states_hash_by_identity_and_a_saved_mujoco_state_is_read_only() -> None:
+    sim = GymSimulator(gym.make("Pendulum-v1"), horizon=5, measure=_no_measure)
+    a, b = sim.sample_states(lambda obs: np.zeros(1, np.float32), n_episodes=1, seed=0)[:2]
+    assert len({a, b, a}) == 2 and a == a and a != b
+    if "InvertedDoublePendulum-v5" in DETERMINISTIC:
+        env = gym.make("InvertedDoublePendulum-v5")
+        env.reset(seed=0)
+        saved = state_accessors(env)[0](env.unwrapped)
+        with pytest.raises(ValueError, match="read-only"):
+            saved[0] = 1.0
