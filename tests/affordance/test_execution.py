@@ -255,3 +255,69 @@ def test_a_script_without_a_main_guard_is_reported_with_the_workers_own_error(tm
     assert "RuntimeError" in error and "bootstrapping phase" in error  # the worker's own Python error
     assert 'put its top-level work under `if __name__ == "__main__":`' in error
     assert "died without" not in error
+
+
+_RAY_DRIVER = """
+import sys
+from affordance.execution import ExecutorOptions, WorkerPool
+from execution_tasks import Hanging
+
+if __name__ == "__main__":
+    options = ExecutorOptions(workers=2, backend="ray", item_timeout=None)
+    with WorkerPool(Hanging(sys.argv[1], hang=(0, 1)), options) as pool:
+        print(" ".join(map(str, pool.pids)), flush=True)
+        for _ in pool.imap(range(2)):
+            pass
+"""
+
+
+def _descendants(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out: set[int] = set()
+    todo = [root]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+def test_ray_actors_and_the_local_instance_end_when_the_driver_is_killed(tmp_path):
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
+    script = tmp_path / "driver.py"
+    script.write_text(_RAY_DRIVER)
+    pid_folder = tmp_path / "pids"
+    pid_folder.mkdir()
+    driver = subprocess.Popen([sys.executable, str(script), str(pid_folder)], stdout=subprocess.PIPE, text=True,
+                              env=_env(), cwd=tmp_path)
+    try:
+        actors = {int(p) for p in driver.stdout.readline().split()}
+        assert len(actors) == 2
+        deadline = time.monotonic() + 120
+        while len(_pids(pid_folder)) < 2 and time.monotonic() < deadline:  # both inside their item
+            time.sleep(0.05)
+        ray_processes = _descendants(driver.pid)
+        core = {pid for pid in ray_processes if "gcs_server" in _cmdline(pid) or "raylet" in _cmdline(pid)}
+    finally:
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+    assert len(core) == 2 and actors <= ray_processes  # the instance was this driver's
+    deadline = time.monotonic() + 30
+    while any(_alive(pid) for pid in actors | core) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in actors | core if _alive(pid)]
