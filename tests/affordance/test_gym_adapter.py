@@ -266,3 +266,19 @@ def test_states_hash_by_identity_and_a_saved_mujoco_state_is_read_only() -> None
         saved = state_accessors(env)[0](env.unwrapped)
         with pytest.raises(ValueError, match="read-only"):
             saved[0] = 1.0
+
+
+def test_the_action_mask_of_an_intent_filter() -> None:
+    from affordance.filters import IntentFilter
+    from affordance.intents import AtLeast
+
+    class MovesRight:  # predicts success 0.9 for "right" (2) and "down" (1), 0.1 otherwise
+        measurements = (Measurement(name="success", kind="probability"),)
+
+        def predict(self, X: np.ndarray) -> np.ndarray:
+            return np.where(np.isin(X[:, -1], (1, 2)), 0.9, 0.1)[:, None]
+
+    env = gym.make("FrozenLake-v1", is_slippery=False)
+    env.reset(seed=0)
+    mask_fn = action_mask(IntentFilter(MovesRight(), AtLeast("success", 0.5)), lambda s, a: [s.observation, a])
+    assert mask_fn(env).tolist() == [False, True, True, False]
