@@ -189,6 +189,66 @@ def test_sigkill_during_training_with_environment_workers_leaves_no_process(tmp_
                 pass
 
 
+def _spawned_children(parent: int) -> list[int]:
+    """Process ids of ``parent``'s multiprocessing-spawned children (the executor's workers)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc to find the processes")
+def test_a_killed_training_worker_is_retried_and_resumes_to_the_same_agents(tmp_path):
+    """SIGKILL of one training worker (not the parent) mid-training: the executor gives its
+    agent to a new worker, which resumes from the staging folder's last checkpoint; the run
+    finishes with the agents (weights and curve.csv bytes) of an uninterrupted run."""
+    import numpy as np
+
+    from domains.hooks.experiments.pipeline import run_pipeline
+
+    marker = uuid.uuid4().hex
+    base = tiny_config()
+    config = tiny_config(name="life", train={**base.train.model_dump(), "steps": 200})
+    (tmp_path / "c.json").write_text(json.dumps(config.model_dump(mode="json")))
+    cmd, env = _gam(["run", "--runs-dir", str(tmp_path / "runs"), "--name", "life", "--stages", "collect,train",
+                     "--workers", "2", "--no-progress", "--config", str(tmp_path / "c.json")], marker)
+    agents = tmp_path / "runs" / "life" / "agents"
+    try:
+        with open(tmp_path / "run.log", "wb") as log:
+            proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and proc.poll() is None and not list(agents.rglob("checkpoint.npz")):
+            time.sleep(0.1)
+        workers = _spawned_children(proc.pid)
+        assert proc.poll() is None and len(workers) == 2, (tmp_path / "run.log").read_text()[-2000:]
+        os.kill(workers[0], signal.SIGKILL)
+        assert proc.wait(timeout=600) == 0, (tmp_path / "run.log").read_text()[-2000:]
+    finally:
+        for p in _marked(marker):
+            try:
+                os.kill(p, signal.SIGKILL)
+            except OSError:
+                pass
+    assert train_mismatches(tmp_path / "runs" / "life", config) == []
+    straight = tmp_path / "straight"
+    shutil.copytree(tmp_path / "runs" / "life", straight / "life", ignore=shutil.ignore_patterns("agents", ".lock"))
+    run_pipeline(config, runs_dir=straight, stages=["collect", "train"], workers=1, progress=False,
+                 log=lambda _: None)
+    for agent in ("CM-s7", "HM-s7"):
+        mine, ref = _weights(agents / agent / "policy.npz"), _weights(straight / "life" / "agents" / agent / "policy.npz")
+        assert mine.keys() == ref.keys() and all(np.array_equal(mine[k], ref[k]) for k in ref), agent
+        assert (agents / agent / "curve.csv").read_bytes() == (straight / "life" / "agents" / agent / "curve.csv").read_bytes()
+
+
 def _copy_of_tiny_run(tmp_path: Path) -> Path:
     from tests.hooks.tiny_run import tiny_run
 
