@@ -27,13 +27,16 @@ __all__ = [
     "ConvAffordancePredictor",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
+    "Evaluation",
     "GradientBoostingAffordancePredictor",
     "IntentFilter",
     "MLPAffordancePredictor",
     "Measurement",
+    "Proposals",
     "RandomPolicy",
     "RolloutSimulator",
     "estimate_consequences",
+    "evaluate",
     "group_split",
     "load_predictor",
     "select_learner",
@@ -44,6 +47,7 @@ if TYPE_CHECKING:
     from affordance.boosting import GradientBoostingAffordancePredictor
     from affordance.conv import ConvAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
+    from affordance.evaluation import Evaluation, Proposals, evaluate
     from affordance.filters.intent_filter import IntentFilter
     from affordance.mlp import MLPAffordancePredictor
     from affordance.model_selection import select_learner
@@ -63,8 +67,12 @@ _LAZY = {
     # splits by group and learner selection on grouped validation
     "group_split": "affordance.splits",
     "select_learner": "affordance.model_selection",
-    # decision rules (affordance.selection) and evaluation (affordance.evaluation, `evaluate`):
-    # add their public names here, in __all__ and under TYPE_CHECKING above.
+    # evaluation of a decision rule on held-out states
+    "evaluate": "affordance.evaluation",
+    "Evaluation": "affordance.evaluation",
+    "Proposals": "affordance.evaluation",
+    # decision rules (affordance.selection): add their public names here, in __all__ and under
+    # TYPE_CHECKING above.
 }
 
 
