@@ -15,8 +15,9 @@ classic control    a copy of ``unwrapped.state`` (CartPole,          assignment 
                    Pendulum, Acrobot, MountainCar)
 =================  ============================================  ==========================
 
-or a pair ``get_state(unwrapped) -> value`` / ``set_state(unwrapped, value)`` of your own for
-any other environment. Python-side state outside these (a counter of the env's own) is not
+(what each holds: docs/reference.md, *Gymnasium and MuJoCo state*), or a pair
+``get_state(unwrapped) -> value`` / ``set_state(unwrapped, value)`` of your own for any other
+environment. Python-side state outside these (a counter of the env's own) is not
 saved: pass your own pair when the env has any.
 
 A state is a :class:`GymState`: the saved value, the observation the agent saw there, and
