@@ -189,6 +189,7 @@ def test_resume_after_kill_9_equals_an_uninterrupted_run(tmp_path):
     train_dqn(Chain, chain_config(total_steps=1800, checkpoint_interval=300), tmp_path / "straight", progress=False)
     a, b = _policy_arrays(out / "policy.npz"), _policy_arrays(tmp_path / "straight" / "policy.npz")
     assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert (out / "curve.csv").read_bytes() == (tmp_path / "straight" / "curve.csv").read_bytes()
 
 
 def test_a_different_configuration_refuses_to_resume(tmp_path):
