@@ -13,8 +13,8 @@ resamples draws G cluster indices g_1..g_G uniformly with replacement and comput
     r* = sum_b K_{g_b} / sum_b N_{g_b},
 
 skipping resamples whose denominator is 0; the interval is the (1 - c) / 2 and (1 + c) / 2
-quantiles of r* (numpy's default linear interpolation; why it holds: docs/reference.md,
-*Gymnasium and MuJoCo state*, the cluster bootstrap). A rate among accepted episodes is
+quantiles of r* (numpy's default linear interpolation; docs/reference.md,
+*Evaluation statistics*). A rate among accepted episodes is
 numerator = accepted * success, denominator = accepted (:func:`cluster_bootstrap_rate`); the
 mean of a paired per-item difference is numerator = diff, denominator = 1
 (:func:`paired_cluster_bootstrap`). The resamples are drawn from
