@@ -20,6 +20,7 @@ import time
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from affordance.errors import InvalidInputError
 from affordance.execution._events import Event, portable
 from affordance.execution.lifetime import ORPHAN_EXIT_CODE, tie_to_parent
 from affordance.execution.options import WORKER_START_TIMEOUT
@@ -239,7 +240,12 @@ class Processes:
     def __init__(self, task: Any, workers: int) -> None:
         self.slots = workers
         self.ctx = multiprocessing.get_context("spawn")
-        self.task_bytes = pickle.dumps(task)
+        try:
+            self.task_bytes = pickle.dumps(task)
+        except Exception as err:
+            raise InvalidInputError(
+                f"a worker task must be picklable (a dataclass of plain fields defined at module level), "
+                f"got {type(task).__name__}: {type(err).__name__}: {err}") from err
         self.blas = contextlib.ExitStack()
         self.blas.enter_context(single_threaded_blas())  # children read the thread variables at start
         self.workers: list[_Worker] = []
@@ -319,7 +325,7 @@ class Processes:
                 index, deadline = worker.item
                 if deadline is not None and now >= deadline:
                     worker.kill()  # the item's worker ends with it: nothing of it keeps running
-                    out.append(Event(slot, index, "timeout"))
+                    out.append(Event(slot, index, "timeout", None if worker.ready else "its worker never started"))
         for event in out:
             self.workers[event.slot].item = None
         return out

@@ -28,7 +28,8 @@ def _lost(index: int, item: Any, event: Event, attempts: int, options: ExecutorO
     if event.kind == "timeout":
         return WorkerTimeoutError(
             f"work item {index} ran past its timeout of {timeout:g} s on {attempts} attempt(s) (retry limit "
-            f"{options.max_retries}); each time its worker was killed. The item: {short_repr(item)}. If items of "
+            f"{options.max_retries}){f' ({event.payload})' if event.payload else ''}; each time its worker was "
+            f"killed. The item: {short_repr(item)}. If items of "
             "this task legitimately take longer, raise ExecutorOptions(item_timeout=...) (None: no limit) "
             "or give the task an item_timeout attribute")
     if event.kind == "unstartable":

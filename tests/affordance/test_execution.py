@@ -65,14 +65,16 @@ def _alive(pid: int) -> bool:
 
 
 def _children() -> set[int]:
-    """Live child processes of this one (from /proc; empty where there is none)."""
+    """Live child processes of this one (from /proc; empty where there is none), except
+    multiprocessing's resource tracker, which the first spawned process starts for good."""
     out = set()
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rpartition(")")[2].split()
+            cmdline = (stat.parent / "cmdline").read_bytes()
         except OSError:
             continue
-        if int(fields[1]) == os.getpid() and fields[0] not in ("Z", "X"):
+        if int(fields[1]) == os.getpid() and fields[0] not in ("Z", "X") and b"resource_tracker" not in cmdline:
             out.add(int(stat.parent.name))
     return out
 
@@ -321,3 +323,9 @@ def test_ray_actors_and_the_local_instance_end_when_the_driver_is_killed(tmp_pat
     while any(_alive(pid) for pid in actors | core) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not [pid for pid in actors | core if _alive(pid)]
+
+
+def test_a_task_that_cannot_be_pickled_is_refused_with_what_is_expected():
+    unpicklable = Hanging(pid_folder="x", hang=(lambda: 0,))  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError, match="a worker task must be picklable"):
+        list(imap(unpicklable, range(2), ExecutorOptions(workers=2)))
