@@ -39,7 +39,9 @@ Limits (``flock`` is advisory and local by design):
   until the server reclaims it;
 - on SMB/CIFS and many FUSE mounts a lock may be seen by the one machine only, so two hosts
   can both get it: give each host its own folder there;
-- where ``fcntl`` does not exist (Windows) no lock is taken (``FolderLock.enforced`` is False).
+- where the file system refuses locks (``ENOLCK``: NFS without its lock service;
+  ``EOPNOTSUPP``), or ``fcntl`` does not exist (Windows), no lock is taken:
+  ``FolderLock.enforced`` is False, with a notice when the file system refused.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ LOCK_NAME = ".lock"
 """The lock file's name inside the locked folder."""
 
 _ATTEMPTS = 10
+_NO_LOCKS_ERRNOS = {errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS}
 _READ_ONLY_ERRNOS = {errno.EROFS, errno.EACCES, errno.EPERM}
 
 
@@ -223,6 +226,11 @@ class FolderLock:
                 _fcntl.flock(fd, _fcntl.LOCK_EX | _fcntl.LOCK_NB)
             except OSError as err:
                 os.close(fd)
+                if err.errno in _NO_LOCKS_ERRNOS:  # the file system offers no locks (NFS without lockd...)
+                    self.enforced = False
+                    self._tell(f"{self.folder}: this file system offers no locks ({os.strerror(err.errno)}); "
+                               "working without the folder's lock: start no second process on it")
+                    return None
                 if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
                     raise
                 holder = read_holder(self.folder)
@@ -251,6 +259,7 @@ class FolderLock:
         return fd
 
     def _tell(self, line: str) -> None:
+        """Say ``line`` through ``notice`` (default: a :class:`StaleLockWarning`)."""
         if self.notice is not None:
             self.notice(line)
         else:

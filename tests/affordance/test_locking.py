@@ -160,3 +160,17 @@ def test_a_folder_the_lock_made_is_removed_when_nothing_was_written(tmp_path: Pa
     with FolderLock(tmp_path / "kept"):  # an existing folder is never removed
         (tmp_path / "kept" / "result.txt").unlink()
     assert (tmp_path / "kept").is_dir()
+
+
+def test_a_file_system_without_locks_runs_unlocked_with_a_notice(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import fcntl
+
+    def no_locks(fd: int, operation: int) -> None:
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    notices: list[str] = []
+    with FolderLock(tmp_path, notice=notices.append) as lock:
+        assert lock.held and not lock.enforced
+    assert len(notices) == 1 and "offers no locks" in notices[0] and str(tmp_path) in notices[0]
