@@ -40,8 +40,8 @@ What is guaranteed:
   raylet get a parent-death signal, its workers exit when the raylet goes), except Ray's
   dashboard agent, which first spends up to a minute trying to report the raylet's death to
   the GCS that is gone (``publish_error_to_driver`` with a 60 s timeout, called from
-  ``ray/_private/process_watcher.py``) and then exits. Closing a pool, or any error in a map,
-  stops its workers.
+  ``ray/_private/process_watcher.py``; docs/reference.md, *The executor*) and then exits.
+  Closing a pool, or any error in a map, stops its workers.
 * **Timeouts.** An item may run for ``item_timeout`` seconds (:class:`ExecutorOptions`;
   default ``"auto"``: the task's own ``item_timeout`` attribute, else
   :data:`DEFAULT_ITEM_TIMEOUT`, one hour). Past it, the item's worker is killed (its process

@@ -5,7 +5,8 @@ A worker calls :func:`tie_to_parent` first thing. Two mechanisms, either one eno
 * on Linux, ``PR_SET_PDEATHSIG`` (``prctl(2)``): the kernel sends the worker SIGKILL when the
   thread that started it ends, the parent killed by SIGKILL included. The signal follows the
   *thread*, so it is armed only when the pool was started on the parent's main thread (a pool
-  opened in a short-lived thread would otherwise lose its workers with that thread);
+  opened in a short-lived thread would otherwise lose its workers with that thread;
+  docs/reference.md, *The executor*);
 * everywhere, a watchdog thread in the worker that wakes on end-of-file of a "lifeline" pipe
   (the parent holds the only write end; the operating system closes it when the parent dies,
   however it dies) or on a change of ``os.getppid()``, and ends the worker with ``os._exit``,

@@ -17,8 +17,8 @@ RAY_INSTALL_HINT = "pip install 'gam[ray]' (from a source checkout: pip install 
 DEFAULT_ITEM_TIMEOUT = 3600.0
 """Seconds one work item may run when neither the caller nor the task says otherwise. The
 longest item of the hook pipeline at the paper's scale apart from training an agent, a label
-chunk of 256 rows at 0.125-0.165 core-seconds per rollout (docs/benchmarks.md), takes about
-40 s; an hour leaves two orders of magnitude for slower or busier machines. Tasks whose items
+chunk of 256 rows, takes about 40 s (docs/reference.md, *The executor*); an hour leaves two
+orders of magnitude for slower or busier machines. Tasks whose items
 legitimately run for hours declare ``item_timeout = None`` (:func:`item_timeout_of`)."""
 
 
