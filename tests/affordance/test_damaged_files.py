@@ -41,7 +41,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from affordance.data import AffordanceDataset
-from affordance.errors import AffordanceError, DatasetIntegrityError, LegacyArchiveWarning
+from affordance.errors import AffordanceError, DatasetIntegrityError, InvalidInputError, LegacyArchiveWarning
 from affordance.measurements import Measurement
 
 MS = [Measurement("success", kind="probability"),
@@ -612,3 +612,46 @@ def test_a_dataset_written_before_the_digest_loads() -> None:
         ds = AffordanceDataset.load(V1 / "ds.npz")
     assert len(ds) == 40 and ds.measurement_names == ["success", "ngom"] and ds.metadata == {"policy": "SLM"}
     np.testing.assert_array_equal(ds.X, np.load(V1 / "X.npy"))
+
+
+# ---------------------------------------------------------------------------- other packages' archives
+
+
+def _same_type_variant(value: Any) -> Any:
+    """Another value of the same JSON type (what a careful hand edit writes)."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int | float):
+        return value + 1
+    if isinstance(value, str):
+        return value + "x"
+    if isinstance(value, list):
+        return [*value, value[0]] if value else [0]
+    return {**value, "extra": 1}
+
+
+def test_a_domain_archive_refuses_every_edit(tmp_path: Path) -> None:
+    """A domain's own format through affordance.archive (the hook domain's DQN policies and
+    checkpoints): every node changed to another value of its type, and every key removed,
+    raises DatasetIntegrityError; reserved keys cannot be written."""
+    from affordance.archive import read_archive, write_archive
+
+    manifest = {"format": "my-format", "format_version": 1, "agent": "CM", "steps": 200, "lr": 5e-4,
+                "shape": {"hidden": [64, 64], "dueling": False}}
+    blob = write_archive(tmp_path / "policy.npz", manifest, {"q.w": np.arange(6.0).reshape(2, 3)}).read_bytes()
+    doc = _manifest(blob)
+    edits = [_set(doc, path, _same_type_variant(v)) for path, v in _nodes(doc)]
+    edits += [_delete(doc, path) for path, _ in _nodes(doc) if isinstance(path[-1], str)]
+    assert len(edits) > 20
+    target = tmp_path / "edited.npz"
+    for edited in edits:
+        target.write_bytes(_rezip(blob, edited))
+        with pytest.raises(DatasetIntegrityError):
+            read_archive(target, expected_format="my-format", supported_versions=(1,))
+    target.write_bytes(_rezip(blob, doc))  # the same manifest, rewritten: still valid
+    back, arrays = read_archive(target, expected_format="my-format", supported_versions=(1,))
+    assert {k: v for k, v in back.items() if k != "arrays"} == manifest
+    np.testing.assert_array_equal(arrays["q.w"], np.arange(6.0).reshape(2, 3))
+    for key in ("arrays", "archive_version", "manifest_sha256"):
+        with pytest.raises(InvalidInputError, match="reserved"):
+            write_archive(tmp_path / "x.npz", {**manifest, key: 1}, {})
