@@ -41,7 +41,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from affordance.data import AffordanceDataset
-from affordance.errors import AffordanceError, DatasetIntegrityError, InvalidInputError, LegacyArchiveWarning
+from affordance.errors import (
+    AffordanceError,
+    DatasetIntegrityError,
+    InvalidInputError,
+    LegacyArchiveWarning,
+)
 from affordance.measurements import Measurement
 
 MS = [Measurement("success", kind="probability"),
