@@ -246,8 +246,7 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
     if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
         task = TrainAgentTask(str(root), config.task, config.label.max_actions, fp, config.train.observation,
                               config.gripper_items())
-        options = ExecutorOptions(workers=min(workers.workers, len(items)), backend=workers.backend,
-                                  address=workers.address, max_retries=workers.max_retries)
+        options = dataclasses.replace(workers, workers=min(workers.workers, len(items)))
         board = _Board(agents, [config.train.steps] * len(agents), progress)
         try:
             for index, _result in imap(task, items, options):
