@@ -53,7 +53,7 @@ def test_anchor_rule() -> None:
 
 def test_the_checker_sees_links() -> None:
     found = {t for p in PAGES for t in links(p)}
-    assert "docs/results.md" in found  # the README's link, so the pattern is not silently blind
+    assert "docs/results/index.md" in found  # the README's link, so the pattern is not silently blind
     assert len(found) > 20
 
 
