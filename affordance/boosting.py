@@ -20,7 +20,7 @@ so gradients and hessians (and hence the trees) are those of the rate-target cro
 the MLP minimises, the same as R binary rollout rows of weight 1/R each (up to the float32
 rounding of scikit-learn's gradient sums, and its binning); binary targets give back the
 plain binary classifier. The unweighted form is preferred because scikit-learn bins weighted
-data with a weighted percentile per feature and bin, about 100x slower here.
+data with a weighted percentile per feature and bin, which is far slower.
 
 Validation: with ``early_stopping`` a validation split (``validation_fraction``, grouped when
 ``groups`` are given, the same split as :class:`~affordance.MLPAffordancePredictor`'s) is
@@ -243,8 +243,8 @@ def _positive_and_negative(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     R times, k labelled 1 and R - k labelled 0, unweighted: the rollout rows themselves.
     Otherwise each row appears twice, labelled 1 with weight y and 0 with weight 1 - y (zero
     weights dropped). Both minimise the rate-target cross-entropy; the first avoids
-    scikit-learn's weighted binning, a weighted percentile per feature and bin (114 s instead of
-    about 1 s for 987 rows x 268 features here)."""
+    scikit-learn's weighted binning, a weighted percentile per feature and bin (orders of
+    magnitude slower on a few thousand rows of a few hundred features)."""
     n = y.shape[0]
     R = _common_denominator(y)
     if R is not None and n * R <= _MAX_EXPANDED_ROWS:

@@ -488,7 +488,7 @@ SCALES: dict[str, dict[str, Any]] = {
     },
 }
 """Named configurations of ``gam run --scale``. ``default`` is the embedded laptop run
-(RunConfig's defaults, about 20 minutes on 2 cores). ``paper`` is the paper's scale per task
+(RunConfig's defaults, sized for 2 cores; ``gam run --plan`` prints its cost). ``paper`` is the paper's scale per task
 (Yang et al. 2024, sections 4.4-5 and its protocol; docs/reference.md): 250k TAGs, CM and HM
 agents of 2e6 steps, every TAG labelled once by SLM, the agents and RandomCM (our reference
 row), the MAP 512-512-256 with Adam 1e-3 at batch 1024 for 1e4 steps, 3 evaluation seeds of

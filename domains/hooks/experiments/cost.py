@@ -20,7 +20,7 @@ The critical path is one agent's steps, which are sequential (one update per ste
 train stage cannot take less wall time than that, however many workers the other stages get.
 
 :data:`MEASURED_COSTS` are ``gam bench``'s figures on the project's 2-core development machine
-(Intel Xeon @ 2.00 GHz, idle, 2026-12-16; docs/benchmarks.md); ``gam bench scale`` measures
+(Intel Xeon @ 2.00 GHz, idle, 2026-12-16; docs/results/benchmarks.md); ``gam bench scale`` measures
 them again on yours.
 """
 
@@ -48,7 +48,7 @@ class UnitCosts:
 
 MEASURED_COSTS = UnitCosts(per_tag=0.381, per_rollout=0.125, per_env_step=0.0353, per_dqn_update=0.010,
                            per_map_step=0.0774, agent_step_wall=1 / 19.0)
-"""``gam bench`` on the 2-core development machine, idle, 2026-12-16 (docs/benchmarks.md): 0.381
+"""``gam bench`` on the 2-core development machine, idle, 2026-12-16 (docs/results/benchmarks.md): 0.381
 core-s per stable TAG, 0.125 per labelling rollout, 45.3 ms per RL step with its update (of
 which the update is 10 ms: 100 updates/s), 77.4 ms per MAP step (batch 1024), and 19 training
 steps/s for one agent with 2 env workers and its learner (``gam bench rl``). 3C scenes."""

@@ -16,9 +16,8 @@ An optional second map, the *context* (``context_cells > 0``), is built the same
 same centre and axes over a wider square (``context_extent``, e.g. 0.24 m: the whole tangle of
 three C-hooks, which spans about 0.1-0.2 m). Its cells follow the local map's in the feature
 vector: ``[local (n*n), context (m*m)]``. A single local map cannot see a hook lying 5-12 cm from
-the grasp that will snag on the lift; the context can. On 3C with the trained CM agent's labels
-it lifts test-scene success AUC of gradient boosting from 0.778 to 0.803 at 12,004 train TAGs
-(docs/affordance-signal.md). ``HeightMapConfig()`` alone has no context (the format of datasets
+the grasp that will snag on the lift; the context can (what it buys on held-out scenes is
+measured in docs/results/signal.md, "A wider view"). ``HeightMapConfig()`` alone has no context (the format of datasets
 recorded before the context existed); the TAG generator's default turns it on.
 
 Deterministic (no randomness) and cheap (one KD-tree query per grasp).

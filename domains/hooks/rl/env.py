@@ -28,7 +28,7 @@ the grasped hook first, then the others in index order (so no one-hot), each hoo
 relative to the tip position (world axes, m: CM and HM translate along world axes) and its
 quaternion, then the tip position and quaternion and the finger width. A policy then need
 not learn one function per grasped index nor subtract the tip from every keypoint itself;
-docs/hooks.md gives the measured effect on learning.
+docs/results/agents.md gives the measured effect on learning.
 """
 
 from __future__ import annotations
