@@ -106,10 +106,13 @@ class ConvAffordancePredictor(MLPAffordancePredictor):
         channels: output channels of each conv layer (each followed by ReLU and 2 x 2 pooling).
         kernel_size: odd conv kernel size.
 
-    The hidden sizes default smaller than the MLP's (the encoder does the early work).
+    The hidden sizes default smaller than the MLP's (the encoder does the early work). With only
+    ``max_steps`` given, evaluations come every 100 steps unless ``eval_every`` says otherwise
+    (its earlier default; the MLP's is 200).
     """
 
     _FORMAT = CONV_PREDICTOR_FORMAT
+    _STEP_MODE_EVAL_EVERY = 100  # its earlier default eval_every, kept for fits given only max_steps
 
     def __init__(
         self,

@@ -73,8 +73,6 @@ PREDICTOR_FORMAT_VERSION = 1
 DEFAULT_MAX_EPOCHS = 200
 """The epoch budget when neither ``max_epochs`` nor ``max_steps`` is given (scikit-learn's MLP
 default ``max_iter``)."""
-_STEP_MODE_EVAL_EVERY = 200
-"""``eval_every`` when it is None and only ``max_steps`` is given (the earlier default)."""
 _SMALL_BATCH = 64
 """Inputs of at most this many rows (one filtering decision) are predicted on one torch thread:
 at that size intra-op threads cost more in synchronisation than they save."""
@@ -226,6 +224,7 @@ class MLPAffordancePredictor(BaseEstimator):
     """
 
     _FORMAT = PREDICTOR_FORMAT  # the archive format save() writes and load() reads
+    _STEP_MODE_EVAL_EVERY = 200  # eval_every when it is None and only max_steps is given (the earlier default)
 
     def __init__(
         self,
@@ -475,7 +474,7 @@ class MLPAffordancePredictor(BaseEstimator):
         if self.eval_every is not None:
             every = int(self.eval_every)
         else:
-            every = _STEP_MODE_EVAL_EVERY if step_mode else per_epoch
+            every = int(type(self)._STEP_MODE_EVAL_EVERY) if step_mode else per_epoch
         return min(caps), every
 
     def _network(self, n_features: int, n_outputs: int) -> Any:

@@ -96,3 +96,20 @@ def test_fewer_columns_than_the_image_is_a_shape_error() -> None:
     X, Y = blobs_or_lines(50, 3)
     with pytest.raises(ShapeError, match="16 x 16"):
         ConvAffordancePredictor(MS, image_shape=(16, 16)).fit(X, Y)
+
+
+def test_a_step_budget_alone_fits_as_before() -> None:
+    """Given only ``max_steps`` the CNN keeps its earlier evaluation period (100 steps): the
+    prediction below was recorded with d1398e0's code (bitwise here; the tolerance leaves room
+    for another CPU's rounding, far below one Adam step's effect)."""
+    ms = [Measurement("success", kind="probability"), Measurement("cost", kind="value", bounds=(0.0, 5.0))]
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(200, 6))
+    Y = np.column_stack([rng.random(200) < 1 / (1 + np.exp(-X[:, 0])), np.clip(np.abs(X[:, 1]), 0, 5)])
+    Xq = rng.normal(size=(3, 6))
+    est = ConvAffordancePredictor(ms, image_shape=(2, 2), channels=(2,), hidden_sizes=(8,), batch_size=16,
+                                  max_steps=250, patience=1, n_threads=1, random_state=5).fit(X, Y)
+    assert est.history_["step"] == [100.0, 200.0, 250.0]
+    np.testing.assert_allclose(est.predict(Xq), [[0.5420797527483837, 1.0426921107503668],
+                                                 [0.38347655367174854, 1.1000604888975123],
+                                                 [0.6011176908859821, 1.1173922252655673]], rtol=1e-6, atol=1e-7)
