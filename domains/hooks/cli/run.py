@@ -150,7 +150,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="N per finger in every episode after the grasp (default 20; RunConfig.gripper)")
     p.add_argument("--pad-friction", type=finite_float, default=None,
                    help="the pads' sliding friction in every episode after the grasp (default 1.0); the hold is "
-                        "about 2 x grip force x friction (docs/affordance-signal.md, Drops)")
+                        "about 2 x grip force x friction (docs/results/drops.md)")
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     stage = _stage_names(STAGES, comma_list(what="stage names"))
     p.add_argument("--stages", default=None, type=stage, help=f"comma-separated subset of {','.join(STAGES)}")

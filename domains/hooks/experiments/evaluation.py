@@ -219,7 +219,7 @@ def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, co
     wins = np.rint(np.asarray(labels.Y)[val, 0] * rollouts).astype(int)  # successes per TAG
     scores = np.repeat(score, rollouts)
     outcomes = (np.arange(rollouts)[None, :] < wins[:, None]).astype(float).reshape(-1)
-    # the 1,001-point grid over [0, 1] that docs/results.md's guarantee figures were made with
+    # the 1,001-point grid over [0, 1] that docs/results/five-tasks.md's guarantee figures were made with
     # (choose_threshold's default grid is now at score quantiles)
     return choose_threshold(scores, outcomes, target, confidence=confidence, direction="at_least",
                             thresholds=np.linspace(0.0, 1.0, 1001), min_accepted=min(min_accepted, scores.size))
