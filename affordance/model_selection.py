@@ -311,10 +311,11 @@ def select_learner(train: AffordanceDataset, validation: AffordanceDataset,
         :class:`Selected`: the fitted predictor of the lowest validation loss, its name, loss,
         and every candidate's best loss and fit.
 
-    Example:
-        >>> train, val, test = group_split(data, by="episode", fractions=(0.6, 0.2, 0.2))
-        >>> chosen = select_learner(train, val)
-        >>> chosen.name, chosen.scores   # e.g. ('gb', {'mlp': 0.71, 'gb': 0.64})
+    Example (``data`` an :class:`~affordance.data.AffordanceDataset` grouped by episode)::
+
+        train, val, test = group_split(data, by="episode", fractions=(0.6, 0.2, 0.2))
+        chosen = select_learner(train, val)
+        chosen.name, chosen.scores   # e.g. ('gb', {'mlp': 0.71, 'gb': 0.64})
     """
     _check_pair(train, validation)
     if candidates is None:

@@ -156,7 +156,13 @@ def group_split(data: Any, by: str | None = None, fractions: Sequence[float] = (
         For a dataset, one dataset per part; for an array, the sorted row indices of each part.
 
     Example:
-        >>> train, val, test = group_split(data, by="episode", fractions=(0.6, 0.2, 0.2), seed=0)
+        >>> import numpy as np
+        >>> episodes = np.repeat(np.arange(20), 5)           # 100 rows, 5 per episode
+        >>> train, val, test = group_split(episodes, fractions=(0.6, 0.2, 0.2), seed=0)
+        >>> len(train) + len(val) + len(test)
+        100
+        >>> set(episodes[train]) & set(episodes[test])      # no episode on both sides
+        set()
     """
     if isinstance(data, AffordanceDataset):
         part = group_assignment(_dataset_groups(data, by), fractions, seed)
