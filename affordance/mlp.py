@@ -78,8 +78,8 @@ _SMALL_BATCH = 64
 at that size intra-op threads cost more in synchronisation than they save."""
 _PREDICT_CHUNK = 4096
 """Rows per forward pass in ``predict``: the layer activations of a 4096-row chunk stay in the
-CPU's caches (scoring 32,768 TAGs in one pass ran at 0.5 of the matmul rate here, in 4096-row
-chunks at 0.95; docs/benchmarks.md)."""
+CPU's caches, where one pass over tens of thousands of rows does not (``gam bench map`` measures
+scoring against the matmul rate; figures in docs/results/benchmarks.md)."""
 
 
 def check_device(device: Any) -> torch.device:
