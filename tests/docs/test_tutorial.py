@@ -63,5 +63,7 @@ def test_continuous_tutorial_meets_its_target_on_test_states(tmp_path: Path, mon
     assert rule.guarantee.passed and rule.guarantee.target == 0.9
     assert report.meets(0.9), report.table()  # the calibrated rule meets its target on the test states
     assert report.difference.low > 0.0  # and beats an unfiltered random force, paired by state
+    survival = ns["survival"]  # as a shield, the rule keeps a random agent's poles up longer
+    assert min(survival["random forces + rule"]) > max(survival["random forces"])
     for figure in ("pendulum-risk-coverage.png", "pendulum-reliability.png"):
         assert (tmp_path / figure).stat().st_size > 0
