@@ -63,3 +63,15 @@ def test_data_flow_names_every_stage_and_run_folder_part() -> None:
     missing = [p.relative_to(folder.root).as_posix() for p in parts
                if f"`{p.relative_to(folder.root).as_posix()}" not in text]
     assert missing == []
+
+
+def test_every_results_page_states_its_provenance() -> None:
+    """Each results page names the commit(s) that recorded its figures and their dates."""
+    missing = []
+    for page in sorted((DOCS / "results").glob("*.md")):
+        if page.name == "index.md":
+            continue
+        text = page.read_text()
+        if not (re.search(r"\*Recorded in [^*]*\bcommits? [0-9a-f]{7}", text) and _DATE.search(text)):
+            missing.append(page.name)
+    assert missing == []
