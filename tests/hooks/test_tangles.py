@@ -117,7 +117,7 @@ def _independent_lift_fraction(scene: HookScene, state: np.ndarray) -> tuple[flo
 
 
 DOCUMENTED_3CPLUS_ENTANGLEMENT = 0.775
-"""docs/hooks.md: mean entanglement of 3C+ starts over 200 seeds (standard error 0.016)."""
+"""docs/results/simulation.md: mean entanglement of 3C+ starts over 200 seeds (standard error 0.016)."""
 
 
 def test_entangled_as_documented_by_an_independent_lift_test() -> None:
