@@ -602,14 +602,16 @@ V1 = Path(__file__).resolve().parent / "data" / "archive-v1"
 @pytest.mark.parametrize("name", ["mlp", "conv", "gb", "ens"])
 def test_predictors_written_before_the_digest_load_and_predict_as_then(name: str) -> None:
     """Files written by commit d1398e0 (archive version 1, data/archive-v1/make_v1_archives.py)
-    load with a LegacyArchiveWarning and predict exactly what that code predicted."""
+    load with a LegacyArchiveWarning and predict what that code predicted: bit for bit on the numpy
+    they were made with, to the last bit or two on another (numpy 1.26 rounds one of 80 entries
+    a unit in the last place differently: CI's floors step)."""
     from affordance import load_predictor
 
     X_old = np.load(V1 / "X.npy")
     with pytest.warns(LegacyArchiveWarning, match=r"archive version 1, no manifest digest"):
         pred = load_predictor(V1 / f"{name}.npz")
     with np.load(V1 / "predictions.npz") as expected:
-        np.testing.assert_array_equal(pred.predict(X_old), expected[name])
+        np.testing.assert_array_max_ulp(pred.predict(X_old), expected[name], maxulp=4)
 
 
 def test_a_dataset_written_before_the_digest_loads() -> None:
