@@ -38,7 +38,7 @@ def test_each_user_program_is_at_most_40_lines(name: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::affordance.labelling.LabelNoiseWarning")
+@pytest.mark.filterwarnings("ignore:the labels of .* are mostly rollout noise")
 def test_frozenlake_tutorial_runs_and_its_claims_hold(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     ns = _run("tutorial.md", tmp_path, monkeypatch)
     rule, report = ns["rule"], ns["report"]
