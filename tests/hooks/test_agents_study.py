@@ -11,7 +11,7 @@ import pytest
 
 from affordance import AffordanceDataset
 from domains.hooks.experiments.agents_study import study_agents
-from tests.hooks.tiny_run import tiny_run
+from tests.hooks.tiny_run import grip_run, tiny_run
 
 
 def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tmp_path: Path) -> None:
@@ -71,3 +71,49 @@ def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
     third = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=3, workers=1, progress=False)
     assert rolled == ["SLM", "RandomCM"] and third["policies"]["RandomCM"]["episodes"] == 3 * third["n_test_tags"]
     assert third["per_tag_success"]["SLM"] == first["per_tag_success"]["SLM"]
+
+
+def test_gam_study_agents_on_a_grip_force_run_uses_that_grip(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import domains.hooks.experiments.agents_study as agents_study
+    from domains.hooks.cli import main
+    from domains.hooks.experiments.labels import RolloutJob
+    from domains.hooks.rl.agent import DQNPolicy
+
+    grip = 0.5  # N per finger (the default 20): too weak to hold a hook through a motion
+    run = grip_run(tmp_path, grip, keep_agents=False)
+    jobs: list[RolloutJob] = []
+    real = agents_study.run_rollouts
+
+    def recording(work, keep, **kw):  # type: ignore[no-untyped-def]
+        jobs.extend(job for job, _rows in work)
+        return real(work, keep, **kw)
+
+    monkeypatch.setattr(agents_study, "run_rollouts", recording)
+    assert main(["study", "agents", "--run", str(run), "--agents", "CM", "--seeds", "7", "--steps", "40",
+                 "--n-envs", "1", "--epsilon-decay-steps", "30", "--eval-interval", "20", "--workers", "1",
+                 "--no-progress"]) == 0
+    # every rollout of every policy has the run's grip, and the agent the study trained too
+    assert {job.policy for job in jobs} == {"SLM", "RandomCM", "CM"}
+    assert {job.gripper for job in jobs} == {(("grip_force", grip),)}
+    assert {job.max_actions for job in jobs} == {3}
+    meta = DQNPolicy.load(run / "agents" / "CM-s7" / "policy.npz").meta
+    assert meta["gripper"] == {"grip_force": grip} and meta["observation"] == "egocentric"
+    results = json.loads((run / "study-agents" / "results.json").read_text())
+    assert results["settings"]["gripper"] == {"grip_force": grip}
+    assert results["settings"]["source"] == "config.json"
+    # and the grip acts: the same baselines from the same TAGs drop hooks that the default grip holds
+    default = tmp_path / "default"
+    shutil.copytree(tiny_run()[1].folder.root, default, symlinks=True)
+    held = study_agents(default, agents=[], random_rollouts=2, workers=1, progress=False)
+    assert held["settings"]["gripper"] == {}
+    weak = results["policies"]["SLM"]["dropped_pct"] + results["policies"]["RandomCM"]["dropped_pct"]
+    assert weak > held["policies"]["SLM"]["dropped_pct"] + held["policies"]["RandomCM"]["dropped_pct"]
+
+
+def test_an_agent_trained_with_another_grip_is_refused_not_measured(tmp_path: Path) -> None:
+    from domains.hooks.errors import InvalidConfigError
+
+    run = grip_run(tmp_path, 5.0, keep_agents=True)  # the tiny run's agents hold the default grip
+    with pytest.raises(InvalidConfigError, match=r"CM-s7.*gripper is None, the run's is \{'grip_force': 5.0\}"):
+        study_agents(run, agents=["CM"], seeds=[7], random_rollouts=1, workers=1, progress=False)

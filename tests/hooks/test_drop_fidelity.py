@@ -48,3 +48,20 @@ def test_bad_settings_fail_before_any_rollout(tmp_path: Path) -> None:
         study_drops(summary.folder.root, settings=(GripperSetting("x", {"grip_newtons": 3.0}),), progress=False)
     with pytest.raises(InvalidConfigError, match="SLM"):
         study_drops(summary.folder.root, policy="SLM", progress=False)
+
+
+def test_on_a_grip_force_run_every_setting_overrides_the_runs_grip(tmp_path: Path) -> None:
+    from tests.hooks.tiny_run import grip_run
+
+    run = grip_run(tmp_path, 0.5, keep_agents=True)  # 0.5 N per finger: the default is 20
+    settings = (GripperSetting("default", {}), GripperSetting("no guard", {"max_force": 1e4}))
+    res = study_drops(run, policy="RandomCM", settings=settings, n_tags=20, progress=False)
+    assert res["run_gripper"] == {"grip_force": 0.5}
+    assert res["default_gripper"]["grip_force_n"] == 0.5 and res["default_gripper"]["hold_n"] == 1.0
+    assert [s["hold_n"] for s in res["settings"]] == [1.0, 1.0]
+    # the same TAGs and rollout seed under the default gripper hold what the run's grip drops
+    default = tmp_path / "default"
+    shutil.copytree(tiny_run()[1].folder.root, default, symlinks=True)
+    held = study_drops(default, policy="RandomCM", settings=settings[:1], n_tags=20, progress=False)
+    assert held["rows"] == res["rows"] and held["run_gripper"] == {}
+    assert res["settings"][0]["drop"]["k"] > held["settings"][0]["drop"]["k"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import atexit
 import functools
+import json
 import shutil
 import tempfile
 from pathlib import Path
@@ -42,3 +43,18 @@ def tiny_run() -> tuple[Path, RunSummary]:
     atexit.register(shutil.rmtree, root, ignore_errors=True)
     summary = run_pipeline(tiny_config(), runs_dir=root, workers=1, progress=False, log=lambda _: None)
     return root, summary
+
+
+def grip_run(tmp_path: Path, grip: float, keep_agents: bool) -> Path:
+    """A copy of the tiny run (at ``tmp_path/tiny``) whose configuration is the tiny one made with ``gam run
+    --grip-force grip`` (the TAGs are the same: a grip override acts after the grasp)."""
+    _root, summary = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run, symlinks=True)
+    if not keep_agents:
+        shutil.rmtree(run / "agents")
+    done = run_pipeline(tiny_config(gripper={"grip_force": grip}), runs_dir=tmp_path, stages=["collect"], force=True,
+                        workers=1, progress=False, log=lambda _: None)
+    assert done.stages == {"collect": "skipped"}
+    assert json.loads((run / "config.json").read_text())["gripper"] == {"grip_force": grip}
+    return run

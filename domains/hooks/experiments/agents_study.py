@@ -10,6 +10,16 @@ Clopper-Pearson interval, plus each seed's own rate. The agents are trained firs
 folder ``runs/NAME/agents/<A>-s<seed>/policy.npz`` is missing (:func:`train_hook_agent`, train
 scenes only; their curves use validation scenes), so test scenes are seen only here.
 
+Every episode is the run's: the settings come from the run folder's ``config.json`` (its
+:class:`~domains.hooks.experiments.config.RunConfig`: ``label.max_actions``,
+``label.slm_lift_height``, the ``gripper`` overrides, e.g. of ``gam run --grip-force``), and a
+missing agent is trained with the run's ``train.observation``, gripper and ``max_actions``
+(and, without a ``dqn`` argument, the run's ``train`` section). A folder of ``gam collect``
+alone has no ``config.json``; it is studied with :class:`RunConfig`'s defaults for its task. An
+agent already in the folder whose recorded task, actions, ``max_actions`` or gripper differ from
+the run's is refused (:class:`~domains.hooks.errors.InvalidConfigError`), not measured. The
+settings used are in ``results.json`` (``settings``).
+
 Beside the separate intervals, each agent is compared with each baseline *paired by TAG*: the
 mean over test TAGs of (the agent's success over its seeds minus the baseline's over its
 rollouts), with a 95 % interval from resampling whole test scenes (TAGs of one tangle share
@@ -35,10 +45,12 @@ import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.evaluation import binomial_interval, paired_scene_bootstrap
 from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.figures import save_figure
-from domains.hooks.rl.baselines import PAPER_SLM_LIFT_HEIGHT
+from domains.hooks.rl.hook_training import gripper_json
 from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 
 __all__ = ["study_agents"]
@@ -63,16 +75,47 @@ def _outcomes_key(tags: Path, job: RolloutJob, rows: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def _outcomes(tags: Path, task: str, policy: str, rows: np.ndarray, n_rollouts: int, seed: int,
-              agent_path: str | None, workers: int, progress: bool, chunk: int = 32,
+def run_settings(run_dir: str | Path, task: str) -> tuple[RunConfig, bool]:
+    """The run's :class:`RunConfig` (``run_dir/config.json``) and True, or, for a folder without
+    one (``gam collect`` alone), RunConfig's defaults for ``task`` and False. A config whose task
+    is not the TAGs' raises :class:`InvalidConfigError`."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        return RunConfig(task=task), False
+    config = RunConfig.load(path)
+    if config.task != task:
+        raise InvalidConfigError(f"{str(path)!r} is a run of task {config.task}, but its TAGs are of task {task}")
+    return config, True
+
+
+def _rollout_job(tags: Path, config: RunConfig, policy: str, n_rollouts: int, seed: int,
+                 agent_path: str | None) -> RolloutJob:
+    """The rollouts of ``policy`` under the run's settings (max actions, SLM lift, gripper)."""
+    return RolloutJob(tags_path=str(tags), task=config.task, policy=policy,
+                      slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                      n_rollouts=n_rollouts, seed=seed, agent_path=agent_path, gripper=config.gripper_items())
+
+
+def _agent_mismatches(folder: Path, actions: str, config: RunConfig) -> list[str]:
+    """What of the agent in ``folder``'s recorded environment (task, actions, max actions,
+    gripper) is not the run's: [] when its episodes are the run's."""
+    from domains.hooks.rl.agent import DQNPolicy
+    from domains.hooks.rl.hook_training import gripper_json
+
+    meta = DQNPolicy.load(folder / "policy.npz").meta
+    want = {"task": config.task, "actions": actions.upper(), "max_actions": config.label.max_actions,
+            "gripper": gripper_json(config.gripper_items()) or None}
+    return [f"{k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items() if meta.get(k) != v]
+
+
+def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int, progress: bool, chunk: int = 32,
               cache: Path | None = None) -> np.ndarray:
-    """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``policy`` from ``rows``;
+    """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``job`` from ``rows``;
     with ``cache`` (a file), read from it when it holds these very rollouts, else run and write it."""
     from affordance.archive import read_archive, write_archive
     from affordance.errors import DatasetError
 
-    job = RolloutJob(tags_path=str(tags), task=task, policy=policy, slm_lift_height=PAPER_SLM_LIFT_HEIGHT,
-                     max_actions=3, n_rollouts=n_rollouts, seed=seed, agent_path=agent_path)
+    tags, policy, n_rollouts, seed = Path(job.tags_path), job.policy, job.n_rollouts, job.seed
     key = _outcomes_key(tags, job, rows) if cache is not None else ""
     if cache is not None and cache.exists():
         try:
@@ -101,11 +144,11 @@ def _outcomes(tags: Path, task: str, policy: str, rows: np.ndarray, n_rollouts: 
 
 def _summary(Y: np.ndarray, episodes_per_row: int, confidence: float) -> dict[str, Any]:
     n = Y.shape[0] * episodes_per_row
-    k_s = round(float(Y[:, 0].sum()) * episodes_per_row)
-    k_d = round(float(Y[:, 1].sum()) * episodes_per_row)
+    k_s = round(float(Y[:, MEASUREMENT_INDEX["success"]].sum()) * episodes_per_row)
+    k_d = round(float(Y[:, MEASUREMENT_INDEX["drop"]].sum()) * episodes_per_row)
     lo, hi = binomial_interval(k_s, n, confidence)
     dlo, dhi = binomial_interval(k_d, n, confidence)
-    ngom = Y[:, 2]
+    ngom = Y[:, MEASUREMENT_INDEX["ngom"]]
     half = 1.959964 * float(ngom.std(ddof=1) / np.sqrt(ngom.size)) if ngom.size > 1 else None
     return {"episodes": n, "successes": k_s, "success_pct": 100.0 * k_s / n,
             "success_ci": [100.0 * (lo or 0.0), 100.0 * (hi or 0.0)], "drops": k_d, "dropped_pct": 100.0 * k_d / n,
@@ -126,11 +169,13 @@ def study_agents(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Train missing agents with ``dqn`` (a :class:`DQNConfig`; its seed is replaced by each of
-    ``seeds``), execute every policy on every test TAG, write ``study-agents/`` (module doc)."""
+    ``seeds``; None: the run's ``train`` section, when the folder has a ``config.json``), execute
+    every policy on every test TAG under the run's settings, write ``study-agents/`` (module doc)."""
     from domains.hooks.rl.hook_training import agent_dir, train_hook_agent
 
     run_dir = Path(run_dir)
     table = load_tags(run_dir / "tags")
+    config, from_run = run_settings(run_dir, table.task)
     test = table.rows_of("test")
     if test.size == 0:
         raise InvalidConfigError(f"{run_dir}/tags has no test TAGs")
@@ -138,28 +183,35 @@ def study_agents(
     policies: dict[str, dict[str, Any]] = {}
     success: dict[str, np.ndarray] = {}  # per test TAG: success rate (over rollouts, or seeds)
     for name, reps in (("SLM", 1), ("RandomCM", random_rollouts)):
-        Y = _outcomes(table.path, table.task, name, test, reps, rollout_seed, None, workers, progress,
+        Y = _outcomes(_rollout_job(table.path, config, name, reps, rollout_seed, None), test, workers, progress,
                       cache=cache / f"{name}.npz")
         policies[name] = {**_summary(Y, reps, confidence), "per_seed": [], "kind": "baseline"}
-        success[name] = Y[:, 0]
+        success[name] = Y[:, MEASUREMENT_INDEX["success"]]
     trained: dict[str, Any] = {}
     for a in agents:
         per_seed, Ys = [], []
         for s in seeds:
             d = agent_dir(run_dir, a, s)
             if not (d / "policy.npz").exists():
-                if dqn is None:
+                if dqn is None and not from_run:
                     raise InvalidConfigError(f"no trained agent at {d} and no DQN config to train one")
-                train_hook_agent(run_dir, table.task, a, dqn.model_copy(update={"seed": int(s)}), progress=progress)
+                agent_dqn = (config.train.dqn_config(int(s)) if dqn is None
+                             else dqn.model_copy(update={"seed": int(s)}))
+                train_hook_agent(run_dir, table.task, a, agent_dqn, max_actions=config.label.max_actions,
+                                 observation=config.train.observation, gripper=config.gripper, progress=progress)
+            problems = _agent_mismatches(d, a, config)
+            if problems:
+                raise InvalidConfigError(f"the agent at {str(d)!r} was not trained in this run's episodes: "
+                                         f"{'; '.join(problems)} (delete it to train one with the run's settings)")
             meta = json.loads((d / "config.json").read_text())
             trained[f"{a}-s{s}"] = {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"],
                                     "observation": meta["meta"].get("observation", "world")}
-            Y = _outcomes(table.path, table.task, a, test, 1, rollout_seed, str(d / "policy.npz"), workers, progress,
-                          cache=cache / f"{a}-s{s}.npz")
+            Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
+                          workers, progress, cache=cache / f"{a}-s{s}.npz")
             Ys.append(Y)
             per_seed.append({"seed": int(s), **_summary(Y, 1, confidence)})
         policies[a] = {**_summary(np.concatenate(Ys), 1, confidence), "per_seed": per_seed, "kind": "agent"}
-        success[a] = np.mean([Y[:, 0] for Y in Ys], axis=0)
+        success[a] = np.mean([Y[:, MEASUREMENT_INDEX["success"]] for Y in Ys], axis=0)
     scenes = table.scene_ids[test]
     paired = []
     for a in agents:
@@ -169,6 +221,11 @@ def study_agents(
                            "scene_bootstrap_ci": paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)})
     results = {"task": table.task, "n_test_tags": int(test.size), "n_test_scenes": int(np.unique(scenes).size), "seeds": list(map(int, seeds)),
                "random_rollouts": random_rollouts, "rollout_seed": rollout_seed, "confidence": confidence,
+               "settings": {"source": "config.json" if from_run else "RunConfig defaults",
+                            "max_actions": config.label.max_actions,
+                            "slm_lift_height": config.label.slm_lift_height,
+                            "gripper": gripper_json(config.gripper_items()),
+                            "observation": config.train.observation},
                "policies": policies, "paired": paired, "agents": trained, "test_rows": test.tolist(),
                "test_scenes": scenes.tolist(),
                "per_tag_success": {name: v.tolist() for name, v in success.items()}}

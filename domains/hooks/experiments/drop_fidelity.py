@@ -22,6 +22,11 @@ grip only acts from the first control step on. The same rollout seed runs every 
 the settings differ only in the gripper. Per setting: success, drop and out-of-workspace rates
 with 95 % Clopper-Pearson intervals, and the mean NGOM (m).
 
+A setting overrides the *run's* gripper (its ``config.json``'s ``gripper``, e.g. of ``gam run
+--grip-force``; the default gripper for a run without one): the setting ``default`` ({}) is the
+gripper the run's labels and agents used, and ``drops.json`` records the run's overrides
+(``run_gripper``) and, under ``default_gripper``, that gripper's hold and guard.
+
 Writes ``<run>/drops/drops.json``, ``drops.md`` and ``drops.png``.
 """
 
@@ -44,7 +49,8 @@ from domains.hooks.experiments.labels import (
     RolloutTask,
     load_tags,
 )
-from domains.hooks.rl.hook_training import gripper_items
+from domains.hooks.experiments.measurements import hook_column
+from domains.hooks.rl.hook_training import gripper_items, gripper_json
 from domains.hooks.sim.gripper import GripperConfig
 
 __all__ = ["DEFAULT_SETTINGS", "GripperSetting", "format_drops", "study_drops"]
@@ -54,16 +60,18 @@ _NO_GUARD = {"max_force": 1e4, "max_torque": 1e3, "max_position_lag": 1.0, "max_
 
 @dataclasses.dataclass(frozen=True)
 class GripperSetting:
-    """A named set of :class:`GripperConfig` overrides (``{}``: the default gripper)."""
+    """A named set of :class:`GripperConfig` overrides (``{}``: the run's gripper)."""
 
     name: str
     overrides: Mapping[str, Any]
 
-    def config(self) -> GripperConfig:
+    def config(self, base: Mapping[str, Any] | None = None) -> GripperConfig:
+        """The gripper of this setting: ``base`` overrides (a run's ``gripper``; None: the
+        default gripper) with this setting's on top."""
         unknown = sorted(set(self.overrides) - set(GripperConfig.model_fields))
         if unknown:
             raise InvalidConfigError(f"setting {self.name!r}: {unknown} are not GripperConfig fields")
-        return GripperConfig(**dict(self.overrides))
+        return GripperConfig(**{**dict(base or {}), **dict(self.overrides)})
 
 
 def _friction(mu: float) -> tuple[float, float, float]:
@@ -108,8 +116,9 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
         raise InvalidConfigError("SLM lifts straight up and never moves sideways: study a CM policy")
     if not settings:
         raise InvalidConfigError("no gripper settings to study")
+    base = dict(config.gripper)  # the run's gripper: every setting overrides it
     for s in settings:
-        s.config()  # bad overrides fail before any rollout
+        s.config(base)  # bad overrides fail before any rollout
     table = load_tags(folder / "tags")
     held = np.concatenate([table.rows_of("validation"), table.rows_of("test")])
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
@@ -121,7 +130,7 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
     step = config.label.chunk_rows
     out: list[dict[str, Any]] = []
     for setting in settings:
-        setting_job = dataclasses.replace(job, gripper=gripper_items(setting.overrides))
+        setting_job = dataclasses.replace(job, gripper=gripper_items({**base, **setting.overrides}))
         task = RolloutTask.of(setting_job)  # the env of this gripper, built once per worker
         items = [(setting_job, rows[i:i + step]) for i in range(0, rows.size, step)]
         Y = np.zeros((rows.size, 3))
@@ -134,16 +143,17 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
                 Y[pos[int(row)]] = Yc[a]
                 oow[pos[int(row)]] = flags["out_of_workspace"][a]
                 unstable[pos[int(row)]] = flags["unstable"][a]
-        cfg = setting.config()
+        cfg = setting.config(base)
         out.append({"setting": setting.name, "hold_n": 2.0 * cfg.grip_force * cfg.pad_friction[0], "overrides": {k: v for k, v in cfg.model_dump(mode="json").items()
                                                            if k in setting.overrides},
-                    "success": _rate(Y[:, 0]), "drop": _rate(Y[:, 1]), "out_of_workspace": _rate(oow),
-                    "unstable": _rate(unstable), "ngom_m": float(np.mean(Y[:, 2])),
-                    "outcomes": {"success": Y[:, 0].tolist(), "drop": Y[:, 1].tolist(), "ngom": Y[:, 2].tolist()}})
-    g = GripperConfig()
+                    "success": _rate(hook_column(Y, "success")), "drop": _rate(hook_column(Y, "drop")),
+                    "out_of_workspace": _rate(oow), "unstable": _rate(unstable),
+                    "ngom_m": float(np.mean(hook_column(Y, "ngom"))),
+                    "outcomes": {m: hook_column(Y, m).tolist() for m in ("success", "drop", "ngom")}})
+    g = GripperConfig(**base)
     result = {
         "run": folder.name, "task": config.task, "policy": policy, "seed": seed, "n_tags": int(rows.size),
-        "rows": rows.tolist(), "rollout_seed": job.seed,
+        "rows": rows.tolist(), "rollout_seed": job.seed, "run_gripper": gripper_json(gripper_items(base)),
         "default_gripper": {"grip_force_n": g.grip_force, "pad_friction": list(g.pad_friction),
                             "hold_n": 2.0 * g.grip_force * g.pad_friction[0], "max_force_n": g.max_force,
                             "max_torque_nm": g.max_torque},
