@@ -23,21 +23,29 @@ __all__ = [
     "AffordanceError",
     "AffordancePredictor",
     "BaselinePolicy",
+    "BestOfK",
     "CallablePolicy",
     "ConvAffordancePredictor",
     "DistributionalPredictor",
     "EnsembleAffordancePredictor",
     "Evaluation",
+    "FirstAccepted",
     "GradientBoostingAffordancePredictor",
     "IntentFilter",
+    "IntentThenBest",
     "MLPAffordancePredictor",
     "Measurement",
+    "ParetoChoice",
     "Proposals",
     "RandomPolicy",
     "RolloutSimulator",
+    "add_rollouts",
+    "calibrate",
+    "calibration_set",
     "estimate_consequences",
     "evaluate",
     "group_split",
+    "label_noise",
     "load_predictor",
     "select_learner",
 ]
@@ -45,12 +53,15 @@ __version__ = "0.1.0"
 
 if TYPE_CHECKING:
     from affordance.boosting import GradientBoostingAffordancePredictor
+    from affordance.calibration import calibrate, calibration_set
     from affordance.conv import ConvAffordancePredictor
     from affordance.ensemble import EnsembleAffordancePredictor
     from affordance.evaluation import Evaluation, Proposals, evaluate
     from affordance.filters.intent_filter import IntentFilter
+    from affordance.labelling import add_rollouts, label_noise
     from affordance.mlp import MLPAffordancePredictor
     from affordance.model_selection import select_learner
+    from affordance.selection import BestOfK, FirstAccepted, IntentThenBest, ParetoChoice
     from affordance.splits import group_split
 
 # Names loaded on first use (public name -> module), so `import affordance` and
@@ -71,8 +82,16 @@ _LAZY = {
     "evaluate": "affordance.evaluation",
     "Evaluation": "affordance.evaluation",
     "Proposals": "affordance.evaluation",
-    # decision rules (affordance.selection): add their public names here, in __all__ and under
-    # TYPE_CHECKING above.
+    # decision rules and their calibration
+    "FirstAccepted": "affordance.selection",
+    "BestOfK": "affordance.selection",
+    "IntentThenBest": "affordance.selection",
+    "ParetoChoice": "affordance.selection",
+    "calibrate": "affordance.calibration",
+    "calibration_set": "affordance.calibration",
+    # real jobs: more rollouts where labels are least certain, their noise
+    "add_rollouts": "affordance.labelling",
+    "label_noise": "affordance.labelling",
 }
 
 
