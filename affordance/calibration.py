@@ -646,6 +646,23 @@ def _success_rows(rule: DecisionRule, data: AffordanceDataset,
                             "success=fn(Y, measurements)")
 
 
+def auto_min_states(target: float, confidence: float) -> int:
+    """The fewest states n at which a success rate of (1 + target) / 2 passes the test:
+    ``clopper_pearson_lower(floor(n (1 + target) / 2), n, confidence) >= target`` (at least 10).
+    E.g. 38 for target 0.8 and 78 for 0.9 at confidence 0.9. :func:`calibrate` starts its fixed
+    sequence there: fewer states cannot pass unless nearly all succeed, and a failed first test
+    ends the sequence."""
+    target = check_real(target, "target", low=0.0, high=1.0, low_open=True, high_open=True)
+    confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
+    half = (1.0 + target) / 2.0
+    for upper in (500, 10_000, 200_000):  # scanned at once, a wider range only when needed
+        n = np.arange(10, upper + 1)  # (N,) candidate counts
+        passes = clopper_pearson_lower(np.floor(n * half), n, confidence) >= target
+        if passes.any():
+            return int(n[np.argmax(passes)])
+    return 200_000
+
+
 def calibrate(
     rule: DecisionRule,
     data: AffordanceDataset,
@@ -656,7 +673,7 @@ def calibrate(
     scope: Scope = "acted",
     thresholds: Sequence[float] | np.ndarray | None = None,
     n_thresholds: int = 100,
-    min_states: int = 30,
+    min_states: int | Literal["auto"] = "auto",
 ) -> CalibratedRule:
     """The rule's threshold, chosen so that the action it CHOOSES succeeds at a rate >= ``target``
     per state, with probability >= ``confidence``: state-level fixed-sequence testing.
@@ -706,6 +723,11 @@ def calibrate(
         thresholds: raw candidate thresholds to test (any order; tested strictest first).
             Default: ``n_thresholds`` quantiles of each state's best candidate score.
         min_states: the sequence starts where at least this many states are in scope.
+            ``"auto"`` (default): :func:`auto_min_states`, the fewest states at which a success
+            rate halfway between ``target`` and 1 would pass, so that one early miss among a
+            handful of states does not end the sequence before it reaches thresholds the data
+            can support (it depends on target and confidence only, not on outcomes, so the
+            guarantee is unchanged).
 
     Returns:
         A :class:`CalibratedRule`; its ``guarantee`` says what holds. When no threshold passes a
@@ -728,7 +750,8 @@ def calibrate(
     confidence = check_real(confidence, "confidence", low=0.0, high=1.0, low_open=True, high_open=True)
     if scope not in SCOPES:
         raise InvalidInputError(f"scope must be one of {list(SCOPES)}, got {scope!r}")
-    min_states = check_int(min_states, "min_states", minimum=1)
+    min_states = auto_min_states(target, confidence) if min_states == "auto" else check_int(
+        min_states, "min_states", minimum=1)
     n_thresholds = check_int(n_thresholds, "n_thresholds", minimum=1)
     ok, event = _success_rows(rule, data, success)  # (N,)
     T, valid, rows, _states = rule.padded_table(data.X, data.groups)  # (n, k, c), (n, k), (n, k)
