@@ -16,6 +16,7 @@ Prints figures; asserts nothing about timing.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from collections.abc import Callable
 
@@ -23,7 +24,9 @@ import numpy as np
 
 from affordance.filters import IntentFilter, strategy_IV
 from affordance.intents import (
+    Intent,
     MatchesDistribution,
+    Metric,
     SetDistance,
     TotalVariation,
     ViolationProbability,
@@ -104,7 +107,7 @@ def main(argv: list[str]) -> int:
     print(f"vectorised distance vs Python loop over {m} rows: x{t_loop / t_vec_small:.0f} faster")
 
     target = MatchesDistribution("ngom", samples=rng.uniform(0, 0.6, size=args.target))
-    cases = [
+    cases: list[tuple[str, Intent, Metric, np.ndarray]] = [
         ("SetDistance (n, 3)", intent, SetDistance(), X),
         ("SetDistance euclidean", intent, SetDistance(norm="euclidean"), X),
         (f"ViolationProbability (k={k})", intent, ViolationProbability(), S),
@@ -114,6 +117,6 @@ def main(argv: list[str]) -> int:
     ]
     print(f"{'metric':45s} {'rows/s':>14s}")
     for name, it, metric, Y in cases:
-        t = _best(lambda it=it, metric=metric, Y=Y: it.distance(Y, MS, metric), args.repeats)
+        t = _best(functools.partial(it.distance, Y, MS, metric), args.repeats)
         print(f"{name:45s} {n / t:14,.0f}")
     return 0

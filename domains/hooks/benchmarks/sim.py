@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from domains.hooks.errors import InvalidConfigError
+
 
 def _env(task: str) -> Any:
     from domains.hooks.rl.env import HookDisentangleEnv
@@ -105,10 +107,13 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     import mujoco
 
     import domains.hooks.sim.gripper as gripper_module
+    from domains.hooks.rl.env import HookDisentangleEnv
     from domains.hooks.rl.registration import env_id
 
     wrapped = gymnasium.make(env_id(task))  # the path users take: the registered id and its wrappers
     env = wrapped.unwrapped
+    if not isinstance(env, HookDisentangleEnv):
+        raise InvalidConfigError(f"{env_id(task)} unwraps to {type(env).__name__}, expected HookDisentangleEnv")
     starts = _starts(env, n_starts, seed)
     model, data = env.scene.model, env.scene.data
     m = env.gripper.mocap_id

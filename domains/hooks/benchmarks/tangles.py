@@ -20,6 +20,7 @@ import argparse
 import collections
 import json
 import time
+from typing import TypedDict
 
 import numpy as np
 
@@ -29,9 +30,36 @@ from domains.hooks.sim.scene import HookScene
 from domains.hooks.sim.tangles import TangleConfig, entanglement, make_tangle
 
 
-def bench_task(task: str, seeds: int, config: TangleConfig) -> dict[str, float]:
+class TangleFigures(TypedDict):
+    """One task's row of ``gam bench tangles`` (the keys of its JSON ``tangles`` entries)."""
+
+    task: str
+    seeds: int
+    ent: float
+    ent_se: float
+    strict: float
+    strict_se: float
+    attempts: float
+    rejections: dict[str, int]
+    pen_max_mm: float
+    pen_p95_mm: float
+    drop_mean_mm: float
+    drop_max_mm: float
+    settle_s: float
+    tangle_ms: float
+    entangle_ms: float
+
+
+def bench_task(task: str, seeds: int, config: TangleConfig) -> TangleFigures:
     scene = HookScene.build(task, with_gripper=False)
-    ent, strict, attempts, pen, drop, settle, wall, ent_wall = ([] for _ in range(8))
+    ent: list[float] = []
+    strict: list[float] = []
+    attempts: list[float] = []
+    pen: list[float] = []
+    drop: list[float] = []
+    settle: list[float] = []
+    wall: list[float] = []
+    ent_wall: list[float] = []
     rejections: collections.Counter[int] = collections.Counter()
     for seed in range(seeds):
         result = make_tangle(scene, np.random.default_rng(seed), config)
@@ -120,7 +148,7 @@ def main(argv: list[str]) -> int:
     header = (f"{'task':5} {'ent':>13} {'strict':>13} {'attempts':>8} {'pen max/p95 mm':>15} "
               f"{'drop mean/max mm':>17} {'settle s':>8} {'tangle ms':>9} {'entangle ms':>11}  rejected")
     print(header)
-    rows = []
+    rows: list[TangleFigures] = []
     for task in args.tasks if args.seeds > 0 else []:
         r = bench_task(task, args.seeds, config)
         rows.append(r)

@@ -58,10 +58,11 @@ class ReplayBuffer:
 
     def _grow(self, needed: int) -> None:
         n = min(self.capacity, max(needed, self._obs.shape[0] + _GROW))
-        old = (self._obs, self._next, self._act, self._rew, self._term)
+        old: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term)
         k = old[0].shape[0]
         self._alloc(n)
-        for new, o in zip((self._obs, self._next, self._act, self._rew, self._term), old, strict=True):
+        grown: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term)
+        for new, o in zip(grown, old, strict=True):
             new[:k] = o
 
     def __len__(self) -> int:
