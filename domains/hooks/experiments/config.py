@@ -1,7 +1,8 @@
 """``RunConfig``: everything that determines a ``gam run``'s results, and the run folder.
 
 The configuration is written as ``runs/<name>/config.json``. Every stage depends on a part of
-it; a stage's *fingerprint* is the SHA-256 of that part plus its upstream stage's fingerprint:
+it (its record in :data:`domains.hooks.experiments.stages.REGISTRY`, the one list of stages); a
+stage's *fingerprint* is the SHA-256 of that part plus its upstream stage's fingerprint:
 
     fp(collect)  = H(task, grasps, seeds.collect, seeds.split, collect)
     fp(train)    = H(fp(collect), seeds.train, train)
@@ -25,7 +26,6 @@ batch 1024 and 1e4 steps (``map.hidden_sizes``, ``map.batch_size``, ``map.steps_
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from dataclasses import dataclass
@@ -37,6 +37,7 @@ from pydantic import Field, field_validator, model_validator
 
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import HookDomainError, InvalidConfigError
+from domains.hooks.experiments.stages import REGISTRY, STAGES
 from domains.hooks.grasping.collect_options import CollectOptions
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
@@ -59,8 +60,6 @@ __all__ = [
     "parse_intent",
 ]
 
-STAGES = ("collect", "train", "label", "map", "evaluate", "report")
-"""The pipeline's stages, in order."""
 
 _SEED_KEYS = {"collect": 1, "split": 2, "labels": 3, "map": 4, "evaluate": 5, "train": 6}
 
@@ -397,36 +396,10 @@ class RunConfig(_Section):
         assert self.seeds is not None
         return self.seeds
 
-    def _section_json(self, stage: str) -> dict[str, Any]:
-        s = self.resolved_seeds
-        if stage == "collect":
-            return {"task": self.task, "grasps": self.grasps, "seeds": [s.collect, s.split],
-                    "collect": self.collect.model_dump(mode="json")}
-        if stage == "train":
-            # a field at its old default is left out, so runs made before it keep their fingerprints
-            train = self.train.model_dump(mode="json")
-            more: dict[str, Any] = {"gripper": self.gripper} if self.gripper else {}
-            if train["seeds"] == 1:
-                del train["seeds"]
-            else:
-                more["agent_seeds"] = list(s.agents)
-            return {"seed": s.train, "train": train, **more}
-        if stage == "label":
-            return {"seed": s.labels, "label": self.label.model_dump(mode="json")}
-        if stage == "map":
-            return {"seed": s.map, "map": self.map.model_dump(mode="json")}
-        if stage == "evaluate":
-            return {"seeds": list(s.evaluate), "evaluate": self.evaluate.model_dump(mode="json")}
-        if stage == "report":
-            return {}
-        raise InvalidConfigError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")
-
     def fingerprint(self, stage: str) -> str:
-        """SHA-256 of what ``stage`` depends on (module docstring)."""
-        i = STAGES.index(stage) if stage in STAGES else -1
-        upstream = self.fingerprint(STAGES[i - 1]) if i > 0 else ""
-        blob = json.dumps({"stage": stage, "upstream": upstream, **self._section_json(stage)}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()
+        """SHA-256 of what ``stage`` depends on (module docstring; the stage's record in
+        :data:`~domains.hooks.experiments.stages.REGISTRY` says which part of the config)."""
+        return REGISTRY.fingerprint(self, stage)
 
     def comparable(self) -> dict[str, Any]:
         """The config without the fields that change no result (the run's name)."""

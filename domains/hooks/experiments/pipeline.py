@@ -1,4 +1,4 @@
-"""The end-to-end ``gam run`` pipeline: collect -> label -> map -> evaluate -> report.
+"""The end-to-end ``gam run`` pipeline: collect -> train -> label -> map -> evaluate -> report.
 
 Run folder ``runs/<name>/``::
 
@@ -17,6 +17,8 @@ Run folder ``runs/<name>/``::
     evaluation/          results.json, realised outcomes of the drawn test TAGs
     report/              report.md, results.json, figures
 
+The stages, their order, fingerprints, validators and functions come from one registry,
+:data:`domains.hooks.experiments.stages.REGISTRY`; this module holds the functions it names.
 A stage is skipped when ``status.json`` lists it with the current fingerprint
 (:meth:`RunConfig.fingerprint`) and its outputs still load and validate; otherwise it runs
 (collection and labelling resume from what they already wrote). Writing a different
@@ -36,11 +38,11 @@ from typing import Any
 
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic
-from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, executor_for
 from affordance.locking import FolderLock
 from domains.hooks.errors import HookDomainError
-from domains.hooks.experiments.config import STAGES, RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.experiments.config import RunConfig, RunConfigMismatchError, RunError
+from domains.hooks.experiments.stages import REGISTRY
 
 __all__ = ["RunFolder", "RunSummary", "run_pipeline"]
 
@@ -124,10 +126,10 @@ def _check_inputs(folder: RunFolder, config: RunConfig, wanted: Sequence[str]) -
     each upstream stage runs in this call too or is finished with this configuration (also
     checked as each stage starts; here before anything is deleted or written)."""
     status = folder.read_status()  # a damaged status.json is reported before the folder is touched
-    for stage in (s for s in STAGES if s in wanted):
+    for stage in (s for s in REGISTRY.names if s in wanted):
         if status.get(stage, {}).get("fingerprint") == config.fingerprint(stage):
             continue  # finished: skipped if its outputs still validate
-        for up in STAGES[:STAGES.index(stage)]:
+        for up in REGISTRY.upstream(stage):
             if up not in wanted and status.get(up, {}).get("fingerprint") != config.fingerprint(up):
                 raise RunError(f"stage {stage!r} needs stage {up!r} of this configuration first; "
                                f"run with --stages {up},{stage} (or all stages)")
@@ -165,44 +167,55 @@ def _prepare(folder: RunFolder, config: RunConfig, force: bool) -> None:
 
 
 # -- stage outputs and their validation ------------------------------------------------------
+# Each stage's validator (registered in domains.hooks.experiments.stages): True when its outputs
+# exist and load (checksums, shapes, contents); one that raises counts as not valid.
+def _validate_collect(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    from domains.hooks.grasping.dataset import TAGDataset
+
+    ds = TAGDataset.open(folder.tags)
+    return ds.manifest.complete and len(ds) >= config.grasps
+
+
+def _validate_train(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    """Each agent's recorded configuration and step count are this run's; ``log`` hears why not."""
+    from domains.hooks.experiments.train_stage import train_mismatches
+
+    problems = train_mismatches(folder.root, config)
+    if problems and log is not None:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        log(f"[train] the agents do not match the configuration: {problems[0]}{more}; training again")
+    return not problems
+
+
+def _validate_label(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    for inst in config.instances():
+        AffordanceDataset.load(folder.label_file(inst.name))
+    return True
+
+
+def _validate_map(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    from affordance import load_predictor
+
+    metrics = json.loads((folder.maps / "metrics.json").read_text())
+    for p in (inst.name for inst in config.instances()):
+        load_predictor(folder.maps / f"{p}.npz")
+        for variant in metrics[p].values():
+            if isinstance(variant, dict) and "file" in variant:
+                load_predictor(folder.maps / variant["file"])
+    return True
+
+
+def _validate_evaluate(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    return "cases" in json.loads((folder.evaluation / "results.json").read_text())
+
+
+def _validate_report(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    return (folder.report / "report.md").exists() and (folder.report / "results.json").exists()
+
+
 def _validate(stage: str, folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
-    """True when ``stage``'s outputs exist and load (checksums, shapes, contents); ``log``
-    hears why the train stage's are not valid."""
-    try:
-        if stage == "collect":
-            from domains.hooks.grasping.dataset import TAGDataset
-
-            ds = TAGDataset.open(folder.tags)
-            return ds.manifest.complete and len(ds) >= config.grasps
-        if stage == "train":  # each agent's recorded configuration and step count are this run's
-            from domains.hooks.experiments.train_stage import train_mismatches
-
-            problems = train_mismatches(folder.root, config)
-            if problems and log is not None:
-                more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-                log(f"[train] the agents do not match the configuration: {problems[0]}{more}; training again")
-            return not problems
-        if stage == "label":
-            for inst in config.instances():
-                AffordanceDataset.load(folder.label_file(inst.name))
-            return True
-        if stage == "map":
-            from affordance import load_predictor
-
-            metrics = json.loads((folder.maps / "metrics.json").read_text())
-            for p in (inst.name for inst in config.instances()):
-                load_predictor(folder.maps / f"{p}.npz")
-                for variant in metrics[p].values():
-                    if isinstance(variant, dict) and "file" in variant:
-                        load_predictor(folder.maps / variant["file"])
-            return True
-        if stage == "evaluate":
-            return "cases" in json.loads((folder.evaluation / "results.json").read_text())
-        if stage == "report":
-            return (folder.report / "report.md").exists() and (folder.report / "results.json").exists()
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, AffordanceError, HookDomainError):
-        return False
-    return False
+    """True when ``stage``'s outputs exist and load (its registered validator)."""
+    return REGISTRY[stage].validate(folder, config, log)
 
 
 def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
@@ -286,12 +299,6 @@ def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str, seed_in
     return str(folder.agent(policy, seeds[seed_index]) / "policy.npz")
 
 
-_STAGE_FUNCS: dict[str, Callable[[RunFolder, RunConfig, ExecutorOptions, bool], None]] = {
-    "collect": _stage_collect, "train": _stage_train, "label": _stage_label, "map": _stage_map,
-    "evaluate": _stage_evaluate, "report": _stage_report,
-}
-
-
 def run_pipeline(
     config: RunConfig,
     runs_dir: str | Path = "runs",
@@ -304,10 +311,10 @@ def run_pipeline(
 ) -> RunSummary:
     """Run ``stages`` (default: all, in order) of the pipeline into ``runs_dir/<config.name>``;
     the stages in ``redo`` run even when finished (e.g. a report after a code change)."""
-    wanted = list(STAGES) if stages is None else list(stages)
-    bad = [s for s in [*wanted, *redo] if s not in STAGES]
+    wanted = list(REGISTRY.names) if stages is None else list(stages)
+    bad = [s for s in [*wanted, *redo] if s not in REGISTRY]
     if bad:
-        raise RunError(f"unknown stages {bad}; expected among {', '.join(STAGES)}")
+        raise RunError(f"unknown stages {bad}; expected among {', '.join(REGISTRY.names)}")
     workers = executor_for(workers)  # a count of local processes, or the executor (Ray)
     folder = RunFolder(Path(runs_dir) / config.name)
     # one process per run folder: a second is refused before it deletes or writes anything
@@ -321,24 +328,23 @@ def _run_stages(folder: RunFolder, config: RunConfig, wanted: Sequence[str], red
     _check_inputs(folder, config, wanted)  # before _prepare deletes or writes anything
     _prepare(folder, config, force)
     summary = RunSummary(folder, config)
-    for stage in (s for s in STAGES if s in wanted):
+    for stage in (s for s in REGISTRY.names if s in wanted):
         status = folder.read_status()
         fp = config.fingerprint(stage)
         if stage not in redo and status.get(stage, {}).get("fingerprint") == fp and _validate(stage, folder, config, log):
             summary.stages[stage] = "skipped"
             log(f"[{stage}] done earlier and valid: skipped")
             continue
-        i = STAGES.index(stage)
-        for up in STAGES[:i]:  # a stage needs its inputs from this configuration
+        for up in REGISTRY.upstream(stage):  # a stage needs its inputs from this configuration
             if status.get(up, {}).get("fingerprint") != config.fingerprint(up):
                 raise RunError(f"stage {stage!r} needs stage {up!r} of this configuration first; "
                                f"run with --stages {up},{stage} (or all stages)")
         log(f"[{stage}] running")
         t0 = time.perf_counter()
-        _STAGE_FUNCS[stage](folder, config, workers, progress)
+        REGISTRY[stage].run(folder, config, workers, progress)
         seconds = time.perf_counter() - t0
         status = folder.read_status()
-        for later in STAGES[i:]:
+        for later in REGISTRY.downstream(stage):
             status.pop(later, None)  # later stages depended on the old outputs
         status[stage] = {"fingerprint": fp, "seconds": round(seconds, 3), "finished": time.time()}
         write_json_atomic(folder.status, status)
