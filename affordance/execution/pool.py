@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from typing import Any, Generic, TypeVar
 
 from affordance.errors import WorkerFailedError, WorkerTimeoutError
@@ -93,7 +93,7 @@ class WorkerPool(Generic[ItemT, ResultT]):
         progress: bool = False,
         desc: str = "work",
         unit: str = "item",
-    ) -> Iterator[tuple[int, ResultT]]:
+    ) -> Generator[tuple[int, ResultT], None, None]:
         """Yield ``(index, run(state, items[index]))`` as items finish (not in input order).
 
         ``items`` is read lazily, one item per idle worker. With ``progress``, one tqdm bar
@@ -173,7 +173,7 @@ def imap(
     progress: bool = False,
     desc: str = "work",
     unit: str = "item",
-) -> Iterator[tuple[int, ResultT]]:
+) -> Generator[tuple[int, ResultT], None, None]:
     """:meth:`WorkerPool.imap` on a pool opened for this map alone and closed after it."""
     with WorkerPool(task, options) as pool:
         yield from pool.imap(items, weight=weight, progress=progress, desc=desc, unit=unit)

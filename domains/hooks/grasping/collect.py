@@ -92,7 +92,7 @@ def make_generator(config: CollectConfig) -> TAGGenerator:
 
 
 def _generator_config(generator: TAGGenerator) -> dict[str, Any]:
-    cfg = getattr(generator, "config", None)
+    cfg: Any = getattr(generator, "config", None)
     return cfg.model_dump(mode="json") if hasattr(cfg, "model_dump") else {}
 
 

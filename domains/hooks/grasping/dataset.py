@@ -52,7 +52,7 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -79,7 +79,7 @@ __all__ = [
     "scene_columns",
 ]
 
-FORMAT_NAME = "gam-tags"
+FORMAT_NAME: Final = "gam-tags"
 FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 
@@ -364,7 +364,8 @@ class TAGDataset:
         arrays_path, states_path = self.shard_paths(shard.index)
         payload = {f"row_{k}": v for k, v in shard.rows.items()}
         payload.update({f"scene_{k}": v for k, v in shard.scenes.items()})
-        arrays = _write_file(arrays_path, lambda f: np.savez_compressed(f, **payload))
+        # numpy's stub checks **kwds against its allow_pickle: bool (not passed: numpy < 2.1 lacks it)
+        arrays = _write_file(arrays_path, lambda f: np.savez_compressed(f, **payload))  # type: ignore[arg-type]
         states = _write_file(
             states_path, lambda f: np.save(f, np.ascontiguousarray(shard.states), allow_pickle=False)
         )

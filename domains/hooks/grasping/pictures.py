@@ -11,6 +11,8 @@ any per-TAG verdict (e.g. accepted or rejected by an affordance filter).
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,10 +21,14 @@ from domains.hooks.grasping.antipodal import GripperGeometry
 from domains.hooks.grasping.features import HeightMapConfig, yaw_axes
 from domains.hooks.grasping.protocol import GraspSet
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 __all__ = ["plot_feature", "plot_grasps", "plot_recorded_scene"]
 
 
-def _figure(width: float, height: float):
+def _figure(width: float, height: float) -> tuple[ModuleType, Figure]:
+    """``matplotlib.pyplot`` on the Agg backend and a new figure of that size (inches)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -252,11 +252,15 @@ class TAGGenerator(Protocol):
     * ``rng``: the generator's only source of randomness (same seed -> same grasps);
     * ``normals`` (N, 3) or None: per-point normals in the camera frame when the caller has them.
 
-    Returns a :class:`GraspSet` whose ``features`` have ``feature_dim`` columns.
+    Returns a :class:`GraspSet` whose ``features`` have ``feature_dim`` columns. ``name`` and
+    ``feature_dim`` are read, never set: plain attributes or read-only properties both do.
     """
 
-    name: str
-    feature_dim: int
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def feature_dim(self) -> int: ...
 
     def generate(
         self,
