@@ -40,6 +40,7 @@ from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
+from domains.hooks.rl.tasks import EpisodeOutcome
 from domains.hooks.sim.actions import lift
 from domains.hooks.sim.measurements import movement
 
@@ -75,15 +76,18 @@ class HookRolloutSimulator:
     """``RolloutSimulator`` over one :class:`HookDisentangleEnv` (module docstring)."""
 
     def __init__(self, env: HookDisentangleEnv) -> None:
-        if not isinstance(env, HookDisentangleEnv):
-            raise InvalidConfigError(f"HookRolloutSimulator needs a HookDisentangleEnv, got {type(env).__name__}")
+        if not isinstance(env, HookDisentangleEnv) or env.episode_task.name != "separation":
+            raise InvalidConfigError(
+                "HookRolloutSimulator needs a HookDisentangleEnv running the 'separation' task, got "
+                f"{type(env).__name__}" + (f" running {env.episode_task.name!r}"
+                                           if isinstance(env, HookDisentangleEnv) else ""))
         self.env = env
         self._scene: SceneState | None = None
         self._seed = 0
         self._phase = "idle"  # idle -> scene -> running -> done
         self._hook = 0
         self._baseline: tuple[int, ...] = ()
-        self._outcome: dict[str, float] = {}
+        self._outcome = EpisodeOutcome()
 
     def reset_to(self, state: SceneState, rng: np.random.Generator) -> None:
         if not isinstance(state, SceneState):
@@ -104,15 +108,8 @@ class HookRolloutSimulator:
         if isinstance(action, FinalLift):
             self._final_lift(action.height)
             return None, True
-        obs, _, terminated, truncated, info = self.env.step(action)
-        o = self._outcome
-        o["ngom"] += float(info["ngom_translation"]) + float(info["lift_ngom_translation"])
-        o["ngom_rotation"] += float(info["ngom_rotation"]) + float(info["lift_ngom_rotation"])
-        o["unstable"] = float(info["unstable"])
-        o["out_of_workspace"] = float(info["out_of_workspace"])
-        o["success"] = float(info["success"])
-        still_lost = bool(info["lifted"]) and not info["unstable"] and self.env.measure.dropped()
-        o["drop"] = float(bool(info["dropped"]) or still_lost)
+        obs, _, terminated, truncated, _ = self.env.step(action)
+        self._outcome = self.env.episode_outcome
         if terminated or truncated:
             self._phase = "done"
         return obs, self._phase == "done"
@@ -128,8 +125,7 @@ class HookRolloutSimulator:
         obs, _ = self.env.reset(seed=self._seed, options={"start": action.start})
         self._hook = int(action.start.hook)
         self._baseline = self.env.measure.watch_warnings()
-        self._outcome = {"success": 0.0, "drop": 0.0, "ngom": 0.0, "ngom_rotation": 0.0, "unstable": 0.0,
-                         "out_of_workspace": 0.0}
+        self._outcome = self.env.episode_outcome
         self._phase = "running"
         return obs
 
@@ -138,18 +134,15 @@ class HookRolloutSimulator:
         before = meas.hook_poses()
         lift(env.gripper, height, env.motion, stop=meas.stop_predicate(self._baseline))
         unstable = meas.unstable(self._baseline)
-        o = self._outcome
-        o["unstable"] = float(unstable)
-        if not unstable:
-            o["success"] = float(meas.success(self._hook))
-            o["drop"] = float(meas.dropped())
-            o["out_of_workspace"] = float(meas.out_of_workspace())
-            moved = movement(before, meas.hook_poses(), self._hook)
-            o["ngom"] += moved.translation
-            o["ngom_rotation"] += moved.rotation
+        if unstable:
+            self._outcome = self._outcome.after_lift(unstable=True)
+        else:
+            self._outcome = self._outcome.after_lift(
+                unstable=False, success=meas.success(self._hook), dropped=meas.dropped(),
+                out_of_workspace=meas.out_of_workspace(), moved=movement(before, meas.hook_poses(), self._hook))
         self._phase = "done"
 
     def measure(self) -> dict[str, float]:
         if self._phase != "done":
             raise InvalidConfigError(f"measure() before the episode ended (phase {self._phase!r})")
-        return dict(self._outcome)
+        return self._outcome.measurements()

@@ -1,12 +1,13 @@
-"""Reinforcement learning on the hook domain: the gymnasium environment (``env``) and its ids
-(``registration``). ``HookDisentangleEnv`` and ``GraspStart`` are imported lazily so that
-registering the ids does not import MuJoCo."""
+"""Reinforcement learning on the hook domain: the gymnasium environment (``env``: physics in
+``physics``, tasks in ``tasks``, observation builders in ``observations``, its configuration in
+``env_config``) and its ids (``registration``). ``HookDisentangleEnv``, ``GraspStart`` and
+``EnvConfig`` are imported lazily so that registering the ids does not import MuJoCo."""
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["GraspStart", "HookDisentangleEnv"]
+__all__ = ["EnvConfig", "GraspStart", "HookDisentangleEnv"]
 
 
 def __getattr__(name: str) -> Any:

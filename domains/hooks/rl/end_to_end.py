@@ -31,37 +31,38 @@ centimetres of NGOM at sigma = -1), so a grasp is worth keeping. The paper does 
 Observation: :class:`HookDisentangleEnv`'s without the one-hot of the grasped hook (per hook
 keypoints and quaternion, tip position and quaternion, finger width; 2C: 2 x (9 + 4) + 8 = 34).
 """
-
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import gymnasium
-import mujoco
 import numpy as np
 
 from domains.hooks.errors import InvalidConfigError
-from domains.hooks.rl.env import HookDisentangleEnv
-from domains.hooks.sim.actions import MotionConfig, execute, lift
+from domains.hooks.rl.env import HookDisentangleEnv, check_state
+from domains.hooks.rl.env_config import (
+    DEFAULT_GRASP_REWARD,
+    DEFAULT_START_HEIGHT,
+    EndToEndTaskConfig,
+    EnvConfig,
+    StartsConfig,
+    env_config,
+)
+from domains.hooks.rl.physics import HookPhysics
+from domains.hooks.rl.tasks import NO_MOVEMENT, StepOutcome, register_task, tuple_of_starts
+from domains.hooks.sim.actions import MotionConfig
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
 from domains.hooks.sim.geometry import PLATE_TOP_Z
 from domains.hooks.sim.gripper import TOP_DOWN_QUAT, GripperConfig
-from domains.hooks.sim.measurements import Movement, movement
+from domains.hooks.sim.measurements import movement
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
-__all__ = ["DEFAULT_GRASP_REWARD", "DEFAULT_START_HEIGHT", "END_TO_END_ACTIONS", "EndToEndHookEnv", "SceneStart"]
+__all__ = ["DEFAULT_GRASP_REWARD", "DEFAULT_START_HEIGHT", "END_TO_END_ACTIONS", "EndToEndHookEnv", "EndToEndTask",
+           "SceneStart"]
 
 END_TO_END_ACTIONS = ("open", "close")
 """Names of the two finger actions appended to the CM or HM actions (in this order)."""
-DEFAULT_GRASP_REWARD = 0.1
-"""c, the reward per step that ends with a hook held (module docstring: why 0.1)."""
-DEFAULT_START_HEIGHT = 0.15
-"""Start height of the tip above the plate (m): its pads (0.037 m long) then clear every 2C
-pile of the fresh tangles of seeds 0-49, whose tallest hook box reaches 0.122 m (the 90th
-percentile 0.100 m); at 0.10 m the gripper touched a hook in 5 of those 50."""
 _RAISE_STEP = 0.01
 _MAX_START_HEIGHT = 0.25
 
@@ -80,70 +81,52 @@ class SceneStart:
 SceneStartProvider = Callable[[np.random.Generator], SceneStart]
 
 
-class EndToEndHookEnv(HookDisentangleEnv):
-    """Grasp and separate one hook in N = 30 CM/HM/open/close actions (module docstring)."""
+class EndToEndTask:
+    """Grasp and separate one hook in N = 30 CM/HM/open/close actions (module docstring):
+    registered as ``"end_to_end"``."""
 
-    def __init__(
-        self,
-        task: str = "2C",
-        action_space: Literal["CM", "HM"] = "CM",
-        max_actions: int = 30,
-        physics: PhysicsConfig | None = None,
-        sigma: float = -1.0,
-        r_success: float = 10.0,
-        r_fail: float = -10.0,
-        initial_states: Sequence[SceneStart] | SceneStartProvider | None = None,
-        render_mode: str | None = None,
-        *,
-        grasp_reward: float = DEFAULT_GRASP_REWARD,
-        start_height: float = DEFAULT_START_HEIGHT,
-        movement_measure: Literal["translation", "paper"] = "translation",
-        motion: MotionConfig | None = None,
-        gripper: GripperConfig | None = None,
-        tangle: TangleConfig | None = None,
-        scene: SceneConfig | None = None,
-        render_size: tuple[int, int] = (320, 240),
-    ) -> None:
-        super().__init__(task=task, action_space=action_space, max_actions=max_actions, physics=physics,
-                         sigma=sigma, r_success=r_success, r_fail=r_fail, initial_states=None,
-                         render_mode=render_mode, movement_measure=movement_measure, motion=motion,
-                         gripper=gripper, tangle=tangle, scene=scene, render_size=render_size)
-        if not (isinstance(grasp_reward, int | float) and math.isfinite(grasp_reward)):
-            raise InvalidConfigError(f"grasp_reward must be a finite number, got {grasp_reward!r}")
-        if not (isinstance(start_height, int | float) and 0.03 <= start_height <= 0.25):
-            raise InvalidConfigError(
-                f"start_height must be in [0.03, 0.25] m above the plate, got {start_height!r}")
-        self.grasp_reward = float(grasp_reward)
-        self.start_height = float(start_height)
-        if initial_states is not None and not callable(initial_states):
-            initial_states = tuple(initial_states)
-            if not initial_states:
-                raise InvalidConfigError("initial_states must not be empty (pass None to generate tangles)")
-            for s in initial_states:
-                self._check_scene_start(s)
-        self._scene_starts = initial_states
-        n_base = len(self.actions)
-        self.action_names = (*self.actions.names, *END_TO_END_ACTIONS)
-        self.action_space = gymnasium.spaces.Discrete(n_base + len(END_TO_END_ACTIONS))
-        # the parent's bounds (self._obs_low/high, with the one-hot) stay as they are: its
-        # _observation clips with them; this env's space drops the last n_hooks entries
-        self._obs_size = self._obs_low.shape[0] - self.task.n_hooks
-        self.observation_space = gymnasium.spaces.Box(
-            self._obs_low[:self._obs_size], self._obs_high[:self._obs_size], dtype=np.float32)
-        self._scene_start: SceneStart | None = None
+    name = "end_to_end"
+    with_grasp = False  # no hook is grasped at the start: no one-hot in the observation
+
+    def __init__(self, physics: HookPhysics, config: EndToEndTaskConfig, starts: StartsConfig,
+                 initial_states: Sequence[SceneStart] | SceneStartProvider | None = None) -> None:
+        if not isinstance(config, EndToEndTaskConfig):
+            raise InvalidConfigError(f"the end-to-end task needs an EndToEndTaskConfig, got {type(config).__name__}")
+        self.physics = physics
+        self.config = config
+        self.starts_config = starts
+        self.max_actions = config.max_actions
+        self.grasp_reward = float(config.grasp_reward)
+        self.start_height = float(config.start_height)
+        self.action_names = (*physics.actions.names, *END_TO_END_ACTIONS)
+        self._starts = tuple_of_starts(initial_states, self.check_start, "tangles")
+        self._start: SceneStart | None = None
         self._held: int | None = None
+        self._t = 0
+        self._baseline: tuple[int, ...] = ()
+
+    @property
+    def grasped(self) -> None:
+        return None
+
+    @property
+    def baseline(self) -> tuple[int, ...]:
+        return self._baseline
+
+    @property
+    def current_start(self) -> SceneStart | None:
+        return self._start
+
+    @property
+    def held(self) -> int | None:
+        """The hook held after the last action (None: none)."""
+        return self._held
 
     # -- episode start ----------------------------------------------------------------------
-    def _check_scene_start(self, start: SceneStart) -> None:
+    def check_start(self, start: Any) -> None:
         if not isinstance(start, SceneStart):
             raise InvalidConfigError(f"an end-to-end start must be a SceneStart, got {type(start).__name__}")
-        state = np.asarray(start.state)
-        if state.shape != (self._state_size,):
-            raise InvalidConfigError(
-                f"SceneStart.state must have shape ({self._state_size},) for task "
-                f"{self.task.name!r}, got {state.shape}")
-        if not np.all(np.isfinite(state)):
-            raise InvalidConfigError("SceneStart.state contains non-finite values")
+        check_state(self.physics, start.state, "SceneStart")
 
     @property
     def start_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -152,66 +135,54 @@ class EndToEndHookEnv(HookDisentangleEnv):
         return np.array([0.0, 0.0, PLATE_TOP_Z + self.start_height]), np.array(TOP_DOWN_QUAT)
 
     def _gripper_touches(self) -> bool:
-        return bool((self.measure.contact_owners() <= -2).any())  # left, right or other gripper geom
+        return bool((self.physics.measure.contact_owners() <= -2).any())  # left, right or other gripper geom
 
     def _place_gripper(self) -> float:
         """Teleport the open gripper to :attr:`start_pose`; while it would touch anything (a
         hook standing up in a tall pile), raise it by ``_RAISE_STEP``. Returns the tip's height
         above the plate."""
+        p = self.physics
         pos, quat = self.start_pose
         while True:
-            self.gripper.teleport(pos, quat, finger_q=self.gripper_config.finger_stroke)  # open
-            self.scene.wake()
-            mujoco.mj_forward(self.scene.model, self.scene.data)
+            p.gripper.teleport(pos, quat, finger_q=p.gripper_config.finger_stroke)  # open
+            p.scene.wake()
+            p.forward()
             if not self._gripper_touches() or pos[2] - PLATE_TOP_Z >= _MAX_START_HEIGHT:
                 return float(pos[2] - PLATE_TOP_Z)
             pos = pos + np.array([0.0, 0.0, _RAISE_STEP])
 
-    def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        gymnasium.Env.reset(self, seed=seed)
-        options = options or {}
-        unknown = set(options) - {"start"}
-        if unknown:
-            raise InvalidConfigError(f"unknown reset options {sorted(unknown)}; expected 'start'")
-        if options.get("start") is not None:
-            start = options["start"]
-            self._check_scene_start(start)
-        elif callable(self._scene_starts):
-            start = self._scene_starts(self.np_random)
-            self._check_scene_start(start)
-        elif self._scene_starts is not None:
-            start = self._scene_starts[int(self.np_random.integers(len(self._scene_starts)))]
+    def initialize_episode(self, rng: np.random.Generator, start: SceneStart | None) -> dict[str, Any]:
+        p = self.physics
+        if start is not None:
+            self.check_start(start)
+        elif callable(self._starts):
+            start = self._starts(rng)
+            self.check_start(start)
+        elif self._starts is not None:
+            start = self._starts[int(rng.integers(len(self._starts)))]
         else:
-            tangle = make_tangle(self.scene, self.np_random, self.tangle_config)
+            tangle = make_tangle(p.scene, rng, self.starts_config.tangle)
             start = SceneStart(tangle.state, "generated", {"tangle_seed": tangle.attempt_seed})
-        self.scene.set_state(np.asarray(start.state, dtype=np.float64))
+        p.set_state(start.state)
         height = self._place_gripper()
         self._t = 0
-        self._baseline = self.measure.watch_warnings()
-        self._scene_start = start
+        self._baseline = p.measure.watch_warnings()
+        self._start = start
         self._held = self._held_hook()
-        info = {"held_hook": -1 if self._held is None else self._held, "start_source": start.source,
+        return {"held_hook": -1 if self._held is None else self._held, "start_source": start.source,
                 "start_height": height, **start.meta}
-        return self._observation(), info
-
-    @property
-    def current_start(self) -> SceneStart:  # type: ignore[override]
-        """The start of the current episode (a :class:`SceneStart`)."""
-        if self._scene_start is None:
-            raise InvalidConfigError("no episode yet: call reset() first")
-        return self._scene_start
 
     # -- step -------------------------------------------------------------------------------
     def _held_hook(self) -> int | None:
         """The hook held now: width in the grasped range and touched by both fingers."""
-        return self.measure.grasped_hook() if self.measure.holds() else None
+        meas = self.physics.measure
+        return meas.grasped_hook() if meas.holds() else None
 
     def _unstable_stop(self) -> Callable[[], bool]:
         """Stop a motion on a new instability warning (not on the finger width: an open gripper
         is not a drop here). A non-finite qacc always comes with one: see
         :meth:`~domains.hooks.sim.measurements.HookMeasurements.stop_predicate`."""
-        counts, baseline = self.measure.warning_counts, self._baseline
+        counts, baseline = self.physics.measure.warning_counts, self._baseline
 
         def stop() -> bool:
             return counts() != baseline
@@ -219,21 +190,18 @@ class EndToEndHookEnv(HookDisentangleEnv):
         return stop
 
     def _run_action(self, index: int) -> int:
+        p = self.physics
         stop = self._unstable_stop()
-        n_base = len(self.actions)
+        n_base = len(p.actions)
         if index < n_base:
-            return execute(self.actions, index, self.gripper, self.motion, stop=stop)
+            return p.move(index, stop)
         if index == n_base:
-            return self.gripper.open(stop=stop)
-        return self.gripper.close(stop=stop)
+            return p.open_fingers(stop)
+        return p.close_fingers(stop)
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self._scene_start is None:
-            raise InvalidConfigError("step() before reset(): call reset() first")
-        if not self.action_space.contains(action):
-            raise InvalidConfigError(f"action {action!r} is not in Discrete({self.action_space.n})")
-        index = int(action)
-        meas = self.measure
+    def step(self, index: int) -> StepOutcome:
+        p, cfg = self.physics, self.config
+        meas = p.measure
         held_before = self._held
         before = meas.hook_poses()
         steps = self._run_action(index)
@@ -241,58 +209,115 @@ class EndToEndHookEnv(HookDisentangleEnv):
         unstable = meas.unstable(self._baseline)
         held = None if unstable else self._held_hook()
         charged = held if held is not None else held_before
-        moved = Movement(0.0, 0.0, 0.0)
+        moved = NO_MOVEMENT
         if charged is not None and not unstable:
             moved = movement(before, meas.hook_poses(), charged)
         out = (not unstable) and meas.out_of_workspace()
         dropped = held_before is not None and held is None and not unstable
-        success, lifted = False, False
-        lift_moved = Movement(0.0, 0.0, 0.0)
+        success, lifted, lost = False, False, False
+        lift_moved = NO_MOVEMENT
         outcome = 0.0
         terminated = unstable or out
         if out:
-            outcome = self.r_fail
+            outcome = cfg.r_fail
         elif not unstable and self._t >= self.max_actions:
             lifted = True
             before_lift = meas.hook_poses()
-            steps += lift(self.gripper, self.motion.lift_height, self.motion, stop=self._unstable_stop())
+            steps += p.lift(p.motion.lift_height, self._unstable_stop())
             unstable = meas.unstable(self._baseline)
             if not unstable:
                 after_lift = self._held_hook()
                 success = after_lift is not None and meas.success(after_lift)
                 lift_moved = movement(before_lift, meas.hook_poses(), after_lift)
-            outcome = self.r_success if success else 0.0
+                lost = held is not None and after_lift is None
+            outcome = cfg.r_success if success else 0.0
             terminated = True
         self._held = held
-        d = moved.translation if self.movement_measure == "translation" else moved.paper
-        reward_movement = 0.0 if unstable else self.sigma * d
+        d = moved.translation if cfg.movement_measure == "translation" else moved.paper
+        reward_movement = 0.0 if unstable else cfg.sigma * d
         reward_grasp = self.grasp_reward if (held is not None and not unstable) else 0.0
         reward_outcome = 0.0 if unstable else outcome
-        reward = reward_movement + reward_grasp + reward_outcome
-        info = {
-            "action_name": self.action_names[index],
-            "reward_movement": reward_movement,
-            "reward_grasp": reward_grasp,
-            "reward_outcome": reward_outcome,
-            "held": held is not None,
-            "held_hook": -1 if held is None else held,
-            "dropped": dropped,
-            "out_of_workspace": out,
-            "success": success,
-            "lifted": lifted,
-            "unstable": unstable,
-            "ngom_translation": moved.translation,
-            "ngom_rotation": moved.rotation,
-            "ngom_paper": moved.paper,
-            "lift_ngom_translation": lift_moved.translation,
-            "lift_ngom_rotation": lift_moved.rotation,
-            "finger_width": meas.finger_width(),
-            "physics_steps": steps,
-            "actions_taken": self._t,
-        }
-        return self._observation(), float(reward), bool(terminated), False, info
+        return StepOutcome(
+            action_name=self.action_names[index], reward=reward_movement + reward_grasp + reward_outcome,
+            reward_movement=reward_movement, reward_outcome=reward_outcome, terminated=terminated,
+            dropped=dropped, out_of_workspace=out, success=success, lifted=lifted, unstable=unstable,
+            moved=moved, lift_moved=lift_moved, finger_width=meas.finger_width(), physics_steps=steps,
+            actions_taken=self._t, lost_in_lift=lost, held_hook=held, reward_grasp=reward_grasp)
 
-    # -- observation ------------------------------------------------------------------------
-    def _observation(self) -> np.ndarray:
-        """The parent's observation without its trailing one-hot: (obs_size,) float32."""
-        return super()._observation()[:self._obs_size].copy()
+    def info(self, step: StepOutcome) -> dict[str, Any]:
+        return {
+            "action_name": step.action_name,
+            "reward_movement": step.reward_movement,
+            "reward_grasp": step.reward_grasp,
+            "reward_outcome": step.reward_outcome,
+            "held": step.held_hook is not None,
+            "held_hook": -1 if step.held_hook is None else step.held_hook,
+            "dropped": step.dropped,
+            "out_of_workspace": step.out_of_workspace,
+            "success": step.success,
+            "lifted": step.lifted,
+            "unstable": step.unstable,
+            "ngom_translation": step.moved.translation,
+            "ngom_rotation": step.moved.rotation,
+            "ngom_paper": step.moved.paper,
+            "lift_ngom_translation": step.lift_moved.translation,
+            "lift_ngom_rotation": step.lift_moved.rotation,
+            "finger_width": step.finger_width,
+            "physics_steps": step.physics_steps,
+            "actions_taken": step.actions_taken,
+        }
+
+
+register_task("end_to_end", EndToEndTask)
+
+
+class EndToEndHookEnv(HookDisentangleEnv):
+    """:class:`HookDisentangleEnv` running the ``"end_to_end"`` task (module docstring); its
+    keyword form has that task's defaults (2C, N = 30)."""
+
+    _task_name = "end_to_end"
+
+    def __init__(
+        self,
+        task: str | None = None,
+        action_space: Literal["CM", "HM"] | None = None,
+        max_actions: int | None = None,
+        physics: PhysicsConfig | None = None,
+        sigma: float | None = None,
+        r_success: float | None = None,
+        r_fail: float | None = None,
+        initial_states: Sequence[SceneStart] | SceneStartProvider | None = None,
+        render_mode: str | None = None,
+        *,
+        config: EnvConfig | None = None,
+        grasp_reward: float | None = None,
+        start_height: float | None = None,
+        movement_measure: Literal["translation", "paper"] | None = None,
+        motion: MotionConfig | None = None,
+        gripper: GripperConfig | None = None,
+        tangle: TangleConfig | None = None,
+        scene: SceneConfig | None = None,
+        render_size: tuple[int, int] | None = None,
+    ) -> None:
+        if config is not None and not isinstance(config.task, EndToEndTaskConfig):
+            raise InvalidConfigError(
+                f"EndToEndHookEnv runs the 'end_to_end' task, got config.task.name={config.task.name!r}")
+        cfg = env_config(config, task_name="end_to_end", task="2C" if task is None and config is None else task,
+                         action_space=action_space, max_actions=max_actions, physics=physics, sigma=sigma,
+                         r_success=r_success, r_fail=r_fail, render_mode=render_mode, grasp_reward=grasp_reward,
+                         start_height=start_height, movement_measure=movement_measure, motion=motion,
+                         gripper=gripper, tangle=tangle, scene=scene, render_size=render_size)
+        self._build(cfg, initial_states)
+
+    @property
+    def grasp_reward(self) -> float:
+        return float(self.config.task.grasp_reward)  # type: ignore[union-attr]
+
+    @property
+    def start_height(self) -> float:
+        return float(self.config.task.start_height)  # type: ignore[union-attr]
+
+    @property
+    def start_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gripper's start tip pose (:attr:`EndToEndTask.start_pose`)."""
+        return self.episode_task.start_pose  # type: ignore[attr-defined]

@@ -1,12 +1,23 @@
-"""``HookDisentangleEnv``: the paper's hook-separation MDP as a gymnasium environment.
+"""``HookDisentangleEnv``: the hook environments as gymnasium environments, and the paper's
+hook-separation episode (:class:`SeparationTask`).
 
-An episode starts with a hook grasped (a recorded :class:`GraspStart`, or a fresh tangle and
-the built-in top-down grasp). The agent then takes ``max_actions`` (N, 3 in the paper)
-discrete CM or HM actions; after the N-th a scripted straight lift of 0.1 m decides success.
+The environment is built the way dm_control builds one: a physics
+(:class:`~domains.hooks.rl.physics.HookPhysics`: scene, gripper, measurements, motion
+primitives), a task run on it (:mod:`domains.hooks.rl.tasks`: ``"separation"`` here,
+``"end_to_end"`` in :mod:`domains.hooks.rl.end_to_end`) and an observation builder
+(:mod:`domains.hooks.rl.observations`: ``"world"``, ``"egocentric"``), all named by one
+:class:`~domains.hooks.rl.env_config.EnvConfig`. ``HookDisentangleEnv(config=EnvConfig(...))``
+or the keyword form ``HookDisentangleEnv(task="3C", action_space="CM", max_actions=3, ...)``
+(every keyword is a field of the config; None keeps its default).
 
-Reward of step t (paper section 4.4): ``R_t = sigma d_t + r_t``, with d_t the mean centre
-displacement of the non-grasped hooks during the action (m; ``movement="paper"`` uses the
-authors' metres-plus-quaternion variant instead) and
+The separation task (paper section 4.4): an episode starts with a hook grasped (a recorded
+:class:`GraspStart`, or a fresh tangle and the built-in top-down grasp). The agent then takes
+``max_actions`` (N, 3 in the paper) discrete CM or HM actions; after the N-th a scripted
+straight lift of 0.1 m decides success.
+
+Reward of step t: ``R_t = sigma d_t + r_t``, with d_t the mean centre displacement of the
+non-grasped hooks during the action (m; ``movement_measure="paper"`` uses the authors'
+metres-plus-quaternion variant instead) and
 
 * ``r_t = r_fail`` (-10) if the hook dropped (finger width outside [0.0163, 0.038] m) or the
   tip left the workspace: terminated;
@@ -18,22 +29,13 @@ The movement term covers the agent's action only; the lift's own NGOM is reporte
 (``info["lift_ngom_translation"]``). A simulation that turns unstable terminates the episode
 with ``info["unstable"] = True``, zero reward and a finite observation.
 
-Observation (float32, clipped to its Box), ``observation="world"`` (the paper's state): per
-hook its k keypoints (world, m) and its centre quaternion (w >= 0), then the tip position and
-quaternion (w >= 0), the finger width (m) and a one-hot of the grasped hook. Quaternions are
-sign-canonicalised so q and -q map to one point.
-
-``observation="egocentric"`` carries the same information in the frame the actions act in:
-the grasped hook first, then the others in index order (so no one-hot), each hook's keypoints
-relative to the tip position (world axes, m: CM and HM translate along world axes) and its
-quaternion, then the tip position and quaternion and the finger width. A policy then need
-not learn one function per grasped index nor subtract the tip from every keypoint itself;
-docs/results/agents.md gives the measured effect on learning.
+Observation: ``observation="world"`` (the paper's state) or ``"egocentric"`` (the same
+information in the frame the actions act in); :mod:`domains.hooks.rl.observations` defines
+both; docs/results/agents.md gives the measured effect of the egocentric one on learning.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import warnings
 from collections.abc import Callable, Sequence
@@ -45,22 +47,28 @@ import mujoco
 import numpy as np
 
 from domains.hooks.errors import InvalidConfigError, TangleGenerationError
-from domains.hooks.sim.actions import MotionConfig, execute, lift, make_action_space
+from domains.hooks.rl.env_config import EnvConfig, SeparationTaskConfig, StartsConfig, env_config
+from domains.hooks.rl.observations import OBSERVATIONS, make_observation
+from domains.hooks.rl.physics import HookPhysics
+from domains.hooks.rl.tasks import (
+    NO_MOVEMENT,
+    EpisodeOutcome,
+    EpisodeTask,
+    StepOutcome,
+    make_task,
+    register_task,
+)
+from domains.hooks.rl.tasks import tuple_of_starts as _tuple_of_starts
+from domains.hooks.sim.actions import MotionConfig
 from domains.hooks.sim.camera import DepthCamera, depth_to_image
 from domains.hooks.sim.config import PhysicsConfig, SceneConfig
-from domains.hooks.sim.geometry import get_task, hook_keypoints
 from domains.hooks.sim.grasp_script import GraspScriptConfig, scripted_grasp
-from domains.hooks.sim.gripper import Gripper, GripperConfig, add_gripper
-from domains.hooks.sim.measurements import HookMeasurements, HookPoses, Movement, movement
-from domains.hooks.sim.scene import SIDE_CAMERA, HookScene, build_spec
+from domains.hooks.sim.gripper import GripperConfig
+from domains.hooks.sim.measurements import HookPoses, Movement, movement
+from domains.hooks.sim.scene import SIDE_CAMERA
 from domains.hooks.sim.tangles import TangleConfig, make_tangle
 
-__all__ = ["OBSERVATIONS", "GraspStart", "HookDisentangleEnv"]
-
-OBSERVATIONS = ("world", "egocentric")
-
-_POS_BOUND = 2.0  # observation bound on positions (m); the table is 0.8 m wide
-_WIDTH_BOUND = 0.1
+__all__ = ["OBSERVATIONS", "EnvConfig", "GraspStart", "HookDisentangleEnv", "SeparationTask"]
 
 
 @dataclass(frozen=True)
@@ -87,134 +95,324 @@ def _gl_possible() -> bool:
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _canonical(quat: list[float]) -> list[float]:
-    """q or -q, whichever has w >= 0, of one quaternion (w, x, y, z) given as floats."""
-    return [-v for v in quat] if quat[0] < 0.0 else quat
+def check_state(physics: HookPhysics, state: Any, what: str) -> None:
+    """``state`` is a finite ``mjSTATE_INTEGRATION`` vector of ``physics``'s model."""
+    state = np.asarray(state)
+    if state.shape != (physics.state_size,):
+        raise InvalidConfigError(
+            f"{what}.state must have shape ({physics.state_size},) for task {physics.task.name!r}, got {state.shape}")
+    if not np.all(np.isfinite(state)):
+        raise InvalidConfigError(f"{what}.state contains non-finite values")
+
+
+class SeparationTask:
+    """The paper's episode on a :class:`HookPhysics` (module docstring): registered as
+    ``"separation"``."""
+
+    name = "separation"
+    with_grasp = True
+
+    def __init__(self, physics: HookPhysics, config: SeparationTaskConfig, starts: StartsConfig,
+                 initial_states: Sequence[GraspStart] | StartProvider | None = None) -> None:
+        if not isinstance(config, SeparationTaskConfig):
+            raise InvalidConfigError(f"the separation task needs a SeparationTaskConfig, got {type(config).__name__}")
+        self.physics = physics
+        self.config = config
+        self.starts_config = starts
+        self.max_actions = config.max_actions
+        self.action_names = physics.actions.names
+        self._starts = _tuple_of_starts(initial_states, self.check_start, "starts")
+        self._start: GraspStart | None = None
+        self._grasped = 0
+        self._t = 0
+        self._baseline: tuple[int, ...] = ()
+
+    @property
+    def grasped(self) -> int:
+        return self._grasped
+
+    @property
+    def baseline(self) -> tuple[int, ...]:
+        return self._baseline
+
+    @property
+    def current_start(self) -> GraspStart | None:
+        return self._start
+
+    # -- episode start ----------------------------------------------------------------------
+    def check_start(self, start: Any) -> None:
+        if not isinstance(start, GraspStart):
+            raise InvalidConfigError(f"a start must be a GraspStart, got {type(start).__name__}")
+        check_state(self.physics, start.state, "GraspStart")
+        n = self.physics.n_hooks
+        if not 0 <= int(start.hook) < n:
+            raise InvalidConfigError(f"GraspStart.hook must be in 0..{n - 1}, got {start.hook}")
+
+    def _generate_start(self, rng: np.random.Generator) -> tuple[GraspStart, int]:
+        """A fresh tangle and a scripted grasp on a random hook; retries with new tangles."""
+        p, cfg = self.physics, self.starts_config
+        for attempt in range(1, cfg.max_start_attempts + 1):
+            tangle = make_tangle(p.scene, rng, cfg.tangle)
+            p.gripper.park()
+            settled = p.scene.get_state()
+            for hook in rng.permutation(p.n_hooks).tolist():
+                p.scene.set_state(settled)
+                grasp = scripted_grasp(p.scene, p.gripper, hook, cfg.grasp, p.motion)
+                if grasp is not None:
+                    meta = {"tangle_seed": tangle.attempt_seed, "grasp_steps": grasp.physics_steps}
+                    return GraspStart(grasp.state, hook, "generated", meta), attempt
+        raise TangleGenerationError(
+            f"no scripted grasp held in {cfg.max_start_attempts} fresh tangles of task {p.task.name!r}")
+
+    def initialize_episode(self, rng: np.random.Generator, start: GraspStart | None) -> dict[str, Any]:
+        attempts = 0
+        if start is not None:
+            self.check_start(start)
+        elif callable(self._starts):
+            start = self._starts(rng)
+            self.check_start(start)
+        elif self._starts is not None:
+            start = self._starts[int(rng.integers(len(self._starts)))]
+        else:
+            start, attempts = self._generate_start(rng)
+        p = self.physics
+        p.set_state(start.state)
+        # sleeping is not part of mjSTATE_INTEGRATION: wake every tree so a restored start
+        # continues the same way whatever ran before
+        p.scene.wake()
+        p.gripper.wake()
+        p.forward()
+        self._grasped = int(start.hook)
+        self._t = 0
+        self._baseline = p.measure.watch_warnings()
+        self._start = start
+        return {"grasped_hook": self._grasped, "start_source": start.source, "start_attempts": attempts,
+                **start.meta}
+
+    # -- step -------------------------------------------------------------------------------
+    def _movement(self, before: HookPoses) -> Movement:
+        return movement(before, self.physics.measure.hook_poses(), self._grasped)
+
+    def step(self, index: int) -> StepOutcome:
+        p, cfg = self.physics, self.config
+        meas = p.measure
+        before = meas.hook_poses()
+        stop = meas.stop_predicate(self._baseline)
+        steps = p.move(index, stop)
+        self._t += 1
+        unstable = meas.unstable(self._baseline)
+        moved = NO_MOVEMENT if unstable else self._movement(before)
+        dropped = (not unstable) and meas.dropped()
+        out = (not unstable) and meas.out_of_workspace()
+        success = False
+        lifted = False
+        lift_moved = NO_MOVEMENT
+        outcome = 0.0
+        terminated = unstable or dropped or out
+        if dropped or out:
+            outcome = cfg.r_fail
+        elif not unstable and self._t >= self.max_actions:
+            lifted = True
+            before_lift = meas.hook_poses()
+            steps += p.lift(p.motion.lift_height, stop)
+            unstable = meas.unstable(self._baseline)
+            if not unstable:
+                success = meas.success(self._grasped)
+                lift_moved = self._movement(before_lift)
+            outcome = cfg.r_success if success else 0.0
+            terminated = True
+        d = moved.translation if cfg.movement_measure == "translation" else moved.paper
+        reward_movement = 0.0 if unstable else cfg.sigma * d
+        reward = reward_movement + (0.0 if unstable else outcome)
+        return StepOutcome(
+            action_name=self.action_names[index], reward=reward, reward_movement=reward_movement,
+            reward_outcome=0.0 if unstable else outcome, terminated=terminated, dropped=dropped,
+            out_of_workspace=out, success=success, lifted=lifted, unstable=unstable, moved=moved,
+            lift_moved=lift_moved, finger_width=meas.finger_width(), physics_steps=steps, actions_taken=self._t,
+            lost_in_lift=lifted and not unstable and meas.dropped(), grasped_hook=self._grasped)
+
+    def info(self, step: StepOutcome) -> dict[str, Any]:
+        return {
+            "action_name": step.action_name,
+            "reward_movement": step.reward_movement,
+            "reward_outcome": step.reward_outcome,
+            "dropped": step.dropped,
+            "out_of_workspace": step.out_of_workspace,
+            "success": step.success,
+            "lifted": step.lifted,
+            "unstable": step.unstable,
+            "ngom_translation": step.moved.translation,
+            "ngom_rotation": step.moved.rotation,
+            "ngom_paper": step.moved.paper,
+            "lift_ngom_translation": step.lift_moved.translation,
+            "lift_ngom_rotation": step.lift_moved.rotation,
+            "finger_width": step.finger_width,
+            "grasped_hook": step.grasped_hook,
+            "physics_steps": step.physics_steps,
+            "actions_taken": step.actions_taken,
+        }
+
+
+register_task("separation", SeparationTask)
 
 
 class HookDisentangleEnv(gymnasium.Env):
-    """Separate the grasped hook from a tangle with N discrete gripper motions (module doc)."""
+    """A hook environment: physics, a task and an observation builder (module docstring).
+
+    ``initial_states``: recorded starts of the task (a sequence drawn with the env's generator,
+    or a callable ``rng -> start``); None generates them (``config.starts``).
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 (gymnasium API)
+    _task_name = "separation"  # the task of the keyword form
 
     def __init__(
         self,
-        task: str = "3C",
-        action_space: Literal["CM", "HM"] = "CM",
-        max_actions: int = 3,
+        task: str | None = None,
+        action_space: Literal["CM", "HM"] | None = None,
+        max_actions: int | None = None,
         physics: PhysicsConfig | None = None,
-        sigma: float = -1.0,
-        r_success: float = 10.0,
-        r_fail: float = -10.0,
+        sigma: float | None = None,
+        r_success: float | None = None,
+        r_fail: float | None = None,
         initial_states: Sequence[GraspStart] | StartProvider | None = None,
         render_mode: str | None = None,
         *,
-        movement_measure: Literal["translation", "paper"] = "translation",
+        config: EnvConfig | None = None,
+        movement_measure: Literal["translation", "paper"] | None = None,
         motion: MotionConfig | None = None,
         gripper: GripperConfig | None = None,
         tangle: TangleConfig | None = None,
         grasp: GraspScriptConfig | None = None,
         scene: SceneConfig | None = None,
-        max_start_attempts: int = 20,
-        render_size: tuple[int, int] = (320, 240),
-        observation: Literal["world", "egocentric"] = "world",
+        max_start_attempts: int | None = None,
+        render_size: tuple[int, int] | None = None,
+        observation: Literal["world", "egocentric"] | None = None,
     ) -> None:
-        self.task = get_task(task)
-        if observation not in OBSERVATIONS:
-            raise InvalidConfigError(
-                f"observation must be one of {', '.join(map(repr, OBSERVATIONS))}, got {observation!r}")
-        self.observation = observation
-        if not (isinstance(max_actions, int) and max_actions >= 1):
-            raise InvalidConfigError(f"max_actions must be an int >= 1, got {max_actions!r}")
-        for name, value in (("sigma", sigma), ("r_success", r_success), ("r_fail", r_fail)):
-            if not (isinstance(value, int | float) and math.isfinite(value)):
-                raise InvalidConfigError(f"{name} must be a finite number, got {value!r}")
-        if movement_measure not in ("translation", "paper"):
-            raise InvalidConfigError(
-                f"movement_measure must be 'translation' or 'paper', got {movement_measure!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise InvalidConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not (isinstance(max_start_attempts, int) and max_start_attempts >= 1):
-            raise InvalidConfigError(f"max_start_attempts must be an int >= 1, got {max_start_attempts!r}")
-        self.actions = make_action_space(action_space)
-        self.max_actions = max_actions
-        self.sigma, self.r_success, self.r_fail = float(sigma), float(r_success), float(r_fail)
-        self.movement_measure = movement_measure
-        self.render_mode = render_mode
-        self.render_size = render_size
-        self.motion = motion or MotionConfig()
-        self.gripper_config = gripper or GripperConfig()
-        self.tangle_config = tangle or TangleConfig()
-        self.grasp_config = grasp or GraspScriptConfig()
-        self.max_start_attempts = max_start_attempts
-        if initial_states is not None and not callable(initial_states):
-            initial_states = tuple(initial_states)
-            if not initial_states:
-                raise InvalidConfigError("initial_states must not be empty (pass None to generate starts)")
-        self._starts = initial_states
+        cfg = env_config(config, task_name=self._task_name, task=task, action_space=action_space,
+                         max_actions=max_actions, physics=physics, sigma=sigma, r_success=r_success, r_fail=r_fail,
+                         render_mode=render_mode, movement_measure=movement_measure, motion=motion, gripper=gripper,
+                         tangle=tangle, grasp=grasp, scene=scene, max_start_attempts=max_start_attempts,
+                         render_size=render_size, observation=observation)
+        self._build(cfg, initial_states)
 
-        spec = build_spec(self.task, physics, scene, with_gripper=False)
-        add_gripper(spec, self.gripper_config)
-        self.scene = HookScene(spec, self.task, physics, scene)
-        self.gripper = Gripper(self.scene.model, self.scene.data, self.gripper_config)
-        self.measure = HookMeasurements(self.scene, self.gripper)
-        self._state_size = mujoco.mj_stateSize(self.scene.model, HookScene.STATE_SPEC)
-        if isinstance(self._starts, tuple):
-            for s in self._starts:
-                self._check_start(s)
-
-        n = self.task.n_hooks
-        self._n_keypoints = [len(hook_keypoints(t)) for t in self.task.hook_types]
-        lo, hi = [], []
-        bound = _POS_BOUND if observation == "world" else 2.0 * _POS_BOUND  # relative positions span twice
-        for k in self._n_keypoints:
-            lo += [-bound] * (3 * k) + [-1.0] * 4
-            hi += [bound] * (3 * k) + [1.0] * 4
-        one_hot = n if observation == "world" else 0
-        lo += [-_POS_BOUND] * 3 + [-1.0] * 4 + [0.0] + [0.0] * one_hot
-        hi += [_POS_BOUND] * 3 + [1.0] * 4 + [_WIDTH_BOUND] + [1.0] * one_hot
-        self._obs_low = np.array(lo, dtype=np.float32)
-        self._obs_high = np.array(hi, dtype=np.float32)
-        self.observation_space = gymnasium.spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
-        self.action_space = gymnasium.spaces.Discrete(len(self.actions))
-
-        self._start: GraspStart | None = None
-        self._grasped = 0
-        self._t = 0
-        self._baseline: tuple[int, ...] = ()
+    def _build(self, config: EnvConfig, initial_states: Any) -> None:
+        self.config = config
+        self.physics = HookPhysics(config.physics)
+        self.episode_task: EpisodeTask = make_task(config.task.name, self.physics, config.task, config.starts,
+                                                   initial_states)
+        self._observe = make_observation(config.observation, self.physics, self.episode_task.with_grasp)
+        self.observation_space = gymnasium.spaces.Box(self._observe.low, self._observe.high, dtype=np.float32)
+        self.action_space = gymnasium.spaces.Discrete(len(self.episode_task.action_names))
+        self.render_mode = config.render_mode
+        self.render_size = config.render_size
+        self._episode = EpisodeOutcome()
+        self._started = False
         self._renderer: Any = None
 
-    # -- episode start ----------------------------------------------------------------------
-    def _check_start(self, start: GraspStart) -> None:
-        if not isinstance(start, GraspStart):
-            raise InvalidConfigError(f"a start must be a GraspStart, got {type(start).__name__}")
-        state = np.asarray(start.state)
-        if state.shape != (self._state_size,):
-            raise InvalidConfigError(
-                f"GraspStart.state must have shape ({self._state_size},) for task "
-                f"{self.task.name!r}, got {state.shape}")
-        if not np.all(np.isfinite(state)):
-            raise InvalidConfigError("GraspStart.state contains non-finite values")
-        if not 0 <= int(start.hook) < self.task.n_hooks:
-            raise InvalidConfigError(
-                f"GraspStart.hook must be in 0..{self.task.n_hooks - 1}, got {start.hook}")
+    # -- the parts, by their earlier names ----------------------------------------------------
+    @property
+    def task(self) -> Any:
+        """The hook set (:class:`~domains.hooks.sim.geometry.HookTask`); the episode's task is
+        :attr:`episode_task`."""
+        return self.physics.task
 
-    def _generate_start(self, rng: np.random.Generator) -> tuple[GraspStart, int]:
-        """A fresh tangle and a scripted grasp on a random hook; retries with new tangles."""
-        for attempt in range(1, self.max_start_attempts + 1):
-            tangle = make_tangle(self.scene, rng, self.tangle_config)
-            self.gripper.park()
-            settled = self.scene.get_state()
-            for hook in rng.permutation(self.task.n_hooks).tolist():
-                self.scene.set_state(settled)
-                grasp = scripted_grasp(self.scene, self.gripper, hook, self.grasp_config, self.motion)
-                if grasp is not None:
-                    meta = {"tangle_seed": tangle.attempt_seed, "grasp_steps": grasp.physics_steps}
-                    return GraspStart(grasp.state, hook, "generated", meta), attempt
-        raise TangleGenerationError(
-            f"no scripted grasp held in {self.max_start_attempts} fresh tangles of task "
-            f"{self.task.name!r}")
+    @property
+    def scene(self) -> Any:
+        return self.physics.scene
 
+    @property
+    def gripper(self) -> Any:
+        return self.physics.gripper
+
+    @property
+    def measure(self) -> Any:
+        return self.physics.measure
+
+    @property
+    def actions(self) -> Any:
+        return self.physics.actions
+
+    @property
+    def motion(self) -> MotionConfig:
+        return self.physics.motion
+
+    @property
+    def gripper_config(self) -> GripperConfig:
+        return self.physics.gripper_config
+
+    @property
+    def tangle_config(self) -> TangleConfig:
+        return self.config.starts.tangle
+
+    @property
+    def grasp_config(self) -> GraspScriptConfig:
+        return self.config.starts.grasp
+
+    @property
+    def max_start_attempts(self) -> int:
+        return self.config.starts.max_start_attempts
+
+    @property
+    def observation(self) -> str:
+        return self.config.observation
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        return self.episode_task.action_names
+
+    @property
+    def sigma(self) -> float:
+        return float(self.config.task.sigma)
+
+    @property
+    def r_success(self) -> float:
+        return float(self.config.task.r_success)
+
+    @property
+    def r_fail(self) -> float:
+        return float(self.config.task.r_fail)
+
+    @property
+    def movement_measure(self) -> str:
+        return self.config.task.movement_measure
+
+    @property
+    def max_actions(self) -> int:
+        return self.episode_task.max_actions
+
+    @max_actions.setter
+    def max_actions(self, value: int) -> None:
+        task = self.config.task
+        new_task = type(task)(**{**task.model_dump(), "max_actions": value})  # validated
+        self.config = EnvConfig(**{**dict(self.config), "task": new_task})
+        self.episode_task.max_actions = new_task.max_actions
+
+    @property
+    def _obs_low(self) -> np.ndarray:
+        return self._observe.low
+
+    @property
+    def _obs_high(self) -> np.ndarray:
+        return self._observe.high
+
+    @property
+    def _n_keypoints(self) -> list[int]:
+        return self.physics.n_keypoints
+
+    @property
+    def _state_size(self) -> int:
+        return self.physics.state_size
+
+    @property
+    def _grasped(self) -> int | None:
+        return self.episode_task.grasped
+
+    @property
+    def _baseline(self) -> tuple[int, ...]:
+        return self.episode_task.baseline
+
+    # -- gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -222,129 +420,36 @@ class HookDisentangleEnv(gymnasium.Env):
         unknown = set(options) - {"start"}
         if unknown:
             raise InvalidConfigError(f"unknown reset options {sorted(unknown)}; expected 'start'")
-        attempts = 0
-        if options.get("start") is not None:
-            start = options["start"]
-            self._check_start(start)
-        elif callable(self._starts):
-            start = self._starts(self.np_random)
-            self._check_start(start)
-        elif self._starts is not None:
-            start = self._starts[int(self.np_random.integers(len(self._starts)))]
-        else:
-            start, attempts = self._generate_start(self.np_random)
-        self.scene.set_state(np.asarray(start.state, dtype=np.float64))
-        # sleeping is not part of mjSTATE_INTEGRATION: wake every tree so a restored start
-        # continues the same way whatever ran before
-        self.scene.wake()
-        self.gripper.wake()
-        mujoco.mj_forward(self.scene.model, self.scene.data)
-        self._grasped = int(start.hook)
-        self._t = 0
-        self._baseline = self.measure.watch_warnings()
-        self._start = start
-        info = {"grasped_hook": self._grasped, "start_source": start.source,
-                "start_attempts": attempts, **start.meta}
+        info = self.episode_task.initialize_episode(self.np_random, options.get("start"))
+        self._episode = EpisodeOutcome()
+        self._started = True
         return self._observation(), info
 
     @property
-    def current_start(self) -> GraspStart:
+    def current_start(self) -> Any:
         """The start of the current episode (recordable with its state)."""
-        if self._start is None:
+        start = self.episode_task.current_start
+        if start is None:
             raise InvalidConfigError("no episode yet: call reset() first")
-        return self._start
+        return start
 
-    # -- step -------------------------------------------------------------------------------
-    def _movement(self, before: HookPoses) -> Movement:
-        return movement(before, self.measure.hook_poses(), self._grasped)
+    @property
+    def episode_outcome(self) -> EpisodeOutcome:
+        """The current episode's outcome so far (:class:`~domains.hooks.rl.tasks.EpisodeOutcome`)."""
+        return self._episode
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self._start is None:
+        if not self._started:
             raise InvalidConfigError("step() before reset(): call reset() first")
         if not self.action_space.contains(action):
-            raise InvalidConfigError(
-                f"action {action!r} is not in Discrete({len(self.actions)})")
-        index = int(action)
-        meas = self.measure
-        before = meas.hook_poses()
-        stop = meas.stop_predicate(self._baseline)
-        steps = execute(self.actions, index, self.gripper, self.motion, stop=stop)
-        self._t += 1
-        unstable = meas.unstable(self._baseline)
-        moved = Movement(0.0, 0.0, 0.0) if unstable else self._movement(before)
-        dropped = (not unstable) and meas.dropped()
-        out = (not unstable) and meas.out_of_workspace()
-        success = False
-        lifted = False
-        lift_moved = Movement(0.0, 0.0, 0.0)
-        outcome = 0.0
-        terminated = unstable or dropped or out
-        if dropped or out:
-            outcome = self.r_fail
-        elif not unstable and self._t >= self.max_actions:
-            lifted = True
-            before_lift = meas.hook_poses()
-            steps += lift(self.gripper, self.motion.lift_height, self.motion, stop=stop)
-            unstable = meas.unstable(self._baseline)
-            if not unstable:
-                success = meas.success(self._grasped)
-                lift_moved = self._movement(before_lift)
-            outcome = self.r_success if success else 0.0
-            terminated = True
-        d = moved.translation if self.movement_measure == "translation" else moved.paper
-        reward_movement = 0.0 if unstable else self.sigma * d
-        reward = reward_movement + (0.0 if unstable else outcome)
-        info = {
-            "action_name": self.actions.names[index],
-            "reward_movement": reward_movement,
-            "reward_outcome": 0.0 if unstable else outcome,
-            "dropped": dropped,
-            "out_of_workspace": out,
-            "success": success,
-            "lifted": lifted,
-            "unstable": unstable,
-            "ngom_translation": moved.translation,
-            "ngom_rotation": moved.rotation,
-            "ngom_paper": moved.paper,
-            "lift_ngom_translation": lift_moved.translation,
-            "lift_ngom_rotation": lift_moved.rotation,
-            "finger_width": meas.finger_width(),
-            "grasped_hook": self._grasped,
-            "physics_steps": steps,
-            "actions_taken": self._t,
-        }
-        return self._observation(), float(reward), bool(terminated), False, info
+            raise InvalidConfigError(f"action {action!r} is not in Discrete({len(self.episode_task.action_names)})")
+        outcome = self.episode_task.step(int(action))
+        self._episode = self._episode.after_step(outcome)
+        info = self.episode_task.info(outcome)
+        return self._observation(), float(outcome.reward), bool(outcome.terminated), False, info
 
-    # -- observation ------------------------------------------------------------------------
     def _observation(self) -> np.ndarray:
-        # Built as one list of Python floats (a few dozen values, after every step) and cast
-        # once; every value is the double the array form computed before its float32 cast.
-        scene, gripper, grasped = self.scene, self.gripper, self._grasped
-        n = scene.n_hooks
-        poses = scene.data.qpos[scene.hook_qpos_idx]  # (n, 7): position, quaternion
-        keypoints = scene.keypoints_at(poses[:, :3], poses[:, 3:])  # (n, k, 3) (all hooks of a task share k)
-        tip_pos, tip_quat = gripper.tip_pose()
-        if self.observation == "world":
-            order = list(range(n))
-        else:  # egocentric: grasped hook first, keypoints relative to the tip
-            order = [grasped] + [i for i in range(n) if i != grasped]
-            keypoints = keypoints[order] - tip_pos
-        per_hook = keypoints.reshape(n, -1).tolist()  # (n, 3k) in the order of ``order``
-        quats = poses[:, 3:].tolist()
-        values: list[float] = []
-        for row, i in zip(per_hook, order, strict=True):
-            values += row
-            values += _canonical(quats[i])
-        values += tip_pos.tolist()
-        values += _canonical(tip_quat.tolist())
-        values.append(gripper.finger_width())
-        if self.observation == "world":
-            values += [1.0 if i == grasped else 0.0 for i in range(n)]
-        obs = np.array(values, dtype=np.float32)
-        if not np.isfinite(obs).all():  # (nan_to_num leaves finite values as they are)
-            obs = np.nan_to_num(obs, nan=0.0, posinf=_POS_BOUND, neginf=-_POS_BOUND)
-        # np.clip's arithmetic (no NaN is left) without its Python wrapper
-        return np.minimum(np.maximum(obs, self._obs_low, out=obs), self._obs_high, out=obs)
+        return self._observe(self.episode_task.grasped)
 
     # -- rendering --------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

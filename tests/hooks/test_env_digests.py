@@ -1,0 +1,155 @@
+"""Whole episodes of the hook environments, digested step by step, equal those recorded before
+the environment was restructured (physics, tasks and observation builders; issue 23 item 2).
+
+``data/env_digests.json`` holds one SHA-256 (first 16 hex digits) per episode, made with the
+code of commit 0c0087e, the last one before the restructuring:
+
+* 400 random-action episodes of :class:`HookDisentangleEnv`: five tasks, CM and HM, seeds 0-39
+  (fresh tangle, scripted grasp, the actions, the final lift), world observation;
+* 80 egocentric ones: five tasks, CM and HM, seeds 100-107;
+* 20 random-action episodes of :class:`EndToEndHookEnv`: 2C and 3C, CM and HM, seeds 0-4;
+* 20 episodes of :class:`HookRolloutSimulator` (2C and 3C, seeds 0-4, the env's lift after
+  three actions or an SLM lift after one), digesting ``measure()``.
+
+Each digest covers the reset's state, observation and info, then per step the MuJoCo state,
+the observation bytes, the reward and every info value (``repr``, so floats bit for bit).
+The fast test checks one episode of each kind; the whole set is ``slow`` (a few minutes).
+To remake the file after a change that is meant to alter trajectories, run
+``python -m tests.hooks.test_env_digests tests/hooks/data/env_digests.json`` and say why in
+the commit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+RECORDED = Path(__file__).parent / "data" / "env_digests.json"
+TASKS = ("2C", "3C", "4C", "3C+", "3S")
+SPACES = ("CM", "HM")
+
+
+def _cases() -> Iterator[tuple[str, str, str, str, int]]:
+    """(kind, task, action space, observation, seed) of every recorded episode."""
+    for task in TASKS:
+        for space in SPACES:
+            for seed in range(40):
+                yield "separation", task, space, "world", seed
+    for task in TASKS:
+        for space in SPACES:
+            for seed in range(100, 108):
+                yield "separation", task, space, "egocentric", seed
+    for task in ("2C", "3C"):
+        for space in SPACES:
+            for seed in range(5):
+                yield "end_to_end", task, space, "world", seed
+    for task in ("2C", "3C"):
+        for lift_after in (0, 1):
+            for seed in range(5):
+                yield "rollout", task, "CM", f"lift{lift_after}", seed
+
+
+def _key(case: tuple[str, str, str, str, int]) -> str:
+    return "/".join(map(str, case))
+
+
+class _Digest:
+    def __init__(self) -> None:
+        self._h = hashlib.sha256()
+
+    def add(self, *parts: Any) -> None:
+        for p in parts:
+            self._h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
+            self._h.update(b"|")
+
+    def hex(self) -> str:
+        return self._h.hexdigest()[:16]
+
+
+def _info(info: dict[str, Any]) -> list[tuple[str, Any]]:
+    return sorted((k, v.tolist() if isinstance(v, np.ndarray) else v) for k, v in info.items())
+
+
+_ENVS: dict[tuple[str, str, str, str], Any] = {}
+
+
+def _env(kind: str, task: str, space: str, observation: str) -> Any:
+    from domains.hooks.rl.end_to_end import EndToEndHookEnv
+    from domains.hooks.rl.env import HookDisentangleEnv
+
+    key = (kind, task, space, observation)
+    if key not in _ENVS:
+        if kind == "end_to_end":
+            _ENVS[key] = EndToEndHookEnv(task=task, action_space=space)  # type: ignore[arg-type]
+        else:
+            obs = observation if kind == "separation" else "world"
+            _ENVS[key] = HookDisentangleEnv(task=task, action_space=space, observation=obs)  # type: ignore[arg-type]
+    return _ENVS[key]
+
+
+def episode_digest(case: tuple[str, str, str, str, int]) -> str:
+    """The digest of one recorded episode (module docstring)."""
+    kind, task, space, observation, seed = case
+    env = _env(kind, task, space, observation)
+    d = _Digest()
+    rng = np.random.default_rng(seed)
+    if kind == "rollout":
+        from domains.hooks.experiments.rollouts import HookRolloutSimulator, SceneState, TAGAction
+        from domains.hooks.rl.baselines import FinalLift
+
+        env.reset(seed=seed)
+        start = env.current_start
+        sim = HookRolloutSimulator(env)
+        sim.reset_to(SceneState(7, np.asarray(start.state)), np.random.default_rng(seed + 1000))
+        obs, done = sim.step(TAGAction(3, 7, start))
+        d.add(obs)
+        lift_after = int(observation[-1])
+        for t in range(env.max_actions):
+            action: Any = FinalLift(0.1) if lift_after and t == lift_after else int(rng.integers(env.action_space.n))
+            obs, done = sim.step(action)
+            d.add(env.scene.get_state(), obs if obs is not None else "none", done)
+            if done:
+                break
+        d.add(sorted(sim.measure().items()))
+        return d.hex()
+    obs, info = env.reset(seed=seed)
+    d.add(env.scene.get_state(), obs, _info(info))
+    for _ in range(env.max_actions):
+        obs, reward, term, trunc, info = env.step(int(rng.integers(env.action_space.n)))
+        d.add(env.scene.get_state(), obs, reward, term, trunc, _info(info))
+        if term or trunc:
+            break
+    return d.hex()
+
+
+def _check(cases: list[tuple[str, str, str, str, int]]) -> None:
+    recorded = json.loads(RECORDED.read_text())
+    differ = [_key(c) for c in cases if episode_digest(c) != recorded[_key(c)]]
+    assert not differ, f"{len(differ)} of {len(cases)} episodes differ from the recording: {differ[:10]}"
+
+
+def test_one_episode_of_each_kind_equals_the_recording():
+    cases = list(_cases())
+    assert len(cases) == 520
+    firsts: dict[str, tuple[str, str, str, str, int]] = {}
+    for c in cases:
+        firsts.setdefault(c[0] + c[3], c)
+    _check(list(firsts.values()))
+
+
+@pytest.mark.slow
+def test_every_recorded_episode_is_unchanged():
+    _check(list(_cases()))
+
+
+if __name__ == "__main__":
+    out = {_key(c): episode_digest(c) for c in _cases()}
+    Path(sys.argv[1]).write_text(json.dumps(out, indent=0, sort_keys=True) + "\n")
+    print(f"{len(out)} episodes recorded in {sys.argv[1]}")
