@@ -509,17 +509,45 @@ class MLPAffordancePredictor(BaseEstimator):
         values in the measurement's units for value heads."""
         ms = self._fitted_measurements()
         Xa = check_features(X, self.n_features_in_, dtype=np.float32)
-        is_prob = np.array([mm.is_probability for mm in ms])
-        if check_device(self.device).type == "cpu":
+        device = getattr(self, "_checked_device", None)  # (string, torch.device): one check per device string
+        if device is None or device[0] != self.device:
+            device = self._checked_device = (self.device, check_device(self.device))
+        if device[1].type == "cpu":
             z = self._cpu_forward(Xa)
         else:
             z = self._torch_forward(Xa, len(ms))
+        return self._consequences(z)
+
+    # predict reads X as float32 (check_features): a caller holding a C-contiguous float32 X may
+    # pass it as is, with the same result (IntentFilter does); a subclass's override drops the mark
+    predict._float32_features = True  # type: ignore[attr-defined]
+
+    def _consequences(self, z: np.ndarray) -> np.ndarray:
+        """The heads' raw outputs ``z`` (n, m) float64 (overwritten) as consequences:
+        ``z * value_scale_ + value_mean_`` clipped to a value measurement's finite bounds, and
+        ``1 / (1 + exp(-z))`` for a probability head, computed in place over the probability
+        columns (a clip to infinite bounds is the identity, so it is skipped)."""
+        ms = self.measurements_  # what the heads mean: predict checked the current ones match
+        layout = getattr(self, "_consequence_layout", None)
+        if layout is None or layout[0] is not ms:
+            prob = [j for j, mm in enumerate(ms) if mm.is_probability]
+            clips = [(j, *mm.resolved_bounds) for j, mm in enumerate(ms) if not mm.is_probability
+                     and not (mm.resolved_bounds[0] == -math.inf and mm.resolved_bounds[1] == math.inf)]
+            cols: slice | np.ndarray = (slice(prob[0], prob[-1] + 1) if prob == list(range(prob[0], prob[-1] + 1))
+                                        else np.array(prob, dtype=np.intp)) if prob else np.array([], dtype=np.intp)
+            layout = self._consequence_layout = (ms, cols, clips)
+        _, cols, clips = layout
         out = z * self.value_scale_ + self.value_mean_
-        out[:, is_prob] = 1.0 / (1.0 + np.exp(-z[:, is_prob]))
-        for j, mm in enumerate(ms):
-            if not mm.is_probability:
-                lo, hi = mm.resolved_bounds
-                out[:, j] = np.clip(out[:, j], lo, hi)
+        p = z[:, cols]  # a view when the probability heads are adjacent
+        np.negative(p, out=p)
+        np.exp(p, out=p)
+        p += 1.0
+        if isinstance(cols, slice):
+            np.divide(1.0, p, out=out[:, cols])
+        else:
+            out[:, cols] = 1.0 / p
+        for j, lo, hi in clips:
+            out[:, j] = np.clip(out[:, j], lo, hi)
         return out
 
     def _torch_forward(self, Xa: np.ndarray, n_outputs: int) -> np.ndarray:

@@ -22,8 +22,19 @@ import numpy as np
 
 from affordance.errors import InvalidInputError, NonFiniteError, ShapeError
 from affordance.filters.base import validate_features
-from affordance.intents.base import Intent, check_epsilon, intent_distance, state_codes
-from affordance.intents.metrics import Metric, SetDistance
+from affordance.intents.base import (
+    Intent,
+    check_epsilon,
+    intent_distance,
+    state_codes,
+    validate_points,
+)
+from affordance.intents.metrics import (
+    CompiledSetDistance,
+    Metric,
+    SetDistance,
+    compile_set_distance,
+)
 from affordance.measurements import Measurement, check_measurement_names
 from affordance.predictors import AffordancePredictor, DistributionalPredictor
 
@@ -92,9 +103,11 @@ class IntentFilter:
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """The predictor's point predictions ``(n, m)``, checked for shape and finiteness."""
-        X = validate_features(X)
+        X = _features(X, self.predictor)
         Y = np.asarray(self.predictor.predict(X), dtype=float)
-        self._check_output(Y, (X.shape[0], len(self.measurements)), "predict")
+        shape = (X.shape[0], len(self.measurements))
+        if Y.shape != shape or not np.isfinite(Y).all():  # the same two checks, one pass when all is well
+            self._check_output(Y, shape, "predict")
         return Y
 
     def predict_samples(self, X: np.ndarray) -> np.ndarray:
@@ -127,13 +140,29 @@ class IntentFilter:
         row, rows with equal labels being the candidates of one state; None (the default) takes
         all rows as the candidates of one state. Other intents score each row on its own.
         """
+        if groups is None:
+            fast = self._fast_distance()
+            if fast is not None:
+                return fast(self.predict(X))
+        return self._scores_general(X, groups)
+
+    def _scores_general(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
+        """:meth:`scores` through the intent's and metric's general ``distance`` (every intent,
+        metric and ``groups``); the fast path must equal it bit for bit (tested)."""
         Y = self.predict_samples(X) if self.metric.uses_samples else self.predict(X)
-        return self.score_predictions(Y, groups)
+        return self._score_predictions_general(Y, groups)
 
     def score_predictions(self, Y: np.ndarray, groups: Any = None) -> np.ndarray:
         """The scores of predictions already made: ``Y`` is ``predict(X)`` (n, m), or
         ``predict_samples(X)`` (k, n, m) when the metric reads samples; ``groups`` as in
         :meth:`scores`. Through the intent's own distance when it has one."""
+        if groups is None:
+            fast = self._fast_distance()
+            if fast is not None:
+                return fast(validate_points(Y, self.measurements))
+        return self._score_predictions_general(Y, groups)
+
+    def _score_predictions_general(self, Y: np.ndarray, groups: Any = None) -> np.ndarray:
         arr = np.asarray(Y, dtype=float)
         if groups is not None:
             state_codes(groups, arr.shape[-2] if arr.ndim >= 2 else -1)
@@ -142,5 +171,47 @@ class IntentFilter:
     def accept(self, X: np.ndarray, groups: Any = None) -> np.ndarray:
         """``d(Y+, y_hat(x)) <= epsilon`` per row of ``X`` (n, d): ``(n,)`` bool; ``groups`` as
         in :meth:`scores`."""
+        if groups is None:
+            fast = self._fast_distance()
+            if fast is not None:
+                return fast(self.predict(X)) <= self.epsilon
         scores = self.scores(X) if groups is None else self.scores(X, groups)  # a subclass may take X only
         return scores <= self.epsilon
+
+    def _fast_distance(self) -> CompiledSetDistance | None:
+        """The intent's distance precompiled for the point predictions of :meth:`predict`, or None
+        where the general path must answer (see :func:`~affordance.intents.metrics.compile_set_distance`;
+        also a subclass overriding a step of the decision). Compiled once and rebuilt when the
+        intent, metric or measurements attribute is replaced or the metric's scale edited."""
+        cached = self.__dict__.get("_fast")
+        scale = getattr(self.metric, "scale", None)
+        if (cached is not None and cached[0] is self.intent and cached[1] is self.metric
+                and cached[2] is self.measurements and cached[3] is type(self) and cached[4] == scale):
+            fast: CompiledSetDistance | None = cached[5]
+            return fast
+        cls = type(self)
+        fast = None
+        if all(getattr(cls, name) is getattr(IntentFilter, name) for name in _DECISION_STEPS):
+            fast = compile_set_distance(self.intent, self.metric, self.measurements)
+        self.__dict__["_fast"] = (self.intent, self.metric, self.measurements, cls,
+                                  dict(scale) if isinstance(scale, dict) else scale, fast)
+        return fast
+
+
+_DECISION_STEPS = ("predict", "scores", "score_predictions", "_check_output", "_scores_general",
+                   "_score_predictions_general")
+"""The methods a decision goes through: a subclass overriding one gets the general path."""
+
+
+def _features(X: Any, predictor: Any) -> np.ndarray:
+    """:func:`validate_features`, with its conversion and finiteness check in one step for a
+    float64 ``(n, d)`` array (the same array and the same errors); a C-contiguous float32 one
+    is passed as is to a predictor whose ``predict`` reads features as float32 anyway (marked
+    ``_float32_features``, as the library's networks are), which gives the same predictions."""
+    if type(X) is np.ndarray and X.ndim == 2 and (
+        X.dtype == np.float64
+        or (X.dtype == np.float32 and X.flags.c_contiguous
+            and getattr(getattr(type(predictor), "predict", None), "_float32_features", False))
+    ) and np.isfinite(X).all():
+        return X
+    return validate_features(X)

@@ -184,6 +184,86 @@ class SetDistance(Metric):
 set_default_metric(SetDistance)
 
 
+class CompiledSetDistance:
+    """``SetDistance(norm="max")``'s distance to one intent's boxes, precompiled into bound
+    matrices: the hot path of :class:`~affordance.filters.IntentFilter` (see
+    :func:`compile_set_distance`). Calling it on checked ``(n, m)`` float64 points returns the
+    same ``(n,)`` floats as ``metric.distance(intent, Y, measurements)``, bit for bit.
+
+    Why bit for bit: per measurement and box the arithmetic is the same elementwise
+    ``max(max(lo - y, 0), y - hi) / s``; a measurement a box leaves free gets ``lo = -inf``,
+    ``hi = inf``, whose distance is exactly +0.0; and with no bound equal to 0.0 or -0.0 (such
+    intents are not compiled) no difference ``lo - y`` or ``y - hi`` of finite ``y`` is -0.0, so
+    every per-measurement distance is a finite float >= +0.0 that is not -0.0, and the max over
+    measurements and the min over boxes are exact and do not depend on the order of reduction
+    (with signed zeros they would: ``np.maximum(0.0, -0.0)`` is -0.0).
+    """
+
+    __slots__ = ("cols", "hi", "lo", "one_box", "scale")
+
+    def __init__(self, cols: np.ndarray | None, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray | None) -> None:
+        self.cols = cols  # (A,) columns of Y read, None: all, in order
+        self.one_box = lo.shape[0] == 1
+        self.lo = lo[0] if self.one_box else lo  # (A,) or (B, A)
+        self.hi = hi[0] if self.one_box else hi
+        self.scale = scale  # (A,), None when every scale is 1 (x / 1.0 == x exactly)
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        ys = Y if self.cols is None else Y[:, self.cols]  # (n, A)
+        if not self.one_box:
+            ys = ys[:, None, :]  # (n, 1, A) against (B, A)
+        d = self.lo - ys
+        np.maximum(d, 0.0, out=d)
+        np.maximum(d, ys - self.hi, out=d)
+        if self.scale is not None:
+            d /= self.scale
+        d = d.max(axis=-1)  # (n,) or (n, B): the largest shortfall over the measurements
+        return d if self.one_box else d.min(axis=1)  # the nearest box
+
+
+def compile_set_distance(
+    intent: Intent, metric: Metric, measurements: Sequence[Measurement]
+) -> CompiledSetDistance | None:
+    """The precompiled distance of ``intent`` under ``metric`` (:class:`CompiledSetDistance`), or
+    None where only the general path gives the answer: a metric other than the library's own
+    ``SetDistance(norm="max")``, an intent that is not an AllOf/AnyOf tree of the library's
+    AtLeast/AtMost/Within (a user's subclass may override anything), a bound of 0.0, or any
+    check of the general path failing (it then raises its error on every call, as before)."""
+    from affordance.intents.sets import AtLeast, AtMost, Within
+
+    def library_set(node: Intent) -> bool:
+        if type(node) in (AllOf, AnyOf):
+            return all(library_set(c) for c in node.intents)  # type: ignore[attr-defined]
+        return type(node) in (AtLeast, AtMost, Within)
+
+    if type(metric) is not SetDistance or metric.norm != "max" or not library_set(intent):
+        return None
+    try:
+        ms = intent._bind(measurements)
+        scale = dict(metric.scale or {})
+        for name in scale:
+            measurement_index(ms, name)
+        boxes = intent.boxes()
+    except Exception:  # the general path raises it, with its own message, on each call
+        return None
+    if not boxes or any(not box for box in boxes):
+        return None
+    cols = sorted({measurement_index(ms, name) for box in boxes for name in box})
+    lo = np.full((len(boxes), len(cols)), -np.inf)  # (B, A)
+    hi = np.full((len(boxes), len(cols)), np.inf)
+    for b, box in enumerate(boxes):
+        for name, (low, high) in box.items():
+            a = cols.index(measurement_index(ms, name))
+            lo[b, a], hi[b, a] = low, high
+    if np.any(lo == 0.0) or np.any(hi == 0.0):
+        return None  # a zero bound can make a distance -0.0, whose sign depends on the reduction order
+    s = np.array([float(scale.get(ms[j].name, 1.0)) for j in cols])
+    return CompiledSetDistance(
+        None if cols == list(range(len(ms))) else np.array(cols, dtype=np.intp), lo, hi,
+        None if np.all(s == 1.0) else s,
+    )
+
+
 class ViolationProbability(Metric):
     r"""Probability that the consequence lands outside Y+.
 
