@@ -28,19 +28,19 @@ def test_summary_pools_seeds_with_exact_intervals():
     a = case_counts(np.ones(10, bool), np.tile([1.0, 0.0, 0.1], (10, 1)))
     b = case_counts(np.r_[np.ones(5, bool), np.zeros(5, bool)], np.tile([0.0, 1.0, 0.3], (10, 1)))
     s = summarise_case([a, b], 0.95)
-    assert (s["drawn"], s["executed"], s["discarded"]) == (20, 15, 5)
-    assert s["success_pct"] == pytest.approx(100 * 10 / 15)
-    assert s["discarded_pct"] == pytest.approx(25.0)
-    assert s["ngom_mean"] == pytest.approx((1.0 + 1.5) / 15)
-    lo, hi = s["success_ci"]
-    assert lo < s["success_pct"] < hi
-    assert [p["success_pct"] for p in s["per_seed"]] == [100.0, 0.0]
+    assert (s.drawn, s.executed, s.discarded) == (20, 15, 5)
+    assert s.success_pct == pytest.approx(100 * 10 / 15)
+    assert s.discarded_pct == pytest.approx(25.0)
+    assert s.ngom_mean == pytest.approx((1.0 + 1.5) / 15)
+    lo, hi = s.success_ci.lo, s.success_ci.hi
+    assert lo < s.success_pct < hi
+    assert [p.success_pct for p in s.per_seed or ()] == [100.0, 0.0]
     # Clopper-Pearson: 0 of 10 -> [0, 1 - 0.025^(1/10)]
     lo0, hi0 = binomial_interval(0, 10, 0.95)
     assert lo0 == 0.0 and hi0 == pytest.approx(1 - 0.025 ** 0.1)
     assert binomial_interval(0, 0, 0.95) == (None, None)
     empty = summarise_case([case_counts(np.zeros(4, bool), np.zeros((4, 3)))], 0.95)
-    assert empty["success_pct"] is None and empty["discarded_pct"] == 100.0
+    assert empty.success_pct is None and empty.discarded_pct == 100.0
 
 
 def test_ngom_interval_honours_the_confidence():
@@ -48,7 +48,7 @@ def test_ngom_interval_honours_the_confidence():
     counts = [case_counts(np.ones(8, bool), Y)]
     sd = float(np.std(Y[:, 2], ddof=1))
     for confidence, z in ((0.95, 1.959964), (0.5, 0.674490), (0.99, 2.575829)):
-        half = summarise_case(counts, confidence)["ngom_ci_half"]
+        half = summarise_case(counts, confidence).ngom_ci_half
         assert half == pytest.approx(z * sd / np.sqrt(8), rel=1e-5)
 
 
@@ -61,13 +61,13 @@ def test_ngom_rotation_is_pooled_like_the_translation():
     b = case_counts(np.r_[np.ones(4, bool), np.zeros(4, bool)], Y[::-1])
     s = summarise_case([a, b], 0.95)
     both = np.r_[rot, rot[::-1][:4]]
-    assert s["ngom_rotation_mean"] == pytest.approx(both.mean())
-    assert s["ngom_rotation_ci_half"] == pytest.approx(1.959964 * np.std(both, ddof=1) / np.sqrt(12), rel=1e-5)
-    assert s["ngom_mean"] == pytest.approx(0.1)
+    assert s.ngom_rotation_mean == pytest.approx(both.mean())
+    assert s.ngom_rotation_ci_half == pytest.approx(1.959964 * np.std(both, ddof=1) / np.sqrt(12), rel=1e-5)
+    assert s.ngom_mean == pytest.approx(0.1)
     old = summarise_case([case_counts(np.ones(8, bool), Y[:, :3])], 0.95)
-    assert old["ngom_rotation_mean"] is None and old["ngom_rotation_ci_half"] is None
+    assert old.ngom_rotation_mean is None and old.ngom_rotation_ci_half is None
     mixed = summarise_case([a, case_counts(np.ones(8, bool), Y[:, :3])], 0.95)
-    assert mixed["ngom_rotation_mean"] is None  # not the mean of only some of the episodes
+    assert mixed.ngom_rotation_mean is None  # not the mean of only some of the episodes
 
 
 def test_evaluation_reports_the_rotation_its_episodes_realised():
@@ -264,10 +264,12 @@ def test_a_pooled_guarantee_is_bounded_by_its_weakest_accepting_agent():
     accepted episode; the bound is the smallest bound among the agents that accept anything,
     holding jointly with 1 - k (1 - confidence) over those k agents."""
     from domains.hooks.experiments.evaluation import pooled_guarantee_bound
+    from domains.hooks.experiments.results import Guarantee
 
     def agent(threshold, accepted, rate, bound):
-        return {"threshold": threshold, "validation_accepted": accepted, "validation_rate": rate,
-                "validation_lower_bound": bound}
+        return Guarantee(target=0.8, confidence=0.95, threshold=threshold, validation_episodes=200,
+                         validation_accepted=accepted, validation_rate=rate, validation_lower_bound=bound,
+                         met_on_test=None)
 
     got = pooled_guarantee_bound([agent(0.7, 100, 0.90, 0.84), agent(None, 0, None, None),
                                   agent(0.6, 50, 0.86, 0.78)], 0.95)

@@ -22,7 +22,8 @@ Writes ``<out>/cross_task.json`` and ``<out>/cross_task/<policy>.npz`` (the fitt
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,23 +41,40 @@ from domains.hooks.experiments.map_training import (
     heldout_metrics,
     split_labels,
 )
+from domains.hooks.experiments.results import CaseFigures, HeldoutScores
 from domains.hooks.sim.geometry import TASKS
 
-__all__ = ["cross_task_maps", "format_cross_task"]
+__all__ = ["MapScore", "cross_task_maps", "format_cross_task"]
+
+
+@dataclass(frozen=True)
+class MapScore:
+    """One MAP on one task's test scenes: its success AUC against the label rates and, per
+    intent, the filter case's figures on the task's realised outcomes (``cross_task.json``:
+    ``{"auc": ..., "cases": {intent: figures}}``)."""
+
+    auc: float | None
+    cases: Mapping[str, CaseFigures]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"auc": self.auc, "cases": {k: c.to_json() for k, c in self.cases.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> MapScore:
+        return cls(auc=data["auc"], cases={k: CaseFigures.from_json(c) for k, c in data["cases"].items()})
 
 
 def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, intents: Sequence[str],
-           confidence: float) -> dict[str, Any]:
+           confidence: float) -> MapScore:
     seeds = np.asarray(outcomes.extras["seed_index"])
     cases = {}
     for label in intents:
         accept = IntentFilter(pred, parse_intent(label)).accept(np.asarray(outcomes.X))
         per_seed = [case_counts(accept[seeds == k], np.asarray(outcomes.Y)[seeds == k]) for k in np.unique(seeds)]
-        c = summarise_case(per_seed, confidence)
-        c.pop("per_seed")
-        cases[label] = c
-    return {"auc": heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X)))["success_auc"],
-            "cases": cases}
+        cases[label] = summarise_case(per_seed, confidence).without_per_seed()
+    return MapScore(auc=HeldoutScores.from_json(heldout_metrics(np.asarray(test.Y),
+                                                                pred.predict(np.asarray(test.X)))).success_auc,
+                    cases=cases)
 
 
 def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path, *,
@@ -94,18 +112,18 @@ def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path,
             deployed = json.loads((Path(folder) / "maps" / "metrics.json").read_text())[policy]["deployed"]
             entry["tasks"][task] = {"source": task in sources, "n_test": len(test), "episodes": len(outcomes),
                                     "own": {"variant": deployed["variant"],
-                                            **_score(own, test, outcomes, intents, confidence)},
-                                    "cross": _score(cross, test, outcomes, intents, confidence)}
+                                            **_score(own, test, outcomes, intents, confidence).to_json()},
+                                    "cross": _score(cross, test, outcomes, intents, confidence).to_json()}
         result["by_policy"][policy] = entry
     write_json_atomic(out / "cross_task.json", result)
     return result
 
 
-def _cell(c: dict[str, Any]) -> str:
-    if c["success_pct"] is None:
-        return f"- (0 of {c['drawn']})"
-    lo, hi = c["success_ci"]
-    return f"{c['success_pct']:.1f} [{lo:.1f}, {hi:.1f}] at {c['discarded_pct']:.0f} %"
+def _cell(c: CaseFigures) -> str:
+    lo, hi = c.success_ci.lo, c.success_ci.hi
+    if c.success_pct is None or lo is None or hi is None or c.discarded_pct is None:
+        return f"- (0 of {c.drawn})"
+    return f"{c.success_pct:.1f} [{lo:.1f}, {hi:.1f}] at {c.discarded_pct:.0f} %"
 
 
 def format_cross_task(result: dict[str, Any]) -> str:
@@ -123,9 +141,9 @@ def format_cross_task(result: dict[str, Any]) -> str:
             t = e["tasks"][task]
             def auc(x: float | None) -> str:
                 return "-" if x is None else f"{x:.3f}"
-            cells = [task + (" (source)" if t["source"] else ""), str(t["n_test"]), auc(t["own"]["auc"]),
-                     auc(t["cross"]["auc"])]
+            own, cross = MapScore.from_json(t["own"]), MapScore.from_json(t["cross"])
+            cells = [task + (" (source)" if t["source"] else ""), str(t["n_test"]), auc(own.auc), auc(cross.auc)]
             for i in result["intents"]:
-                cells += [_cell(t["own"]["cases"][i]), _cell(t["cross"]["cases"][i])]
+                cells += [_cell(own.cases[i]), _cell(cross.cases[i])]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

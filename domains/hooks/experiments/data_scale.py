@@ -98,6 +98,7 @@ def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceData
         scene_bootstrap_interval,
         summarise_case,
     )
+    from domains.hooks.experiments.measurements import hook_column
 
     Y, X, scenes = np.asarray(test.Y), np.asarray(test.X), np.asarray(test.groups)
     p_test = pred.predict(X)[:, 0]
@@ -110,10 +111,9 @@ def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceData
                       "validation_discarded_pct": 100.0 * float(np.mean(p_val < t))}))
     out = {}
     for name, accept, extra in cases:
-        c = summarise_case([case_counts(accept, Y)], config.evaluate.confidence)
-        c.pop("per_seed")
-        c["success_scene_ci"] = scene_bootstrap_interval(scenes, accept, Y[:, 0], config.evaluate.confidence,
-                                                         seed=seed)
+        c = summarise_case([case_counts(accept, Y)], config.evaluate.confidence).without_per_seed().to_json()
+        c["success_scene_ci"] = scene_bootstrap_interval(scenes, accept, hook_column(Y, "success"),
+                                                         config.evaluate.confidence, seed=seed)
         out[name] = {**c, **extra}
     return out
 

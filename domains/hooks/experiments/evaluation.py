@@ -58,11 +58,24 @@ from affordance.statistics import (
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
 from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
+from domains.hooks.experiments.results import (
+    CaseFigures,
+    CaseResult,
+    EvaluationResults,
+    Guarantee,
+    Interval,
+    SeedFigures,
+)
 from domains.hooks.rl.baselines import make_policy
 
 __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
            "scene_bootstrap_interval",
            "summarise_case"]
+
+
+_ROTATION = len(MEASUREMENT_INDEX)
+"""Column of NGOM's rotation part in realised outcomes (after the three measurements)."""
 
 
 def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
@@ -71,10 +84,11 @@ def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
     (d, 4) with NGOM's rotation part (radians) as a fourth column."""
     accept = np.asarray(accept, dtype=bool)
     ex = np.asarray(outcomes)[accept]
-    rot = ex[:, 3] if ex.shape[1] > 3 else None
+    rot = ex[:, _ROTATION] if ex.shape[1] > _ROTATION else None
+    success, drop, ngom = (ex[:, MEASUREMENT_INDEX[m]] for m in ("success", "drop", "ngom"))
     return {"drawn": int(accept.size), "executed": int(accept.sum()), "discarded": int((~accept).sum()),
-            "successes": round(float(ex[:, 0].sum())), "drops": round(float(ex[:, 1].sum())),
-            "ngom_sum": float(ex[:, 2].sum()), "ngom_sq_sum": float((ex[:, 2] ** 2).sum()),
+            "successes": round(float(success.sum())), "drops": round(float(drop.sum())),
+            "ngom_sum": float(ngom.sum()), "ngom_sq_sum": float((ngom ** 2).sum()),
             "ngom_rotation_sum": None if rot is None else float(rot.sum()),
             "ngom_rotation_sq_sum": None if rot is None else float((rot ** 2).sum())}
 
@@ -134,8 +148,9 @@ def _mean_and_half(total: float | None, sq_total: float | None, n: int,
 
 
 def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
-                   pooled: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates.
+                   pooled: dict[str, Any] | None = None) -> CaseFigures:
+    """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates
+    (:class:`~domains.hooks.experiments.results.CaseFigures`).
 
     ``pooled`` (counts of :func:`case_counts`) replaces the sum over seeds as the basis of the
     pooled figures: for a deterministic policy the seeds repeat the same episodes, and the
@@ -146,25 +161,25 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
     def pct(k: int, m: int) -> float | None:
         return None if m == 0 else 100.0 * k / m
 
-    def pct_ci(k: int, m: int) -> list[float | None]:
+    def pct_ci(k: int, m: int) -> Interval:
         lo, hi = binomial_interval(k, m, confidence)
-        return [None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi]
+        return Interval(None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi)
 
     mean, half = _mean_and_half(tot["ngom_sum"], tot["ngom_sq_sum"], n, confidence)
     rot_mean, rot_half = _mean_and_half(tot["ngom_rotation_sum"], tot["ngom_rotation_sq_sum"], n, confidence)
-    return {
-        **{k: tot[k] for k in ("drawn", "executed", "discarded", "successes", "drops")},
-        "success_pct": pct(tot["successes"], n), "success_ci": pct_ci(tot["successes"], n),
-        "dropped_pct": pct(tot["drops"], n), "dropped_ci": pct_ci(tot["drops"], n),
-        "ngom_mean": mean, "ngom_ci_half": half,
-        "ngom_rotation_mean": rot_mean, "ngom_rotation_ci_half": rot_half,
-        "discarded_pct": pct(tot["discarded"], d), "discarded_ci": pct_ci(tot["discarded"], d),
-        "per_seed": [{"success_pct": pct(s["successes"], s["executed"]),
-                      "dropped_pct": pct(s["drops"], s["executed"]),
-                      "ngom_mean": None if s["executed"] == 0 else s["ngom_sum"] / s["executed"],
-                      "discarded_pct": pct(s["discarded"], s["drawn"]), "executed": s["executed"]}
-                     for s in per_seed],
-    }
+    return CaseFigures(
+        drawn=tot["drawn"], executed=tot["executed"], discarded=tot["discarded"], successes=tot["successes"],
+        drops=tot["drops"],
+        success_pct=pct(tot["successes"], n), success_ci=pct_ci(tot["successes"], n),
+        dropped_pct=pct(tot["drops"], n), dropped_ci=pct_ci(tot["drops"], n),
+        ngom_mean=mean, ngom_ci_half=half, ngom_rotation_mean=rot_mean, ngom_rotation_ci_half=rot_half,
+        discarded_pct=pct(tot["discarded"], d), discarded_ci=pct_ci(tot["discarded"], d),
+        per_seed=tuple(SeedFigures(success_pct=pct(s["successes"], s["executed"]),
+                                   dropped_pct=pct(s["drops"], s["executed"]),
+                                   ngom_mean=None if s["executed"] == 0 else s["ngom_sum"] / s["executed"],
+                                   discarded_pct=pct(s["discarded"], s["drawn"]), executed=s["executed"])
+                       for s in per_seed),
+    )
 
 
 def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: list[np.ndarray],
@@ -215,8 +230,9 @@ def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, co
     val = np.flatnonzero(np.asarray(labels.extras["split"]) == SPLITS.index("validation"))
     if val.size == 0:
         raise RunError("the guarantee mode needs labelled validation TAGs; collect more grasps")
-    score = pred.predict(np.array(labels.X[val]))[:, 0]  # (v,) P(success)
-    wins = np.rint(np.asarray(labels.Y)[val, 0] * rollouts).astype(int)  # successes per TAG
+    success = MEASUREMENT_INDEX["success"]
+    score = pred.predict(np.array(labels.X[val]))[:, success]  # (v,) P(success)
+    wins = np.rint(labels.column("success")[val] * rollouts).astype(int)  # successes per TAG
     scores = np.repeat(score, rollouts)
     outcomes = (np.arange(rollouts)[None, :] < wins[:, None]).astype(float).reshape(-1)
     # the 1,001-point grid over [0, 1] that docs/results/five-tasks.md's guarantee figures were made with
@@ -225,7 +241,7 @@ def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, co
                             thresholds=np.linspace(0.0, 1.0, 1001), min_accepted=min(min_accepted, scores.size))
 
 
-def pooled_guarantee_bound(agents: Sequence[dict[str, Any]], confidence: float) -> dict[str, Any]:
+def pooled_guarantee_bound(agents: Sequence[Guarantee], confidence: float) -> dict[str, Any]:
     """The validation figures of a guarantee case pooled over agents, each filtered by its own
     threshold (``agents``: each one's ``guarantee`` entry).
 
@@ -236,20 +252,21 @@ def pooled_guarantee_bound(agents: Sequence[dict[str, Any]], confidence: float) 
     test's) succeeds at least as often as the smallest: with probability at least
     ``joint_confidence`` = 1 - k (1 - confidence) over the k agents (the union bound). None
     when no agent accepts anything."""
-    accepting = [g for g in agents if g["validation_accepted"] and g["validation_lower_bound"] is not None]
+    accepting = [g for g in agents if g.validation_accepted and g.validation_lower_bound is not None]
     if not accepting:
         return {"validation_rate": None, "validation_lower_bound": None, "joint_confidence": None}
-    accepted = sum(g["validation_accepted"] for g in accepting)
-    successes = sum(g["validation_rate"] * g["validation_accepted"] for g in accepting)
+    accepted = sum(g.validation_accepted for g in accepting)
+    successes = sum((g.validation_rate or 0.0) * g.validation_accepted for g in accepting)
     return {"validation_rate": successes / accepted,
-            "validation_lower_bound": min(g["validation_lower_bound"] for g in accepting),
+            "validation_lower_bound": min(g.validation_lower_bound for g in accepting
+                                          if g.validation_lower_bound is not None),
             "joint_confidence": round(max(0.0, 1.0 - len(accepting) * (1.0 - confidence)), 12)}
 
 
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
                       config: RunConfig, out: Path, workers: int | ExecutorOptions = 1,
                       progress: bool = True,
-                      agent_paths: dict[str, str | None] | None = None) -> dict[str, Any]:
+                      agent_paths: dict[str, str | None] | None = None) -> EvaluationResults:
     """Run every case of ``config.evaluate`` (module docstring) for every policy instance
     (:meth:`RunConfig.instances`; ``labels``, ``maps`` and ``agent_paths`` are keyed by instance
     name); write ``out/outcomes-<instance>.npz`` (realised outcomes with the MAP's predictions,
@@ -265,8 +282,8 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
     if test.size == 0:
         raise RunError("the TAG dataset has no test-split scene to evaluate on; collect more grasps")
     out.mkdir(parents=True, exist_ok=True)
-    cases: list[dict[str, Any]] = []
-    agent_cases: list[dict[str, Any]] = []
+    cases: list[CaseResult] = []
+    agent_cases: list[CaseResult] = []
     extra: dict[str, Any] = {}
     for policy in config.label.policies:
         instances = config.instances(policy)
@@ -279,18 +296,16 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
             cases += done[0][0]
             continue
         for inst, (inst_cases, _, _) in zip(instances, done, strict=True):
-            agent_cases += [{**c, "agent": inst.name, "train_seed": inst.train_seed} for c in inst_cases]
+            agent_cases += [c.for_agent(inst.name, inst.train_seed) for c in inst_cases]
         cases += _pooled_over_agents(policy, instances, done, ev.confidence)
-    result = {"cases": cases, "seeds": seeds, "n_test_tags": int(test.size),
-              "n_test_scenes": int(np.unique(table.scene_ids[test]).size), "draws": ev.draws,
-              "confidence": ev.confidence, "checks": extra}
-    if agent_cases:
-        result["agent_seeds"] = list(config.agent_seeds)
-        result["agent_cases"] = agent_cases
-    return result
+    return EvaluationResults(
+        cases=tuple(cases), seeds=tuple(seeds), n_test_tags=int(test.size),
+        n_test_scenes=int(np.unique(table.scene_ids[test]).size), draws=ev.draws, confidence=ev.confidence,
+        checks=extra, agent_seeds=tuple(config.agent_seeds) if agent_cases else None,
+        agent_cases=tuple(agent_cases) if agent_cases else None)
 
 
-def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], confidence: float) -> list[dict[str, Any]]:
+def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], confidence: float) -> list[CaseResult]:
     """Each case of ``policy`` pooled over its training seeds' agents: the counts each agent's
     case is based on, summed (per_agent: each agent's figures), and the scene bootstrap over the
     episodes of all of them. The agents share the test TAGs, so the binomial interval, which
@@ -298,29 +313,31 @@ def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], conf
     scene's episodes of every agent together."""
     pooled = []
     for j, first in enumerate(done[0][0]):
-        name = first["name"]
+        name = first.name
         basis = [d[1][name] for d in done]  # counts each agent's figures rest on
         summary = summarise_case(basis, confidence)  # their sum, each agent as one "seed"
-        per_agent = summary.pop("per_seed")
         eps = [d[2][name] for d in done]  # (scenes, accept, success) per agent
         sc = np.concatenate([e[0] for e in eps])
         acc = np.concatenate([e[1] for e in eps])
         suc = np.concatenate([e[2] for e in eps])
-        case = {"name": name, "policy": policy, "intent": first["intent"], "paper_threshold": first["paper_threshold"],
-                "pooled_over": "agent seeds", "agents": [i.name for i in instances],
-                **summary, "per_agent": per_agent,
-                "success_ci_scenes": scene_bootstrap_interval(sc, acc, suc, confidence)}
-        if "guarantee" in first:
-            gs = [d[0][j]["guarantee"] for d in done]
-            case["guarantee"] = {"target": first["guarantee"]["target"],
-                                 "confidence": first["guarantee"]["confidence"],
-                                 "threshold": [g["threshold"] for g in gs],
-                                 "validation_episodes": sum(g["validation_episodes"] for g in gs),
-                                 "validation_accepted": sum(g["validation_accepted"] for g in gs),
-                                 **pooled_guarantee_bound(gs, first["guarantee"]["confidence"]),
-                                 "met_on_test": None if case["success_pct"] is None
-                                 else case["success_pct"] >= 100.0 * first["guarantee"]["target"]}
-        pooled.append(case)
+        guarantee = None
+        if first.guarantee is not None:
+            gs = [d[0][j].guarantee for d in done]
+            bound = pooled_guarantee_bound(gs, first.guarantee.confidence)
+            guarantee = Guarantee(
+                target=first.guarantee.target, confidence=first.guarantee.confidence,
+                threshold=tuple(g.threshold for g in gs),
+                validation_episodes=sum(g.validation_episodes for g in gs),
+                validation_accepted=sum(g.validation_accepted for g in gs),
+                validation_rate=bound["validation_rate"], validation_lower_bound=bound["validation_lower_bound"],
+                joint_confidence=bound["joint_confidence"], pooled=True,
+                met_on_test=None if summary.success_pct is None
+                else summary.success_pct >= 100.0 * first.guarantee.target)
+        pooled.append(CaseResult(
+            name=name, policy=policy, intent=first.intent, paper_threshold=first.paper_threshold,
+            pooled_over="agent seeds", agents=tuple(i.name for i in instances), figures=summary.without_per_seed(),
+            per_agent=summary.per_seed,
+            success_ci_scenes=Interval(*scene_bootstrap_interval(sc, acc, suc, confidence)), guarantee=guarantee))
     return pooled
 
 
@@ -331,7 +348,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     returns (cases, the counts each case's figures rest on, per case the episodes its scene
     interval resamples as (scene ids, accepted, success) arrays)."""
     ev = config.evaluate
-    cases: list[dict[str, Any]] = []
+    cases: list[CaseResult] = []
     P = pred.predict(np.array(table.inputs[test]))  # (t, 3) predictions of every test TAG
     pos = {int(r): k for k, r in enumerate(test)}
     # the policy's own declaration (SLM and the greedy agents: True; RandomCM: False)
@@ -345,7 +362,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
             g = guaranteed_threshold(labels, pred, t, ev.guarantee_confidence,
                                      config.label.rollouts[policy], ev.guarantee_min_accepted)
             lab = f"G:{t:g}"
-            accepted[lab] = g.accept(P[:, 0])
+            accepted[lab] = g.accept(P[:, MEASUREMENT_INDEX["success"]])
             guarantees[lab] = {"target": t, "confidence": ev.guarantee_confidence, "threshold": g.threshold,
                                "validation_episodes": g.n_heldout, "validation_accepted": g.n_accepted,
                                "validation_rate": _finite(g.empirical_rate),
@@ -381,7 +398,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
         rec_rows, rec_Y, rec_seed = [union], [once[idx]], [np.zeros(union.size, dtype=np.int64)]
     # the cluster bootstrap over test scenes of every case, on the episodes its figures count
     ep_rows = np.concatenate(rec_rows)
-    ep_success = np.concatenate(rec_Y)[:, 0]
+    ep_success = np.concatenate(rec_Y)[:, MEASUREMENT_INDEX["success"]]
     ep_idx = np.array([pos[int(r)] for r in ep_rows])
     ep_scenes = table.scene_ids[ep_rows]
     episodes = {policy: (ep_scenes, np.ones(ep_rows.size, dtype=bool), ep_success)}
@@ -391,17 +408,18 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     for case_name, counts in per_case.items():
         intent = None if case_name == policy else case_name[len(policy) + 1:]
         basis[case_name] = pooled.get(case_name) or _summed(counts)
-        case = {"name": case_name, "policy": policy, "intent": intent,
-                "paper_threshold": intent is None or intent in PAPER_INTENTS,
-                "pooled_over": "distinct TAGs" if case_name in pooled else "seeds",
-                **summarise_case(counts, ev.confidence, pooled.get(case_name)),
-                "success_ci_scenes": scene_bootstrap_interval(*episodes[case_name], ev.confidence)}
+        figures = summarise_case(counts, ev.confidence, pooled.get(case_name))
+        guarantee = None
         if intent in guarantees:
             g = guarantees[intent]
-            case["paper_threshold"] = False
-            case["guarantee"] = {**g, "met_on_test": None if case["success_pct"] is None
-                                 else case["success_pct"] >= 100.0 * g["target"]}
-        cases.append(case)
+            guarantee = Guarantee(**g, met_on_test=None if figures.success_pct is None
+                                  else figures.success_pct >= 100.0 * g["target"])
+        cases.append(CaseResult(
+            name=case_name, policy=policy, intent=intent,
+            paper_threshold=(intent is None or intent in PAPER_INTENTS) and guarantee is None,
+            pooled_over="distinct TAGs" if case_name in pooled else "seeds", figures=figures,
+            success_ci_scenes=Interval(*scene_bootstrap_interval(*episodes[case_name], ev.confidence)),
+            guarantee=guarantee))
     rows = ep_rows
     Yr = np.concatenate(rec_Y)
     AffordanceDataset(

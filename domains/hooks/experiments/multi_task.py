@@ -36,6 +36,7 @@ from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
+from domains.hooks.experiments.results import CaseResult, EvaluationResults, Interval
 from domains.hooks.figures import save_figure
 from domains.hooks.sim.geometry import TASKS
 
@@ -86,23 +87,38 @@ def run_tasks(config: RunConfig, tasks: Sequence[str], runs_dir: str | Path = "r
     return summaries
 
 
-def _cell(c: dict[str, Any] | None, key: str, ci: str | None) -> str:
-    if c is None:
-        return "-"
-    v = c.get(key)  # None, or absent in results from before a figure existed
-    if v is None:
+Table = dict[str, dict[str, CaseResult | None]]
+"""task -> case name -> the task's case (None where its run has no such case)."""
+
+
+def _metric(c: CaseResult | None, key: str) -> float | None:
+    """A figure of a case by its field name (``success_pct``, ``ngom_mean`` ...; None where the
+    case is missing, or the figure is: results from before it existed)."""
+    return None if c is None else getattr(c.figures, key)
+
+
+def _interval(c: CaseResult, ci: str) -> Interval:
+    """A case's interval by name: ``success_ci_scenes`` or a figure's (``success_ci`` ...)."""
+    iv = c.success_ci_scenes if ci == "success_ci_scenes" else getattr(c.figures, ci)
+    assert isinstance(iv, Interval)
+    return iv
+
+
+def _cell(c: CaseResult | None, key: str, ci: str | None) -> str:
+    v = _metric(c, key)
+    if c is None or v is None:
         return "-"
     if ci is None:  # a mean (NGOM, or its rotation part) with its normal half-width
-        half = c.get(key.replace("_mean", "_ci_half"))
+        half = _metric(c, key.replace("_mean", "_ci_half"))
         return f"{v:.3f}" + ("" if half is None else f" +- {half:.3f}")
-    lo, hi = c.get(ci) or (None, None)
-    return f"{v:.1f}" if lo is None else f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
+    iv = _interval(c, ci)
+    return f"{v:.1f}" if iv.lo is None or iv.hi is None else f"{v:.1f} [{iv.lo:.1f}, {iv.hi:.1f}]"
 
 
 _BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM")
 
 
-def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[str, Any]],
+def _summary_figures(out: Path, results: dict[str, Any], table: Table,
                      folders: dict[str, Path]) -> list[str]:
     import matplotlib
 
@@ -127,15 +143,16 @@ def _summary_figures(out: Path, results: dict[str, Any], table: dict[str, dict[s
             for i, t in enumerate(tasks):
                 c = table[t].get(case)
                 x = i + (j - (len(cases) - 1) / 2) * width
-                if c is not None and c.get(key) is not None:
-                    v = c[key]
+                v = _metric(c, key)
+                if c is not None and v is not None:
                     xs.append(x)
                     ys.append(v)
                     if ci is not None:
-                        lo.append(v - c[ci][0])
-                        hi.append(c[ci][1] - v)
+                        iv = _interval(c, ci)
+                        lo.append(v - (v if iv.lo is None else iv.lo))
+                        hi.append((v if iv.hi is None else iv.hi) - v)
                     else:
-                        half = c.get("ngom_ci_half") or 0.0
+                        half = c.figures.ngom_ci_half or 0.0
                         lo.append(half)
                         hi.append(half)
                 paper = results[t].get("paper", {}) or {}
@@ -203,7 +220,7 @@ _PAPER_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-I:0.98", "CM-II:0.1", "CM-III
                 "CM-IV:0.8-0.2", "CM-IV:0.9-0.1")
 
 
-def _paper_rows(results: dict[str, Any], table: dict[str, dict[str, Any]]) -> str:
+def _paper_rows(results: dict[str, Any], table: Table) -> str:
     """The paper's Fig. 8 rows, ours beside the paper's, one compact table per metric."""
     tasks = list(results)
     out = ["\n## The paper's rows: ours (held-out test scenes) / the paper's (in-sample)\n",
@@ -221,36 +238,46 @@ def _paper_rows(results: dict[str, Any], table: dict[str, dict[str, Any]]) -> st
             for t in tasks:
                 c = table[t].get(case)
                 paper = (results[t].get("paper") or {}).get(case, {}).get(paper_key)
-                ours = "-" if c is None or c.get(key) is None else fmt.format(c[key])
-                if c is not None and ci is not None and c.get(ci) and c[ci][0] is not None:
-                    ours += f" [{c[ci][0]:.0f}, {c[ci][1]:.0f}]"
+                v = _metric(c, key)
+                ours = "-" if v is None else fmt.format(v)
+                iv = None if c is None or ci is None else _interval(c, ci)
+                if iv is not None and iv.lo is not None and iv.hi is not None:
+                    ours += f" [{iv.lo:.0f}, {iv.hi:.0f}]"
                 cells.append(f"{ours} / {'-' if paper is None else fmt.format(paper)}")
             out.append(f"| {case} | " + " | ".join(cells) + " |")
     out += ["\n**episodes executed (ours)**\n", "| case | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
     for case in _PAPER_CASES:
-        out.append(f"| {case} | " + " | ".join("-" if table[t].get(case) is None else str(table[t][case]["executed"])
-                                               for t in tasks) + " |")
+        out.append(f"| {case} | " + " | ".join(_executed(table[t].get(case)) for t in tasks) + " |")
     return "\n".join(out) + "\n"
+
+
+def _executed_of_drawn(c: CaseResult | None) -> str:
+    return "-" if c is None else f"{c.figures.executed} / {c.figures.drawn}"
+
+
+def _executed(c: CaseResult | None) -> str:
+    return "-" if c is None else str(c.figures.executed)
 
 
 def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any] | None = None) -> dict[str, Any]:
     """``summary.md``, ``summary.json`` and the figures in ``out`` from each task folder's
     report (and the cross-task MAP's results ``cross``, if given)."""
     results = {t: json.loads((Path(f) / "report" / "results.json").read_text()) for t, f in folders.items()}
+    evaluations = {t: EvaluationResults.from_json(r["evaluation"]) for t, r in results.items()}
     cases: list[str] = []
-    for r in results.values():
-        for c in r["evaluation"]["cases"]:
-            if c["name"] not in cases:
-                cases.append(c["name"])
-    table: dict[str, dict[str, Any]] = {}
-    for t, r in results.items():
-        by_name = {c["name"]: c for c in r["evaluation"]["cases"]}
+    for ev in evaluations.values():
+        for c in ev.cases:
+            if c.name not in cases:
+                cases.append(c.name)
+    table: Table = {}
+    for t, ev in evaluations.items():
+        by_name = {c.name: c for c in ev.cases}
         table[t] = {name: by_name.get(name) for name in cases}
     lines = ["# GAM across tasks\n", _paper_rows(results, table),
              "Held-out test scenes of each task's run folder; 95 % Clopper-Pearson intervals; "
              "'paper' is the paper's Fig. 8 number for the same case (in-sample: its MAP was scored on "
              "the grasps it was trained on, and its NGOM adds quaternion components to metres).\n"]
-    seeded = {t: r["evaluation"]["agent_seeds"] for t, r in results.items() if "agent_seeds" in r["evaluation"]}
+    seeded = {t: list(ev.agent_seeds) for t, ev in evaluations.items() if ev.agent_seeds is not None}
     if seeded:
         lines.append("Agent cases (CM, HM and CM's filtered cases) pool the agents of several training seeds, each "
                      "filtered by its own MAP, as the paper averages three: "
@@ -277,8 +304,7 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any
     lines.append("|---|" + "---|" * len(results))
     for name in cases:
         lines.append(f"| {name} | " + " | ".join(
-            "-" if table[t][name] is None else f"{table[t][name]['executed']} / {table[t][name]['drawn']}"
-            for t in results) + " |")
+            _executed_of_drawn(table[t][name]) for t in results) + " |")
     lines.append("\nRun folders: " + ", ".join(f"{t}: `{Path(f).name}`" for t, f in folders.items()) + ".\n")
     out.mkdir(parents=True, exist_ok=True)
     figures = _summary_figures(out, results, table, folders)
@@ -289,7 +315,8 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any
 
         lines.append("\n## One MAP across tasks (the paper's C+ and S filters were trained on C data)\n")
         lines.append(format_cross_task(cross))
-    summary = {"tasks": list(results), "cases": cases, "table": table,
+    summary = {"tasks": list(results), "cases": cases,
+               "table": {t: {n: None if c is None else c.to_json() for n, c in row.items()} for t, row in table.items()},
                "paper": {t: r.get("paper", {}) for t, r in results.items()},
                "folders": {t: Path(f).name for t, f in folders.items()},
                "configs": {t: r["config"] for t, r in results.items()}, "figures": figures,

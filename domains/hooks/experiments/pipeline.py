@@ -206,7 +206,9 @@ def _validate_map(folder: RunFolder, config: RunConfig, log: Callable[[str], Non
 
 
 def _validate_evaluate(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
-    return "cases" in json.loads((folder.evaluation / "results.json").read_text())
+    from domains.hooks.experiments.results import EvaluationResults
+
+    return len(EvaluationResults.load(folder.evaluation / "results.json").cases) > 0
 
 
 def _validate_report(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
@@ -279,7 +281,7 @@ def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: ExecutorOptio
     agents = {i.name: agent_policy_path(folder, config, i.policy, i.seed_index) for i in instances}
     results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
                                 workers=workers, progress=progress, agent_paths=agents)
-    write_json_atomic(folder.evaluation / "results.json", results)
+    write_json_atomic(folder.evaluation / "results.json", results.to_json())
 
 
 def _stage_report(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:

@@ -17,8 +17,9 @@ are not comparable one to one.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,7 +32,17 @@ from affordance.calibration import (
     risk_coverage_curve,
 )
 from domains.hooks.experiments.config import RunConfig
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
+from domains.hooks.experiments.results import (
+    CaseResult,
+    EvaluationResults,
+    HeldoutScores,
+    Interval,
+)
 from domains.hooks.figures import save_figure
+
+if TYPE_CHECKING:
+    from domains.hooks.experiments.pipeline import RunFolder
 
 __all__ = ["PAPER_RESULTS", "calibration_on_test", "format_table", "risk_coverage", "write_report"]
 
@@ -67,52 +78,53 @@ def _f(x: float | None, digits: int = 1) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def _ci(c: list[float | None]) -> str:
-    return "" if c[0] is None else f" [{c[0]:.0f}, {c[1]:.0f}]"
+def _ci(c: Interval) -> str:
+    return "" if c.lo is None or c.hi is None else f" [{c.lo:.0f}, {c.hi:.0f}]"
 
 
-def _mean_pm(c: dict[str, Any], key: str) -> str:
-    """``<key>_mean +- <key>_ci_half`` of a case, 3 decimals; "-" where the mean is None or
-    absent (results from before the figure existed)."""
-    mean, half = c.get(f"{key}_mean"), c.get(f"{key}_ci_half")
+def _mean_pm(mean: float | None, half: float | None) -> str:
+    """``mean +- half``, 3 decimals; "-" where the mean is None (results from before the figure
+    existed, or no episode)."""
     return _f(mean, 3) + ("" if mean is None or half is None else f" +- {half:.3f}")
 
 
-def format_table(results: dict[str, Any]) -> str:
+def format_table(cases: Sequence[CaseResult]) -> str:
     """The evaluation table (markdown) in the paper's layout, with intervals at the
     evaluation's ``confidence``."""
     lines = ["| case | success % [CI] | success, scene bootstrap CI | dropped % [CI] | NGOM (m) | "
              "NGOM rotation (rad) | discarded % | executed / drawn |", "|---|---|---|---|---|---|---|---|"]
-    for c in results["cases"]:
-        name = (f"{c['agent']} (seed {c['train_seed']}): " if "agent" in c else "") + c["name"] + (
-            "" if c["paper_threshold"] else " (not a paper threshold)")
-        ngom, rot = _mean_pm(c, "ngom"), _mean_pm(c, "ngom_rotation")
-        scenes = _ci(c.get("success_ci_scenes", [None, None])).strip() or "-"
-        lines.append(f"| {name} | {_f(c['success_pct'])}{_ci(c['success_ci'])} | {scenes} | {_f(c['dropped_pct'])}"
-                     f"{_ci(c['dropped_ci'])} | {ngom} | {rot} | {_f(c['discarded_pct'])} | "
-                     f"{c['executed']} / {c['drawn']} |")
+    for c in cases:
+        f = c.figures
+        name = (f"{c.agent} (seed {c.train_seed}): " if c.agent is not None else "") + c.name + (
+            "" if c.paper_threshold else " (not a paper threshold)")
+        ngom, rot = _mean_pm(f.ngom_mean, f.ngom_ci_half), _mean_pm(f.ngom_rotation_mean, f.ngom_rotation_ci_half)
+        scenes = _ci(c.success_ci_scenes).strip() or "-"
+        lines.append(f"| {name} | {_f(f.success_pct)}{_ci(f.success_ci)} | {scenes} | {_f(f.dropped_pct)}"
+                     f"{_ci(f.dropped_ci)} | {ngom} | {rot} | {_f(f.discarded_pct)} | "
+                     f"{f.executed} / {f.drawn} |")
     return "\n".join(lines) + "\n"
 
 
-def _guarantee_table(cases: list[dict[str, Any]]) -> str:
-    rows = [c for c in cases if "guarantee" in c]
+def _guarantee_table(cases: Sequence[CaseResult]) -> str:
+    rows = [c for c in cases if c.guarantee is not None]
     if not rows:
         return "(no guarantee case)\n"
     lines = ["| case | target | confidence | threshold on P(success) | validation: accepted / episodes, "
              "lower bound | test: success % [CI] | discarded % | met on test |", "|---|---|---|---|---|---|---|---|"]
     for c in rows:
-        g = c["guarantee"]
-        if isinstance(g["threshold"], list):  # pooled over agent seeds: each agent's own threshold
-            thr = ", ".join("none passed" if t is None else f"{t:.3f}" for t in g["threshold"])
+        g, f = c.guarantee, c.figures
+        assert g is not None
+        if isinstance(g.threshold, tuple):  # pooled over agent seeds: each agent's own threshold
+            thr = ", ".join("none passed" if t is None else f"{t:.3f}" for t in g.threshold)
         else:
-            thr = "none passed" if g["threshold"] is None else f"{g['threshold']:.3f}"
-        met = {True: "yes", False: "NO", None: "(nothing accepted)"}[g["met_on_test"]]
-        conf = f"{g['confidence']:g}"
-        if g.get("joint_confidence") is not None:  # pooled: the smallest agent bound holds jointly
-            conf += f" each, {g['joint_confidence']:g} jointly"
-        lines.append(f"| {c['name']} | {g['target']:g} | {conf} | {thr} | {g['validation_accepted']} / "
-                     f"{g['validation_episodes']}, {_f(g['validation_lower_bound'], 3)} | {_f(c['success_pct'])}"
-                     f"{_ci(c['success_ci'])} | {_f(c['discarded_pct'])} | {met} |")
+            thr = "none passed" if g.threshold is None else f"{g.threshold:.3f}"
+        met = {True: "yes", False: "NO", None: "(nothing accepted)"}[g.met_on_test]
+        conf = f"{g.confidence:g}"
+        if g.joint_confidence is not None:  # pooled: the smallest agent bound holds jointly
+            conf += f" each, {g.joint_confidence:g} jointly"
+        lines.append(f"| {c.name} | {g.target:g} | {conf} | {thr} | {g.validation_accepted} / "
+                     f"{g.validation_episodes}, {_f(g.validation_lower_bound, 3)} | {_f(f.success_pct)}"
+                     f"{_ci(f.success_ci)} | {_f(f.discarded_pct)} | {met} |")
     return "\n".join(lines) + "\n"
 
 
@@ -123,13 +135,13 @@ def _map_table(metrics: dict[str, Any]) -> str:
         deployed = m.get("deployed", {}).get("variant", "pose+latent")
         variants = [k for k in m if isinstance(m[k], dict) and "success_auc" in m[k] and k != "constant"]
         for variant in (*variants, "constant"):
-            v, w = m[variant], m[variant]["validation"]
-            steps = v.get("selection", {}).get("steps", "-")
+            v, w = HeldoutScores.from_json(m[variant]), HeldoutScores.from_json(m[variant]["validation"])
+            steps = m[variant].get("selection", {}).get("steps", "-")
             name = ("mlp:" + variant if ":" not in variant and variant != "constant" else variant)
             name += " (deployed)" if variant == deployed else ""
-            lines.append(f"| {policy} | {name} | {v['success_bce']:.3f} | {_f(v['success_auc'], 3)} | "
-                         f"{v['ngom_mae']:.4f} | {w['success_bce']:.3f} | {_f(w['success_auc'], 3)} | "
-                         f"{w['ngom_mae']:.4f} | {steps} |")
+            lines.append(f"| {policy} | {name} | {v.success_bce:.3f} | {_f(v.success_auc, 3)} | "
+                         f"{v.ngom_mae:.4f} | {w.success_bce:.3f} | {_f(w.success_auc, 3)} | "
+                         f"{w.ngom_mae:.4f} | {steps} |")
     counts = "; ".join(f"{p}: {m['n_train']} train TAGs ({m['train_scenes']} scenes), {m['n_validation']} "
                        f"validation, {m['n_test']} test ({m['test_scenes']} scenes)" for p, m in metrics.items())
     return "\n".join(lines) + f"\n\n{counts}.\n"
@@ -141,14 +153,14 @@ _AUTHORS_LABELS = {  # docs/reference.md, *The authors' label statistics*: their
 }
 
 
-def _labels_table(folder: Any, config: RunConfig) -> str:
+def _labels_table(folder: RunFolder, config: RunConfig) -> str:
     lines = ["| labels | TAGs | rollouts / TAG | success % | dropped % | mean NGOM (m) | unstable % | left workspace % |",
              "|---|---|---|---|---|---|---|---|"]
     for p in (inst.name for inst in config.instances()):
         ds = AffordanceDataset.load(folder.label_file(p))
-        mean = np.asarray(ds.Y).mean(axis=0)
-        lines.append(f"| {p} (ours) | {len(ds)} | {ds.metadata['n_rollouts']} | {100 * mean[0]:.1f} | "
-                     f"{100 * mean[1]:.1f} | {mean[2]:.3f} | {100 * float(ds.extras['rate_unstable'].mean()):.1f} | "
+        success, drop, ngom = (float(ds.column(m).mean()) for m in ("success", "drop", "ngom"))
+        lines.append(f"| {p} (ours) | {len(ds)} | {ds.metadata['n_rollouts']} | {100 * success:.1f} | "
+                     f"{100 * drop:.1f} | {ngom:.3f} | {100 * float(ds.extras['rate_unstable'].mean()):.1f} | "
                      f"{100 * float(ds.extras['rate_out_of_workspace'].mean()):.1f} |")
     if config.task in _AUTHORS_LABELS:
         a = _AUTHORS_LABELS[config.task]
@@ -157,7 +169,7 @@ def _labels_table(folder: Any, config: RunConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _agents_table(folder: Any, config: RunConfig) -> str:
+def _agents_table(folder: RunFolder, config: RunConfig) -> str:
     """One row per trained agent: steps (vs the paper's 2e6), its last validation evaluation."""
     import csv
 
@@ -195,38 +207,40 @@ def success_reliability(ds: AffordanceDataset, n_bins: int = 5) -> tuple[np.ndar
     """Reliability points of the MAP's success head on realised outcomes ``ds``
     (``evaluation/outcomes-<p>.npz``): mean predicted, observed rate and count of each
     non-empty bin."""
-    curve = reliability_curve(np.asarray(ds.Y[:, 0]), np.clip(np.asarray(ds.extras["predicted"][:, 0]), 0.0, 1.0),
+    success = MEASUREMENT_INDEX["success"]
+    curve = reliability_curve(ds.column("success"), np.clip(np.asarray(ds.extras["predicted"][:, success]), 0.0, 1.0),
                               n_bins=n_bins)
     ok = curve.counts > 0
     return curve.mean_predicted[ok], curve.observed_rate[ok], curve.counts[ok]
 
 
-def _figures(folder: Any, results: dict[str, Any], outcomes: dict[str, AffordanceDataset]) -> list[str]:
+def _figures(folder: RunFolder, results: EvaluationResults, outcomes: dict[str, AffordanceDataset]) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    policies = tuple(dict.fromkeys(c["policy"] for c in results["cases"]))  # (pooled over agent seeds)
+    policies = results.policies  # (pooled over agent seeds)
     out = folder.report
     names = []
     fig, axes = plt.subplots(1, len(policies), figsize=(5.2 * len(policies), 4.6), dpi=110, squeeze=False)
     for ax, policy in zip(axes[0], policies, strict=True):
         points: dict[tuple[float, float], list[str]] = {}
-        for c in results["cases"]:
-            if c["policy"] != policy or c["success_pct"] is None:
+        for c in results.cases:
+            f = c.figures
+            if c.policy != policy or f.success_pct is None or f.discarded_pct is None:
                 continue
-            lo, hi = c["success_ci"]
-            x, y = c["discarded_pct"], c["success_pct"]
-            ax.errorbar(x, y, yerr=[[y - lo], [hi - y]], fmt="o" if c["intent"] else "s", capsize=3,
-                        color="black" if c["intent"] is None else None)
+            lo, hi = f.success_ci.lo or 0.0, f.success_ci.hi or 0.0
+            x, y = f.discarded_pct, f.success_pct
+            ax.errorbar(x, y, yerr=[[y - lo], [hi - y]], fmt="o" if c.intent else "s", capsize=3,
+                        color="black" if c.intent is None else None)
             points.setdefault((round(x, 6), round(y, 6)), []).append(
-                f"{c['intent'] or 'unfiltered'} (n={c['executed']})")
+                f"{c.intent or 'unfiltered'} (n={f.executed})")
         for k, ((x, y), labels) in enumerate(sorted(points.items())):
             ax.annotate(" = ".join(labels), (x, y), textcoords="offset points",
                         xytext=(6, 10 if k % 2 == 0 else -14), fontsize=7)
         ax.set_xlabel("discarded TAGs (% of drawn)")
-        ax.set_ylabel(f"success (% of executed), {100 * results['confidence']:.0f} % CI")
+        ax.set_ylabel(f"success (% of executed), {100 * results.confidence:.0f} % CI")
         ax.set_xlim(-5, 112)
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
@@ -266,12 +280,12 @@ def risk_coverage(outcomes: dict[str, AffordanceDataset]) -> dict[str, Any]:
     realised success %, dropped % and mean NGOM (m) among the accepted."""
     out: dict[str, Any] = {}
     for policy, ds in outcomes.items():
-        c = risk_coverage_curve(np.asarray(ds.extras["predicted"][:, 0]), np.asarray(ds.Y))
+        c = risk_coverage_curve(np.asarray(ds.extras["predicted"][:, MEASUREMENT_INDEX["success"]]), np.asarray(ds.Y))
         out[policy] = {"ranked_by": "predicted P(success)", "episodes": len(ds),
                        "threshold": np.round(c.thresholds, 6).tolist(), "coverage": np.round(c.coverage, 6).tolist(),
-                       "success_pct": np.round(100 * c.mean_outcome[:, 0], 4).tolist(),
-                       "dropped_pct": np.round(100 * c.mean_outcome[:, 1], 4).tolist(),
-                       "ngom_mean": np.round(c.mean_outcome[:, 2], 6).tolist()}
+                       "success_pct": np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["success"]], 4).tolist(),
+                       "dropped_pct": np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["drop"]], 4).tolist(),
+                       "ngom_mean": np.round(c.mean_outcome[:, MEASUREMENT_INDEX["ngom"]], 6).tolist()}
     return out
 
 
@@ -284,7 +298,8 @@ def calibration_on_test(outcomes: dict[str, AffordanceDataset], n_bins: int = 10
     for policy, ds in outcomes.items():
         P, Y = np.clip(np.asarray(ds.extras["predicted"]), 0.0, 1.0), np.asarray(ds.Y)
         entry: dict[str, Any] = {"episodes": len(ds)}
-        for j, head in ((0, "success"), (1, "drop")):
+        for head in ("success", "drop"):
+            j = MEASUREMENT_INDEX[head]
             y = Y[:, j] >= 0.5
             entry[head] = {"ece": expected_calibration_error(y, P[:, j], n_bins), "brier": brier_score(y, P[:, j]),
                            "auc": float(roc_auc_score(y, P[:, j])) if 0 < y.sum() < y.size else None,
@@ -330,7 +345,7 @@ def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any],
+def _filtered_scene(folder: RunFolder, config: RunConfig, results: EvaluationResults,
                     outcomes: dict[str, AffordanceDataset]) -> tuple[str, str] | None:
     """Draw the test scene with the most TAGs among those where the deployed filter of the first
     filtered policy (CM if it has intents) accepts some TAGs and rejects others (else the scene
@@ -362,13 +377,14 @@ def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any],
     ds = outcomes[policy]
     first = np.asarray(ds.extras["seed_index"]) == 0
     realised = {int(r): y for r, y in zip(np.asarray(ds.extras["row"])[first], np.asarray(ds.Y)[first], strict=True)}
-    notes = {int(r): ("S" if realised[int(r)][0] >= 0.5 else "F") + ("D" if realised[int(r)][1] >= 0.5 else "")
+    s, d = MEASUREMENT_INDEX["success"], MEASUREMENT_INDEX["drop"]
+    notes = {int(r): ("S" if realised[int(r)][s] >= 0.5 else "F") + ("D" if realised[int(r)][d] >= 0.5 else "")
              for r in rows}
     name = "filtered_scene.png"
     caption = (f"Test scene {scene} of task {config.task} (the one with the most TAGs where the filter both accepts "
                f"and rejects, chosen from the predictions alone): its {rows.size} TAGs, green where {policy}-{label} "
                f"accepts ({int(accept.sum())}), red where it rejects; each marked with the realised outcome of "
-               f"{policy} from it (S success, F failure, D dropped; evaluation seed {results['seeds'][0]}).")
+               f"{policy} from it (S success, F failure, D dropped; evaluation seed {results.seeds[0]}).")
     plot_recorded_scene(folder.tags, scene, {int(r): bool(a) for r, a in zip(rows, accept, strict=True)},
                         folder.report / name, notes=notes,
                         title=f"{config.task}, test scene {scene}: {policy}-{label}, green accepted / red rejected",
@@ -376,14 +392,14 @@ def _filtered_scene(folder: Any, config: RunConfig, results: dict[str, Any],
     return name, caption
 
 
-def write_report(folder: Any, config: RunConfig) -> Path:
+def write_report(folder: RunFolder, config: RunConfig) -> Path:
     """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
-    results = json.loads((folder.evaluation / "results.json").read_text())
+    results = EvaluationResults.load(folder.evaluation / "results.json")
     metrics = json.loads((folder.maps / "metrics.json").read_text())
     status = folder.read_status()
     out: Path = folder.report
     out.mkdir(parents=True, exist_ok=True)
-    table = format_table(results)
+    table = format_table(results.cases)
     outcomes = {i.name: AffordanceDataset.load(folder.evaluation / f"outcomes-{i.name}.npz")
                 for i in config.instances()}
     figures = _figures(folder, results, outcomes)
@@ -398,33 +414,34 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         figures.append(scene[0])
     seeds = config.resolved_seeds
     n_tags = sum(m["n_train"] + m["n_validation"] + m["n_test"] for m in list(metrics.values())[:1])
-    checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.get("checks", {}).items())
+    checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.checks.items())
     md = [
         f"# gam run `{config.name}`: task {config.task}\n",
-        f"{results['n_test_tags']} test TAGs from {results['n_test_scenes']} held-out test scenes "
-        f"(never seen by the MAP); {len(results['seeds'])} evaluation seeds {results['seeds']}, "
-        f"{'every test TAG' if results['draws'] is None else results['draws']} drawn per seed. "
+        f"{results.n_test_tags} test TAGs from {results.n_test_scenes} held-out test scenes "
+        f"(never seen by the MAP); {len(results.seeds)} evaluation seeds {list(results.seeds)}, "
+        f"{'every test TAG' if results.draws is None else results.draws} drawn per seed. "
         f"Label rollouts per TAG: {dict(config.label.rollouts)}; SLM lift {config.label.slm_lift_height} m; "
         f"seeds: collect {seeds.collect}, split {seeds.split}, train {list(config.agent_seeds)}, labels {seeds.labels}, "
         f"map {seeds.map}.\n",
         "## Evaluation (ours)\n",
         "Success and dropped are % of executed TAGs with two-sided "
-        f"{100 * results['confidence']:.0f} % Clopper-Pearson intervals, pooled over seeds (a deterministic "
+        f"{100 * results.confidence:.0f} % Clopper-Pearson intervals, pooled over seeds (a deterministic "
         "policy, SLM or a greedy agent, repeats its episodes on every seed: each distinct TAG counts once); NGOM is the "
         "mean translation of the other hooks over the episode (m, with a "
-        f"{100 * results['confidence']:.0f} % normal interval); "
+        f"{100 * results.confidence:.0f} % normal interval); "
         "discarded is % of drawn TAGs the filter rejected. CM and HM are the double-DQN agents of this run "
         f"({config.train.steps} environment steps each, {config.train.steps / 2e6:.1%} of the paper's 2e6), "
         "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
-        *([] if "agent_cases" not in results else [
-            f"Each agent was trained with {len(results['agent_seeds'])} seeds {results['agent_seeds']}, as in the "
+        *([] if results.agent_cases is None else [
+            f"Each agent was trained with {len(results.agent_seeds or ())} seeds {list(results.agent_seeds or ())}, "
+            "as in the "
             "paper. Each seed's agent labelled every TAG and got its own MAP. An agent case pools the episodes of "
             "every seed's agent, each filtered by its own MAP. The agents share the test TAGs, so the binomial "
             "interval is somewhat optimistic; the scene-bootstrap interval keeps every episode of a scene "
             "together. The next table gives each agent alone.\n"]),
         table,
-        *([] if "agent_cases" not in results else [
-            "\n**Each training seed's agent alone:**\n\n", format_table({"cases": results["agent_cases"]})]),
+        *([] if results.agent_cases is None else [
+            "\n**Each training seed's agent alone:**\n\n", format_table(results.agent_cases)]),
         "\n![success vs discarded](success_vs_discarded.png)\n",
         "## Risk-coverage on test scenes\n",
         "Every test episode of a policy ranked by its MAP's predicted P(success), highest first; a point is "
@@ -436,7 +453,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "Each case accepts the TAGs whose predicted P(success) clears a threshold chosen on the validation "
         "scenes' labels by fixed-sequence Clopper-Pearson testing (affordance.calibration.choose_threshold); "
         "the test scenes then show whether the realised success met the target.\n",
-        _guarantee_table(results["cases"]),
+        _guarantee_table(results.cases),
         "## Agents (double DQN, train scenes; the last greedy evaluation on validation scenes)\n",
         _agents_table(folder, config) if config.train.agents else "(no agent trained)\n",
         "## Labels (every TAG, all splits)\n",
@@ -457,7 +474,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
         "From the paper's Fig. 7/8 (docs/reference.md, *Paper results*): its CM/HM rows are a trained double-DQN "
         "agent on 250k grasps per task and 45000 drawn TAGs per case, the MAP scored on the grasps it "
         "was trained on, and NGOM in metres plus quaternion components. Ours: agents of "
-        f"{config.train.steps} steps, {n_tags} TAGs, {results['n_test_tags']} of them on held-out test scenes, NGOM in metres.\n",
+        f"{config.train.steps} steps, {n_tags} TAGs, {results.n_test_tags} of them on held-out test scenes, NGOM in metres.\n",
         _paper_table(config.task),
         "\n## Checks and timings\n",
         checks or "- (none)\n",
@@ -466,7 +483,7 @@ def write_report(folder: Any, config: RunConfig) -> Path:
     write_text_atomic(out / "table.md", table)
     write_text_atomic(out / "report.md", "\n".join(md))
     write_json_atomic(out / "results.json", {
-        "config": config.model_dump(mode="json"), "evaluation": results, "map": metrics,
+        "config": config.model_dump(mode="json"), "evaluation": results.to_json(), "map": metrics,
         "paper": PAPER_RESULTS.get(config.task), "figures": figures,
         "risk_coverage": curves, "test_calibration": calibration,
         "stage_seconds": {s: v.get("seconds") for s, v in status.items()},

@@ -1,0 +1,318 @@
+"""Typed result records of the hook pipeline: what the evaluation hands the report, the
+multi-task summary and the cross-task study, instead of string-keyed dicts.
+
+Every record is a frozen dataclass with ``to_json()`` (the JSON the run folder's files hold)
+and ``from_json()`` (reading such a file back, with the field names checked). The JSON form is
+**version 1**, the form of ``evaluation/results.json`` and ``report/results.json`` since the
+first release with guarantee cases (commit d1398e0): the records write exactly those keys, so
+files written before read back and files written now are byte for byte what the dict code
+wrote (tests/hooks/test_results.py). Version 1 files carry no version key; a later form will
+write ``"format_version"`` and :meth:`EvaluationResults.from_json` will read both.
+
+- :class:`Interval`: a two-sided interval in % (``[lo, hi]``; ``[None, None]`` when no episode
+  supports one).
+- :class:`SeedFigures`: one evaluation seed's (or one agent's) rates of a case.
+- :class:`CaseFigures`: a case's counts, rates (% of executed, discarded % of drawn), their
+  Clopper-Pearson intervals and NGOM means with normal half-widths
+  (:func:`~domains.hooks.experiments.evaluation.summarise_case`).
+- :class:`Guarantee`: a guarantee-mode case's threshold and its validation evidence.
+- :class:`CaseResult`: one case of the evaluation: its name, policy, intent, figures, the
+  scene-bootstrap interval, and where pooled over agent seeds its agents.
+- :class:`EvaluationResults`: every case of a run (``evaluation/results.json``).
+- :class:`HeldoutScores`: a MAP's scores on held-out label rates (``maps/metrics.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from domains.hooks.errors import InvalidConfigError
+
+__all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "EvaluationResults", "Guarantee", "HeldoutScores",
+           "Interval", "SeedFigures"]
+
+FORMAT_VERSION = 1
+"""The JSON form the records read and write (module docstring)."""
+
+
+def _fields(record: str, data: Mapping[str, Any], required: Sequence[str], optional: Sequence[str] = ()) -> None:
+    """``data`` is a JSON object with every ``required`` key and no key beyond ``optional``."""
+    if not isinstance(data, Mapping):
+        raise InvalidConfigError(f"{record}: expected a JSON object, got {type(data).__name__}")
+    missing = [k for k in required if k not in data]
+    unknown = sorted(set(data) - set(required) - set(optional))
+    if missing or unknown:
+        raise InvalidConfigError(f"{record} (format version {FORMAT_VERSION}): missing keys {missing}, unknown "
+                                 f"keys {unknown}")
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A two-sided interval (in %, or points); both ends None when there is no evidence."""
+
+    lo: float | None
+    hi: float | None
+
+    def to_json(self) -> list[float | None]:
+        return [self.lo, self.hi]
+
+    @classmethod
+    def from_json(cls, value: Sequence[float | None] | None) -> Interval:
+        if value is None:
+            return cls(None, None)
+        if len(value) != 2:
+            raise InvalidConfigError(f"an interval is [lo, hi], got {list(value)!r}")
+        return cls(value[0], value[1])
+
+    def contains(self, x: float, tolerance: float = 0.0) -> bool:
+        """``lo - tolerance <= x <= hi + tolerance`` (False for an empty interval)."""
+        return self.lo is not None and self.hi is not None and self.lo - tolerance <= x <= self.hi + tolerance
+
+
+@dataclass(frozen=True)
+class SeedFigures:
+    """One seed's (or, pooled over agent seeds, one agent's) figures of a case."""
+
+    success_pct: float | None
+    dropped_pct: float | None
+    ngom_mean: float | None
+    discarded_pct: float | None
+    executed: int
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> SeedFigures:
+        names = [f.name for f in dataclasses.fields(cls)]
+        _fields("per-seed figures", data, names)
+        return cls(**{k: data[k] for k in names})
+
+
+_INTERVALS = ("success_ci", "dropped_ci", "discarded_ci")
+_OPTIONAL_FIGURES = ("ngom_rotation_mean", "ngom_rotation_ci_half")  # absent in results older than the figure
+
+
+@dataclass(frozen=True)
+class CaseFigures:
+    """A case's counts and rates over the episodes it executed (``per_seed``: each seed's, or
+    None where the case is reported without them)."""
+
+    drawn: int
+    executed: int
+    discarded: int
+    successes: int
+    drops: int
+    success_pct: float | None
+    success_ci: Interval
+    dropped_pct: float | None
+    dropped_ci: Interval
+    ngom_mean: float | None
+    ngom_ci_half: float | None
+    ngom_rotation_mean: float | None
+    ngom_rotation_ci_half: float | None
+    discarded_pct: float | None
+    discarded_ci: Interval
+    per_seed: tuple[SeedFigures, ...] | None = None
+
+    def without_per_seed(self) -> CaseFigures:
+        return dataclasses.replace(self, per_seed=None)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "per_seed":
+                if v is not None:
+                    out["per_seed"] = [s.to_json() for s in v]
+            else:
+                out[f.name] = v.to_json() if isinstance(v, Interval) else v
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> CaseFigures:
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "per_seed"]
+        values = {k: (Interval.from_json(data.get(k)) if k in _INTERVALS else data.get(k)) for k in names}
+        per_seed = data.get("per_seed")
+        return cls(**values, per_seed=None if per_seed is None else tuple(SeedFigures.from_json(s) for s in per_seed))
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        """The JSON keys of the figures (``per_seed`` excluded)."""
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name != "per_seed")
+
+
+@dataclass(frozen=True)
+class Guarantee:
+    """A guarantee-mode case (``<policy>-G:<t>``): the target and confidence, the threshold on
+    P(success) chosen on validation scenes (pooled over agent seeds: each agent's), its
+    validation evidence, and whether the realised test success met the target.
+    ``joint_confidence`` is the pooled case's (the union bound over its agents); ``pooled``
+    says whether the case is pooled (its JSON then has ``joint_confidence``, possibly null)."""
+
+    target: float
+    confidence: float
+    threshold: float | tuple[float | None, ...] | None
+    validation_episodes: int
+    validation_accepted: int
+    validation_rate: float | None
+    validation_lower_bound: float | None
+    met_on_test: bool | None
+    joint_confidence: float | None = None
+    pooled: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("pooled",
+                                                                                                  "joint_confidence")}
+        if isinstance(self.threshold, tuple):
+            out["threshold"] = list(self.threshold)
+        if self.pooled:
+            out["joint_confidence"] = self.joint_confidence
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Guarantee:
+        required = ("target", "confidence", "threshold", "validation_episodes", "validation_accepted",
+                    "validation_rate", "validation_lower_bound", "met_on_test")
+        _fields("guarantee", data, required, ("joint_confidence",))
+        thr = data["threshold"]
+        return cls(**{k: data[k] for k in required if k != "threshold"},
+                   threshold=tuple(thr) if isinstance(thr, list) else thr,
+                   joint_confidence=data.get("joint_confidence"), pooled="joint_confidence" in data)
+
+
+_CASE_KEYS = ("name", "policy", "intent", "paper_threshold", "pooled_over")
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One case of the evaluation (:mod:`~domains.hooks.experiments.evaluation`): the policy
+    unfiltered (``intent`` None) or filtered by an intent (or a guarantee target). ``agents``
+    and ``per_agent``: a case pooled over agent seeds; ``agent`` and ``train_seed``: one
+    agent's own case (``agent_cases``)."""
+
+    name: str
+    policy: str
+    intent: str | None
+    paper_threshold: bool
+    pooled_over: str
+    figures: CaseFigures
+    success_ci_scenes: Interval
+    agents: tuple[str, ...] | None = None
+    per_agent: tuple[SeedFigures, ...] | None = None
+    guarantee: Guarantee | None = None
+    agent: str | None = None
+    train_seed: int | None = None
+
+    def for_agent(self, agent: str, train_seed: int | None) -> CaseResult:
+        """This case as one agent's own (an ``agent_cases`` entry)."""
+        return dataclasses.replace(self, agent=agent, train_seed=train_seed)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: getattr(self, k) for k in _CASE_KEYS}
+        if self.agents is not None:
+            out["agents"] = list(self.agents)
+        out.update(self.figures.to_json())
+        if self.per_agent is not None:
+            out["per_agent"] = [s.to_json() for s in self.per_agent]
+        out["success_ci_scenes"] = self.success_ci_scenes.to_json()
+        if self.guarantee is not None:
+            out["guarantee"] = self.guarantee.to_json()
+        if self.agent is not None:
+            out["agent"] = self.agent
+            out["train_seed"] = self.train_seed
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> CaseResult:
+        optional = ("agents", "per_agent", "per_seed", "success_ci_scenes", "guarantee", "agent", "train_seed",
+                    *_OPTIONAL_FIGURES)
+        required = (*_CASE_KEYS, *(k for k in CaseFigures.keys() if k not in _OPTIONAL_FIGURES))
+        _fields(f"case {data.get('name')!r}" if isinstance(data, Mapping) else "case", data, required, optional)
+        per_agent = data.get("per_agent")
+        return cls(**{k: data[k] for k in _CASE_KEYS}, figures=CaseFigures.from_json(data),
+                   success_ci_scenes=Interval.from_json(data.get("success_ci_scenes")),
+                   agents=None if data.get("agents") is None else tuple(data["agents"]),
+                   per_agent=None if per_agent is None else tuple(SeedFigures.from_json(s) for s in per_agent),
+                   guarantee=None if data.get("guarantee") is None else Guarantee.from_json(data["guarantee"]),
+                   agent=data.get("agent"), train_seed=data.get("train_seed"))
+
+
+@dataclass(frozen=True)
+class EvaluationResults:
+    """Every case of a run's evaluation on its test scenes (``evaluation/results.json``, and
+    ``report/results.json``'s ``evaluation``). ``agent_seeds`` and ``agent_cases``: with
+    several training seeds per agent, each agent's own cases."""
+
+    cases: tuple[CaseResult, ...]
+    seeds: tuple[int, ...]
+    n_test_tags: int
+    n_test_scenes: int
+    draws: int | None
+    confidence: float
+    checks: Mapping[str, float]
+    agent_seeds: tuple[int, ...] | None = None
+    agent_cases: tuple[CaseResult, ...] | None = None
+    format_version: ClassVar[int] = FORMAT_VERSION
+
+    def case(self, name: str) -> CaseResult:
+        """The case called ``name``; an unknown name raises :class:`InvalidConfigError` listing them."""
+        for c in self.cases:
+            if c.name == name:
+                return c
+        raise InvalidConfigError(f"no case {name!r}; the cases are {[c.name for c in self.cases]}")
+
+    @property
+    def policies(self) -> tuple[str, ...]:
+        """The policies of the cases, in order of first appearance."""
+        return tuple(dict.fromkeys(c.policy for c in self.cases))
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"cases": [c.to_json() for c in self.cases], "seeds": list(self.seeds),
+                               "n_test_tags": self.n_test_tags, "n_test_scenes": self.n_test_scenes,
+                               "draws": self.draws, "confidence": self.confidence, "checks": dict(self.checks)}
+        if self.agent_cases is not None:
+            out["agent_seeds"] = None if self.agent_seeds is None else list(self.agent_seeds)
+            out["agent_cases"] = [c.to_json() for c in self.agent_cases]
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> EvaluationResults:
+        required = ("cases", "seeds", "n_test_tags", "n_test_scenes", "draws", "confidence")
+        _fields("evaluation results", data, required, ("checks", "agent_seeds", "agent_cases"))
+        agent_cases = data.get("agent_cases")
+        return cls(cases=tuple(CaseResult.from_json(c) for c in data["cases"]), seeds=tuple(data["seeds"]),
+                   n_test_tags=data["n_test_tags"], n_test_scenes=data["n_test_scenes"], draws=data["draws"],
+                   confidence=data["confidence"], checks=dict(data.get("checks", {})),
+                   agent_seeds=None if data.get("agent_seeds") is None else tuple(data["agent_seeds"]),
+                   agent_cases=None if agent_cases is None else tuple(CaseResult.from_json(c) for c in agent_cases))
+
+    @classmethod
+    def load(cls, path: str | Path) -> EvaluationResults:
+        """The results a JSON file holds (``evaluation/results.json``)."""
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+@dataclass(frozen=True)
+class HeldoutScores:
+    """A MAP's scores against held-out label rates
+    (:func:`~domains.hooks.experiments.map_training.heldout_metrics`): success BCE and AUC
+    (None when the held-out TAGs are all one class), drop BCE, NGOM mean absolute error (m)."""
+
+    success_bce: float
+    success_auc: float | None
+    drop_bce: float
+    ngom_mae: float
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> HeldoutScores:
+        names = [f.name for f in dataclasses.fields(cls)]
+        return cls(**{k: data[k] for k in names})
