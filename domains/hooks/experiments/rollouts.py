@@ -14,7 +14,9 @@ The core estimates y^pi_hat(s, a) by "restore s, apply a, follow pi_hat until do
   the episode after N actions with its 0.1 m lift); a :class:`~domains.hooks.rl.baselines.FinalLift`
   (SLM) lifts by its height and ends the episode.
 
-Outcomes (``measure()``), per episode:
+Outcomes (``measure()``), per episode, read from the env's record of it
+(:class:`~domains.hooks.rl.tasks.EpisodeOutcome`, ``env.episode_outcome``; an SLM lift is added
+with :meth:`~domains.hooks.rl.tasks.EpisodeOutcome.after_lift`):
 
 * ``success``: 1 if the env (or the SLM lift) reported success, else 0;
 * ``drop``: 1 if the hook dropped during a manipulation action, or is no longer held
@@ -41,7 +43,6 @@ from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.baselines import FinalLift
 from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.rl.tasks import EpisodeOutcome
-from domains.hooks.sim.actions import lift
 from domains.hooks.sim.measurements import movement
 
 __all__ = ["EPISODE_EXTRAS", "EPISODE_FLAGS", "HOOK_MEASUREMENTS", "HookRolloutSimulator", "SceneState", "TAGAction"]
@@ -132,7 +133,7 @@ class HookRolloutSimulator:
     def _final_lift(self, height: float) -> None:
         env, meas = self.env, self.env.measure
         before = meas.hook_poses()
-        lift(env.gripper, height, env.motion, stop=meas.stop_predicate(self._baseline))
+        env.physics.lift(height, meas.stop_predicate(self._baseline))
         unstable = meas.unstable(self._baseline)
         if unstable:
             self._outcome = self._outcome.after_lift(unstable=True)
