@@ -101,8 +101,8 @@ def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceData
     from domains.hooks.experiments.measurements import hook_column
 
     Y, X, scenes = np.asarray(test.Y), np.asarray(test.X), np.asarray(test.groups)
-    p_test = pred.predict(X)[:, 0]
-    p_val = pred.predict(np.asarray(validation.X))[:, 0]
+    p_test = hook_column(pred.predict(X), "success")
+    p_val = hook_column(pred.predict(np.asarray(validation.X)), "success")
     cases: list[tuple[str, np.ndarray, dict[str, Any]]] = [("unfiltered", np.ones(len(test), dtype=bool), {})]
     cases += [(label, IntentFilter(pred, parse_intent(label)).accept(X), {}) for label in intents]
     for b in discard_budgets:
@@ -207,7 +207,7 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
             saved)
         result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
-                                 "success_rate_test": float(np.mean(np.asarray(test.Y)[:, 0])), "sizes": rows}
+                                 "success_rate_test": float(np.mean(test.column("success"))), "sizes": rows}
         if repeatability_tags:
             wanted = {"n_tags": repeatability_tags, "k": perturbations, "sigma_position_m": 1e-4,
                       "sigma_rotation_rad": 1e-3, "seed": seed, "agent_sha256": labels.metadata.get("agent_sha256")}

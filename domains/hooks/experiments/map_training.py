@@ -51,6 +51,7 @@ from affordance.model_selection import (
     select_learner,
 )
 from domains.hooks.experiments.config import MapSection, RunError
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
@@ -166,9 +167,10 @@ def variant_columns(name: str, X: Any) -> np.ndarray:
 
 def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
     """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3)."""
-    return {"success_bce": binary_cross_entropy(Y[:, 0], Y_hat[:, 0]), "success_auc": _auc(Y[:, 0], Y_hat[:, 0]),
-            "drop_bce": binary_cross_entropy(Y[:, 1], Y_hat[:, 1]),
-            "ngom_mae": float(np.mean(np.abs(Y[:, 2] - Y_hat[:, 2])))}
+    s, d, g = (MEASUREMENT_INDEX[m] for m in ("success", "drop", "ngom"))
+    return {"success_bce": binary_cross_entropy(Y[:, s], Y_hat[:, s]), "success_auc": _auc(Y[:, s], Y_hat[:, s]),
+            "drop_bce": binary_cross_entropy(Y[:, d], Y_hat[:, d]),
+            "ngom_mae": float(np.mean(np.abs(Y[:, g] - Y_hat[:, g])))}
 
 
 def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSection, seed: int) -> dict[str, Any]:
@@ -185,7 +187,11 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             raise RunError(f"policy {policy!r}: a scene is in both the train and the test split")
         train.save(out / f"{policy}.train.npz")
         Y_te = np.asarray(test.Y)
-        prior = np.tile([train.Y[:, 0].mean(), train.Y[:, 1].mean(), np.median(train.Y[:, 2])], (len(test), 1))
+        constant = np.empty(len(MEASUREMENT_INDEX))  # the train mean rates and median NGOM
+        for m, value in (("success", train.column("success").mean()), ("drop", train.column("drop").mean()),
+                         ("ngom", np.median(train.column("ngom")))):
+            constant[MEASUREMENT_INDEX[m]] = value
+        prior = np.tile(constant, (len(test), 1))
         entry: dict[str, Any] = {
             "n_train": len(train), "n_validation": len(val), "n_test": len(test),
             "train_scenes": int(np.unique(np.asarray(train.groups)).size),
