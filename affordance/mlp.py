@@ -496,19 +496,28 @@ class MLPAffordancePredictor(BaseEstimator):
         and bounds; units and descriptions may change). NotFittedError if a ``set_params``
         changed them since: the heads would be read under the wrong names."""
         self._check_fitted()
-        ms = check_measurement_names(self.measurements)
+        ms = tuple(self.measurements)
+        checked = getattr(self, "_checked_measurements", None)  # (fitted, current): checked before
+        if checked is not None and checked[0] is self.measurements_ and checked[1] == ms:
+            return ms  # Measurements are frozen: the same ones pass the same checks
+        ms = check_measurement_names(ms)
         if ms != self.measurements_ and _keys(ms) != _keys(self.measurements_):
             raise NotFittedError(
                 f"this {type(self).__name__} was fitted for measurements {_keys(self.measurements_)} "
                 f"but its measurements are now {_keys(ms)} (changed by set_params?); call fit again"
             )
+        self._checked_measurements = (self.measurements_, ms)
         return ms
 
     def predict(self, X: Any) -> np.ndarray:
         """Predicted consequences ``(n, m)`` float64: probabilities for probability heads,
         values in the measurement's units for value heads."""
         ms = self._fitted_measurements()
-        Xa = check_features(X, self.n_features_in_, dtype=np.float32)
+        if (type(X) is np.ndarray and X.dtype == np.float32 and X.ndim == 2 and X.shape[1] == self.n_features_in_
+                and np.isfinite(X).all()):
+            Xa = X  # what check_features returns for it, without its conversion steps
+        else:
+            Xa = check_features(X, self.n_features_in_, dtype=np.float32)
         device = getattr(self, "_checked_device", None)  # (string, torch.device): one check per device string
         if device is None or device[0] != self.device:
             device = self._checked_device = (self.device, check_device(self.device))
@@ -607,8 +616,9 @@ class MLPAffordancePredictor(BaseEstimator):
             out = np.empty((Xa.shape[0], linear[-1][1].shape[0]), dtype=np.float64)
             with torch.inference_mode():
                 x = torch.from_numpy(np.require(Xa, np.float32, ["C", "W"]) if not Xa.flags.writeable else Xa)
+                whole = Xa.shape[0] <= _PREDICT_CHUNK  # one chunk: no slicing
                 for start in range(0, Xa.shape[0], _PREDICT_CHUNK):
-                    h = torch.addcmul(shift, x[start:start + _PREDICT_CHUNK], scale)
+                    h = torch.addcmul(shift, x if whole else x[start:start + _PREDICT_CHUNK], scale)
                     for k, (wt, b) in enumerate(linear):
                         h = torch.addmm(b, h, wt)
                         if k < len(linear) - 1:

@@ -258,10 +258,21 @@ def compile_set_distance(
     if np.any(lo == 0.0) or np.any(hi == 0.0):
         return None  # a zero bound can make a distance -0.0, whose sign depends on the reduction order
     s = np.array([float(scale.get(ms[j].name, 1.0)) for j in cols])
+    if len(ms) <= _FULL_WIDTH:  # read every column: a free one's distance is +0.0, and no gather
+        full_lo = np.full((len(boxes), len(ms)), -np.inf)
+        full_hi = np.full((len(boxes), len(ms)), np.inf)
+        full_s = np.ones(len(ms))
+        full_lo[:, cols], full_hi[:, cols], full_s[cols] = lo, hi, s
+        lo, hi, s, cols = full_lo, full_hi, full_s, list(range(len(ms)))
     return CompiledSetDistance(
         None if cols == list(range(len(ms))) else np.array(cols, dtype=np.intp), lo, hi,
         None if np.all(s == 1.0) else s,
     )
+
+
+_FULL_WIDTH = 16
+"""Up to this many measurements, a compiled distance reads all columns rather than gathering
+the ones its boxes constrain (a gather costs more than a few unused columns)."""
 
 
 class ViolationProbability(Metric):

@@ -336,3 +336,16 @@ def test_a_predictor_subclass_overriding_predict_gets_float64(mlp: Any) -> None:
     IntentFilter(rec, AtLeast("success", 0.5)).accept(np.zeros((2, 12), dtype=np.float32))
     IntentFilter(mlp, AtLeast("success", 0.5)).accept(np.zeros((2, 12), dtype=np.float32))
     assert seen == [np.dtype(np.float64)]
+
+
+def test_mlp_float32_shortcut_keeps_the_checks(mlp: Any) -> None:
+    X = np.zeros((3, 12), dtype=np.float32)
+    X[1, 4] = np.nan
+    with pytest.raises(NonFiniteError, match=r"X holds NaN or infinite values \(first in row 1\)"):
+        mlp.predict(X)
+    with pytest.raises(ShapeError, match="X has 11 features, but the predictor was fitted with 12"):
+        mlp.predict(np.zeros((3, 11), dtype=np.float32))
+    with pytest.raises(NonFiniteError, match=r"first at row 1, column 4"):  # the filter's own check first
+        IntentFilter(mlp, AtLeast("success", 0.5)).accept(X)
+    X[1, 4] = 1.0
+    assert same_bits(mlp.predict(X), mlp.predict(X.astype(np.float64)))

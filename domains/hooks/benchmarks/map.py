@@ -20,7 +20,8 @@ a ratio >= 0.6 to the matmul rate. The projected wall time of the paper's schedu
 
 4. scoring: ``predict`` of a fitted default MAP on 65536 TAGs (1.06 MFLOP forward per TAG)
    against the matmul rate (target >= 0.8), and the latency of one filtering decision over 10
-   TAGs (``IntentFilter.accept``, strategy IV; target < 0.2 ms).
+   TAGs (``IntentFilter.accept``, strategy IV; target < 0.2 ms) against the bare forward pass
+   (four ``addmm`` on one thread; target: the decision within 1.3 x of it), timed alternately.
 
 Prints figures; asserts nothing about timing.
 """
@@ -126,11 +127,13 @@ def throughput(steps: int, rounds: int, rows: int, matmul_size: int) -> tuple[fl
     return peak, best
 
 
-def scoring(rows: int, repeats: int, matmul_size: int) -> dict[str, float]:
+def scoring(rows: int, repeats: int, matmul_size: int, decisions: int = 200) -> dict[str, float]:
     """MAP scoring (inference) of a fitted default MAP through ``MLPAffordancePredictor.predict``
     on ``rows`` TAGs, against the fp32 matmul rate measured in the same rounds; and one
-    filtering decision over 10 TAGs (``IntentFilter.accept``, strategy IV), best of
-    ``repeats``. Returns GFLOP/s, the ratio and the decision's seconds."""
+    filtering decision over 10 TAGs (``IntentFilter.accept``, strategy IV) against the bare
+    forward pass on the same 10 TAGs, timed alternately ``decisions`` times per round so that
+    load from other processes hits both alike; each the best over all rounds. Returns GFLOP/s,
+    the ratio and the decision's and the forward pass's seconds."""
     from affordance.filters import IntentFilter, strategy_IV
 
     fit = estimator_fit(2048)
@@ -140,44 +143,52 @@ def scoring(rows: int, repeats: int, matmul_size: int) -> dict[str, float]:
     flt = IntentFilter(pred, strategy_IV(0.8, 0.2))
     ten = X[:10]
     flt.accept(ten)
-    best_predict = best_decision = float("inf")
+    forward = bare_forward(pred, ten)
+    best_predict = best_decision = floor = float("inf")
     peak = 0.0
     for _ in range(repeats):
         peak = max(peak, matmul_gflops(matmul_size, repeats=2))
         t = time.perf_counter()
         pred.predict(X)
         best_predict = min(best_predict, time.perf_counter() - t)
-        for _ in range(20):
+        for _ in range(decisions):
             t = time.perf_counter()
             flt.accept(ten)
             best_decision = min(best_decision, time.perf_counter() - t)
-    floor = bare_forward_seconds(pred, ten, 20 * repeats)
+            floor = min(floor, forward())
     gflops = rows * FLOP_FORWARD / best_predict / 1e9
     return {"matmul_gflops": peak, "predict_gflops": gflops, "predict_over_matmul": gflops / peak,
             "decision_s": best_decision, "floor_s": floor, "rows": rows}
 
 
-def bare_forward_seconds(pred: Any, X: np.ndarray, repeats: int) -> float:
-    """The arithmetic floor of one decision: the network's four ``addmm`` calls on ``X``
-    (no checks, no activation functions, no set distance) on one torch thread, best of
-    ``repeats``."""
+def bare_forward(pred: Any, X: np.ndarray) -> Callable[[], float]:
+    """``time() -> seconds`` of the arithmetic floor of one decision: the network's four
+    ``addmm`` calls on ``X`` (no checks, no BatchNorm or activation functions, no set
+    distance) on one torch thread."""
     net = pred.model_
     layers = [(m.weight.T.contiguous(), m.bias) for m in [*net.trunk, net.heads] if isinstance(m, torch.nn.Linear)]
     x = torch.tensor(X, dtype=torch.float32)
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    best = float("inf")
-    try:
-        with torch.inference_mode():
-            for _ in range(repeats):
+
+    def time_once() -> float:
+        old = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.inference_mode():
                 t = time.perf_counter()
                 h = x
                 for w, b in layers:
                     h = torch.addmm(b, h, w)
-                best = min(best, time.perf_counter() - t)
-    finally:
-        torch.set_num_threads(old)
-    return best
+                return time.perf_counter() - t
+        finally:
+            torch.set_num_threads(old)
+
+    return time_once
+
+
+def bare_forward_seconds(pred: Any, X: np.ndarray, repeats: int) -> float:
+    """The best of ``repeats`` bare forward passes (:func:`bare_forward`)."""
+    once = bare_forward(pred, X)
+    return min(once() for _ in range(repeats))
 
 
 def summary(smoke: bool) -> list[Any]:
@@ -185,7 +196,7 @@ def summary(smoke: bool) -> list[Any]:
     filtering decision over 10 TAGs."""
     from domains.hooks.benchmarks import at_least, at_most
 
-    sc = scoring(2048 if smoke else 32_768, 1 if smoke else 2, 256 if smoke else 2048)
+    sc = scoring(2048 if smoke else 32_768, 1 if smoke else 2, 256 if smoke else 2048, 20 if smoke else 200)
     peak, rates = throughput(3 if smoke else 60, 1 if smoke else 2, 2048 if smoke else 8192,
                              256 if smoke else 2048)
     fit_gflops = rates["MLPAffordancePredictor.fit"] * FLOP_PER_SAMPLE / 1e9
@@ -194,8 +205,9 @@ def summary(smoke: bool) -> list[Any]:
                  note=f"{sc['predict_gflops']:.1f} of {sc['matmul_gflops']:.1f} GFLOP/s, "
                       f"{FLOP_FORWARD / 1e6:.2f} MFLOP/TAG"),
         at_most("map", "one filtering decision over 10 TAGs", 1e3 * sc["decision_s"], 0.2, "ms",
-                note=f"{sc['decision_s'] / sc['floor_s']:.2f} x the bare forward pass "
-                     f"({1e3 * sc['floor_s']:.3f} ms: 4 addmm, one thread)"),
+                note="IntentFilter.accept, strategy IV"),
+        at_most("map", "the decision / bare forward pass (10 TAGs)", sc["decision_s"] / sc["floor_s"], 1.3, "x",
+                note=f"forward {1e3 * sc['floor_s']:.3f} ms: 4 addmm, one thread, timed alternately"),
         at_least("map", "MAP training (fit, batch 1024) / fp32 matmul", fit_gflops / peak, 0.6,
                  note=f"{fit_gflops:.1f} of {peak:.1f} GFLOP/s"),
     ]
@@ -228,11 +240,11 @@ def main(argv: list[str]) -> int:
         print(f"{name:<32}{sps:12.0f}{gflops:10.1f}{gflops / peak:9.2f}{projected / 60:13.1f} min")
     print(f"(best of {args.rounds} interleaved rounds of {max(1, args.steps // args.rounds)} steps; "
           f"paper schedule = {PAPER_STEPS} steps x {BATCH})")
-    sc = scoring(2048 if args.smoke else 65_536, args.rounds, args.matmul_size)
+    sc = scoring(2048 if args.smoke else 65_536, args.rounds, args.matmul_size, 20 if args.smoke else 200)
     print(f"scoring (predict) {sc['rows']} TAGs: {sc['predict_gflops']:.1f} GFLOP/s, "
           f"{sc['predict_over_matmul']:.2f} of matmul (target >= 0.8); one filtering decision over 10 TAGs "
-          f"{1e3 * sc['decision_s']:.3f} ms (target < 0.2 ms; the bare forward pass alone "
-          f"{1e3 * sc['floor_s']:.3f} ms)")
+          f"{1e3 * sc['decision_s']:.3f} ms (target < 0.2 ms), the bare forward pass alone "
+          f"{1e3 * sc['floor_s']:.3f} ms: {sc['decision_s'] / sc['floor_s']:.2f} x (target <= 1.3)")
     return 0
 
 
