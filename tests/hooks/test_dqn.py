@@ -137,7 +137,7 @@ def test_resume_between_evaluations_is_byte_identical(tmp_path):
     straight, parts = (tmp_path / n for n in ("straight", "parts"))
     assert (parts / "curve.csv").read_bytes() == (straight / "curve.csv").read_bytes()
     rows = (straight / "curve.csv").read_text().splitlines()
-    assert [r.split(",")[0] for r in rows] == ["step", "400", "800"]
+    assert [r.split(",")[0] for r in rows] == ["step", "400", "800", "900"]  # 900: the final evaluation
     a, b = _policy_arrays(parts / "policy.npz"), _policy_arrays(straight / "policy.npz")
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     a, b = _policy_arrays(parts / "checkpoint.npz"), _policy_arrays(straight / "checkpoint.npz")
@@ -308,3 +308,275 @@ def test_gam_train_on_hook_tags_runs_end_to_end(tmp_path, capsys):
     assert DQNPolicy.load(tmp_path / "run" / "agents" / "HM-s0" / "policy.npz").n_actions == 25
     assert main([*args[:2], "3C", *args[3:]]) == 2  # the TAGs are of task 2C
     assert "not '3C'" in capsys.readouterr().err
+
+
+# -- issue 24.1: the learner object, its options, presets and the final evaluation ---------------
+def _archive(path: Path):
+    from affordance.archive import read_archive
+    from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT
+
+    fmt = CHECKPOINT_FORMAT if path.name == "checkpoint.npz" else POLICY_FORMAT
+    return read_archive(path, expected_format=fmt, supported_versions=(1,))
+
+
+def test_n_step_returns_hand_computed():
+    """n = 3, gamma 0.5, rewards 1, 2, 4, 8: the first transition spans three steps (1 + 0.5 * 2
+    + 0.25 * 4 = 3); the episode's end flushes the rest with the return cut there (m = 3, 2, 1);
+    a termination does not bootstrap, a truncation does (from the final observation, gamma^m)."""
+    from domains.hooks.rl.dqn import NStepBuffer
+
+    o = [np.full(2, k, np.float32) for k in range(5)]
+    for terminated in (True, False):
+        nb = NStepBuffer(3, 0.5)
+        out = [nb.push(0, o[k], k, r, o[k + 1], terminated and k == 3, k == 3) for k, r in enumerate((1, 2, 4, 8))]
+        assert [len(x) for x in out] == [0, 0, 1, 3]
+        got = [(float(t[0][0]), t[1], t[2], float(t[3][0]), t[4], t[5]) for x in out for t in x]
+        assert got == [(0.0, 0, 3.0, 3.0, False, 3), (1.0, 1, 6.0, 4.0, terminated, 3),
+                       (2.0, 2, 8.0, 4.0, terminated, 2), (3.0, 3, 8.0, 4.0, terminated, 1)]
+        assert nb.pending == {0: []}
+    # their double-Q targets: y = R + gamma^m (1 - terminated) Q_target(s', argmax Q_online(s'))
+    steps = torch.tensor([3, 3, 2, 1])
+    y = double_q_targets(torch.tensor([3.0, 6.0, 8.0, 8.0]), torch.tensor([0.0, 0.0, 0.0, 1.0]),
+                         torch.tensor([[0.0, 1.0]] * 4), torch.tensor([[10.0, 4.0]] * 4),
+                         gamma=0.5 ** steps.float(), clip=None)
+    assert y.tolist() == [3.5, 6.5, 9.0, 8.0]  # 3 + 4/8, 6 + 4/8, 8 + 4/4, terminal 8 (not 10: online argmax)
+
+
+def test_n_step_replay_holds_the_one_step_sequence_summed(tmp_path):
+    """Before learning starts the actions are the same uniform draws whatever n, so the 3-step
+    replay is the 1-step replay's transitions summed three at a time, in the order they
+    complete, cut at each episode's end (a termination at state 4, a truncation after 20
+    steps); the checkpoint holds the running episode's steps not yet stored."""
+    kw = dict(total_steps=70, learning_starts=1000, checkpoint_interval=1000, eval_interval=1000, gamma=0.9)
+    train_chain(tmp_path / "one", **kw)
+    train_chain(tmp_path / "three", n_step=3, **kw)
+    one, three = (_policy_arrays(tmp_path / n / "checkpoint.npz") for n in ("one", "three"))
+    obs, act, rew = one["replay.obs.npy"], one["replay.actions.npy"], one["replay.rewards.npy"]
+    nxt, term = one["replay.next_obs.npy"], one["replay.terminated.npy"]
+    expected, pending, t, ends = [], [], 0, 0
+    for j in range(len(obs)):
+        pending.append(j)
+        t += 1
+        if term[j] or t == 20:  # the episode ends at j: every pending step, its return cut at j
+            expected += [(k, j) for k in pending]
+            pending, t, ends = [], 0, ends + 1
+        elif len(pending) == 3:
+            expected.append((pending.pop(0), j))
+    assert ends >= 2  # flushes are exercised
+    assert len(three["replay.obs.npy"]) == len(expected)
+    for row, (k, last) in enumerate(expected):
+        ret = sum(0.9 ** (j - k) * float(rew[j]) for j in range(k, last + 1))
+        assert np.array_equal(three["replay.obs.npy"][row], obs[k]) and three["replay.actions.npy"][row] == act[k]
+        assert three["replay.rewards.npy"][row] == pytest.approx(ret, abs=1e-6)
+        assert np.array_equal(three["replay.next_obs.npy"][row], nxt[last])
+        assert three["replay.terminated.npy"][row] == term[last] and three["replay.steps.npy"][row] == last - k + 1
+    np.testing.assert_array_equal(three["nstep.obs.npy"], obs[pending])  # not stored yet
+    assert "replay.steps.npy" not in one and "nstep.obs.npy" not in one  # n = 1 stores what it always did
+
+
+def test_updates_per_step_and_train_frequency_count_exactly(tmp_path):
+    from domains.hooks.rl.dqn import DoubleDQN
+
+    def counts(**kw):
+        learner = DoubleDQN(chain_config(**kw), Chain, tmp_path / "unused")
+        return [learner.updates_at(t) for t in range(1, 13)]
+
+    assert counts() == [1] * 12  # the default: one per step
+    assert counts(train_frequency=3) == [0, 0, 1] * 4  # the old meaning: every third step
+    assert counts(updates_per_step=0.25) == [0, 0, 0, 1] * 3
+    assert counts(updates_per_step=2.0) == [2] * 12
+    assert counts(updates_per_step=1.5) == [1, 2] * 6
+    assert counts(updates_per_step=2.0, train_frequency=3) == [0, 1, 1] * 4  # 2/3 per step
+    for u, total in ((0.5, 50), (2.0, 200)):  # 100 steps after learning starts at 200
+        train_chain(tmp_path / f"u{u}", total_steps=300, updates_per_step=u, eval_interval=300)
+        manifest, _ = _archive(tmp_path / f"u{u}" / "checkpoint.npz")
+        assert manifest["updates"] == total
+
+
+def test_soft_target_update_arithmetic():
+    from domains.hooks.rl.dqn import soft_update
+
+    online = make_q_network(2, 2, (3,), ObservationScaling.identity(2))
+    target = make_q_network(2, 2, (3,), ObservationScaling.identity(2))
+    with torch.no_grad():
+        for p in online.parameters():
+            p.fill_(1.0)
+        for p in target.parameters():
+            p.fill_(-1.0)
+    soft_update(target, online, 0.25)  # 0.25 * 1 + 0.75 * (-1) = -0.5
+    assert all(torch.all(p == -0.5) for p in target.parameters())
+    soft_update(target, online, 0.25)  # 0.25 + 0.75 * (-0.5) = -0.125
+    assert all(torch.all(p == -0.125) for p in target.parameters())
+    soft_update(target, online, 1.0)  # a hard copy
+    assert all(torch.all(p == 1.0) for p in target.parameters())
+    assert torch.equal(target.scale, torch.ones(2))  # buffers stay
+
+
+def test_soft_target_updates_learn_the_chain(tmp_path):
+    res = train_chain(tmp_path / "soft", total_steps=1500, tau=0.05, target_update_interval=1)
+    a = _policy_arrays(tmp_path / "soft" / "checkpoint.npz")
+    assert not np.array_equal(a["online.mlp.0.weight.npy"], a["target.mlp.0.weight.npy"])  # never a copy
+    assert res.curve[-1]["return"] == 1.0 and res.curve[-1]["length"] == 4.0
+
+
+@pytest.mark.slow
+def test_n_step_learns_the_chain_faster_than_one_step(tmp_path):
+    """After 200 updates (400 steps, learning from 200), the 4-step learner's Q(s, right) is
+    within 0.27 of the optimal 0.9^(3 - s) on every seed; the 1-step learner's error is at
+    least 0.43 on every seed (its reward has travelled fewer states back): measured 0.27, 0.24,
+    0.19 against 0.66, 0.50, 0.44."""
+    from domains.hooks.rl.dqn import DoubleDQN
+
+    right = 0.9 ** (3 - np.arange(4))
+    obs = np.eye(Chain.N, dtype=np.float32)[: Chain.N - 1]
+    errors = {}
+    for n in (1, 4):
+        for seed in (0, 1, 2):
+            learner = DoubleDQN(chain_config(total_steps=400, eval_interval=10**6, checkpoint_interval=10**6,
+                                             eval_episodes=1, n_step=n, seed=seed), Chain, tmp_path / f"{n}-{seed}")
+            learner.learn(progress=False)
+            errors[n, seed] = float(np.abs(learner.policy().q_values(obs)[:, 1] - right).max())
+    assert max(errors[4, s] for s in range(3)) < 0.35 < min(errors[1, s] for s in range(3)), errors
+
+
+@pytest.mark.slow
+def test_the_options_resume_bitwise(tmp_path):
+    """n-step (pending steps in the checkpoint), soft targets and fractional updates per step:
+    a run continued from 500 to 1000 steps equals one run of 1000."""
+    kw = dict(n_step=3, tau=0.1, target_update_interval=5, updates_per_step=0.5)
+    train_chain(tmp_path / "long", total_steps=1000, **kw)
+    train_chain(tmp_path / "two", total_steps=520, **kw)
+    assert len(_policy_arrays(tmp_path / "two" / "checkpoint.npz")["nstep.obs.npy"]) > 0
+    res = train_chain(tmp_path / "two", total_steps=1000, **kw)
+    assert res.resumed_from == 520
+    a, b = _policy_arrays(tmp_path / "long" / "checkpoint.npz"), _policy_arrays(tmp_path / "two" / "checkpoint.npz")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "long" / "curve.csv").read_bytes() == (tmp_path / "two" / "curve.csv").read_bytes()
+
+
+def test_a_short_run_ends_with_a_greedy_evaluation_that_changes_no_weight(tmp_path):
+    """600 steps with the first scheduled evaluation at 1e4: the final evaluation writes the
+    curve (one row, at 600) and its figure; the weights equal those of a run evaluated every
+    200 steps (evaluations read no training generator); the checkpoint does not hold the row."""
+    only_final = train_chain(tmp_path / "final", total_steps=600, eval_interval=10_000)
+    rows = (tmp_path / "final" / "curve.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows] == ["step", "600"] and len(only_final.curve) == 1
+    assert (tmp_path / "final" / "curve.png").stat().st_size > 0
+    train_chain(tmp_path / "often", total_steps=600, eval_interval=200)
+    a, b = (_policy_arrays(tmp_path / n / "policy.npz") for n in ("final", "often"))
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    often = (tmp_path / "often" / "curve.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in often] == ["step", "200", "400", "600"]  # 600 is scheduled: no extra row
+    assert often[-1].split(",")[1] == rows[-1].split(",")[1]  # the same network, the same greedy return
+    assert _archive(tmp_path / "final" / "checkpoint.npz")[0]["curve"] == []
+
+
+def test_callbacks_hear_evaluations_checkpoints_curve_and_the_end(tmp_path):
+    from domains.hooks.rl.dqn import Callback, DoubleDQN
+
+    class Record(Callback):
+        def __init__(self):
+            self.events = []
+
+        def on_evaluation(self, row):
+            self.events.append(("evaluation", row["step"]))
+
+        def on_curve(self, rows, path):
+            self.events.append(("curve", len(rows), path.name))
+
+        def on_checkpoint(self, step, path):
+            self.events.append(("checkpoint", step, path.name))
+
+        def on_progress(self, progress):
+            self.events.append(("progress", progress.step))
+
+        def on_training_end(self, result):
+            self.events.append(("end", result.steps))
+
+    rec = Record()
+    learner = DoubleDQN(chain_config(total_steps=250, eval_interval=100, checkpoint_interval=200), Chain,
+                        tmp_path / "cb")
+    result = learner.learn(callbacks=[rec], progress=False)
+    core = [e for e in rec.events if e[0] != "progress"]
+    assert core == [("evaluation", 100.0), ("curve", 1, "curve.csv"), ("evaluation", 200.0), ("curve", 2, "curve.csv"),
+                    ("checkpoint", 200, "checkpoint.npz"), ("checkpoint", 250, "checkpoint.npz"),
+                    ("evaluation", 250.0), ("curve", 3, "curve.csv"), ("end", 250)]
+    assert ("progress", 250) in rec.events and result.curve[-1]["step"] == 250.0
+    quiet = train_chain(tmp_path / "quiet", total_steps=250, eval_interval=100, checkpoint_interval=200)
+    assert quiet.curve == result.curve  # callbacks change nothing
+    a, b = (_policy_arrays(tmp_path / n / "policy.npz") for n in ("cb", "quiet"))
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    pol = learner.policy()
+    np.testing.assert_array_equal(pol.q_values(np.eye(5, dtype=np.float32)),
+                                  DQNPolicy.load(tmp_path / "cb" / "policy.npz").q_values(np.eye(5, dtype=np.float32)))
+
+
+def test_the_policy_records_its_network_and_old_files_without_it_load(tmp_path):
+    from affordance.archive import write_archive
+
+    train_chain(tmp_path / "n", total_steps=300)
+    manifest, arrays = _archive(tmp_path / "n" / "policy.npz")
+    assert manifest["network"] == {"kind": "mlp", "obs_dim": 5, "n_actions": 2, "hidden_sizes": [32, 32],
+                                   "activation": "relu", "layers": [["mlp.0.weight", "mlp.0.bias"],
+                                                                    ["mlp.2.weight", "mlp.2.bias"],
+                                                                    ["mlp.4.weight", "mlp.4.bias"]],
+                                   "scaling": ["shift", "scale"]}
+    assert _archive(tmp_path / "n" / "checkpoint.npz")[0]["network"] == manifest["network"]
+    x = np.random.default_rng(1).random((8, 5)).astype(np.float32)
+    expected = DQNPolicy.load(tmp_path / "n" / "policy.npz").q_values(x)
+    from affordance._persist import RESERVED_KEYS
+
+    kept = {k: v for k, v in manifest.items() if k not in RESERVED_KEYS}
+    old = {k: v for k, v in kept.items() if k != "network"}
+    write_archive(tmp_path / "old.npz", old, arrays)
+    np.testing.assert_array_equal(DQNPolicy.load(tmp_path / "old.npz").q_values(x), expected)
+    wrong = {**manifest["network"], "hidden_sizes": [32, 16]}
+    write_archive(tmp_path / "bad.npz", {**old, "network": wrong}, arrays)
+    with pytest.raises(DQNTrainingError, match=r"mlp.2.weight is \(32, 32\).*spec says \(16, 32\)"):
+        DQNPolicy.load(tmp_path / "bad.npz")
+
+
+def test_presets_paper_and_default():
+    """'paper' pins the paper's hyperparameters (docs/reference.md, RL); 'default' is the class's
+    defaults (today the same: the study that is to choose new defaults has not run)."""
+    from domains.hooks.rl.dqn import PRESETS
+
+    paper = DQNConfig.from_preset("paper")
+    assert paper.hidden_sizes == (256, 256, 256) and paper.learning_rate == 1e-4 and paper.batch_size == 128
+    assert paper.gamma == 0.99 and paper.buffer_size == 1_000_000 and paper.learning_starts == 2_000
+    assert paper.target_update_interval == 1_000 and paper.tau == 1.0 and paper.target_clip == (-50.0, 50.0)
+    assert (paper.epsilon_start, paper.epsilon_end, paper.epsilon_decay_steps) == (1.0, 0.05, 50_000)
+    assert paper.n_step == 1 and paper.update_ratio == 1
+    assert DQNConfig.from_preset("default") == DQNConfig() and sorted(PRESETS) == ["default", "paper"]
+    assert DQNConfig.from_preset("paper", learning_rate=3e-4, seed=2).learning_rate == 3e-4
+    with pytest.raises(InvalidConfigError, match="unknown DQN preset 'fast'; expected one of default, paper"):
+        DQNConfig.from_preset("fast")
+    for bad in ({"n_step": 0}, {"updates_per_step": 0.0}, {"tau": 1.5}, {"tau": 0.0}):
+        with pytest.raises(InvalidConfigError):
+            DQNConfig(**bad)
+
+
+def test_gam_train_preset_flag():
+    import argparse
+
+    from domains.hooks.cli import train as cli_train
+
+    parser = argparse.ArgumentParser()
+    cli_train.register(parser.add_subparsers())
+    args = parser.parse_args(["train", "--env-id", "CartPole-v1", "--steps", "10", "--out", "x", "--preset", "paper",
+                              "--learning-rate", "0.001", "--n-step", "3", "--tau", "0.01"])
+    config = cli_train._config(args, args.config_fields)
+    assert config == DQNConfig.from_preset("paper", total_steps=10, seed=0, learning_rate=1e-3, n_step=3, tau=0.01)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--steps", "10", "--out", "x", "--preset", "fast"])
+
+
+def test_an_agent_recorded_before_the_new_options_still_matches():
+    """agent_mismatches fills the fields added since a policy was written with their defaults
+    (which keep the old behaviour), so a finished agent of an older version is not retrained."""
+    from domains.hooks.rl.hook_training import _filled
+
+    recorded = {k: v for k, v in DQNConfig(seed=3).model_dump(mode="json").items()
+                if k not in ("n_step", "updates_per_step", "tau")}
+    assert _filled(recorded) == DQNConfig(seed=3).model_dump(mode="json")
+    assert _filled({**recorded, "learning_rate": 5e-4})["learning_rate"] == 5e-4

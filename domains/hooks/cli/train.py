@@ -13,8 +13,10 @@ open above the plate, CM/HM plus open/close, N = 30, ``--grasp-reward`` c per he
 ``Discrete`` action space and a flat ``Box`` observation and writes DIR. Both write
 ``config.json``, ``checkpoint.npz`` (resumable: rerun the same command after a kill; ask for
 more ``--steps`` to continue), ``policy.npz`` (load with ``domains.hooks.rl.agent.DQNPolicy``),
-``curve.csv`` and ``curve.png``. Every ``DQNConfig`` field is a flag (``--learning-rate``,
-``--eval-interval``...); the defaults are the paper's.
+``curve.csv`` and ``curve.png`` (the run ends with a greedy evaluation, so even a short one has
+its curve). Every ``DQNConfig`` field is a flag (``--learning-rate``, ``--n-step``, ``--tau``,
+``--updates-per-step``, ``--eval-interval``...), applied over ``--preset`` (``default``, the
+class's defaults, today the paper's; ``paper``, the paper's hyperparameters pinned).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
             data[n] = v
     if args.hidden_sizes is not None:
         data["hidden_sizes"] = tuple(args.hidden_sizes)
-    return DQNConfig(**data)
+    return DQNConfig.from_preset(args.preset, **data)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -140,7 +142,7 @@ def _train_end_to_end(args: argparse.Namespace, config: Any) -> Any:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from domains.hooks.cli._options import comma_list, finite_float, positive_int
-    from domains.hooks.rl.dqn import DQNConfig
+    from domains.hooks.rl.dqn import PRESETS, DQNConfig
 
     p = sub.add_parser("train", help="double DQN on a hook task (from TAGs) or any gymnasium env",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -161,6 +163,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "grasped hook first, keypoints relative to the tip) or world (the paper's state "
                         "with a one-hot)")
     p.add_argument("--hidden-sizes", default=None, type=comma_list(int, minimum=1, what="layer widths"), help="Q network layers, e.g. 256,256,256 (default)")
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS),
+                   help="named DQNConfig values the flags apply over: default (the class's) or paper "
+                        "(the paper's hyperparameters, docs/reference.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     names = add_config_flags(p, DQNConfig, _SKIP)
     p.set_defaults(func=_train, config_fields=names)

@@ -1,7 +1,9 @@
 """``DQNPolicy``: a trained double-DQN agent as an :class:`affordance.policies.BaselinePolicy`.
 
 Loaded from the ``policy.npz`` (or ``checkpoint.npz``) that :func:`domains.hooks.rl.dqn.train_dqn`
-writes (the core's checksummed, pickle-free archive). ``act(observation, rng)`` is the greedy
+writes (the core's checksummed, pickle-free archive). The network is built from the spec the
+manifest records (:class:`~domains.hooks.rl.dqn.NetworkSpec`: layer names and shapes); a file
+written before the spec was recorded is read by its state-dict names (``mlp.0``, ``mlp.2``...). ``act(observation, rng)`` is the greedy
 action ``argmax_a Q(observation, a)`` (ties to the lowest index); the generator is not read, so
 the policy is deterministic and one rollout per TAG labels it. The forward pass runs in numpy
 (float32, the same affine observation scaling and ReLU layers as the torch network), so labelling
@@ -21,7 +23,7 @@ import numpy as np
 from affordance.archive import read_archive
 from affordance.errors import DatasetError
 from domains.hooks.errors import InvalidConfigError
-from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError
+from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError, NetworkSpec
 
 __all__ = ["DQNPolicy"]
 
@@ -69,11 +71,15 @@ class DQNPolicy:
                 prefix = "online."
             except DatasetError:
                 raise DQNTrainingError(f"cannot load a DQN policy from {str(p)!r}: {err}") from err
-        layers: list[tuple[np.ndarray, np.ndarray]] = []
-        k = 0
-        while f"{prefix}mlp.{k}.weight" in arrays:
-            layers.append((arrays[f"{prefix}mlp.{k}.weight"], arrays[f"{prefix}mlp.{k}.bias"]))
-            k += 2  # Linear, ReLU, Linear, ...
+        network = manifest.get("network")
+        if network is not None:  # the recorded spec names every layer and its shape
+            layers = cls._spec_layers(p, NetworkSpec.from_json(network), arrays, prefix)
+        else:  # a file written before the spec was recorded: the layers by their state-dict names
+            layers = []
+            k = 0
+            while f"{prefix}mlp.{k}.weight" in arrays:
+                layers.append((arrays[f"{prefix}mlp.{k}.weight"], arrays[f"{prefix}mlp.{k}.bias"]))
+                k += 2  # Linear, ReLU, Linear, ...
         try:
             shift, scale = arrays[f"{prefix}shift"], arrays[f"{prefix}scale"]
         except KeyError:
@@ -88,6 +94,22 @@ class DQNPolicy:
         trained = manifest.get("dqn_config" if prefix == "q." else "config")
         return cls(layers, shift, scale, name=label, meta=meta,
                    training_config=trained if isinstance(trained, dict) else None)
+
+    @staticmethod
+    def _spec_layers(path: Path, spec: NetworkSpec, arrays: Mapping[str, np.ndarray],
+                     prefix: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        layers = []
+        for (w_name, b_name), (rows, cols) in zip(spec.layers, spec.shapes, strict=True):
+            try:
+                w, b = arrays[prefix + w_name], arrays[prefix + b_name]
+            except KeyError as err:
+                raise DQNTrainingError(f"{str(path)!r}: the network spec names {err.args[0]!r}, "
+                                       "which the file does not hold") from None
+            if w.shape != (rows, cols) or b.shape != (rows,):
+                raise DQNTrainingError(f"{str(path)!r}: layer {w_name} is {w.shape} with bias {b.shape}, "
+                                       f"the network spec says ({rows}, {cols})")
+            layers.append((w, b))
+        return layers
 
     def q_values(self, observations: Any) -> np.ndarray:
         """Q values (B, n_actions) of observations (B, obs_dim) or (obs_dim,) -> (n_actions,)."""

@@ -1,31 +1,42 @@
 """Double DQN (van Hasselt, Guez & Silver 2016) for any gymnasium env with a ``Discrete`` action
 space and a ``Box`` observation; the paper's manipulation policy (docs/reference.md, RL).
 
-Read top to bottom: the configuration, the Q network, the schedule, the target, the loop.
+Read top to bottom: the configuration and its presets, the Q network, the schedule, the target,
+the n-step returns, the learner (:class:`DoubleDQN`) and its callbacks, and :func:`train_dqn`, the
+function form every caller uses.
 
-**The target.** For a transition (s, a, r, s', terminated), with online parameters theta and
-target parameters theta^-,
+**The target.** For a stored transition (s, a, R, s', terminated, m), with online parameters
+theta and target parameters theta^-,
 
     a*  = argmax_a' Q(s', a'; theta)                       (the online network chooses)
-    y   = clip(r + gamma (1 - terminated) Q(s', a*; theta^-), [y_lo, y_hi])   (the target values)
+    y   = clip(R + gamma^m (1 - terminated) Q(s', a*; theta^-), [y_lo, y_hi])   (the target values)
     L   = Huber(Q(s, a; theta) - y)                        (delta = 1)
 
-A truncated episode (time limit) is not terminal: it bootstraps. The clip of the target to
-[-50, 50] is the paper's. (The authors' code used the min of two networks instead, and never
-decayed epsilon: docs/reference.md, "defects of the authors' code".)
+With ``n_step = 1`` (the default) R is the step's reward and m = 1: the one-step target. With
+``n_step = n`` a transition spans n steps, R = r_t + gamma r_{t+1} + ... + gamma^(n-1)
+r_{t+n-1} and s' is the state after them; near the end of an episode the return is cut at the
+end (m < n steps) and a termination there does not bootstrap, a time-limit truncation
+bootstraps from the final observation with gamma^m. The clip of the target to [-50, 50] is the
+paper's. (The authors' code used the min of two networks instead, and never decayed epsilon:
+docs/reference.md, "defects of the authors' code".)
 
 **The loop.** ``n_envs`` copies of the environment step together (gymnasium's
 ``SyncVectorEnv`` for one, ``AsyncVectorEnv`` worker processes for more, both in the
 same-step autoreset mode); every transition counts as one environment step t. Per round: the
-actions are chosen, then the n gradient updates of those n steps run (with worker processes
+actions are chosen, then the gradient updates of those n steps run (with worker processes
 they run while the workers step: the learner overlaps the environments), then the n new
 transitions are stored; so an update sees the transitions stored before its round. Action selection
 is epsilon-greedy with epsilon falling linearly from ``epsilon_start`` to ``epsilon_end`` over
-``epsilon_decay_steps``; before ``learning_starts`` actions are uniform. One gradient update per
-environment step once ``learning_starts`` transitions are stored; the target network is a hard
-copy of the online one every ``target_update_interval`` updates. Every ``eval_interval`` steps,
-``eval_episodes`` greedy episodes run on a separate evaluation environment, from the same reset
-seeds every time, and a row goes into ``curve.csv``.
+``epsilon_decay_steps``; before ``learning_starts`` actions are uniform. Once ``learning_starts``
+transitions are stored, environment step t runs ``floor(t u) - floor((t - 1) u)`` gradient
+updates with u = ``updates_per_step / train_frequency`` (exact fractions; the default one per
+step). Every ``target_update_interval`` updates the target network moves to
+``tau theta + (1 - tau) theta^-`` (``tau = 1``, the default: a hard copy). Every
+``eval_interval`` steps, ``eval_episodes`` greedy episodes run on a separate evaluation
+environment, from the same reset seeds every time, and a row goes into ``curve.csv``; when the
+run ends between two of them, one more evaluation of the final network closes the curve (so a
+short run has a curve too); it reads no training generator, and the checkpoint does not hold
+its row, so a continued run's curve is the longer run's.
 
 **Reproducibility.** Every random choice comes from ``config.seed``: the network initialisation
 (a ``torch.Generator``), exploration and minibatch indices (one ``numpy`` Generator), and episode
@@ -36,13 +47,14 @@ same configuration are bitwise identical (one torch thread by default).
 ``checkpoint.npz`` is written atomically in the core's checksummed, pickle-free archive:
 networks, Adam state, the replay buffer, the generator state, the learning curve so far, all
 the state its next rows read (the losses since the last evaluation, the recent training
-returns, the update, episode and per-copy return counters), and per environment copy the index
-of the running episode and the actions taken in it. A resumed run rebuilds the environments and
-*replays* each running episode (reset with its seed, then its actions), checks that the
-observation equals the recorded one, and continues: a run killed and resumed ends bitwise equal
-to an uninterrupted one (networks, optimiser, replay, and ``curve.csv`` byte for byte). Asking an existing folder for more steps
-continues it (the schedule does not depend on the total), which equals a longer run from the
-start.
+returns, the update, episode and per-copy return counters, the n-step transitions not yet
+stored), and per environment copy the index of the running episode and the actions taken in
+it. A resumed run rebuilds the environments and *replays* each running episode (reset with its
+seed, then its actions), checks that the observation equals the recorded one, and continues: a
+run killed and resumed ends bitwise equal to an uninterrupted one (networks, optimiser, replay,
+and ``curve.csv`` byte for byte). Asking an existing folder for more steps continues it (the
+schedule does not depend on the total), which equals a longer run from the start. The policy
+and the checkpoint record the network's shape (:class:`NetworkSpec`) in their manifests.
 """
 
 from __future__ import annotations
@@ -53,7 +65,8 @@ import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -69,16 +82,23 @@ from domains.hooks.rl.replay import ReplayBuffer
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "PAPER_HYPERPARAMETERS",
     "POLICY_FORMAT",
+    "PRESETS",
+    "Callback",
     "DQNConfig",
     "DQNTrainingError",
+    "DoubleDQN",
     "EpisodeSeeding",
+    "NStepBuffer",
+    "NetworkSpec",
     "ObservationScaling",
     "TrainProgress",
     "TrainResult",
     "double_q_targets",
     "linear_schedule",
     "make_q_network",
+    "soft_update",
     "train_dqn",
 ]
 
@@ -93,7 +113,9 @@ class DQNTrainingError(HookDomainError, RuntimeError):
 
 
 class DQNConfig(FrozenConfig):
-    """Double-DQN hyperparameters; the defaults are the paper's (docs/reference.md, RL)."""
+    """Double-DQN hyperparameters; the defaults are the paper's (docs/reference.md, RL), and
+    the options added for short sparse-reward episodes (``n_step``, ``updates_per_step``,
+    ``tau``) default to the paper's behaviour. Named sets: :meth:`from_preset`."""
 
     total_steps: int = Field(2_000_000, ge=1, description="environment steps (the paper: 2e6)")
     buffer_size: int = Field(1_000_000, ge=1, description="replay capacity (transitions)")
@@ -102,7 +124,7 @@ class DQNConfig(FrozenConfig):
     batch_size: int = Field(128, ge=1)
     gamma: float = Field(0.99, ge=0.0, le=1.0)
     target_clip: tuple[float, float] | None = Field((-50.0, 50.0), description="clip of the TD target")
-    target_update_interval: int = Field(1_000, ge=1, description="gradient updates between hard copies")
+    target_update_interval: int = Field(1_000, ge=1, description="gradient updates between target updates")
     epsilon_start: float = Field(1.0, ge=0.0, le=1.0)
     epsilon_end: float = Field(0.05, ge=0.0, le=1.0)
     epsilon_decay_steps: int = Field(50_000, ge=1)
@@ -116,6 +138,13 @@ class DQNConfig(FrozenConfig):
     n_envs: int = Field(1, ge=1, description="environment copies (worker processes when > 1)")
     seed: int = Field(0, ge=0)
     torch_threads: int = Field(1, ge=1)
+    n_step: int = Field(1, ge=1, description="steps per return before bootstrapping (cut at the episode's end)")
+    updates_per_step: float = Field(1.0, gt=0.0, le=64.0,
+                                    description="gradient updates per train_frequency environment steps "
+                                                "(0.25: one every 4 steps; 2: two per step)")
+    tau: float = Field(1.0, gt=0.0, le=1.0,
+                       description="target update theta- <- tau theta + (1 - tau) theta- every "
+                                   "target_update_interval updates (1: a hard copy)")
 
     @model_validator(mode="after")
     def _check(self) -> DQNConfig:
@@ -129,12 +158,42 @@ class DQNConfig(FrozenConfig):
         """Everything but ``total_steps``: what must match to continue a run."""
         return self.model_dump(mode="json", exclude={"total_steps"})
 
+    @property
+    def update_ratio(self) -> Fraction:
+        """Gradient updates per environment step, ``updates_per_step / train_frequency``, as an
+        exact fraction (``updates_per_step`` to the nearest fraction with a denominator <= 1000)."""
+        return Fraction(self.updates_per_step).limit_denominator(1000) / self.train_frequency
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: Any) -> DQNConfig:
+        """The configuration of preset ``name`` (:data:`PRESETS`), ``overrides`` applied on top."""
+        if name not in PRESETS:
+            raise InvalidConfigError(f"unknown DQN preset {name!r}; expected one of {', '.join(sorted(PRESETS))}")
+        return cls(**{**PRESETS[name], **overrides})
+
+
+PAPER_HYPERPARAMETERS: dict[str, Any] = {
+    "hidden_sizes": (256, 256, 256), "learning_rate": 1e-4, "batch_size": 128, "gamma": 0.99,
+    "buffer_size": 1_000_000, "learning_starts": 2_000, "target_update_interval": 1_000, "tau": 1.0,
+    "epsilon_start": 1.0, "epsilon_end": 0.05, "epsilon_decay_steps": 50_000, "target_clip": (-50.0, 50.0),
+    "n_step": 1, "updates_per_step": 1.0, "train_frequency": 1, "huber_delta": 1.0,
+}
+"""The paper's double-DQN hyperparameters (docs/reference.md, RL: 3 x 256 ReLU, Adam 1e-4, batch
+128, discount 0.99, replay 1e6, 2e3 warm-up steps, a hard target copy every 1e3, epsilon 1.0 ->
+0.05 over 5e4 steps, targets clipped to [-50, 50], one update per step, one-step targets)."""
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "paper": PAPER_HYPERPARAMETERS,
+}
+"""Named sets of :class:`DQNConfig` fields: ``default`` is the class's defaults (today the
+paper's; a measured study is to choose them, docs/hooks.md), ``paper`` pins the paper's values
+whatever the defaults become."""
+
 
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
     """``start + (end - start) * min(t / duration, 1)``: epsilon at environment step t."""
     return start + (end - start) * min(max(t, 0) / duration, 1.0)
-
-
 # -- the Q network ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ObservationScaling:
@@ -171,6 +230,9 @@ def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], sc
     from torch import nn
 
     class QNetwork(nn.Module):
+        shift: torch.Tensor  # buffers (register_buffer)
+        scale: torch.Tensor
+
         def __init__(self) -> None:
             super().__init__()
             self.register_buffer("shift", torch.as_tensor(scaling.shift, dtype=torch.float32))
@@ -189,6 +251,51 @@ def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], sc
     return QNetwork()
 
 
+@dataclass(frozen=True)
+class NetworkSpec:
+    """The Q network's shape as the policy and checkpoint manifests record it (``network``):
+    observation and action dimensions, hidden widths, activation, and the archive names of each
+    layer's weight and bias (``mlp.0``, ``mlp.2``, ...: Linear, ReLU, Linear, ...) and of the
+    observation scaling. A reader builds the network from it, not from the arrays' names."""
+
+    obs_dim: int
+    n_actions: int
+    hidden_sizes: tuple[int, ...]
+    activation: str = "relu"
+
+    @property
+    def layers(self) -> list[tuple[str, str]]:
+        """(weight, bias) state-dict names of the Linear layers, input first."""
+        return [(f"mlp.{2 * k}.weight", f"mlp.{2 * k}.bias") for k in range(len(self.hidden_sizes) + 1)]
+
+    @property
+    def shapes(self) -> list[tuple[int, int]]:
+        """(out, in) of each Linear layer, input first."""
+        widths = [self.obs_dim, *self.hidden_sizes, self.n_actions]
+        return [(widths[k + 1], widths[k]) for k in range(len(widths) - 1)]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": "mlp", "obs_dim": self.obs_dim, "n_actions": self.n_actions,
+                "hidden_sizes": list(self.hidden_sizes), "activation": self.activation,
+                "layers": [list(names) for names in self.layers], "scaling": ["shift", "scale"]}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> NetworkSpec:
+        """The spec of a manifest's ``network`` entry; an unknown kind or activation raises
+        :class:`DQNTrainingError`."""
+        try:
+            kind, activation = data.get("kind", "mlp"), str(data.get("activation", "relu"))
+            spec = cls(int(data["obs_dim"]), int(data["n_actions"]), tuple(int(h) for h in data["hidden_sizes"]),
+                       activation)
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise DQNTrainingError(f"the network spec {dict(data) if isinstance(data, Mapping) else data!r} "
+                                   f"is unreadable: {err}") from err
+        if kind != "mlp" or activation != "relu":
+            raise DQNTrainingError(f"network kind {kind!r} with activation {activation!r} is not supported "
+                                   "(expected an 'mlp' with 'relu')")
+        return spec
+
+
 def _init_network(net: Any, generator: Any) -> None:
     """Kaiming-uniform weights like ``nn.Linear``'s default, drawn from ``generator``."""
     import torch
@@ -204,8 +311,9 @@ def _init_network(net: Any, generator: Any) -> None:
 
 # -- the target ---------------------------------------------------------------------------------
 def double_q_targets(rewards: Any, terminated: Any, next_q_online: Any, next_q_target: Any,
-                     gamma: float, clip: tuple[float, float] | None) -> Any:
-    """The double-Q target (module docstring): (B,) from (B,), (B,), (B, A), (B, A) tensors."""
+                     gamma: Any, clip: tuple[float, float] | None) -> Any:
+    """The double-Q target (module docstring): (B,) from (B,), (B,), (B, A), (B, A) tensors;
+    ``gamma`` is the discount (a float) or each row's gamma^m (a (B,) tensor, n-step returns)."""
     import torch
 
     best = next_q_online.argmax(dim=1, keepdim=True)  # (B, 1): the online network chooses
@@ -216,17 +324,74 @@ def double_q_targets(rewards: Any, terminated: Any, next_q_online: Any, next_q_t
     return y
 
 
+
+
+def soft_update(target: Any, online: Any, tau: float) -> None:
+    """``theta^- <- tau theta + (1 - tau) theta^-`` for every parameter (in place; ``tau = 1``:
+    a copy). Buffers (the observation scaling) are the same in both networks and stay."""
+    import torch
+
+    with torch.no_grad():
+        for t, o in zip(target.parameters(), online.parameters(), strict=True):
+            t.mul_(1.0 - tau).add_(o, alpha=tau)
+
+
+# -- n-step returns -----------------------------------------------------------------------------
+@dataclass
+class NStepBuffer:
+    """The last steps of each environment copy's running episode that do not yet make an
+    n-step transition (module docstring): ``push`` returns the transitions complete after a
+    step, ``(obs, action, R, next_obs, terminated, m)`` with ``R`` the discounted reward sum
+    of its m <= n steps; an episode's end flushes every pending step."""
+
+    n: int
+    gamma: float
+    pending: dict[int, list[tuple[np.ndarray, int, float]]] = field(default_factory=dict)
+
+    def push(self, env: int, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray,
+             terminated: bool, done: bool) -> list[tuple[np.ndarray, int, float, np.ndarray, bool, int]]:
+        steps = self.pending.setdefault(env, [])
+        steps.append((obs, int(action), float(reward)))
+        out = []
+        if done:
+            for j in range(len(steps)):
+                out.append(self._transition(steps[j:], next_obs, terminated))
+            steps.clear()
+        elif len(steps) == self.n:
+            out.append(self._transition(steps, next_obs, False))
+            steps.pop(0)
+        return out
+
+    def _transition(self, steps: Sequence[tuple[np.ndarray, int, float]], next_obs: np.ndarray,
+                    terminated: bool) -> tuple[np.ndarray, int, float, np.ndarray, bool, int]:
+        ret, discount = 0.0, 1.0
+        for _, _, r in steps:
+            ret += discount * r
+            discount *= self.gamma
+        return steps[0][0], steps[0][1], ret, next_obs, terminated, len(steps)
+
+    def state_arrays(self, obs_dim: int) -> dict[str, np.ndarray]:
+        rows = [(e, o, a, r) for e in sorted(self.pending) for o, a, r in self.pending[e]]
+        return {"env": np.array([e for e, *_ in rows], np.int64),
+                "obs": np.array([o for _, o, _, _ in rows], np.float32).reshape(len(rows), obs_dim),
+                "actions": np.array([a for *_, a, _ in rows], np.int64),
+                "rewards": np.array([r for *_, r in rows], np.float64)}
+
+    def load_state_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        self.pending = {}
+        for e, o, a, r in zip(arrays["env"], arrays["obs"], arrays["actions"], arrays["rewards"], strict=True):
+            self.pending.setdefault(int(e), []).append((np.array(o, np.float32), int(a), float(r)))
 # -- environments -------------------------------------------------------------------------------
 def episode_seed(seed: int, env_index: int, episode: int) -> int:
     """Reset seed of episode ``episode`` of environment copy ``env_index``."""
     return int(np.random.SeedSequence([seed, _SEED_EPISODE, env_index, episode]).generate_state(1)[0])
 
 
-class EpisodeSeeding(gymnasium.Wrapper):  # type: ignore[type-arg]
+class EpisodeSeeding(gymnasium.Wrapper):
     """Resets episode k with :func:`episode_seed` (seed, index, k) and records the actions of the
     running episode, so the episode can be replayed exactly (:meth:`replay`) after a restart."""
 
-    def __init__(self, env: gymnasium.Env, seed: int, index: int) -> None:  # type: ignore[type-arg]
+    def __init__(self, env: gymnasium.Env, seed: int, index: int) -> None:
         super().__init__(env)
         self._seed, self._index = int(seed), int(index)
         self.episode = -1
@@ -258,10 +423,10 @@ class EpisodeSeeding(gymnasium.Wrapper):  # type: ignore[type-arg]
         return np.asarray(obs)
 
 
-EnvFactory = Callable[[], gymnasium.Env]  # type: ignore[type-arg]
+EnvFactory = Callable[[], gymnasium.Env]
 
 
-def _seeded(factory: EnvFactory, seed: int, index: int) -> gymnasium.Env:  # type: ignore[type-arg]
+def _seeded(factory: EnvFactory, seed: int, index: int) -> gymnasium.Env:
     return EpisodeSeeding(factory(), seed, index)
 
 
@@ -290,7 +455,7 @@ EpisodeMetrics = Callable[[Sequence[Mapping[str, Any]]], Mapping[str, float]]
 """Per-episode extra metrics from the infos of its steps (e.g. success, drop)."""
 
 
-def greedy_episodes(env: gymnasium.Env, act: Callable[[np.ndarray], int], episodes: int, seed: int,  # type: ignore[type-arg]
+def greedy_episodes(env: gymnasium.Env, act: Callable[[np.ndarray], int], episodes: int, seed: int,
                     metrics: EpisodeMetrics | None = None) -> dict[str, float]:
     """Run ``episodes`` greedy episodes (episode k reset with ``SeedSequence([seed, k])``) and
     return the mean return, mean length and the mean of each extra metric."""
@@ -343,15 +508,18 @@ def _load_optimizer(opt: Any, meta: Mapping[str, Any], arrays: Mapping[str, np.n
     opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
+
+
 def save_policy(path: Path, net: Any, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int],
                 meta: Mapping[str, Any], config: DQNConfig | None = None) -> Path:
-    """The greedy policy alone (network + scaling): what :class:`DQNPolicy` loads; ``config``
-    (the training run's, recorded as ``dqn_config``) lets a reader check which run made it."""
+    """The greedy policy alone (network + scaling): what :class:`DQNPolicy` loads; the manifest
+    records the network (:class:`NetworkSpec`, ``network``) and ``config`` (the training run's,
+    recorded as ``dqn_config``), which lets a reader check which run made it."""
+    spec = NetworkSpec(int(obs_dim), int(n_actions), tuple(int(h) for h in hidden_sizes))
     manifest = {"format": POLICY_FORMAT, "format_version": _VERSION, "obs_dim": obs_dim,
-                "n_actions": n_actions, "hidden_sizes": list(hidden_sizes), "meta": dict(meta),
-                **({"dqn_config": config.model_dump(mode="json")} if config is not None else {})}
+                "n_actions": n_actions, "hidden_sizes": list(hidden_sizes), "network": spec.to_json(),
+                "meta": dict(meta), **({"dqn_config": config.model_dump(mode="json")} if config is not None else {})}
     return write_archive(path, manifest, _tensors_to_arrays("q", net.state_dict()))
-
 
 @dataclass
 class TrainResult:
@@ -403,7 +571,362 @@ def _curve_csv(rows: list[dict[str, float | None]]) -> str:
     return buf.getvalue()
 
 
-# -- the loop -----------------------------------------------------------------------------------
+
+
+# -- the learner --------------------------------------------------------------------------------
+class Callback:
+    """What :meth:`DoubleDQN.learn` tells as it trains; every method is a no-op here (subclass
+    and override the ones you need). A callback observes: nothing it is told changes the
+    training, and the rows and results it receives are the learner's (do not modify them)."""
+
+    def on_progress(self, progress: TrainProgress) -> None:
+        """About once a second and at the end of the loop."""
+
+    def on_evaluation(self, row: Mapping[str, float | None]) -> None:
+        """After each greedy evaluation (the scheduled ones and the final one), with its row."""
+
+    def on_curve(self, rows: Sequence[Mapping[str, float | None]], path: Path) -> None:
+        """After ``curve.csv`` (``path``) and ``curve.png`` were rewritten with ``rows``."""
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        """After ``checkpoint.npz`` (``path``) was written at environment step ``step``."""
+
+    def on_training_end(self, result: TrainResult) -> None:
+        """Once the policy is saved and the final evaluation is in the curve."""
+
+
+class _Calls(Callback):
+    """:func:`train_dqn`'s ``report`` and ``on_checkpoint`` functions as a callback."""
+
+    def __init__(self, report: Callable[[TrainProgress], None] | None,
+                 on_checkpoint: Callable[[int], None] | None) -> None:
+        self._report, self._checkpoint = report, on_checkpoint
+
+    def on_progress(self, progress: TrainProgress) -> None:
+        if self._report is not None:
+            self._report(progress)
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        if self._checkpoint is not None:
+            self._checkpoint(step)
+
+
+class DoubleDQN:
+    """Double DQN on copies of ``env_fn()``, training into the folder ``out`` (module docstring).
+
+    >>> learner = DoubleDQN(DQNConfig.from_preset("paper", total_steps=20_000), make_env, "runs/x")  # doctest: +SKIP
+    >>> result = learner.learn(callbacks=[MyCallback()])  # doctest: +SKIP
+
+    ``env_fn`` must be picklable when ``config.n_envs > 1`` (a module-level function or a
+    ``functools.partial`` of one); ``eval_env_fn`` makes the evaluation environment (default
+    ``env_fn``); ``episode_metrics`` turns an evaluation episode's infos into extra curve
+    columns (success, drop...); ``scaling`` defaults to :meth:`ObservationScaling.from_box`;
+    ``meta`` (JSON) is stored with the checkpoint and the policy (task, action space...).
+    :meth:`learn` writes ``config.json``, ``checkpoint.npz``, ``policy.npz``, ``curve.csv`` and
+    ``curve.png``, and resumes from ``checkpoint.npz`` when ``out`` holds one of this
+    configuration. After :meth:`learn`, :meth:`policy` is the greedy policy.
+    """
+
+    def __init__(self, config: DQNConfig, env_fn: EnvFactory, out: str | Path, *,
+                 eval_env_fn: EnvFactory | None = None, episode_metrics: EpisodeMetrics | None = None,
+                 scaling: ObservationScaling | None = None, meta: Mapping[str, Any] | None = None) -> None:
+        if not isinstance(config, DQNConfig):
+            raise InvalidConfigError(f"DoubleDQN needs a DQNConfig, got {type(config).__name__}")
+        self.config = config
+        self.env_fn = env_fn
+        self.eval_env_fn = eval_env_fn
+        self.episode_metrics = episode_metrics
+        self.scaling = scaling
+        self.meta = dict(meta or {})
+        self.out = Path(out)
+        self.spec: NetworkSpec | None = None
+        self.online: Any = None
+        self.target: Any = None
+
+    # -- state ----------------------------------------------------------------------------------
+    def _build(self, obs_dim: int, n_actions: int, space: gymnasium.spaces.Box | None = None) -> None:
+        """Networks, optimiser, generator, replay and counters of a fresh run (scaling: the
+        given one, else from ``space``'s bounds, else the identity)."""
+        import torch
+
+        c = self.config
+        self.spec = NetworkSpec(obs_dim, n_actions, tuple(c.hidden_sizes))
+        if self.scaling is None:
+            self.scaling = (ObservationScaling.from_box(space) if space is not None
+                            else ObservationScaling.identity(obs_dim))
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([c.seed, _SEED_INIT]).generate_state(1)[0]))
+        self.online = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling)
+        _init_network(self.online, gen)
+        self.target = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling)
+        self.target.load_state_dict(self.online.state_dict())
+        self.opt = torch.optim.Adam(self.online.parameters(), lr=c.learning_rate)
+        self.rng = np.random.default_rng(np.random.SeedSequence([c.seed, _SEED_RNG]))
+        self.buffer = ReplayBuffer(c.buffer_size, obs_dim, multi_step=c.n_step > 1)
+        self.nstep = NStepBuffer(c.n_step, c.gamma) if c.n_step > 1 else None
+        self.step, self.n_updates, self.episodes = 0, 0, 0
+        self.curve: list[dict[str, float | None]] = []
+        self.recent_returns: list[float] = []
+        self.losses: list[float] = []
+        self.ep_return = np.zeros(c.n_envs)
+
+    def _restore(self, envs: Any, ckpt_path: Path) -> np.ndarray:
+        """Load ``ckpt_path`` into the built state, replay the running episodes; their observations."""
+        manifest, arrays = _read_checkpoint(ckpt_path, self.config)
+        self.online.load_state_dict(_arrays_to_tensors("online", arrays))
+        self.target.load_state_dict(_arrays_to_tensors("target", arrays))
+        _load_optimizer(self.opt, manifest["optimizer"], arrays)
+        self.buffer = ReplayBuffer.from_state_arrays(self.config.buffer_size, {
+            k[len("replay."):]: v for k, v in arrays.items() if k.startswith("replay.")})
+        if self.nstep is not None:
+            self.nstep.load_state_arrays({k[len("nstep."):]: v for k, v in arrays.items() if k.startswith("nstep.")})
+        self.rng.bit_generator.state = manifest["rng"]
+        self.step, self.n_updates, self.episodes = manifest["step"], manifest["updates"], manifest["episodes"]
+        self.curve = manifest["curve"]
+        self.recent_returns = [float(r) for r in manifest["recent_returns"]]
+        # the losses since the last evaluation (older checkpoints lack them: their next
+        # curve row averages the losses after the resume only)
+        self.losses = [float(v) for v in arrays.get("losses", ())]
+        self.ep_return = np.asarray(manifest["episode_return"], np.float64)
+        positions = {i: (int(e), [int(a) for a in acts]) for i, (e, acts) in enumerate(manifest["positions"])}
+        obs = np.stack(envs.call("replay", positions)).astype(np.float32)
+        if not np.array_equal(obs, arrays["obs"]):
+            raise DQNTrainingError(
+                f"{ckpt_path}: the replayed observations differ from the recorded ones; the "
+                "environment is not deterministic given its reset seed (cannot resume exactly)")
+        return obs
+
+    def _save_checkpoint(self, envs: Any, obs: np.ndarray, path: Path) -> None:
+        assert self.spec is not None
+        opt_meta, opt_arrays = _optimizer_arrays(self.opt)
+        positions = envs.call("position")
+        manifest = {"format": CHECKPOINT_FORMAT, "format_version": _VERSION,
+                    "config": self.config.model_dump(mode="json"), "meta": self.meta, "step": self.step,
+                    "updates": self.n_updates, "episodes": self.episodes, "rng": self.rng.bit_generator.state,
+                    "curve": self.curve, "recent_returns": self.recent_returns[-100:],
+                    "episode_return": self.ep_return.tolist(), "optimizer": opt_meta,
+                    "positions": [[int(e), list(a)] for e, a in positions],
+                    "obs_dim": self.spec.obs_dim, "n_actions": self.spec.n_actions, "network": self.spec.to_json()}
+        arrays = {**_tensors_to_arrays("online", self.online.state_dict()),
+                  **_tensors_to_arrays("target", self.target.state_dict()), **opt_arrays,
+                  **{f"replay.{k}": v for k, v in self.buffer.state_arrays().items()}, "obs": obs,
+                  "losses": np.asarray(self.losses, np.float64),
+                  **({f"nstep.{k}": v for k, v in self.nstep.state_arrays(self.spec.obs_dim).items()}
+                     if self.nstep is not None else {})}
+        write_archive(path, manifest, arrays)
+
+    # -- one gradient update --------------------------------------------------------------------
+    def _update(self) -> None:
+        """One double-DQN gradient update on a minibatch of the replay (module docstring)."""
+        import torch
+
+        c = self.config
+        b = self.buffer.sample(c.batch_size, self.rng)
+        o, nx = torch.as_tensor(b.obs), torch.as_tensor(b.next_obs)
+        r, d = torch.as_tensor(b.rewards), torch.as_tensor(b.terminated)
+        gamma: Any = c.gamma if b.steps is None else torch.as_tensor(np.power(c.gamma, b.steps).astype(np.float32))
+        with torch.no_grad():
+            y = double_q_targets(r, d, self.online(nx), self.target(nx), gamma, c.target_clip)
+        q = self.online(o).gather(1, torch.as_tensor(b.actions)[:, None]).squeeze(1)
+        loss = torch.nn.functional.huber_loss(q, y, delta=c.huber_delta)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.losses.append(float(loss.detach()))
+        self.n_updates += 1
+        if self.n_updates % c.target_update_interval == 0:
+            if c.tau == 1.0:
+                self.target.load_state_dict(self.online.state_dict())
+            else:
+                soft_update(self.target, self.online, c.tau)
+
+    def updates_at(self, step: int) -> int:
+        """Gradient updates environment step ``step`` runs once learning has started:
+        ``floor(step u) - floor((step - 1) u)``, u = :attr:`DQNConfig.update_ratio`."""
+        u = self.config.update_ratio
+        return (step * u.numerator) // u.denominator - ((step - 1) * u.numerator) // u.denominator
+
+    def _store(self, i: int, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray,
+               terminated: bool, done: bool) -> None:
+        if self.nstep is None:
+            self.buffer.add(obs, action, reward, next_obs, terminated)
+            return
+        for o, a, ret, nx, term, m in self.nstep.push(i, obs, action, reward, next_obs, terminated, done):
+            self.buffer.add(o, a, ret, nx, term, m)
+
+    # -- evaluation -----------------------------------------------------------------------------
+    def _greedy(self, o: np.ndarray) -> int:
+        import torch
+
+        with torch.no_grad():
+            return int(self.online(torch.as_tensor(o, dtype=torch.float32)[None]).argmax(dim=1)[0])
+
+    def _evaluation_row(self, eval_env: Any) -> dict[str, float | None]:
+        """A curve row of the network now (greedy episodes from the fixed evaluation seeds; no
+        training generator is read)."""
+        c = self.config
+        self.online.eval()
+        row: dict[str, float | None] = {"step": float(self.step), **greedy_episodes(
+            eval_env, self._greedy, c.eval_episodes, c.eval_seed, self.episode_metrics)}
+        self.online.train()
+        row["epsilon"] = linear_schedule(c.epsilon_start, c.epsilon_end, c.epsilon_decay_steps, self.step)
+        row["train_return_recent"] = float(np.mean(self.recent_returns[-100:])) if self.recent_returns else None
+        row["loss_recent"] = float(np.mean(self.losses)) if self.losses else None
+        row["episodes"] = float(self.episodes)
+        return row
+
+    def _write_curve(self, rows: list[dict[str, float | None]], callbacks: Sequence[Callback]) -> None:
+        from affordance.atomic import write_text_atomic
+        from domains.hooks.rl.learning_curve import plot_curve
+
+        path = self.out / "curve.csv"
+        write_text_atomic(path, _curve_csv(rows))
+        plot_curve(rows, self.out / "curve.png", title=str(self.meta.get("title", "double DQN")))  # type: ignore[arg-type]
+        for cb in callbacks:
+            cb.on_curve(rows, path)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def learn(self, total_steps: int | None = None, callbacks: Sequence[Callback] = (),
+              progress: bool = True) -> TrainResult:
+        """Train to ``total_steps`` environment steps (default ``config.total_steps``; another
+        value replaces the config's total), resuming from ``out/checkpoint.npz`` when there is
+        one of this configuration, and end with a greedy evaluation (module docstring)."""
+        import torch
+        from tqdm.auto import tqdm
+
+        from affordance.atomic import write_text_atomic as write_text
+
+        if total_steps is not None and total_steps != self.config.total_steps:
+            self.config = DQNConfig(**{**self.config.model_dump(), "total_steps": total_steps})
+        config, out, meta = self.config, self.out, self.meta
+        callbacks = list(callbacks)
+        t_start = time.perf_counter()
+        ckpt_path = out / "checkpoint.npz"
+        old_threads = torch.get_num_threads()
+        torch.set_num_threads(config.torch_threads)
+        envs = _make_vector(self.env_fn, config)
+        eval_env = (self.eval_env_fn or self.env_fn)()
+        try:
+            self._build(*_check_spaces(envs), envs.single_observation_space)
+            if ckpt_path.exists():
+                obs = self._restore(envs, ckpt_path)
+            else:
+                out.mkdir(parents=True, exist_ok=True)
+                obs, _ = envs.reset()
+                obs = np.asarray(obs, np.float32)
+            resumed_from = self.step
+            write_text(out / "config.json", json.dumps({"dqn": config.model_dump(mode="json"), "meta": meta},
+                                                       indent=2, sort_keys=True) + "\n")
+            n_actions = self.spec.n_actions if self.spec is not None else 0
+
+            def evaluate() -> None:
+                row = self._evaluation_row(eval_env)
+                self.losses.clear()
+                self.curve.append(row)
+                for cb in callbacks:
+                    cb.on_evaluation(row)
+                self._write_curve(self.curve, callbacks)
+
+            overlap = hasattr(envs, "step_async")  # AsyncVectorEnv: workers step while we learn
+            timing = {"learner": 0.0, "env_wait": 0.0}
+            desc = f"train {meta['policy_name']}" if "policy_name" in meta else "train"
+            bar = tqdm(total=config.total_steps, initial=self.step, unit="step", desc=desc, disable=not progress,
+                       dynamic_ncols=True)
+            n = config.n_envs
+            t_loop, step_loop, next_report = time.monotonic(), self.step, 0.0
+            telling = progress or bool(callbacks)
+
+            def tell() -> None:
+                last = self.curve[-1] if self.curve else {}
+                now = time.monotonic()
+                info = TrainProgress(self.step, config.total_steps,
+                                     (self.step - step_loop) / max(now - t_loop, 1e-9),
+                                     linear_schedule(config.epsilon_start, config.epsilon_end,
+                                                     config.epsilon_decay_steps, self.step),
+                                     last.get("success"), last.get("return"))
+                bar.set_postfix_str(info.text(steps=False), refresh=False)
+                for cb in callbacks:
+                    cb.on_progress(info)
+
+            while self.step < config.total_steps:
+                # -- act: epsilon-greedy (uniform during warm-up)
+                eps = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, self.step)
+                explore = self.rng.random(n) < (1.0 if self.step < config.learning_starts else eps)
+                random_actions = self.rng.integers(0, n_actions, size=n)
+                with torch.no_grad():
+                    greedy_actions = self.online(torch.as_tensor(obs)).argmax(dim=1).numpy()
+                actions = np.where(explore, random_actions, greedy_actions)
+                # -- the environments step in their workers while the learner updates (overlap);
+                #    the updates of these n steps see the transitions stored before them
+                if overlap:
+                    envs.step_async(actions)
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    self.step += 1
+                    if self.step > config.learning_starts and len(self.buffer):
+                        for _ in range(self.updates_at(self.step)):
+                            self._update()
+                    if self.step % config.eval_interval == 0:
+                        evaluate()
+                t1 = time.perf_counter()
+                next_obs, rewards, terminated, truncated, infos = envs.step_wait() if overlap else envs.step(actions)
+                timing["learner"] += t1 - t0
+                timing["env_wait"] += time.perf_counter() - t1
+                next_obs = np.asarray(next_obs, np.float32)
+                # -- store: the true next observation of a finished episode is in final_obs
+                for i in range(n):
+                    done = bool(terminated[i] or truncated[i])
+                    real_next = np.asarray(infos["final_obs"][i], np.float32) if done else next_obs[i]
+                    self._store(i, obs[i], int(actions[i]), float(rewards[i]), real_next, bool(terminated[i]), done)
+                    self.ep_return[i] += float(rewards[i])
+                    if done:
+                        self.recent_returns = [*self.recent_returns[-99:], float(self.ep_return[i])]
+                        self.ep_return[i] = 0.0
+                        self.episodes += 1
+                obs = next_obs
+                bar.update(n)
+                if self.step % config.checkpoint_interval < n or self.step >= config.total_steps:
+                    self._save_checkpoint(envs, obs, ckpt_path)
+                    for cb in callbacks:
+                        cb.on_checkpoint(self.step, ckpt_path)
+                if telling and time.monotonic() >= next_report:
+                    tell()
+                    next_report = time.monotonic() + 1.0
+            if telling:
+                tell()
+            bar.close()
+            assert self.spec is not None
+            save_policy(out / "policy.npz", self.online, self.spec.obs_dim, self.spec.n_actions, config.hidden_sizes,
+                        {**meta, "steps": self.step, "seed": config.seed}, config)
+            rows = list(self.curve)
+            if not rows or rows[-1]["step"] != float(self.step):
+                # the final evaluation: its row is in curve.csv and the result, not in the
+                # checkpoint (a continued run evaluates on its own schedule)
+                final = self._evaluation_row(eval_env)
+                rows.append(final)
+                for cb in callbacks:
+                    cb.on_evaluation(final)
+                self._write_curve(rows, callbacks)
+            result = TrainResult(out, self.step, rows, time.perf_counter() - t_start, resumed_from, timing)
+            for cb in callbacks:
+                cb.on_training_end(result)
+            return result
+        finally:
+            envs.close()
+            eval_env.close()
+            torch.set_num_threads(old_threads)
+
+    def policy(self, name: str | None = None) -> Any:
+        """The greedy :class:`~domains.hooks.rl.agent.DQNPolicy` of the online network now."""
+        from domains.hooks.rl.agent import DQNPolicy
+
+        if self.online is None or self.spec is None:
+            raise DQNTrainingError("DoubleDQN.policy(): nothing learned yet (call learn() first)")
+        state = {k: v.detach().cpu().numpy() for k, v in self.online.state_dict().items()}
+        layers = [(state[w], state[b]) for w, b in self.spec.layers]
+        return DQNPolicy(layers, state["shift"], state["scale"], name=name or str(self.meta.get("policy_name", "DQN")),
+                         meta=self.meta, training_config=self.config.model_dump(mode="json"))
+
+
 def train_dqn(
     make_env: EnvFactory,
     config: DQNConfig,
@@ -416,195 +939,19 @@ def train_dqn(
     progress: bool = True,
     on_checkpoint: Callable[[int], None] | None = None,
     report: Callable[[TrainProgress], None] | None = None,
+    callbacks: Sequence[Callback] = (),
 ) -> TrainResult:
-    """Train double DQN on ``make_env()`` copies into folder ``out`` (module docstring).
+    """Train double DQN on ``make_env()`` copies into folder ``out``: :class:`DoubleDQN` ``(config,
+    make_env, out, ...).learn()`` (see there for the arguments and the files written).
 
-    ``make_env`` must be picklable when ``config.n_envs > 1`` (a module-level function or a
-    ``functools.partial`` of one). ``scaling`` defaults to :meth:`ObservationScaling.from_box`.
-    ``meta`` (JSON) is stored with the checkpoint and the policy (task, action space...).
-    Writes ``config.json``, ``checkpoint.npz``, ``policy.npz``, ``curve.csv``, ``curve.png``.
     ``report`` hears a :class:`TrainProgress` about once a second and at the end (the bar of
-    ``progress`` shows the same); it changes nothing in the training.
+    ``progress`` shows the same), ``on_checkpoint`` the step of each checkpoint written; like
+    ``callbacks`` (:class:`Callback`), they change nothing in the training.
     """
-    import torch
-    from tqdm.auto import tqdm
-
-    from affordance.atomic import write_text_atomic as write_text
-    from domains.hooks.rl.learning_curve import plot_curve
-
-    out = Path(out)
-    t_start = time.perf_counter()
-    ckpt_path = out / "checkpoint.npz"
-    meta = dict(meta or {})
-    old_threads = torch.get_num_threads()
-    torch.set_num_threads(config.torch_threads)
-    envs = _make_vector(make_env, config)
-    eval_env = (make_eval_env or make_env)()
-    try:
-        obs_dim, n_actions = _check_spaces(envs)
-        if scaling is None:
-            scaling = ObservationScaling.from_box(envs.single_observation_space)
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([config.seed, _SEED_INIT]).generate_state(1)[0]))
-        online = make_q_network(obs_dim, n_actions, config.hidden_sizes, scaling)
-        _init_network(online, gen)
-        target = make_q_network(obs_dim, n_actions, config.hidden_sizes, scaling)
-        target.load_state_dict(online.state_dict())
-        opt = torch.optim.Adam(online.parameters(), lr=config.learning_rate)
-        rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SEED_RNG]))
-        buffer = ReplayBuffer(config.buffer_size, obs_dim)
-        step, n_updates, episodes = 0, 0, 0
-        curve: list[dict[str, float | None]] = []
-        recent_returns: list[float] = []
-        losses: list[float] = []
-        ep_return = np.zeros(config.n_envs)
-
-        if ckpt_path.exists():
-            manifest, arrays = _read_checkpoint(ckpt_path, config)
-            online.load_state_dict(_arrays_to_tensors("online", arrays))
-            target.load_state_dict(_arrays_to_tensors("target", arrays))
-            _load_optimizer(opt, manifest["optimizer"], arrays)
-            buffer = ReplayBuffer.from_state_arrays(config.buffer_size, {
-                k[len("replay."):]: v for k, v in arrays.items() if k.startswith("replay.")})
-            rng.bit_generator.state = manifest["rng"]
-            step, n_updates, episodes = manifest["step"], manifest["updates"], manifest["episodes"]
-            curve = manifest["curve"]
-            recent_returns = [float(r) for r in manifest["recent_returns"]]
-            # the losses since the last evaluation (older checkpoints lack them: their next
-            # curve row averages the losses after the resume only)
-            losses = [float(v) for v in arrays.get("losses", ())]
-            ep_return = np.asarray(manifest["episode_return"], np.float64)
-            positions = {i: (int(e), [int(a) for a in acts]) for i, (e, acts) in enumerate(manifest["positions"])}
-            obs = np.stack(envs.call("replay", positions)).astype(np.float32)
-            if not np.array_equal(obs, arrays["obs"]):
-                raise DQNTrainingError(
-                    f"{ckpt_path}: the replayed observations differ from the recorded ones; the "
-                    "environment is not deterministic given its reset seed (cannot resume exactly)")
-        else:
-            out.mkdir(parents=True, exist_ok=True)
-            obs, _ = envs.reset()
-            obs = np.asarray(obs, np.float32)
-        resumed_from = step
-        write_text(out / "config.json", json.dumps({"dqn": config.model_dump(mode="json"), "meta": meta},
-                                                   indent=2, sort_keys=True) + "\n")
-
-        def save_checkpoint() -> None:
-            opt_meta, opt_arrays = _optimizer_arrays(opt)
-            positions = envs.call("position")
-            manifest = {"format": CHECKPOINT_FORMAT, "format_version": _VERSION,
-                        "config": config.model_dump(mode="json"), "meta": meta, "step": step,
-                        "updates": n_updates, "episodes": episodes, "rng": rng.bit_generator.state,
-                        "curve": curve, "recent_returns": recent_returns[-100:],
-                        "episode_return": ep_return.tolist(), "optimizer": opt_meta,
-                        "positions": [[int(e), list(a)] for e, a in positions],
-                        "obs_dim": obs_dim, "n_actions": n_actions}
-            arrays = {**_tensors_to_arrays("online", online.state_dict()),
-                      **_tensors_to_arrays("target", target.state_dict()), **opt_arrays,
-                      **{f"replay.{k}": v for k, v in buffer.state_arrays().items()}, "obs": obs,
-                      "losses": np.asarray(losses, np.float64)}
-            write_archive(ckpt_path, manifest, arrays)
-            if on_checkpoint is not None:
-                on_checkpoint(step)
-
-        def greedy(o: np.ndarray) -> int:
-            with torch.no_grad():
-                return int(online(torch.as_tensor(o, dtype=torch.float32)[None]).argmax(dim=1)[0])
-
-        def evaluate() -> None:
-            online.eval()
-            row = {"step": float(step), **greedy_episodes(eval_env, greedy, config.eval_episodes,
-                                                           config.eval_seed, episode_metrics)}
-            online.train()
-            row["epsilon"] = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, step)
-            row["train_return_recent"] = float(np.mean(recent_returns[-100:])) if recent_returns else None
-            row["loss_recent"] = float(np.mean(losses)) if losses else None
-            row["episodes"] = float(episodes)
-            losses.clear()
-            curve.append(row)
-            write_text(out / "curve.csv", _curve_csv(curve))
-            plot_curve(curve, out / "curve.png", title=str(meta.get("title", "double DQN")))
-
-        overlap = hasattr(envs, "step_async")  # AsyncVectorEnv: workers step while we learn
-        timing = {"learner": 0.0, "env_wait": 0.0}
-        desc = f"train {meta['policy_name']}" if "policy_name" in meta else "train"
-        bar = tqdm(total=config.total_steps, initial=step, unit="step", desc=desc, disable=not progress,
-                   dynamic_ncols=True)
-        n = config.n_envs
-        t_loop, step_loop, next_report = time.monotonic(), step, 0.0
-
-        def tell() -> None:
-            last = curve[-1] if curve else {}
-            now = time.monotonic()
-            info = TrainProgress(step, config.total_steps, (step - step_loop) / max(now - t_loop, 1e-9),
-                                 linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps,
-                                                 step), last.get("success"), last.get("return"))
-            bar.set_postfix_str(info.text(steps=False), refresh=False)
-            if report is not None:
-                report(info)
-
-        while step < config.total_steps:
-            # -- act: epsilon-greedy (uniform during warm-up)
-            eps = linear_schedule(config.epsilon_start, config.epsilon_end, config.epsilon_decay_steps, step)
-            explore = rng.random(n) < (1.0 if step < config.learning_starts else eps)
-            random_actions = rng.integers(0, n_actions, size=n)
-            with torch.no_grad():
-                greedy_actions = online(torch.as_tensor(obs)).argmax(dim=1).numpy()
-            actions = np.where(explore, random_actions, greedy_actions)
-            # -- the environments step in their workers while the learner updates (overlap);
-            #    the updates of these n steps see the transitions stored before them
-            if overlap:
-                envs.step_async(actions)
-            t0 = time.perf_counter()
-            for _ in range(n):
-                step += 1
-                if step > config.learning_starts and step % config.train_frequency == 0 and len(buffer):
-                    b = buffer.sample(config.batch_size, rng)
-                    o, nx = torch.as_tensor(b.obs), torch.as_tensor(b.next_obs)
-                    r, d = torch.as_tensor(b.rewards), torch.as_tensor(b.terminated)
-                    with torch.no_grad():
-                        y = double_q_targets(r, d, online(nx), target(nx), config.gamma, config.target_clip)
-                    q = online(o).gather(1, torch.as_tensor(b.actions)[:, None]).squeeze(1)
-                    loss = torch.nn.functional.huber_loss(q, y, delta=config.huber_delta)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    losses.append(float(loss.detach()))
-                    n_updates += 1
-                    if n_updates % config.target_update_interval == 0:
-                        target.load_state_dict(online.state_dict())
-                if step % config.eval_interval == 0:
-                    evaluate()
-            t1 = time.perf_counter()
-            next_obs, rewards, terminated, truncated, infos = envs.step_wait() if overlap else envs.step(actions)
-            timing["learner"] += t1 - t0
-            timing["env_wait"] += time.perf_counter() - t1
-            next_obs = np.asarray(next_obs, np.float32)
-            # -- store: the true next observation of a finished episode is in final_obs
-            for i in range(n):
-                done = bool(terminated[i] or truncated[i])
-                real_next = np.asarray(infos["final_obs"][i], np.float32) if done else next_obs[i]
-                buffer.add(obs[i], int(actions[i]), float(rewards[i]), real_next, bool(terminated[i]))
-                ep_return[i] += float(rewards[i])
-                if done:
-                    recent_returns = [*recent_returns[-99:], float(ep_return[i])]
-                    ep_return[i] = 0.0
-                    episodes += 1
-            obs = next_obs
-            bar.update(n)
-            if step % config.checkpoint_interval < n or step >= config.total_steps:
-                save_checkpoint()
-            if (progress or report is not None) and time.monotonic() >= next_report:
-                tell()
-                next_report = time.monotonic() + 1.0
-        if progress or report is not None:
-            tell()
-        bar.close()
-        save_policy(out / "policy.npz", online, obs_dim, n_actions, config.hidden_sizes,
-                    {**meta, "steps": step, "seed": config.seed}, config)
-        return TrainResult(out, step, curve, time.perf_counter() - t_start, resumed_from, timing)
-    finally:
-        envs.close()
-        eval_env.close()
-        torch.set_num_threads(old_threads)
+    learner = DoubleDQN(config, make_env, out, eval_env_fn=make_eval_env, episode_metrics=episode_metrics,
+                        scaling=scaling, meta=meta)
+    extra = [_Calls(report, on_checkpoint)] if report is not None or on_checkpoint is not None else []
+    return learner.learn(callbacks=[*extra, *callbacks], progress=progress)
 
 
 def _read_checkpoint(path: Path, config: DQNConfig) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

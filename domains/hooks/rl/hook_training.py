@@ -37,6 +37,7 @@ import numpy as np
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.dataset import TAGDataset
 from domains.hooks.rl.dqn import (
+    Callback,
     DQNConfig,
     ObservationScaling,
     TrainProgress,
@@ -166,13 +167,14 @@ def train_hook_agent(
     extra_meta: Mapping[str, Any] | None = None,
     gripper: Mapping[str, Any] | None = None,
     report: Callable[[TrainProgress], None] | None = None,
+    callbacks: Sequence[Callback] = (),
 ) -> TrainResult:
     """Train a CM or HM agent on the TAGs of ``run_dir/tags`` (train scenes), evaluating on the
     validation scenes; writes :func:`agent_dir` (or ``out``). ``observation`` is the env's
     (:data:`~domains.hooks.rl.env.OBSERVATIONS`), recorded in the policy's meta so that rollouts
     build the same one. ``gripper``: GripperConfig overrides of the episodes (the TAGs' recorded
     post-grasp states are restored as they are; the overrides act from the first control step),
-    recorded in the meta when given. ``report``: :func:`~domains.hooks.rl.dqn.train_dqn`'s."""
+    recorded in the meta when given. ``report`` and ``callbacks``: :func:`~domains.hooks.rl.dqn.train_dqn`'s."""
     actions, tags = _checked_inputs(run_dir, task, actions)
     grip = dict(gripper or {})
     make_train = functools.partial(make_hook_env, task, actions, str(tags), "train", max_actions, observation, grip)
@@ -192,7 +194,7 @@ def train_hook_agent(
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
                      episode_metrics=hook_episode_metrics, scaling=scaling, meta=meta, progress=progress,
-                     report=report)
+                     report=report, callbacks=callbacks)
 
 
 def agent_mismatches(
@@ -229,7 +231,7 @@ def agent_mismatches(
         return [f"{str(path)!r} does not load: {err}"]
     problems = []
     want = config.model_dump(mode="json")
-    got = policy.training_config
+    got = _filled(policy.training_config)
     if got is not None:
         for k in sorted(set(want) | set(got)):
             if got.get(k) != want.get(k):
@@ -245,6 +247,20 @@ def agent_mismatches(
         if policy.meta.get(k) != v:
             problems.append(f"{k} is {policy.meta.get(k)!r}, expected {v!r}")
     return [f"{str(path)!r}: {p}" for p in problems]
+
+
+def _filled(recorded: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """A recorded DQNConfig (JSON) with the fields added since it was written at their defaults
+    (which keep the old behaviour), so an agent of an older version still matches; as it is
+    when it does not validate (the comparison then names the odd fields)."""
+    from domains.hooks.errors import HookDomainError
+
+    if recorded is None:
+        return None
+    try:
+        return DQNConfig(**recorded).model_dump(mode="json")
+    except (HookDomainError, TypeError, ValueError):
+        return dict(recorded)
 
 
 # -- the end-to-end variant (paper 4.4 "End-to-end baselines", 6.1) ---------------------------------
@@ -329,6 +345,7 @@ def train_end_to_end_agent(
     out: str | Path | None = None,
     progress: bool = True,
     extra_meta: Mapping[str, Any] | None = None,
+    callbacks: Sequence[Callback] = (),
 ) -> TrainResult:
     """Train an end-to-end CM or HM agent (grasp and separate) from the settled *train* scenes
     of ``run_dir/tags``, evaluating on the validation scenes; writes
@@ -354,4 +371,4 @@ def train_end_to_end_agent(
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or end_to_end_agent_dir(run_dir, actions, config.seed),
                      make_eval_env=make_eval, episode_metrics=end_to_end_episode_metrics, scaling=scaling,
-                     meta=meta, progress=progress)
+                     meta=meta, progress=progress, callbacks=callbacks)

@@ -5,6 +5,10 @@ would take 400 MB up front; one that only ever holds 1e5 takes 40 MB), so the pa
 is the default without costing memory a short run never uses. Minibatches are drawn uniformly
 with replacement from the filled part by the caller's ``numpy.random.Generator``.
 
+A buffer made with ``multi_step=True`` also stores each transition's number of steps m (the
+n-step returns of :mod:`domains.hooks.rl.dqn`: the target discounts its bootstrap by gamma^m);
+without it every transition is one step and no such column exists.
+
 ``state_arrays()`` / ``from_state_arrays()`` give the buffer as plain arrays (the filled part,
 in slot order, plus the write position), which the DQN checkpoint stores without pickle; a
 buffer restored from them samples exactly what the original would.
@@ -25,25 +29,28 @@ _GROW = 16_384  # slots added per growth step
 
 class Batch(NamedTuple):
     """A minibatch: obs (B, d) float32, actions (B,) int64, rewards (B,) float32,
-    next_obs (B, d) float32, terminated (B,) float32 (1.0 = no bootstrap)."""
+    next_obs (B, d) float32, terminated (B,) float32 (1.0 = no bootstrap), steps (B,) int64
+    (the steps each transition spans; None for a buffer of one-step transitions)."""
 
     obs: np.ndarray
     actions: np.ndarray
     rewards: np.ndarray
     next_obs: np.ndarray
     terminated: np.ndarray
+    steps: np.ndarray | None = None
 
 
 class ReplayBuffer:
     """Ring buffer of ``capacity`` transitions with ``obs_dim``-dimensional observations."""
 
-    def __init__(self, capacity: int, obs_dim: int) -> None:
+    def __init__(self, capacity: int, obs_dim: int, multi_step: bool = False) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise InvalidConfigError(f"ReplayBuffer capacity must be an int >= 1, got {capacity!r}")
         if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
             raise InvalidConfigError(f"ReplayBuffer obs_dim must be an int >= 1, got {obs_dim!r}")
         self.capacity = capacity
         self.obs_dim = obs_dim
+        self.multi_step = bool(multi_step)
         self._pos = 0  # next slot to write
         self._size = 0  # filled slots
         self._alloc(0)
@@ -55,21 +62,24 @@ class ReplayBuffer:
         self._act = np.zeros(n, np.int64)
         self._rew = np.zeros(n, np.float32)
         self._term = np.zeros(n, np.float32)
+        self._steps = np.zeros(n if self.multi_step else 0, np.int64)
 
     def _grow(self, needed: int) -> None:
         n = min(self.capacity, max(needed, self._obs.shape[0] + _GROW))
-        old: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term)
+        old: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term, self._steps)
         k = old[0].shape[0]
         self._alloc(n)
-        grown: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term)
+        grown: tuple[np.ndarray, ...] = (self._obs, self._next, self._act, self._rew, self._term, self._steps)
         for new, o in zip(grown, old, strict=True):
             new[:k] = o
 
     def __len__(self) -> int:
         return self._size
 
-    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, terminated: bool) -> None:
-        """Store one transition (overwriting the oldest once full)."""
+    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, terminated: bool,
+            steps: int = 1) -> None:
+        """Store one transition (overwriting the oldest once full); ``steps``: the steps it
+        spans (a ``multi_step`` buffer records it; any other must be given 1)."""
         if self._pos >= self._obs.shape[0]:
             self._grow(self._pos + 1)
         i = self._pos
@@ -78,6 +88,11 @@ class ReplayBuffer:
         self._act[i] = int(action)
         self._rew[i] = float(reward)
         self._term[i] = 1.0 if terminated else 0.0
+        if self.multi_step:
+            self._steps[i] = int(steps)
+        elif steps != 1:
+            raise InvalidConfigError(f"a one-step replay buffer cannot store a {steps}-step transition "
+                                     "(make it with multi_step=True)")
         self._pos = (i + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
 
@@ -86,13 +101,15 @@ class ReplayBuffer:
         if self._size == 0:
             raise InvalidConfigError("cannot sample from an empty replay buffer")
         idx = rng.integers(0, self._size, size=batch_size)
-        return Batch(self._obs[idx], self._act[idx], self._rew[idx], self._next[idx], self._term[idx])
+        return Batch(self._obs[idx], self._act[idx], self._rew[idx], self._next[idx], self._term[idx],
+                     self._steps[idx] if self.multi_step else None)
 
     # -- persistence (plain arrays, no pickle) -----------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:
         n = self._size
         return {"obs": self._obs[:n], "next_obs": self._next[:n], "actions": self._act[:n],
                 "rewards": self._rew[:n], "terminated": self._term[:n],
+                **({"steps": self._steps[:n]} if self.multi_step else {}),
                 "position": np.array([self._pos, self._size], np.int64)}
 
     @classmethod
@@ -103,12 +120,14 @@ class ReplayBuffer:
             raise InvalidConfigError(
                 f"replay buffer arrays do not fit capacity {capacity}: {obs.shape[0]} rows, "
                 f"size {size}, position {pos}")
-        buf = cls(capacity, int(obs.shape[1]))
+        buf = cls(capacity, int(obs.shape[1]), multi_step="steps" in arrays)
         buf._alloc(size)
         buf._obs[:] = obs
         buf._next[:] = arrays["next_obs"]
         buf._act[:] = arrays["actions"]
         buf._rew[:] = arrays["rewards"]
         buf._term[:] = arrays["terminated"]
+        if buf.multi_step:
+            buf._steps[:] = arrays["steps"]
         buf._pos, buf._size = pos, size
         return buf
