@@ -12,6 +12,14 @@ set or distribution intent, the intent's own for one that is not a union of boxe
 intent (:class:`~affordance.intents.NearBest`, :class:`~affordance.intents.TopK`) compares the
 candidates of one state: ``accept(X, groups)`` takes the state label of each row, and without
 ``groups`` all rows of ``X`` are one state's candidates.
+
+One decision is mostly fixed costs, so the common case has a fast path: an AllOf/AnyOf tree of
+the library's AtLeast/AtMost/Within under ``SetDistance(norm="max")`` is compiled once per
+filter into bound matrices (:func:`~affordance.intents.metrics.compile_set_distance`), and
+features and predictions are checked in one pass each. It returns the general path's answers
+bit for bit (``tests/affordance/test_filter_fast_path.py``); every other intent, metric, a
+``groups`` argument and a subclass overriding a step of the decision take the general path.
+``gam bench map`` times it against the bare forward pass.
 """
 
 from __future__ import annotations

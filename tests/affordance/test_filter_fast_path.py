@@ -349,3 +349,17 @@ def test_mlp_float32_shortcut_keeps_the_checks(mlp: Any) -> None:
         IntentFilter(mlp, AtLeast("success", 0.5)).accept(X)
     X[1, 4] = 1.0
     assert same_bits(mlp.predict(X), mlp.predict(X.astype(np.float64)))
+
+
+def test_a_filter_with_its_compiled_distance_pickles_and_copies() -> None:
+    import pickle
+
+    X = np.random.default_rng(5).uniform(0.0, 1.0, size=(20, 4))
+    flt = IntentFilter(IdentityPredictor(MS), AnyOf([AtLeast("p", 0.7), AtMost("w", 0.2)]), epsilon=0.05)
+    expected = flt.accept(X)
+    assert flt._fast_distance() is not None
+    for other in (pickle.loads(pickle.dumps(flt)), copy.deepcopy(flt), copy.copy(flt)):
+        assert same_bits(other.accept(X), expected)
+        other.intent = AtLeast("p", 0.7)  # a copy's own intent: the original is untouched
+        assert same_bits(other.accept(X), other._scores_general(X) <= 0.05)
+        assert same_bits(flt.accept(X), expected)
