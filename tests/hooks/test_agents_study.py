@@ -102,6 +102,8 @@ def test_gam_study_agents_on_a_grip_force_run_uses_that_grip(
     results = json.loads((run / "study-agents" / "results.json").read_text())
     assert results["settings"]["gripper"] == {"grip_force": grip}
     assert results["settings"]["source"] == "config.json"
+    record = json.loads((run / "study-agents" / "study.json").read_text())  # the CLI's record of the study
+    assert record["study"] == "agents" and record["config"]["seeds"] == [7] and len(record["fingerprint"]) == 64
     # and the grip acts: the same baselines from the same TAGs drop hooks that the default grip holds
     default = tmp_path / "default"
     shutil.copytree(tiny_run()[1].folder.root, default, symlinks=True)

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.evaluation import binomial_interval, paired_scene_bootstrap
@@ -108,7 +109,7 @@ def _agent_mismatches(folder: Path, actions: str, config: RunConfig) -> list[str
     return [f"{k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items() if meta.get(k) != v]
 
 
-def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int, progress: bool, chunk: int = 32,
+def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int | ExecutorOptions, progress: bool, chunk: int = 32,
               cache: Path | None = None) -> np.ndarray:
     """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``job`` from ``rows``;
     with ``cache`` (a file), read from it when it holds these very rollouts, else run and write it."""
@@ -165,7 +166,7 @@ def study_agents(
     random_rollouts: int = 3,
     rollout_seed: int = 0,
     confidence: float = 0.95,
-    workers: int = 1,
+    workers: int | ExecutorOptions = 1,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Train missing agents with ``dqn`` (a :class:`DQNConfig`; its seed is replaced by each of
