@@ -155,7 +155,7 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
     ``pooled`` (counts of :func:`case_counts`) replaces the sum over seeds as the basis of the
     pooled figures: for a deterministic policy the seeds repeat the same episodes, and the
     distinct episodes, counted once, are the evidence there is."""
-    tot = _summed(per_seed) if pooled is None else {k: pooled.get(k) for k in _COUNT_KEYS}
+    tot: dict[str, Any] = _summed(per_seed) if pooled is None else {k: pooled.get(k) for k in _COUNT_KEYS}
     n, d = tot["executed"], tot["drawn"]
 
     def pct(k: int, m: int) -> float | None:

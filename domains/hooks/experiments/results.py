@@ -137,7 +137,8 @@ class CaseFigures:
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> CaseFigures:
         names = [f.name for f in dataclasses.fields(cls) if f.name != "per_seed"]
-        values = {k: (Interval.from_json(data.get(k)) if k in _INTERVALS else data.get(k)) for k in names}
+        values: dict[str, Any] = {k: (Interval.from_json(data.get(k)) if k in _INTERVALS else data.get(k))
+                                  for k in names}
         per_seed = data.get("per_seed")
         return cls(**values, per_seed=None if per_seed is None else tuple(SeedFigures.from_json(s) for s in per_seed))
 
