@@ -232,6 +232,13 @@ CASES: list[Case] = [
          ("--agents-from", "f.txt"), files=(("runs/r/tags/manifest.json", b"{}"), ("f.txt", b"x"))),
     Case("study-drops-two-policies", ("study", "drops", "--run", "runs/r", "--policies", "RandomCM,SLM"),
          ("one policy at a time",), files=(("runs/r/tags/manifest.json", b"{}"),)),
+    Case("study-agents-flag-of-another-study", ("study", "agents", "--run", "runs/r", "--tags", "5"), ("--tags",),
+         why="issue 23: one parser whose flags mean different things per study"),
+    Case("study-drops-flag-of-another-study", ("study", "drops", "--run", "runs/r", "--steps", "5"), ("--steps",)),
+    Case("study-agents-random-rollouts-zero", ("study", "agents", "--run", "runs/r", "--random-rollouts", "0"),
+         ("--random-rollouts", "0")),
+    Case("study-agents-unknown-agent", ("study", "agents", "--run", "runs/r", "--agents", "CM,XM"), ("agents", "XM")),
+    Case("study-backend-unknown", ("study", "signal", "--run", "runs/r", "--backend", "dask"), ("--backend", "dask")),
     # -- gam bench and the top level --------------------------------------------------------------
     Case("bench-unknown", ("bench", "everything"), ("everything",)),
     Case("bench-unknown-flag", ("bench", "map", "--bogus"), ("--bogus",)),
