@@ -1,4 +1,7 @@
-"""``EndToEndHookEnv``: the paper's end-to-end baseline (section 4.4, "End-to-end baselines").
+"""The paper's end-to-end baseline (section 4.4, "End-to-end baselines"): the task
+``EndToEndTask`` (registered as ``"end_to_end"``, configured by
+:class:`~domains.hooks.rl.env_config.EndToEndTaskConfig`) and ``EndToEndHookEnv``, the
+:class:`HookDisentangleEnv` that runs it.
 
 The agent must grasp *and* separate: an episode starts from a settled tangle with the gripper
 open, pointing straight down (tip quaternion ``TOP_DOWN_QUAT``) with its tip ``start_height``
