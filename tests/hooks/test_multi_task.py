@@ -49,7 +49,11 @@ def test_run_tasks_resumes_each_task_folder_and_tabulates_their_reports(tmp_path
 
 def test_cross_task_map_on_its_own_source_is_the_task_map_and_recomputes_the_evaluation(tmp_path: Path) -> None:
     from affordance import load_predictor
-    from domains.hooks.experiments.cross_task import cross_task_maps, format_cross_task
+    from domains.hooks.experiments.cross_task import (
+        CrossTaskResults,
+        cross_task_maps,
+        format_cross_task,
+    )
 
     _root, summary = tiny_run()
     folder = summary.folder.root
@@ -57,17 +61,19 @@ def test_cross_task_map_on_its_own_source_is_the_task_map_and_recomputes_the_eva
     evaluated = {c["name"]: c for c in json.loads((folder / "evaluation" / "results.json").read_text())["cases"]}
     labels = json.loads((folder / "maps" / "metrics.json").read_text())
     for policy in ("SLM", "CM"):
-        t = res["by_policy"][policy]["tasks"]["2C"]
-        own, cross = t["own"], t["cross"]
+        t = res.by_policy[policy].tasks["2C"]
+        own, cross = t.own, t.cross
         # the task's own MAP, applied offline to the saved episodes, gives the evaluation's figures
         for key in ("executed", "discarded", "successes", "drops", "success_ci"):
-            assert own["cases"]["I:0.5"][key] == evaluated[f"{policy}-I:0.5"][key]
-        assert own["auc"] == labels[policy][own["variant"]]["success_auc"]
+            assert own.cases["I:0.5"].to_json()[key] == evaluated[f"{policy}-I:0.5"][key]
+        assert own.auc == labels[policy][t.own_variant]["success_auc"]
         # trained on the same train rows with the same seed and selection, it is the same model
-        assert cross["cases"] == own["cases"] and cross["auc"] == own["auc"]
+        assert cross.cases == own.cases and cross.auc == own.auc
         X = np.asarray(AffordanceDataset.load(folder / "labels" / f"{policy}.npz").X[:7])
         np.testing.assert_array_equal(load_predictor(tmp_path / "cross_task" / f"{policy}.npz").predict(X),
                                       load_predictor(folder / "maps" / f"{policy}.npz").predict(X))
     assert "| 2C (source) |" in format_cross_task(res)
+    on_disk = (tmp_path / "cross_task.json").read_text()
+    assert CrossTaskResults.from_json(json.loads(on_disk)) == res  # the file holds the record
     with pytest.raises(InvalidConfigError, match="cross-task sources"):
         cross_task_maps({"2C": folder}, ["3C"], tmp_path)

@@ -44,7 +44,7 @@ from domains.hooks.experiments.map_training import (
 from domains.hooks.experiments.results import CaseFigures, HeldoutScores
 from domains.hooks.sim.geometry import TASKS
 
-__all__ = ["MapScore", "cross_task_maps", "format_cross_task"]
+__all__ = ["CrossTaskMap", "CrossTaskResults", "MapScore", "TaskScores", "cross_task_maps", "format_cross_task"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,77 @@ class MapScore:
         return cls(auc=data["auc"], cases={k: CaseFigures.from_json(c) for k, c in data["cases"].items()})
 
 
+@dataclass(frozen=True)
+class TaskScores:
+    """One policy's MAPs on one task's test scenes: the task's own (deployed ``own_variant``)
+    and the cross-task one."""
+
+    source: bool
+    n_test: int
+    episodes: int
+    own_variant: str
+    own: MapScore
+    cross: MapScore
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": self.source, "n_test": self.n_test, "episodes": self.episodes,
+                "own": {"variant": self.own_variant, **self.own.to_json()}, "cross": self.cross.to_json()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> TaskScores:
+        return cls(source=data["source"], n_test=data["n_test"], episodes=data["episodes"],
+                   own_variant=data["own"]["variant"], own=MapScore.from_json(data["own"]),
+                   cross=MapScore.from_json(data["cross"]))
+
+
+@dataclass(frozen=True)
+class CrossTaskMap:
+    """One policy's cross-task MAP (its learner, length and validation loss, the rows it was
+    fitted and chosen on) and its scores on every task."""
+
+    learner: str
+    steps: int
+    validation_loss: float
+    n_train: int
+    n_validation: int
+    tasks: Mapping[str, TaskScores]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"learner": self.learner, "steps": self.steps, "validation_loss": self.validation_loss,
+                "n_train": self.n_train, "n_validation": self.n_validation,
+                "tasks": {t: s.to_json() for t, s in self.tasks.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> CrossTaskMap:
+        return cls(learner=data["learner"], steps=data["steps"], validation_loss=data["validation_loss"],
+                   n_train=data["n_train"], n_validation=data["n_validation"],
+                   tasks={t: TaskScores.from_json(s) for t, s in data["tasks"].items()})
+
+
+@dataclass(frozen=True)
+class CrossTaskResults:
+    """The cross-task study (``cross_task.json``): the source tasks, policies, intents, the
+    evaluation's confidence, the MAP seed and per policy its :class:`CrossTaskMap`."""
+
+    sources: tuple[str, ...]
+    policies: tuple[str, ...]
+    intents: tuple[str, ...]
+    confidence: float
+    map_seed: int
+    by_policy: Mapping[str, CrossTaskMap]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"sources": list(self.sources), "policies": list(self.policies), "intents": list(self.intents),
+                "confidence": self.confidence, "map_seed": self.map_seed,
+                "by_policy": {p: m.to_json() for p, m in self.by_policy.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> CrossTaskResults:
+        return cls(sources=tuple(data["sources"]), policies=tuple(data["policies"]), intents=tuple(data["intents"]),
+                   confidence=data["confidence"], map_seed=data["map_seed"],
+                   by_policy={p: CrossTaskMap.from_json(m) for p, m in data["by_policy"].items()})
+
+
 def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, intents: Sequence[str],
            confidence: float) -> MapScore:
     seeds = np.asarray(outcomes.extras["seed_index"])
@@ -79,7 +150,7 @@ def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, inte
 
 def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path, *,
                     policies: Sequence[str] = ("SLM", "CM"), intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2"),
-                    section: MapSection | None = None, seed: int | None = None) -> dict[str, Any]:
+                    section: MapSection | None = None, seed: int | None = None) -> CrossTaskResults:
     """Fit the cross-task MAP of each policy on ``sources`` and score it on every task of
     ``folders`` (module docstring); ``section`` and ``seed`` default to the first source's map
     stage. Returns the results, also written to ``out/cross_task.json``."""
@@ -93,8 +164,7 @@ def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path,
     labels = {t: {p: AffordanceDataset.load(Path(f) / "labels" / f"{p}.npz") for p in policies}
               for t, f in folders.items()}
     (out / "cross_task").mkdir(parents=True, exist_ok=True)
-    result: dict[str, Any] = {"sources": list(sources), "policies": list(policies), "intents": list(intents),
-                              "confidence": confidence, "map_seed": seed, "by_policy": {}}
+    by_policy: dict[str, CrossTaskMap] = {}
     for policy in policies:
         train = AffordanceDataset.concat([split_labels(labels[t][policy], "train") for t in sources])
         val = AffordanceDataset.concat([split_labels(labels[t][policy], "validation") for t in sources])
@@ -103,19 +173,21 @@ def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path,
         cross, selection = fits[name]
         learner = "mlp" if ":" not in name else name.split(":")[0]
         cross.save(out / "cross_task" / f"{policy}.npz")
-        entry: dict[str, Any] = {"learner": learner, "steps": selection["steps"], "validation_loss": loss,
-                                 "n_train": len(train), "n_validation": len(val), "tasks": {}}
+        tasks: dict[str, TaskScores] = {}
         for task, folder in folders.items():
             test = split_labels(labels[task][policy], "test")
             outcomes = AffordanceDataset.load(Path(folder) / "evaluation" / f"outcomes-{policy}.npz")
             own = load_predictor(Path(folder) / "maps" / f"{policy}.npz")
             deployed = json.loads((Path(folder) / "maps" / "metrics.json").read_text())[policy]["deployed"]
-            entry["tasks"][task] = {"source": task in sources, "n_test": len(test), "episodes": len(outcomes),
-                                    "own": {"variant": deployed["variant"],
-                                            **_score(own, test, outcomes, intents, confidence).to_json()},
-                                    "cross": _score(cross, test, outcomes, intents, confidence).to_json()}
-        result["by_policy"][policy] = entry
-    write_json_atomic(out / "cross_task.json", result)
+            tasks[task] = TaskScores(source=task in sources, n_test=len(test), episodes=len(outcomes),
+                                     own_variant=deployed["variant"],
+                                     own=_score(own, test, outcomes, intents, confidence),
+                                     cross=_score(cross, test, outcomes, intents, confidence))
+        by_policy[policy] = CrossTaskMap(learner=learner, steps=int(selection["steps"]), validation_loss=loss,
+                                         n_train=len(train), n_validation=len(val), tasks=tasks)
+    result = CrossTaskResults(sources=tuple(sources), policies=tuple(policies), intents=tuple(intents),
+                              confidence=confidence, map_seed=seed, by_policy=by_policy)
+    write_json_atomic(out / "cross_task.json", result.to_json())
     return result
 
 
@@ -126,24 +198,25 @@ def _cell(c: CaseFigures) -> str:
     return f"{c.success_pct:.1f} [{lo:.1f}, {hi:.1f}] at {c.discarded_pct:.0f} %"
 
 
-def format_cross_task(result: dict[str, Any]) -> str:
+def format_cross_task(result: CrossTaskResults) -> str:
     """Markdown: per policy, each task's own MAP beside the cross-task one (AUC; success among
     accepted [interval] at % discarded, per intent)."""
+
+    def auc(x: float | None) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
     lines = []
-    for policy, e in result["by_policy"].items():
-        lines.append(f"\n**{policy}**: one MAP ({e['learner']}, {e['steps']} steps) on the train scenes of "
-                     f"{' + '.join(result['sources'])} ({e['n_train']} TAGs), scored on each task's test scenes.\n")
+    for policy, e in result.by_policy.items():
+        lines.append(f"\n**{policy}**: one MAP ({e.learner}, {e.steps} steps) on the train scenes of "
+                     f"{' + '.join(result.sources)} ({e.n_train} TAGs), scored on each task's test scenes.\n")
         head = "| task | test TAGs | AUC own | AUC cross | " + " | ".join(
-            f"{i} own | {i} cross" for i in result["intents"]) + " |"
-        lines += [head, "|---|---|---|---|" + "---|---|" * len(result["intents"])]
-        order = [t for t in TASKS if t in e["tasks"]] + [t for t in e["tasks"] if t not in TASKS]
+            f"{i} own | {i} cross" for i in result.intents) + " |"
+        lines += [head, "|---|---|---|---|" + "---|---|" * len(result.intents)]
+        order = [t for t in TASKS if t in e.tasks] + [t for t in e.tasks if t not in TASKS]
         for task in order:  # the paper's order (the JSON file sorts its keys)
-            t = e["tasks"][task]
-            def auc(x: float | None) -> str:
-                return "-" if x is None else f"{x:.3f}"
-            own, cross = MapScore.from_json(t["own"]), MapScore.from_json(t["cross"])
-            cells = [task + (" (source)" if t["source"] else ""), str(t["n_test"]), auc(own.auc), auc(cross.auc)]
-            for i in result["intents"]:
-                cells += [_cell(own.cases[i]), _cell(cross.cases[i])]
+            t = e.tasks[task]
+            cells = [task + (" (source)" if t.source else ""), str(t.n_test), auc(t.own.auc), auc(t.cross.auc)]
+            for i in result.intents:
+                cells += [_cell(t.own.cases[i]), _cell(t.cross.cases[i])]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -27,7 +27,7 @@ import json
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
 from domains.hooks.experiments.results import CaseResult, EvaluationResults, Interval
 from domains.hooks.figures import save_figure
 from domains.hooks.sim.geometry import TASKS
+
+if TYPE_CHECKING:
+    from domains.hooks.experiments.cross_task import CrossTaskResults
 
 __all__ = ["folder_name", "parse_tasks", "run_tasks", "write_task_summary"]
 
@@ -259,7 +262,7 @@ def _executed(c: CaseResult | None) -> str:
     return "-" if c is None else str(c.figures.executed)
 
 
-def write_task_summary(out: Path, folders: dict[str, Path], cross: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResults | None = None) -> dict[str, Any]:
     """``summary.md``, ``summary.json`` and the figures in ``out`` from each task folder's
     report (and the cross-task MAP's results ``cross``, if given)."""
     results = {t: json.loads((Path(f) / "report" / "results.json").read_text()) for t, f in folders.items()}
