@@ -111,8 +111,13 @@ class IntentFilter:
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """The predictor's point predictions ``(n, m)``, checked for shape and finiteness."""
-        X = _features(X, self.predictor)
-        Y = np.asarray(self.predictor.predict(X), dtype=float)
+        X, checked = _features(X, self.predictor)
+        try:
+            Y = np.asarray(self.predictor.predict(X), dtype=float)
+        except Exception:
+            if not checked:  # the predictor checked X itself: a bad X gets the filter's own error first
+                _raise_features_error(X)
+            raise
         shape = (X.shape[0], len(self.measurements))
         if Y.shape != shape or not np.isfinite(Y).all():  # the same two checks, one pass when all is well
             self._check_output(Y, shape, "predict")
@@ -211,15 +216,29 @@ _DECISION_STEPS = ("predict", "scores", "score_predictions", "_check_output", "_
 """The methods a decision goes through: a subclass overriding one gets the general path."""
 
 
-def _features(X: Any, predictor: Any) -> np.ndarray:
-    """:func:`validate_features`, with its conversion and finiteness check in one step for a
-    float64 ``(n, d)`` array (the same array and the same errors); a C-contiguous float32 one
-    is passed as is to a predictor whose ``predict`` reads features as float32 anyway (marked
-    ``_float32_features``, as the library's networks are), which gives the same predictions."""
-    if type(X) is np.ndarray and X.ndim == 2 and (
-        X.dtype == np.float64
-        or (X.dtype == np.float32 and X.flags.c_contiguous
-            and getattr(getattr(type(predictor), "predict", None), "_float32_features", False))
-    ) and np.isfinite(X).all():
-        return X
-    return validate_features(X)
+def _features(X: Any, predictor: Any) -> tuple[np.ndarray, bool]:
+    """:func:`validate_features` in one step for a float64 ``(n, d)`` array, the common case
+    (the same array and the same errors), and whether ``X`` was checked. A predictor whose
+    ``predict`` reads features as float32 and refuses NaN/inf in them (marked
+    ``_float32_features``, as the library's networks are) checks a float64 or a C-contiguous
+    float32 array itself, which it is given as is, with the same predictions; if it raises,
+    :func:`_raise_features_error` raises what :func:`validate_features` would have first."""
+    if type(X) is np.ndarray and X.ndim == 2 and X.dtype in _FLOATS:
+        if getattr(getattr(type(predictor), "predict", None), "_float32_features", False) and (
+                X.dtype == np.float64 or X.flags.c_contiguous):
+            return X, False
+        if X.dtype == np.float64 and np.isfinite(X).all():
+            return X, True
+    return validate_features(X), True
+
+
+_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+
+
+def _raise_features_error(X: np.ndarray) -> None:
+    """Raise :func:`validate_features`'s error for ``X`` if it has one (without the predictor's
+    error as its context)."""
+    try:
+        validate_features(X)
+    except (ShapeError, NonFiniteError) as exc:
+        raise exc from None

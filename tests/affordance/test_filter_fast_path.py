@@ -363,3 +363,22 @@ def test_a_filter_with_its_compiled_distance_pickles_and_copies() -> None:
         other.intent = AtLeast("p", 0.7)  # a copy's own intent: the original is untouched
         assert same_bits(other.accept(X), other._scores_general(X) <= 0.05)
         assert same_bits(flt.accept(X), expected)
+
+
+def test_features_the_network_checks_itself_get_the_filters_errors_first(mlp: Any) -> None:
+    from affordance.errors import NotFittedError
+    from affordance.mlp import MLPAffordancePredictor
+
+    unfitted = IntentFilter(MLPAffordancePredictor(list(mlp.measurements_)), AtLeast("success", 0.5))
+    bad = np.zeros((2, 12), dtype=np.float32)
+    bad[1, 3] = np.inf
+    for X in (bad, bad.astype(np.float64)):
+        with pytest.raises(NonFiniteError, match=r"first at row 1, column 3") as info:
+            unfitted.accept(X)  # as before the shortcut: X is checked before the predictor says it is unfitted
+        assert info.value.__context__ is None or info.value.__suppress_context__
+        with pytest.raises(NonFiniteError, match=r"first at row 1, column 3"):
+            IntentFilter(mlp, AtLeast("success", 0.5)).accept(X)
+    with pytest.raises(NotFittedError):
+        unfitted.accept(np.zeros((2, 12), dtype=np.float32))
+    with pytest.raises(NonFiniteError, match="beyond the float32 range"):  # finite float64, inf as float32
+        IntentFilter(mlp, AtLeast("success", 0.5)).accept(np.full((2, 12), 1e300))
