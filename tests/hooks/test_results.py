@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from affordance import AffordanceDataset
 from affordance.errors import UnknownMeasurementError
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX, hook_column
@@ -91,3 +92,22 @@ def test_measurements_are_read_by_name() -> None:
     np.testing.assert_array_equal(hook_column(Y, "ngom"), [0.25, 0.5])
     with pytest.raises(UnknownMeasurementError, match="'sucess'"):
         hook_column(Y, "sucess")
+
+
+def test_the_map_metrics_read_back_and_name_every_map_file() -> None:
+    from domains.hooks.experiments.results import load_map_metrics
+
+    folder = tiny_run()[1].folder
+    path = folder.maps / "metrics.json"
+    metrics = load_map_metrics(path)
+    # JSON-equal; not byte-equal: the map stage writes each selection's losses keyed by int steps
+    # (sorted as numbers), JSON reads them back as strings (sorted as text)
+    assert {p: m.to_json() for p, m in metrics.items()} == json.loads(path.read_text())
+    report = json.loads((folder.report / "results.json").read_text())["map"]
+    assert {p: m.to_json() for p, m in metrics.items()} == report
+    cm = metrics["CM"]
+    assert cm.deployed.variant in cm.variants and cm.deployed.variant.endswith("pose+latent")
+    assert cm.deployed.validation_loss == pytest.approx(min(cm.deployed.candidates.values()), abs=1e-6)
+    for file in cm.files:
+        assert (folder.maps / file).is_file()
+    assert cm.n_train + cm.n_validation + cm.n_test == len(AffordanceDataset.load(folder.label_file("CM")))

@@ -21,7 +21,6 @@ Writes ``<out>/cross_task.json`` and ``<out>/cross_task/<policy>.npz`` (the fitt
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +40,7 @@ from domains.hooks.experiments.map_training import (
     heldout_metrics,
     split_labels,
 )
-from domains.hooks.experiments.results import CaseFigures, HeldoutScores
+from domains.hooks.experiments.results import CaseFigures, HeldoutScores, load_map_metrics
 from domains.hooks.sim.geometry import TASKS
 
 __all__ = ["CrossTaskMap", "CrossTaskResults", "MapScore", "TaskScores", "cross_task_maps", "format_cross_task"]
@@ -178,9 +177,9 @@ def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path,
             test = split_labels(labels[task][policy], "test")
             outcomes = AffordanceDataset.load(Path(folder) / "evaluation" / f"outcomes-{policy}.npz")
             own = load_predictor(Path(folder) / "maps" / f"{policy}.npz")
-            deployed = json.loads((Path(folder) / "maps" / "metrics.json").read_text())[policy]["deployed"]
+            deployed = load_map_metrics(Path(folder) / "maps" / "metrics.json")[policy].deployed
             tasks[task] = TaskScores(source=task in sources, n_test=len(test), episodes=len(outcomes),
-                                     own_variant=deployed["variant"],
+                                     own_variant=deployed.variant,
                                      own=_score(own, test, outcomes, intents, confidence),
                                      cross=_score(cross, test, outcomes, intents, confidence))
         by_policy[policy] = CrossTaskMap(learner=learner, steps=int(selection["steps"]), validation_loss=loss,

@@ -195,13 +195,13 @@ def _validate_label(folder: RunFolder, config: RunConfig, log: Callable[[str], N
 
 def _validate_map(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
     from affordance import load_predictor
+    from domains.hooks.experiments.results import load_map_metrics
 
-    metrics = json.loads((folder.maps / "metrics.json").read_text())
+    metrics = load_map_metrics(folder.maps / "metrics.json")
     for p in (inst.name for inst in config.instances()):
         load_predictor(folder.maps / f"{p}.npz")
-        for variant in metrics[p].values():
-            if isinstance(variant, dict) and "file" in variant:
-                load_predictor(folder.maps / variant["file"])
+        for file in metrics[p].files:
+            load_predictor(folder.maps / file)
     return True
 
 

@@ -16,8 +16,7 @@ are not comparable one to one.
 
 from __future__ import annotations
 
-import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,8 +35,9 @@ from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import (
     CaseResult,
     EvaluationResults,
-    HeldoutScores,
     Interval,
+    PolicyMaps,
+    load_map_metrics,
 )
 from domains.hooks.figures import save_figure
 
@@ -128,22 +128,20 @@ def _guarantee_table(cases: Sequence[CaseResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _map_table(metrics: dict[str, Any]) -> str:
+def _map_table(metrics: Mapping[str, PolicyMaps]) -> str:
     lines = ["| policy | model | test: success BCE | success AUC | NGOM MAE (m) | validation: success BCE | "
              "success AUC | NGOM MAE (m) | steps |", "|---|---|---|---|---|---|---|---|---|"]
     for policy, m in metrics.items():
-        deployed = m.get("deployed", {}).get("variant", "pose+latent")
-        variants = [k for k in m if isinstance(m[k], dict) and "success_auc" in m[k] and k != "constant"]
-        for variant in (*variants, "constant"):
-            v, w = HeldoutScores.from_json(m[variant]), HeldoutScores.from_json(m[variant]["validation"])
-            steps = m[variant].get("selection", {}).get("steps", "-")
+        for variant, vm in (*m.variants.items(), ("constant", m.constant)):
+            v, w = vm.test, vm.validation
+            steps = (vm.selection or {}).get("steps", "-")
             name = ("mlp:" + variant if ":" not in variant and variant != "constant" else variant)
-            name += " (deployed)" if variant == deployed else ""
+            name += " (deployed)" if variant == m.deployed.variant else ""
             lines.append(f"| {policy} | {name} | {v.success_bce:.3f} | {_f(v.success_auc, 3)} | "
                          f"{v.ngom_mae:.4f} | {w.success_bce:.3f} | {_f(w.success_auc, 3)} | "
                          f"{w.ngom_mae:.4f} | {steps} |")
-    counts = "; ".join(f"{p}: {m['n_train']} train TAGs ({m['train_scenes']} scenes), {m['n_validation']} "
-                       f"validation, {m['n_test']} test ({m['test_scenes']} scenes)" for p, m in metrics.items())
+    counts = "; ".join(f"{p}: {m.n_train} train TAGs ({m.train_scenes} scenes), {m.n_validation} "
+                       f"validation, {m.n_test} test ({m.test_scenes} scenes)" for p, m in metrics.items())
     return "\n".join(lines) + f"\n\n{counts}.\n"
 
 
@@ -395,7 +393,7 @@ def _filtered_scene(folder: RunFolder, config: RunConfig, results: EvaluationRes
 def write_report(folder: RunFolder, config: RunConfig) -> Path:
     """Write ``report/`` from the evaluation and MAP outputs; return report.md's path."""
     results = EvaluationResults.load(folder.evaluation / "results.json")
-    metrics = json.loads((folder.maps / "metrics.json").read_text())
+    metrics = load_map_metrics(folder.maps / "metrics.json")
     status = folder.read_status()
     out: Path = folder.report
     out.mkdir(parents=True, exist_ok=True)
@@ -413,7 +411,7 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
     if scene is not None:
         figures.append(scene[0])
     seeds = config.resolved_seeds
-    n_tags = sum(m["n_train"] + m["n_validation"] + m["n_test"] for m in list(metrics.values())[:1])
+    n_tags = sum(m.n_train + m.n_validation + m.n_test for m in list(metrics.values())[:1])
     checks = "".join(f"- {k}: {v:.3f}\n" for k, v in results.checks.items())
     md = [
         f"# gam run `{config.name}`: task {config.task}\n",
@@ -483,7 +481,8 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
     write_text_atomic(out / "table.md", table)
     write_text_atomic(out / "report.md", "\n".join(md))
     write_json_atomic(out / "results.json", {
-        "config": config.model_dump(mode="json"), "evaluation": results.to_json(), "map": metrics,
+        "config": config.model_dump(mode="json"), "evaluation": results.to_json(),
+        "map": {p: m.to_json() for p, m in metrics.items()},
         "paper": PAPER_RESULTS.get(config.task), "figures": figures,
         "risk_coverage": curves, "test_calibration": calibration,
         "stage_seconds": {s: v.get("seconds") for s, v in status.items()},

@@ -19,7 +19,10 @@ write ``"format_version"`` and :meth:`EvaluationResults.from_json` will read bot
 - :class:`CaseResult`: one case of the evaluation: its name, policy, intent, figures, the
   scene-bootstrap interval, and where pooled over agent seeds its agents.
 - :class:`EvaluationResults`: every case of a run (``evaluation/results.json``).
-- :class:`HeldoutScores`: a MAP's scores on held-out label rates (``maps/metrics.json``).
+- :class:`HeldoutScores`: a MAP's scores on held-out label rates; :class:`VariantMetrics` a MAP
+  variant's scores on test and validation scenes and how it was chosen; :class:`DeployedMap`
+  the variant a run deploys; :class:`PolicyMaps` one policy's entry of ``maps/metrics.json``
+  (:func:`load_map_metrics` reads the file).
 """
 
 from __future__ import annotations
@@ -33,8 +36,8 @@ from typing import Any, ClassVar
 
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "EvaluationResults", "Guarantee", "HeldoutScores",
-           "Interval", "SeedFigures"]
+__all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "DeployedMap", "EvaluationResults", "Guarantee",
+           "HeldoutScores", "Interval", "PolicyMaps", "SeedFigures", "VariantMetrics", "load_map_metrics"]
 
 FORMAT_VERSION = 1
 """The JSON form the records read and write (module docstring)."""
@@ -317,3 +320,101 @@ class HeldoutScores:
     def from_json(cls, data: Mapping[str, Any]) -> HeldoutScores:
         names = [f.name for f in dataclasses.fields(cls)]
         return cls(**{k: data[k] for k in names})
+
+
+_SCORES = ("success_bce", "success_auc", "drop_bce", "ngom_mae")
+
+
+@dataclass(frozen=True)
+class VariantMetrics:
+    """One MAP variant of a policy (``pose+latent``, ``gb:pose`` ...; or the ``constant``
+    baseline): its scores on the test and the validation scenes and, for a fitted variant, how
+    its length was chosen (``selection``: steps, the validation loss per length, learner), its
+    file in ``maps/``, learner and input width."""
+
+    test: HeldoutScores
+    validation: HeldoutScores
+    selection: Mapping[str, Any] | None = None
+    file: str | None = None
+    learner: str | None = None
+    n_features: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {**self.test.to_json(), "validation": self.validation.to_json()}
+        for k in ("selection", "file", "learner", "n_features"):
+            if getattr(self, k) is not None:
+                out[k] = dict(self.selection or {}) if k == "selection" else getattr(self, k)
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> VariantMetrics:
+        _fields("MAP variant", data, (*_SCORES, "validation"), ("selection", "file", "learner", "n_features"))
+        return cls(test=HeldoutScores.from_json(data), validation=HeldoutScores.from_json(data["validation"]),
+                   selection=data.get("selection"), file=data.get("file"), learner=data.get("learner"),
+                   n_features=data.get("n_features"))
+
+
+@dataclass(frozen=True)
+class DeployedMap:
+    """The variant a policy's filters use (``maps/<policy>.npz``): the pose + latent variant
+    with the lowest validation loss among the ``candidates``."""
+
+    variant: str
+    learner: str
+    file: str
+    validation_loss: float
+    candidates: Mapping[str, float]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"variant": self.variant, "learner": self.learner, "file": self.file,
+                "validation_loss": self.validation_loss, "candidates": dict(self.candidates)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> DeployedMap:
+        keys = ("variant", "learner", "file", "validation_loss", "candidates")
+        _fields("deployed MAP", data, keys)
+        return cls(**{k: data[k] for k in keys})
+
+
+_POLICY_COUNTS = ("n_train", "n_validation", "n_test", "train_scenes", "test_scenes")
+
+
+@dataclass(frozen=True)
+class PolicyMaps:
+    """One policy's entry of ``maps/metrics.json``: its split sizes, the ``constant`` baseline,
+    every fitted variant (in the file's order) and the deployed one."""
+
+    n_train: int
+    n_validation: int
+    n_test: int
+    train_scenes: int
+    test_scenes: int
+    constant: VariantMetrics
+    variants: Mapping[str, VariantMetrics]
+    deployed: DeployedMap
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        """Every MAP file of the policy in ``maps/`` (each variant's and the deployed one)."""
+        return (*(v.file for v in self.variants.values() if v.file is not None), self.deployed.file)
+
+    def to_json(self) -> dict[str, Any]:
+        return {**{k: getattr(self, k) for k in _POLICY_COUNTS}, "constant": self.constant.to_json(),
+                **{name: v.to_json() for name, v in self.variants.items()}, "deployed": self.deployed.to_json()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PolicyMaps:
+        _fields("policy MAPs", data, (*_POLICY_COUNTS, "constant", "deployed"),
+                tuple(k for k, v in data.items() if isinstance(v, Mapping)))
+        variants = {k: VariantMetrics.from_json(v) for k, v in data.items()
+                    if isinstance(v, Mapping) and k not in ("constant", "deployed")}
+        return cls(**{k: data[k] for k in _POLICY_COUNTS}, constant=VariantMetrics.from_json(data["constant"]),
+                   variants=variants, deployed=DeployedMap.from_json(data["deployed"]))
+
+
+def load_map_metrics(path: str | Path) -> dict[str, PolicyMaps]:
+    """``maps/metrics.json``: per policy instance its :class:`PolicyMaps`."""
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    if not isinstance(data, Mapping):
+        raise InvalidConfigError(f"{str(path)!r} holds a JSON {type(data).__name__}, expected an object of policies")
+    return {p: PolicyMaps.from_json(m) for p, m in data.items()}

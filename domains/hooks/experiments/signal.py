@@ -51,6 +51,7 @@ from domains.hooks.experiments.labels import (
     rollout_chunk,
 )
 from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.experiments.results import load_map_metrics
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
@@ -271,7 +272,7 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
     ``run/signal/signal.json`` and ``signal.md``."""
     folder = Path(run)
     config = RunConfig.load(folder / "config.json")
-    metrics = json.loads((folder / "maps" / "metrics.json").read_text())
+    metrics = load_map_metrics(folder / "maps" / "metrics.json")
     policies = list(policies or config.label.policies)
     bad = [p for p in policies if p not in config.label.policies]
     if bad:
@@ -288,13 +289,13 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
     wanted = {"n_tags": n_tags, "k": k, "sigma_position_m": sigma_position, "sigma_rotation_rad": sigma_rotation,
               "seed": seed}
     for p in policies:
-        variants = {name: {"success_auc": v["success_auc"], "validation_auc": v["validation"]["success_auc"]}
-                    for name, v in metrics[p].items() if isinstance(v, dict) and "success_auc" in v}
+        variants = {name: {"success_auc": v.test.success_auc, "validation_auc": v.validation.success_auc}
+                    for name, v in {"constant": metrics[p].constant, **metrics[p].variants}.items()}
         conv = conv_variant(folder, config, p)
         variants["conv:pose+latent"] = {"success_auc": conv["success_auc"],
                                         "validation_auc": conv["validation"]["success_auc"]}
         result["policies"][p] = {
-            "n_test": metrics[p]["n_test"], "deployed": metrics[p]["deployed"]["variant"], "variants": variants,
+            "n_test": metrics[p].n_test, "deployed": metrics[p].deployed.variant, "variants": variants,
             "conv": conv,
             "privileged": privileged_ceiling(folder, config, p, features),
             "repeatability": reused_repeatability(earlier.get(p, {}).get("repeatability"), wanted) or repeatability(
