@@ -99,14 +99,17 @@ def _rollout_job(tags: Path, config: RunConfig, policy: str, n_rollouts: int, se
 
 def _agent_mismatches(folder: Path, actions: str, config: RunConfig) -> list[str]:
     """What of the agent in ``folder``'s recorded environment (task, actions, max actions,
-    gripper) is not the run's: [] when its episodes are the run's."""
+    gripper) is not the run's: [] when its episodes are the run's. A policy that records no
+    ``max_actions`` (written before it was recorded) is not judged on it; one without a
+    ``gripper`` had the default gripper."""
     from domains.hooks.rl.agent import DQNPolicy
     from domains.hooks.rl.hook_training import gripper_json
 
     meta = DQNPolicy.load(folder / "policy.npz").meta
     want = {"task": config.task, "actions": actions.upper(), "max_actions": config.label.max_actions,
             "gripper": gripper_json(config.gripper_items()) or None}
-    return [f"{k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items() if meta.get(k) != v]
+    return [f"{k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items()
+            if meta.get(k) != v and (k == "gripper" or k in meta)]
 
 
 def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int | ExecutorOptions, progress: bool, chunk: int = 32,
