@@ -523,7 +523,8 @@ def save_policy(path: Path, net: Any, obs_dim: int, n_actions: int, hidden_sizes
 
 @dataclass
 class TrainResult:
-    """What :func:`train_dqn` produced: the folder, the final step, the curve rows, seconds."""
+    """What :meth:`DoubleDQN.learn` (:func:`train_dqn`) produced: the folder, the final step,
+    the curve rows (the final evaluation's included), seconds."""
 
     out: Path
     steps: int
