@@ -185,40 +185,48 @@ set_default_metric(SetDistance)
 
 
 class CompiledSetDistance:
-    """``SetDistance(norm="max")``'s distance to one intent's boxes, precompiled into bound
-    matrices: the hot path of :class:`~affordance.filters.IntentFilter` (see
-    :func:`compile_set_distance`). Calling it on checked ``(n, m)`` float64 points returns the
-    same ``(n,)`` floats as ``metric.distance(intent, Y, measurements)``, bit for bit.
+    """``SetDistance(norm="max")``'s distance to one intent's boxes, precompiled: the hot path
+    of :class:`~affordance.filters.IntentFilter` (see :func:`compile_set_distance`).
+    Calling it on checked ``(n, m)`` float64 points returns the same ``(n,)`` floats as
+    ``metric.distance(intent, Y, measurements)``, bit for bit.
 
-    Why bit for bit: per measurement and box the arithmetic is the same elementwise
-    ``max(max(lo - y, 0), y - hi) / s``; a measurement a box leaves free gets ``lo = -inf``,
-    ``hi = inf``, whose distance is exactly +0.0; and with no bound equal to 0.0 or -0.0 (such
-    intents are not compiled) no difference ``lo - y`` or ``y - hi`` of finite ``y`` is -0.0, so
-    every per-measurement distance is a finite float >= +0.0 that is not -0.0, and the max over
-    measurements and the min over boxes are exact and do not depend on the order of reduction
-    (with signed zeros they would: ``np.maximum(0.0, -0.0)`` is -0.0).
+    Each box is a list of terms ``(column, low, high, scale)``, ``low`` None for ``-inf`` and
+    ``high`` None for ``inf``, and a term's distance is the general path's
+    ``max(max(low - y, 0), y - high) / scale`` with the operations that cannot change it left
+    out: ``max(x, y - inf)`` is ``x``, ``max(max(-inf - y, 0), y - high)`` is ``max(y - high,
+    0)``, ``x / 1.0`` is ``x``. Why bit for bit: with no bound equal to 0.0 or -0.0 (such intents
+    are not compiled) no difference ``low - y`` or ``y - high`` of finite ``y`` is -0.0, so every
+    term is a finite float >= +0.0 that is not -0.0, and the max over a box's terms and the min
+    over boxes are exact whatever their order (with signed zeros they would not be:
+    ``np.maximum(0.0, -0.0)`` is -0.0).
     """
 
-    __slots__ = ("cols", "hi", "lo", "one_box", "scale")
+    __slots__ = ("boxes",)
 
-    def __init__(self, cols: np.ndarray | None, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray | None) -> None:
-        self.cols = cols  # (A,) columns of Y read, None: all, in order
-        self.one_box = lo.shape[0] == 1
-        self.lo = lo[0] if self.one_box else lo  # (A,) or (B, A)
-        self.hi = hi[0] if self.one_box else hi
-        self.scale = scale  # (A,), None when every scale is 1 (x / 1.0 == x exactly)
+    def __init__(self, boxes: list[list[tuple[int, float | None, float | None, float | None]]]) -> None:
+        self.boxes = boxes
 
     def __call__(self, Y: np.ndarray) -> np.ndarray:
-        ys = Y if self.cols is None else Y[:, self.cols]  # (n, A)
-        if not self.one_box:
-            ys = ys[:, None, :]  # (n, 1, A) against (B, A)
-        d = self.lo - ys
-        np.maximum(d, 0.0, out=d)
-        np.maximum(d, ys - self.hi, out=d)
-        if self.scale is not None:
-            d /= self.scale
-        d = d.max(axis=-1)  # (n,) or (n, B): the largest shortfall over the measurements
-        return d if self.one_box else d.min(axis=1)  # the nearest box
+        best: np.ndarray | None = None
+        for terms in self.boxes:
+            d: np.ndarray | None = None
+            for j, lo, hi, s in terms:
+                y = Y[:, j]  # (n,) a view
+                if lo is not None:
+                    t = lo - y
+                    np.maximum(t, 0.0, out=t)
+                    if hi is not None:
+                        np.maximum(t, y - hi, out=t)
+                else:
+                    t = y - hi  # a term has at least one finite bound
+                    np.maximum(t, 0.0, out=t)
+                if s is not None:
+                    t /= s
+                d = t if d is None else np.maximum(d, t, out=d)  # the largest shortfall
+            assert d is not None  # every compiled box constrains a measurement
+            best = d if best is None else np.minimum(best, d, out=best)  # the nearest box
+        assert best is not None
+        return best
 
 
 def compile_set_distance(
@@ -227,7 +235,8 @@ def compile_set_distance(
     """The precompiled distance of ``intent`` under ``metric`` (:class:`CompiledSetDistance`), or
     None where only the general path gives the answer: a metric other than the library's own
     ``SetDistance(norm="max")``, an intent that is not an AllOf/AnyOf tree of the library's
-    AtLeast/AtMost/Within (a user's subclass may override anything), a bound of 0.0, or any
+    AtLeast/AtMost/Within (a user's subclass may override anything), a bound of 0.0, an
+    interval open on both sides, or any
     check of the general path failing (it then raises its error on every call, as before)."""
     from affordance.intents.sets import AtLeast, AtMost, Within
 
@@ -248,31 +257,17 @@ def compile_set_distance(
         return None
     if not boxes or any(not box for box in boxes):
         return None
-    cols = sorted({measurement_index(ms, name) for box in boxes for name in box})
-    lo = np.full((len(boxes), len(cols)), -np.inf)  # (B, A)
-    hi = np.full((len(boxes), len(cols)), np.inf)
-    for b, box in enumerate(boxes):
-        for name, (low, high) in box.items():
-            a = cols.index(measurement_index(ms, name))
-            lo[b, a], hi[b, a] = low, high
-    if np.any(lo == 0.0) or np.any(hi == 0.0):
+    if any(v == 0.0 or lo_hi == (-math.inf, math.inf) for box in boxes for lo_hi in box.values() for v in lo_hi):
         return None  # a zero bound can make a distance -0.0, whose sign depends on the reduction order
-    s = np.array([float(scale.get(ms[j].name, 1.0)) for j in cols])
-    if len(ms) <= _FULL_WIDTH:  # read every column: a free one's distance is +0.0, and no gather
-        full_lo = np.full((len(boxes), len(ms)), -np.inf)
-        full_hi = np.full((len(boxes), len(ms)), np.inf)
-        full_s = np.ones(len(ms))
-        full_lo[:, cols], full_hi[:, cols], full_s[cols] = lo, hi, s
-        lo, hi, s, cols = full_lo, full_hi, full_s, list(range(len(ms)))
-    return CompiledSetDistance(
-        None if cols == list(range(len(ms))) else np.array(cols, dtype=np.intp), lo, hi,
-        None if np.all(s == 1.0) else s,
-    )
-
-
-_FULL_WIDTH = 16
-"""Up to this many measurements, a compiled distance reads all columns rather than gathering
-the ones its boxes constrain (a gather costs more than a few unused columns)."""
+    compiled = []
+    for box in boxes:
+        terms: list[tuple[int, float | None, float | None, float | None]] = []
+        for name, (lo, hi) in box.items():
+            s = float(scale.get(name, 1.0))
+            terms.append((measurement_index(ms, name), None if lo == -math.inf else lo,
+                          None if hi == math.inf else hi, None if s == 1.0 else s))
+        compiled.append(terms)
+    return CompiledSetDistance(compiled)
 
 
 class ViolationProbability(Metric):
