@@ -523,6 +523,7 @@ def _benchmark() -> Any:
     return module
 
 
+@pytest.mark.slow
 def test_the_deployed_rules_meet_their_target_where_the_row_level_threshold_does_not() -> None:
     """200 draws at confidence 0.9: the library's state-level calibration meets the target in at
     least 90 % of draws for FirstAccepted and BestOfK; the row-level chooser applied to the same

@@ -34,6 +34,7 @@ def blobs_or_lines(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return X, np.column_stack([y, 0.1 * np.abs(v[:, 0])])
 
 
+@pytest.mark.slow
 def test_the_encoder_finds_a_local_pattern_that_the_mlp_misses_at_the_same_budget() -> None:
     X, Y = blobs_or_lines(1400, 0)
     tr, te = slice(0, 1000), slice(1000, None)
@@ -44,6 +45,7 @@ def test_the_encoder_finds_a_local_pattern_that_the_mlp_misses_at_the_same_budge
     assert auc_conv > 0.93 and auc_conv > auc_mlp + 0.1
 
 
+@pytest.mark.slow
 def test_the_vector_columns_reach_the_heads() -> None:
     X, Y = blobs_or_lines(1400, 4)
     Y[:, 0] = X[:, 0] > 0  # success now depends on the first vector column alone

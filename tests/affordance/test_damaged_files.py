@@ -397,6 +397,7 @@ def manifest_edits(blob: bytes) -> Iterator[tuple[str, Any]]:
             yield f"del {path}", _delete(doc, path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 1])
 @pytest.mark.parametrize("name", KIND_NAMES)
 def test_every_wrong_type_in_the_manifest_is_an_own_error(name: str, version: int, kinds: dict[str, Kind],

@@ -154,6 +154,7 @@ def test_the_item_timeout_comes_from_the_caller_then_the_task_then_the_default(t
     assert item_timeout_of(ExecutorOptions(item_timeout=None), quick) is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_hung_item_ends_the_map_with_a_timeout_error_and_nothing_left_running(tmp_path, workers):
     if workers == 1 and signal.getitimer(signal.ITIMER_REAL)[0]:

@@ -27,6 +27,7 @@ def test_light_imports_pull_in_no_heavy_library(statement: str) -> None:
     assert _heavy_after(statement) == []
 
 
+@pytest.mark.slow
 def test_the_probe_sees_a_heavy_import() -> None:
     # the probe itself can fail: the predictors really do bring scikit-learn in
     assert "sklearn" in _heavy_after("import affordance.errors; affordance.errors.NotFittedError")

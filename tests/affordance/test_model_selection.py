@@ -79,6 +79,7 @@ def test_kind_loss_clips_certain_mistakes_and_scales_a_constant_column_by_one() 
 
 
 # ------------------------------------------------------------------ selection
+@pytest.mark.slow
 def test_select_learner_default_candidates_pick_the_lower_validation_loss() -> None:
     train, val, test = group_split(problem(), fractions=(0.6, 0.2, 0.2), seed=0)
     chosen = select_learner(train, val, seed=3)

@@ -59,6 +59,7 @@ def test_run_suite_runs_only_the_names_given(monkeypatch):
     assert calls == ["intents"] and got and {f.bench for f in got} == {"intents"}
 
 
+@pytest.mark.slow
 def test_a_failing_benchmark_is_a_failed_row_and_a_nonzero_exit(monkeypatch, capsys):
     import types
 

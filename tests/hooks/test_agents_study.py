@@ -14,6 +14,7 @@ from domains.hooks.experiments.agents_study import study_agents
 from tests.hooks.tiny_run import grip_run, tiny_run
 
 
+@pytest.mark.slow
 def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tmp_path: Path) -> None:
     _root, summary = tiny_run()
     run = tmp_path / "tiny"
@@ -46,6 +47,7 @@ def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tm
         assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import domains.hooks.experiments.agents_study as agents_study
@@ -73,6 +75,7 @@ def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
     assert third["per_tag_success"]["SLM"] == first["per_tag_success"]["SLM"]
 
 
+@pytest.mark.slow
 def test_gam_study_agents_on_a_grip_force_run_uses_that_grip(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import domains.hooks.experiments.agents_study as agents_study

@@ -142,6 +142,7 @@ _GL_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_gl_depth_agrees_with_raycast() -> None:
     """Run in a fresh interpreter so that MUJOCO_GL=egl is set before MuJoCo is imported."""
     env = dict(os.environ, MUJOCO_GL="egl")

@@ -307,6 +307,7 @@ def outcomes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tup
         holder.wait(timeout=30)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_a_mistake_is_one_line_and_a_non_zero_exit(case: Case, outcomes: dict[str, Any]) -> None:
     result, work, before = outcomes[case.id]

@@ -108,6 +108,7 @@ def test_a_dataset_killed_while_growing_is_not_complete(reference, tmp_path, mon
     assert m.complete and m.target_grasps == TARGET + 4
 
 
+@pytest.mark.slow
 def test_two_workers_give_the_same_dataset(reference, tmp_path):
     summary = collect(_config(), tmp_path, TARGET, workers=2, progress=False)
     assert summary.complete

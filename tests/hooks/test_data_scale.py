@@ -15,6 +15,7 @@ from domains.hooks.experiments.data_scale import study_scale
 from tests.hooks.tiny_run import tiny_run
 
 
+@pytest.mark.slow
 def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import domains.hooks.experiments.data_scale as data_scale

@@ -11,12 +11,14 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from affordance import AffordanceDataset
 from domains.hooks.experiments.pipeline import run_pipeline
 from tests.hooks.tiny_run import tiny_config
 
 
+@pytest.mark.slow
 def test_design_snippet_runs_on_hook_labels() -> None:
     root = Path(tempfile.mkdtemp(prefix="gam-design-snippet-"))
     try:

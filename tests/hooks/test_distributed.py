@@ -63,6 +63,7 @@ def local_records(tmp_path_factory):
     return _records(dataset_path(out))
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(local_records, tmp_path, monkeypatch):
     marker = tmp_path / "killed"
     monkeypatch.setenv(KILL_MARKER_VAR, str(marker))
@@ -79,6 +80,7 @@ def test_a_worker_killed_mid_shard_loses_and_duplicates_nothing(local_records, t
     assert all(got[k] == local_records[k] for k in got)
 
 
+@pytest.mark.slow
 def test_ray_backend_records_equal_the_local_pool_byte_for_byte(local_records, tmp_path):
     pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
     collect(_config(), tmp_path, TARGET, workers=ExecutorOptions(workers=2, backend="ray"), progress=False)

@@ -59,6 +59,7 @@ def test_epsilon_decays_linearly_then_stays():
     assert [round(f(t), 6) for t in (10_000, 20_000)] == [0.81, 0.62]
 
 
+@pytest.mark.slow
 def test_training_explores_as_scheduled(tmp_path):
     """Early in the run nearly every action is random (both actions frequent); after the decay
     with epsilon 0.05 the learned greedy policy (always right on the chain) dominates."""
@@ -84,6 +85,7 @@ def test_double_q_target_hand_computed():
     assert clipped.tolist() == [50.0]
 
 
+@pytest.mark.slow
 def test_learner_reaches_the_optimal_values_of_a_chain(tmp_path):
     res = train_chain(tmp_path / "chain", total_steps=3000)
     pol = DQNPolicy.load(tmp_path / "chain" / "policy.npz")
@@ -104,6 +106,7 @@ def _policy_arrays(path: Path) -> dict[str, np.ndarray]:
         return {n: np.lib.format.read_array(z.open(n)) for n in z.namelist() if n.endswith(".npy")}
 
 
+@pytest.mark.slow
 def test_seeded_runs_are_bitwise_identical_and_seeds_differ(tmp_path):
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
         train_chain(tmp_path / name, total_steps=700, seed=seed)
@@ -114,6 +117,7 @@ def test_seeded_runs_are_bitwise_identical_and_seeds_differ(tmp_path):
     assert not np.array_equal(a["online.mlp.0.weight.npy"], c["online.mlp.0.weight.npy"])
 
 
+@pytest.mark.slow
 def test_continuing_a_run_equals_a_longer_run(tmp_path):
     train_chain(tmp_path / "long", total_steps=1000)
     first = train_chain(tmp_path / "two", total_steps=500)
@@ -124,6 +128,7 @@ def test_continuing_a_run_equals_a_longer_run(tmp_path):
     assert (tmp_path / "long" / "curve.csv").read_text() == (tmp_path / "two" / "curve.csv").read_text()
 
 
+@pytest.mark.slow
 def test_resume_between_evaluations_is_byte_identical(tmp_path):
     """A run interrupted at a checkpoint between two evaluations (step 600; the evaluations
     at 400 and 800) and resumed writes the same curve.csv bytes and the same policy and
@@ -144,6 +149,7 @@ def test_resume_between_evaluations_is_byte_identical(tmp_path):
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_training_reports_its_progress(tmp_path):
     """``report`` hears where the run stands (steps, rate, epsilon, the last greedy return)
     during training and at the end; the result is the run's without it."""
@@ -172,6 +178,7 @@ train_dqn(Chain, chain_config(total_steps=20000, checkpoint_interval=300), Path(
 """
 
 
+@pytest.mark.slow
 def test_resume_after_kill_9_equals_an_uninterrupted_run(tmp_path):
     out = tmp_path / "killed"
     code = _KILL_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
@@ -198,6 +205,7 @@ def test_a_different_configuration_refuses_to_resume(tmp_path):
         train_chain(tmp_path / "x", total_steps=600, learning_rate=5e-4)
 
 
+@pytest.mark.slow
 def test_policy_is_a_baseline_policy_and_matches_the_torch_network(tmp_path):
     train_chain(tmp_path / "p", total_steps=400)
     pol = DQNPolicy.load(tmp_path / "p" / "policy.npz", name="chain")
@@ -244,6 +252,7 @@ def test_scaling_from_box_maps_finite_bounds_to_unit_interval():
     np.testing.assert_allclose((x - s.shift) / s.scale, [[-1.0, -1.0, 7.0], [1.0, 1.0, -3.0]])
 
 
+@pytest.mark.slow
 def test_two_environment_copies_in_worker_processes(tmp_path):
     """n_envs = 2 (AsyncVectorEnv, spawned workers) learns the chain and is reproducible."""
     cfg = dict(total_steps=1600, n_envs=2)
@@ -254,6 +263,7 @@ def test_two_environment_copies_in_worker_processes(tmp_path):
     assert r1.curve[-1]["return"] == 1.0
 
 
+@pytest.mark.slow
 def test_gam_train_env_id_runs_end_to_end(tmp_path, capsys):
     from domains.hooks.cli import main
 
@@ -272,6 +282,7 @@ def test_gam_train_env_id_runs_end_to_end(tmp_path, capsys):
     assert "resumed at 300" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_gam_train_on_hook_tags_runs_end_to_end(tmp_path, capsys):
     import shutil
 

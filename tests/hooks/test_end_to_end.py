@@ -194,6 +194,7 @@ def test_scene_starts_follow_the_split(run_dir):
         assert len(ids) >= 1 and (ds.split_of_scenes(ids) == split).all()
 
 
+@pytest.mark.slow
 def test_gam_train_end_to_end_runs(run_dir, capsys):
     args = ["train", "--task", "2C", "--actions", "cm", "--end-to-end", "--steps", "200", "--seed", "1",
             "--out", str(run_dir), "--learning-starts", "20", "--batch-size", "8", "--hidden-sizes", "16",

@@ -33,6 +33,7 @@ def env2c():
     return env, lone_start(env)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", TASK_IDS)
 def test_check_env_passes(task):
     env = gymnasium.make(env_id(task)).unwrapped

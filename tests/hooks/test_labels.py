@@ -149,6 +149,7 @@ def test_rollout_adapter_protocol():
     assert not hasattr(sim, "episode_log")  # per-episode flags travel through measure() only
 
 
+@pytest.mark.slow
 def test_two_worker_processes_give_the_same_labels(tmp_path):
     table = _table()
     one = label_policy(table, _job(), tmp_path / "one.npz", chunk_rows=3, workers=1, progress=False)

@@ -107,6 +107,7 @@ def test_changed_config_without_force_is_an_error():
         run_pipeline(tiny_config(grasps=11), runs_dir=root, progress=False, log=lambda _: None)
 
 
+@pytest.mark.slow
 def test_force_recomputes_only_what_changed(tmp_path):
     import shutil
 
@@ -122,6 +123,7 @@ def test_force_recomputes_only_what_changed(tmp_path):
     assert names == ["SLM", "RandomCM", "RandomCM-I:0.3", "RandomCM-G:0.7", "CM", "HM"]
 
 
+@pytest.mark.slow
 def test_a_damaged_output_reruns_its_stage(tmp_path):
     import shutil
 
@@ -133,6 +135,7 @@ def test_a_damaged_output_reruns_its_stage(tmp_path):
     load_predictor(tmp_path / "tiny" / "maps" / "SLM.npz")
 
 
+@pytest.mark.slow
 def test_agents_trained_side_by_side_equal_those_trained_in_turn(tmp_path):
     """The train stage on 2 executor workers (one agent each) writes the same agents, bit for
     bit, as the tiny run's one-process stage."""
@@ -173,6 +176,7 @@ def test_cli_refuses_a_changed_config_and_reads_a_config_file(capsys):
     assert "| RandomCM |" in out and "report: " in out and "collect skipped" in out
 
 
+@pytest.mark.slow
 def test_force_with_more_grasps_continues_the_collection(tmp_path):
     import shutil
 
@@ -186,6 +190,7 @@ def test_force_with_more_grasps_continues_the_collection(tmp_path):
     assert after[:len(before)] == before and len(after) > len(before)  # kept, then continued
 
 
+@pytest.mark.slow
 def test_several_agent_seeds_are_trained_labelled_and_pooled(tmp_path):
     """train.seeds = 2: a second agent per action space (its own seed, labels and MAP); the
     first seed's agent, labels and cases are the one-seed run's; an agent case pools both

@@ -54,6 +54,7 @@ def test_privileged_features_put_the_grasped_hook_between_the_fingers() -> None:
     assert np.all(np.linalg.norm(grasped.mean(axis=1), axis=1) <= np.linalg.norm(other.mean(axis=1), axis=1) + 0.05)
 
 
+@pytest.mark.slow
 def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_path: Path, monkeypatch) -> None:
     _root, summary = tiny_run()
     run = tmp_path / "tiny"
