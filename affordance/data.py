@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from affordance._grouping import _as_groups, group_kfold, random_group_split
 from affordance._persist import (
     json_dict,
     json_int,
@@ -73,22 +74,6 @@ def validate_targets(Y: np.ndarray, measurements: Sequence[Measurement], what: s
                 f"{what}[:, {j}] (measurement {m.name!r}, kind {m.kind}) must lie in "
                 f"[{lo}, {hi}]; row {r} is {col[r]} ({int(out.sum())} rows out of bounds)"
             )
-
-
-def _as_groups(groups: Any, n: int) -> np.ndarray | None:
-    if groups is None:
-        return None
-    g = np.asarray(groups)
-    if g.ndim != 1 or g.shape[0] != n:
-        raise ShapeError(f"groups must have shape ({n},), got {g.shape}")
-    if g.dtype.kind in "iu":
-        return g.astype(np.int64)
-    if g.dtype.kind in "UO" or g.dtype.kind == "S":
-        try:
-            return np.asarray([str(v) for v in g.tolist()], dtype=np.str_)
-        except (TypeError, ValueError) as exc:
-            raise InvalidInputError(f"groups must be integers or strings: {exc}") from None
-    raise InvalidInputError(f"groups must be integers or strings, got dtype {g.dtype}")
 
 
 def _check_metadata(metadata: Mapping[str, Any]) -> dict[str, Any]:
@@ -251,7 +236,7 @@ class AffordanceDataset:
         )
 
     # ------------------------------------------------------------------ grouped splits
-    # (the routines live in affordance.splits, imported here at call time: it imports this module)
+    # (the routines live in affordance._grouping, below this module; affordance.splits re-exports them)
     def train_test_indices(self, test_size: float, seed: int | np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Row indices (train, test) with no group on both sides.
 
@@ -260,8 +245,6 @@ class AffordanceDataset:
         (:func:`affordance.splits.random_group_split`; the hash-stable split is
         :func:`affordance.splits.group_split`).
         """
-        from affordance.splits import random_group_split
-
         test_size = check_real(test_size, "test_size", low=0.0, high=1.0, low_open=True, high_open=True)
         return random_group_split(len(self), test_size, self.groups, seed)
 
@@ -278,8 +261,6 @@ class AffordanceDataset:
         Groups are shuffled by ``seed`` and then assigned, largest first, to the fold with the
         fewest rows so far, which balances fold sizes (:func:`affordance.splits.group_kfold`).
         """
-        from affordance.splits import group_kfold
-
         yield from group_kfold(len(self), k, self.groups, seed)
 
     # ------------------------------------------------------------------ persistence
