@@ -2,7 +2,7 @@
 
 Loaded from the ``policy.npz`` (or ``checkpoint.npz``) that :func:`domains.hooks.rl.dqn.train_dqn`
 writes (the core's checksummed, pickle-free archive). The network is built from the spec the
-manifest records (:class:`~domains.hooks.rl.dqn.NetworkSpec`: layer names and shapes); a file
+manifest records (:class:`~domains.hooks.rl.dqn_files.NetworkSpec`: layer names and shapes); a file
 written before the spec was recorded is read by its state-dict names (``mlp.0``, ``mlp.2``...). ``act(observation, rng)`` is the greedy
 action ``argmax_a Q(observation, a)`` (ties to the lowest index); the generator is not read, so
 the policy is deterministic and one rollout per TAG labels it. The forward pass runs in numpy
@@ -23,7 +23,12 @@ import numpy as np
 from affordance.archive import read_archive
 from affordance.errors import DatasetError
 from domains.hooks.errors import InvalidConfigError
-from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, POLICY_FORMAT, DQNTrainingError, NetworkSpec
+from domains.hooks.rl.dqn_files import (
+    CHECKPOINT_FORMAT,
+    POLICY_FORMAT,
+    DQNTrainingError,
+    NetworkSpec,
+)
 
 __all__ = ["DQNPolicy"]
 
