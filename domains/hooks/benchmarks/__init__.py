@@ -26,8 +26,12 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from types import ModuleType
+from typing import Any
 
-__all__ = ["BENCHMARKS", "Figure", "at_least", "at_most", "format_table", "info", "load", "machine", "run_suite"]
+from domains.hooks.errors import InvalidConfigError
+
+__all__ = ["BENCHMARKS", "Figure", "at_least", "at_most", "discrete_actions", "format_table", "info", "load", "machine",
+           "run_suite"]
 
 BENCHMARKS: dict[str, str] = {
     "sim": "domains.hooks.benchmarks.sim",
@@ -65,6 +69,17 @@ def at_most(bench: str, name: str, value: float, limit: float, unit: str = "", n
 
 def info(bench: str, name: str, value: float | None, unit: str = "", note: str = "") -> Figure:
     return Figure(bench, name, value, unit, "", None, note)
+
+
+def discrete_actions(env: Any) -> int:
+    """The number of actions of ``env``'s action space, which must be a
+    ``gymnasium.spaces.Discrete`` (every benchmark here draws random discrete actions)."""
+    import gymnasium
+
+    space = env.action_space
+    if not isinstance(space, gymnasium.spaces.Discrete):
+        raise InvalidConfigError(f"a benchmark env needs a Discrete action space, got {space!r}")
+    return int(space.n)
 
 
 def load(name: str) -> ModuleType:

@@ -23,13 +23,14 @@ import time
 
 import numpy as np
 
-from domains.hooks.benchmarks import Figure, info
+from domains.hooks.benchmarks import Figure, discrete_actions, info
 from domains.hooks.rl.end_to_end import DEFAULT_GRASP_REWARD, EndToEndHookEnv
 from domains.hooks.rl.hook_training import end_to_end_episode_metrics
 
 
 def run(task: str, actions: str, episodes: int, seed: int, grasp_reward: float) -> dict[str, object]:
     env = EndToEndHookEnv(task=task, action_space=actions.upper(), grasp_reward=grasp_reward)  # type: ignore[arg-type]
+    n_actions = discrete_actions(env)
     rows: list[dict[str, float]] = []
     step_time = step_cpu = reset_time = 0.0
     n_steps = physics = raised = 0
@@ -42,7 +43,7 @@ def run(task: str, actions: str, episodes: int, seed: int, grasp_reward: float) 
         infos, ret = [], 0.0
         t0, c0 = time.perf_counter(), time.process_time()
         while True:
-            _, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+            _, reward, terminated, truncated, info = env.step(int(rng.integers(n_actions)))
             infos.append(info)
             ret += reward
             physics += int(info["physics_steps"])

@@ -147,9 +147,11 @@ def _map_step_seconds(steps: int) -> float:
 def unit_costs(task: str, local1_tag_s: float, n_tags: int, episodes: int, updates: int,
                map_steps: int) -> UnitCosts:
     """Per-unit costs (module docstring); ``local1_tag_s``: stable TAGs/s of one worker."""
+    import gymnasium
     import torch
 
     from affordance.execution import single_threaded_blas
+    from domains.hooks.benchmarks import discrete_actions
     from domains.hooks.benchmarks.sim import _episodes
     from domains.hooks.experiments.labels import RolloutJob, RolloutTask, load_tags, rollout_chunk
     from domains.hooks.grasping.collect import CollectConfig, collect, dataset_path
@@ -173,8 +175,8 @@ def unit_costs(task: str, local1_tag_s: float, n_tags: int, episodes: int, updat
             env = HookDisentangleEnv(task=task)
             starts = [GraspStart(table.states[i], int(table.hooks[i]), "tag") for i in rows]
             actions, _, seconds = _episodes(env, starts, episodes, 0)
-            obs_dim = int(env.observation_space.shape[0])
-            n_actions = int(env.action_space.n)
+            obs_dim = gymnasium.spaces.flatdim(env.observation_space)  # a (d,) Box: d
+            n_actions = discrete_actions(env)
             env.close()
             per_update = _dqn_update_seconds(obs_dim, n_actions, updates)
             per_map = _map_step_seconds(map_steps)

@@ -107,6 +107,7 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     import mujoco
 
     import domains.hooks.sim.gripper as gripper_module
+    from domains.hooks.benchmarks import discrete_actions
     from domains.hooks.rl.env import HookDisentangleEnv
     from domains.hooks.rl.registration import env_id
 
@@ -118,12 +119,13 @@ def stepping_path(task: str, n_starts: int, episodes: int, seed: int) -> dict[st
     model, data = env.scene.model, env.scene.data
     m = env.gripper.mocap_id
     rec = _Recorder(env.gripper)
+    n_actions = discrete_actions(env)
     rng = np.random.default_rng(seed)
     actions = steps = replay_steps = 0
     env_seconds = replay_seconds = 0.0
     for e in range(episodes):
         start = starts[e % len(starts)]
-        sequence = rng.integers(env.action_space.n, size=env.max_actions).tolist()
+        sequence = rng.integers(n_actions, size=env.max_actions).tolist()
         # (1) log the control updates
         env.reset(options={"start": start})
         state = env.scene.get_state()
