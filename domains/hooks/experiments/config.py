@@ -1,8 +1,9 @@
 """``RunConfig``: everything that determines a ``gam run``'s results, and the run folder.
 
 The configuration is written as ``runs/<name>/config.json``. Every stage depends on a part of
-it (its record in :data:`domains.hooks.experiments.stages.REGISTRY`, the one list of stages); a
-stage's *fingerprint* is the SHA-256 of that part plus its upstream stage's fingerprint:
+it (its :class:`StageInputs` in :data:`STAGE_INPUTS`, the one list of stages, from which the
+registry :data:`domains.hooks.experiments.stages.REGISTRY` is built); a stage's *fingerprint*
+is the SHA-256 of that part plus its upstream stage's fingerprint:
 
     fp(collect)  = H(task, grasps, seeds.collect, seeds.split, collect)
     fp(train)    = H(fp(collect), seeds.train, train)
@@ -26,8 +27,10 @@ batch 1024 and 1e4 steps (``map.hidden_sizes``, ``map.batch_size``, ``map.steps_
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -37,7 +40,6 @@ from pydantic import Field, field_validator, model_validator
 
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import HookDomainError, InvalidConfigError
-from domains.hooks.experiments.stages import REGISTRY, STAGES
 from domains.hooks.grasping.collect_options import CollectOptions
 from domains.hooks.grasping.split import SplitConfig
 from domains.hooks.rl.baselines import BASELINES, PAPER_SLM_LIFT_HEIGHT
@@ -46,6 +48,7 @@ from domains.hooks.sim.geometry import get_task
 __all__ = [
     "SCALES",
     "STAGES",
+    "STAGE_INPUTS",
     "CollectSection",
     "EvaluateSection",
     "LabelSection",
@@ -55,9 +58,11 @@ __all__ = [
     "RunConfigMismatchError",
     "RunError",
     "Seeds",
+    "StageInputs",
     "TrainSection",
     "derive_seed",
     "parse_intent",
+    "stage_fingerprint",
 ]
 
 
@@ -397,9 +402,13 @@ class RunConfig(_Section):
         return self.seeds
 
     def fingerprint(self, stage: str) -> str:
-        """SHA-256 of what ``stage`` depends on (module docstring; the stage's record in
-        :data:`~domains.hooks.experiments.stages.REGISTRY` says which part of the config)."""
-        return REGISTRY.fingerprint(self, stage)
+        """SHA-256 of what ``stage`` depends on (module docstring; the stage's
+        :data:`STAGE_INPUTS` entry says which part of the config)."""
+        inputs = STAGE_INPUTS.get(stage)
+        if inputs is None:
+            raise InvalidConfigError(f"unknown stage {stage!r}; expected one of {', '.join(STAGE_INPUTS)}")
+        upstream = self.fingerprint(inputs.needs[0]) if inputs.needs else ""
+        return stage_fingerprint(stage, upstream, inputs.fingerprinted(self))
 
     def comparable(self) -> dict[str, Any]:
         """The config without the fields that change no result (the run's name)."""
@@ -429,6 +438,76 @@ class RunConfig(_Section):
             raise RunError(f"run config {str(p)!r} holds a JSON {_json_kind(data)}, expected an object of "
                            f"RunConfig fields (like a run folder's config.json)")
         return cls(**data)
+
+
+# -- what each stage's results depend on (fingerprinted) -------------------------------------
+# Here rather than in the stage registry (domains.hooks.experiments.stages), which is built on
+# these records and sits above the stage implementations: the configuration imports no stage.
+@dataclass(frozen=True)
+class StageInputs:
+    """The part of a :class:`RunConfig` one stage's results depend on: the ``sections`` (field
+    paths), the JSON of them its fingerprint hashes (``fingerprinted``), and the stage it
+    ``needs`` (none or one: its fingerprint chains into this one's)."""
+
+    name: str
+    sections: tuple[str, ...]
+    needs: tuple[str, ...]
+    fingerprinted: Callable[[RunConfig], dict[str, Any]]
+
+
+def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -> str:
+    """``sha256(json({"stage": stage, "upstream": upstream, **section_json}))`` (sorted keys),
+    ``upstream`` the fingerprint of the stage it needs ("" for none)."""
+    blob = json.dumps({"stage": stage, "upstream": upstream, **section_json}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _collect_json(config: RunConfig) -> dict[str, Any]:
+    s = config.resolved_seeds
+    return {"task": config.task, "grasps": config.grasps, "seeds": [s.collect, s.split],
+            "collect": config.collect.model_dump(mode="json")}
+
+
+def _train_json(config: RunConfig) -> dict[str, Any]:
+    # a field at its old default is left out, so runs made before it keep their fingerprints
+    s = config.resolved_seeds
+    train = config.train.model_dump(mode="json")
+    more: dict[str, Any] = {"gripper": config.gripper} if config.gripper else {}
+    if train["seeds"] == 1:
+        del train["seeds"]
+    else:
+        more["agent_seeds"] = list(s.agents)
+    return {"seed": s.train, "train": train, **more}
+
+
+def _label_json(config: RunConfig) -> dict[str, Any]:
+    return {"seed": config.resolved_seeds.labels, "label": config.label.model_dump(mode="json")}
+
+
+def _map_json(config: RunConfig) -> dict[str, Any]:
+    return {"seed": config.resolved_seeds.map, "map": config.map.model_dump(mode="json")}
+
+
+def _evaluate_json(config: RunConfig) -> dict[str, Any]:
+    return {"seeds": list(config.resolved_seeds.evaluate), "evaluate": config.evaluate.model_dump(mode="json")}
+
+
+def _report_json(config: RunConfig) -> dict[str, Any]:
+    return {}
+
+
+STAGE_INPUTS: dict[str, StageInputs] = {s.name: s for s in (
+    StageInputs("collect", ("task", "grasps", "seeds.collect", "seeds.split", "collect"), (), _collect_json),
+    StageInputs("train", ("seeds.train", "seeds.agents", "train", "gripper"), ("collect",), _train_json),
+    StageInputs("label", ("seeds.labels", "label"), ("train",), _label_json),
+    StageInputs("map", ("seeds.map", "map"), ("label",), _map_json),
+    StageInputs("evaluate", ("seeds.evaluate", "evaluate"), ("map",), _evaluate_json),
+    StageInputs("report", (), ("evaluate",), _report_json),
+)}
+"""The pipeline's stages in order, each after the stage it needs, by name."""
+
+STAGES: tuple[str, ...] = tuple(STAGE_INPUTS)
+"""The pipeline's stages, in order (also ``stages.STAGES``, the registry's names)."""
 
 
 def _json_kind(value: Any) -> str:

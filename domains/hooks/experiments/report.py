@@ -42,7 +42,7 @@ from domains.hooks.experiments.results import (
 from domains.hooks.figures import save_figure
 
 if TYPE_CHECKING:
-    from domains.hooks.experiments.pipeline import RunFolder
+    from domains.hooks.experiments.run_folder import RunFolder
 
 __all__ = ["PAPER_RESULTS", "calibration_on_test", "format_table", "risk_coverage", "write_report"]
 

@@ -5,13 +5,17 @@ fields it depends on (``sections``) and the JSON of them its fingerprint hashes
 (``section_json``); the stages it ``needs`` (their fingerprints chain into its own, and they must
 be finished with the same configuration before it runs); ``run`` and ``validate`` (its work and
 the check that its outputs still load, as entry points ``"module:function"`` resolved when
-called, as Gymnasium's registry names an environment, so that this module imports nothing of the
-pipeline); and its ``outputs`` in the run folder.
+called, as Gymnasium's registry names an environment); and its ``outputs`` in the run folder.
 
-:data:`REGISTRY` holds the pipeline's six stages, each after the stages it needs. From it derive
-the stage list (:data:`STAGES`, ``config.STAGES``), every fingerprint
-(:meth:`StageRegistry.fingerprint`, behind :meth:`RunConfig.fingerprint`), the pipeline's input
-checks, skip validation and dispatch (:func:`domains.hooks.experiments.pipeline.run_pipeline`).
+:data:`REGISTRY` holds the pipeline's six stages, each after the stages it needs; their names,
+sections, needs and fingerprinted JSON are the configuration's
+(:data:`domains.hooks.experiments.config.STAGE_INPUTS`, so that the configuration imports no
+stage), their functions are this module's ``_stage_<name>`` and ``_validate_<name>``. From it
+derive the stage list (:data:`STAGES`, ``config.STAGES``), every fingerprint
+(:meth:`StageRegistry.fingerprint`, the same as :meth:`RunConfig.fingerprint`), the pipeline's
+input checks, skip validation and dispatch (:func:`domains.hooks.experiments.pipeline.run_pipeline`).
+Layers: ``config`` < ``run_folder`` and the stage implementations (``train_stage``, ``labels``,
+``map_training``, ``evaluation``, ``report``) < this module < ``pipeline``.
 
 A stage's fingerprint is ``sha256(json({"stage": name, "upstream": U, **section_json(config)}))``
 with ``U`` the fingerprint of the one stage it needs ("" for none), so a stage is recomputed
@@ -22,19 +26,19 @@ holds the recorded ones).
 
 from __future__ import annotations
 
-import hashlib
 import importlib
-import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from affordance import AffordanceDataset
+from affordance.atomic import write_json_atomic
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import STAGE_INPUTS, RunConfig, stage_fingerprint
+from domains.hooks.experiments.run_folder import RunFolder, agent_policy_path
 
 if TYPE_CHECKING:
     from affordance.execution import ExecutorOptions
-    from domains.hooks.experiments.config import RunConfig
-    from domains.hooks.experiments.pipeline import RunFolder
 
 __all__ = ["REGISTRY", "STAGES", "Stage", "StageRecord", "StageRegistry"]
 
@@ -170,71 +174,149 @@ class StageRegistry:
         """SHA-256 of what stage ``name`` depends on (module docstring)."""
         stage = self[name]
         upstream = self.fingerprint(config, stage.needs[0]) if stage.needs else ""
-        blob = json.dumps({"stage": name, "upstream": upstream, **stage.section_json(config)}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()
+        return stage_fingerprint(name, upstream, stage.section_json(config))
 
 
-# -- the fingerprinted part of each stage's configuration ------------------------------------
-def _collect_json(config: RunConfig) -> dict[str, Any]:
-    s = config.resolved_seeds
-    return {"task": config.task, "grasps": config.grasps, "seeds": [s.collect, s.split],
-            "collect": config.collect.model_dump(mode="json")}
+# -- stage outputs and their validation ------------------------------------------------------
+# Each stage's validator (registered below): True when its outputs
+# exist and load (checksums, shapes, contents); one that raises counts as not valid.
+def _validate_collect(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    from domains.hooks.grasping.dataset import TAGDataset
+
+    ds = TAGDataset.open(folder.tags)
+    return ds.manifest.complete and len(ds) >= config.grasps
 
 
-def _train_json(config: RunConfig) -> dict[str, Any]:
-    # a field at its old default is left out, so runs made before it keep their fingerprints
-    s = config.resolved_seeds
-    train = config.train.model_dump(mode="json")
-    more: dict[str, Any] = {"gripper": config.gripper} if config.gripper else {}
-    if train["seeds"] == 1:
-        del train["seeds"]
-    else:
-        more["agent_seeds"] = list(s.agents)
-    return {"seed": s.train, "train": train, **more}
+def _validate_train(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    """Each agent's recorded configuration and step count are this run's; ``log`` hears why not."""
+    from domains.hooks.experiments.train_stage import train_mismatches
+
+    problems = train_mismatches(folder.root, config)
+    if problems and log is not None:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        log(f"[train] the agents do not match the configuration: {problems[0]}{more}; training again")
+    return not problems
 
 
-def _label_json(config: RunConfig) -> dict[str, Any]:
-    return {"seed": config.resolved_seeds.labels, "label": config.label.model_dump(mode="json")}
+def _validate_label(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    for inst in config.instances():
+        AffordanceDataset.load(folder.label_file(inst.name))
+    return True
 
 
-def _map_json(config: RunConfig) -> dict[str, Any]:
-    return {"seed": config.resolved_seeds.map, "map": config.map.model_dump(mode="json")}
+def _validate_map(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    from affordance import load_predictor
+    from domains.hooks.experiments.results import load_map_metrics
+
+    metrics = load_map_metrics(folder.maps / "metrics.json")
+    for p in (inst.name for inst in config.instances()):
+        load_predictor(folder.maps / f"{p}.npz")
+        for file in metrics[p].files:
+            load_predictor(folder.maps / file)
+    return True
 
 
-def _evaluate_json(config: RunConfig) -> dict[str, Any]:
-    return {"seeds": list(config.resolved_seeds.evaluate), "evaluate": config.evaluate.model_dump(mode="json")}
+def _validate_evaluate(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    from domains.hooks.experiments.results import EvaluationResults
+
+    return len(EvaluationResults.load(folder.evaluation / "results.json").cases) > 0
 
 
-def _report_json(config: RunConfig) -> dict[str, Any]:
-    return {}
+def _validate_report(folder: RunFolder, config: RunConfig, log: Callable[[str], None] | None = None) -> bool:
+    return (folder.report / "report.md").exists() and (folder.report / "results.json").exists()
 
 
-_PIPELINE = "domains.hooks.experiments.pipeline"
+def _stage_collect(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    from domains.hooks.grasping.collect import DEFAULT_GENERATOR, CollectConfig, collect
+    from domains.hooks.grasping.collect_options import CollectOptions
+
+    c = config.collect
+    seeds = config.resolved_seeds
+    cc = CollectConfig(task=config.task, seed=seeds.collect, generator_factory=DEFAULT_GENERATOR,
+                       split=c.split_config(seeds.split),
+                       **c.model_dump(include=set(CollectOptions.model_fields)))
+    collect(cc, folder.root, config.grasps, workers=workers, progress=progress)
+
+
+def _stage_train(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    """Train (or resume) each agent of ``config.train`` in a staging folder of this invocation
+    and commit it to ``agents/`` when it returns (:mod:`domains.hooks.experiments.train_stage`)."""
+    from domains.hooks.experiments.train_stage import train_agents
+
+    train_agents(folder.root, config, workers, progress)
+
+
+def _tags(folder: RunFolder) -> Any:
+    from domains.hooks.experiments.labels import load_tags
+
+    return load_tags(folder.tags)
+
+
+def _stage_label(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    from domains.hooks.experiments.labels import RolloutJob, label_policy
+
+    table = _tags(folder)
+    for inst in config.instances():
+        job = RolloutJob(tags_path=str(folder.tags), task=config.task, policy=inst.policy,
+                         slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                         n_rollouts=config.label.rollouts[inst.policy], seed=config.resolved_seeds.labels,
+                         agent_path=agent_policy_path(folder, config, inst.policy, inst.seed_index),
+                         gripper=config.gripper_items())
+        label_policy(table, job, folder.label_file(inst.name), config.label.chunk_rows, workers=workers,
+                     progress=progress)
+
+
+def _labels(folder: RunFolder, config: RunConfig) -> dict[str, AffordanceDataset]:
+    """Every policy instance's labels, by instance name (:meth:`RunConfig.instances`)."""
+    return {inst.name: AffordanceDataset.load(folder.label_file(inst.name)) for inst in config.instances()}
+
+
+def _stage_map(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    from domains.hooks.experiments.map_training import train_maps
+
+    metrics = train_maps(_labels(folder, config), folder.maps, config.map, config.resolved_seeds.map)
+    write_json_atomic(folder.maps / "metrics.json", metrics)
+
+
+def _stage_evaluate(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    from affordance import load_predictor
+    from domains.hooks.experiments.evaluation import evaluate_policies
+
+    instances = config.instances()
+    maps = {i.name: load_predictor(folder.maps / f"{i.name}.npz") for i in instances}
+    agents = {i.name: agent_policy_path(folder, config, i.policy, i.seed_index) for i in instances}
+    results = evaluate_policies(_tags(folder), _labels(folder, config), maps, config, folder.evaluation,
+                                workers=workers, progress=progress, agent_paths=agents)
+    write_json_atomic(folder.evaluation / "results.json", results.to_json())
+
+
+def _stage_report(folder: RunFolder, config: RunConfig, workers: ExecutorOptions, progress: bool) -> None:
+    from domains.hooks.experiments.report import write_report
+
+    write_report(folder, config)
+
+
+# -- the registry -----------------------------------------------------------------------------
+_HERE = __name__
 
 REGISTRY = StageRegistry()
 """The pipeline's stages (module docstring)."""
 
-for _record in (
-    StageRecord("collect", ("task", "grasps", "seeds.collect", "seeds.split", "collect"), (), _collect_json,
-                f"{_PIPELINE}:_stage_collect", f"{_PIPELINE}:_validate_collect", ("tags",),
-                "stable TAGs of the task's scenes, split by scene (domains.hooks.grasping.collect)"),
-    StageRecord("train", ("seeds.train", "seeds.agents", "train", "gripper"), ("collect",), _train_json,
-                f"{_PIPELINE}:_stage_train", f"{_PIPELINE}:_validate_train", ("agents",),
-                "the double-DQN agents on the train scenes (domains.hooks.experiments.train_stage)"),
-    StageRecord("label", ("seeds.labels", "label"), ("train",), _label_json,
-                f"{_PIPELINE}:_stage_label", f"{_PIPELINE}:_validate_label", ("labels",),
-                "every policy's rollouts from every TAG (domains.hooks.experiments.labels)"),
-    StageRecord("map", ("seeds.map", "map"), ("label",), _map_json,
-                f"{_PIPELINE}:_stage_map", f"{_PIPELINE}:_validate_map", ("maps",),
-                "each policy's MAP, its length chosen on validation scenes (domains.hooks.experiments.map_training)"),
-    StageRecord("evaluate", ("seeds.evaluate", "evaluate"), ("map",), _evaluate_json,
-                f"{_PIPELINE}:_stage_evaluate", f"{_PIPELINE}:_validate_evaluate", ("evaluation",),
-                "the filter cases on the test scenes (domains.hooks.experiments.evaluation)"),
-    StageRecord("report", (), ("evaluate",), _report_json,
-                f"{_PIPELINE}:_stage_report", f"{_PIPELINE}:_validate_report", ("report",),
-                "report.md, results.json and figures (domains.hooks.experiments.report)"),
-):
-    REGISTRY.register(_record)
+_FUNCTIONS = {  # per stage: its outputs in the run folder and what it is
+    "collect": (("tags",), "stable TAGs of the task's scenes, split by scene (domains.hooks.grasping.collect)"),
+    "train": (("agents",), "the double-DQN agents on the train scenes (domains.hooks.experiments.train_stage)"),
+    "label": (("labels",), "every policy's rollouts from every TAG (domains.hooks.experiments.labels)"),
+    "map": (("maps",), "each policy's MAP, its length chosen on validation scenes "
+                       "(domains.hooks.experiments.map_training)"),
+    "evaluate": (("evaluation",), "the filter cases on the test scenes (domains.hooks.experiments.evaluation)"),
+    "report": (("report",), "report.md, results.json and figures (domains.hooks.experiments.report)"),
+}
+
+for _inputs in STAGE_INPUTS.values():
+    _outputs, _description = _FUNCTIONS[_inputs.name]
+    REGISTRY.register(StageRecord(_inputs.name, _inputs.sections, _inputs.needs, _inputs.fingerprinted,
+                                  f"{_HERE}:_stage_{_inputs.name}", f"{_HERE}:_validate_{_inputs.name}", _outputs,
+                                  _description))
 
 STAGES: tuple[str, ...] = REGISTRY.names
 """The pipeline's stages, in order."""
