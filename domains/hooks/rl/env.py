@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from domains.hooks.errors import InvalidConfigError, TangleGenerationError
+from domains.hooks.rl.end_to_end_task import EndToEndTask  # noqa: F401 (registers "end_to_end")
 from domains.hooks.rl.env_config import EnvConfig, SeparationTaskConfig, StartsConfig, env_config
 from domains.hooks.rl.observations import OBSERVATIONS, make_observation
 from domains.hooks.rl.physics import HookPhysics
@@ -55,6 +56,7 @@ from domains.hooks.rl.tasks import (
     EpisodeOutcome,
     EpisodeTask,
     StepOutcome,
+    check_state,
     make_task,
     register_task,
 )
@@ -93,16 +95,6 @@ def _gl_possible() -> bool:
     backend = os.environ.get("MUJOCO_GL", "").lower()
     return backend in ("egl", "osmesa") or bool(
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-def check_state(physics: HookPhysics, state: Any, what: str) -> None:
-    """``state`` is a finite ``mjSTATE_INTEGRATION`` vector of ``physics``'s model."""
-    state = np.asarray(state)
-    if state.shape != (physics.state_size,):
-        raise InvalidConfigError(
-            f"{what}.state must have shape ({physics.state_size},) for task {physics.task.name!r}, got {state.shape}")
-    if not np.all(np.isfinite(state)):
-        raise InvalidConfigError(f"{what}.state contains non-finite values")
 
 
 class SeparationTask:

@@ -8,7 +8,9 @@ The environment is split the way dm_control splits ``Physics`` and ``Task``
   HM and their :class:`MotionConfig`), the gripper, MuJoCo's options and the scene layout;
 * ``task`` (:class:`SeparationTaskConfig` or :class:`EndToEndTaskConfig`, told apart by
   ``name``): the MDP run on that physics: episode length, reward terms;
-* ``observation``: the name of a registered observation builder (``"world"``, ``"egocentric"``);
+* ``observation``: the name of a registered observation builder (``"world"``, ``"egocentric"``),
+  looked up in :data:`~domains.hooks.rl.observations.OBSERVATIONS` when the environment is
+  built (these records import none of the parts they name, so a name registered later counts);
 * ``starts`` (:class:`StartsConfig`): how a fresh start is generated when none is recorded
   (tangle, scripted grasp, attempts). Recorded starts are data, not configuration: they are
   the environment's ``initial_states`` argument.
@@ -116,19 +118,11 @@ class EnvConfig(FrozenConfig):
 
     physics: PhysicsSpec = PhysicsSpec()
     task: TaskConfig = SeparationTaskConfig()
-    observation: str = Field(default="world", description="a registered observation builder")
+    observation: str = Field(default="world", min_length=1,
+                             description="a registered observation builder (looked up when the env is built)")
     starts: StartsConfig = StartsConfig()
     render_mode: Literal["rgb_array"] | None = None
     render_size: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]] = (320, 240)
-
-    @field_validator("observation")
-    @classmethod
-    def _known_observation(cls, value: str) -> str:
-        from domains.hooks.rl.observations import OBSERVATIONS
-
-        if value not in OBSERVATIONS:
-            raise InvalidConfigError(f"observation must be one of {', '.join(map(repr, OBSERVATIONS))}, got {value!r}")
-        return value
 
 
 # keyword of the environments' constructors -> (section, field) of EnvConfig

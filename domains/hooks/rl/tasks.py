@@ -10,7 +10,12 @@ and writes the step's ``info`` dict. It owns no observation (the builders of
 Registered tasks (:data:`TASKS`; ``EnvConfig.task.name``):
 
 * ``"separation"``: the paper's episode, :class:`~domains.hooks.rl.env.SeparationTask`;
-* ``"end_to_end"``: grasp and separate, :class:`~domains.hooks.rl.end_to_end.EndToEndTask`.
+* ``"end_to_end"``: grasp and separate, :class:`~domains.hooks.rl.end_to_end_task.EndToEndTask`
+  (re-exported by :mod:`domains.hooks.rl.end_to_end`).
+
+Each is registered by the module that defines it; :mod:`domains.hooks.rl.env` imports both, so
+they are registered whenever an environment can be built. This module imports neither (the
+registry sits below the tasks and the environments that use it).
 
 :class:`EpisodeOutcome` is the one record of an episode's outcome: the environment keeps it
 up to date after every step (``env.episode_outcome``) and the rollout simulator
@@ -35,7 +40,7 @@ if TYPE_CHECKING:
     from domains.hooks.rl.physics import HookPhysics
 
 __all__ = ["NO_MOVEMENT", "TASKS", "EpisodeOutcome", "EpisodeTask", "StepOutcome", "TaskFactory",
-           "make_task", "register_task"]
+           "check_state", "make_task", "register_task", "tuple_of_starts"]
 
 NO_MOVEMENT = Movement(0.0, 0.0, 0.0)
 
@@ -145,8 +150,8 @@ TaskFactory = Callable[["HookPhysics", Any, "StartsConfig", "Sequence[Any] | Cal
                        EpisodeTask]
 TASKS: dict[str, TaskFactory] = {}
 """The registered tasks by name (``EnvConfig.task.name``): ``factory(physics, task_config,
-starts_config, initial_states) -> task``. Filled when :mod:`domains.hooks.rl.env` and
-:mod:`domains.hooks.rl.end_to_end` are imported (:func:`make_task` imports them)."""
+starts_config, initial_states) -> task``. Filled by the modules that define the tasks; importing
+:mod:`domains.hooks.rl.env` registers both built-in ones (module docstring)."""
 
 
 def register_task(name: str, factory: TaskFactory) -> None:
@@ -160,9 +165,7 @@ def register_task(name: str, factory: TaskFactory) -> None:
 
 def make_task(name: str, physics: HookPhysics, config: Any, starts: StartsConfig,
               initial_states: Sequence[Any] | Callable[..., Any] | None) -> EpisodeTask:
-    import domains.hooks.rl.end_to_end
-    import domains.hooks.rl.env  # noqa: F401
-
+    """The task registered as ``name``, built by its factory; an unregistered name raises."""
     try:
         factory = TASKS[name]
     except KeyError:
@@ -181,3 +184,13 @@ def tuple_of_starts(initial_states: Sequence[Any] | Callable[..., Any] | None,
     for s in starts:
         check(s)
     return starts
+
+
+def check_state(physics: HookPhysics, state: Any, what: str) -> None:
+    """``state`` is a finite ``mjSTATE_INTEGRATION`` vector of ``physics``'s model."""
+    state = np.asarray(state)
+    if state.shape != (physics.state_size,):
+        raise InvalidConfigError(
+            f"{what}.state must have shape ({physics.state_size},) for task {physics.task.name!r}, got {state.shape}")
+    if not np.all(np.isfinite(state)):
+        raise InvalidConfigError(f"{what}.state contains non-finite values")
