@@ -183,3 +183,26 @@ def test_after_lift_of_an_unstable_lift_sets_only_the_flag():
     from domains.hooks.sim.measurements import Movement
     got = o.after_lift(unstable=False, success=True, dropped=False, moved=Movement(0.25, 0.1, 0.3))
     assert got == EpisodeOutcome(success=True, ngom=0.75, ngom_rotation=0.1)
+
+
+def test_the_observation_name_is_looked_up_when_the_env_is_built():
+    # EnvConfig imports no builder: an unknown name is a valid record, refused by the env
+    config = EnvConfig(physics=PhysicsSpec(hooks="2C"), observation="not-registered")
+    assert config.observation == "not-registered"
+    with pytest.raises(InvalidConfigError, match=r"observation must be one of .*got 'not-registered'"):
+        HookDisentangleEnv(config=config)
+
+
+def test_importing_the_env_registers_both_built_in_tasks():
+    # the end-to-end task is registered by its own module, which rl/env.py imports: an env built
+    # from an end-to-end config works without rl/end_to_end.py (EndToEndHookEnv) being imported
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from domains.hooks.rl.env import HookDisentangleEnv\n"
+            "from domains.hooks.rl.env_config import EndToEndTaskConfig, EnvConfig, PhysicsSpec\n"
+            "env = HookDisentangleEnv(config=EnvConfig(physics=PhysicsSpec(hooks='2C'), task=EndToEndTaskConfig()))\n"
+            "print(type(env.episode_task).__name__, 'domains.hooks.rl.end_to_end' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["EndToEndTask", "False"]
