@@ -325,7 +325,8 @@ def _earlier_labels(table: TAGTable, job: RolloutJob, out: Path, agent_sha256: s
         return None
     m, n = ds.metadata, len(ds)
     same = (0 < n <= len(table) and np.array_equal(ds.extras["row"], np.arange(n))
-            and np.array_equal(ds.X, table.inputs[:n]) and np.array_equal(ds.groups, table.scene_ids[:n])
+            and np.array_equal(ds.X, table.inputs[:n])
+            and ds.groups is not None and np.array_equal(ds.groups, table.scene_ids[:n])
             and np.array_equal(ds.extras["split"], table.splits[:n])
             and _same_settings(m, job, table.task, agent_sha256))
     return ds if same else None
