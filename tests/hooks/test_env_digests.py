@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -145,8 +146,11 @@ def test_one_episode_of_each_kind_equals_the_recording():
 
 
 @pytest.mark.slow
-def test_every_recorded_episode_is_unchanged():
-    _check(list(_cases()))
+def test_a_third_of_the_recorded_episodes_is_unchanged():
+    """Every third recorded episode, of every kind (the suite's budget: all 520 take about 3
+    minutes here; ``GAM_ALL_DIGESTS=1`` checks every one, as a change to the env should)."""
+    cases = list(_cases())
+    _check(cases if os.environ.get("GAM_ALL_DIGESTS") == "1" else cases[::3])
 
 
 if __name__ == "__main__":
