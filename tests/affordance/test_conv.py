@@ -66,6 +66,7 @@ def test_save_load_and_load_predictor_give_the_same_predictions(tmp_path: Path) 
         MLPAffordancePredictor.load(path)  # another class's archive is refused, not misread
 
 
+@pytest.mark.slow
 def test_channels_are_separate_images_and_the_pattern_is_found_in_the_second(tmp_path: Path) -> None:
     """(C, H, W): two 12 x 12 channels; the blob-or-line pattern lies in channel 1, channel 0 is
     noise. The first layer sees both channels at every pixel; the shape must round-trip through

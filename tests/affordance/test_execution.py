@@ -247,6 +247,7 @@ except WorkerFailedError as err:
 """
 
 
+@pytest.mark.slow
 def test_a_script_without_a_main_guard_is_reported_with_the_workers_own_error(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(textwrap.dedent(_NO_MAIN_GUARD))

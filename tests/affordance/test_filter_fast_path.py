@@ -101,6 +101,7 @@ def has_zero_bound(intent: Intent) -> bool:
     return any(v == 0.0 for box in intent.boxes() for lo_hi in box.values() for v in lo_hi)
 
 
+@pytest.mark.slow
 @PROFILE
 @given(intents, features, st.sampled_from(METRICS), epsilons)
 def test_fast_path_equals_general_path_bit_for_bit(

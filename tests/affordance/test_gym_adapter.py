@@ -241,6 +241,7 @@ def _push_right(obs: np.ndarray) -> int:
     return int(obs[2] > 0)
 
 
+@pytest.mark.slow
 def test_the_gym_simulator_labels_identically_in_worker_processes() -> None:
     sim = GymSimulator(_make_cartpole, _cartpole_measure, horizon=30)  # a factory: each worker makes its env
     states = sim.sample_states(_push_right, n_episodes=2, seed=0, every=8)

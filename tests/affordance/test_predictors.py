@@ -378,6 +378,7 @@ def _golden_data() -> tuple[list[Measurement], np.ndarray, np.ndarray, np.ndarra
     return ms, X, Y, rng.normal(size=(5, 6))
 
 
+@pytest.mark.slow
 def test_explicit_step_budgets_fit_as_before() -> None:
     ms, X, Y, Xq = _golden_data()
     domain = MLPAffordancePredictor(

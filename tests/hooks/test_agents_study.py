@@ -116,6 +116,7 @@ def test_gam_study_agents_on_a_grip_force_run_uses_that_grip(
     assert weak > held["policies"]["SLM"]["dropped_pct"] + held["policies"]["RandomCM"]["dropped_pct"]
 
 
+@pytest.mark.slow
 def test_an_agent_trained_with_another_grip_is_refused_not_measured(tmp_path: Path) -> None:
     from domains.hooks.errors import InvalidConfigError
 

@@ -53,6 +53,7 @@ def test_reference_run(reference):
     assert scenes["n_stable"].sum() == len(ds) and (scenes["n_candidates"] <= 3).all()
 
 
+@pytest.mark.slow
 def test_resume_after_kill_matches_an_uninterrupted_run(reference, tmp_path):
     out = tmp_path / "killed"
     manifest = dataset_path(out) / "manifest.json"

@@ -89,6 +89,7 @@ def test_privileged_splits_keep_the_pose_and_append_each_rows_features() -> None
         np.testing.assert_array_equal(part.Y, plain.Y)
 
 
+@pytest.mark.slow
 def test_scale_study_measures_the_repeatability_ceiling_and_reuses_it(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import domains.hooks.experiments.signal as signal

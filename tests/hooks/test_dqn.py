@@ -423,6 +423,7 @@ def test_soft_target_update_arithmetic():
     assert torch.equal(target.scale, torch.ones(2))  # buffers stay
 
 
+@pytest.mark.slow
 def test_soft_target_updates_learn_the_chain(tmp_path):
     res = train_chain(tmp_path / "soft", total_steps=1500, tau=0.05, target_update_interval=1)
     a = _policy_arrays(tmp_path / "soft" / "checkpoint.npz")
@@ -465,6 +466,7 @@ def test_the_options_resume_bitwise(tmp_path):
     assert (tmp_path / "long" / "curve.csv").read_bytes() == (tmp_path / "two" / "curve.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_a_short_run_ends_with_a_greedy_evaluation_that_changes_no_weight(tmp_path):
     """600 steps with the first scheduled evaluation at 1e4: the final evaluation writes the
     curve (one row, at 600) and its figure; the weights equal those of a run evaluated every

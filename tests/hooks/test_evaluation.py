@@ -188,6 +188,7 @@ def test_pipeline_reports_the_guarantee_cases():
     assert "## Guarantee mode" in (summary.folder.report / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_a_deterministic_policy_counts_each_test_tag_once_over_seeds(tmp_path):
     import shutil
 

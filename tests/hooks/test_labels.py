@@ -74,6 +74,7 @@ def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
     assert not parts.exists()
 
 
+@pytest.mark.slow
 def test_a_finished_chunk_of_other_settings_is_recomputed(tmp_path, monkeypatch):
     """A chunk left by a labelling with another action budget (same seed, rows and policy)
     is not taken: chunks are checked on the same settings as whole files."""
@@ -97,6 +98,7 @@ def test_a_finished_chunk_of_other_settings_is_recomputed(tmp_path, monkeypatch)
     np.testing.assert_array_equal(second.Y[:4], Y)
 
 
+@pytest.mark.slow
 def test_labels_of_a_shorter_collection_are_reused_for_its_rows(tmp_path, monkeypatch):
     """A collection grown by new shards keeps its first rows: their labels are taken from the
     earlier file, chunk by whole chunk, and the result equals a fresh labelling."""

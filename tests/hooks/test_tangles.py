@@ -120,6 +120,7 @@ DOCUMENTED_3CPLUS_ENTANGLEMENT = 0.775
 """docs/results/simulation.md: mean entanglement of 3C+ starts over 200 seeds (standard error 0.016)."""
 
 
+@pytest.mark.slow
 def test_entangled_as_documented_by_an_independent_lift_test() -> None:
     """12 seeds: the per-seed spread (about 0.23) gives a standard error of about 0.065, so the
     mean must lie within 0.2 (3 standard errors) of the documented 0.775; the library's own

@@ -273,6 +273,7 @@ def _weights(path: Path) -> dict[str, object]:
         return {k: z[k] for k in z.files if k != "manifest.json"}  # the manifest names the run folder
 
 
+@pytest.mark.slow
 def test_an_agent_of_another_configuration_is_trained_again(tmp_path):
     """The train stage's validation compares each agent with the configuration: an agent
     trained with another learning rate (even one carrying this run's fingerprint, as a stale
@@ -302,6 +303,7 @@ def test_an_agent_of_another_configuration_is_trained_again(tmp_path):
     assert not (root / "agents" / ".staging").exists()
 
 
+@pytest.mark.slow
 def test_a_killed_invocations_staging_folder_is_resumed(tmp_path):
     """An agent left half-trained in an earlier invocation's staging folder (same
     configuration) resumes from its checkpoint and ends bitwise equal to the agent trained in
@@ -352,6 +354,7 @@ def test_the_train_bar_sums_the_agents_and_shows_each(tmp_path):
     board.close()
 
 
+@pytest.mark.slow
 def test_an_agent_folder_linked_in_is_replaced_but_its_target_kept(tmp_path):
     """An agent folder that is a symbolic link to another run's agent of another
     configuration: the stage trains this run's agent in a real folder and leaves the link's
