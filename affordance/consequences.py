@@ -45,13 +45,8 @@ from affordance.rollouts import (  # the episode layer; re-exported here, where 
     PolicyLike,
     RolloutSimulator,
     as_policy,
-    check_extras,
-    check_outcome,
     rollout_outcome,
-    run_episode,
 )
-
-_check_outcome, _check_extras, _run_episode = check_outcome, check_extras, run_episode  # earlier private names
 
 __all__ = ["PolicyLike", "RolloutSimulator", "as_policy", "estimate_consequences", "rollout_outcome"]
 

@@ -251,9 +251,7 @@ def run_chunked(task: RolloutChunkTask, X: np.ndarray, states: Sequence[Any], ac
     parts = [done[k] for k in range(len(chunks))]
     if len(parts) == 1 and chunk_store is None:
         return parts[0]
-    from affordance.store import ChunkStore as _Store
-
-    return _Store.merge(parts, metadata=metadata)
+    return ChunkStore.merge(parts, metadata=metadata)
 
 
 def resolve_simulator(simulator: Any) -> Callable[[], Any] | Any:
