@@ -10,7 +10,7 @@ unknown flag, a value of the wrong type), a library error
 (:class:`~affordance.errors.AffordanceError`, :class:`~domains.hooks.errors.HookDomainError`) or
 an operating-system error (a path that cannot be read, written or created) ends the command
 with one line ``gam COMMAND: message`` on stderr and exit status 2; anything else is a bug and
-keeps its traceback. ``tests/hooks/test_cli_mistakes.py`` holds the table of mistakes this
+keeps its traceback. ``tests/hooks/cli/test_cli_mistakes.py`` holds the table of mistakes this
 promise is checked on.
 
 A command that writes into a run folder holds the folder's lock

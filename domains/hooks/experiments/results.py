@@ -6,7 +6,7 @@ and ``from_json()`` (reading such a file back, with the field names checked). Th
 **version 1**, the form of ``evaluation/results.json`` and ``report/results.json`` since the
 first release with guarantee cases (commit d1398e0): the records write exactly those keys, so
 files written before read back and files written now are byte for byte what the dict code
-wrote (tests/hooks/test_results.py). Version 1 files carry no version key; a later form will
+wrote (tests/hooks/experiments/test_results.py). Version 1 files carry no version key; a later form will
 write ``"format_version"`` and :meth:`EvaluationResults.from_json` will read both.
 
 - :class:`Interval`: a two-sided interval in % (``[lo, hi]``; ``[None, None]`` when no episode

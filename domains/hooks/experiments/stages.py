@@ -20,7 +20,7 @@ Layers: ``config`` < ``run_folder`` and the stage implementations (``train_stage
 A stage's fingerprint is ``sha256(json({"stage": name, "upstream": U, **section_json(config)}))``
 with ``U`` the fingerprint of the one stage it needs ("" for none), so a stage is recomputed
 exactly when something it depends on, directly or upstream, changed; the values are those of
-every earlier release (runs made before are still recognised as done; tests/hooks/test_stages.py
+every earlier release (runs made before are still recognised as done; tests/hooks/experiments/test_stages.py
 holds the recorded ones).
 """
 

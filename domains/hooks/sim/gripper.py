@@ -364,7 +364,7 @@ class Gripper:
         # once (``tolist``) and do their few multiplications on floats. Row views of MjData's
         # fixed-size arrays are made once (each ``data.<field>`` access builds a new array
         # object): they read and write the same memory, so the states, and the trajectory, are
-        # those of indexing ``data`` every time (tests/hooks/test_drive_bitwise.py).
+        # those of indexing ``data`` every time (tests/hooks/rl/test_drive_bitwise.py).
         model, data, (a0, a1) = self.model, self.data, self.actuators
         mocap_pos, mocap_quat = data.mocap_pos[self.mocap_id], data.mocap_quat[self.mocap_id]  # (3,), (4,)
         tip_pos, base_quat = data.site_xpos[self.tip_site], data.xquat[self.base_body]  # (3,), (4,)

@@ -104,7 +104,7 @@ def movement(before: HookPoses, after: HookPoses, grasped: int | None) -> Moveme
         return Movement(0.0, 0.0, 0.0)
     # On Python floats (this runs after every action, on a few hooks), in the order of the
     # array form it replaces: per hook, sums of squares left to right, then the mean over
-    # hooks (tests/hooks/test_drive_bitwise.py checks the two agree bitwise).
+    # hooks (tests/hooks/rl/test_drive_bitwise.py checks the two agree bitwise).
     p0, p1 = before.positions.tolist(), after.positions.tolist()
     q0, q1 = before.quaternions.tolist(), after.quaternions.tolist()
     translation = rotation = paper = 0.0

@@ -218,7 +218,7 @@ def quat_to_mat(quat: np.ndarray) -> np.ndarray:
 
     A few quaternions (every step's observation: one per hook) are done on Python floats,
     more as arrays; each entry is the same double operations either way, so the results are
-    bitwise the same (tests/hooks/test_drive_bitwise.py)."""
+    bitwise the same (tests/hooks/rl/test_drive_bitwise.py)."""
     q = np.asarray(quat, dtype=np.float64)
     if q.ndim == 2 and q.shape[0] <= _FEW_QUATERNIONS and q.shape[1] == 4:
         rows = [_quat_rows(w, x, y, z) for w, x, y, z in q.tolist()]

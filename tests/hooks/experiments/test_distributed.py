@@ -151,7 +151,7 @@ def ray_cluster(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("node-loss")
     here = Path(__file__).resolve().parent
-    path = os.pathsep.join([str(here), str(here.parents[1]), *filter(None, [os.environ.get("PYTHONPATH")])])
+    path = os.pathsep.join([str(here), str(here.parents[2]), *filter(None, [os.environ.get("PYTHONPATH")])])
     with pytest.MonkeyPatch.context() as mp:
         # Ray replaces a loopback address by the machine's address when a driver joins a
         # cluster, unless multi-node mode is off; the nodes here are all on loopback

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tiny_run import tiny_run
+from tests.hooks.tiny_run import tiny_run
 
 from affordance import AffordanceDataset
 from domains.hooks.cli import main

@@ -6,7 +6,7 @@ import gymnasium
 import mujoco
 import numpy as np
 import pytest
-from gripper_scenes import apart
+from tests.hooks.sim.gripper_scenes import apart
 from gymnasium.utils.env_checker import check_env
 
 import domains.hooks  # noqa: F401  (registers the ids)

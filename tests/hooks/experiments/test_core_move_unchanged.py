@@ -3,7 +3,7 @@ selection, evaluation statistics): moving that machinery out of ``domains/`` cha
 
 ``data/tiny_run_fingerprint.json`` is :func:`fingerprint` of the tiny run (tests/hooks/tiny_run.py)
 made at commit d1398e0, the last one before the move. To remake it after a change that is meant
-to alter outputs, run ``python -m tests.hooks.test_core_move_unchanged tests/hooks/data/tiny_run_fingerprint.json``
+to alter outputs, run ``python -m tests.hooks.experiments.test_core_move_unchanged tests/hooks/data/tiny_run_fingerprint.json``
 and say why in the commit."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from affordance import AffordanceDataset, load_predictor
 from tests.hooks.tiny_run import tiny_run
 
-RECORDED = Path(__file__).parent / "data" / "tiny_run_fingerprint.json"
+RECORDED = Path(__file__).resolve().parents[1] / "data" / "tiny_run_fingerprint.json"
 
 
 def _digest(a: Any) -> str:

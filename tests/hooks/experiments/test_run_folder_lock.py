@@ -19,7 +19,7 @@ from affordance import AffordanceDataset
 from affordance.locking import read_holder
 from tests.hooks.tiny_run import tiny_config, tiny_run
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _gam(*args: str) -> list[str]:

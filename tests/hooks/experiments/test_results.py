@@ -17,7 +17,7 @@ from domains.hooks.experiments.measurements import MEASUREMENT_INDEX, hook_colum
 from domains.hooks.experiments.results import CaseResult, EvaluationResults, Guarantee, Interval
 from tests.hooks.tiny_run import tiny_run
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 SEEDS2 = DATA / "evaluation_results_v1_seeds2.json"
 """evaluation/results.json of the tiny run with train.seeds = 2 (cases pooled over two agents,
 agent_cases, pooled guarantee cases), written by the dict code before the records (commit 8e74aa5)."""

@@ -1,6 +1,6 @@
 """Runs ``gam`` invocations as child processes for ``test_cli_mistakes.py``, fast.
 
-``python -m tests.hooks.cli_mistakes_driver`` reads a JSON list of ``{"argv": [...], "cwd": DIR}``
+``python -m tests.hooks.cli.cli_mistakes_driver`` reads a JSON list of ``{"argv": [...], "cwd": DIR}``
 on stdin, imports the command line once, then forks one child per invocation: the child
 changes to ``cwd``, sends its stdout and stderr to files, and runs
 :func:`domains.hooks.cli.main` exactly as the ``gam`` entry point does (``sys.exit(main())``:

@@ -15,7 +15,7 @@ Each digest covers the reset's state, observation and info, then per step the Mu
 the observation bytes, the reward and every info value (``repr``, so floats bit for bit).
 The fast test checks one episode of each kind; the whole set is ``slow`` (a few minutes).
 To remake the file after a change that is meant to alter trajectories, run
-``python -m tests.hooks.test_env_digests tests/hooks/data/env_digests.json`` and say why in
+``python -m tests.hooks.rl.test_env_digests tests/hooks/data/env_digests.json`` and say why in
 the commit.
 """
 
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-RECORDED = Path(__file__).parent / "data" / "env_digests.json"
+RECORDED = Path(__file__).resolve().parents[1] / "data" / "env_digests.json"
 TASKS = ("2C", "3C", "4C", "3C+", "3S")
 SPACES = ("CM", "HM")
 

@@ -32,7 +32,7 @@ import pytest
 from affordance.locking import LOCK_NAME
 from tests.hooks.tiny_run import tiny_config
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @dataclass(frozen=True)
@@ -296,7 +296,7 @@ def outcomes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tup
         assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
         before = {case.id: _snapshot(works[case.id]) for case in CASES}
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        done = subprocess.run([sys.executable, "-m", "tests.hooks.cli_mistakes_driver"], cwd=ROOT, env=env,
+        done = subprocess.run([sys.executable, "-m", "tests.hooks.cli.cli_mistakes_driver"], cwd=ROOT, env=env,
                               input=json.dumps([{"argv": list(c.argv), "cwd": str(works[c.id])} for c in CASES]),
                               capture_output=True, text=True, timeout=600, check=False)
         assert done.returncode == 0, done.stderr[-3000:]

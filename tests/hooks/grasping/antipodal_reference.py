@@ -1,5 +1,5 @@
 """Fixed scenes and the antipodal generator's output on them, recorded once
-(``python tests/hooks/antipodal_reference.py`` rewrites ``data/antipodal_reference.npz``), so a
+(``python tests/hooks/grasping/antipodal_reference.py`` rewrites ``data/antipodal_reference.npz``), so a
 refactor of the generator can be checked to return exactly the same candidates."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from grasping_scenes import render_boxes
 
 from domains.hooks.grasping import AntipodalConfig, AntipodalGenerator, HeightMapConfig
 
-REFERENCE = Path(__file__).resolve().parent / "data" / "antipodal_reference.npz"
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "antipodal_reference.npz"
 SEEDS = (0, 1, 2, 3)
 FIELDS = ("position_world", "rotation_world", "width", "score", "features", "contacts_world")
 
