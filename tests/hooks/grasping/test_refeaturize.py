@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.hooks.tiny_run import tiny_run
 
 from affordance import AffordanceDataset
 from domains.hooks.cli import main
@@ -15,6 +14,7 @@ from domains.hooks.grasping.collect import CollectConfig, collect
 from domains.hooks.grasping.dataset import TAGDataset, TAGDatasetError
 from domains.hooks.grasping.features import DEFAULT_FEATURES, HeightMapConfig
 from domains.hooks.grasping.protocol import POSE_DIM
+from tests.hooks.tiny_run import tiny_run
 
 
 @pytest.fixture(scope="module")

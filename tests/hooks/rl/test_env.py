@@ -6,7 +6,6 @@ import gymnasium
 import mujoco
 import numpy as np
 import pytest
-from tests.hooks.sim.gripper_scenes import apart
 from gymnasium.utils.env_checker import check_env
 
 import domains.hooks  # noqa: F401  (registers the ids)
@@ -15,6 +14,7 @@ from domains.hooks.rl.env import GraspStart, HookDisentangleEnv
 from domains.hooks.rl.registration import TASK_IDS, env_id
 from domains.hooks.sim.grasp_script import scripted_grasp
 from domains.hooks.sim.gripper import GripperConfig
+from tests.hooks.sim.gripper_scenes import apart
 
 CM = ("+x", "-x", "+y", "-y", "+z", "-z", "+rx", "-rx", "+ry", "-ry", "+rz", "-rz")
 
