@@ -34,6 +34,13 @@ somewhat optimistic. Every case also carries ``success_ci_scenes``: a 95 % (``co
 percentile interval from resampling whole test scenes (:func:`scene_bootstrap_interval`, 2,000
 resamples): the TAGs of one scene share its tangle, so the binomial interval, which treats them
 as independent, is narrower than the evidence warrants when outcomes cluster by scene.
+
+Resuming: the realised outcomes are rolled out in chunks of ``label.chunk_rows`` rows, each kept
+as it finishes in ``<out>/outcomes.parts/`` (:data:`PARTS`, the core's
+:class:`affordance.store.ChunkStore`, keyed by the TAG dataset's identity, the rollout settings,
+the agent's weights, the chunk's rows and a digest of their start states), so an evaluation
+killed part way rolls out only the missing chunks when run again (a damaged chunk is rolled out
+again, with a warning); the folder is removed when the evaluation has finished.
 """
 
 from __future__ import annotations
@@ -55,9 +62,10 @@ from affordance.statistics import (
     normal_quantile,
     paired_cluster_bootstrap,
 )
+from affordance.store import ChunkStore, key_digest
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
-from domains.hooks.experiments.labels import RolloutJob, TAGTable, run_rollouts
+from domains.hooks.experiments.labels import ChunkResult, RolloutJob, TAGTable, run_rollouts
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import (
     CaseFigures,
@@ -73,6 +81,11 @@ __all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quan
            "scene_bootstrap_interval",
            "summarise_case"]
 
+
+PARTS = "outcomes.parts"
+"""The folder (in the evaluation's output folder) of the finished chunks of realised outcomes of
+an evaluation in progress (the core's :class:`~affordance.store.ChunkStore`); removed when the
+evaluation has finished."""
 
 _ROTATION = len(MEASUREMENT_INDEX)
 """Column of NGOM's rotation part in realised outcomes (after the three measurements)."""
@@ -182,32 +195,73 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
     )
 
 
+def _outcome_store(table: TAGTable, job: RolloutJob, root: Path) -> ChunkStore:
+    """The chunk store of ``job``'s realised outcomes (the core's
+    :class:`~affordance.store.ChunkStore`), keyed by what decides them: the TAG dataset's
+    identity (its manifest's: task, seed, every collection setting), the rollout settings
+    (policy, seed, SLM lift, action budget, gripper) and the agent's weights (SHA-256)."""
+    from domains.hooks.experiments.labels import _agent_digest, _settings_key
+    from domains.hooks.grasping.dataset import TAGDataset
+
+    identity = TAGDataset.open(table.path, verify=False).manifest.identity()  # the manifest only
+    return ChunkStore(root, {"what": "realised outcomes: success, drop, ngom (m), ngom rotation (rad); one "
+                                     "rollout per TAG row", "tags": key_digest(identity),
+                             **_settings_key(job, table.task, _agent_digest(job))})
+
+
+def _chunk_identity(table: TAGTable, rows: np.ndarray) -> dict[str, Any]:
+    """A chunk of evaluation rollouts by its rows and a digest of what its episodes start from
+    (each row's post-grasp state and hook, each of their scenes' settled state)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(table.states[rows], dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(table.hooks[rows], dtype=np.int64).tobytes())
+    for scene in np.unique(table.scene_ids[rows]):
+        h.update(np.ascontiguousarray(table.scene_states[int(scene)], dtype=np.float64).tobytes())
+    return {"rows": [int(r) for r in rows], "inputs": h.hexdigest()}
+
+
 def _realised(table: TAGTable, config: RunConfig, policy: str, rows_per_seed: list[np.ndarray],
               seeds: list[int], workers: int | ExecutorOptions, progress: bool,
-              agent_path: str | None) -> list[np.ndarray]:
+              agent_path: str | None, parts: Path) -> list[np.ndarray]:
     """Fresh outcomes (len(rows), 4) of one rollout of ``policy`` from each TAG row, per seed:
-    success, drop, NGOM (m) and NGOM's rotation part (rad)."""
+    success, drop, NGOM (m) and NGOM's rotation part (rad).
+
+    Each finished chunk of ``label.chunk_rows`` rows is kept in the folder ``parts`` by the
+    core's chunk store (:func:`_outcome_store`) as it arrives, so a rerun after a kill rolls
+    out only the missing chunks; the outcomes are the store's aligned arrays of each seed's
+    chunks, in the drawn order."""
     step = config.label.chunk_rows
-    work: list[tuple[RolloutJob, np.ndarray]] = []
-    where: list[int] = []
-    for k, (rows, seed) in enumerate(zip(rows_per_seed, seeds, strict=True)):
-        job = RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
-                         slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
-                         n_rollouts=1, seed=int(seed), agent_path=agent_path, gripper=config.gripper_items())
-        for i in range(0, rows.shape[0], step):
-            work.append((job, rows[i:i + step]))
-            where.append(k)
-    outs = [np.zeros((rows.shape[0], 4)) for rows in rows_per_seed]
-    pos = [{int(r): i for i, r in enumerate(rows)} for rows in rows_per_seed]
+    jobs = [RolloutJob(tags_path=str(table.path), task=config.task, policy=policy,
+                       slm_lift_height=config.label.slm_lift_height, max_actions=config.label.max_actions,
+                       n_rollouts=1, seed=int(seed), agent_path=agent_path, gripper=config.gripper_items())
+            for seed in seeds]
+    chunks = [[rows[i:i + step] for i in range(0, rows.shape[0], step)] for rows in rows_per_seed]
+    stores = [_outcome_store(table, job, parts) for job in jobs]
+    ids = [[_chunk_identity(table, c) for c in cs] for cs in chunks]
+    todo = [(k, j) for k, cs in enumerate(chunks) for j in range(len(cs)) if stores[k].get(ids[k][j]) is None]
 
-    def keep(i: int, result: tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]) -> None:
+    def save(i: int, result: ChunkResult) -> None:
+        k, j = todo[i]
         r, Y, _std, flags = result
-        k = where[i]
-        for j, row in enumerate(r):
-            outs[k][pos[k][int(row)], :3] = Y[j]
-            outs[k][pos[k][int(row)], 3] = flags["ngom_rotation"][j]
+        Yr = np.zeros((r.shape[0], 4))
+        Yr[:, :3] = Y
+        Yr[:, 3] = flags["ngom_rotation"]
+        stores[k].put(ids[k][j], {"row": np.asarray(r, dtype=np.int64), "outcomes": Yr})
 
-    run_rollouts(work, keep, workers=workers, progress=progress, desc=f"evaluate {policy} ({len(seeds)} seeds)")
+    n_chunks = sum(len(cs) for cs in chunks)
+    run_rollouts([(jobs[k], chunks[k][j]) for k, j in todo], save, workers=workers, progress=progress,
+                 desc=f"evaluate {policy} ({len(seeds)} seeds, {len(todo)}/{n_chunks} chunks)")
+    outs = []
+    for k, rows in enumerate(rows_per_seed):
+        if rows.shape[0] == 0:
+            outs.append(np.zeros((0, 4)))
+            continue
+        got = stores[k].aligned(ids[k])
+        if not np.array_equal(got["row"], rows):
+            raise RunError(f"the evaluation chunks of {policy} (seed {seeds[k]}) do not cover the drawn rows")
+        outs.append(got["outcomes"])
     return outs
 
 
@@ -298,11 +352,13 @@ def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], map
         for inst, (inst_cases, _, _) in zip(instances, done, strict=True):
             agent_cases += [c.for_agent(inst.name, inst.train_seed) for c in inst_cases]
         cases += _pooled_over_agents(policy, instances, done, ev.confidence)
-    return EvaluationResults(
+    results = EvaluationResults(
         cases=tuple(cases), seeds=tuple(seeds), n_test_tags=int(test.size),
         n_test_scenes=int(np.unique(table.scene_ids[test]).size), draws=ev.draws, confidence=ev.confidence,
         checks=extra, agent_seeds=tuple(config.agent_seeds) if agent_cases else None,
         agent_cases=tuple(agent_cases) if agent_cases else None)
+    ChunkStore(out / PARTS, {}).clear()  # every outcome is in outcomes-<instance>.npz now
+    return results
 
 
 def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], confidence: float) -> list[CaseResult]:
@@ -348,6 +404,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     returns (cases, the counts each case's figures rest on, per case the episodes its scene
     interval resamples as (scene ids, accepted, success) arrays)."""
     ev = config.evaluate
+    parts = out / PARTS
     cases: list[CaseResult] = []
     P = pred.predict(np.array(table.inputs[test]))  # (t, 3) predictions of every test TAG
     pos = {int(r): k for k, r in enumerate(test)}
@@ -374,10 +431,10 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
         draws.append(order if ev.draws is None else order[:ev.draws])  # (d,) TAG rows
     once: np.ndarray | None = None
     if deterministic:  # one rollout per test TAG serves every seed
-        once = _realised(table, config, policy, [test], seeds[:1], workers, progress, agent)[0]
+        once = _realised(table, config, policy, [test], seeds[:1], workers, progress, agent, parts)[0]
         realised = [once[[pos[int(r)] for r in drawn]] for drawn in draws]
     else:
-        realised = _realised(table, config, policy, draws, seeds, workers, progress, agent)  # (d, 4) each
+        realised = _realised(table, config, policy, draws, seeds, workers, progress, agent, parts)  # (d, 4) each
     rec_rows, rec_Y, rec_seed = [], [], []
     for k, (drawn, Y) in enumerate(zip(draws, realised, strict=True)):
         idx = np.array([pos[int(r)] for r in drawn])
