@@ -42,6 +42,7 @@ BENCHMARKS: dict[str, str] = {
     "tangles": "domains.hooks.benchmarks.tangles",
     "rl": "domains.hooks.benchmarks.rl",
     "end_to_end": "domains.hooks.benchmarks.end_to_end",
+    "affpolicy": "domains.hooks.benchmarks.affordance_policy",
 }
 
 
