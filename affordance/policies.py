@@ -10,6 +10,11 @@ agent, a scripted motion): with deterministic physics one rollout then gives the
 repeating an episode repeats its outcome, so callers may roll it out once
 (:func:`is_deterministic` reads the declaration). A policy that declares nothing counts as
 stochastic, the safe reading.
+
+A policy with memory within an episode (an open-loop sequence of actions, a recurrent agent)
+may define ``start_episode()``: :func:`affordance.rollouts.run_episode`, through which every
+rollout of the core runs, calls it once per episode, after the action and before the policy's
+first ``act``, so the policy can forget the previous episode (which may have ended early).
 """
 
 from __future__ import annotations

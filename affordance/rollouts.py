@@ -145,9 +145,14 @@ def rollout_outcome(
 
 def run_episode(simulator: RolloutSimulator, policy: BaselinePolicy, state: Any, action: Any,
                  rng: np.random.Generator, max_policy_steps: int, where: str) -> Mapping[str, Any]:
-    """Restore ``state``, apply ``action``, follow ``policy`` until done; ``measure()``'s mapping."""
+    """Restore ``state``, apply ``action``, follow ``policy`` until done; ``measure()``'s mapping.
+    A policy with a ``start_episode()`` method (one with memory, e.g. a fixed sequence of actions,
+    :mod:`affordance.policies`) has it called once per episode, before its first ``act``."""
     obs = simulator.reset_to(state, rng)
     obs, done = simulator.step(action)
+    start = getattr(policy, "start_episode", None)
+    if callable(start):  # a policy with memory (an open-loop sequence) starts its episode here
+        start()
     steps = 0
     while not done:
         if steps >= max_policy_steps:

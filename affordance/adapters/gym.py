@@ -311,6 +311,9 @@ class GymSimulator:
             reset_seed = int(ss.generate_state(1)[0] & 0x7FFFFFFF)
             rng = np.random.default_rng(ss)
             obs, _ = env.reset(seed=reset_seed)
+            start = getattr(pi, "start_episode", None)
+            if callable(start):  # a policy with memory (affordance.policies) starts its episode
+                start()
             for t in range(horizon):
                 if t >= skip and (t - skip) % every == 0:
                     states.append(self.capture(obs, group=reset_seed, step=t))

@@ -112,8 +112,10 @@ class CollectSection(CollectOptions):
         return SplitConfig.leaving_test(self.train, self.validation, seed)
 
 
-AGENTS = ("CM", "HM")
-"""Trained double-DQN agents a run can label with (their action space is the name)."""
+AGENTS = ("CM", "HM", "FixedCM")
+"""Policies the train stage makes and a run can label with: the double-DQN agents (their action
+space is the name) and FixedCM, the best constant CM sequence searched on the train TAGs
+(:mod:`domains.hooks.experiments.fixed_search`; not in the defaults)."""
 
 
 class TrainSection(_Section):
@@ -133,6 +135,8 @@ class TrainSection(_Section):
         default="egocentric", description="the agents' observation (HookDisentangleEnv; world: the paper's state)")
     seeds: int = Field(default=1, ge=1, description="training seeds per agent (the paper: 3); every seed's agent "
                                                      "labels, gets its own MAP and is evaluated, and the table pools them")
+    fixed: dict[str, Any] = Field(default_factory=dict, description="FixedSearchConfig overrides of the FixedCM "
+                                  "search (when agents names FixedCM; domains.hooks.rl.fixed_sequence)")
 
     @field_validator("agents")
     @classmethod
@@ -140,6 +144,14 @@ class TrainSection(_Section):
         bad = [a for a in v if a not in AGENTS]
         if bad or len(set(v)) != len(v):
             raise ValueError(f"agents must be distinct names among {list(AGENTS)}, got {list(v)}")
+        return v
+
+    @field_validator("fixed")
+    @classmethod
+    def _fixed_fields(cls, v: dict[str, Any]) -> dict[str, Any]:
+        from domains.hooks.rl.fixed_sequence import FixedSearchConfig
+
+        FixedSearchConfig(**v)  # an unknown field or a bad value fails here
         return v
 
     @field_validator("dqn")
@@ -473,6 +485,8 @@ def _train_json(config: RunConfig) -> dict[str, Any]:
     s = config.resolved_seeds
     train = config.train.model_dump(mode="json")
     more: dict[str, Any] = {"gripper": config.gripper} if config.gripper else {}
+    if not train["fixed"]:
+        del train["fixed"]
     if train["seeds"] == 1:
         del train["seeds"]
     else:

@@ -120,9 +120,9 @@ class RolloutJob:
 
 @functools.lru_cache(maxsize=64)
 def _agent_meta(path: str, mtime_ns: int) -> dict[str, Any]:
-    from domains.hooks.rl.agent import DQNPolicy
+    from domains.hooks.rl.baselines import load_trained_policy  # a DQN agent or FixedCM's sequence
 
-    return DQNPolicy.load(path).meta
+    return dict(load_trained_policy(path).meta)
 
 
 def _read_agent_meta(agent_path: str) -> dict[str, Any]:
@@ -147,9 +147,9 @@ def agent_gripper(agent_path: str) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=64)
 def _agent_n_actions(path: str, mtime_ns: int) -> int:
-    from domains.hooks.rl.agent import DQNPolicy
+    from domains.hooks.rl.baselines import load_trained_policy
 
-    return DQNPolicy.load(path).n_actions
+    return int(load_trained_policy(path).n_actions)
 
 
 def check_agent_actions(job: RolloutJob) -> None:

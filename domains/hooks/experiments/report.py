@@ -173,7 +173,7 @@ def _agents_table(folder: RunFolder, config: RunConfig) -> str:
 
     lines = ["| agent | steps (paper: 2e6) | validation episodes | success % | dropped % | left workspace % | "
              "NGOM (m) | greedy return | learning curve |", "|---|---|---|---|---|---|---|---|---|"]
-    for a, seed in ((a, seed) for a in config.train.agents for seed in config.agent_seeds):
+    for a, seed in ((a, seed) for a in config.train.agents if a != "FixedCM" for seed in config.agent_seeds):
         d = folder.agent(a, seed)
         rows = list(csv.DictReader((d / "curve.csv").open())) if (d / "curve.csv").exists() else []
         last = rows[-1] if rows else {}
@@ -186,6 +186,28 @@ def _agents_table(folder: RunFolder, config: RunConfig) -> str:
                      f"{config.train.dqn_config(seed).eval_episodes} | {pct('success')} | {pct('drop')} | "
                      f"{pct('out_of_workspace')} | {float(last.get('ngom', 'nan')):.3f} | "
                      f"{float(last.get('return', 'nan')):.2f} | [{rel}]({rel}) |")
+    return "\n".join(lines) + "\n"
+
+
+def _fixed_table(folder: RunFolder, config: RunConfig) -> str:
+    """One row per FixedCM search (:mod:`.fixed_search`): the sequence chosen on the train TAGs,
+    what the search spent, and its labels' success on each split (every TAG, one episode each)."""
+    import json
+
+    lines = ["| FixedCM | sequence | search: TAGs (screen + confirm) / episodes / s | search success % | "
+             "train success % | validation success % | test success % |", "|---|---|---|---|---|---|---|"]
+    names = [i.name for i in config.instances("FixedCM")]
+    for name, seed in zip(names, config.agent_seeds, strict=True):
+        s = json.loads((folder.agent("FixedCM", seed) / "search.json").read_text())
+        ds = AffordanceDataset.load(folder.label_file(name)) if folder.label_file(name).exists() else None
+        by_split = []
+        for code in range(3):  # train, validation, test
+            rows = np.flatnonzero(np.asarray(ds.extras["split"]) == code) if ds is not None else np.zeros(0, int)
+            by_split.append(f"{100 * float(ds.Y[rows, MEASUREMENT_INDEX['success']].mean()):.1f} ({rows.size})"
+                            if ds is not None and rows.size else "-")
+        lines.append(f"| seed {seed} | {'/'.join(s['names'])} | {s['screen_tags']} + {s['confirm_tags']} / "
+                     f"{s['episodes']} / {s.get('seconds', float('nan')):.0f} | {100 * s['success']:.1f} | "
+                     + " | ".join(by_split) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -453,7 +475,13 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
         "the test scenes then show whether the realised success met the target.\n",
         _guarantee_table(results.cases),
         "## Agents (double DQN, train scenes; the last greedy evaluation on validation scenes)\n",
-        _agents_table(folder, config) if config.train.agents else "(no agent trained)\n",
+        _agents_table(folder, config) if [a for a in config.train.agents if a != "FixedCM"] else "(no agent trained)\n",
+        *([] if "FixedCM" not in config.train.agents else [
+            "## FixedCM: the best constant CM sequence, searched on the train scenes' TAGs\n",
+            "A reference row: the sequence the search chose (12 repeated sequences, then coordinate-wise "
+            "improvement, then the finalists on further train TAGs; domains.hooks.rl.fixed_sequence), what it "
+            "spent, and its label success per split (TAGs in brackets). An agent that does not beat it has "
+            "learned nothing worth filtering.\n", _fixed_table(folder, config)]),
         "## Labels (every TAG, all splits)\n",
         _labels_table(folder, config),
         "## MAP on held-out test scenes: learners, pose alone vs pose + latent\n",

@@ -42,10 +42,12 @@ class RunFolder:
         return self.root / "labels"
 
     def agent(self, actions: str, seed: int) -> Path:
-        """Folder of the trained agent with action space ``actions`` and training seed ``seed``."""
+        """Folder of the trained agent with action space ``actions`` and training seed ``seed``
+        (FixedCM: the searched sequence's, ``agents/FixedCM-s<seed>``)."""
+        from domains.hooks.rl.fixed_sequence import FIXED_CM, fixed_sequence_dir
         from domains.hooks.rl.hook_training import agent_dir
 
-        return agent_dir(self.root, actions, seed)
+        return fixed_sequence_dir(self.root, seed) if actions == FIXED_CM else agent_dir(self.root, actions, seed)
 
     @property
     def maps(self) -> Path:
@@ -84,7 +86,7 @@ class RunFolder:
 
 def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str, seed_index: int = 0) -> str | None:
     """``policy.npz`` of a trained agent's folder (its ``seed_index``-th training seed,
-    :attr:`RunConfig.agent_seeds`), or None for a baseline (SLM, RandomCM)."""
+    :attr:`RunConfig.agent_seeds`; FixedCM's sequence file too), or None for a baseline (SLM, RandomCM)."""
     if policy not in config.train.agents:
         return None
     seeds = config.agent_seeds

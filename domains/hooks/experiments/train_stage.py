@@ -18,6 +18,10 @@ invocation's folder, and training continues from it (bitwise the same as uninter
 :mod:`domains.hooks.rl.dqn`); the other folders are deleted. An agent whose final folder
 already holds this configuration's finished agent is not trained again.
 
+FixedCM (``train.agents`` naming it): its "training" is the fixed-sequence search on the train
+TAGs (:mod:`domains.hooks.experiments.fixed_search`), run first, for each training seed, in a
+staging folder of its own and committed the same way.
+
 Progress: each worker rewrites ``progress.json`` in its folder about once a second (a
 :class:`~domains.hooks.rl.dqn.TrainProgress`); the parent's bar sums the agents' steps and
 shows each agent's steps, rate, epsilon and last greedy success.
@@ -42,6 +46,7 @@ from affordance.execution import ExecutorOptions, imap
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.rl.dqn import TrainProgress
+from domains.hooks.rl.fixed_sequence import FIXED_CM, fixed_sequence_dir
 from domains.hooks.rl.hook_training import agent_dir, agent_mismatches
 
 __all__ = ["STAGING", "TrainAgentTask", "train_agents", "train_mismatches"]
@@ -146,12 +151,22 @@ def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> lis
                             gripper=config.gripper, extra_meta={"run_fingerprint": config.fingerprint("train")})
 
 
+def _dqn_agents(config: RunConfig) -> list[str]:
+    """The double-DQN agents of ``config.train.agents`` (all but FixedCM, which is searched)."""
+    return [a for a in config.train.agents if a != FIXED_CM]
+
+
 def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
     """What in the run folder ``root``'s agents differs from what ``config`` asks (each agent's
     recorded configuration, step count, task, actions, observation, gripper and train
-    fingerprint): ``[]`` when every agent is this configuration's."""
-    return [p for a in config.train.agents for seed in config.agent_seeds
-            for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
+    fingerprint; FixedCM's search, :func:`~domains.hooks.experiments.fixed_search.fixed_mismatches`):
+    ``[]`` when every agent is this configuration's."""
+    from domains.hooks.experiments.fixed_search import fixed_mismatches
+
+    fixed = ([p for seed in config.agent_seeds for p in fixed_mismatches(fixed_sequence_dir(root, seed), config, seed)]
+             if FIXED_CM in config.train.agents else [])
+    return fixed + [p for a in _dqn_agents(config) for seed in config.agent_seeds
+                    for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
 
 
 def _checkpoint_step(folder: Path, fingerprint: str, dqn: Any) -> int | None:
@@ -230,8 +245,17 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
     fp = config.fingerprint("train")
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
     staging = root / "agents" / STAGING
+    if FIXED_CM in config.train.agents:  # the search: minutes, before the agents' hours
+        from domains.hooks.experiments.fixed_search import fixed_mismatches, train_fixed_sequence
+
+        for seed in config.agent_seeds:
+            final = fixed_sequence_dir(root, seed)
+            if fixed_mismatches(final, config, seed):
+                train_fixed_sequence(root, config, seed, workers, token, progress)
+            for stale in staging.glob(f"{final.name}.*"):
+                _remove(stale)
     agents: list[_Agent] = []
-    for a in config.train.agents:
+    for a in _dqn_agents(config):
         for seed in config.agent_seeds:
             final = agent_dir(root, a, seed)
             dqn = config.train.dqn_config(seed)

@@ -13,6 +13,10 @@ and are followed after a grasp (a TAG) in :mod:`domains.hooks.experiments.rollou
   scripted 0.1 m lift. A stochastic stand-in for the paper's double-DQN CM agent (which is
   trained in a later stage of the project), so its consequences are estimated from several
   rollouts per TAG (``deterministic = False``).
+
+The third reference, FixedCM (the best constant sequence of CM actions, chosen on the train
+TAGs), is :class:`domains.hooks.rl.fixed_sequence.FixedSequence`, read from the file the train
+stage writes (:func:`make_policy` with its ``agent_path``).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 from affordance.policies import RandomPolicy
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "make_baseline", "make_policy"]
+__all__ = ["BASELINES", "SLM", "FinalLift", "RandomCM", "load_trained_policy", "make_baseline", "make_policy"]
 
 PAPER_SLM_LIFT_HEIGHT = 0.15  # m, the paper; the authors' code lifted 0.10 m
 N_CM_ACTIONS = 12  # +-x, +-y, +-z, +-rx, +-ry, +-rz
@@ -95,11 +99,25 @@ def make_baseline(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT) 
     raise InvalidConfigError(f"unknown baseline policy {name!r}; expected one of {', '.join(BASELINES)}")
 
 
-def make_policy(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT, agent_path: str | None = None) -> Any:
-    """A baseline (:func:`make_baseline`) or, with ``agent_path``, the trained agent stored there
-    (:class:`~domains.hooks.rl.agent.DQNPolicy`, named ``name``)."""
-    if agent_path is None:
-        return make_baseline(name, slm_lift_height=slm_lift_height)
+def load_trained_policy(path: str, name: str | None = None) -> Any:
+    """The policy a train stage's file holds: a :class:`~domains.hooks.rl.fixed_sequence.FixedSequence`
+    (FixedCM) or a :class:`~domains.hooks.rl.agent.DQNPolicy`, told apart by the file's format;
+    ``name`` renames it. Both have ``meta`` (``actions``, ``observation``, ``gripper``) and ``n_actions``."""
+    from domains.hooks.rl.fixed_sequence import FixedSequence, is_fixed_sequence_file
+
+    if is_fixed_sequence_file(path):
+        return FixedSequence.load(path, name=name)
     from domains.hooks.rl.agent import DQNPolicy
 
-    return DQNPolicy.load(agent_path, name=name)
+    return DQNPolicy.load(path, name=name)
+
+
+def make_policy(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT, agent_path: str | None = None) -> Any:
+    """A baseline (:func:`make_baseline`) or, with ``agent_path``, the policy stored there
+    (:func:`load_trained_policy`: a trained DQN agent or FixedCM's sequence, named ``name``)."""
+    if agent_path is None:
+        if name == "FixedCM":
+            raise InvalidConfigError("FixedCM is searched by the train stage: give its file (agents/FixedCM-s<seed>/"
+                                     "policy.npz) as agent_path")
+        return make_baseline(name, slm_lift_height=slm_lift_height)
+    return load_trained_policy(agent_path, name=name)
