@@ -17,9 +17,14 @@ Asking a complete dataset for fewer TAGs than it was collected for changes nothi
 for more grows it: its manifest says ``complete: false`` (with the new target) until the new
 target is met, so a dataset killed while growing is not mistaken for a finished one.
 
-Resuming: run the same command again. The manifest's identity (task, seed, every config
-field) must match; blocks it lists are skipped, temporary files of an interrupted write are
-deleted, and work continues with the lowest missing block.
+Resuming: run the same command again. The TAG dataset folder is the job's chunk store (its
+manifest's identity, task, seed and every config field, is the key; shard ``b`` is decided by
+that key and ``b``; files written and checked by :mod:`affordance.store`'s checksummed-file
+primitives). The identity must match; blocks it lists are checked against their recorded sizes
+and SHA-256 (a damaged one is dropped with a :class:`~affordance.store.DamagedChunkWarning` and
+collected again, bit for bit the same), the others skipped; temporary files of an interrupted
+write are deleted, and work continues with the lowest missing block. A complete dataset asked
+for no more TAGs than it holds is returned unread.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import contextlib
 import importlib
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +43,7 @@ import numpy as np
 from pydantic import Field
 
 from affordance.execution import ExecutorOptions, WorkerPool, executor_for
+from affordance.store import DamagedChunkWarning
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.grasping.antipodal import AntipodalConfig
 from domains.hooks.grasping.collect_options import CollectOptions
@@ -44,6 +51,7 @@ from domains.hooks.grasping.dataset import (
     ShardData,
     TAGDataset,
     TAGDatasetError,
+    TAGIntegrityError,
     TAGManifest,
     row_columns,
     scene_columns,
@@ -301,6 +309,24 @@ def _open_or_create(path: Path, config: CollectConfig) -> TAGDataset:
     return ds
 
 
+def _drop_damaged_shards(ds: TAGDataset) -> list[int]:
+    """Check every listed shard's files (sizes, SHA-256) and drop the damaged ones from the
+    dataset with a :class:`~affordance.store.DamagedChunkWarning`, so that they are collected
+    again (shard ``b`` depends on the configuration and ``b`` only). Returns their indices."""
+    bad: list[int] = []
+    for index in ds.shard_indices:
+        try:
+            ds.check_shard_files(index)
+        except TAGIntegrityError as err:
+            warnings.warn(f"{ds.path}: {err}; the shard is collected again", DamagedChunkWarning, stacklevel=3)
+            bad.append(index)
+    if bad:
+        if ds.manifest.complete:
+            ds.set_status(complete=False, target_grasps=ds.manifest.target_grasps)
+        ds.remove_shards(bad)
+    return bad
+
+
 def _same_but_features(want: dict[str, Any], have: dict[str, Any]) -> bool:
     """Whether two manifest identities differ in the generator's ``features`` alone."""
     def strip(identity: dict[str, Any]) -> dict[str, Any]:
@@ -373,6 +399,8 @@ def collect(
 
     m = ds.manifest
     already = m.complete and m.target_grasps is not None and m.target_grasps >= target
+    if not already:
+        _drop_damaged_shards(ds)
     with contextlib.ExitStack() as stack:
         if bar is not None:
             stack.callback(bar.close)

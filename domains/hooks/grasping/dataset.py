@@ -34,9 +34,13 @@ the approach, the close and the small lift, before the test motions): the state 
 starts from. Every state is ``mujoco.mj_getState(..., mjSTATE_INTEGRATION)``, which restores
 the continued trajectory bitwise.
 
-Writes are atomic (:mod:`affordance.atomic`): each file goes to a temporary name in the folder,
-is flushed to disk and moved into place with ``os.replace``; the manifest is rewritten the same
-way after each shard.
+The folder is a chunk store with a manifest of its own: the shard files are written and checked
+by the core store's checksummed-file primitives (:func:`affordance.store.write_checksummed`,
+:func:`affordance.store.verify_checksummed`), the manifest's identity (every field but the shard
+list and the status) is the key its shards were made under, and shard ``b``'s content is decided
+by that identity and ``b`` alone. Writes are atomic (:mod:`affordance.atomic`): each file goes to
+a temporary name in the folder, is flushed to disk and moved into place with ``os.replace``; the
+manifest is rewritten the same way after each shard.
 A shard whose files exist but which the manifest does not list does not exist. Reads check the
 manifest's format and version, then, the first time a shard is touched, that its files exist,
 have the recorded size and SHA-256, and hold the expected arrays; any failure raises
@@ -45,7 +49,6 @@ have the recorded size and SHA-256, and hold the expected arrays; any failure ra
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -57,8 +60,9 @@ from typing import Any, Final, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from affordance.atomic import write_bytes_atomic, write_json_atomic
+from affordance.atomic import write_json_atomic
 from affordance.errors import DatasetError, DatasetIntegrityError
+from affordance.store import ChunkIntegrityError, verify_checksummed, write_checksummed
 from domains.hooks.errors import HookDomainError
 from domains.hooks.grasping.protocol import map_inputs, pose_vectors
 from domains.hooks.grasping.split import SPLITS, SplitConfig, assign_splits, split_index
@@ -194,22 +198,13 @@ class ShardData:
         return int(self.states.shape[0])
 
 
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _write_file(path: Path, write: Any) -> ShardFile:
     """Serialise with ``write(file_object)`` and write the bytes to ``path`` atomically
-    (:func:`affordance.atomic.write_bytes_atomic`); return their size and checksum."""
+    (:func:`affordance.store.write_checksummed`); return their size and checksum."""
     buf = io.BytesIO()
     write(buf)
-    data = buf.getvalue()
-    write_bytes_atomic(path, data)
-    return ShardFile(name=path.name, bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    rec = write_checksummed(path, buf.getvalue())
+    return ShardFile(name=rec.name, bytes=rec.bytes, sha256=rec.sha256)
 
 
 def _check_columns(what: str, arrays: dict[str, np.ndarray],
@@ -402,22 +397,24 @@ class TAGDataset:
         return [s.index for s in self._manifest.shards]
 
     def _check_file(self, f: ShardFile, shard: int) -> Path:
-        path = self.path / f.name
-        if not path.is_file():
-            raise TAGIntegrityError(f"shard {shard}: file {f.name} listed in the manifest is missing")
-        size = path.stat().st_size
-        if size != f.bytes:
-            raise TAGIntegrityError(
-                f"shard {shard}: {f.name} has {size} bytes, the manifest says {f.bytes} (truncated or replaced)"
-            )
-        if self.verify_checksums:
-            digest = _sha256_file(path)
-            if digest != f.sha256:
-                raise TAGIntegrityError(
-                    f"shard {shard}: {f.name} SHA-256 {digest[:12]}... does not match the manifest's "
-                    f"{f.sha256[:12]}... (tampered or corrupted)"
-                )
-        return path
+        """The path of one listed file of ``shard`` after the core store's checks (it exists,
+        with the recorded size and, with ``verify_checksums``, SHA-256)."""
+        try:
+            return verify_checksummed(self.path, f, checksum=self.verify_checksums)
+        except ChunkIntegrityError as err:
+            raise TAGIntegrityError(f"shard {shard}: {err}") from err
+
+    def check_shard_files(self, index: int) -> None:
+        """Check shard ``index``'s files against the manifest (sizes and SHA-256) without
+        reading their arrays; raises :class:`TAGIntegrityError`."""
+        rec = next((s for s in self._manifest.shards if s.index == index), None)
+        if rec is None:
+            raise TAGDatasetError(f"no shard {index} in {self.path}; shards: {self.shard_indices}")
+        for f in (rec.arrays, rec.states):
+            try:
+                verify_checksummed(self.path, f)
+            except ChunkIntegrityError as err:
+                raise TAGIntegrityError(f"shard {index}: {err}") from err
 
     def load_shard(self, index: int) -> ShardData:
         """Shard ``index``, checked on first access and cached (states memory-mapped)."""

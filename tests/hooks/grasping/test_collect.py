@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from affordance.store import DamagedChunkWarning
 from domains.hooks.grasping.collect import CollectConfig, collect, dataset_path
 from domains.hooks.grasping.dataset import TAGDataset, TAGDatasetError
 
@@ -107,6 +110,31 @@ def test_a_dataset_killed_while_growing_is_not_complete(reference, tmp_path, mon
     assert summary.new_shards >= 1 and summary.rows >= TARGET + 4
     m = TAGDataset.open(dataset_path(out)).manifest
     assert m.complete and m.target_grasps == TARGET + 4
+
+
+def test_a_damaged_shard_is_collected_again_on_resume(reference, tmp_path):
+    """The TAG folder is the collection's chunk store: a resumed collection checks its shards'
+    checksums, drops a damaged one with a warning and collects it again, the same bits."""
+    ds = reference[0]
+    out = tmp_path / "damaged"
+    shutil.copytree(ds.path, dataset_path(out))
+    copy = TAGDataset.open(dataset_path(out))
+    copy.set_status(complete=False, target_grasps=TARGET)  # as if killed before it was marked complete
+    damaged = copy.shard_indices[1]
+    states = copy.shard_paths(damaged)[1]
+    data = bytearray(states.read_bytes())
+    data[-3] ^= 0xFF
+    states.write_bytes(bytes(data))
+    with pytest.warns(DamagedChunkWarning, match=rf"shard {damaged}: .*SHA-256.*collected again"):
+        summary = collect(_config(), out, TARGET, progress=False)
+    assert summary.new_shards == 1 and summary.complete
+    again = TAGDataset.open(dataset_path(out))
+    again.verify()
+    _same(again, ds)
+    assert again.manifest.complete and again.manifest.target_grasps == TARGET
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DamagedChunkWarning)  # a sound dataset: nothing to warn about
+        assert collect(_config(), out, TARGET, progress=False).new_shards == 0
 
 
 @pytest.mark.slow
