@@ -14,7 +14,8 @@ Run folder ``runs/<name>/``::
     labels/<policy>.npz  AffordanceDataset of each policy's rollouts from every TAG (an agent's
                          2nd, 3rd ... training seed: labels/<policy>.<k>.npz, RunConfig.instances)
     maps/                fitted MAPs (pose+latent and pose-only), their training rows, metrics.json
-    evaluation/          results.json, realised outcomes of the drawn test TAGs
+    evaluation/          results.json, realised outcomes of the drawn test TAGs (while the stage
+                         runs, evaluation/outcomes.parts/: its finished chunks, affordance.store)
     report/              report.md, results.json, figures
 
 The stages, their order, fingerprints, validators and functions come from one registry,
@@ -23,7 +24,8 @@ this module runs them. :class:`RunFolder` and :func:`agent_policy_path` live in
 :mod:`domains.hooks.experiments.run_folder` (below the stages) and are re-exported here.
 A stage is skipped when ``status.json`` lists it with the current fingerprint
 (:meth:`RunConfig.fingerprint`) and its outputs still load and validate; otherwise it runs
-(collection and labelling resume from what they already wrote). Writing a different
+(collection, labelling and evaluation resume from the chunks they already wrote, through the
+core's content-keyed chunk store, :mod:`affordance.store`). Writing a different
 configuration into an existing run folder raises :class:`RunConfigMismatchError` unless
 ``force=True``; with force the stages whose fingerprint changed are recomputed.
 """
