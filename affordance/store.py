@@ -21,7 +21,7 @@ Two kinds of chunk, one key scheme:
 * **arrays** (:meth:`ChunkStore.put`, :meth:`ChunkStore.get`, :meth:`ChunkStore.aligned`): a
   chunk is a mapping of named arrays; :meth:`~ChunkStore.aligned` returns, for each name, the
   arrays of every chunk concatenated in the order given (a missing chunk raises
-  :class:`ChunkMissingError`);
+  :class:`ChunkMissingError`); :meth:`~ChunkStore.retain` removes the chunks of earlier keys;
 * **datasets** (:meth:`ChunkStore.save`, :meth:`ChunkStore.load`, :meth:`ChunkStore.merge`): a
   chunk of rows is an :class:`~affordance.data.AffordanceDataset` (what
   :func:`affordance.estimate_consequences` and the labels of a domain keep).
@@ -279,6 +279,15 @@ class ChunkStore:
             raise ChunkMissingError(f"{len(missing)} of {len(chunks)} chunks are not finished in {str(self.root)!r} "
                                     f"(positions {missing[:10]}{' ...' if len(missing) > 10 else ''})")
         return concat_aligned([p for p in parts if p is not None])
+
+    def retain(self, chunks: Sequence[Any]) -> list[Path]:
+        """Remove every arrays chunk file in the folder but those of ``chunks`` (stale chunks of
+        earlier keys, e.g. after a setting changed); returns the files removed."""
+        keep = {self.chunk_path(c).name for c in chunks}
+        gone = [f for f in sorted(self.root.glob("part-*.npz")) if f.name not in keep]
+        for f in gone:
+            f.unlink(missing_ok=True)
+        return gone
 
     # -- dataset chunks ---------------------------------------------------------------------
     def path(self, rows: Sequence[int] | np.ndarray) -> Path:

@@ -192,3 +192,15 @@ def test_checksummed_files_detect_missing_truncated_and_flipped_files(tmp_path):
     (tmp_path / "a.bin").unlink()
     with pytest.raises(ChunkIntegrityError, match=r"a\.bin listed in the manifest is missing"):
         verify_checksummed(tmp_path, rec)
+
+
+def test_retain_removes_the_stale_chunks_of_earlier_keys_only(tmp_path):
+    old, new = ChunkStore(tmp_path, KEY), ChunkStore(tmp_path, {**KEY, "seed": 8})
+    old.put(0, _arrays(0))
+    new.put(0, _arrays(0))
+    new.put(1, _arrays(1))
+    gone = new.retain([0, 1])
+    assert gone == [old.chunk_path(0)] and not old.chunk_path(0).exists()
+    assert new.get(0) is not None and new.get(1) is not None
+    assert new.retain([1]) == [new.chunk_path(0)]
+    assert ChunkStore(tmp_path / "absent", KEY).retain([0]) == []
