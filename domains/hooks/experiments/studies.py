@@ -233,3 +233,30 @@ STUDIES.register(Study("scale", ScaleStudyConfig, _scale, _format_scale, "scale"
 STUDIES.register(Study("drops", DropsStudyConfig, _drops, _format_drops, "drops",
                        "why hooks are rarely dropped: one CM policy under gripper settings layered on the run's "
                        "gripper"))
+
+
+# -- gam study learner (owned by the learner session: domains/hooks/experiments/learner_study.py) --
+from domains.hooks.experiments.learner_study import LearnerGrid  # noqa: E402  (imports no study)
+
+
+class LearnerStudyConfig(StudyConfig, LearnerGrid):
+    """``gam study learner``: double-DQN learner variants x training seeds on the run's train
+    TAGs (:func:`~domains.hooks.experiments.learner_study.study_learner`; the fields are
+    :class:`~domains.hooks.experiments.learner_study.LearnerGrid`'s)."""
+
+
+def _learner(run: Path, c: LearnerStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.learner_study import study_learner
+
+    return study_learner(run, c, workers=workers, progress=progress)
+
+
+def _format_learner(result: Any) -> str:
+    from domains.hooks.experiments.learner_study import format_learner_study
+
+    return format_learner_study(result)
+
+
+STUDIES.register(Study("learner", LearnerStudyConfig, _learner, _format_learner, "learner",
+                       "double-DQN learner variants (n-step, learning rate, updates per step, target update) x "
+                       "training seeds on the run's train TAGs: greedy validation success against steps"))

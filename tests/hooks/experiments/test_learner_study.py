@@ -1,0 +1,118 @@
+"""``gam study learner``: learner variants x seeds on a run's train TAGs, each cell resumable,
+scored on the validation TAGs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from affordance.archive import read_archive
+from domains.hooks.cli import main
+from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.learner_study import (
+    LearnerStudyResult,
+    load_learner_study,
+    study_learner,
+    variant_overrides,
+)
+from domains.hooks.experiments.studies import STUDIES, LearnerStudyConfig
+
+
+def test_variants_are_named_or_spelled_out_and_the_study_keeps_its_own_fields() -> None:
+    assert variant_overrides("n3") == {"n_step": 3}
+    assert variant_overrides("soft") == {"tau": 0.005, "target_update_interval": 1}
+    assert variant_overrides("n_step=2+learning_rate=5e-4") == {"n_step": 2, "learning_rate": 5e-4}
+    paper = variant_overrides("paper")
+    assert paper["epsilon_decay_steps"] == 50_000 and paper["hidden_sizes"] == [256, 256, 256]
+    with pytest.raises(InvalidConfigError, match="unknown learner variant 'n4'"):
+        variant_overrides("n4")
+    with pytest.raises(InvalidConfigError, match="'n_steps' is not a DQNConfig field"):
+        variant_overrides("n_steps=3")
+    with pytest.raises(InvalidConfigError, match="'seed' is set by the study itself"):
+        variant_overrides("seed=3")
+    with pytest.raises(InvalidConfigError, match="not field=value"):
+        variant_overrides("n_step=3+tau")
+
+
+def test_the_configuration_refuses_what_it_cannot_run() -> None:
+    c = LearnerStudyConfig()
+    assert c.reference in c.variants and c.actions == "CM"
+    assert LearnerStudyConfig(actions="hm").actions == "HM"
+    for bad, match in (({"variants": ("n3",)}, "reference 'default' is not one of"),
+                       ({"variants": ("default", "default")}, "distinct"),
+                       ({"seeds": (1, 1)}, "seeds must be distinct"),
+                       ({"variants": ("default", "bogus")}, "unknown learner variant 'bogus'"),
+                       ({"actions": "XM"}, "CM or HM")):
+        with pytest.raises(InvalidConfigError, match=match):
+            LearnerStudyConfig(**bad)  # type: ignore[arg-type]
+    assert STUDIES["learner"].config is LearnerStudyConfig
+
+
+def test_a_bad_variant_flag_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["study", "learner", "--run", str(tmp_path), "--variants", "default,n_steps=3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "n_steps" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags(tmp_path: Path) -> None:
+    from domains.hooks.experiments.labels import load_tags
+    from domains.hooks.rl.agent import DQNPolicy
+    from tests.hooks.tiny_run import tiny_run
+
+    _root, summary = tiny_run()
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run)
+    agent = next((run / "agents").glob("CM-s*"))
+    seed = int(agent.name.split("-s")[1])
+    steps = json.loads((run / "config.json").read_text())["train"]["steps"]
+    c = LearnerStudyConfig(variants=("default", "n_step=3+updates_per_step=2"), seeds=(seed,), steps=steps,
+                           eval_interval=15, eval_episodes=3)
+    res = study_learner(run, c, progress=False)
+
+    # the default cell trains the network of the run's own agent: evaluations change no training
+    mine = DQNPolicy.load(run / "learner" / "cells" / f"default-s{seed}" / "policy.npz")
+    theirs = DQNPolicy.load(agent / "policy.npz")
+    for (w1, b1), (w2, b2) in zip(mine._layers, theirs._layers, strict=True):
+        np.testing.assert_array_equal(w1, w2)
+        np.testing.assert_array_equal(b1, b2)
+    other = DQNPolicy.load(run / "learner" / "cells" / f"n_step=3+updates_per_step=2-s{seed}" / "policy.npz")
+    assert not np.array_equal(other._layers[0][0], mine._layers[0][0])
+
+    # every cell's curve ends with the final evaluation; the final scores are every validation TAG's
+    val = load_tags(run / "tags").rows_of("validation")
+    assert res.validation_tags == val.size
+    per_tag = {}
+    for v in res.variants:
+        (cell,) = v.cells
+        assert [s for s, _, _ in cell.curve] == [15.0, 30.0, float(steps)]
+        _m, arrays = read_archive(run / cell.folder / "validation.npz", expected_format="gam-learner-study-validation",
+                                 supported_versions=(1,))
+        np.testing.assert_array_equal(arrays["rows"], val)
+        per_tag[v.name] = arrays["outcomes"][:, 0]
+        assert cell.validation_successes == round(per_tag[v.name].sum())
+        assert v.success_pct == pytest.approx(100.0 * per_tag[v.name].mean())
+    ref, alt = res.variants
+    assert ref.difference is None and alt.difference == pytest.approx(
+        100.0 * float(np.mean(per_tag[alt.name] - per_tag["default"])))
+    assert alt.difference_ci is not None and alt.difference_ci[0] <= alt.difference <= alt.difference_ci[1]
+
+    # the files: the typed record reads back equal, the table names each variant, the figure is drawn
+    assert load_learner_study(run) == res == LearnerStudyResult.from_json(res.to_json())
+    table = (run / "learner" / "table.md").read_text()
+    assert "| default |" in table and "| n_step=3+updates_per_step=2 |" in table
+    assert (run / "learner" / "curves.png").read_bytes()[:4] == b"\x89PNG"
+
+    # a rerun trains nothing; more steps continue every cell from its checkpoint
+    cell_json = run / ref.cells[0].folder / "cell.json"
+    before = cell_json.read_text()
+    again = study_learner(run, c, progress=False)
+    assert cell_json.read_text() == before and again == res
+    longer = study_learner(run, c.model_copy(update={"steps": steps + 15}), progress=False)
+    calls = json.loads(cell_json.read_text())["calls"]
+    assert [(k["from"], k["to"]) for k in calls] == [(0, steps), (steps, steps + 15)]
+    assert longer.variants[0].cells[0].curve[-1][0] == float(steps + 15)
