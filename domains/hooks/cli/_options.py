@@ -3,8 +3,9 @@ the help text of a flag come from the model field it sets, so no default is rest
 
 Also the value types every command's flags share (argparse ``type=`` callables: a bad value is
 a one-line usage error before anything is imported or run): :func:`finite_float`,
-:func:`positive_int`, :func:`comma_list`; and :func:`hold_run_folder`, the run-folder lock a
-command takes before it writes.
+:func:`positive_int`, :func:`comma_list`, :func:`setting` (``--set SECTION.FIELD=VALUE``, added by
+:func:`add_set_flag`); and :func:`hold_run_folder`, the run-folder lock a command takes before
+it writes.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
-__all__ = ["add_field_flag", "comma_list", "field_default", "finite_float", "hold_run_folder", "nonnegative_int",
-           "positive_int"]
+__all__ = ["add_field_flag", "add_set_flag", "comma_list", "field_default", "finite_float", "hold_run_folder",
+           "nonnegative_int", "positive_int", "setting"]
 
 
 def finite_float(text: str) -> float:
@@ -78,6 +79,27 @@ def comma_list(kind: Callable[[str], Any] = str, *, minimum: float | None = None
 
     parse.__name__ = f"comma-separated {noun}"
     return parse
+
+
+def setting(text: str) -> str:
+    """A ``--set`` value: ``SECTION.FIELD=VALUE`` with a non-empty dotted path of names (the
+    path and the value are checked against the configuration when it is built:
+    :func:`domains.hooks.experiments.config.apply_settings`)."""
+    path, sep, _value = text.partition("=")
+    parts = path.strip().split(".")
+    if not sep or any(not p.strip() or not p.strip().replace("_", "").replace("+", "").isalnum() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected SECTION.FIELD=VALUE (e.g. train.steps=20000), got {text!r}")
+    return text
+
+
+def add_set_flag(parser: argparse.ArgumentParser, what: str = "RunConfig") -> None:
+    """Add ``--set SECTION.FIELD=VALUE`` (repeatable, into ``args.settings``): generic overrides of
+    any field of the ``what`` configuration, applied after the other flags and before validation."""
+    parser.add_argument("--set", dest="settings", action="append", default=[], type=setting,
+                        metavar="SECTION.FIELD=VALUE",
+                        help=f"set any {what} field, e.g. --set train.dqn.learning_rate=3e-4 --set "
+                             "map.mlp.hidden_sizes=[128,128] (repeatable; the value is JSON when it parses, else "
+                             "text; applied last, before validation)")
 
 
 def hold_run_folder(path: str | os.PathLike[str], command: str) -> Any:

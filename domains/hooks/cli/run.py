@@ -3,7 +3,7 @@
     gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0 [--backend ray [--address A]]
             [--stages collect,train,label,map,evaluate,report] [--redo STAGES] [--force]
             [--runs-dir runs] [--scale default|paper] [--plan] [--agent-seeds 3]
-            [--grip-force N] [--pad-friction MU]
+            [--grip-force N] [--pad-friction MU] [--set SECTION.FIELD=VALUE ...]
 
 Stages: collect TAGs -> train the CM and HM agents -> label every TAG with SLM, RandomCM and the
 agents -> fit the MAP on train scenes -> evaluate unfiltered and filtered cases on test scenes ->
@@ -11,7 +11,10 @@ report. Every stage
 reads and writes ``RUNS_DIR/NAME/``; a finished stage is skipped, an interrupted one resumes.
 A different configuration into an existing run folder is an error unless ``--force``.
 ``--config FILE`` reads a whole RunConfig JSON (e.g. a previous run's config.json) instead of
-the defaults; the flags given explicitly override it. ``--scale paper`` starts from the paper's
+the defaults; the flags given explicitly override it, and ``--set SECTION.FIELD=VALUE`` (repeatable,
+applied last, before validation) sets any field of the configuration: the value is JSON when it
+parses, else text (``--set map.mlp.hidden_sizes=[128,128] --set train.dqn.learning_rate=3e-4
+--set evaluate.intents.CM='["I:0.9"]'``; docs/hooks.md, "Configuration"). ``--scale paper`` starts from the paper's
 counts per task (250k TAGs, agents of 2e6 steps; ``RunConfig.at_scale``), and ``--plan`` prints
 what a configuration costs per stage, from measured per-unit costs, without running it:
 
@@ -31,7 +34,7 @@ from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
-    from domains.hooks.experiments.config import RunConfig
+    from domains.hooks.experiments.config import RunConfig, apply_settings
     from domains.hooks.experiments.pipeline import run_pipeline
     from domains.hooks.parallel import executor_options
 
@@ -69,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         data["gripper"] = grip
     if args.agent_seeds is not None:  # the recorded seeds of a --config keep theirs; missing ones are derived
         data["train"] = {**data.get("train", {}), "seeds": args.agent_seeds}
+    if args.settings:
+        data = apply_settings(data, args.settings)
     config = RunConfig(**data)
     workers = executor_options(args)  # --workers checked before a plan or a run
     if args.plan:
@@ -80,9 +85,9 @@ def run(args: argparse.Namespace) -> int:
         n = workers.workers
         print(f"run {config.name!r}: task {config.task}, {config.grasps:,} TAGs, agents {list(config.train.agents)} "
               f"x {config.train.steps:,} steps x {config.train.seeds} seed(s), labels {list(config.label.policies)}, MAP "
-              f"{'-'.join(map(str, config.map.hidden_sizes))} x {list(config.map.steps_grid)} steps, "
+              f"{'-'.join(map(str, config.map.mlp.hidden_sizes))} x {list(config.map.mlp.steps_grid)} steps, "
               f"evaluation {config.evaluate.n_seeds} seeds x {config.evaluate.draws or 'every test'} TAGs"
-              + (f", gripper {config.gripper}" if config.gripper else ""))
+              + (f", gripper {config.gripper.overrides()}" if config.gripper else ""))
         print(format_cost(config, run_cost(config), n))
         c = MEASURED_COSTS
         print(f"(per-unit costs measured on a 2-core Xeon @ 2.00 GHz, idle: {c.per_tag} core-s per TAG, "
@@ -130,7 +135,7 @@ def _stage_names(known: tuple[str, ...], names: Callable[[str], list[str]]) -> C
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from domains.hooks.cli._options import add_field_flag, comma_list, finite_float
+    from domains.hooks.cli._options import add_field_flag, add_set_flag, comma_list, finite_float
     from domains.hooks.experiments.config import STAGES, EvaluateSection, RunConfig, TrainSection
     from domains.hooks.parallel import add_executor_arguments
 
@@ -151,6 +156,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pad-friction", type=finite_float, default=None,
                    help="the pads' sliding friction in every episode after the grasp (default 1.0); the hold is "
                         "about 2 x grip force x friction (docs/results/drops.md)")
+    add_set_flag(p)
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     stage = _stage_names(STAGES, comma_list(what="stage names"))
     p.add_argument("--stages", default=None, type=stage, help=f"comma-separated subset of {','.join(STAGES)}")

@@ -73,14 +73,14 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
     n_test = c.grasps * test_fraction
     instances = c.instances()  # every baseline, every training seed of every agent
     n_agents = len(c.train.agents) * c.train.seeds
-    map_scale = (c.map.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.hidden_sizes))
-                                             / PAPER_MAP_FLOP_PER_SAMPLE)
+    map_scale = (c.map.mlp.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.mlp.hidden_sizes))
+                                                 / PAPER_MAP_FLOP_PER_SAMPLE)
     per_agent_step = costs.per_env_step + costs.per_dqn_update
     seconds = {
         "collect": c.grasps * costs.per_tag,
         "train": n_agents * c.train.steps * per_agent_step,
         "label": c.grasps * sum(c.label.rollouts[i.policy] for i in instances) * costs.per_rollout,
-        "map": len(instances) * 2 * sum(c.map.steps_grid) * costs.per_map_step * map_scale,
+        "map": len(instances) * 2 * sum(c.map.mlp.steps_grid) * costs.per_map_step * map_scale,
         "evaluate": (c.evaluate.n_seeds * (c.evaluate.draws if c.evaluate.draws is not None else n_test)
                      * len(instances) * costs.per_rollout),
     }

@@ -64,7 +64,7 @@ from affordance.statistics import (
 )
 from affordance.store import ChunkStore, key_digest
 from domains.hooks.errors import InvalidConfigError
-from domains.hooks.experiments.config import RunConfig, RunError, parse_intent
+from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.experiments.labels import ChunkResult, RolloutJob, TAGTable, run_rollouts
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import (
@@ -411,7 +411,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     # the policy's own declaration (SLM and the greedy agents: True; RandomCM: False)
     deterministic = is_deterministic(make_policy(policy, slm_lift_height=config.label.slm_lift_height,
                                                  agent_path=agent))
-    filters = {lab: IntentFilter(pred, parse_intent(lab)) for lab in ev.intents.get(policy, ())}
+    filters = {name: IntentFilter(pred, intent) for name, intent in ev.cases(policy).items()}
     accepted = {lab: f.accept(table.inputs[test]) for lab, f in filters.items()}  # (t,) each
     guarantees = {}
     if policy in ev.intents:  # the guarantee mode beside the paper's strategies

@@ -14,8 +14,8 @@ learner with the lower validation loss (below); ``metrics.json`` names it (``"de
 
 Training length and learner: the core's learner selection
 (:func:`affordance.model_selection.select_learner`, one :class:`~affordance.model_selection.Candidate`
-per learner, :func:`map_candidates`) fits each ``steps`` in ``steps_grid`` (MLP) or
-``gb_iter_grid`` (boosting; one fit, truncated) with no internal early stopping (the core's fit
+per learner, :func:`map_candidates`) fits each ``steps`` in ``map.mlp.steps_grid`` (MLP) or
+``map.gb.iter_grid`` (boosting; one fit, truncated) with no internal early stopping (the core's fit
 would hold out a random part of its *own* rows) and keeps the one with the lowest loss on the
 VALIDATION-split scenes, the core's :class:`~affordance.model_selection.KindLoss`
 
@@ -84,26 +84,28 @@ def _pose_only(ds: AffordanceDataset) -> AffordanceDataset:
 def map_candidates(section: MapSection, measurements: Sequence[Measurement], seed: int,
                    learners: Sequence[str] | None = None) -> list[Candidate]:
     """The MAP learners of ``section`` (``section.learners`` unless ``learners``) as the core's
-    candidates, in that order: ``mlp`` at each of ``steps_grid``, ``gb`` at each of
-    ``gb_iter_grid`` (one fit of the longest, truncated), seeded by ``seed``."""
+    candidates, in that order: ``mlp`` at each of ``section.mlp.steps_grid``, ``gb`` at each of
+    ``section.gb.iter_grid`` (one fit of the longest, truncated), seeded by ``seed``."""
     from affordance import GradientBoostingAffordancePredictor, MLPAffordancePredictor
 
     out = []
     for learner in section.learners if learners is None else learners:
         if learner == "mlp":
+            m = section.mlp
             mlp = MLPAffordancePredictor(
-                measurements=measurements, hidden_sizes=tuple(section.hidden_sizes),
-                learning_rate=section.learning_rate, batch_size=section.batch_size,
-                weight_decay=section.weight_decay, validation_fraction=0.0, early_stopping=False,
+                measurements=measurements, hidden_sizes=tuple(m.hidden_sizes),
+                learning_rate=m.learning_rate, batch_size=m.batch_size,
+                weight_decay=m.weight_decay, validation_fraction=0.0, early_stopping=False,
                 n_threads=section.n_threads, random_state=seed)
-            grid = tuple({"max_steps": int(s), "eval_every": max(1, int(s))} for s in section.steps_grid)
+            grid = tuple({"max_steps": int(s), "eval_every": max(1, int(s))} for s in m.steps_grid)
             out.append(Candidate("mlp", mlp, grid))
         else:
+            g = section.gb
             gb = GradientBoostingAffordancePredictor(
-                measurements=measurements, learning_rate=section.gb_learning_rate,
-                max_leaf_nodes=section.gb_max_leaf_nodes, min_samples_leaf=section.gb_min_samples_leaf,
+                measurements=measurements, learning_rate=g.learning_rate,
+                max_leaf_nodes=g.max_leaf_nodes, min_samples_leaf=g.min_samples_leaf,
                 early_stopping=False, n_threads=section.n_threads, random_state=seed)
-            out.append(Candidate("gb", gb, tuple({"max_iter": int(i)} for i in section.gb_iter_grid),
+            out.append(Candidate("gb", gb, tuple({"max_iter": int(i)} for i in g.iter_grid),
                                  truncate="max_iter"))
     return out
 
@@ -122,8 +124,8 @@ def _select(train: AffordanceDataset, validation: AffordanceDataset, section: Ma
 
 def fit_map(train: AffordanceDataset, validation: AffordanceDataset, section: MapSection, seed: int,
             pose_only: bool = False, learner: str = "mlp") -> tuple[Any, Selection]:
-    """Fit one MAP per length in the grid (``section.steps_grid`` for the MLP,
-    ``section.gb_iter_grid`` for gradient boosting) on ``train``; keep the best on ``validation``.
+    """Fit one MAP per length in the grid (``section.mlp.steps_grid`` for the MLP,
+    ``section.gb.iter_grid`` for gradient boosting) on ``train``; keep the best on ``validation``.
 
     Returns (predictor, {"steps": chosen, "val_loss": {steps: loss}, "learner": learner})."""
     if pose_only:

@@ -373,7 +373,6 @@ def _filtered_scene(folder: RunFolder, config: RunConfig, results: EvaluationRes
     outcome on the first evaluation seed; return (file name, caption) or None."""
     from affordance import load_predictor
     from affordance.filters import IntentFilter
-    from domains.hooks.experiments.config import parse_intent
     from domains.hooks.experiments.labels import load_tags
     from domains.hooks.grasping.pictures import plot_recorded_scene
 
@@ -382,11 +381,12 @@ def _filtered_scene(folder: RunFolder, config: RunConfig, results: EvaluationRes
     if not filtered:
         return None
     policy = "CM" if "CM" in filtered else filtered[0]
-    label = "IV:0.8-0.2" if "IV:0.8-0.2" in intents[policy] else intents[policy][0]
+    cases = config.evaluate.cases(policy)  # case name -> intent
+    label = "IV:0.8-0.2" if "IV:0.8-0.2" in cases else next(iter(cases))
     table = load_tags(folder.tags)
     test = table.rows_of("test")
     accept_all = IntentFilter(load_predictor(folder.maps / f"{policy}.npz"),
-                              parse_intent(label)).accept(table.inputs[test])  # (t,)
+                              cases[label]).accept(table.inputs[test])  # (t,)
     scenes, counts = np.unique(table.scene_ids[test], return_counts=True)
     order = scenes[np.argsort(-counts, kind="stable")]  # most TAGs first
     # the first scene where the filter both accepts and rejects (chosen from predictions alone)

@@ -1,13 +1,37 @@
-"""FrozenConfig: every domain config reports a bad value as one line naming the field, the value
-given and what is expected (no pydantic multi-line text, no web link)."""
+"""RunConfig: every domain config reports a bad value as one line naming the field, the value
+given and what is expected (no pydantic multi-line text, no web link); the typed sections (DQN
+and gripper overrides, one section per MAP learner, intents as labels or the core's JSON) read
+every older form; seeds derive before validation; fingerprints have versioned layouts; and
+``--set SECTION.FIELD=VALUE`` reaches any field."""
 
 from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
 
 import pytest
 
 from domains.hooks.errors import InvalidConfigError
-from domains.hooks.experiments.config import RunConfig
+from domains.hooks.experiments import config as config_module
+from domains.hooks.experiments.config import (
+    FIELD_VERSIONS,
+    LAYOUT_1_FIELDS,
+    UNHASHED_FIELDS,
+    DQNOverrides,
+    GripperOverrides,
+    IntentCase,
+    MapSection,
+    RunConfig,
+    apply_settings,
+    derive_seed,
+    field_paths,
+    fingerprinted,
+)
+from domains.hooks.experiments.stages import STAGES
+from domains.hooks.rl.dqn import DQNConfig
 from domains.hooks.sim.config import PhysicsConfig
+from domains.hooks.sim.gripper import GripperConfig
 
 
 @pytest.mark.parametrize(
@@ -30,3 +54,231 @@ def test_bad_values_are_one_line(make, expected) -> None:
     text = str(info.value)
     assert text.startswith(expected), text
     assert "\n" not in text and "https://" not in text and "errors.pydantic" not in text
+
+
+# -- typed sections: the DQN and gripper overrides, the MAP learners, the intents --------------
+
+
+def test_dqn_overrides_are_the_dqn_configs_fields_but_those_the_run_sets() -> None:
+    assert set(DQNOverrides.model_fields) == set(DQNConfig.model_fields) - {"total_steps", "seed", "n_envs"}
+    assert set(GripperOverrides.model_fields) == set(GripperConfig.model_fields)
+
+
+def test_a_dqn_override_that_is_no_field_is_refused_naming_it_and_the_allowed_ones() -> None:
+    with pytest.raises(InvalidConfigError, match=r"train: dqn: unknown field 'lr' \(the DQNConfig fields it may "
+                                                 r"set: buffer_size, .*learning_rate"):
+        RunConfig(train={"dqn": {"lr": 1e-3}})
+    with pytest.raises(InvalidConfigError, match=r"cannot set 'seed' \(the run's seeds set it\)"):
+        RunConfig(train={"dqn": {"seed": 3}})
+    with pytest.raises(InvalidConfigError, match=r"train: dqn: epsilon_end = 2.0: expected <= 1"):
+        RunConfig(train={"dqn": {"epsilon_end": 2.0}})
+
+
+def test_dqn_overrides_keep_the_learners_defaults_and_older_files_load() -> None:
+    c = RunConfig.model_validate_json(json.dumps({"train": {"steps": 50, "dqn": {
+        "batch_size": 8, "hidden_sizes": [16], "target_clip": None}}}))
+    assert c.train.dqn == DQNOverrides(batch_size=8, hidden_sizes=(16,), target_clip="off")
+    dqn = c.train.dqn_config(7)
+    assert (dqn.batch_size, dqn.hidden_sizes, dqn.target_clip, dqn.total_steps, dqn.seed) == (8, (16,), None, 50, 7)
+    assert dqn.learning_rate == DQNConfig().learning_rate  # not given: the learner's default
+    assert c.model_dump(mode="json")["train"]["dqn"] == {"batch_size": 8, "hidden_sizes": [16], "target_clip": "off"}
+    assert {**c.train.dqn} == {"batch_size": 8, "hidden_sizes": (16,), "target_clip": None}  # DQNConfig keywords
+    assert RunConfig.model_validate_json(c.model_dump_json()) == c
+
+
+def test_every_older_form_of_the_gripper_is_read_into_the_one_form() -> None:
+    one = RunConfig(gripper={"grip_force": 10, "pad_friction": [0.3, 0.005, 0.0001]})
+    forms = [[["grip_force", 10.0], ["pad_friction", [0.3, 0.005, 0.0001]]],
+             GripperConfig(grip_force=10.0, pad_friction=(0.3, 0.005, 0.0001)),
+             GripperOverrides(grip_force=10.0, pad_friction=(0.3, 0.005, 0.0001))]
+    for form in forms:
+        assert RunConfig(gripper=form) == one
+    assert one.model_dump(mode="json")["gripper"] == {"grip_force": 10.0, "pad_friction": [0.3, 0.005, 0.0001]}
+    assert one.gripper_items() == (("grip_force", 10.0), ("pad_friction", (0.3, 0.005, 0.0001)))
+    assert one.gripper.config() == GripperConfig(grip_force=10.0, pad_friction=(0.3, 0.005, 0.0001))
+    assert dict(one.gripper) == {"grip_force": 10.0, "pad_friction": (0.3, 0.005, 0.0001)}
+    default = RunConfig(gripper=None)
+    assert not default.gripper and default.gripper.config() is None and default.gripper_items() == ()
+    with pytest.raises(InvalidConfigError, match=r"gripper: unknown field 'grip' \(the GripperConfig fields"):
+        RunConfig(gripper={"grip": 1.0})
+    with pytest.raises(InvalidConfigError, match=r"gripper: a list of gripper overrides must hold \[field, value\]"):
+        RunConfig(gripper=[1, 2])
+
+
+def test_the_flat_map_keys_of_older_files_are_read_into_each_learners_section() -> None:
+    flat = MapSection(hidden_sizes=[8], steps_grid=[5, 20], batch_size=8, gb_iter_grid=[3, 9], gb_max_leaf_nodes=7)
+    nested = MapSection(mlp={"hidden_sizes": [8], "steps_grid": [5, 20], "batch_size": 8},
+                        gb={"iter_grid": [3, 9], "max_leaf_nodes": 7})
+    assert flat == nested and flat.mlp.hidden_sizes == (8,) and flat.gb.iter_grid == (3, 9)
+    assert flat.gb.learning_rate == 0.1 and flat.mlp.learning_rate == 1e-3  # the others at their defaults
+    with pytest.raises(InvalidConfigError, match=r"map: gb: iter_grid: must be a non-empty tuple of positive ints"):
+        RunConfig(map={"gb_iter_grid": [0]})
+    # and a whole older config.json: the same configuration and fingerprints as its nested form
+    old = {"name": "old", "map": {"hidden_sizes": [8], "batch_size": 8, "gb_min_samples_leaf": 5},
+           "gripper": [["grip_force", 5.0]], "train": {"dqn": {"learning_starts": 10}}}
+    new = {"name": "old", "map": {"mlp": {"hidden_sizes": [8], "batch_size": 8}, "gb": {"min_samples_leaf": 5}},
+           "gripper": {"grip_force": 5.0}, "train": {"dqn": {"learning_starts": 10}}}
+    assert RunConfig(**old) == RunConfig(**new)
+    assert [RunConfig(**old).fingerprint(s) for s in STAGES] == [RunConfig(**new).fingerprint(s) for s in STAGES]
+
+
+USER_INTENTS = '''
+from typing import Literal
+from affordance.intents import Intent
+
+
+class Steady(Intent):
+    type: Literal["steady_cfg_test"] = "steady_cfg_test"
+    max_ngom: float
+
+    def boxes(self):
+        return ({"ngom": (0.0, self.max_ngom)},)
+'''
+
+
+def test_intents_are_labels_or_the_cores_json_and_a_users_anyof_is_configured() -> None:
+    from affordance.intents import AllOf, AnyOf, AtLeast, AtMost
+
+    any_of = AnyOf([AtLeast("success", 0.9), AllOf([AtLeast("success", 0.7), AtMost("ngom", 0.05)])])
+    named = {"name": "sure-or-gentle", "intent": AtMost("drop", 0.1).model_dump(mode="json")}
+    ev = RunConfig(evaluate={"intents": {"CM": ["I:0.8", any_of.model_dump(mode="json"), named]}}).evaluate
+    cases = ev.cases("CM")
+    assert list(cases) == ["I:0.8", "success>=0.9 | (success>=0.7 & ngom<=0.05)", "sure-or-gentle"]
+    assert cases["I:0.8"] == AtLeast("success", 0.8)
+    assert cases["success>=0.9 | (success>=0.7 & ngom<=0.05)"] == any_of
+    assert cases["sure-or-gentle"] == AtMost("drop", 0.1) and ev.cases("HM") == {}
+    # the labels stay strings in the JSON, the others are {"name", "intent"}: it round-trips
+    dumped = ev.model_dump(mode="json")["intents"]["CM"]
+    assert dumped[0] == "I:0.8" and dumped[2] == named and dumped[1]["intent"]["type"] == "any_of"
+    assert type(ev).model_validate_json(ev.model_dump_json()) == ev
+    assert isinstance(ev.intents["CM"][1], IntentCase)
+
+
+def test_a_bad_intent_object_names_the_policy_and_the_entry() -> None:
+    with pytest.raises(InvalidConfigError, match=r"intents\['CM'\]\[1\]: intent .*unknown intent type 'nope'"):
+        RunConfig(evaluate={"intents": {"CM": ["I:0.8", {"type": "nope"}]}})
+    with pytest.raises(InvalidConfigError, match=r"intents\['CM'\]\[0\]: .*'steps'"):  # not a hook measurement
+        RunConfig(evaluate={"intents": {"CM": [{"type": "at_most", "measurement": "steps", "threshold": 3}]}})
+    with pytest.raises(InvalidConfigError, match=r"intents\['CM'\]\[0\]: an intent object is the core's intent JSON"):
+        RunConfig(evaluate={"intents": {"CM": [{"threshold": 3}]}})
+    with pytest.raises(InvalidConfigError, match=r"intents\['CM'\] names a case twice"):
+        RunConfig(evaluate={"intents": {"CM": ["I:0.8", {"name": "I:0.8", "intent": {
+            "type": "at_least", "measurement": "success", "threshold": 0.9}}]}})
+
+
+def test_a_users_intent_loads_from_its_module_only_when_the_config_allows_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "gam_cfg_user_intents.py").write_text(USER_INTENTS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "gam_cfg_user_intents", raising=False)
+    data = {"type": "steady_cfg_test", "module": "gam_cfg_user_intents", "max_ngom": 0.05}
+    with pytest.raises(InvalidConfigError, match="gam_cfg_user_intents"):
+        RunConfig(evaluate={"intents": {"CM": [data]}})
+    ev = RunConfig(evaluate={"intents": {"CM": [data]}, "intent_modules": ["gam_cfg_user_intents"]}).evaluate
+    (name, intent), = ev.cases("CM").items()
+    assert type(intent).__name__ == "Steady" and intent.max_ngom == 0.05 and name.startswith("steady_cfg_test#")
+    assert ev.intents["CM"][0].intent["module"] == "gam_cfg_user_intents"  # type: ignore[union-attr]
+    # the allowance changes no result: not in the fingerprints nor in what a folder is compared on
+    base = RunConfig(evaluate={"intents": {"CM": [data]}, "intent_modules": ["gam_cfg_user_intents"]})
+    again = RunConfig(evaluate={"intents": {"CM": [data]}, "intent_modules": ["gam_cfg_user_intents", "x"]})
+    assert base.fingerprint("report") == again.fingerprint("report") and base.comparable() == again.comparable()
+
+
+# -- seeds filled in before validation ------------------------------------------------------------
+def test_the_seeds_are_derived_before_validation() -> None:
+    c = RunConfig.model_validate({"seed": 5, "train": {"seeds": 3}, "evaluate": {"n_seeds": 2}})
+    s = c.resolved_seeds
+    assert (s.collect, s.split, s.train, s.labels, s.map) == (5, 5, derive_seed(5, "train"), derive_seed(5, "labels"),
+                                                              derive_seed(5, "map"))
+    assert s.agents == (derive_seed(5, "train", 1), derive_seed(5, "train", 2))
+    assert s.evaluate == (derive_seed(5, "evaluate", 0), derive_seed(5, "evaluate", 1))
+    # recorded seeds are kept; the agents' seeds a larger train.seeds asks are derived, fewer keep the first
+    given = {**s.model_dump(), "agents": [99]}
+    assert RunConfig(seed=5, train={"seeds": 3}, evaluate={"n_seeds": 2}, seeds=given).resolved_seeds.agents == (
+        99, derive_seed(5, "train", 2))
+    assert RunConfig(seed=5, train={"seeds": 1}, evaluate={"n_seeds": 2}, seeds=given).resolved_seeds.agents == ()
+    with pytest.raises(InvalidConfigError, match=r"seeds\.evaluate has 2 seeds, evaluate\.n_seeds is 3"):
+        RunConfig(seed=5, seeds=given)
+    with pytest.raises(InvalidConfigError, match="seed = -1"):  # a bad root seed is reported, not derived from
+        RunConfig(seed=-1)
+
+
+# -- versioned fingerprints ---------------------------------------------------------------------
+def test_every_field_is_in_a_fingerprint_layout_or_changes_no_result() -> None:
+    paths = set(field_paths(RunConfig))
+    known = LAYOUT_1_FIELDS | set(FIELD_VERSIONS) | UNHASHED_FIELDS
+    assert paths <= known, f"add {sorted(paths - known)} to FIELD_VERSIONS (the next layout) or UNHASHED_FIELDS"
+    assert not LAYOUT_1_FIELDS & set(FIELD_VERSIONS) and not LAYOUT_1_FIELDS & UNHASHED_FIELDS
+    assert all(2 <= v <= config_module.FINGERPRINT_VERSION for v, _ in FIELD_VERSIONS.values())
+
+
+def test_a_field_added_later_keeps_the_older_fingerprints_at_its_implied_value(monkeypatch: pytest.MonkeyPatch) -> None:
+    base = RunConfig()
+    before = {s: base.fingerprint(s) for s in STAGES}
+    # as if label.chunk_rows had been added in layout 3, the older layouts implying 32 (its default)
+    monkeypatch.setitem(FIELD_VERSIONS, "label.chunk_rows", (3, 32))
+    monkeypatch.setattr(config_module, "FINGERPRINT_VERSION", 3)
+    assert {s: base.fingerprint(s) for s in STAGES} != before  # layout 1 no longer hashes chunk_rows ...
+    assert "chunk_rows" not in fingerprinted(base, "label")["label"] and base.fingerprint_version("label") == 1
+    changed = RunConfig(label={"chunk_rows": 64})
+    content = fingerprinted(changed, "label")
+    assert changed.fingerprint_version("label") == 3 and content["fingerprint_version"] == 3
+    assert content["label"]["chunk_rows"] == 64 and content["seeds.labels"] == changed.resolved_seeds.labels
+    assert changed.fingerprint("train") == base.fingerprint("train")  # the stages before it are unchanged
+    assert changed.fingerprint("label") != base.fingerprint("label")
+    with pytest.raises(InvalidConfigError, match="fingerprint layout 1 cannot express the label stage"):
+        fingerprinted(changed, "label", version=1)
+    # ... so a field added later holds, at its implied value, what every older layout hashed
+    monkeypatch.undo()
+    assert {s: base.fingerprint(s) for s in STAGES} == before
+
+
+def test_the_fixed_search_overrides_hash_at_layout_2_only_when_given() -> None:
+    base = RunConfig()
+    assert base.fingerprint_version("train") == 1 and "fixed" not in fingerprinted(base, "train")["train"]
+    fixed = RunConfig(train={"fixed": {"rounds": 1}})
+    assert fixed.fingerprint_version("train") == 2 and fingerprinted(fixed, "train")["train"]["fixed"] == {"rounds": 1}
+    assert fixed.fingerprint("collect") == base.fingerprint("collect") != "" and \
+        fixed.fingerprint("train") != base.fingerprint("train")
+
+
+# -- --set SECTION.FIELD=VALUE -------------------------------------------------------------------
+def test_settings_reach_any_field_and_parse_json_else_text() -> None:
+    data = apply_settings({}, ["task=2C", "grasps=40", "map.mlp.hidden_sizes=[8,8]", "map.gb_iter_grid=[5]",
+                               "train.dqn.learning_rate=3e-4", "gripper.grip_force=10", "label.rollouts.SLM=2",
+                               'evaluate.intents.CM=["I:0.9", {"type": "at_most", "measurement": "drop", '
+                               '"threshold": 0.1}]', "train.observation=world"])
+    c = RunConfig(**data)
+    assert (c.task, c.grasps, c.map.mlp.hidden_sizes, c.map.gb.iter_grid) == ("2C", 40, (8, 8), (5,))
+    assert c.train.dqn == DQNOverrides(epsilon_decay_steps=5_000, eval_interval=5_000, checkpoint_interval=2_000,
+                                       learning_rate=3e-4)  # into the default overrides, not instead of them
+    assert c.label.rollouts == {"SLM": 2, "RandomCM": 1, "CM": 1, "HM": 1} and c.gripper.overrides() == {
+        "grip_force": 10.0}
+    assert list(c.evaluate.cases("CM")) == ["I:0.9", "drop<=0.1"] and c.train.observation == "world"
+    assert list(c.evaluate.cases("SLM")) == ["I:0.8", "IV:0.8-0.2", "I:0.5"]  # the other policies keep theirs
+
+
+def test_settings_start_from_the_data_given_and_a_new_root_seed_derives_the_seeds_again() -> None:
+    first = RunConfig(seed=1, train={"dqn": {"batch_size": 8}})
+    data = apply_settings(first.model_dump(mode="json"), ["train.dqn.gamma=0.9", "seed=2"])
+    second = RunConfig(**data)
+    assert second.train.dqn == DQNOverrides(batch_size=8, gamma=0.9)
+    assert second.resolved_seeds == RunConfig(seed=2).resolved_seeds
+    kept = RunConfig(**apply_settings(first.model_dump(mode="json"), ["grasps=7"]))
+    assert kept.resolved_seeds == first.resolved_seeds
+
+
+@pytest.mark.parametrize(("setting", "says"), [
+    ("train.steps", "expected SECTION.FIELD=VALUE"),
+    ("=3", "expected SECTION.FIELD=VALUE"),
+    ("train..steps=3", "expected a dotted path"),
+    ("trian.steps=3", "the configuration has no field 'trian' (its fields: name, task"),
+    ("map.mlp.depth=3", "map.mlp has no field 'depth' (its fields: hidden_sizes"),
+    ("gripper.grip=3", "gripper has no field 'grip' (its fields: pad_half_size"),
+    ("task.x=3", "task is a value, not a section"),
+    ("label.rollouts.SLM.x=3", "label.rollouts.SLM is a value, not a section"),
+])
+def test_a_bad_setting_is_one_line_naming_it(setting: str, says: str) -> None:
+    with pytest.raises(InvalidConfigError) as info:
+        apply_settings({}, [setting])
+    assert says in str(info.value) and "\n" not in str(info.value) and setting.partition("=")[0] in str(info.value)
