@@ -62,7 +62,7 @@ from affordance.statistics import (
     normal_quantile,
     paired_cluster_bootstrap,
 )
-from affordance.store import ChunkStore, key_digest
+from affordance.store import ChunkStore
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.experiments.labels import ChunkResult, RolloutJob, TAGTable, run_rollouts
@@ -200,12 +200,10 @@ def _outcome_store(table: TAGTable, job: RolloutJob, root: Path) -> ChunkStore:
     :class:`~affordance.store.ChunkStore`), keyed by what decides them: the TAG dataset's
     identity (its manifest's: task, seed, every collection setting), the rollout settings
     (policy, seed, SLM lift, action budget, gripper) and the agent's weights (SHA-256)."""
-    from domains.hooks.experiments.labels import _agent_digest, _settings_key
-    from domains.hooks.grasping.dataset import TAGDataset
+    from domains.hooks.experiments.labels import _agent_digest, _settings_key, tags_identity
 
-    identity = TAGDataset.open(table.path, verify=False).manifest.identity()  # the manifest only
     return ChunkStore(root, {"what": "realised outcomes: success, drop, ngom (m), ngom rotation (rad); one "
-                                     "rollout per TAG row", "tags": key_digest(identity),
+                                     "rollout per TAG row", "tags": tags_identity(table.path),
                              **_settings_key(job, table.task, _agent_digest(job))})
 
 

@@ -14,7 +14,8 @@ whatever the chunking or the worker count. The label set of policy p is saved as
 * metadata: policy, seed, n_rollouts, split names, task, the TAG dataset's seed.
 
 Work is done in chunks of rows (``chunk_rows``), each saved under ``labels/<p>.parts/`` (the
-core's :class:`affordance.store.ChunkStore`, keyed by the labelling's settings) as it
+core's :class:`affordance.store.ChunkStore`, keyed by the labelling's settings and the TAG
+dataset's identity, :func:`tags_identity`) as it
 finishes, so an interrupted stage resumes at the first missing chunk. ``workers > 1`` spreads
 chunks over workers (:mod:`affordance.execution`: spawned processes or Ray); each builds its
 own environment once. Only the parent writes.
@@ -343,12 +344,29 @@ def _same_settings(meta: dict[str, Any], job: RolloutJob, task: str, agent_sha25
             and meta.get("gripper", {}) == job.gripper_overrides)
 
 
+def tags_identity(path: str | os.PathLike[str]) -> str:
+    """The digest of the TAG dataset at ``path``: SHA-256 of its manifest's identity (task, seed,
+    generator, every collection setting; not the shard list, so a grown collection keeps it and
+    its earlier rows keep their content). Part of the key of every chunk made from its rows."""
+    from affordance.store import key_digest
+
+    return key_digest(TAGDataset.open(path, verify=False).manifest.identity())
+
+
 def _settings_key(job: RolloutJob, task: str, agent_sha256: str | None) -> dict[str, Any]:
     """What decides a chunk's labels (the chunk store's key): the settings
     :func:`_same_settings` compares."""
     return {"policy": job.policy, "seed": job.seed, "n_rollouts": job.n_rollouts,
             "slm_lift_height": job.slm_lift_height, "max_actions": job.max_actions, "task": task,
             "agent_sha256": agent_sha256, "gripper": job.gripper_overrides}
+
+
+def label_store(table: TAGTable, job: RolloutJob, out: Path, agent_sha256: str | None) -> ChunkStore:
+    """The chunk store of :func:`label_policy`'s finished chunks for ``out``: ``<out>.parts/``,
+    keyed by the labelling's settings (:func:`_settings_key`) and the TAG dataset's identity
+    (:func:`tags_identity`), so chunks of another collection are never reused."""
+    return ChunkStore(out.with_name(out.stem + ".parts"),
+                      {**_settings_key(job, table.task, agent_sha256), "tags": tags_identity(table.path)})
 
 
 def label_policy(
@@ -372,7 +390,7 @@ def label_policy(
     prefix = _earlier_labels(table, job, out, digest)
     if prefix is not None and len(prefix) == n:  # an interrupted stage had written this policy's labels already
         return prefix
-    store = ChunkStore(out.with_name(out.stem + ".parts"), _settings_key(job, table.task, digest))
+    store = label_store(table, job, out, digest)
     chunks = [np.arange(s, min(s + chunk_rows, n)) for s in range(0, n, chunk_rows)]
     done: dict[int, AffordanceDataset] = {}
     for k, rows in enumerate(chunks):

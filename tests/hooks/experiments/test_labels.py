@@ -50,11 +50,13 @@ def test_saved_labels_equal_a_fresh_labelling(tmp_path):
 
 
 def _chunk_store(parts, job, table):
-    """The chunk store label_policy keeps for ``job`` (the core's ChunkStore, keyed by its settings)."""
-    from affordance.store import ChunkStore
+    """The chunk store label_policy keeps for ``job`` in ``parts`` (the core's ChunkStore, keyed by its
+    settings and the TAG dataset's identity)."""
     from domains.hooks.experiments import labels
 
-    return ChunkStore(parts, labels._settings_key(job, table.task, labels._agent_digest(job)))
+    assert parts.name.endswith(".parts")
+    return labels.label_store(table, job, parts.with_name(parts.name[:-len(".parts")] + ".npz"),
+                              labels._agent_digest(job))
 
 
 def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
@@ -72,6 +74,42 @@ def test_label_policy_resumes_from_finished_chunks(tmp_path, monkeypatch):
     assert [0, 1, 2, 3] not in calls and len(calls) == len(range(4, len(table), 4))
     np.testing.assert_array_equal(first.Y, second.Y)
     assert not parts.exists()
+
+
+@pytest.mark.slow
+def test_a_finished_chunk_of_another_collection_is_recomputed(tmp_path, monkeypatch):
+    """Chunks are keyed by the TAG dataset's identity too: a chunk left by the labelling of
+    another collection (the run's TAGs collected again with another seed, same rows and
+    settings) is not taken."""
+    import dataclasses
+    import json
+    import shutil
+
+    from affordance.atomic import write_json_atomic
+
+    table = _table()
+    job = _job()
+    first = label_policy(table, job, tmp_path / "a.npz", chunk_rows=4)
+    other_tags = tmp_path / "tags"
+    shutil.copytree(table.path, other_tags)
+    manifest = json.loads((other_tags / "manifest.json").read_text())
+    manifest["seed"] += 1  # another collection's identity
+    write_json_atomic(other_tags / "manifest.json", manifest)
+    other, other_job = load_tags(other_tags), dataclasses.replace(job, tags_path=str(other_tags))
+    parts = tmp_path / "b.parts"
+    _chunk_store(parts, job, table).save(np.arange(4), first.subset(np.arange(4)))  # of the first collection
+    calls = []
+    import domains.hooks.experiments.labels as labels
+
+    real = labels.rollout_chunk
+    monkeypatch.setattr(labels, "rollout_chunk", lambda j, rows, *state: calls.append(list(rows)) or real(j, rows, *state))
+    label_policy(other, other_job, tmp_path / "b.npz", chunk_rows=4)
+    assert [0, 1, 2, 3] in calls
+    calls.clear()
+    _chunk_store(parts, other_job, other).save(np.arange(4), first.subset(np.arange(4)))  # of this collection
+    (tmp_path / "b.npz").unlink()
+    label_policy(other, other_job, tmp_path / "b.npz", chunk_rows=4)
+    assert [0, 1, 2, 3] not in calls and calls
 
 
 @pytest.mark.slow
