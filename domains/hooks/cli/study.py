@@ -1,16 +1,22 @@
 """``gam study``: experiments beyond the pipeline, each writing into a run folder.
 
-    gam study agents --run runs/NAME [--agents CM,HM] [--seeds 0,1,2] [--steps 20000] [--workers 2]
+    gam study agents --run runs/NAME [--agents CM,HM] [--seeds 0,1,2] [--steps N] [--workers 2]
     gam study signal --run runs/NAME [--policies SLM,CM] [--tags 200] [--perturbations 6] [--workers 2]
     gam study scale --run runs/SCALE --agents-from runs/NAME [--policies SLM,CM] [--sizes 250,500,1000]
     gam study drops --run runs/NAME [--policies RandomCM] [--tags 200] [--workers 2]
+    gam study tasks --run runs/NAME [--tasks 2C,3C]          (after gam run --task all --name NAME)
+    gam study cross-task --run runs/NAME [--sources 2C,3C] [--policies SLM,CM] [--intents I:0.8]
+    gam study cost --run runs/NAME [--workers 64] [--per-rollout 0.2]
+    gam study features --run runs/OLD --out runs/NEW [--context-cells 16 ...]   (also gam features)
 
 Each study is registered in :data:`domains.hooks.experiments.studies.STUDIES` with a typed
 configuration; its flags are generated from that configuration (``gam study <name> --help``
 lists them, each meaning one thing), beside ``--run``, ``--workers``, ``--backend``,
 ``--address`` and ``--no-progress``. Every study reads the run's ``config.json``: the episodes'
 settings (``max_actions``, the SLM lift, the gripper, e.g. of ``gam run --grip-force``) are the
-run's. Beside its outputs a study writes ``study.json`` (its configuration and fingerprint).
+run's, and so is a missing agent's training (``--steps`` and the other training flags default
+to the run's ``train`` section). Beside its outputs a study writes ``study.json`` (its
+configuration and fingerprint).
 
 ``agents``: SLM, RandomCM and the trained CM / HM agents (several training seeds; trained first
 when missing, on the run's train scenes) executed on every held-out test TAG of ``runs/NAME/tags``;
@@ -30,26 +36,34 @@ the agents and settings of a finished run (:mod:`domains.hooks.experiments.data_
 of the run) rolled out from held-out TAGs with the gripper's motion guard off, a weaker grip,
 less pad friction, each layered on the run's gripper (:mod:`domains.hooks.experiments.drop_fidelity`);
 writes ``runs/NAME/drops/`` (drops.json, drops.md, drops.png).
+
+``tasks``: the table across the tasks of a multi-task run, laid out like the paper's Fig. 8, from
+each task folder ``runs/NAME-TASK``'s report (:mod:`domains.hooks.experiments.multi_task`; ``gam
+run --task all`` writes it at the end); writes ``runs/NAME/`` (summary.md, summary.json, figures;
+with the cross-task MAP's section when ``runs/NAME/cross_task.json`` exists).
+
+``cross-task``: one MAP trained on the ``--sources`` tasks together, scored on every task's test
+scenes beside the task's own (:mod:`domains.hooks.experiments.cross_task`); writes
+``runs/NAME/cross_task.json`` and ``runs/NAME/cross_task/``.
+
+``cost``: what the run's configuration (``config.json``) costs per stage, in core-hours and wall
+time on ``--workers``, from the per-unit costs ``gam bench`` measured (docs/results/benchmarks.md;
+a flag replaces one); runs nothing; writes ``runs/NAME/cost/`` (cost.json, cost.md). ``gam run
+--plan`` prints the same for a configuration before its run folder exists.
+
+``features``: the run's TAG features recomputed under another height-map configuration into a
+new run folder ``--out`` (:mod:`domains.hooks.experiments.refeaturize`; the same as ``gam
+features``); writes ``runs/NEW/`` (tags, labels, agents, config.json).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import types
 import typing
 from typing import Any
 
 from domains.hooks.cli._options import comma_list, finite_float, hold_run_folder
-
-
-def _check_run_folder(run: str) -> None:
-    """``--run`` must be a run folder with TAGs (it is read before anything is written)."""
-    from domains.hooks.errors import InvalidConfigError
-
-    if not os.path.isdir(os.path.join(run, "tags")):
-        raise InvalidConfigError(f"--run {run!r} is not a run folder with TAGs (no {run}/tags; "
-                                 "make one with gam collect --out or gam run)")
 
 
 def _flag(name: str) -> str:
@@ -124,34 +138,42 @@ def _study(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise InvalidConfigError(f"--workers must be >= 1, got {args.workers}")
     config = study_config(study, args)  # every flag is checked before the run folder is read
-    _check_run_folder(args.run)
-    if study.name == "scale" and not os.path.isfile(os.path.join(config.agents_from, "config.json")):
-        raise InvalidConfigError(f"scale needs --agents-from runs/NAME (a finished run of the same task), got "
-                                 f"{config.agents_from!r} (no config.json there)")
+    run = Path(args.run)
+    study.check(run, config)  # the folder the study reads, before anything is written
     workers = executor_options(args)
-    with hold_run_folder(args.run, f"study {study.name}"):
-        result = study.run(Path(args.run), config, workers, not args.no_progress)
-        write_json_atomic(Path(args.run) / study.output / "study.json",
+    target = study.target(run, config)
+    with hold_run_folder(str(target), f"study {study.name}"):
+        result = study.run(run, config, workers, not args.no_progress)
+        write_json_atomic(study.record(run, config),
                           {"study": study.name, "config": config.model_dump(mode="json"),
                            "fingerprint": study.fingerprint(config)})
     print(study.format(result))
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    from domains.hooks.experiments.studies import STUDIES
+def add_study_arguments(parser: argparse.ArgumentParser, study: Any) -> None:
+    """``study``'s flags on ``parser``: ``--run``, one per field of its configuration, the
+    executor's (``--workers``, ``--backend``, ``--address``) and ``--no-progress``; running the
+    parsed arguments runs the study."""
     from domains.hooks.parallel import add_executor_arguments
 
+    parser.add_argument("--run", required=True, help="the run folder the study reads (for tasks and cross-task: "
+                        "RUNS_DIR/NAME of gam run --task, beside its task folders)")
+    for name, info in study.config.model_fields.items():
+        _field_flag(parser, name, info)
+    add_executor_arguments(parser, workers_default=None)  # --workers, --backend, --address
+    parser.add_argument("--no-progress", action="store_true")
+    parser.set_defaults(func=_study, study=study.name)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from domains.hooks.experiments.studies import STUDIES
+
     p = sub.add_parser("study", help="experiments beyond the pipeline (agents on held-out test TAGs; "
-                       "the affordance signal's ceilings; the MAP against data; drops under other grippers)",
+                       "the affordance signal's ceilings; the MAP against data; drops under other grippers; "
+                       "tables across tasks; what a run costs; recomputed features)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     studies = p.add_subparsers(dest="study", metavar="STUDY", required=True,
                                help=f"which study: {', '.join(STUDIES.names)}")
     for study in STUDIES:
-        q = studies.add_parser(study.name, help=study.summary, description=study.summary)
-        q.add_argument("--run", required=True, help="run folder with tags/ (from gam collect or gam run)")
-        for name, info in study.config.model_fields.items():
-            _field_flag(q, name, info)
-        add_executor_arguments(q, workers_default=None)  # --workers, --backend, --address
-        q.add_argument("--no-progress", action="store_true")
-        q.set_defaults(func=_study)
+        add_study_arguments(studies.add_parser(study.name, help=study.summary, description=study.summary), study)

@@ -13,8 +13,9 @@ scenes only; their curves use validation scenes), so test scenes are seen only h
 Every episode is the run's: the settings come from the run folder's ``config.json`` (its
 :class:`~domains.hooks.experiments.config.RunConfig`: ``label.max_actions``,
 ``label.slm_lift_height``, the ``gripper`` overrides, e.g. of ``gam run --grip-force``), and a
-missing agent is trained with the run's ``train.observation``, gripper and ``max_actions``
-(and, without a ``dqn`` argument, the run's ``train`` section). A folder of ``gam collect``
+missing agent is trained with the run's ``train.observation``, gripper and ``max_actions`` and
+the run's ``train`` section (its steps, env workers and DQN fields; ``train_overrides`` replaces
+some of them by name). A folder of ``gam collect``
 alone has no ``config.json``; it is studied with :class:`RunConfig`'s defaults for its task. An
 agent already in the folder whose recorded task, actions, ``max_actions`` or gripper differ from
 the run's is refused (:class:`~domains.hooks.errors.InvalidConfigError`), not measured. The
@@ -37,7 +38,8 @@ rerun, e.g. with another agent added, rolls out only what is new).
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,11 +52,12 @@ from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.evaluation import binomial_interval, paired_scene_bootstrap
 from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
+from domains.hooks.experiments.results import Interval, PolicyFigures
 from domains.hooks.figures import save_figure
 from domains.hooks.rl.hook_training import gripper_json
 from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 
-__all__ = ["study_agents"]
+__all__ = ["AgentsStudyResults", "PairedDifference", "StudiedPolicy", "format_agents_table", "study_agents"]
 
 
 OUTCOMES_FORMAT = "gam-agents-study-outcomes"
@@ -146,7 +149,25 @@ def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int | ExecutorOptions,
     return out
 
 
-def _summary(Y: np.ndarray, episodes_per_row: int, confidence: float) -> dict[str, Any]:
+def _training(config: RunConfig, seed: int, overrides: Mapping[str, Any] | None) -> Any:
+    """The DQN configuration a missing agent of ``seed`` is trained with: the run's train
+    section with ``overrides`` (DQNConfig fields) replaced; a field DQNConfig does not have, or
+    a bad value, raises :class:`InvalidConfigError`."""
+    from domains.hooks.rl.dqn import DQNConfig
+
+    base = config.train.dqn_config(seed)
+    if not overrides:
+        return base
+    bad = sorted(set(overrides) - set(DQNConfig.model_fields) | {"seed"} & set(overrides))
+    if bad:
+        raise InvalidConfigError(f"train_overrides cannot set {bad} (DQNConfig fields but the seed)")
+    try:
+        return DQNConfig(**{**base.model_dump(), **overrides})
+    except ValueError as err:
+        raise InvalidConfigError(f"train_overrides {dict(overrides)}: {err}") from None
+
+
+def _summary(Y: np.ndarray, episodes_per_row: int, confidence: float) -> PolicyFigures:
     n = Y.shape[0] * episodes_per_row
     k_s = round(float(Y[:, MEASUREMENT_INDEX["success"]].sum()) * episodes_per_row)
     k_d = round(float(Y[:, MEASUREMENT_INDEX["drop"]].sum()) * episodes_per_row)
@@ -154,10 +175,95 @@ def _summary(Y: np.ndarray, episodes_per_row: int, confidence: float) -> dict[st
     dlo, dhi = binomial_interval(k_d, n, confidence)
     ngom = Y[:, MEASUREMENT_INDEX["ngom"]]
     half = 1.959964 * float(ngom.std(ddof=1) / np.sqrt(ngom.size)) if ngom.size > 1 else None
-    return {"episodes": n, "successes": k_s, "success_pct": 100.0 * k_s / n,
-            "success_ci": [100.0 * (lo or 0.0), 100.0 * (hi or 0.0)], "drops": k_d, "dropped_pct": 100.0 * k_d / n,
-            "dropped_ci": [100.0 * (dlo or 0.0), 100.0 * (dhi or 0.0)], "ngom_mean": float(ngom.mean()),
-            "ngom_ci_half": half}
+    return PolicyFigures(episodes=n, successes=k_s, success_pct=100.0 * k_s / n,
+                         success_ci=Interval(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)), drops=k_d,
+                         dropped_pct=100.0 * k_d / n, dropped_ci=Interval(100.0 * (dlo or 0.0), 100.0 * (dhi or 0.0)),
+                         ngom_mean=float(ngom.mean()), ngom_ci_half=half)
+
+
+@dataclass(frozen=True)
+class StudiedPolicy:
+    """One policy of the study: a ``baseline`` (SLM, RandomCM) or an ``agent`` pooled over its
+    training seeds (``per_seed``: each seed's own figures)."""
+
+    kind: str
+    figures: PolicyFigures
+    per_seed: tuple[tuple[int, PolicyFigures], ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.figures.to_json(), "per_seed": [{"seed": s, **f.to_json()} for s, f in self.per_seed],
+                "kind": self.kind}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> StudiedPolicy:
+        return cls(kind=data["kind"], figures=PolicyFigures.from_json(data),
+                   per_seed=tuple((int(d["seed"]), PolicyFigures.from_json(d)) for d in data["per_seed"]))
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """An agent against a baseline, paired by test TAG: the mean success difference (points)
+    and its scene-bootstrap interval."""
+
+    policy: str
+    baseline: str
+    difference_pts: float
+    scene_bootstrap_ci: Interval
+
+    def to_json(self) -> dict[str, Any]:
+        return {"policy": self.policy, "baseline": self.baseline, "difference_pts": self.difference_pts,
+                "scene_bootstrap_ci": self.scene_bootstrap_ci.to_json()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PairedDifference:
+        return cls(policy=data["policy"], baseline=data["baseline"], difference_pts=data["difference_pts"],
+                   scene_bootstrap_ci=Interval.from_json(data["scene_bootstrap_ci"]))
+
+
+@dataclass(frozen=True)
+class AgentsStudyResults:
+    """``study-agents/results.json`` (module docstring): the test TAGs, the settings used, per
+    policy its :class:`StudiedPolicy`, the paired differences, the trained agents' records and
+    every policy's per-TAG success rate."""
+
+    task: str
+    n_test_tags: int
+    n_test_scenes: int
+    seeds: tuple[int, ...]
+    random_rollouts: int
+    rollout_seed: int
+    confidence: float
+    settings: Mapping[str, Any]
+    policies: Mapping[str, StudiedPolicy]
+    paired: tuple[PairedDifference, ...]
+    agents: Mapping[str, Mapping[str, Any]]
+    test_rows: tuple[int, ...]
+    test_scenes: tuple[int, ...]
+    per_tag_success: Mapping[str, tuple[float, ...]]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"task": self.task, "n_test_tags": self.n_test_tags, "n_test_scenes": self.n_test_scenes,
+                "seeds": list(self.seeds), "random_rollouts": self.random_rollouts, "rollout_seed": self.rollout_seed,
+                "confidence": self.confidence, "settings": dict(self.settings),
+                "policies": {n: p.to_json() for n, p in self.policies.items()},
+                "paired": [p.to_json() for p in self.paired], "agents": {k: dict(v) for k, v in self.agents.items()},
+                "test_rows": list(self.test_rows), "test_scenes": list(self.test_scenes),
+                "per_tag_success": {n: list(v) for n, v in self.per_tag_success.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> AgentsStudyResults:
+        return cls(task=data["task"], n_test_tags=data["n_test_tags"], n_test_scenes=data["n_test_scenes"],
+                   seeds=tuple(data["seeds"]), random_rollouts=data["random_rollouts"],
+                   rollout_seed=data["rollout_seed"], confidence=data["confidence"], settings=dict(data["settings"]),
+                   policies={n: StudiedPolicy.from_json(p) for n, p in data["policies"].items()},
+                   paired=tuple(PairedDifference.from_json(p) for p in data["paired"]),
+                   agents=dict(data["agents"]), test_rows=tuple(data["test_rows"]),
+                   test_scenes=tuple(data["test_scenes"]),
+                   per_tag_success={n: tuple(v) for n, v in data["per_tag_success"].items()})
+
+    @classmethod
+    def load(cls, path: str | Path) -> AgentsStudyResults:
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def study_agents(
@@ -165,16 +271,18 @@ def study_agents(
     *,
     agents: Sequence[str] = ("CM", "HM"),
     seeds: Sequence[int] = (0, 1, 2),
-    dqn: Any = None,
+    train_overrides: Mapping[str, Any] | None = None,
     random_rollouts: int = 3,
     rollout_seed: int = 0,
     confidence: float = 0.95,
     workers: int | ExecutorOptions = 1,
     progress: bool = True,
-) -> dict[str, Any]:
-    """Train missing agents with ``dqn`` (a :class:`DQNConfig`; its seed is replaced by each of
-    ``seeds``; None: the run's ``train`` section, when the folder has a ``config.json``), execute
-    every policy on every test TAG under the run's settings, write ``study-agents/`` (module doc)."""
+) -> AgentsStudyResults:
+    """Train missing agents with the run's ``train`` section (:meth:`TrainSection.dqn_config` of
+    each of ``seeds``) with the :class:`~domains.hooks.rl.dqn.DQNConfig` fields of
+    ``train_overrides`` replaced (``total_steps``, ``n_envs``, ``epsilon_decay_steps`` ...),
+    execute every policy on every test TAG under the run's settings, write ``study-agents/``
+    (module doc)."""
     from domains.hooks.rl.hook_training import agent_dir, train_hook_agent
 
     run_dir = Path(run_dir)
@@ -184,23 +292,21 @@ def study_agents(
     if test.size == 0:
         raise InvalidConfigError(f"{run_dir}/tags has no test TAGs")
     cache = run_dir / "study-agents" / "outcomes"  # a rerun (e.g. with another agent) reuses these
-    policies: dict[str, dict[str, Any]] = {}
+    policies: dict[str, StudiedPolicy] = {}
     success: dict[str, np.ndarray] = {}  # per test TAG: success rate (over rollouts, or seeds)
     for name, reps in (("SLM", 1), ("RandomCM", random_rollouts)):
         Y = _outcomes(_rollout_job(table.path, config, name, reps, rollout_seed, None), test, workers, progress,
                       cache=cache / f"{name}.npz")
-        policies[name] = {**_summary(Y, reps, confidence), "per_seed": [], "kind": "baseline"}
+        policies[name] = StudiedPolicy(kind="baseline", figures=_summary(Y, reps, confidence))
         success[name] = Y[:, MEASUREMENT_INDEX["success"]]
     trained: dict[str, Any] = {}
     for a in agents:
-        per_seed, Ys = [], []
+        per_seed: list[tuple[int, PolicyFigures]] = []
+        Ys = []
         for s in seeds:
             d = agent_dir(run_dir, a, s)
             if not (d / "policy.npz").exists():
-                if dqn is None and not from_run:
-                    raise InvalidConfigError(f"no trained agent at {d} and no DQN config to train one")
-                agent_dqn = (config.train.dqn_config(int(s)) if dqn is None
-                             else dqn.model_copy(update={"seed": int(s)}))
+                agent_dqn = _training(config, int(s), train_overrides)
                 train_hook_agent(run_dir, table.task, a, agent_dqn, max_actions=config.label.max_actions,
                                  observation=config.train.observation, gripper=config.gripper, progress=progress)
             problems = _agent_mismatches(d, a, config)
@@ -213,28 +319,31 @@ def study_agents(
             Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
                           workers, progress, cache=cache / f"{a}-s{s}.npz")
             Ys.append(Y)
-            per_seed.append({"seed": int(s), **_summary(Y, 1, confidence)})
-        policies[a] = {**_summary(np.concatenate(Ys), 1, confidence), "per_seed": per_seed, "kind": "agent"}
+            per_seed.append((int(s), _summary(Y, 1, confidence)))
+        policies[a] = StudiedPolicy(kind="agent", figures=_summary(np.concatenate(Ys), 1, confidence),
+                                    per_seed=tuple(per_seed))
         success[a] = np.mean([Y[:, MEASUREMENT_INDEX["success"]] for Y in Ys], axis=0)
     scenes = table.scene_ids[test]
     paired = []
     for a in agents:
         for b in ("RandomCM", "SLM"):
             diff = success[a] - success[b]
-            paired.append({"policy": a, "baseline": b, "difference_pts": 100.0 * float(diff.mean()),
-                           "scene_bootstrap_ci": paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)})
-    results = {"task": table.task, "n_test_tags": int(test.size), "n_test_scenes": int(np.unique(scenes).size), "seeds": list(map(int, seeds)),
-               "random_rollouts": random_rollouts, "rollout_seed": rollout_seed, "confidence": confidence,
-               "settings": {"source": "config.json" if from_run else "RunConfig defaults",
+            lo, hi = paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)
+            paired.append(PairedDifference(policy=a, baseline=b, difference_pts=100.0 * float(diff.mean()),
+                                           scene_bootstrap_ci=Interval(lo, hi)))
+    results = AgentsStudyResults(
+        task=table.task, n_test_tags=int(test.size), n_test_scenes=int(np.unique(scenes).size),
+        seeds=tuple(map(int, seeds)), random_rollouts=random_rollouts, rollout_seed=rollout_seed,
+        confidence=confidence, settings={"source": "config.json" if from_run else "RunConfig defaults",
+                            "train_overrides": dict(train_overrides or {}),
                             "max_actions": config.label.max_actions,
                             "slm_lift_height": config.label.slm_lift_height,
                             "gripper": gripper_json(config.gripper_items()),
                             "observation": config.train.observation},
-               "policies": policies, "paired": paired, "agents": trained, "test_rows": test.tolist(),
-               "test_scenes": scenes.tolist(),
-               "per_tag_success": {name: v.tolist() for name, v in success.items()}}
+        policies=policies, paired=tuple(paired), agents=trained, test_rows=tuple(test.tolist()),
+        test_scenes=tuple(scenes.tolist()), per_tag_success={name: tuple(v.tolist()) for name, v in success.items()})
     out = run_dir / "study-agents"
-    write_json_atomic(out / "results.json", results)
+    write_json_atomic(out / "results.json", results.to_json())
     write_text_atomic(out / "table.md", format_agents_table(results))
     _figure(results, out / "policies.png")
     curves = {f"{a} seed {s}": read_curve(agent_dir(run_dir, a, s) / "curve.csv") for a in agents for s in seeds
@@ -244,56 +353,57 @@ def study_agents(
     return results
 
 
-def format_agents_table(results: dict[str, Any]) -> str:
+def format_agents_table(results: AgentsStudyResults) -> str:
     """Markdown table: one row per policy (agents pooled over seeds, then each seed)."""
-    lines = [f"Task {results['task']}: {results['n_test_tags']} test TAGs on {results['n_test_scenes']} held-out "
-             f"scenes; {100 * results['confidence']:.0f} % Clopper-Pearson intervals.\n",
+    lines = [f"Task {results.task}: {results.n_test_tags} test TAGs on {results.n_test_scenes} held-out "
+             f"scenes; {100 * results.confidence:.0f} % Clopper-Pearson intervals.\n",
              "| policy | episodes | success % [CI] | dropped % [CI] | NGOM (m) |", "|---|---|---|---|---|"]
 
-    def row(name: str, r: dict[str, Any]) -> str:
-        half = "" if r["ngom_ci_half"] is None else f" +- {r['ngom_ci_half']:.3f}"
-        return (f"| {name} | {r['episodes']} | {r['success_pct']:.1f} [{r['success_ci'][0]:.1f}, "
-                f"{r['success_ci'][1]:.1f}] | {r['dropped_pct']:.1f} [{r['dropped_ci'][0]:.1f}, "
-                f"{r['dropped_ci'][1]:.1f}] | {r['ngom_mean']:.3f}{half} |")
+    def row(name: str, r: PolicyFigures) -> str:
+        half = "" if r.ngom_ci_half is None else f" +- {r.ngom_ci_half:.3f}"
+        return (f"| {name} | {r.episodes} | {r.success_pct:.1f} [{r.success_ci.lo or 0.0:.1f}, "
+                f"{r.success_ci.hi or 0.0:.1f}] | {r.dropped_pct:.1f} [{r.dropped_ci.lo or 0.0:.1f}, "
+                f"{r.dropped_ci.hi or 0.0:.1f}] | {r.ngom_mean:.3f}{half} |")
 
-    for name, r in results["policies"].items():
-        label = name if r["kind"] == "baseline" else f"{name} (seeds {', '.join(map(str, results['seeds']))} pooled)"
-        lines.append(row(label, r))
-        for s in r["per_seed"]:
-            lines.append(row(f"&nbsp;&nbsp;{name} seed {s['seed']}", s))
-    if results.get("paired"):
+    for name, r in results.policies.items():
+        label = name if r.kind == "baseline" else f"{name} (seeds {', '.join(map(str, results.seeds))} pooled)"
+        lines.append(row(label, r.figures))
+        for seed, f in r.per_seed:
+            lines.append(row(f"&nbsp;&nbsp;{name} seed {seed}", f))
+    if results.paired:
         lines += ["", "Paired by test TAG (the agent's success over its seeds minus the baseline's over its "
                   "rollouts), whole test scenes resampled 2,000 times:", "",
                   "| agent - baseline | success difference (points) | scene-bootstrap CI |", "|---|---|---|"]
-        for p in results["paired"]:
-            lo, hi = p["scene_bootstrap_ci"]
-            lines.append(f"| {p['policy']} - {p['baseline']} | {p['difference_pts']:+.1f} | [{lo:+.1f}, {hi:+.1f}] |")
+        for p in results.paired:
+            lo, hi = p.scene_bootstrap_ci.lo or 0.0, p.scene_bootstrap_ci.hi or 0.0
+            lines.append(f"| {p.policy} - {p.baseline} | {p.difference_pts:+.1f} | [{lo:+.1f}, {hi:+.1f}] |")
     return "\n".join(lines) + "\n"
 
 
-def _figure(results: dict[str, Any], path: Path) -> None:
+def _figure(results: AgentsStudyResults, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(results["policies"])
+    names = list(results.policies)
+    figures = [results.policies[n].figures for n in names]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
     for ax, (key, ci, label) in zip(axes, (("success_pct", "success_ci", "success % (95 % CI)"),
                                            ("dropped_pct", "dropped_ci", "dropped % (95 % CI)"),
                                            ("ngom_mean", None, "NGOM (m)")), strict=True):
-        vals = [results["policies"][n][key] for n in names]
+        vals = [getattr(f, key) for f in figures]
         if ci:
-            lo = [v - results["policies"][n][ci][0] for n, v in zip(names, vals, strict=True)]
-            hi = [results["policies"][n][ci][1] - v for n, v in zip(names, vals, strict=True)]
+            lo = [v - (getattr(f, ci).lo or 0.0) for f, v in zip(figures, vals, strict=True)]
+            hi = [(getattr(f, ci).hi or 0.0) - v for f, v in zip(figures, vals, strict=True)]
             ax.bar(names, vals, yerr=[lo, hi], capsize=4, color="#7aa6c2")
         else:
-            err = [results["policies"][n]["ngom_ci_half"] or 0.0 for n in names]
+            err = [f.ngom_ci_half or 0.0 for f in figures]
             ax.bar(names, vals, yerr=err, capsize=4, color="#c2a27a")
         ax.set_ylabel(label)
         ax.grid(axis="y", alpha=0.3)
-    fig.suptitle(f"{results['task']}: policies on {results['n_test_tags']} held-out test TAGs "
-                 f"(agents: seeds {results['seeds']} pooled)", fontsize=9)
+    fig.suptitle(f"{results.task}: policies on {results.n_test_tags} held-out test TAGs "
+                 f"(agents: seeds {list(results.seeds)} pooled)", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)

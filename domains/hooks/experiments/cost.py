@@ -1,4 +1,5 @@
-"""What a ``gam run`` configuration costs: core-hours per stage from measured per-unit costs.
+"""What a ``gam run`` configuration costs: core-hours per stage from measured per-unit costs
+(``gam run --plan`` before a run; ``gam study cost --run runs/NAME`` for a run folder).
 
 ``run_cost(config)`` multiplies the configuration's counts by the per-unit costs of
 :class:`UnitCosts` (one core each), so a user sees before starting what a configuration (for
@@ -8,7 +9,7 @@ example ``--scale paper``) asks of their machine or cluster:
 stage      count x cost
 =========  =====================================================================
 collect    ``grasps`` stable TAGs x ``per_tag``
-train      agents x ``train.steps`` x (``per_env_step`` + ``per_dqn_update``)
+train      DQN agents x ``train.steps`` x (``per_env_step`` + ``per_dqn_update``)
 label      ``grasps`` x sum of the policies' rollouts per TAG x ``per_rollout``
 map        policies x 2 inputs (pose+latent, pose) x sum(``map.steps_grid``) x ``per_map_step``
            scaled by the network's flops and batch against the paper's 268-512-512-256 at 1024
@@ -19,19 +20,26 @@ evaluate   seeds x TAGs drawn per seed (every test TAG when ``draws`` is None) x
 The critical path is one agent's steps, which are sequential (one update per step): the
 train stage cannot take less wall time than that, however many workers the other stages get.
 
-:data:`MEASURED_COSTS` are ``gam bench``'s figures on the project's 2-core development machine
-(Intel Xeon @ 2.00 GHz, idle, 2026-12-16; docs/results/benchmarks.md); ``gam bench scale`` measures
-them again on yours.
+:data:`MEASURED_COSTS` are ``gam bench``'s figures recorded in docs/results/benchmarks.md (with
+the machine and the commands that measured them); ``gam bench scale`` measures them again on
+yours, and :func:`study_cost` takes yours in their place. :func:`run_cost` returns a
+:class:`RunCost`; :func:`study_cost` writes ``<run>/cost/cost.json`` (its :meth:`RunCost.to_json`)
+and ``cost.md``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-__all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "UnitCosts", "format_cost", "run_cost"]
+__all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "RunCost", "StudiedCost", "UnitCosts", "format_cost",
+           "run_cost", "study_cost"]
 
 
 @dataclass(frozen=True)
@@ -48,10 +56,12 @@ class UnitCosts:
 
 MEASURED_COSTS = UnitCosts(per_tag=0.381, per_rollout=0.125, per_env_step=0.0353, per_dqn_update=0.010,
                            per_map_step=0.0774, agent_step_wall=1 / 19.0)
-"""``gam bench`` on the 2-core development machine, idle, 2026-12-16 (docs/results/benchmarks.md): 0.381
-core-s per stable TAG, 0.125 per labelling rollout, 45.3 ms per RL step with its update (of
-which the update is 10 ms: 100 updates/s), 77.4 ms per MAP step (batch 1024), and 19 training
-steps/s for one agent with 2 env workers and its learner (``gam bench rl``). 3C scenes."""
+"""The per-unit costs ``gam bench`` measured on 3C scenes, as recorded in
+docs/results/benchmarks.md (the machine, date and commands are there): ``per_tag`` from ``gam
+bench collect``, ``per_rollout`` from the labelling rollouts, ``per_env_step`` and
+``per_dqn_update`` from ``gam bench rl``, ``per_map_step`` from ``gam bench map`` and
+``agent_step_wall`` from one agent's training with 2 env workers. ``gam bench scale`` measures
+them on another machine."""
 
 _PAPER_LAYERS = (268, 512, 512, 256, 3)
 PAPER_MAP_FLOP_PER_SAMPLE = 6 * sum(a * b for a, b in itertools.pairwise(_PAPER_LAYERS))
@@ -63,7 +73,33 @@ def _map_flop_per_sample(n_features: int, hidden: tuple[int, ...], n_heads: int 
     return 6 * sum(a * b for a, b in itertools.pairwise(layers))
 
 
-def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 268) -> dict[str, Any]:
+@dataclass(frozen=True)
+class RunCost:
+    """What :func:`run_cost` estimates: core-hours per stage, their total, the critical path
+    (one agent's sequential training, wall hours) and the per-unit costs used."""
+
+    core_hours: Mapping[str, float]
+    total_core_hours: float
+    agent_hours: float
+    costs: UnitCosts
+
+    def to_json(self) -> dict[str, Any]:
+        return {"core_hours": dict(self.core_hours), "total_core_hours": self.total_core_hours,
+                "agent_hours": self.agent_hours, "costs": dataclasses.asdict(self.costs)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunCost:
+        return cls(core_hours=dict(data["core_hours"]), total_core_hours=data["total_core_hours"],
+                   agent_hours=data["agent_hours"], costs=UnitCosts(**data["costs"]))
+
+
+def _dqn_agents(config: Any) -> list[str]:
+    """The agents the train stage trains by double DQN (CM, HM); FixedCM's sequence search is
+    not priced here."""
+    return [a for a in config.train.agents if a in ("CM", "HM")]
+
+
+def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 268) -> RunCost:
     """Core-hours per stage of ``config`` (a :class:`~domains.hooks.experiments.config.RunConfig`),
     the total, and the critical path (one agent's sequential training, in hours).
 
@@ -72,7 +108,7 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
     test_fraction = 1.0 - c.collect.train - c.collect.validation
     n_test = c.grasps * test_fraction
     instances = c.instances()  # every baseline, every training seed of every agent
-    n_agents = len(c.train.agents) * c.train.seeds
+    n_agents = len(_dqn_agents(c)) * c.train.seeds
     map_scale = (c.map.mlp.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.mlp.hidden_sizes))
                                                  / PAPER_MAP_FLOP_PER_SAMPLE)
     per_agent_step = costs.per_env_step + costs.per_dqn_update
@@ -89,29 +125,70 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
     # learner's updates take a part of the wall time that the workers cannot hide
     step_wall = costs.agent_step_wall if c.train.n_envs >= 2 else per_agent_step
     agent_wall_h = c.train.steps * step_wall / 3600
-    return {"core_hours": core_hours, "total_core_hours": sum(core_hours.values()),
-            "agent_hours": agent_wall_h if c.train.agents else 0.0, "costs": costs}
+    return RunCost(core_hours=core_hours, total_core_hours=sum(core_hours.values()),
+                   agent_hours=agent_wall_h if _dqn_agents(c) else 0.0, costs=costs)
 
 
-def format_cost(config: Any, cost: dict[str, Any], workers: int) -> str:
+def format_cost(config: Any, cost: RunCost, workers: int) -> str:
     """A plain-text table of :func:`run_cost` and the wall time on ``workers`` one-core workers
     (the stages but training spread perfectly; training at most one agent per worker)."""
     lines = [f"{'stage':<10}{'core-hours':>14}{'wall on ' + str(workers) + ' workers':>22}"]
     total_wall = 0.0
-    for stage, h in cost["core_hours"].items():
-        if stage == "train" and config.train.agents:
+    for stage, h in cost.core_hours.items():
+        if stage == "train" and _dqn_agents(config):
             # agents side by side, n_envs workers each; more agents than that run in waves
-            n_agents = len(config.train.agents) * config.train.seeds
+            n_agents = len(_dqn_agents(config)) * config.train.seeds
             waves = math.ceil(n_agents / max(1, workers // config.train.n_envs))
-            wall = cost["agent_hours"] * waves
+            wall = cost.agent_hours * waves
         else:
             wall = h / workers
         total_wall += wall
         lines.append(f"{stage:<10}{h:14,.1f}{_hours(wall):>22}")
-    lines.append(f"{'total':<10}{cost['total_core_hours']:14,.1f}{_hours(total_wall):>22}")
+    lines.append(f"{'total':<10}{cost.total_core_hours:14,.1f}{_hours(total_wall):>22}")
     lines.append(f"critical path: one agent's {config.train.steps:,} sequential steps take "
-                 f"{_hours(cost['agent_hours'])} (train.n_envs = {config.train.n_envs})")
+                 f"{_hours(cost.agent_hours)} (train.n_envs = {config.train.n_envs})")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class StudiedCost:
+    """``gam study cost``'s result: the run's cost, the MAP input width and workers it assumed,
+    and the table printed (``text``)."""
+
+    run: str
+    cost: RunCost
+    n_features: int
+    workers: int
+    text: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"run": self.run, **self.cost.to_json(), "n_features": self.n_features, "workers": self.workers}
+
+
+def study_cost(run_dir: str | Path, *, workers: int, n_features: int | None = None,
+               costs: Mapping[str, float] | None = None) -> StudiedCost:
+    """The cost of the run folder's configuration (``config.json``) on ``workers`` one-core
+    workers, ``costs`` replacing measured per-unit costs by name; ``n_features`` None: the
+    run's MAP input width (the TAGs' ``feature_dim`` + the pose, else 268). Writes
+    ``cost/cost.json`` and ``cost/cost.md``."""
+    from affordance.atomic import write_json_atomic, write_text_atomic
+    from domains.hooks.experiments.config import RunConfig
+    from domains.hooks.grasping.protocol import POSE_DIM
+
+    run_dir = Path(run_dir)
+    config = RunConfig.load(run_dir / "config.json")
+    if n_features is None:
+        manifest = run_dir / "tags" / "manifest.json"
+        dim = json.loads(manifest.read_text(encoding="utf-8")).get("feature_dim") if manifest.is_file() else None
+        n_features = POSE_DIM + int(dim) if isinstance(dim, int) else 268
+    unit = dataclasses.replace(MEASURED_COSTS, **dict(costs or {}))
+    cost = run_cost(config, unit, n_features=n_features)
+    text = (f"run {config.name!r}: task {config.task}, {config.grasps:,} TAGs, MAP input {n_features}\n"
+            + format_cost(config, cost, workers))
+    result = StudiedCost(run=run_dir.name, cost=cost, n_features=n_features, workers=workers, text=text)
+    write_json_atomic(run_dir / "cost" / "cost.json", result.to_json())
+    write_text_atomic(run_dir / "cost" / "cost.md", "```\n" + text + "\n```\n")
+    return result
 
 
 def _hours(h: float) -> str:

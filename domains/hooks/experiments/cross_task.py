@@ -133,6 +133,19 @@ class CrossTaskResults:
                    confidence=data["confidence"], map_seed=data["map_seed"],
                    by_policy={p: CrossTaskMap.from_json(m) for p, m in data["by_policy"].items()})
 
+    @classmethod
+    def load(cls, path: str | Path) -> CrossTaskResults:
+        """The results ``cross_task.json`` holds; a file of another form raises
+        :class:`InvalidConfigError` naming it."""
+        import json
+
+        try:
+            return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
+        except (KeyError, TypeError, AttributeError, ValueError) as err:
+            if isinstance(err, InvalidConfigError):
+                raise
+            raise InvalidConfigError(f"{str(path)!r} is not a cross-task result ({type(err).__name__}: {err})") from None
+
 
 def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, intents: Sequence[str],
            confidence: float) -> MapScore:

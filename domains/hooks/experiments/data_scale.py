@@ -61,6 +61,7 @@ from domains.hooks.experiments.map_training import (
     split_labels,
     variant_columns,
 )
+from domains.hooks.experiments.results import CaseFigures
 from domains.hooks.figures import save_figure
 from domains.hooks.rl.baselines import make_policy
 
@@ -285,10 +286,10 @@ def format_scale(result: dict[str, Any]) -> str:
             for r in filtered:
                 cells = []
                 for k in cases:
-                    c = r["filters"][k]
-                    cells.append("-" if c["success_pct"] is None else
-                                 f"{c['success_pct']:.1f} [{c['success_ci'][0]:.1f}, {c['success_ci'][1]:.1f}] "
-                                 f"({c['executed']} / {c['drawn']})")
+                    c = CaseFigures.from_json(r["filters"][k])  # the case's figures as evaluation's records
+                    lo, hi = c.success_ci.lo, c.success_ci.hi
+                    cells.append("-" if c.success_pct is None or lo is None or hi is None else
+                                 f"{c.success_pct:.1f} [{lo:.1f}, {hi:.1f}] ({c.executed} / {c.drawn})")
                 lines.append(f"| {r['n_train']} | {r['filters']['deployed']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

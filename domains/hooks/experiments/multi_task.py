@@ -23,9 +23,9 @@ is skipped when done, as for one task. Afterwards ``RUNS_DIR/<NAME>/`` holds
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,14 +36,14 @@ from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
-from domains.hooks.experiments.results import CaseResult, EvaluationResults, Interval
+from domains.hooks.experiments.results import CaseResult, Interval, ReportResults
 from domains.hooks.figures import save_figure
 from domains.hooks.sim.geometry import TASKS
 
 if TYPE_CHECKING:
     from domains.hooks.experiments.cross_task import CrossTaskResults
 
-__all__ = ["folder_name", "parse_tasks", "run_tasks", "write_task_summary"]
+__all__ = ["TaskSummary", "folder_name", "parse_tasks", "run_tasks", "write_task_summary"]
 
 
 def parse_tasks(spec: str) -> list[str]:
@@ -121,7 +121,7 @@ def _cell(c: CaseResult | None, key: str, ci: str | None) -> str:
 _BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM")
 
 
-def _summary_figures(out: Path, results: dict[str, Any], table: Table,
+def _summary_figures(out: Path, results: dict[str, ReportResults], table: Table,
                      folders: dict[str, Path]) -> list[str]:
     import matplotlib
 
@@ -158,10 +158,10 @@ def _summary_figures(out: Path, results: dict[str, Any], table: Table,
                         half = c.figures.ngom_ci_half or 0.0
                         lo.append(half)
                         hi.append(half)
-                paper = results[t].get("paper", {}) or {}
-                if paper.get(case, {}).get(paper_key) is not None:
+                paper = results[t].paper_figure(case, paper_key)
+                if paper is not None:
                     px.append(x)
-                    py.append(paper[case][paper_key])
+                    py.append(paper)
             ax.bar(xs, ys, width=width * 0.95, yerr=[lo, hi], capsize=2, label=case)
             ax.plot(px, py, "kx", ms=5, label="paper (in-sample)" if j == 0 else None)
         ax.set_xticks(range(len(tasks)), tasks)
@@ -194,12 +194,12 @@ def _summary_figures(out: Path, results: dict[str, Any], table: Table,
         names.append(name)
 
     def coverage(ax: Any, t: str) -> None:
-        for policy, c in (results[t].get("risk_coverage") or {}).items():
-            ax.plot(100 * np.asarray(c["coverage"]), c["success_pct"], lw=1.3, label=policy)
+        for policy, c in results[t].risk_coverage.items():
+            ax.plot(100 * np.asarray(c.coverage), c.success_pct, lw=1.3, label=policy)
 
     def reliability(ax: Any, t: str) -> None:
         ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--")
-        for policy in results[t]["config"]["label"]["policies"]:
+        for policy in results[t].run_config().label.policies:
             f = Path(folders[t]) / "evaluation" / f"outcomes-{policy}.npz"
             if f.exists():
                 xs, ys, _ = success_reliability(AffordanceDataset.load(f))
@@ -223,7 +223,7 @@ _PAPER_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-I:0.98", "CM-II:0.1", "CM-III
                 "CM-IV:0.8-0.2", "CM-IV:0.9-0.1")
 
 
-def _paper_rows(results: dict[str, Any], table: Table) -> str:
+def _paper_rows(results: dict[str, ReportResults], table: Table) -> str:
     """The paper's Fig. 8 rows, ours beside the paper's, one compact table per metric."""
     tasks = list(results)
     out = ["\n## The paper's rows: ours (held-out test scenes) / the paper's (in-sample)\n",
@@ -240,7 +240,7 @@ def _paper_rows(results: dict[str, Any], table: Table) -> str:
             cells = []
             for t in tasks:
                 c = table[t].get(case)
-                paper = (results[t].get("paper") or {}).get(case, {}).get(paper_key)
+                paper = results[t].paper_figure(case, paper_key)
                 v = _metric(c, key)
                 ours = "-" if v is None else fmt.format(v)
                 iv = None if c is None or ci is None else _interval(c, ci)
@@ -262,11 +262,22 @@ def _executed(c: CaseResult | None) -> str:
     return "-" if c is None else str(c.figures.executed)
 
 
-def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResults | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class TaskSummary:
+    """What :func:`write_task_summary` wrote: the folder, the tasks and cases of the table, the
+    figure files (``summary.json`` holds the numbers)."""
+
+    folder: Path
+    tasks: tuple[str, ...]
+    cases: tuple[str, ...]
+    figures: tuple[str, ...]
+
+
+def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResults | None = None) -> TaskSummary:
     """``summary.md``, ``summary.json`` and the figures in ``out`` from each task folder's
     report (and the cross-task MAP's results ``cross``, if given)."""
-    results = {t: json.loads((Path(f) / "report" / "results.json").read_text()) for t, f in folders.items()}
-    evaluations = {t: EvaluationResults.from_json(r["evaluation"]) for t, r in results.items()}
+    results = {t: ReportResults.load(Path(f) / "report" / "results.json") for t, f in folders.items()}
+    evaluations = {t: r.evaluation for t, r in results.items()}
     cases: list[str] = []
     for ev in evaluations.values():
         for c in ev.cases:
@@ -299,7 +310,7 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResu
         for name in cases:
             cells = []
             for t, r in results.items():
-                paper = r.get("paper", {}).get(name, {}).get(paper_key)
+                paper = r.paper_figure(name, paper_key)
                 cells += [_cell(table[t][name], key, ci), "-" if paper is None else f"{paper:g}"]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("\n## Episodes per case\n")
@@ -320,10 +331,11 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResu
         lines.append(format_cross_task(cross))
     summary = {"tasks": list(results), "cases": cases,
                "table": {t: {n: None if c is None else c.to_json() for n, c in row.items()} for t, row in table.items()},
-               "paper": {t: r.get("paper", {}) for t, r in results.items()},
+               "paper": {t: None if r.paper is None else {c: f.to_json() for c, f in r.paper.items()}
+                         for t, r in results.items()},
                "folders": {t: Path(f).name for t, f in folders.items()},
-               "configs": {t: r["config"] for t, r in results.items()}, "figures": figures,
+               "configs": {t: dict(r.config) for t, r in results.items()}, "figures": figures,
                "cross_task": None if cross is None else "cross_task.json"}
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "summary.md", "\n".join(lines))
-    return summary
+    return TaskSummary(folder=out, tasks=tuple(results), cases=tuple(cases), figures=tuple(figures))

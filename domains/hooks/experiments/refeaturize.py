@@ -5,7 +5,9 @@ The TAG dataset is converted by :func:`~domains.hooks.grasping.refeaturize.refea
 depend on the features (a rollout starts from the recorded post-grasp state), so each is
 rewritten with its inputs rebuilt from the new dataset and its outcomes, groups, metadata and
 extras as they were: the labelling stage then accepts them as finished, and no rollout is
-repeated. The trained agents (``agents/``, links kept as links) and ``config.json`` are copied.
+repeated. The trained agents (``agents/``, links kept as links) and ``config.json`` are copied;
+the run's configuration is read first (a ``config.json`` that does not load, or whose task is
+not the TAGs', is refused before anything is written).
 Nothing downstream of the labels (MAPs, evaluation, report, studies) is copied: those depend on
 the features and are recomputed by the next ``gam run`` or study on ``DST``.
 """
@@ -44,6 +46,11 @@ def refeaturize_run(source: str | Path, out: str | Path, features: HeightMapConf
     src, dst = Path(source), Path(out)
     if not (src / "tags" / "manifest.json").exists():
         raise InvalidConfigError(f"{str(src)!r} is not a run folder with a TAG dataset (no tags/manifest.json)")
+    if (src / "config.json").exists():
+        from domains.hooks.experiments.agents_study import run_settings
+        from domains.hooks.grasping.dataset import TAGDataset
+
+        run_settings(src, TAGDataset.open(src / "tags").manifest.task)  # the run's config, of the TAGs' task
     summary = refeaturize_tags(src / "tags", dst / "tags", features, progress=progress)
     table = load_tags(dst / "tags")
     converted = []

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,8 +35,13 @@ from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import (
     CaseResult,
     EvaluationResults,
+    HeadCalibration,
     Interval,
+    PaperFigures,
     PolicyMaps,
+    ReportResults,
+    RiskCoverage,
+    TestCalibration,
     load_map_metrics,
 )
 from domains.hooks.figures import save_figure
@@ -66,8 +71,8 @@ _PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, doc
     "CM-IV:0.9-0.1": ((97.4, 98.9, 97.2, 90.7, 93.6), (1.5, 0.2, 0.9, 0.9, 1.9), (.088, .057, .096, .172, .079),
                       (93.8, 90.9, 94.5, 99.5, 99.6)),
 }
-PAPER_RESULTS: dict[str, dict[str, dict[str, float]]] = {
-    task: {case: {"success_pct": r[0][t], "dropped_pct": r[1][t], "ngom": r[2][t], "discarded_pct": r[3][t]}
+PAPER_RESULTS: dict[str, dict[str, PaperFigures]] = {
+    task: {case: PaperFigures(success_pct=r[0][t], dropped_pct=r[1][t], ngom=r[2][t], discarded_pct=r[3][t])
            for case, r in _PAPER_ROWS.items()}
     for t, task in enumerate(_TASKS)
 }
@@ -218,8 +223,7 @@ def _paper_table(task: str) -> str:
     lines = [f"| paper case (task {task}) | success % | dropped % | NGOM (m + quaternion) | discarded % |",
              "|---|---|---|---|---|"]
     for case, r in rows.items():
-        lines.append(f"| {case} | {r['success_pct']:.1f} | {r['dropped_pct']:.1f} | {r['ngom']:.3f} | "
-                     f"{r['discarded_pct']:.1f} |")
+        lines.append(f"| {case} | {r.success_pct:.1f} | {r.dropped_pct:.1f} | {r.ngom:.3f} | {r.discarded_pct:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -294,54 +298,55 @@ def _figures(folder: RunFolder, results: EvaluationResults, outcomes: dict[str, 
     return names
 
 
-def risk_coverage(outcomes: dict[str, AffordanceDataset]) -> dict[str, Any]:
+def risk_coverage(outcomes: dict[str, AffordanceDataset]) -> dict[str, RiskCoverage]:
     """Per policy, the risk-coverage curve of its test episodes ranked by the MAP's predicted
     P(success) (:func:`affordance.calibration.risk_coverage_curve`): coverage, threshold and
     realised success %, dropped % and mean NGOM (m) among the accepted."""
-    out: dict[str, Any] = {}
+    out: dict[str, RiskCoverage] = {}
     for policy, ds in outcomes.items():
         c = risk_coverage_curve(np.asarray(ds.extras["predicted"][:, MEASUREMENT_INDEX["success"]]), np.asarray(ds.Y))
-        out[policy] = {"ranked_by": "predicted P(success)", "episodes": len(ds),
-                       "threshold": np.round(c.thresholds, 6).tolist(), "coverage": np.round(c.coverage, 6).tolist(),
-                       "success_pct": np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["success"]], 4).tolist(),
-                       "dropped_pct": np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["drop"]], 4).tolist(),
-                       "ngom_mean": np.round(c.mean_outcome[:, MEASUREMENT_INDEX["ngom"]], 6).tolist()}
+        out[policy] = RiskCoverage(
+            ranked_by="predicted P(success)", episodes=len(ds), threshold=tuple(np.round(c.thresholds, 6).tolist()),
+            coverage=tuple(np.round(c.coverage, 6).tolist()),
+            success_pct=tuple(np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["success"]], 4).tolist()),
+            dropped_pct=tuple(np.round(100 * c.mean_outcome[:, MEASUREMENT_INDEX["drop"]], 4).tolist()),
+            ngom_mean=tuple(np.round(c.mean_outcome[:, MEASUREMENT_INDEX["ngom"]], 6).tolist()))
     return out
 
 
-def calibration_on_test(outcomes: dict[str, AffordanceDataset], n_bins: int = 10) -> dict[str, Any]:
+def calibration_on_test(outcomes: dict[str, AffordanceDataset], n_bins: int = 10) -> dict[str, TestCalibration]:
     """Per policy and probability head (success, drop): ECE (``n_bins`` equal bins), Brier and
     AUC of the MAP's prediction against the realised outcomes of the test episodes."""
     from sklearn.metrics import roc_auc_score
 
-    out: dict[str, Any] = {}
+    out: dict[str, TestCalibration] = {}
     for policy, ds in outcomes.items():
         P, Y = np.clip(np.asarray(ds.extras["predicted"]), 0.0, 1.0), np.asarray(ds.Y)
-        entry: dict[str, Any] = {"episodes": len(ds)}
+        heads = {}
         for head in ("success", "drop"):
             j = MEASUREMENT_INDEX[head]
             y = Y[:, j] >= 0.5
-            entry[head] = {"ece": expected_calibration_error(y, P[:, j], n_bins), "brier": brier_score(y, P[:, j]),
-                           "auc": float(roc_auc_score(y, P[:, j])) if 0 < y.sum() < y.size else None,
-                           "mean_predicted": float(P[:, j].mean()), "realised": float(y.mean())}
-        out[policy] = entry
+            heads[head] = HeadCalibration(ece=expected_calibration_error(y, P[:, j], n_bins),
+                                          brier=brier_score(y, P[:, j]),
+                                          auc=float(roc_auc_score(y, P[:, j])) if 0 < y.sum() < y.size else None,
+                                          mean_predicted=float(P[:, j].mean()), realised=float(y.mean()))
+        out[policy] = TestCalibration(episodes=len(ds), heads=heads)
     return out
 
 
-def _calibration_table(cal: dict[str, Any]) -> str:
+def _calibration_table(cal: Mapping[str, TestCalibration]) -> str:
     lines = ["| policy | episodes | success: predicted / realised | ECE | Brier | AUC | "
              "drop: predicted / realised | ECE | Brier | AUC |", "|---|---|---|---|---|---|---|---|---|---|"]
     for policy, e in cal.items():
-        cells = [policy, str(e["episodes"])]
+        cells = [policy, str(e.episodes)]
         for head in ("success", "drop"):
-            h = e[head]
-            cells += [f"{h['mean_predicted']:.3f} / {h['realised']:.3f}", f"{h['ece']:.3f}", f"{h['brier']:.3f}",
-                      _f(h["auc"], 3)]
+            h = e.heads[head]
+            cells += [f"{h.mean_predicted:.3f} / {h.realised:.3f}", f"{h.ece:.3f}", f"{h.brier:.3f}", _f(h.auc, 3)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
+def _plot_risk_coverage(curves: Mapping[str, RiskCoverage], path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -350,8 +355,8 @@ def _plot_risk_coverage(curves: dict[str, Any], path: Path, title: str) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(14.0, 4.2), dpi=110)
     for policy, c in curves.items():
         for ax, key in zip(axes, ("success_pct", "dropped_pct", "ngom_mean"), strict=True):
-            ax.plot(100 * np.asarray(c["coverage"]), c[key], "-", lw=1.4, label=f"{policy} (n={c['episodes']})",
-                    marker="o" if len(c["coverage"]) < 30 else None, ms=3)
+            ax.plot(100 * np.asarray(c.coverage), getattr(c, key), "-", lw=1.4, label=f"{policy} (n={c.episodes})",
+                    marker="o" if len(c.coverage) < 30 else None, ms=3)
     for ax, lab in zip(axes, ("success (% of accepted)", "dropped (% of accepted)", "NGOM among accepted (m)"),
                        strict=True):
         ax.set_xlabel("accepted (% of test episodes), best predicted P(success) first")
@@ -508,11 +513,8 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
     ]
     write_text_atomic(out / "table.md", table)
     write_text_atomic(out / "report.md", "\n".join(md))
-    write_json_atomic(out / "results.json", {
-        "config": config.model_dump(mode="json"), "evaluation": results.to_json(),
-        "map": {p: m.to_json() for p, m in metrics.items()},
-        "paper": PAPER_RESULTS.get(config.task), "figures": figures,
-        "risk_coverage": curves, "test_calibration": calibration,
-        "stage_seconds": {s: v.get("seconds") for s, v in status.items()},
-    })
+    write_json_atomic(out / "results.json", ReportResults(
+        config=config.model_dump(mode="json"), evaluation=results, map=metrics, paper=PAPER_RESULTS.get(config.task),
+        figures=tuple(figures), risk_coverage=curves, test_calibration=calibration,
+        stage_seconds={s: v.get("seconds") for s, v in status.items()}).to_json())
     return out / "report.md"

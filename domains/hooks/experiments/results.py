@@ -23,6 +23,12 @@ write ``"format_version"`` and :meth:`EvaluationResults.from_json` will read bot
   variant's scores on test and validation scenes and how it was chosen; :class:`DeployedMap`
   the variant a run deploys; :class:`PolicyMaps` one policy's entry of ``maps/metrics.json``
   (:func:`load_map_metrics` reads the file).
+- :class:`ReportResults`: ``report/results.json``, with the paper's figures of each case
+  (:class:`PaperFigures`), each policy's risk-coverage curve (:class:`RiskCoverage`) and its
+  MAP's calibration on the realised test episodes (:class:`TestCalibration` of
+  :class:`HeadCalibration` per head).
+- :class:`PolicyFigures`: a policy's (or one seed's) counts and rates on the held-out test TAGs
+  in ``gam study agents``' ``results.json``.
 """
 
 from __future__ import annotations
@@ -37,7 +43,8 @@ from typing import Any, ClassVar
 from domains.hooks.errors import InvalidConfigError
 
 __all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "DeployedMap", "EvaluationResults", "Guarantee",
-           "HeldoutScores", "Interval", "PolicyMaps", "SeedFigures", "VariantMetrics", "load_map_metrics"]
+           "HeadCalibration", "HeldoutScores", "Interval", "PaperFigures", "PolicyFigures", "PolicyMaps",
+           "ReportResults", "RiskCoverage", "SeedFigures", "TestCalibration", "VariantMetrics", "load_map_metrics"]
 
 FORMAT_VERSION = 1
 """The JSON form the records read and write (module docstring)."""
@@ -418,3 +425,186 @@ def load_map_metrics(path: str | Path) -> dict[str, PolicyMaps]:
     if not isinstance(data, Mapping):
         raise InvalidConfigError(f"{str(path)!r} holds a JSON {type(data).__name__}, expected an object of policies")
     return {p: PolicyMaps.from_json(m) for p, m in data.items()}
+
+
+@dataclass(frozen=True)
+class PaperFigures:
+    """The paper's Fig. 7/8 figures of one case on one task (``report/results.json``'s
+    ``paper``): success, dropped and discarded in %, NGOM in m + quaternion units."""
+
+    success_pct: float
+    dropped_pct: float
+    ngom: float
+    discarded_pct: float
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PaperFigures:
+        names = [f.name for f in dataclasses.fields(cls)]
+        _fields("paper figures", data, names)
+        return cls(**{k: data[k] for k in names})
+
+    def figure(self, name: str) -> float | None:
+        """A figure by its name (None for one the paper does not give, e.g. ``ngom_rotation``)."""
+        return getattr(self, name, None) if name in {f.name for f in dataclasses.fields(self)} else None
+
+
+_CURVE = ("threshold", "coverage", "success_pct", "dropped_pct", "ngom_mean")
+
+
+@dataclass(frozen=True)
+class RiskCoverage:
+    """A policy's risk-coverage curve on its test episodes
+    (:func:`~domains.hooks.experiments.report.risk_coverage`): per point the threshold, the
+    accepted fraction and the realised success %, dropped % and mean NGOM (m) among the accepted."""
+
+    ranked_by: str
+    episodes: int
+    threshold: tuple[float, ...]
+    coverage: tuple[float, ...]
+    success_pct: tuple[float, ...]
+    dropped_pct: tuple[float, ...]
+    ngom_mean: tuple[float, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"ranked_by": self.ranked_by, "episodes": self.episodes, **{k: list(getattr(self, k)) for k in _CURVE}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RiskCoverage:
+        _fields("risk-coverage curve", data, ("ranked_by", "episodes", *_CURVE))
+        return cls(ranked_by=data["ranked_by"], episodes=data["episodes"], **{k: tuple(data[k]) for k in _CURVE})
+
+
+@dataclass(frozen=True)
+class HeadCalibration:
+    """One probability head's calibration against the realised test outcomes: ECE, Brier,
+    AUC (None when the outcomes are all one class), the mean prediction and the realised rate."""
+
+    ece: float
+    brier: float
+    auc: float | None
+    mean_predicted: float
+    realised: float
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> HeadCalibration:
+        names = [f.name for f in dataclasses.fields(cls)]
+        _fields("head calibration", data, names)
+        return cls(**{k: data[k] for k in names})
+
+
+@dataclass(frozen=True)
+class TestCalibration:
+    """A policy's MAP against its realised test episodes (``report/results.json``'s
+    ``test_calibration``): the episode count and each probability head's scores (success, drop)."""
+
+    __test__: ClassVar[bool] = False  # not a pytest test class
+
+    episodes: int
+    heads: Mapping[str, HeadCalibration]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"episodes": self.episodes, **{h: c.to_json() for h, c in self.heads.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> TestCalibration:
+        if not isinstance(data, Mapping) or "episodes" not in data:
+            raise InvalidConfigError(f"test calibration (format version {FORMAT_VERSION}): expected an object with "
+                                     f"episodes, got {data!r}")
+        return cls(episodes=data["episodes"],
+                   heads={h: HeadCalibration.from_json(c) for h, c in data.items() if h != "episodes"})
+
+
+_REPORT_KEYS = ("config", "evaluation", "map", "paper", "figures", "stage_seconds")
+_REPORT_SINCE_CURVES = ("risk_coverage", "test_calibration")  # absent in reports older than commit 6d3fec8
+
+
+@dataclass(frozen=True)
+class ReportResults:
+    """``report/results.json``: the run's configuration (its JSON, :meth:`run_config` reads it),
+    the evaluation, the MAP metrics, the paper's figures for the task (None where the paper has
+    none), the figure files, the risk-coverage curves, the test-scene calibration and each
+    stage's seconds. What the multi-task summary reads of each task. A report older than the
+    curves (commit 6d3fec8) reads with no ``risk_coverage`` or ``test_calibration`` (empty)."""
+
+    config: Mapping[str, Any]
+    evaluation: EvaluationResults
+    map: Mapping[str, PolicyMaps]
+    paper: Mapping[str, PaperFigures] | None
+    figures: tuple[str, ...]
+    risk_coverage: Mapping[str, RiskCoverage]
+    test_calibration: Mapping[str, TestCalibration]
+    stage_seconds: Mapping[str, float | None]
+    format_version: ClassVar[int] = FORMAT_VERSION
+
+    def run_config(self) -> Any:
+        """The run's :class:`~domains.hooks.experiments.config.RunConfig`."""
+        from domains.hooks.experiments.config import RunConfig
+
+        return RunConfig(**self.config)
+
+    def paper_figure(self, case: str, name: str) -> float | None:
+        """The paper's figure ``name`` of ``case`` (None where the paper gives none)."""
+        figures = None if self.paper is None else self.paper.get(case)
+        return None if figures is None else figures.figure(name)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"config": dict(self.config), "evaluation": self.evaluation.to_json(),
+                "map": {p: m.to_json() for p, m in self.map.items()},
+                "paper": None if self.paper is None else {c: f.to_json() for c, f in self.paper.items()},
+                "figures": list(self.figures), "risk_coverage": {p: c.to_json() for p, c in self.risk_coverage.items()},
+                "test_calibration": {p: c.to_json() for p, c in self.test_calibration.items()},
+                "stage_seconds": dict(self.stage_seconds)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ReportResults:
+        _fields("report results", data, _REPORT_KEYS, _REPORT_SINCE_CURVES)
+        paper = data["paper"]
+        return cls(config=dict(data["config"]), evaluation=EvaluationResults.from_json(data["evaluation"]),
+                   map={p: PolicyMaps.from_json(m) for p, m in data["map"].items()},
+                   paper=None if paper is None else {c: PaperFigures.from_json(f) for c, f in paper.items()},
+                   figures=tuple(data["figures"]),
+                   risk_coverage={p: RiskCoverage.from_json(c) for p, c in data.get("risk_coverage", {}).items()},
+                   test_calibration={p: TestCalibration.from_json(c)
+                                     for p, c in data.get("test_calibration", {}).items()},
+                   stage_seconds=dict(data["stage_seconds"]))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ReportResults:
+        """The results a run's ``report/results.json`` holds."""
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+@dataclass(frozen=True)
+class PolicyFigures:
+    """A policy's episodes on the held-out test TAGs in ``gam study agents``
+    (``study-agents/results.json``, per policy and per training seed): counts, success and
+    dropped % with their Clopper-Pearson intervals, the NGOM mean (m) with its normal half-width."""
+
+    episodes: int
+    successes: int
+    success_pct: float
+    success_ci: Interval
+    drops: int
+    dropped_pct: float
+    dropped_ci: Interval
+    ngom_mean: float
+    ngom_ci_half: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: (v.to_json() if isinstance(v := getattr(self, f.name), Interval) else v)
+                for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PolicyFigures:
+        names = [f.name for f in dataclasses.fields(cls)]
+        _fields("policy figures", data, names, ("seed", "per_seed", "kind"))
+        return cls(episodes=data["episodes"], successes=data["successes"], success_pct=data["success_pct"],
+                   success_ci=Interval.from_json(data["success_ci"]), drops=data["drops"],
+                   dropped_pct=data["dropped_pct"], dropped_ci=Interval.from_json(data["dropped_ci"]),
+                   ngom_mean=data["ngom_mean"], ngom_ci_half=data["ngom_ci_half"])

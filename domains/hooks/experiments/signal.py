@@ -51,6 +51,7 @@ from domains.hooks.experiments.labels import (
     rollout_chunk,
 )
 from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import load_map_metrics
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
@@ -150,8 +151,9 @@ def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int =
             Y[pos[int(row)], j] = Yc[a]
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     lab = {int(r): i for i, r in enumerate(labels.extras["row"])}
-    y0 = np.asarray(labels.Y)[[lab[int(r)] for r in rows], 0]  # (n,) the label's success rate
-    s = Y[:, :, 0]  # (n, k)
+    success = MEASUREMENT_INDEX["success"]
+    y0 = np.asarray(labels.Y)[[lab[int(r)] for r in rows], success]  # (n,) the label's success rate
+    s = Y[:, :, success]  # (n, k)
     loo = [(_auc(s[:, j], (s.sum(axis=1) - s[:, j]) / (k - 1))) for j in range(k)]
     loo_ok = [a for a in loo if a is not None]
     once = config.label.rollouts[policy] == 1

@@ -7,10 +7,16 @@ runs it on a run folder with an :class:`~affordance.execution.ExecutorOptions` (
 ``--backend``, ``--address``), the formatter of its result, and the folder it writes in the
 run folder. :meth:`Study.fingerprint` is the SHA-256 of the study's name and configuration;
 the command line records it beside the study's outputs (``<output>/study.json``).
+:attr:`Study.check` refuses a run folder the study cannot read before anything is written, and
+:attr:`Study.target` names the folder it writes into (the run folder itself, except ``features``,
+which writes a new run folder).
 
 Every study reads the run's :class:`~domains.hooks.experiments.config.RunConfig` from the run
 folder (``config.json``): the episodes' settings (``max_actions``, the SLM lift, the gripper)
-are the run's, not defaults.
+and the agents' training (``train.steps`` ...) are the run's, not defaults; a study's flag
+left out (None) means the run's value. The studies across tasks (``tasks``, ``cross-task``)
+take the folder ``RUNS_DIR/NAME`` of a multi-task run (``gam run --task all``), whose task
+folders ``RUNS_DIR/NAME-TASK`` sit beside it, and read each task's configuration.
 """
 
 from __future__ import annotations
@@ -22,17 +28,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from affordance.execution import ExecutorOptions
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["STUDIES", "AgentsStudyConfig", "DropsStudyConfig", "ScaleStudyConfig", "SignalStudyConfig", "Study",
-           "StudyConfig", "StudyRegistry"]
+__all__ = ["STUDIES", "AgentsStudyConfig", "CostStudyConfig", "CrossTaskStudyConfig", "DropsStudyConfig",
+           "FeaturesStudyConfig", "ScaleStudyConfig", "SignalStudyConfig", "Study", "StudyConfig", "StudyRegistry",
+           "TasksStudyConfig", "task_folders"]
 
 Seed = Annotated[int, Field(ge=0)]
 Count = Annotated[int, Field(ge=1)]
+Positive = Annotated[float, Field(gt=0.0)]
 
 
 class StudyConfig(FrozenConfig):
@@ -45,10 +53,14 @@ class AgentsStudyConfig(StudyConfig):
 
     agents: tuple[str, ...] = Field(default=("CM", "HM"), min_length=1, description="trained agents to compare")
     seeds: tuple[Seed, ...] = Field(default=(0, 1, 2), min_length=1, description="training seeds of each agent")
-    steps: Count = Field(default=20_000, description="training steps of a missing agent")
-    n_envs: Count = Field(default=2, description="environment workers while training a missing agent")
-    epsilon_decay_steps: Count = Field(default=10_000, description="a missing agent's epsilon schedule")
-    eval_interval: Count = Field(default=5_000, description="a missing agent's greedy evaluations, every N steps")
+    steps: Count | None = Field(default=None, description="training steps of a missing agent (default: the "
+                                "run's train.steps)")
+    n_envs: Count | None = Field(default=None, description="environment workers while training a missing agent "
+                                 "(default: the run's train.n_envs)")
+    epsilon_decay_steps: Count | None = Field(default=None, description="a missing agent's epsilon schedule "
+                                              "(default: the run's train.dqn)")
+    eval_interval: Count | None = Field(default=None, description="a missing agent's greedy evaluations, every N "
+                                        "steps (default: the run's train.dqn)")
     random_rollouts: Count = Field(default=3, description="RandomCM rollouts per test TAG")
     rollout_seed: Seed = Field(default=0, description="seed of the RandomCM rollouts and the scene bootstrap")
 
@@ -114,10 +126,121 @@ class DropsStudyConfig(StudyConfig):
         return v
 
 
+def _tasks(v: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    from domains.hooks.sim.geometry import TASKS
+
+    if v is not None and (any(t not in TASKS for t in v) or len(set(v)) != len(v)):
+        raise ValueError(f"tasks must be distinct names among {', '.join(TASKS)}, got {','.join(v)}")
+    return v
+
+
+class TasksStudyConfig(StudyConfig):
+    """``gam study tasks``: the table across the tasks of a multi-task run
+    (:func:`~domains.hooks.experiments.multi_task.write_task_summary`)."""
+
+    tasks: tuple[str, ...] | None = Field(default=None, min_length=1, description="the tasks to tabulate (default: "
+                                          "every task whose finished folder RUN-TASK is beside --run)")
+
+    _known = field_validator("tasks")(_tasks)
+
+
+class CrossTaskStudyConfig(StudyConfig):
+    """``gam study cross-task``: one MAP trained on some tasks, scored on every task
+    (:func:`~domains.hooks.experiments.cross_task.cross_task_maps`)."""
+
+    sources: tuple[str, ...] = Field(default=("2C", "3C"), min_length=1,
+                                     description="the tasks the one MAP is trained on together")
+    tasks: tuple[str, ...] | None = Field(default=None, min_length=1, description="the tasks it is scored on "
+                                          "(default: every task whose finished folder RUN-TASK is beside --run)")
+    policies: tuple[str, ...] = Field(default=("SLM", "CM"), min_length=1, description="the labelled policies")
+    intents: tuple[str, ...] = Field(default=("I:0.8", "IV:0.8-0.2"), min_length=1,
+                                     description="filter cases applied to each task's realised test episodes")
+
+    _known_sources = field_validator("sources")(_tasks)
+    _known_tasks = field_validator("tasks")(_tasks)
+
+    @field_validator("policies")
+    @classmethod
+    def _policies(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        from domains.hooks.experiments.config import AGENTS, BASELINES
+
+        if any(p not in (*BASELINES, *AGENTS) for p in v) or len(set(v)) != len(v):
+            raise ValueError(f"policies must be distinct names among {', '.join((*BASELINES, *AGENTS))}, got "
+                             f"{','.join(v)}")
+        return v
+
+    @field_validator("intents")
+    @classmethod
+    def _intents(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        from domains.hooks.experiments.config import parse_intent
+
+        for label in v:
+            parse_intent(label)  # InvalidConfigError (a ValueError) naming the label
+        return v
+
+
+class CostStudyConfig(StudyConfig):
+    """``gam study cost``: what the run's configuration costs per stage, in core-hours and wall
+    time on ``--workers`` (:func:`~domains.hooks.experiments.cost.run_cost`). Each per-unit cost
+    left out is the measured one (:data:`~domains.hooks.experiments.cost.MEASURED_COSTS`);
+    ``gam bench`` measures yours."""
+
+    n_features: Count | None = Field(default=None, description="the MAP's input width (default: the run's TAGs')")
+    per_tag: Positive | None = Field(default=None, description="core-s per stable TAG collected")
+    per_rollout: Positive | None = Field(default=None, description="core-s per labelling or evaluation rollout")
+    per_env_step: Positive | None = Field(default=None, description="core-s per RL environment step")
+    per_dqn_update: Positive | None = Field(default=None, description="core-s per double-DQN update")
+    per_map_step: Positive | None = Field(default=None, description="core-s per MAP step of the paper's network "
+                                          "at batch 1024")
+    agent_step_wall: Positive | None = Field(default=None, description="wall s per training step of one agent "
+                                             "with 2 env workers")
+
+
+class FeaturesStudyConfig(StudyConfig):
+    """``gam study features`` (also ``gam features``): the run's TAG features recomputed into a
+    new run folder ``out`` (:func:`~domains.hooks.experiments.refeaturize.refeaturize_run`). Each
+    height-map field left out is the TAG generator's default
+    (:data:`~domains.hooks.grasping.features.DEFAULT_FEATURES`)."""
+
+    out: str = Field(description="the new run folder")
+    cells: int | None = Field(default=None, description="cells per side of the local map")
+    extent: float | None = Field(default=None, description="side of the local square (m)")
+    context_cells: int | None = Field(default=None, description="cells per side of the wider context map; 0 = none")
+    context_extent: float | None = Field(default=None, description="side of the context square (m)")
+    clip_low: float | None = Field(default=None, description="lowest relative height kept (m)")
+    clip_high: float | None = Field(default=None, description="highest relative height kept (m)")
+
+    @model_validator(mode="after")
+    def _features_valid(self) -> FeaturesStudyConfig:
+        self.features()  # every bound checked by HeightMapConfig (InvalidConfigError naming the field)
+        return self
+
+    def features(self) -> Any:
+        """The :class:`~domains.hooks.grasping.features.HeightMapConfig` asked for."""
+        from domains.hooks.grasping.features import DEFAULT_FEATURES, HeightMapConfig
+
+        given = {k: getattr(self, k) for k in ("cells", "extent", "context_cells", "context_extent", "clip_low",
+                                               "clip_high") if getattr(self, k) is not None}
+        return HeightMapConfig(**{**DEFAULT_FEATURES.model_dump(), **given})
+
+
+def _has_tags(run: Path, config: Any) -> None:
+    """The default :attr:`Study.check`: ``run`` is a run folder with TAGs."""
+    if not (run / "tags").is_dir():
+        raise InvalidConfigError(f"--run {str(run)!r} is not a run folder with TAGs (no {run}/tags; make one with "
+                                 "gam collect --out or gam run)")
+
+
+def _in_place(run: Path, config: Any) -> Path:
+    return run
+
+
 @dataclass(frozen=True)
 class Study:
     """One registered study (module docstring): ``run(run_folder, config, executor, progress)``
-    returns its result, ``format(result)`` its markdown."""
+    returns its result, ``format(result)`` its markdown; ``check(run_folder, config)`` raises
+    :class:`InvalidConfigError` for a folder the study cannot read; ``target(run_folder,
+    config)`` is the folder it writes into (``<target>/<output>/study.json`` records it)."""
 
     name: str
     config: type[StudyConfig]
@@ -125,6 +248,8 @@ class Study:
     format: Callable[[Any], str]
     output: str
     summary: str
+    check: Callable[[Path, Any], None] = _has_tags
+    target: Callable[[Path, Any], Path] = _in_place
 
     def fingerprint(self, config: StudyConfig) -> str:
         """SHA-256 of the study's name and configuration (what its results depend on beside the
@@ -134,6 +259,10 @@ class Study:
                                      f"{type(config).__name__}")
         blob = json.dumps({"study": self.name, "config": config.model_dump(mode="json")}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def record(self, run: Path, config: StudyConfig) -> Path:
+        """Where the study's configuration and fingerprint are written (``study.json``)."""
+        return self.target(run, config) / self.output / "study.json"
 
 
 class StudyRegistry:
@@ -164,12 +293,13 @@ class StudyRegistry:
 
 def _agents(run: Path, c: AgentsStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
     from domains.hooks.experiments.agents_study import study_agents
-    from domains.hooks.rl.dqn import DQNConfig
 
-    dqn = DQNConfig(total_steps=c.steps, n_envs=c.n_envs, epsilon_decay_steps=c.epsilon_decay_steps,
-                    eval_interval=c.eval_interval, checkpoint_interval=2_000)
-    return study_agents(run, agents=c.agents, seeds=c.seeds, dqn=dqn, random_rollouts=c.random_rollouts,
-                        rollout_seed=c.rollout_seed, workers=workers, progress=progress)
+    overrides = {k: v for k, v in (("total_steps", c.steps), ("n_envs", c.n_envs),
+                                   ("epsilon_decay_steps", c.epsilon_decay_steps),
+                                   ("eval_interval", c.eval_interval)) if v is not None}
+    return study_agents(run, agents=c.agents, seeds=c.seeds, train_overrides=overrides,
+                        random_rollouts=c.random_rollouts, rollout_seed=c.rollout_seed, workers=workers,
+                        progress=progress)
 
 
 def _format_agents(result: Any) -> str:
@@ -189,6 +319,13 @@ def _format_signal(result: Any) -> str:
     from domains.hooks.experiments.signal import format_signal
 
     return format_signal(result)
+
+
+def _check_scale(run: Path, c: ScaleStudyConfig) -> None:
+    _has_tags(run, c)
+    if not (Path(c.agents_from) / "config.json").is_file():
+        raise InvalidConfigError(f"scale needs --agents-from runs/NAME (a finished run of the same task), got "
+                                 f"{c.agents_from!r} (no config.json there)")
 
 
 def _scale(run: Path, c: ScaleStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
@@ -218,6 +355,122 @@ def _format_drops(result: Any) -> str:
     return format_drops(result)
 
 
+def task_folders(run: Path, tasks: tuple[str, ...] | None) -> dict[str, Path]:
+    """The task folders of the multi-task run ``run`` (``RUNS_DIR/NAME``): per task its folder
+    ``RUNS_DIR/NAME-TASK`` with a finished report (``tasks`` None: every such task, in the
+    paper's order). A named task without one, or no task at all, raises
+    :class:`InvalidConfigError`."""
+    from domains.hooks.experiments.multi_task import folder_name
+    from domains.hooks.sim.geometry import TASKS
+
+    def folder(task: str) -> Path:
+        return run.parent / folder_name(run.name, task)
+
+    if tasks is None:
+        found = {t: folder(t) for t in TASKS if (folder(t) / "report" / "results.json").is_file()}
+        if not found:
+            raise InvalidConfigError(f"--run {str(run)!r}: no finished task folder beside it (expected "
+                                     f"{folder_name(run.name, 'TASK')} with report/results.json, from gam run "
+                                     f"--task all --name {run.name})")
+        return found
+    missing = [t for t in tasks if not (folder(t) / "report" / "results.json").is_file()]
+    if missing:
+        raise InvalidConfigError(f"--run {str(run)!r}: no finished run of task(s) {', '.join(missing)} beside it "
+                                 f"(no {folder(missing[0])}/report/results.json)")
+    return {t: folder(t) for t in tasks}
+
+
+def _read_task_configs(folders: dict[str, Path]) -> None:
+    """Each task folder's configuration is of its task (it is read, not assumed)."""
+    from domains.hooks.experiments.config import RunConfig
+
+    for task, f in folders.items():
+        config = RunConfig.load(f / "config.json")
+        if config.task != task:
+            raise InvalidConfigError(f"{str(f)!r} holds a run of task {config.task}, not {task}")
+
+
+def _check_tasks(run: Path, c: TasksStudyConfig) -> None:
+    _read_task_configs(task_folders(run, c.tasks))
+
+
+def _tasks_summary(run: Path, c: TasksStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.cross_task import CrossTaskResults
+    from domains.hooks.experiments.multi_task import write_task_summary
+
+    folders = task_folders(run, c.tasks)
+    _read_task_configs(folders)
+    cross_file = run / "cross_task.json"
+    cross = CrossTaskResults.load(cross_file) if cross_file.is_file() else None
+    return write_task_summary(run, folders, cross=cross)
+
+
+def _format_tasks(result: Any) -> str:
+    return f"summary across tasks {', '.join(result.tasks)}: {result.folder / 'summary.md'}"
+
+
+def _check_cross(run: Path, c: CrossTaskStudyConfig) -> None:
+    folders = task_folders(run, c.tasks)
+    missing = [t for t in c.sources if t not in folders]
+    if missing:
+        raise InvalidConfigError(f"--sources {','.join(c.sources)}: no finished run of {', '.join(missing)} among the "
+                                 f"tasks {', '.join(folders)}")
+    _read_task_configs(folders)
+
+
+def _cross(run: Path, c: CrossTaskStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.cross_task import cross_task_maps
+
+    _check_cross(run, c)
+    return cross_task_maps(task_folders(run, c.tasks), c.sources, run, policies=c.policies, intents=c.intents)
+
+
+def _format_cross(result: Any) -> str:
+    from domains.hooks.experiments.cross_task import format_cross_task
+
+    return format_cross_task(result)
+
+
+def _check_cost(run: Path, c: CostStudyConfig) -> None:
+    if not (run / "config.json").is_file():
+        raise InvalidConfigError(f"--run {str(run)!r} is not a run folder with a configuration (no {run}/config.json; "
+                                 "gam run --plan prints the cost of a configuration before a run folder exists)")
+
+
+def _cost(run: Path, c: CostStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.cost import study_cost
+
+    costs = {k: getattr(c, k) for k in ("per_tag", "per_rollout", "per_env_step", "per_dqn_update", "per_map_step",
+                                         "agent_step_wall") if getattr(c, k) is not None}
+    return study_cost(run, workers=workers.workers, n_features=c.n_features, costs=costs)
+
+
+def _format_cost(result: Any) -> str:
+    return str(result.text)
+
+
+def _check_features(run: Path, c: FeaturesStudyConfig) -> None:
+    if run.resolve() == Path(c.out).resolve():
+        raise InvalidConfigError(f"--out {c.out!r} is the folder --run reads; give a new run folder")
+    if not run.is_dir():
+        raise InvalidConfigError(f"--run {str(run)!r} is not a run folder with TAGs (no such folder)")
+
+
+def _features(run: Path, c: FeaturesStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.refeaturize import refeaturize_run
+
+    return refeaturize_run(run, c.out, c.features(), progress=progress)
+
+
+def _format_features(result: Any) -> str:
+    return (f"{result.path}: {result.rows} TAGs with {result.feature_dim} features; labels converted: "
+            f"{', '.join(result.labels) or 'none'}")
+
+
+def _features_target(run: Path, c: FeaturesStudyConfig) -> Path:
+    return Path(c.out)
+
+
 STUDIES = StudyRegistry()
 """``gam study``'s studies."""
 
@@ -229,10 +482,22 @@ STUDIES.register(Study("signal", SignalStudyConfig, _signal, _format_signal, "si
                        "MAP on simulator truth"))
 STUDIES.register(Study("scale", ScaleStudyConfig, _scale, _format_scale, "scale",
                        "the MAP's test-scene AUC against the number of training TAGs, on a larger TAG dataset "
-                       "labelled by the agents and settings of a finished run (--agents-from)"))
+                       "labelled by the agents and settings of a finished run (--agents-from)", check=_check_scale))
 STUDIES.register(Study("drops", DropsStudyConfig, _drops, _format_drops, "drops",
                        "why hooks are rarely dropped: one CM policy under gripper settings layered on the run's "
                        "gripper"))
+STUDIES.register(Study("tasks", TasksStudyConfig, _tasks_summary, _format_tasks, ".",
+                       "the table across the tasks of a multi-task run (--run RUNS_DIR/NAME beside its task folders "
+                       "NAME-TASK): summary.md, summary.json and figures", check=_check_tasks))
+STUDIES.register(Study("cross-task", CrossTaskStudyConfig, _cross, _format_cross, "cross_task",
+                       "one MAP trained on the --sources tasks of a multi-task run, scored on every task beside the "
+                       "task's own: cross_task.json", check=_check_cross))
+STUDIES.register(Study("cost", CostStudyConfig, _cost, _format_cost, "cost",
+                       "what the run's configuration costs per stage (core-hours, wall time on --workers), from "
+                       "per-unit costs measured by gam bench", check=_check_cost))
+STUDIES.register(Study("features", FeaturesStudyConfig, _features, _format_features, "features",
+                       "the run's TAG features recomputed into a new run folder --out (no grasp or rollout repeated; "
+                       "also gam features)", check=_check_features, target=_features_target))
 
 
 # -- gam study learner (owned by the learner session: domains/hooks/experiments/learner_study.py) --

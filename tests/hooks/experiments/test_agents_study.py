@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
-from domains.hooks.experiments.agents_study import study_agents
+from domains.hooks.experiments.agents_study import AgentsStudyResults, study_agents
 from tests.hooks.tiny_run import grip_run, tiny_run
 
 
@@ -22,26 +22,25 @@ def test_study_runs_every_policy_on_every_test_tag_and_agrees_with_the_labels(tm
     results = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
     labels = AffordanceDataset.load(run / "labels" / "CM.npz")
     test = np.flatnonzero(labels.extras["split"] == 2)  # SPLITS.index("test")
-    n = results["n_test_tags"]
-    assert n == test.size > 0 and results["test_rows"] == labels.extras["row"][test].tolist()
-    pol = results["policies"]
-    assert pol["SLM"]["episodes"] == n and pol["RandomCM"]["episodes"] == 2 * n and pol["CM"]["episodes"] == n
+    n = results.n_test_tags
+    assert n == test.size > 0 and list(results.test_rows) == labels.extras["row"][test].tolist()
+    pol = {name: p.figures for name, p in results.policies.items()}
+    assert pol["SLM"].episodes == n and pol["RandomCM"].episodes == 2 * n and pol["CM"].episodes == n
     # the greedy agent is deterministic and the physics too: the study's test outcomes are the
     # label stage's CM labels of the same TAGs
-    assert pol["CM"]["successes"] == round(float(labels.Y[test, 0].sum()))
-    lo, hi = pol["CM"]["success_ci"]
-    assert lo <= pol["CM"]["success_pct"] <= hi
+    assert pol["CM"].successes == round(float(labels.column("success")[test].sum()))
+    assert pol["CM"].success_ci.contains(pol["CM"].success_pct)
+    assert results.policies["CM"].per_seed == ((7, pol["CM"]),)  # one seed: the pooled figures are its own
     # the paired comparison is the mean per-TAG difference, inside its scene-bootstrap interval
-    per_tag = results["per_tag_success"]
-    assert len(per_tag["CM"]) == len(results["test_scenes"]) == n
-    for p in results["paired"]:
-        diff = 100.0 * np.mean(np.subtract(per_tag[p["policy"]], per_tag[p["baseline"]]))
-        assert p["difference_pts"] == pytest.approx(diff)
-        lo, hi = p["scene_bootstrap_ci"]
-        assert lo - 1e-9 <= diff <= hi + 1e-9
-    assert {(p["policy"], p["baseline"]) for p in results["paired"]} == {("CM", "RandomCM"), ("CM", "SLM")}
+    per_tag = results.per_tag_success
+    assert len(per_tag["CM"]) == len(results.test_scenes) == n
+    for p in results.paired:
+        diff = 100.0 * np.mean(np.subtract(per_tag[p.policy], per_tag[p.baseline]))
+        assert p.difference_pts == pytest.approx(diff)
+        assert p.scene_bootstrap_ci.contains(diff, tolerance=1e-9)
+    assert {(p.policy, p.baseline) for p in results.paired} == {("CM", "RandomCM"), ("CM", "SLM")}
     out = run / "study-agents"
-    assert json.loads((out / "results.json").read_text())["policies"]["CM"]["successes"] == pol["CM"]["successes"]
+    assert AgentsStudyResults.load(out / "results.json") == results  # the file holds the record
     assert "| CM (seeds 7 pooled) |" in (out / "table.md").read_text()
     for fig in ("policies.png", "curves.png"):
         assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -67,12 +66,12 @@ def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
 
     monkeypatch.setattr(agents_study, "run_rollouts", counting)
     again = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
-    assert rolled == [] and again["per_tag_success"] == first["per_tag_success"]
+    assert rolled == [] and again.per_tag_success == first.per_tag_success
     # another rollout count is other rollouts; a damaged file is rolled out again, not trusted
     (cache / "SLM.npz").write_bytes((cache / "SLM.npz").read_bytes()[:-40])
     third = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=3, workers=1, progress=False)
-    assert rolled == ["SLM", "RandomCM"] and third["policies"]["RandomCM"]["episodes"] == 3 * third["n_test_tags"]
-    assert third["per_tag_success"]["SLM"] == first["per_tag_success"]["SLM"]
+    assert rolled == ["SLM", "RandomCM"] and third.policies["RandomCM"].figures.episodes == 3 * third.n_test_tags
+    assert third.per_tag_success["SLM"] == first.per_tag_success["SLM"]
 
 
 @pytest.mark.slow
@@ -102,18 +101,18 @@ def test_gam_study_agents_on_a_grip_force_run_uses_that_grip(
     assert {job.max_actions for job in jobs} == {3}
     meta = DQNPolicy.load(run / "agents" / "CM-s7" / "policy.npz").meta
     assert meta["gripper"] == {"grip_force": grip} and meta["observation"] == "egocentric"
-    results = json.loads((run / "study-agents" / "results.json").read_text())
-    assert results["settings"]["gripper"] == {"grip_force": grip}
-    assert results["settings"]["source"] == "config.json"
+    results = AgentsStudyResults.load(run / "study-agents" / "results.json")
+    assert results.settings["gripper"] == {"grip_force": grip}
+    assert results.settings["source"] == "config.json"
     record = json.loads((run / "study-agents" / "study.json").read_text())  # the CLI's record of the study
     assert record["study"] == "agents" and record["config"]["seeds"] == [7] and len(record["fingerprint"]) == 64
     # and the grip acts: the same baselines from the same TAGs drop hooks that the default grip holds
     default = tmp_path / "default"
     shutil.copytree(tiny_run()[1].folder.root, default, symlinks=True)
     held = study_agents(default, agents=[], random_rollouts=2, workers=1, progress=False)
-    assert held["settings"]["gripper"] == {}
-    weak = results["policies"]["SLM"]["dropped_pct"] + results["policies"]["RandomCM"]["dropped_pct"]
-    assert weak > held["policies"]["SLM"]["dropped_pct"] + held["policies"]["RandomCM"]["dropped_pct"]
+    assert held.settings["gripper"] == {}
+    weak = results.policies["SLM"].figures.dropped_pct + results.policies["RandomCM"].figures.dropped_pct
+    assert weak > held.policies["SLM"].figures.dropped_pct + held.policies["RandomCM"].figures.dropped_pct
 
 
 @pytest.mark.slow

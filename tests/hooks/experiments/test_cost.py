@@ -29,18 +29,18 @@ def test_cost_follows_the_counts() -> None:
                      label={"policies": ["SLM", "CM"], "rollouts": {"SLM": 1, "CM": 1}},
                      evaluate={"intents": {"SLM": ["I:0.8"]}, "draws": 50, "n_seeds": 2},
                      map={"hidden_sizes": [512, 512, 256], "batch_size": 1024, "steps_grid": [10, 30]})
-    h = run_cost(base, COSTS)["core_hours"]
+    h = run_cost(base, COSTS).core_hours
     assert h["collect"] == pytest.approx(1000 * 2.0 / 3600)
     assert h["train"] == pytest.approx(100 * 0.04 / 3600)
     assert h["label"] == pytest.approx(1000 * 2 * 0.5 / 3600)
     # the paper's network at batch 1024 costs per_map_step per step; 2 policies x 2 inputs
     assert h["map"] == pytest.approx(2 * 2 * 40 * 0.1 / 3600)
     assert h["evaluate"] == pytest.approx(2 * 50 * 2 * 0.5 / 3600)
-    twice = run_cost(base.model_copy(update={"grasps": 2000}), COSTS)["core_hours"]
+    twice = run_cost(base.model_copy(update={"grasps": 2000}), COSTS).core_hours
     assert twice["collect"] == pytest.approx(2 * h["collect"]) and twice["label"] == pytest.approx(2 * h["label"])
     small_map = RunConfig(map={"hidden_sizes": [64, 64], "batch_size": 128, "steps_grid": [40]})
     paper_map = RunConfig(map={"hidden_sizes": [512, 512, 256], "batch_size": 1024, "steps_grid": [40]})
-    assert run_cost(small_map, COSTS)["core_hours"]["map"] < run_cost(paper_map, COSTS)["core_hours"]["map"] / 50
+    assert run_cost(small_map, COSTS).core_hours["map"] < run_cost(paper_map, COSTS).core_hours["map"] / 50
 
 
 def test_plan_prints_the_cost_and_runs_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -50,7 +50,7 @@ def test_plan_prints_the_cost_and_runs_nothing(tmp_path: Path, capsys: pytest.Ca
     out = capsys.readouterr().out
     assert "250,000 TAGs" in out and "2,000,000 steps" in out and "total" in out
     paper = run_cost(RunConfig.at_scale("paper"), MEASURED_COSTS)
-    assert f"{paper['total_core_hours']:,.1f}" in out
+    assert f"{paper.total_core_hours:,.1f}" in out
     assert not any(tmp_path.iterdir())
     assert main(["run", "--scale", "paper", "--config", "x.json", "--plan"]) != 0
     assert "give one of them" in capsys.readouterr().err
@@ -63,7 +63,7 @@ def test_agent_seeds_multiply_the_agents_stages_and_the_flags_reach_the_config(
                     evaluate={"intents": {"CM": ["I:0.8"]}, "draws": 50, "n_seeds": 1})
     three = RunConfig(**{**one.model_dump(mode="json", exclude={"seeds"}), "train": {
         **one.train.model_dump(mode="json"), "seeds": 3}})
-    a, b = run_cost(one, COSTS)["core_hours"], run_cost(three, COSTS)["core_hours"]
+    a, b = run_cost(one, COSTS).core_hours, run_cost(three, COSTS).core_hours
     assert b["train"] == pytest.approx(3 * a["train"])
     assert b["label"] == pytest.approx(a["label"] * (1 + 3) / (1 + 1))  # SLM once, CM thrice
     assert b["collect"] == pytest.approx(a["collect"])

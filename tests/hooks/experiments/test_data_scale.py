@@ -12,6 +12,7 @@ import pytest
 from affordance import AffordanceDataset
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.data_scale import study_scale
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from tests.hooks.tiny_run import tiny_run
 
 
@@ -40,7 +41,7 @@ def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
         test = AffordanceDataset.load(out / "labels" / f"{p}.npz")
         test = test.subset(test.extras["split"] == 2)
         assert f["unfiltered"]["executed"] == len(test)
-        assert f["unfiltered"]["successes"] == round(float(test.Y[:, 0].sum()))
+        assert f["unfiltered"]["successes"] == round(float(test.column("success").sum()))
         assert f["I:0.8"]["executed"] + f["I:0.8"]["discarded"] == len(test)
         budget = f["I@discard<=0.3"]  # the threshold comes from the validation scenes' predictions
         assert budget["validation_discarded_pct"] <= 30.0
@@ -49,10 +50,10 @@ def test_scale_study_relabels_with_the_runs_agents_and_nests_the_train_sets(
     checked = 0
     for p in ("SLM", "CM"):  # every AUC can be recomputed from the saved predictions, with numpy alone
         with np.load(out / "scale" / f"test-predictions-{p}.npz") as z:
-            y = z["test_Y"][:, 0] >= 0.5
+            y = z["test_Y"][:, MEASUREMENT_INDEX["success"]] >= 0.5
             for row in res["policies"][p]["sizes"]:
                 for name in ("gb:pose+latent", "gb:privileged"):
-                    s = z[f"{row['size']}__{name.replace(':', '_').replace('+', '_')}"][:, 0]
+                    s = z[f"{row['size']}__{name.replace(':', '_').replace('+', '_')}"][:, MEASUREMENT_INDEX["success"]]
                     auc = row[name]["success_auc"]
                     if auc is None:
                         assert y.all() or not y.any()
@@ -105,7 +106,7 @@ def test_scale_study_measures_the_repeatability_ceiling_and_reuses_it(
     held = labels.extras["split"] >= 1  # the TAGs come from the validation and test scenes
     assert set(rep["rows"]) <= set(labels.extras["row"][held].tolist())
     rows = {int(r): i for i, r in enumerate(labels.extras["row"])}
-    assert rep["success_rate_label"] == pytest.approx(float(np.mean([labels.Y[rows[r], 0] for r in rep["rows"]])))
+    assert rep["success_rate_label"] == pytest.approx(float(np.mean([labels.column("success")[rows[r]] for r in rep["rows"]])))
     assert rep["agent_sha256"] is None  # SLM has no weights
     assert "Repeatability ceiling (3 held-out TAGs, 2 rollouts" in (out / "scale" / "scale.md").read_text()
 

@@ -12,6 +12,7 @@ import pytest
 from affordance import AffordanceDataset
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.drop_fidelity import GripperSetting, study_drops
+from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from tests.hooks.tiny_run import tiny_run
 
 
@@ -29,7 +30,7 @@ def test_the_default_gripper_repeats_the_labels_and_a_feeble_grip_drops_the_hook
     at = {int(r): i for i, r in enumerate(labels.extras["row"])}
     y = np.asarray(labels.Y)[[at[int(r)] for r in rows]]
     default, slippery = res["settings"]
-    np.testing.assert_array_equal(default["outcomes"]["success"], y[:, 0])
+    np.testing.assert_array_equal(default["outcomes"]["success"], y[:, MEASUREMENT_INDEX["success"]])
     np.testing.assert_array_equal(default["outcomes"]["drop"], y[:, 1])
     # 2 pads x 20 N x 0.01 hold about the 0.39 N a C-hook weighs: no hook comes up, and the
     # fingers, closing on what slipped out, report drops the default gripper does not have

@@ -111,3 +111,39 @@ def test_the_map_metrics_read_back_and_name_every_map_file() -> None:
     for file in cm.files:
         assert (folder.maps / file).is_file()
     assert cm.n_train + cm.n_validation + cm.n_test == len(AffordanceDataset.load(folder.label_file("CM")))
+
+
+def test_the_report_reads_back_to_the_byte_and_holds_the_records() -> None:
+    from domains.hooks.experiments.report import PAPER_RESULTS
+    from domains.hooks.experiments.results import ReportResults
+
+    folder = tiny_run()[1].folder
+    path = folder.report / "results.json"
+    report = ReportResults.load(path)
+    assert _as_written(report.to_json()) == path.read_bytes()
+    assert report.evaluation == EvaluationResults.load(folder.evaluation / "results.json")
+    assert report.run_config().task == "2C" and report.paper == PAPER_RESULTS["2C"]
+    assert report.paper_figure("CM", "success_pct") == 65.5 and report.paper_figure("CM", "ngom_rotation") is None
+    cm = report.risk_coverage["CM"]
+    assert cm.episodes == report.test_calibration["CM"].episodes and cm.coverage[-1] == 1.0
+    # the last point accepts every test episode: its success is the case's unfiltered success
+    assert cm.success_pct[-1] == pytest.approx(report.evaluation.case("CM").figures.success_pct, abs=1e-3)
+
+
+def test_a_report_older_than_the_curves_reads_and_a_renamed_key_is_refused() -> None:
+    """``report/results.json`` written before the risk-coverage curves and the test calibration
+    (commit 6d3fec8) reads with neither; a key of no version is named."""
+    from domains.hooks.experiments.report import PAPER_RESULTS
+    from domains.hooks.experiments.results import ReportResults
+
+    old = {"config": {"name": "old", "task": "3C"}, "evaluation": json.loads(SEEDS2.read_text()), "map": {},
+           "paper": {c: f.to_json() for c, f in PAPER_RESULTS["3C"].items()}, "figures": ["success_vs_discarded.png"],
+           "stage_seconds": {"collect": 1.5}}
+    report = ReportResults.from_json(old)
+    assert report.risk_coverage == {} and report.test_calibration == {} and report.paper_figure("HM", "ngom") == 0.392
+    assert report.evaluation.agent_cases is not None  # the pooled form of the seeds2 file
+    with pytest.raises(InvalidConfigError, match=r"unknown keys \['calibration'\]"):
+        ReportResults.from_json({**old, "calibration": {}})
+    with pytest.raises(InvalidConfigError, match=r"paper figures.*missing keys \['ngom'\]"):
+        ReportResults.from_json({**old, "paper": {"CM": {"success_pct": 1.0, "dropped_pct": 0.0,
+                                                         "discarded_pct": 0.0}}})
