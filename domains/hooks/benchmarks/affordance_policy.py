@@ -28,6 +28,7 @@ def _policy(task: str, rule: str, rows: int = 600) -> tuple[Any, np.ndarray]:
     import gymnasium
 
     from domains.hooks.benchmarks import discrete_actions
+    from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
     from domains.hooks.rl.affordance_policy import (
         AffordancePolicy,
         AffordanceTrainingConfig,
@@ -46,7 +47,7 @@ def _policy(task: str, rule: str, rows: int = 600) -> tuple[Any, np.ndarray]:
     Y = np.column_stack([rng.random(rows) < 0.5, rng.random(rows) < 0.1, rng.random(rows) * 0.05])
     data = StepData(obs, a.astype(np.int64), Y.astype(float), np.arange(rows) // 3, rows, rows)
     config = AffordanceTrainingConfig(max_epochs=2, rule=rule)
-    pred, shift, scale = fit_step_model(data, config, n_actions, seed=0)
+    pred, shift, scale = fit_step_model(data, config, n_actions, seed=0, measurements=HOOK_MEASUREMENTS)
     return AffordancePolicy(pred, shift, scale, n_actions=n_actions, rule=rule), obs
 
 

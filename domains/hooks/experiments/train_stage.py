@@ -20,7 +20,8 @@ already holds this configuration's finished agent is not trained again.
 
 FixedCM (``train.agents`` naming it): its "training" is the fixed-sequence search on the train
 TAGs (:mod:`domains.hooks.experiments.fixed_search`), run first, for each training seed, in a
-staging folder of its own and committed the same way.
+staging folder of its own and committed the same way. AffCM (the affordance policy over the CM
+actions) is trained by policy iteration likewise (:mod:`domains.hooks.experiments.affordance_training`).
 
 Progress: each worker rewrites ``progress.json`` in its folder about once a second (a
 :class:`~domains.hooks.rl.dqn.TrainProgress`); the parent's bar sums the agents' steps and
@@ -44,6 +45,7 @@ from affordance.atomic import write_json_atomic
 from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, imap
 from domains.hooks.errors import HookDomainError
+from domains.hooks.experiments.affordance_training import AFF_CM, affordance_mismatches
 from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.rl.dqn import TrainProgress
 from domains.hooks.rl.fixed_sequence import FIXED_CM, fixed_sequence_dir
@@ -152,8 +154,9 @@ def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> lis
 
 
 def _dqn_agents(config: RunConfig) -> list[str]:
-    """The double-DQN agents of ``config.train.agents`` (all but FixedCM, which is searched)."""
-    return [a for a in config.train.agents if a != FIXED_CM]
+    """The double-DQN agents of ``config.train.agents`` (all but FixedCM, which is searched, and
+    AffCM, trained by policy iteration: :mod:`domains.hooks.experiments.affordance_training`)."""
+    return [a for a in config.train.agents if a not in (FIXED_CM, AFF_CM)]
 
 
 def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
@@ -165,6 +168,9 @@ def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
 
     fixed = ([p for seed in config.agent_seeds for p in fixed_mismatches(fixed_sequence_dir(root, seed), config, seed)]
              if FIXED_CM in config.train.agents else [])
+    fixed += ([p for seed in config.agent_seeds
+               for p in affordance_mismatches(agent_dir(root, AFF_CM, seed), config, seed)]
+              if AFF_CM in config.train.agents else [])
     return fixed + [p for a in _dqn_agents(config) for seed in config.agent_seeds
                     for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
 
@@ -252,6 +258,15 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
             final = fixed_sequence_dir(root, seed)
             if fixed_mismatches(final, config, seed):
                 train_fixed_sequence(root, config, seed, workers, token, progress)
+            for stale in staging.glob(f"{final.name}.*"):
+                _remove(stale)
+    if AFF_CM in config.train.agents:  # policy iteration with train.steps env actions of data
+        from domains.hooks.experiments.affordance_training import train_affordance_policy
+
+        for seed in config.agent_seeds:
+            final = agent_dir(root, AFF_CM, seed)
+            if affordance_mismatches(final, config, seed):
+                train_affordance_policy(root, config, seed, token, log=print if progress else None)
             for stale in staging.glob(f"{final.name}.*"):
                 _remove(stale)
     agents: list[_Agent] = []

@@ -61,6 +61,7 @@ from affordance import load_predictor
 from affordance.archive import read_archive, write_archive
 from affordance.atomic import write_json_atomic
 from affordance.intents import NearBest
+from affordance.measurements import Measurement
 from affordance.predictors import AffordancePredictor
 from affordance.selection import BestOfK, DecisionRule, IntentThenBest
 from domains.hooks.config import FrozenConfig
@@ -77,6 +78,7 @@ __all__ = [
     "action_features",
     "fit_policy_iteration",
     "fit_step_model",
+    "is_affordance_policy_file",
     "record_episode",
     "step_data",
     "train_affordance_agent",
@@ -251,6 +253,20 @@ class AffordancePolicy:
                 f"rule={self.rule!r}, predictor={type(self.predictor).__name__})")
 
 
+def is_affordance_policy_file(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is an archive of :data:`AFFORDANCE_POLICY_FORMAT` (its manifest's format
+    alone is read; :meth:`AffordancePolicy.load` verifies the rest)."""
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            manifest = json.loads(z.read("manifest.json"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return False
+    return isinstance(manifest, dict) and manifest.get("format") == AFFORDANCE_POLICY_FORMAT
+
+
 # ---------------------------------------------------------------------------------- data
 @dataclass(frozen=True)
 class EpisodeRecord:
@@ -351,6 +367,8 @@ class AffordanceTrainingConfig(FrozenConfig):
                                                               "best so far by more than this")
     rule: Literal["success", "iv"] = "success"
     delta: float = Field(default=0.05, ge=0.0, le=1.0, description="the iv rule's tolerance on predicted success")
+    learner: Literal["mlp", "gb"] = Field(default="mlp", description="the MAP: the core's network (mlp) or "
+                                          "gradient boosting (gb)")
     hidden_sizes: tuple[int, ...] = (64, 64)
     learning_rate: float = Field(default=1e-3, gt=0.0)
     batch_size: int = Field(default=128, ge=2)
@@ -359,6 +377,7 @@ class AffordanceTrainingConfig(FrozenConfig):
     patience: int = Field(default=10, ge=1)
     validation_fraction: float = Field(default=0.2, gt=0.0, lt=1.0, description="rows (grouped by scene) held out "
                                                                                 "for the MAP's early stopping")
+    gb_max_iter: int = Field(default=200, ge=1, description="boosting iterations at most (early stopping)")
     validation_tags: int = Field(default=0, ge=0, description="validation TAGs each round's policy is scored on "
                                                               "(0: every one)")
     seed: int = Field(default=0, ge=0)
@@ -382,10 +401,10 @@ class RoundRecord:
 
 
 def fit_step_model(data: StepData, config: AffordanceTrainingConfig, n_actions: int, seed: int,
-                   measurements: Sequence[Any] | None = None) -> tuple[AffordancePredictor, np.ndarray, np.ndarray]:
-    """Fit the core's MAP network on ``data``'s rows: (predictor, shift, scale)."""
+                   measurements: Sequence[Measurement]) -> tuple[AffordancePredictor, np.ndarray, np.ndarray]:
+    """Fit the MAP (``config.learner``) on ``data``'s rows, whose ``Y`` columns are
+    ``measurements`` (the hook pipeline's ``HOOK_MEASUREMENTS``): (predictor, shift, scale)."""
     from affordance import MLPAffordancePredictor
-    from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 
     if len(data) < 4:
         raise InvalidConfigError(f"too few rows ({len(data)}) to fit the affordance policy's MAP")
@@ -393,8 +412,15 @@ def fit_step_model(data: StepData, config: AffordanceTrainingConfig, n_actions: 
     X = step_features(data.observations, data.actions, shift, scale, n_actions)
     n_groups = len(np.unique(data.groups))
     frac = config.validation_fraction if n_groups >= 2 else 0.0
+    if config.learner == "gb":
+        from affordance import GradientBoostingAffordancePredictor
+
+        gb = GradientBoostingAffordancePredictor(
+            measurements=list(measurements), max_iter=config.gb_max_iter,
+            validation_fraction=config.validation_fraction, random_state=int(seed), n_threads=1)
+        return gb.fit(X, data.Y), shift, scale
     pred = MLPAffordancePredictor(
-        measurements=list(measurements or HOOK_MEASUREMENTS), hidden_sizes=tuple(config.hidden_sizes),
+        measurements=list(measurements), hidden_sizes=tuple(config.hidden_sizes),
         learning_rate=config.learning_rate, batch_size=config.batch_size, max_epochs=config.max_epochs,
         weight_decay=config.weight_decay, validation_fraction=frac, early_stopping=frac > 0,
         patience=config.patience, random_state=int(seed), n_threads=1)
@@ -460,7 +486,8 @@ class PolicyIterationResult:
 
 
 def fit_policy_iteration(env: Any, train_starts: Sequence[Any], validation_starts: Sequence[Any],
-                         config: AffordanceTrainingConfig, *, n_actions: int = 12, name: str = "AffCM",
+                         config: AffordanceTrainingConfig, *, measurements: Sequence[Measurement],
+                         n_actions: int = 12, name: str = "AffCM",
                          meta: Mapping[str, Any] | None = None,
                          on_round: Callable[[RoundRecord], None] | None = None) -> PolicyIterationResult:
     """Policy iteration (module docstring) on ``env`` from the train and validation starts."""
@@ -480,10 +507,11 @@ def fit_policy_iteration(env: Any, train_starts: Sequence[Any], validation_start
     for k in range(config.rounds):
         t0 = time.perf_counter()
         records = collect_round(env, train_starts, base, per_round, config.seed, k, n_actions)
-        data = step_data(records)
+        data = step_data(records, [m.name for m in measurements])
         spent += data.env_actions
         t1 = time.perf_counter()
-        pred, shift, scale = fit_step_model(data, config, n_actions, seed=config.seed * 1000 + k)
+        pred, shift, scale = fit_step_model(data, config, n_actions, seed=config.seed * 1000 + k,
+                                            measurements=measurements)
         fit_s = time.perf_counter() - t1
         record_meta = dict(meta or {})
         policy = AffordancePolicy(pred, shift, scale, n_actions=n_actions, rule=config.rule, delta=config.delta,
@@ -510,12 +538,13 @@ def fit_policy_iteration(env: Any, train_starts: Sequence[Any], validation_start
 
 
 def train_affordance_agent(run_dir: str | Path, task: str, config: AffordanceTrainingConfig, out: str | Path, *,
-                           max_actions: int = 3, observation: str = "egocentric",
+                           measurements: Sequence[Measurement], max_actions: int = 3, observation: str = "egocentric",
                            gripper: Mapping[str, Any] | None = None, extra_meta: Mapping[str, Any] | None = None,
                            log: Callable[[str], None] | None = None) -> PolicyIterationResult:
     """Policy iteration on ``run_dir/tags`` (train scenes; validation scenes score the rounds):
-    writes ``out/policy.npz`` (the deployed round's policy, its meta recording every round) and
-    ``out/rounds.json``."""
+    writes ``out/policy.npz`` (the deployed round's policy, its meta recording every round),
+    ``out/round-<k>.npz`` (each round's policy) and ``out/rounds.json``. ``measurements``: the
+    MAP's (``HOOK_MEASUREMENTS``: success, drop, NGOM)."""
     from domains.hooks.grasping.dataset import TAGDataset
     from domains.hooks.rl.env import HookDisentangleEnv
     from domains.hooks.rl.hook_training import gripper_config, gripper_json, load_starts
@@ -543,7 +572,8 @@ def train_affordance_agent(run_dir: str | Path, task: str, config: AffordanceTra
 
     try:
         result = fit_policy_iteration(env, load_starts(tags, "train"), load_starts(tags, "validation"), config,
-                                      n_actions=len(env.episode_task.action_names), meta=meta, on_round=on_round)
+                                      measurements=measurements, n_actions=len(env.episode_task.action_names),
+                                      meta=meta, on_round=on_round)
     finally:
         env.close()
     rounds = [vars(r) for r in result.rounds]
@@ -554,6 +584,10 @@ def train_affordance_agent(run_dir: str | Path, task: str, config: AffordanceTra
                                 delta=result.policy.delta, name="AffCM", meta=final_meta)
     result.policy = deployed
     out.mkdir(parents=True, exist_ok=True)
+    for k, pol in enumerate(result.policies):  # every round's policy, for the record
+        AffordancePolicy(pol.predictor, pol._shift, pol._scale, n_actions=pol.n_actions, rule=pol.rule,
+                         delta=pol.delta, name=f"AffCM-round{k}", meta={**final_meta, "round": k}
+                         ).save(out / f"round-{k}.npz")
     deployed.save(out / "policy.npz")
     write_json_atomic(out / "rounds.json", {"rounds": rounds, "deployed_round": result.deployed_round,
                                             "data_env_actions": result.env_actions})

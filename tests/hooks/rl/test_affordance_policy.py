@@ -7,6 +7,8 @@ protocol. The hook env itself runs only in the slow test.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ from affordance.errors import DatasetError, DatasetIntegrityError
 from affordance.policies import is_deterministic
 from affordance.rollouts import as_policy
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.affordance_policy import (
     AffordancePolicy,
     AffordanceTrainingConfig,
@@ -52,7 +55,7 @@ def _fake_data(rng: np.random.Generator, n: int = 1500, tie: bool = False) -> St
 
 
 def _policy(data: StepData, rule: str = "success", seed: int = 0) -> AffordancePolicy:
-    pred, shift, scale = fit_step_model(data, SMALL, N, seed=seed)
+    pred, shift, scale = fit_step_model(data, SMALL, N, seed=seed, measurements=HOOK_MEASUREMENTS)
     return AffordancePolicy(pred, shift, scale, n_actions=N, rule=rule, meta={"task": "fake"})
 
 
@@ -203,3 +206,47 @@ def test_it_is_a_deterministic_baseline_policy_of_the_core(fitted):
         fitted.act(np.zeros(3), rng)
     with pytest.raises(InvalidConfigError, match="unknown affordance-policy rule"):
         AffordancePolicy(fitted.predictor, fitted._shift, fitted._scale, rule="best")
+
+
+# -- gam run with AffCM --------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_run_with_affcm_trains_it_on_train_tags_labels_filters_and_evaluates_it(tmp_path, monkeypatch):
+    import shutil
+
+    from domains.hooks.experiments import config as run_config
+    from domains.hooks.experiments.affordance_training import affordance_mismatches
+    from domains.hooks.experiments.config import RunConfig
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from domains.hooks.experiments.train_stage import train_mismatches
+    from domains.hooks.rl.baselines import make_policy
+    from domains.hooks.rl.hook_training import agent_dir
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    if "AffCM" not in run_config.AGENTS:  # until the configuration lists it
+        monkeypatch.setattr(run_config, "AGENTS", (*run_config.AGENTS, "AffCM"))
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.tags, tmp_path / "tiny" / "tags")
+    def with_steps(steps: int) -> RunConfig:
+        return tiny_config(train={**tiny_config().train.model_dump(), "agents": ["CM", "AffCM"], "steps": steps},
+                           label={"policies": ["SLM", "RandomCM", "CM", "AffCM"],
+                                  "rollouts": {"SLM": 1, "RandomCM": 1, "CM": 1, "AffCM": 1}, "chunk_rows": 4},
+                           evaluate={"n_seeds": 1, "intents": {"AffCM": ["I:0.5"]}})
+
+    config = with_steps(24)
+    done = run_pipeline(config, runs_dir=tmp_path, workers=1, progress=False, log=lambda _: None)
+    assert set(done.stages.values()) == {"ran"}
+    run = tmp_path / "tiny"
+    seed = config.agent_seeds[0]
+    folder = agent_dir(run, "AffCM", seed)
+    policy = make_policy("AffCM", agent_path=str(folder / "policy.npz"))  # what labelling loads
+    assert isinstance(policy, AffordancePolicy) and policy.meta["observation"] == "egocentric"
+    rounds = json.loads((folder / "rounds.json").read_text())
+    assert rounds["data_env_actions"] >= 24 // 3 and rounds["rounds"][0]["base"] == "RandomCM"
+    assert affordance_mismatches(folder, config, seed) == [] and train_mismatches(run, config) == []
+    assert affordance_mismatches(folder, with_steps(30), seed)  # another budget is another AffCM
+    results = json.loads((run / "evaluation" / "results.json").read_text())
+    cases = {c["name"] for c in results["cases"]}
+    assert {"AffCM", "AffCM-I:0.5"} <= cases  # unfiltered, and the grasp filter on top of it
+    assert (run / "labels" / "AffCM.npz").is_file() and (run / "maps" / "AffCM.npz").is_file()
