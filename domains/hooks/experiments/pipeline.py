@@ -5,7 +5,7 @@ Run folder ``runs/<name>/``::
     .lock                the folder's lock while a process works in it (affordance.locking;
                          a second gam run on the folder is refused naming the first)
     config.json          the RunConfig (every seed included; written only when it changes)
-    status.json          per finished stage: its fingerprint, outputs, wall seconds
+    status.json          per finished stage: its fingerprint (and the layout it hashed), wall seconds
     tags/                the TAG dataset (domains.hooks.grasping.collect, resumable, sharded)
     agents/<A>-s<seed>/  each trained double-DQN agent (domains.hooks.rl.hook_training: config,
                          checkpoint, policy.npz, learning curve csv + png; resumable), trained in
@@ -159,7 +159,8 @@ def _run_stages(folder: RunFolder, config: RunConfig, wanted: Sequence[str], red
         status = folder.read_status()
         for later in REGISTRY.downstream(stage):
             status.pop(later, None)  # later stages depended on the old outputs
-        status[stage] = {"fingerprint": fp, "seconds": round(seconds, 3), "finished": time.time()}
+        status[stage] = {"fingerprint": fp, "fingerprint_version": config.fingerprint_version(stage),
+                         "seconds": round(seconds, 3), "finished": time.time()}
         write_json_atomic(folder.status, status)
         summary.stages[stage] = "ran"
         summary.seconds[stage] = seconds

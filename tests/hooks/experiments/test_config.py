@@ -282,3 +282,13 @@ def test_a_bad_setting_is_one_line_naming_it(setting: str, says: str) -> None:
     with pytest.raises(InvalidConfigError) as info:
         apply_settings({}, [setting])
     assert says in str(info.value) and "\n" not in str(info.value) and setting.partition("=")[0] in str(info.value)
+
+
+@pytest.mark.slow
+def test_status_json_records_the_layout_each_fingerprint_hashed() -> None:
+    from tests.hooks.tiny_run import tiny_run
+
+    _root, summary = tiny_run()
+    status = summary.folder.read_status()
+    assert {s: (r["fingerprint"], r["fingerprint_version"]) for s, r in status.items()} == {
+        s: (summary.config.fingerprint(s), 1) for s in STAGES}
