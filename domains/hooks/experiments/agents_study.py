@@ -30,9 +30,10 @@ Output ``runs/NAME/study-agents/``: ``results.json`` (config, per policy and see
 rates, the paired differences, the test rows and scenes and every policy's per-TAG success
 rate, from which an independent script can recompute every figure), ``table.md`` and
 ``policies.png`` (success, drop and NGOM bars with intervals) and ``curves.png`` (every agent's
-learning curve, one line per seed), and ``outcomes/<policy>.npz`` (each policy's per-TAG
-outcomes, keyed by the TAG manifest, the rows, the rollout settings and the policy file: a
-rerun, e.g. with another agent added, rolls out only what is new).
+learning curve, one line per seed), and ``outcomes/<policy>/`` (each policy's per-TAG
+outcomes in the core's chunk store, :class:`affordance.store.ChunkStore`, keyed by the TAG
+manifest, the rollout settings and the policy file, one chunk per 32 rows: a rerun, e.g. with
+another agent added, rolls out only what is new, and a killed study resumes by chunk).
 """
 
 from __future__ import annotations
@@ -60,23 +61,17 @@ from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 __all__ = ["AgentsStudyResults", "PairedDifference", "StudiedPolicy", "format_agents_table", "study_agents"]
 
 
-OUTCOMES_FORMAT = "gam-agents-study-outcomes"
-"""``study-agents/outcomes/<policy>.npz``: one policy's per-TAG outcomes, reused by a later study
-whose rollouts would be the same (same TAG dataset, rows, policy file, rollouts and seed)."""
-
-
-def _outcomes_key(tags: Path, job: RolloutJob, rows: np.ndarray) -> str:
+def _outcomes_key(tags: Path, job: RolloutJob) -> dict[str, Any]:
+    """What decides one policy's per-TAG outcomes (the chunk store's key; each chunk adds its
+    rows): the TAG manifest (its SHA-256), the rollout settings and the policy file (SHA-256)."""
     import dataclasses
     import hashlib
 
-    h = hashlib.sha256()
-    h.update((tags / "manifest.json").read_bytes())
     fields = {f.name: getattr(job, f.name) for f in dataclasses.fields(job) if f.name not in ("tags_path", "agent_path")}
-    h.update(json.dumps(fields, sort_keys=True, default=str).encode())
-    if job.agent_path is not None:
-        h.update(Path(job.agent_path).read_bytes())
-    h.update(np.asarray(rows, np.int64).tobytes())
-    return h.hexdigest()
+    return {"what": "agents study: per-TAG mean outcomes [success, drop, ngom]",
+            "tags_manifest": hashlib.sha256((tags / "manifest.json").read_bytes()).hexdigest(),
+            "job": json.loads(json.dumps(fields, sort_keys=True, default=str)),
+            "agent_sha256": None if job.agent_path is None else hashlib.sha256(Path(job.agent_path).read_bytes()).hexdigest()}
 
 
 def run_settings(run_dir: str | Path, task: str) -> tuple[RunConfig, bool]:
@@ -118,35 +113,35 @@ def _agent_mismatches(folder: Path, actions: str, config: RunConfig) -> list[str
 def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int | ExecutorOptions, progress: bool, chunk: int = 32,
               cache: Path | None = None) -> np.ndarray:
     """Per-episode mean outcomes (len(rows), 3) [success, drop, ngom] of ``job`` from ``rows``;
-    with ``cache`` (a file), read from it when it holds these very rollouts, else run and write it."""
-    from affordance.archive import read_archive, write_archive
-    from affordance.errors import DatasetError
+    with ``cache`` (a folder), each chunk of ``chunk`` rows is kept there in the core's chunk store
+    (:func:`_outcomes_key`) as it finishes, and only the chunks it lacks (or holds damaged) are
+    rolled out; the outcomes are the store's aligned arrays of the chunks, in ``rows``' order."""
+    from affordance.store import ChunkStore
 
-    tags, policy, n_rollouts, seed = Path(job.tags_path), job.policy, job.n_rollouts, job.seed
-    key = _outcomes_key(tags, job, rows) if cache is not None else ""
-    if cache is not None and cache.exists():
-        try:
-            manifest, arrays = read_archive(cache, expected_format=OUTCOMES_FORMAT, supported_versions=(1,))
-            if manifest.get("key") == key and arrays["outcomes"].shape == (rows.size, 3):
-                return np.asarray(arrays["outcomes"], np.float64)
-        except DatasetError:
-            pass  # damaged or foreign: roll out again and overwrite
-    work = [(job, rows[i:i + chunk]) for i in range(0, rows.size, chunk)]
+    chunks = [np.asarray(rows[i:i + chunk], np.int64) for i in range(0, rows.size, chunk)]
+    ids = [{"rows": c.tolist()} for c in chunks]
+    store = None if cache is None else ChunkStore(cache, _outcomes_key(Path(job.tags_path), job))
+    todo = [j for j in range(len(chunks)) if store is None or store.get(ids[j]) is None]
     out = np.zeros((rows.size, 3))
     pos = {int(r): i for i, r in enumerate(rows)}
 
-    def keep(_: int, result: Any) -> None:
+    def keep(i: int, result: Any) -> None:
         r, Y, _std, _flags = result
+        if store is not None:
+            store.put(ids[todo[i]], {"row": np.asarray(r, np.int64), "outcomes": np.asarray(Y, np.float64)})
         for j, row in enumerate(r):
             out[pos[int(row)]] = Y[j]
 
-    run_rollouts(work, keep, workers=workers, progress=progress, desc=f"test {policy}")
-    if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        write_archive(cache, {"format": OUTCOMES_FORMAT, "format_version": 1, "key": key, "policy": policy,
-                              "n_rollouts": n_rollouts, "seed": seed},
-                      {"rows": np.asarray(rows, np.int64), "outcomes": out})
-    return out
+    if todo:
+        run_rollouts([(job, chunks[j]) for j in todo], keep, workers=workers, progress=progress,
+                     desc=f"test {job.policy}")
+    if store is None or not ids:
+        return out
+    store.retain(ids)  # the chunks of earlier settings go
+    got = store.aligned(ids)
+    if not np.array_equal(got["row"], np.asarray(rows, np.int64)):
+        raise InvalidConfigError(f"the outcome chunks in {str(cache)!r} do not cover the rows asked for")
+    return got["outcomes"]
 
 
 def _training(config: RunConfig, seed: int, overrides: Mapping[str, Any] | None) -> Any:
@@ -292,11 +287,13 @@ def study_agents(
     if test.size == 0:
         raise InvalidConfigError(f"{run_dir}/tags has no test TAGs")
     cache = run_dir / "study-agents" / "outcomes"  # a rerun (e.g. with another agent) reuses these
+    for legacy in cache.glob("*.npz"):  # one file per policy, before the chunk store: not read
+        legacy.unlink()
     policies: dict[str, StudiedPolicy] = {}
     success: dict[str, np.ndarray] = {}  # per test TAG: success rate (over rollouts, or seeds)
     for name, reps in (("SLM", 1), ("RandomCM", random_rollouts)):
         Y = _outcomes(_rollout_job(table.path, config, name, reps, rollout_seed, None), test, workers, progress,
-                      cache=cache / f"{name}.npz")
+                      cache=cache / name)
         policies[name] = StudiedPolicy(kind="baseline", figures=_summary(Y, reps, confidence))
         success[name] = Y[:, MEASUREMENT_INDEX["success"]]
     trained: dict[str, Any] = {}
@@ -317,7 +314,7 @@ def study_agents(
             trained[f"{a}-s{s}"] = {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"],
                                     "observation": meta["meta"].get("observation", "world")}
             Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
-                          workers, progress, cache=cache / f"{a}-s{s}.npz")
+                          workers, progress, cache=cache / f"{a}-s{s}")
             Ys.append(Y)
             per_seed.append((int(s), _summary(Y, 1, confidence)))
         policies[a] = StudiedPolicy(kind="agent", figures=_summary(np.concatenate(Ys), 1, confidence),

@@ -56,7 +56,8 @@ def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
     shutil.copytree(summary.folder.root, run)
     first = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
     cache = run / "study-agents" / "outcomes"
-    assert sorted(p.name for p in cache.iterdir()) == ["CM-s7.npz", "RandomCM.npz", "SLM.npz"]
+    assert sorted(p.name for p in cache.iterdir()) == ["CM-s7", "RandomCM", "SLM"]  # a chunk store each
+    assert all(list(d.glob("part-*.npz")) for d in cache.iterdir())
     rolled: list[str] = []
     real = agents_study.run_rollouts
 
@@ -67,9 +68,14 @@ def test_a_rerun_reuses_the_outcomes_it_already_has_and_reruns_what_changed(
     monkeypatch.setattr(agents_study, "run_rollouts", counting)
     again = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=2, workers=1, progress=False)
     assert rolled == [] and again.per_tag_success == first.per_tag_success
-    # another rollout count is other rollouts; a damaged file is rolled out again, not trusted
-    (cache / "SLM.npz").write_bytes((cache / "SLM.npz").read_bytes()[:-40])
-    third = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=3, workers=1, progress=False)
+    # another rollout count is other rollouts; a damaged chunk is rolled out again, not trusted
+    from affordance.store import DamagedChunkWarning
+
+    for chunk in (cache / "SLM").glob("part-*.npz"):
+        chunk.write_bytes(chunk.read_bytes()[:-40])
+    with pytest.warns(DamagedChunkWarning):
+        third = study_agents(run, agents=["CM"], seeds=[7], random_rollouts=3, workers=1, progress=False)
+    assert len(list((cache / "RandomCM").glob("part-*.npz"))) == len(list((cache / "SLM").glob("part-*.npz")))
     assert rolled == ["SLM", "RandomCM"] and third.policies["RandomCM"].figures.episodes == 3 * third.n_test_tags
     assert third.per_tag_success["SLM"] == first.per_tag_success["SLM"]
 
