@@ -30,7 +30,9 @@ Per variant: the pooled final validation success over its seeds (seeds x TAGs ep
 Clopper-Pearson interval, each seed's rate, and the difference from the ``reference`` variant
 *paired by TAG* (per TAG the mean over seeds of this variant's success minus the reference's),
 with an interval from resampling whole validation scenes. The curve's mean over seeds and its
-band (the range over seeds) are drawn per variant.
+band (the range over seeds) are drawn per variant. The reference policies (``baselines``: SLM
+once, RandomCM ``baseline_rollouts`` times per TAG) are scored on the same validation TAGs, with
+the same paired difference, cached in ``learner/baselines/<name>.npz``.
 
 Output ``runs/NAME/learner/``: ``results.json`` (:class:`LearnerStudyResult`, read back by
 :func:`load_learner_study`), ``table.md`` and ``curves.png`` (success against steps, mean and
@@ -53,7 +55,7 @@ from pydantic import Field, field_validator, model_validator
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["VARIANTS", "CellResult", "LearnerGrid", "LearnerStudyResult", "VariantResult",
+__all__ = ["BASELINES", "VARIANTS", "BaselineResult", "CellResult", "LearnerGrid", "LearnerStudyResult", "VariantResult",
            "format_learner_study", "load_learner_study", "study_learner", "variant_overrides"]
 
 RESULT_FORMAT = "gam-learner-study"
@@ -73,6 +75,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the
 run's agent configuration (``default``: none, what ``gam run`` trains)."""
+
+BASELINES = ("SLM", "RandomCM")
+"""The reference policies the study can score beside the variants, on the same validation TAGs."""
 
 _STUDY_FIELDS = frozenset({"total_steps", "seed", "n_envs", "eval_interval", "eval_episodes", "eval_seed",
                            "checkpoint_interval", "torch_threads"})
@@ -134,6 +139,9 @@ class LearnerGrid(FrozenConfig):
                                           "(None: every one)")
     actions: str = Field(default="CM", description="the agents' action space (CM or HM)")
     reference: str = Field(default="default", description="the variant the others are compared with")
+    baselines: tuple[str, ...] = Field(default=BASELINES, description="reference policies scored on the same "
+                                       "validation TAGs (SLM, RandomCM)")
+    baseline_rollouts: Count = Field(default=3, description="rollouts per validation TAG of RandomCM (SLM: one)")
     seed: Seed = Field(default=0, description="seed of the validation TAG draw and the scene bootstrap")
 
     @field_validator("variants")
@@ -146,6 +154,13 @@ class LearnerGrid(FrozenConfig):
                 variant_overrides(name)
             except InvalidConfigError as err:
                 raise ValueError(str(err)) from None
+        return v
+
+    @field_validator("baselines")
+    @classmethod
+    def _baselines(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if any(b not in BASELINES for b in v) or len(set(v)) != len(v):
+            raise ValueError(f"baselines are distinct names among {', '.join(BASELINES)}, got {list(v)}")
         return v
 
     @field_validator("actions")
@@ -209,10 +224,26 @@ class VariantResult:
 
 
 @dataclasses.dataclass(frozen=True)
+class BaselineResult:
+    """A reference policy on the validation TAGs: its episodes (TAGs x rollouts), success (%)
+    with its interval, drops, and its difference from the reference variant paired by TAG."""
+
+    name: str
+    rollouts: int
+    episodes: int
+    successes: int
+    success_pct: float
+    success_ci: tuple[float, float]
+    dropped_pct: float
+    difference: float
+    difference_ci: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True)
 class LearnerStudyResult:
     """The study (module docstring): the run, task and action space, the study's configuration,
     the base agent configuration every variant starts from, the validation TAG count, one
-    :class:`VariantResult` per variant."""
+    :class:`VariantResult` per variant, one :class:`BaselineResult` per reference policy."""
 
     run: str
     task: str
@@ -222,6 +253,7 @@ class LearnerStudyResult:
     validation_tags: int
     validation_scenes: int
     variants: tuple[VariantResult, ...]
+    baselines: tuple[BaselineResult, ...] = ()
 
     def variant(self, name: str) -> VariantResult:
         for v in self.variants:
@@ -247,9 +279,14 @@ class LearnerStudyResult:
                                     "success_ci": tuple(v["success_ci"]),
                                     "difference_ci": None if v["difference_ci"] is None else tuple(v["difference_ci"])})
 
+        def baseline(b: Mapping[str, Any]) -> BaselineResult:
+            return BaselineResult(**{**b, "success_ci": tuple(b["success_ci"]),
+                                     "difference_ci": tuple(b["difference_ci"])})
+
         fields = {f.name for f in dataclasses.fields(cls)}
         return cls(**{**{k: v for k, v in data.items() if k in fields},
-                      "variants": tuple(variant(v) for v in data["variants"])})
+                      "variants": tuple(variant(v) for v in data["variants"]),
+                      "baselines": tuple(baseline(b) for b in data.get("baselines", ()))})
 
 
 def load_learner_study(path: str | Path) -> LearnerStudyResult:
@@ -309,18 +346,17 @@ def _cell_name(variant: str, seed: int) -> str:
     return f"{variant}-s{int(seed)}"
 
 
-def _validation_outcomes(cell: Path, job: Any, rows: np.ndarray, workers: Any, progress: bool) -> np.ndarray:
-    """(len(rows), 3) [success, drop, ngom] of the cell's final policy from ``rows``, cached in
-    ``cell/validation.npz`` (keyed by the policy file and the rows)."""
+def _validation_outcomes(path: Path, job: Any, rows: np.ndarray, workers: Any, progress: bool) -> np.ndarray:
+    """(len(rows), 3) [success, drop, ngom], the mean over ``job``'s rollouts from each of
+    ``rows``, cached in the file ``path`` (keyed by the job, its policy file and the rows)."""
     from affordance.archive import read_archive, write_archive
     from affordance.errors import DatasetError
     from domains.hooks.experiments.labels import run_rollouts
 
-    h = hashlib.sha256((cell / "policy.npz").read_bytes())
+    h = hashlib.sha256(Path(job.agent_path).read_bytes() if job.agent_path is not None else b"")
     h.update(np.asarray(rows, np.int64).tobytes())
     h.update(json.dumps(dataclasses.asdict(job), sort_keys=True, default=str).encode())
     key = h.hexdigest()
-    path = cell / "validation.npz"
     if path.exists():
         try:
             manifest, arrays = read_archive(path, expected_format=VALIDATION_FORMAT, supported_versions=(1,))
@@ -337,7 +373,8 @@ def _validation_outcomes(cell: Path, job: Any, rows: np.ndarray, workers: Any, p
             out[pos[int(row)]] = Y[j]
 
     run_rollouts([(job, rows[i:i + 32]) for i in range(0, rows.size, 32)], keep, workers=workers,
-                 progress=progress, desc=f"validation {cell.name}")
+                 progress=progress, desc=f"validation {path.parent.name}/{path.stem}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     write_archive(path, {"format": VALIDATION_FORMAT, "format_version": 1, "key": key},
                   {"rows": np.asarray(rows, np.int64), "outcomes": out})
     return out
@@ -395,7 +432,7 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
                          n_rollouts=1, seed=c.seed, agent_path=str(path / "policy.npz"),
                          gripper=settings.gripper_items())
-        Y = _validation_outcomes(path, job, val, workers, progress)
+        Y = _validation_outcomes(path / "validation.npz", job, val, workers, progress)
         outcomes[(name, seed)] = Y
         rows = read_curve(path / "curve.csv")
         info_path = path / "cell.json"
@@ -430,9 +467,27 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             name=name, overrides=variant_overrides(name), cells=mine, success_pct=100.0 * k / n,
             success_ci=(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)),
             dropped_pct=100.0 * sum(x.validation_drops for x in mine) / n, difference=diff, difference_ci=diff_ci))
+    baselines = []
+    for name in c.baselines:
+        reps = 1 if name == "SLM" else c.baseline_rollouts
+        job = RolloutJob(tags_path=str(table.path), task=table.task, policy=name,
+                         slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
+                         n_rollouts=reps, seed=c.seed, gripper=settings.gripper_items())
+        Y = _validation_outcomes(dest / "baselines" / f"{name}.npz", job, val, workers, progress)
+        k = round(float(Y[:, MEASUREMENT_INDEX["success"]].sum()) * reps)
+        n = int(val.size) * reps
+        lo, hi = binomial_interval(k, n, confidence)
+        d = Y[:, MEASUREMENT_INDEX["success"]] - ref
+        b = paired_scene_bootstrap(scenes, d, confidence, seed=c.seed)
+        baselines.append(BaselineResult(
+            name=name, rollouts=reps, episodes=n, successes=k, success_pct=100.0 * k / n,
+            success_ci=(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)),
+            dropped_pct=100.0 * float(Y[:, MEASUREMENT_INDEX["drop"]].mean()), difference=100.0 * float(d.mean()),
+            difference_ci=(float(b[0]), float(b[1]))))
     result = LearnerStudyResult(run=folder.name, task=table.task, actions=c.actions, config=c.model_dump(mode="json"),
                                 base_dqn=base_dqn, validation_tags=int(val.size),
-                                validation_scenes=int(np.unique(scenes).size), variants=tuple(variants))
+                                validation_scenes=int(np.unique(scenes).size), variants=tuple(variants),
+                                baselines=tuple(baselines))
     dest.mkdir(parents=True, exist_ok=True)
     write_json_atomic(dest / "results.json", result.to_json())
     write_text_atomic(dest / "table.md", format_learner_study(result))
@@ -468,6 +523,11 @@ def format_learner_study(result: LearnerStudyResult) -> str:
                      f"{v.success_pct:.1f} [{v.success_ci[0]:.1f}, {v.success_ci[1]:.1f}] | "
                      f"{', '.join(f'{100 * x.validation_success:.1f}' for x in v.cells)} | {diff} | "
                      f"{v.dropped_pct:.1f} | {minutes:.1f} |")
+    for b in result.baselines:
+        lines.append(f"| {b.name} (reference policy, {b.rollouts} rollout(s) per TAG) | — | — | "
+                     f"{b.success_pct:.1f} [{b.success_ci[0]:.1f}, {b.success_ci[1]:.1f}] | — | "
+                     f"{b.difference:+.1f} [{b.difference_ci[0]:+.1f}, {b.difference_ci[1]:+.1f}] | "
+                     f"{b.dropped_pct:.1f} | — |")
     lines += ["", "Base configuration of every variant (the run's agents, with the study's steps and evaluations):",
               "", "```json", json.dumps(result.base_dqn, sort_keys=True), "```"]
     return "\n".join(lines) + "\n"
@@ -490,20 +550,24 @@ def plot_learner_study(result: LearnerStudyResult, path: Path) -> Path:
         ax.plot(steps, mean, marker="o", ms=3, color=colours(i % 10), label=v.name)
         if len(v.cells) > 1:
             ax.fill_between(steps, lo, hi, color=colours(i % 10), alpha=0.15)
+    for j, b in enumerate(result.baselines):
+        ax.axhline(b.success_pct / 100.0, color="0.4", ls=("--", ":")[j % 2], lw=1,
+                   label=f"{b.name} (final validation)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"greedy success ({result.config['eval_episodes']} validation episodes)")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    y = np.arange(len(result.variants))
-    pct = np.array([v.success_pct for v in result.variants])
-    lo_ci = np.array([v.success_ci[0] for v in result.variants])
-    hi_ci = np.array([v.success_ci[1] for v in result.variants])
+    rows: list[VariantResult | BaselineResult] = [*result.variants, *result.baselines]
+    y = np.arange(len(rows))
+    pct = np.array([v.success_pct for v in rows])
+    lo_ci = np.array([v.success_ci[0] for v in rows])
+    hi_ci = np.array([v.success_ci[1] for v in rows])
     ax2.errorbar(pct, y, xerr=[pct - lo_ci, hi_ci - pct], fmt="o", color="k", capsize=3)
     for i, v in enumerate(result.variants):
         ax2.scatter([100 * x.validation_success for x in v.cells], [i] * len(v.cells), color=colours(i % 10),
                     s=14, zorder=3)
-    ax2.set_yticks(y, [v.name for v in result.variants])
+    ax2.set_yticks(y, [v.name for v in rows])
     ax2.invert_yaxis()
     ax2.set_xlabel(f"final validation success % ({result.validation_tags} TAGs; 95 % CI, dots: seeds)")
     ax2.grid(alpha=0.3)

@@ -46,7 +46,8 @@ def test_the_configuration_refuses_what_it_cannot_run() -> None:
                        ({"variants": ("default", "default")}, "distinct"),
                        ({"seeds": (1, 1)}, "seeds must be distinct"),
                        ({"variants": ("default", "bogus")}, "unknown learner variant 'bogus'"),
-                       ({"actions": "XM"}, "CM or HM")):
+                       ({"actions": "XM"}, "CM or HM"),
+                       ({"baselines": ("SLM", "CM")}, "baselines are distinct names")):
         with pytest.raises(InvalidConfigError, match=match):
             LearnerStudyConfig(**bad)  # type: ignore[arg-type]
     assert STUDIES["learner"].config is LearnerStudyConfig
@@ -71,7 +72,7 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     seed = int(agent.name.split("-s")[1])
     steps = json.loads((run / "config.json").read_text())["train"]["steps"]
     c = LearnerStudyConfig(variants=("default", "n_step=3+updates_per_step=2"), seeds=(seed,), steps=steps,
-                           eval_interval=15, eval_episodes=3)
+                           eval_interval=15, eval_episodes=3, baselines=("SLM",))
     res = study_learner(run, c, progress=False)
 
     # the default cell trains the network of the run's own agent: evaluations change no training
@@ -100,6 +101,16 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     assert ref.difference is None and alt.difference == pytest.approx(
         100.0 * float(np.mean(per_tag[alt.name] - per_tag["default"])))
     assert alt.difference_ci is not None and alt.difference_ci[0] <= alt.difference <= alt.difference_ci[1]
+
+    # SLM, scored on the same TAGs, repeats its labels (it is deterministic), paired with the reference
+    from affordance import AffordanceDataset
+
+    labels = AffordanceDataset.load(run / "labels" / "SLM.npz")
+    at = {int(r): i for i, r in enumerate(labels.extras["row"])}
+    slm = np.asarray(labels.Y)[[at[int(r)] for r in val], 0]
+    (base,) = res.baselines
+    assert base.name == "SLM" and base.episodes == val.size and base.successes == round(slm.sum())
+    assert base.difference == pytest.approx(100.0 * float(np.mean(slm - per_tag["default"])))
 
     # the files: the typed record reads back equal, the table names each variant, the figure is drawn
     assert load_learner_study(run) == res == LearnerStudyResult.from_json(res.to_json())
