@@ -292,3 +292,56 @@ def test_status_json_records_the_layout_each_fingerprint_hashed() -> None:
     status = summary.folder.read_status()
     assert {s: (r["fingerprint"], r["fingerprint_version"]) for s, r in status.items()} == {
         s: (summary.config.fingerprint(s), 1) for s in STAGES}
+
+
+def _older_form(data: dict) -> dict:
+    """A config.json as the code before the typed sections wrote it: the map flat (gb_ keys)."""
+    m = data["map"]
+    flat = {k: v for k, v in m.items() if k not in ("mlp", "gb")}
+    flat.update(m["mlp"])
+    flat.update({f"gb_{k}": v for k, v in m["gb"].items()})
+    return {**data, "map": flat}
+
+
+@pytest.mark.slow
+def test_a_folder_whose_config_json_has_the_older_form_is_recognised_as_done(tmp_path: Path) -> None:
+    import shutil
+
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    path = tmp_path / "tiny" / "config.json"
+    older = _older_form(json.loads(path.read_text()))
+    assert "gb_iter_grid" in older["map"] and "mlp" not in older["map"]
+    path.write_text(json.dumps(older))
+    assert RunConfig.load(path) == tiny_config()
+    out = run_pipeline(tiny_config(), runs_dir=tmp_path, progress=False, log=lambda _: None)
+    assert set(out.stages.values()) == {"skipped"}
+
+
+@pytest.mark.slow
+def test_an_intent_given_as_the_cores_json_is_evaluated_as_its_label_is(tmp_path: Path) -> None:
+    import shutil
+
+    from affordance.intents import AnyOf, AtLeast, AtMost
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")
+    same = {"name": "same-as-I:0.5", "intent": AtLeast("success", 0.5).model_dump(mode="json")}
+    either = AnyOf([AtLeast("success", 0.5), AtMost("ngom", 0.1)]).model_dump(mode="json")
+    intents = {"RandomCM": ["I:0.5", "III:0.1", same, either], "SLM": ["I:0.5"], "CM": ["I:0.5"]}
+    changed = tiny_config(evaluate={"n_seeds": 1, "intents": intents})
+    out = run_pipeline(changed, runs_dir=tmp_path, force=True, progress=False, log=lambda _: None)
+    assert out.stages["map"] == "skipped" and out.stages["evaluate"] == "ran"
+    cases = {c["name"]: c for c in json.loads((tmp_path / "tiny" / "evaluation" / "results.json").read_text())["cases"]}
+    label, json_case = cases["RandomCM-I:0.5"], cases["RandomCM-same-as-I:0.5"]
+    assert json_case["intent"] == "same-as-I:0.5"  # the case's name; its figures are the label's
+    assert {k: v for k, v in label.items() if k not in ("name", "intent")} == {
+        k: v for k, v in json_case.items() if k not in ("name", "intent")}
+    union = cases["RandomCM-success>=0.5 | ngom<=0.1"]
+    executed = {n: cases[n]["executed"] for n in ("RandomCM-I:0.5", "RandomCM-III:0.1")}
+    assert max(executed.values()) <= union["executed"] <= sum(executed.values()), (executed, union["executed"])
