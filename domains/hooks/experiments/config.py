@@ -53,6 +53,8 @@ from pydantic import (
     BaseModel,
     Field,
     SerializerFunctionWrapHandler,
+    TypeAdapter,
+    ValidationError,
     field_validator,
     model_serializer,
     model_validator,
@@ -675,9 +677,17 @@ def _given(value: Any, key: str, default: Any) -> Any:
     return default
 
 
-def _count(value: Any) -> int | None:
-    """A raw count (an int >= 1, not a bool), else None (the field's own check reports it)."""
-    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 1 else None
+_INT = TypeAdapter(int)
+
+
+def _as_int(value: Any, least: int) -> int | None:
+    """A raw value as the int its field will hold (pydantic's lax int: ``"3"`` and ``3.0`` are 3)
+    when it is >= ``least``, else None (the field's own check reports it)."""
+    try:
+        number = _INT.validate_python(value)
+    except ValidationError:
+        return None
+    return number if number >= least else None
 
 
 class RunConfig(_Section):
@@ -717,11 +727,10 @@ class RunConfig(_Section):
         ``train.seeds`` asks beyond those given (fewer keep the first ones)."""
         if not isinstance(data, Mapping):
             return data
-        root = data.get("seed", cls.model_fields["seed"].default)
-        n_agents = _count(_given(data.get("train"), "seeds", TrainSection.model_fields["seeds"].default))
-        n_eval = _count(_given(data.get("evaluate"), "n_seeds", EvaluateSection.model_fields["n_seeds"].default))
-        if not (isinstance(root, int) and not isinstance(root, bool) and root >= 0) or n_agents is None \
-                or n_eval is None:
+        root = _as_int(data.get("seed", cls.model_fields["seed"].default), 0)
+        n_agents = _as_int(_given(data.get("train"), "seeds", TrainSection.model_fields["seeds"].default), 1)
+        n_eval = _as_int(_given(data.get("evaluate"), "n_seeds", EvaluateSection.model_fields["n_seeds"].default), 1)
+        if root is None or n_agents is None or n_eval is None:
             return data  # the fields' own checks report the bad value
         given = data.get("seeds")
         if given is None:

@@ -201,6 +201,8 @@ def test_the_seeds_are_derived_before_validation() -> None:
         RunConfig(seed=5, seeds=given)
     with pytest.raises(InvalidConfigError, match="seed = -1"):  # a bad root seed is reported, not derived from
         RunConfig(seed=-1)
+    # a value the field accepts (pydantic's lax int) derives the seeds the int does
+    assert RunConfig(seed="5", train={"seeds": "2"}).resolved_seeds == RunConfig(seed=5, train={"seeds": 2}).resolved_seeds
 
 
 # -- versioned fingerprints ---------------------------------------------------------------------
