@@ -313,7 +313,7 @@ def test_a_run_with_fixedcm_searches_on_train_tags_labels_evaluates_and_reports_
     shutil.copytree(summary.folder.tags, tmp_path / "tiny" / "tags")
     config = _fixed_config(tags=3, confirm_tags=2, finalists=2)
     done = run_pipeline(config, runs_dir=tmp_path, workers=1, progress=False, log=lambda _: None)
-    assert done.stages["collect"] == "skipped"
+    assert set(done.stages.values()) == {"ran"}  # collect finds the copied shards done
     run = tmp_path / "tiny"
     seed = config.agent_seeds[0]
     search = json.loads((run / "agents" / f"FixedCM-s{seed}" / "search.json").read_text())
