@@ -50,10 +50,11 @@ from domains.hooks.experiments.labels import (
     load_tags,
 )
 from domains.hooks.experiments.measurements import hook_column
+from domains.hooks.experiments.results import Interval
 from domains.hooks.rl.hook_training import gripper_items, gripper_json
 from domains.hooks.sim.gripper import GripperConfig
 
-__all__ = ["DEFAULT_SETTINGS", "GripperSetting", "format_drops", "study_drops"]
+__all__ = ["DEFAULT_SETTINGS", "DropsResults", "GripperSetting", "Rate", "SettingResult", "format_drops", "study_drops"]
 
 _NO_GUARD = {"max_force": 1e4, "max_torque": 1e3, "max_position_lag": 1.0, "max_rotation_lag": 10.0}
 
@@ -95,18 +96,105 @@ grip force, pad friction or both, down to 2 x 5 N x 0.3 = 3 N (eight times a C-h
 0.39 N); the weakest hold without the guard."""
 
 
-def _rate(flags: np.ndarray, confidence: float = 0.95) -> dict[str, Any]:
+@dataclasses.dataclass(frozen=True)
+class Rate:
+    """``k`` of ``n`` episodes, in % with its 95 % Clopper-Pearson interval (``drops.json``:
+    ``{"percent", "k", "n", "ci95": [lo, hi]}``)."""
+
+    percent: float | None
+    k: int
+    n: int
+    ci95: Interval
+
+    def to_json(self) -> dict[str, Any]:
+        return {"percent": self.percent, "k": self.k, "n": self.n, "ci95": self.ci95.to_json()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Rate:
+        return cls(percent=data["percent"], k=data["k"], n=data["n"], ci95=Interval.from_json(data["ci95"]))
+
+
+def _rate(flags: np.ndarray, confidence: float = 0.95) -> Rate:
     k, n = int(np.sum(flags >= 0.5)), int(flags.size)
     lo, hi = binomial_interval(k, n, confidence)
-    return {"percent": 100.0 * k / n if n else None, "k": k, "n": n,
-            "ci95": [None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi]}
+    return Rate(percent=100.0 * k / n if n else None, k=k, n=n,
+                ci95=Interval(None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi))
+
+
+_RATES = ("success", "drop", "out_of_workspace", "unstable")
+
+
+@dataclasses.dataclass(frozen=True)
+class SettingResult:
+    """One gripper setting's rollouts: its hold (2 x grip force x pad friction, N), the fields it
+    overrides, the rates of success, drop, leaving the workspace and instability, the mean NGOM
+    (m), and per TAG the outcomes by measurement name."""
+
+    setting: str
+    hold_n: float
+    overrides: Mapping[str, Any]
+    success: Rate
+    drop: Rate
+    out_of_workspace: Rate
+    unstable: Rate
+    ngom_m: float
+    outcomes: Mapping[str, tuple[float, ...]]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"setting": self.setting, "hold_n": self.hold_n, "overrides": dict(self.overrides),
+                **{k: getattr(self, k).to_json() for k in _RATES}, "ngom_m": self.ngom_m,
+                "outcomes": {m: list(v) for m, v in self.outcomes.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> SettingResult:
+        return cls(setting=data["setting"], hold_n=data["hold_n"], overrides=dict(data["overrides"]),
+                   success=Rate.from_json(data["success"]), drop=Rate.from_json(data["drop"]),
+                   out_of_workspace=Rate.from_json(data["out_of_workspace"]),
+                   unstable=Rate.from_json(data["unstable"]), ngom_m=data["ngom_m"],
+                   outcomes={m: tuple(v) for m, v in data["outcomes"].items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class DropsResults:
+    """``drops/drops.json``: the run, task, policy, seeds and TAG rows, the run's gripper
+    overrides, the default gripper it layers on (``default_gripper``: grip force, pad friction,
+    hold, motion guard) and per setting its :class:`SettingResult`."""
+
+    run: str
+    task: str
+    policy: str
+    seed: int
+    n_tags: int
+    rows: tuple[int, ...]
+    rollout_seed: int
+    run_gripper: Mapping[str, Any]
+    default_gripper: Mapping[str, Any]
+    settings: tuple[SettingResult, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"run": self.run, "task": self.task, "policy": self.policy, "seed": self.seed, "n_tags": self.n_tags,
+                "rows": list(self.rows), "rollout_seed": self.rollout_seed, "run_gripper": dict(self.run_gripper),
+                "default_gripper": dict(self.default_gripper), "settings": [s.to_json() for s in self.settings]}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> DropsResults:
+        return cls(run=data["run"], task=data["task"], policy=data["policy"], seed=data["seed"],
+                   n_tags=data["n_tags"], rows=tuple(data["rows"]), rollout_seed=data["rollout_seed"],
+                   run_gripper=dict(data["run_gripper"]), default_gripper=dict(data["default_gripper"]),
+                   settings=tuple(SettingResult.from_json(s) for s in data["settings"]))
+
+    @classmethod
+    def load(cls, path: str | Path) -> DropsResults:
+        import json
+
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence[GripperSetting] = DEFAULT_SETTINGS,
                 n_tags: int = 200, seed: int = 0, workers: int | ExecutorOptions = 1,
-                progress: bool = True) -> dict[str, Any]:
+                progress: bool = True) -> DropsResults:
     """Roll ``policy`` out once from ``n_tags`` held-out TAGs of run folder ``run`` under each
-    gripper setting (module docstring); writes ``run/drops/`` and returns its JSON."""
+    gripper setting (module docstring); writes ``run/drops/`` and returns its record."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
 
     folder = Path(run)
@@ -128,7 +216,7 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
                      n_rollouts=1, seed=int(np.random.SeedSequence([seed, 1]).generate_state(1)[0]),
                      agent_path=agent_policy_path(rf, config, policy))
     step = config.label.chunk_rows
-    out: list[dict[str, Any]] = []
+    out: list[SettingResult] = []
     for setting in settings:
         setting_job = dataclasses.replace(job, gripper=gripper_items({**base, **setting.overrides}))
         task = RolloutTask.of(setting_job)  # the env of this gripper, built once per worker
@@ -144,50 +232,50 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
                 oow[pos[int(row)]] = flags["out_of_workspace"][a]
                 unstable[pos[int(row)]] = flags["unstable"][a]
         cfg = setting.config(base)
-        out.append({"setting": setting.name, "hold_n": 2.0 * cfg.grip_force * cfg.pad_friction[0], "overrides": {k: v for k, v in cfg.model_dump(mode="json").items()
-                                                           if k in setting.overrides},
-                    "success": _rate(hook_column(Y, "success")), "drop": _rate(hook_column(Y, "drop")),
-                    "out_of_workspace": _rate(oow), "unstable": _rate(unstable),
-                    "ngom_m": float(np.mean(hook_column(Y, "ngom"))),
-                    "outcomes": {m: hook_column(Y, m).tolist() for m in ("success", "drop", "ngom")}})
+        out.append(SettingResult(
+            setting=setting.name, hold_n=2.0 * cfg.grip_force * cfg.pad_friction[0],
+            overrides={k: v for k, v in cfg.model_dump(mode="json").items() if k in setting.overrides},
+            success=_rate(hook_column(Y, "success")), drop=_rate(hook_column(Y, "drop")),
+            out_of_workspace=_rate(oow), unstable=_rate(unstable), ngom_m=float(np.mean(hook_column(Y, "ngom"))),
+            outcomes={m: tuple(hook_column(Y, m).tolist()) for m in ("success", "drop", "ngom")}))
     g = GripperConfig(**base)
-    result = {
-        "run": folder.name, "task": config.task, "policy": policy, "seed": seed, "n_tags": int(rows.size),
-        "rows": rows.tolist(), "rollout_seed": job.seed, "run_gripper": gripper_json(gripper_items(base)),
-        "default_gripper": {"grip_force_n": g.grip_force, "pad_friction": list(g.pad_friction),
-                            "hold_n": 2.0 * g.grip_force * g.pad_friction[0], "max_force_n": g.max_force,
-                            "max_torque_nm": g.max_torque},
-        "settings": out,
-    }
+    result = DropsResults(
+        run=folder.name, task=config.task, policy=policy, seed=seed, n_tags=int(rows.size), rows=tuple(rows.tolist()),
+        rollout_seed=job.seed, run_gripper=gripper_json(gripper_items(base)),
+        default_gripper={"grip_force_n": g.grip_force, "pad_friction": list(g.pad_friction),
+                         "hold_n": 2.0 * g.grip_force * g.pad_friction[0], "max_force_n": g.max_force,
+                         "max_torque_nm": g.max_torque},
+        settings=tuple(out))
     dest = folder / "drops"
     dest.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(dest / "drops.json", result)
+    write_json_atomic(dest / "drops.json", result.to_json())
     write_text_atomic(dest / "drops.md", format_drops(result))
     _plot(result, dest / "drops.png")
     return result
 
 
-def format_drops(result: Mapping[str, Any]) -> str:
+def format_drops(result: DropsResults) -> str:
     """The study's table (markdown)."""
 
-    def cell(r: Mapping[str, Any]) -> str:
-        lo, hi = r["ci95"]
-        return f"{r['percent']:.1f} [{lo:.1f}, {hi:.1f}]"
+    def cell(r: Rate) -> str:
+        if r.percent is None or r.ci95.lo is None or r.ci95.hi is None:
+            return "-"
+        return f"{r.percent:.1f} [{r.ci95.lo:.1f}, {r.ci95.hi:.1f}]"
 
-    g = result["default_gripper"]
-    lines = [f"# Drops under gripper settings: {result['task']}, {result['policy']}", "",
-             f"{result['n_tags']} held-out TAGs of `{result['run']}`, one rollout each (seed {result['seed']}); "
+    g = result.default_gripper
+    lines = [f"# Drops under gripper settings: {result.task}, {result.policy}", "",
+             f"{result.n_tags} held-out TAGs of `{result.run}`, one rollout each (seed {result.seed}); "
              f"default gripper: {g['grip_force_n']:g} N per finger, pad friction {g['pad_friction'][0]:g} "
              f"(hold about {g['hold_n']:g} N), motion guard at {g['max_force_n']:g} N / {g['max_torque_nm']:g} N m.",
              "", "| setting | hold (N) | success % [95 % CI] | dropped % [95 % CI] | out of workspace % | NGOM (m) |",
              "|---|---|---|---|---|---|"]
-    for s in result["settings"]:
-        lines.append(f"| {s['setting']} | {s['hold_n']:g} | {cell(s['success'])} | {cell(s['drop'])} | "
-                     f"{s['out_of_workspace']['percent']:.1f} | {s['ngom_m']:.3f} |")
+    for s in result.settings:
+        oow = "-" if s.out_of_workspace.percent is None else f"{s.out_of_workspace.percent:.1f}"
+        lines.append(f"| {s.setting} | {s.hold_n:g} | {cell(s.success)} | {cell(s.drop)} | {oow} | {s.ngom_m:.3f} |")
     return "\n".join(lines) + "\n"
 
 
-def _plot(result: Mapping[str, Any], path: Path) -> None:
+def _plot(result: DropsResults, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -195,12 +283,13 @@ def _plot(result: Mapping[str, Any], path: Path) -> None:
 
     from domains.hooks.figures import save_figure
 
-    names = [f"{s['setting']} (hold {s['hold_n']:g} N)" for s in result["settings"]]
+    names = [f"{s.setting} (hold {s.hold_n:g} N)" for s in result.settings]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, key in zip(axes, ("drop", "success"), strict=True):
-        vals = np.array([s[key]["percent"] for s in result["settings"]])
-        lo = np.array([s[key]["ci95"][0] for s in result["settings"]])
-        hi = np.array([s[key]["ci95"][1] for s in result["settings"]])
+        rates = [getattr(s, key) for s in result.settings]
+        vals = np.array([r.percent for r in rates], dtype=float)
+        lo = np.array([r.ci95.lo for r in rates], dtype=float)
+        hi = np.array([r.ci95.hi for r in rates], dtype=float)
         ax.barh(range(len(names)), vals, xerr=[vals - lo, hi - vals], color="tab:red" if key == "drop" else "tab:blue",
                 capsize=3)
         ax.set_yticks(range(len(names)), names if key == "drop" else [""] * len(names))
@@ -208,7 +297,7 @@ def _plot(result: Mapping[str, Any], path: Path) -> None:
         ax.set_xlabel(f"{key} % (95 % CI)")
     axes[0].axvspan(3.0, 10.0, color="0.85", zorder=0, label="the authors' range (3-10 %)")
     axes[0].legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"{result['task']}, {result['policy']}: {result['n_tags']} held-out TAGs per setting")
+    fig.suptitle(f"{result.task}, {result.policy}: {result.n_tags} held-out TAGs per setting")
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
