@@ -76,3 +76,45 @@ def test_policies_declare_whether_they_read_the_generator() -> None:
 
     with pytest.raises(InvalidInputError, match=r"policy 'old' declares deterministic='sometimes'; expected True or False"):
         is_deterministic(Odd())
+
+
+class _Counting:
+    """A policy with memory: its t-th action in an episode is t (0, 1, 2, ...)."""
+
+    name = "counting"
+    deterministic = True
+
+    def __init__(self) -> None:
+        self.t = 0
+
+    def start_episode(self) -> None:
+        self.t = 0
+
+    def act(self, observation: object, rng: np.random.Generator) -> int:
+        self.t += 1
+        return self.t - 1
+
+
+class _EndsAfter:
+    """Episodes of ``state`` policy actions; success when the actions were 0, 1, 2, ... in order."""
+
+    def reset_to(self, state: object, rng: np.random.Generator) -> None:
+        self.left, self.taken = int(state), []  # type: ignore[call-overload]
+
+    def step(self, action: object) -> tuple[None, bool]:
+        if action != "start":
+            self.taken.append(action)
+            self.left -= 1
+        return None, self.left <= 0
+
+    def measure(self) -> dict[str, float]:
+        return {"success": float(self.taken == list(range(len(self.taken))))}
+
+
+def test_a_policy_with_memory_starts_every_core_rollout_afresh() -> None:
+    from affordance import Measurement, estimate_consequences
+
+    ds = estimate_consequences(_EndsAfter(), _Counting(), [2, 1, 3, 2], ["start"] * 4, lambda s, a: [0.0],
+                               [Measurement(name="success", kind="probability")], n_rollouts=2, seed=0,
+                               progress=False)
+    assert ds.Y[:, 0].tolist() == [1.0, 1.0, 1.0, 1.0]  # without start_episode the 2nd episode would begin at 2
