@@ -36,6 +36,7 @@ Writes ``<out>/scale/scale.json``, ``scale.md``, ``scale.png`` (AUC vs train TAG
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -210,13 +211,15 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                                  "test_scenes": int(np.unique(np.asarray(test.groups)).size),
                                  "success_rate_test": float(np.mean(test.column("success"))), "sizes": rows}
         if repeatability_tags:
+            sha = labels.metadata.get("agent_sha256")
             wanted = {"n_tags": repeatability_tags, "k": perturbations, "sigma_position_m": 1e-4,
-                      "sigma_rotation_rad": 1e-3, "seed": seed, "agent_sha256": labels.metadata.get("agent_sha256")}
+                      "sigma_rotation_rad": 1e-3, "seed": seed, "agent_sha256": sha}
             prior = earlier.get(p, {}).get("repeatability") if isinstance(earlier.get(p), dict) else None
-            result["policies"][p]["repeatability"] = reused_repeatability(prior, wanted) or {
-                **repeatability(out, config, p, n_tags=repeatability_tags, k=perturbations, seed=seed,
-                                workers=workers, progress=progress, agents_from=src),
-                "agent_sha256": wanted["agent_sha256"]}
+            rep = reused_repeatability(prior, wanted) or dataclasses.replace(
+                repeatability(out, config, p, n_tags=repeatability_tags, k=perturbations, seed=seed,
+                              workers=workers, progress=progress, agents_from=src),
+                agent_sha256=None if sha is None else str(sha), records_agent=True)
+            result["policies"][p]["repeatability"] = rep.to_json()
     dest = out / "scale"
     dest.mkdir(parents=True, exist_ok=True)
     write_json_atomic(dest / "scale.json", result)

@@ -56,7 +56,8 @@ from domains.hooks.experiments.results import load_map_metrics
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
-__all__ = ["perturb_grasp", "privileged_features", "privileged_splits", "repeatability", "study_signal"]
+__all__ = ["Repeatability", "perturb_grasp", "privileged_features", "privileged_splits", "repeatability",
+           "reused_repeatability", "study_signal"]
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -118,10 +119,69 @@ def _auc(y: np.ndarray, s: np.ndarray) -> float | None:
     return None if y.all() or not y.any() else float(roc_auc_score(y, s))
 
 
+_REPEATABILITY = ("policy", "n_tags", "k", "sigma_position_m", "sigma_rotation_rad", "seed", "rows",
+                  "success_rate_perturbed", "success_rate_label", "flip_fraction", "label_agreement",
+                  "mean_tag_variance", "repeatability_auc", "repeatability_auc_vs_label", "perturbed_success")
+
+
+@dataclasses.dataclass(frozen=True)
+class Repeatability:
+    """The repeatability ceiling of one policy (:func:`repeatability`): the settings (TAGs,
+    perturbed rollouts ``k`` per TAG, the perturbation's sigmas, seed, rows), the success rate
+    perturbed and of the labels, the fraction of TAGs whose outcomes flip, the agreement with
+    the labels, the mean per-TAG variance, the leave-one-out AUC and the AUC against the
+    labels, and every perturbed success (n, k). ``agent_sha256``: the labelling agent's
+    weights, recorded by the scale study (``records_agent``; its JSON then has the key)."""
+
+    policy: str
+    n_tags: int
+    k: int
+    sigma_position_m: float
+    sigma_rotation_rad: float
+    seed: int
+    rows: tuple[int, ...]
+    success_rate_perturbed: float
+    success_rate_label: float
+    flip_fraction: float
+    label_agreement: float
+    mean_tag_variance: float
+    repeatability_auc: float | None
+    repeatability_auc_vs_label: float | None
+    perturbed_success: tuple[tuple[float, ...], ...]
+    agent_sha256: str | None = None
+    records_agent: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in _REPEATABILITY}
+        out["rows"] = list(self.rows)
+        out["perturbed_success"] = [list(r) for r in self.perturbed_success]
+        if self.records_agent:
+            out["agent_sha256"] = self.agent_sha256
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Repeatability:
+        missing = [k for k in _REPEATABILITY if k not in data]
+        if missing:
+            raise InvalidConfigError(f"repeatability: missing keys {missing}")
+        values = {k: data[k] for k in _REPEATABILITY}
+        values["rows"] = tuple(data["rows"])
+        values["perturbed_success"] = tuple(tuple(r) for r in data["perturbed_success"])
+        return cls(**values, agent_sha256=data.get("agent_sha256"), records_agent="agent_sha256" in data)
+
+    def settings(self) -> dict[str, Any]:
+        """What decides its rollouts (compared by :func:`reused_repeatability`)."""
+        out: dict[str, Any] = {"n_tags": self.n_tags, "k": self.k, "sigma_position_m": self.sigma_position_m,
+                               "sigma_rotation_rad": self.sigma_rotation_rad, "seed": self.seed}
+        if self.records_agent:
+            out["agent_sha256"] = self.agent_sha256
+        return out
+
+
 def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int = 200, k: int = 6,
                   sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
                   workers: int | ExecutorOptions = 1, progress: bool = True,
-                  agents_from: Path | None = None) -> dict[str, Any]:
+                  agents_from: Path | None = None) -> Repeatability:
     """The repeatability ceiling of ``policy`` on run folder ``folder`` (module docstring): its
     TAGs and labels; the agent of ``config`` from ``agents_from`` (default ``folder``)."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
@@ -158,17 +218,16 @@ def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int =
     loo_ok = [a for a in loo if a is not None]
     once = config.label.rollouts[policy] == 1
     all_outcomes = np.column_stack([s, y0]) if once else s
-    return {
-        "policy": policy, "n_tags": int(rows.size), "k": k, "sigma_position_m": sigma_position,
-        "sigma_rotation_rad": sigma_rotation, "seed": seed, "rows": rows.tolist(),
-        "success_rate_perturbed": float(s.mean()), "success_rate_label": float(y0.mean()),
-        "flip_fraction": float(np.mean(all_outcomes.min(axis=1) != all_outcomes.max(axis=1))),
-        "label_agreement": float(np.mean((s >= 0.5) == (y0[:, None] >= 0.5))),
-        "mean_tag_variance": float(np.mean(s.var(axis=1, ddof=1))),
-        "repeatability_auc": None if not loo_ok else float(np.mean(loo_ok)),
-        "repeatability_auc_vs_label": _auc(y0, s.mean(axis=1)),
-        "perturbed_success": s.tolist(),
-    }
+    return Repeatability(
+        policy=policy, n_tags=int(rows.size), k=k, sigma_position_m=sigma_position, sigma_rotation_rad=sigma_rotation,
+        seed=seed, rows=tuple(rows.tolist()), success_rate_perturbed=float(s.mean()),
+        success_rate_label=float(y0.mean()),
+        flip_fraction=float(np.mean(all_outcomes.min(axis=1) != all_outcomes.max(axis=1))),
+        label_agreement=float(np.mean((s >= 0.5) == (y0[:, None] >= 0.5))),
+        mean_tag_variance=float(np.mean(s.var(axis=1, ddof=1))),
+        repeatability_auc=None if not loo_ok else float(np.mean(loo_ok)),
+        repeatability_auc_vs_label=_auc(y0, s.mean(axis=1)),
+        perturbed_success=tuple(tuple(r) for r in s.tolist()))
 
 
 def privileged_features(table: TAGTable, rows: np.ndarray | None = None) -> np.ndarray:
@@ -300,9 +359,9 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
             "n_test": metrics[p].n_test, "deployed": metrics[p].deployed.variant, "variants": variants,
             "conv": conv,
             "privileged": privileged_ceiling(folder, config, p, features),
-            "repeatability": reused_repeatability(earlier.get(p, {}).get("repeatability"), wanted) or repeatability(
+            "repeatability": (reused_repeatability(earlier.get(p, {}).get("repeatability"), wanted) or repeatability(
                 folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position, sigma_rotation=sigma_rotation,
-                seed=seed, workers=workers, progress=progress),
+                seed=seed, workers=workers, progress=progress)).to_json(),
         }
     out = folder / "signal"
     out.mkdir(parents=True, exist_ok=True)
@@ -311,10 +370,17 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
     return result
 
 
-def reused_repeatability(rep: Any, wanted: dict[str, Any]) -> dict[str, Any] | None:
-    if not isinstance(rep, dict) or any(rep.get(key) != v for key, v in wanted.items()):
+def reused_repeatability(rep: Any, wanted: Mapping[str, Any]) -> Repeatability | None:
+    """The repeatability an earlier study recorded (``rep``: its JSON, or anything else) when it
+    was measured with the settings ``wanted`` (``n_tags`` asked for, ``k``, the sigmas, the
+    seed, and where recorded the agent's weights); None when it was not, or does not read."""
+    if not isinstance(rep, Mapping):
         return None
-    return rep
+    try:
+        earlier = Repeatability.from_json(rep)
+    except (InvalidConfigError, TypeError):
+        return None
+    return earlier if earlier.settings() == dict(wanted) else None
 
 
 def format_signal(result: dict[str, Any]) -> str:

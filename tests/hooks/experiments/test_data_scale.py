@@ -108,6 +108,9 @@ def test_scale_study_measures_the_repeatability_ceiling_and_reuses_it(
     rows = {int(r): i for i, r in enumerate(labels.extras["row"])}
     assert rep["success_rate_label"] == pytest.approx(float(np.mean([labels.column("success")[rows[r]] for r in rep["rows"]])))
     assert rep["agent_sha256"] is None  # SLM has no weights
+    from domains.hooks.experiments.signal import Repeatability
+
+    assert Repeatability.from_json(rep).records_agent and Repeatability.from_json(rep).to_json() == rep
     assert "Repeatability ceiling (3 held-out TAGs, 2 rollouts" in (out / "scale" / "scale.md").read_text()
 
     def no_rollouts(*args: object, **kwargs: object) -> None:

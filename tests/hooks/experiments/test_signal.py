@@ -11,7 +11,12 @@ import pytest
 
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.labels import load_tags
-from domains.hooks.experiments.signal import perturb_grasp, privileged_features, study_signal
+from domains.hooks.experiments.signal import (
+    Repeatability,
+    perturb_grasp,
+    privileged_features,
+    study_signal,
+)
 from domains.hooks.sim.scene import HookScene
 from tests.hooks.tiny_run import tiny_run
 
@@ -62,8 +67,8 @@ def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_
     res = study_signal(run, policies=["SLM", "CM"], n_tags=4, k=2, sigma_position=0.0, sigma_rotation=0.0,
                        progress=False)
     for p in ("SLM", "CM"):
-        rep = res["policies"][p]["repeatability"]
-        assert rep["flip_fraction"] == 0.0 and rep["label_agreement"] == 1.0
+        rep = Repeatability.from_json(res["policies"][p]["repeatability"])
+        assert rep.flip_fraction == 0.0 and rep.label_agreement == 1.0 and rep.policy == p
         assert "gb" in res["policies"][p]["privileged"] and "mlp" in res["policies"][p]["privileged"]
     assert json.loads((run / "signal" / "signal.json").read_text())["task"] == "2C"
     assert "| SLM |" in (run / "signal" / "signal.md").read_text()
@@ -79,3 +84,23 @@ def test_unperturbed_rollouts_of_deterministic_policies_repeat_their_labels(tmp_
     assert again["policies"]["SLM"]["repeatability"] == res["policies"]["SLM"]["repeatability"]
     with pytest.raises(AssertionError, match="rolled out again"):
         study_signal(run, policies=["SLM"], n_tags=4, k=3, sigma_position=0.0, sigma_rotation=0.0, progress=False)
+
+
+def test_an_earlier_repeatability_is_reused_only_for_the_same_settings() -> None:
+    from domains.hooks.experiments.signal import Repeatability, reused_repeatability
+
+    rep = Repeatability(policy="CM", n_tags=2, k=2, sigma_position_m=1e-4, sigma_rotation_rad=1e-3, seed=0,
+                        rows=(3, 9), success_rate_perturbed=0.5, success_rate_label=0.5, flip_fraction=0.5,
+                        label_agreement=0.75, mean_tag_variance=0.25, repeatability_auc=None,
+                        repeatability_auc_vs_label=1.0, perturbed_success=((1.0, 0.0), (0.0, 0.0)))
+    data = json.loads(json.dumps(rep.to_json()))  # as signal.json holds it
+    assert "agent_sha256" not in data and Repeatability.from_json(data) == rep
+    wanted = {"n_tags": 2, "k": 2, "sigma_position_m": 1e-4, "sigma_rotation_rad": 1e-3, "seed": 0}
+    assert reused_repeatability(data, wanted) == rep
+    assert reused_repeatability(data, {**wanted, "seed": 1}) is None
+    assert reused_repeatability(data, {**wanted, "agent_sha256": None}) is None  # the scale study's: not recorded
+    scaled = {**data, "agent_sha256": "ab"}  # the scale study records the agent's weights
+    assert reused_repeatability(scaled, {**wanted, "agent_sha256": "ab"}) == Repeatability.from_json(scaled)
+    assert reused_repeatability(scaled, {**wanted, "agent_sha256": "cd"}) is None
+    for damaged in (None, [], {**data, "rows": 5}, {k: v for k, v in data.items() if k != "k"}):
+        assert reused_repeatability(damaged, wanted) is None
