@@ -5,7 +5,8 @@ candidate rows built from the observation, one batched ``predict`` of the MAP, t
 decision rule. Measured on a policy of the training default's MAP size (64-64 ReLU) fitted for
 a few epochs on seeded synthetic rows of the task's egocentric observation size (the weights'
 values do not change the cost), against the bare ``predict`` of the same 12 rows: the time per
-decision (target: under 1 ms, issue 24) and what the policy adds to the forward pass. Best of
+decision (target: under 1 ms, issue 24) and what the policy adds to the forward pass
+(``--learner gb``: a gradient-boosting MAP of 100 iterations instead). Best of
 ``--repeats`` batches of ``--decisions`` decisions each, per rule. Prints figures; asserts
 nothing about timing.
 """
@@ -24,7 +25,7 @@ __all__ = ["main", "measure", "summary"]
 TARGET_MS = 1.0
 
 
-def _policy(task: str, rule: str, rows: int = 600) -> tuple[Any, np.ndarray]:
+def _policy(task: str, rule: str, learner: str = "mlp", rows: int = 600) -> tuple[Any, np.ndarray]:
     import gymnasium
 
     from domains.hooks.benchmarks import discrete_actions
@@ -46,7 +47,7 @@ def _policy(task: str, rule: str, rows: int = 600) -> tuple[Any, np.ndarray]:
     a = rng.integers(n_actions, size=rows)
     Y = np.column_stack([rng.random(rows) < 0.5, rng.random(rows) < 0.1, rng.random(rows) * 0.05])
     data = StepData(obs, a.astype(np.int64), Y.astype(float), np.arange(rows) // 3, rows, rows)
-    config = AffordanceTrainingConfig(max_epochs=2, rule=rule)
+    config = AffordanceTrainingConfig(max_epochs=2, rule=rule, learner=learner, gb_max_iter=100)
     pred, shift, scale = fit_step_model(data, config, n_actions, seed=0, measurements=HOOK_MEASUREMENTS)
     return AffordancePolicy(pred, shift, scale, n_actions=n_actions, rule=rule), obs
 
@@ -63,14 +64,14 @@ def _best_per_call(fn: Callable[[int], object], calls: int, repeats: int) -> flo
     return best
 
 
-def measure(task: str = "2C", decisions: int = 500, repeats: int = 5) -> dict[str, dict[str, float]]:
+def measure(task: str = "2C", decisions: int = 500, repeats: int = 5, learner: str = "mlp") -> dict[str, dict[str, float]]:
     """Per rule: ``decision_ms`` (one ``act``), ``forward_ms`` (the bare ``predict`` of the 12
     rows) and their ratio."""
-    return {rule: _measure_rule(task, rule, decisions, repeats) for rule in ("success", "iv")}
+    return {rule: _measure_rule(task, rule, decisions, repeats, learner) for rule in ("success", "iv")}
 
 
-def _measure_rule(task: str, rule: str, decisions: int, repeats: int) -> dict[str, float]:
-    policy, obs = _policy(task, rule)
+def _measure_rule(task: str, rule: str, decisions: int, repeats: int, learner: str) -> dict[str, float]:
+    policy, obs = _policy(task, rule, learner)
     rng = np.random.default_rng(1)
     n = min(decisions, len(obs))
     X = [policy.features(o) for o in obs[:n]]
@@ -93,14 +94,16 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--task", default="2C", help="the task whose observation size the MAP takes (default 2C)")
     parser.add_argument("--decisions", type=int, default=500, help="decisions per timed batch")
     parser.add_argument("--repeats", type=int, default=5, help="batches; the best is reported")
+    parser.add_argument("--learner", choices=("mlp", "gb"), default="mlp",
+                        help="the MAP: the network (default) or gradient boosting (100 iterations)")
     parser.add_argument("--smoke", action="store_true", help="a tiny run that only checks the benchmark works")
     args = parser.parse_args(argv)
     if args.decisions < 1 or args.repeats < 1:
         parser.error("--decisions and --repeats must be >= 1")
     if args.smoke:
         args.decisions, args.repeats = 20, 1
-    res = measure(args.task, args.decisions, args.repeats)
-    print(f"affordance policy, task {args.task}: one decision over the 12 CM actions "
+    res = measure(args.task, args.decisions, args.repeats, args.learner)
+    print(f"affordance policy ({args.learner} MAP), task {args.task}: one decision over the 12 CM actions "
           f"(best of {args.repeats} x {args.decisions})")
     print(f"{'rule':<10}{'decision (ms)':>15}{'bare forward (ms)':>20}{'ratio':>8}{'< 1 ms':>8}")
     for rule, m in res.items():
