@@ -257,7 +257,7 @@ def test_run_config_gripper_changes_the_train_fingerprint_only_when_set():
     assert weak.fingerprint("train") != base.fingerprint("train")
     assert weak.gripper_items() == (("grip_force", 10.0), ("pad_friction", (0.3, 0.005, 0.0001)))
     assert RunConfig(**weak.model_dump(mode="json")) == weak  # config.json round trip
-    with pytest.raises(InvalidConfigError, match="not GripperConfig fields"):
+    with pytest.raises(InvalidConfigError, match="unknown field 'grip'"):
         RunConfig(gripper={"grip": 1.0})
 
 
