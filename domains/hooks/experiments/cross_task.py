@@ -40,7 +40,7 @@ from domains.hooks.experiments.map_training import (
     heldout_metrics,
     split_labels,
 )
-from domains.hooks.experiments.results import CaseFigures, HeldoutScores, load_map_metrics
+from domains.hooks.experiments.results import CaseFigures, load_map_metrics
 from domains.hooks.sim.geometry import TASKS
 
 __all__ = ["CrossTaskMap", "CrossTaskResults", "MapScore", "TaskScores", "cross_task_maps", "format_cross_task"]
@@ -155,9 +155,7 @@ def _score(pred: Any, test: AffordanceDataset, outcomes: AffordanceDataset, inte
         accept = IntentFilter(pred, parse_intent(label)).accept(np.asarray(outcomes.X))
         per_seed = [case_counts(accept[seeds == k], np.asarray(outcomes.Y)[seeds == k]) for k in np.unique(seeds)]
         cases[label] = summarise_case(per_seed, confidence).without_per_seed()
-    return MapScore(auc=HeldoutScores.from_json(heldout_metrics(np.asarray(test.Y),
-                                                                pred.predict(np.asarray(test.X)))).success_auc,
-                    cases=cases)
+    return MapScore(auc=heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))).success_auc, cases=cases)
 
 
 def cross_task_maps(folders: dict[str, Path], sources: Sequence[str], out: Path, *,

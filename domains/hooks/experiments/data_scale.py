@@ -186,14 +186,14 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                 fits["cnn:pose+latent"] = _fit_conv(part, val, config, result["conv_settings"])
             for name, (pred, sel) in fits.items():
                 Y_hat = pred.predict(variant_columns(name, test.X))
-                entry[name] = {**heldout_metrics(np.asarray(test.Y), Y_hat), "steps": sel["steps"]}
+                entry[name] = {**heldout_metrics(np.asarray(test.Y), Y_hat).to_json(), "steps": sel["steps"]}
                 saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
             if features is not None:
                 for learner in config.map.learners:
                     pred, sel = fit_map(priv_train[n], priv_val, config.map, config.resolved_seeds.map, learner=learner)
                     name = "privileged" if learner == "mlp" else f"{learner}:privileged"
                     Y_hat = pred.predict(np.asarray(priv_test.X))
-                    entry[name] = {**heldout_metrics(np.asarray(priv_test.Y), Y_hat), "steps": sel["steps"]}
+                    entry[name] = {**heldout_metrics(np.asarray(priv_test.Y), Y_hat).to_json(), "steps": sel["steps"]}
                     saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
             if deterministic:
                 chosen, _loss = deployed_variant(fits)

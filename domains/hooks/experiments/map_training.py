@@ -52,6 +52,7 @@ from affordance.model_selection import (
 )
 from domains.hooks.experiments.config import MapSection, RunError
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
+from domains.hooks.experiments.results import HeldoutScores
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
@@ -167,12 +168,13 @@ def variant_columns(name: str, X: Any) -> np.ndarray:
     return np.array(X[:, :POSE_DIM] if name.endswith(":pose") or name == "pose" else X)
 
 
-def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> dict[str, Any]:
-    """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3)."""
+def heldout_metrics(Y: np.ndarray, Y_hat: np.ndarray) -> HeldoutScores:
+    """Scores of predictions ``Y_hat`` (n, 3) against label rates ``Y`` (n, 3) (``to_json()``:
+    what ``maps/metrics.json`` holds)."""
     s, d, g = (MEASUREMENT_INDEX[m] for m in ("success", "drop", "ngom"))
-    return {"success_bce": binary_cross_entropy(Y[:, s], Y_hat[:, s]), "success_auc": _auc(Y[:, s], Y_hat[:, s]),
-            "drop_bce": binary_cross_entropy(Y[:, d], Y_hat[:, d]),
-            "ngom_mae": float(np.mean(np.abs(Y[:, g] - Y_hat[:, g])))}
+    return HeldoutScores(success_bce=binary_cross_entropy(Y[:, s], Y_hat[:, s]),
+                         success_auc=_auc(Y[:, s], Y_hat[:, s]), drop_bce=binary_cross_entropy(Y[:, d], Y_hat[:, d]),
+                         ngom_mae=float(np.mean(np.abs(Y[:, g] - Y_hat[:, g]))))
 
 
 def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSection, seed: int) -> dict[str, Any]:
@@ -198,16 +200,18 @@ def train_maps(labels: dict[str, AffordanceDataset], out: Path, section: MapSect
             "n_train": len(train), "n_validation": len(val), "n_test": len(test),
             "train_scenes": int(np.unique(np.asarray(train.groups)).size),
             "test_scenes": int(np.unique(np.asarray(test.groups)).size),
-            "constant": {**heldout_metrics(Y_te, prior),
-                         "validation": heldout_metrics(np.asarray(val.Y), prior[:1].repeat(len(val), axis=0))},
+            "constant": {**heldout_metrics(Y_te, prior).to_json(),
+                         "validation": heldout_metrics(np.asarray(val.Y),
+                                                       prior[:1].repeat(len(val), axis=0)).to_json()},
         }
         fits = fit_variants(train, val, section, seed)
         for name, (pred, selection) in fits.items():
             learner = "mlp" if ":" not in name else name.split(":")[0]
             file = f"{policy}.{learner}.npz" if name.endswith("pose+latent") else f"{policy}.{learner}.pose.npz"
             pred.save(out / file)
-            entry[name] = {**heldout_metrics(Y_te, pred.predict(variant_columns(name, test.X))),
-                           "validation": heldout_metrics(np.asarray(val.Y), pred.predict(variant_columns(name, val.X))),
+            entry[name] = {**heldout_metrics(Y_te, pred.predict(variant_columns(name, test.X))).to_json(),
+                           "validation": heldout_metrics(np.asarray(val.Y),
+                                                         pred.predict(variant_columns(name, val.X))).to_json(),
                            "selection": selection, "file": file, "learner": learner,
                            "n_features": int(pred.n_features_in_)}
         chosen, loss = deployed_variant(fits)

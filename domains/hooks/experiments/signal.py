@@ -275,7 +275,7 @@ def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: n
     out: dict[str, Any] = {"n_features": int(np.asarray(test.X).shape[1])}
     for learner in config.map.learners:
         pred, selection = fit_map(train, val, config.map, config.resolved_seeds.map, learner=learner)
-        out[learner] = {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
+        out[learner] = {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))).to_json(),
                         "steps": selection["steps"]}
     return out
 
@@ -319,8 +319,8 @@ def conv_variant(folder: Path, config: RunConfig, policy: str) -> dict[str, Any]
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     train, val, test = (split_labels(labels, s) for s in SPLITS)
     pred = fit_conv(train, config.resolved_seeds.map)
-    return {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
-            "validation": heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))),
+    return {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))).to_json(),
+            "validation": heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))).to_json(),
             "best_step": pred.best_step_, "settings": {k: list(v) if isinstance(v, tuple) else v
                                                         for k, v in CONV_SETTINGS.items()}}
 
