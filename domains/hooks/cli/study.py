@@ -8,6 +8,7 @@
     gam study cross-task --run runs/NAME [--sources 2C,3C] [--policies SLM,CM] [--intents I:0.8]
     gam study cost --run runs/NAME [--workers 64] [--per-rollout 0.2]
     gam study features --run runs/OLD --out runs/NEW [--context-cells 16 ...]   (also gam features)
+    gam study learner --run runs/NAME [--variants default,n3,soft] [--seeds 0,1,2] [--steps 10000]
 
 Each study is registered in :data:`domains.hooks.experiments.studies.STUDIES` with a typed
 configuration; its flags are generated from that configuration (``gam study <name> --help``
@@ -54,6 +55,9 @@ a flag replaces one); runs nothing; writes ``runs/NAME/cost/`` (cost.json, cost.
 ``features``: the run's TAG features recomputed under another height-map configuration into a
 new run folder ``--out`` (:mod:`domains.hooks.experiments.refeaturize`; the same as ``gam
 features``); writes ``runs/NEW/`` (tags, labels, agents, config.json).
+
+``learner``: double-DQN learner variants x training seeds on the run's train TAGs, scored on its
+validation TAGs (:mod:`domains.hooks.experiments.learner_study`); writes ``runs/NAME/learner/``.
 """
 
 from __future__ import annotations
