@@ -331,10 +331,12 @@ class CollectSection(CollectOptions):
         return SplitConfig.leaving_test(self.train, self.validation, seed)
 
 
-AGENTS = ("CM", "HM", "FixedCM")
+AGENTS = ("CM", "HM", "FixedCM", "AffCM")
 """Policies the train stage makes and a run can label with: the double-DQN agents (their action
-space is the name) and FixedCM, the best constant CM sequence searched on the train TAGs
-(:mod:`domains.hooks.experiments.fixed_search`; not in the defaults)."""
+space is the name), FixedCM, the best constant CM sequence searched on the train TAGs
+(:mod:`domains.hooks.experiments.fixed_search`), and AffCM, the affordance policy over the CM
+actions trained by policy iteration (:mod:`domains.hooks.experiments.affordance_training`);
+the last two are not in the defaults."""
 
 
 class TrainSection(_Section):
@@ -358,6 +360,9 @@ class TrainSection(_Section):
                                                      "labels, gets its own MAP and is evaluated, and the table pools them")
     fixed: dict[str, Any] = Field(default_factory=dict, description="FixedSearchConfig overrides of the FixedCM "
                                   "search (when agents names FixedCM; domains.hooks.rl.fixed_sequence)")
+    affordance: dict[str, Any] = Field(default_factory=dict, description="AffordanceTrainingConfig overrides of "
+                                       "AffCM (when agents names AffCM; domains.hooks.rl.affordance_policy); its "
+                                       "data budget env_actions defaults to train.steps")
 
     @field_validator("agents")
     @classmethod
@@ -373,6 +378,16 @@ class TrainSection(_Section):
         from domains.hooks.rl.fixed_sequence import FixedSearchConfig
 
         FixedSearchConfig(**v)  # an unknown field or a bad value fails here
+        return v
+
+    @field_validator("affordance")
+    @classmethod
+    def _affordance_fields(cls, v: dict[str, Any]) -> dict[str, Any]:
+        from domains.hooks.rl.affordance_policy import AffordanceTrainingConfig
+
+        if "seed" in v:
+            raise ValueError("train.affordance cannot set seed (each AffCM's seed is its agent seed)")
+        AffordanceTrainingConfig(**v)  # an unknown field or a bad value fails here
         return v
 
     def dqn_config(self, seed: int) -> Any:
@@ -874,6 +889,7 @@ hashes ``{"fingerprint_version": v, PATH: value, ...}`` for each config path of 
 
 FIELD_VERSIONS: dict[str, tuple[int, Any]] = {
     "train.fixed": (2, {}),
+    "train.affordance": (2, {}),
 }
 """Fields added to the configuration after layout 1, by dotted path: (the first layout that
 hashes the field, the value every earlier layout implies: the behaviour before the field
@@ -1103,7 +1119,7 @@ def _setting_value(text: str) -> Any:
 
 def _mapping_field(annotation: Any) -> type[_Overrides] | bool:
     """For a field that holds a mapping: its overrides class, or True for a plain dict
-    (``label.rollouts``, ``evaluate.intents``, ``train.fixed``); False for any other value."""
+    (``label.rollouts``, ``evaluate.intents``, ``train.fixed``, ``train.affordance``); False for any other value."""
     if isinstance(annotation, type) and issubclass(annotation, _Overrides):
         return annotation
     import typing

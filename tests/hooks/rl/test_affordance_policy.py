@@ -18,6 +18,7 @@ from affordance.errors import DatasetError, DatasetIntegrityError
 from affordance.policies import is_deterministic
 from affordance.rollouts import as_policy
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
 from domains.hooks.rl.affordance_policy import (
     AffordancePolicy,
@@ -211,21 +212,40 @@ def test_it_is_a_deterministic_baseline_policy_of_the_core(fitted):
 # -- gam run with AffCM --------------------------------------------------------------------------
 
 
+def test_the_run_config_trains_affcm_with_train_steps_of_data_and_checks_its_overrides():
+    from domains.hooks.experiments.affordance_training import affordance_config
+    from tests.hooks.tiny_run import tiny_config
+
+    def with_affordance(**overrides: object) -> RunConfig:
+        return tiny_config(train={**tiny_config().train.model_dump(), "agents": ["CM", "HM", "AffCM"],
+                                  "affordance": overrides})
+
+    config = with_affordance()
+    assert affordance_config(config, 5).env_actions == config.train.steps and affordance_config(config, 5).seed == 5
+    assert affordance_config(with_affordance(env_actions=99, rule="iv"), 5).env_actions == 99
+    # an empty section hashes as before it existed; a setting is another training
+    base = tiny_config(train={**tiny_config().train.model_dump(), "agents": ["CM", "HM", "AffCM"]})
+    assert config.fingerprint("train") == base.fingerprint("train")
+    assert with_affordance(rounds=2).fingerprint("train") != base.fingerprint("train")
+    with pytest.raises(InvalidConfigError, match="rounds"):
+        with_affordance(rounds=0)
+    with pytest.raises(InvalidConfigError, match="cannot set seed"):
+        with_affordance(seed=1)
+    with pytest.raises(InvalidConfigError, match="agents must be distinct names"):
+        tiny_config(train={**tiny_config().train.model_dump(), "agents": ["AffHM"]})
+
+
 @pytest.mark.slow
-def test_a_run_with_affcm_trains_it_on_train_tags_labels_filters_and_evaluates_it(tmp_path, monkeypatch):
+def test_a_run_with_affcm_trains_it_on_train_tags_labels_filters_and_evaluates_it(tmp_path):
     import shutil
 
-    from domains.hooks.experiments import config as run_config
     from domains.hooks.experiments.affordance_training import affordance_mismatches
-    from domains.hooks.experiments.config import RunConfig
     from domains.hooks.experiments.pipeline import run_pipeline
     from domains.hooks.experiments.train_stage import train_mismatches
     from domains.hooks.rl.baselines import make_policy
     from domains.hooks.rl.hook_training import agent_dir
     from tests.hooks.tiny_run import tiny_config, tiny_run
 
-    if "AffCM" not in run_config.AGENTS:  # until the configuration lists it
-        monkeypatch.setattr(run_config, "AGENTS", (*run_config.AGENTS, "AffCM"))
     _root, summary = tiny_run()
     shutil.copytree(summary.folder.tags, tmp_path / "tiny" / "tags")
     def with_steps(steps: int) -> RunConfig:
