@@ -84,7 +84,7 @@ from domains.hooks.rl.dqn_files import (
     DQNTrainingError,
     NetworkSpec,
 )
-from domains.hooks.rl.replay import ReplayBuffer
+from domains.hooks.rl.replay import Batch, ReplayBuffer
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -567,6 +567,59 @@ class _Calls(Callback):
             self._checkpoint(step)
 
 
+def _mlp_forward(layers: Sequence[tuple[Any, Any]], x: Any, inplace: bool) -> Any:
+    """The Q network's ReLU MLP on scaled observations ``x``: ``functional.linear`` and ReLU,
+    the operations its modules call (``inplace``: the ReLUs overwrite their input, outside
+    autograd only)."""
+    import torch
+    from torch.nn import functional
+
+    last = len(layers) - 1
+    for k, (w, b) in enumerate(layers):
+        x = functional.linear(x, w, b)
+        if k < last:
+            x = torch.relu_(x) if inplace else torch.relu(x)
+    return x
+
+
+class _UpdateScratch:
+    """What :meth:`DoubleDQN._update` reuses every update: the minibatch arrays (the s rows
+    and then the s' rows of one (2B, d) array, so both are scaled in one pass), torch views of
+    them, the scaled observations, and the networks' (weight, bias) pairs in layer order (the
+    parameters themselves: loading a state dict or a soft update writes into them in place)."""
+
+    def __init__(self, learner: DoubleDQN) -> None:
+        import torch
+        from torch import nn
+
+        c, buf = learner.config, learner.buffer
+        n, d = c.batch_size, buf.obs_dim
+        self.online, self.target, self.multi_step, self.size = learner.online, learner.target, buf.multi_step, (n, d)
+        both = np.empty((2 * n, d), np.float32)
+        self.batch = Batch(both[:n], np.empty(n, np.int64), np.empty(n, np.float32), both[n:],
+                           np.empty(n, np.float32), np.empty(n, np.int64) if buf.multi_step else None)
+        self.obs = torch.from_numpy(both)
+        self.actions = torch.from_numpy(self.batch.actions)[:, None]
+        self.rewards = torch.from_numpy(self.batch.rewards)
+        self.terminated = torch.from_numpy(self.batch.terminated)
+        self.scaled = torch.empty((2 * n, d), dtype=torch.float32)
+
+        def layers(net: Any) -> list[tuple[Any, Any]]:
+            mods = list(net.mlp)
+            if not all(isinstance(m, nn.Linear) for m in mods[0::2]) or not all(
+                    isinstance(m, nn.ReLU) for m in mods[1::2]) or len(mods) % 2 == 0:
+                raise DQNTrainingError("DoubleDQN._update: the Q network is not the Linear/ReLU MLP of make_q_network")
+            return [(m.weight, m.bias) for m in mods[0::2]]
+
+        self.online_layers, self.target_layers = layers(learner.online), layers(learner.target)
+
+    def fits(self, learner: DoubleDQN) -> bool:
+        """Whether this scratch is the learner's now (same networks, batch, observation size)."""
+        buf = learner.buffer
+        return (self.online is learner.online and self.target is learner.target and self.multi_step == buf.multi_step
+                and self.size == (learner.config.batch_size, buf.obs_dim))
+
+
 class DoubleDQN:
     """Double DQN on copies of ``env_fn()``, training into the folder ``out`` (module docstring).
 
@@ -672,7 +725,61 @@ class DoubleDQN:
 
     # -- one gradient update --------------------------------------------------------------------
     def _update(self) -> None:
-        """One double-DQN gradient update on a minibatch of the replay (module docstring)."""
+        """One double-DQN gradient update on a minibatch of the replay (module docstring).
+
+        It computes what :meth:`_update_reference` computes, bit for bit (the same generator
+        draw, the same floating-point operations on the same operands), with less work around
+        them: the minibatch is drawn into arrays allocated once (:class:`_UpdateScratch`), s and
+        s' are scaled in one elementwise pass, the layers are called without the module
+        machinery, and a minibatch whose transitions all terminate skips the two next-state
+        forward passes. That last case is every minibatch when ``n_step`` reaches the episodes'
+        length in an environment whose episodes always terminate (the hook task with
+        ``n_step >= max_actions``); its targets are then the returns: ``R + gamma^m * 0 *
+        value`` is ``R`` for any finite value (a return of -0.0 takes the full path, the only
+        case where the sign of that zero would show). A target network whose values are not
+        finite made the reference's loss NaN; this path would not see them."""
+        import torch
+        from torch.nn import functional
+
+        c = self.config
+        s: _UpdateScratch | None = getattr(self, "_scratch", None)
+        if s is None or not s.fits(self):
+            s = self._scratch = _UpdateScratch(self)
+        self.buffer.sample_into(s.batch, self.rng)
+        online, target, n = self.online, self.target, c.batch_size
+        torch.sub(s.obs, online.shift, out=s.scaled)  # (obs - shift) / scale, s rows then s' rows
+        s.scaled.div_(online.scale)
+        rewards = s.rewards
+        if s.batch.terminated.all() and not bool(np.any(np.signbit(s.batch.rewards) & (s.batch.rewards == 0))):
+            y = rewards.clone() if c.target_clip is None else torch.clamp(rewards, c.target_clip[0], c.target_clip[1])
+        else:
+            steps = s.batch.steps
+            gamma: Any = c.gamma if steps is None else torch.from_numpy(np.power(c.gamma, steps).astype(np.float32))
+            with torch.no_grad():
+                if torch.equal(target.shift, online.shift) and torch.equal(target.scale, online.scale):
+                    next_target = _mlp_forward(s.target_layers, s.scaled[n:], inplace=True)
+                else:  # never in a run (the target's buffers are the online's), kept exact anyway
+                    next_target = _mlp_forward(s.target_layers, (s.obs[n:] - target.shift) / target.scale,
+                                               inplace=True)
+                next_online = _mlp_forward(s.online_layers, s.scaled[n:], inplace=True)
+                y = double_q_targets(rewards, s.terminated, next_online, next_target, gamma, c.target_clip)
+        q = _mlp_forward(s.online_layers, s.scaled[:n], inplace=False).gather(1, s.actions).squeeze(1)
+        loss = functional.huber_loss(q, y, delta=c.huber_delta)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.losses.append(float(loss.detach()))
+        self.n_updates += 1
+        if self.n_updates % c.target_update_interval == 0:
+            if c.tau == 1.0:
+                self.target.load_state_dict(self.online.state_dict())
+            else:
+                soft_update(self.target, self.online, c.tau)
+
+    def _update_reference(self) -> None:
+        """:meth:`_update` written plainly (fresh arrays and tensors, the networks called as
+        modules, every target computed): kept as its reference; tests/hooks/rl/test_dqn_update.py
+        checks the two bit for bit and ``gam bench rl`` times both."""
         import torch
 
         c = self.config

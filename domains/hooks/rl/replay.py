@@ -104,6 +104,24 @@ class ReplayBuffer:
         return Batch(self._obs[idx], self._act[idx], self._rew[idx], self._next[idx], self._term[idx],
                      self._steps[idx] if self.multi_step else None)
 
+    def sample_into(self, out: Batch, rng: np.random.Generator) -> None:
+        """:meth:`sample` of ``len(out.actions)`` transitions written into the preallocated
+        arrays of ``out`` (the same draw from ``rng``, the same rows; ``out.steps`` is filled
+        when this buffer is ``multi_step``): what a training loop reuses every update."""
+        if self._size == 0:
+            raise InvalidConfigError("cannot sample from an empty replay buffer")
+        idx = rng.integers(0, self._size, size=out.actions.shape[0])
+        # indices are in [0, size): "clip" never clips, and it writes into out unbuffered
+        np.take(self._obs, idx, axis=0, out=out.obs, mode="clip")
+        np.take(self._next, idx, axis=0, out=out.next_obs, mode="clip")
+        np.take(self._act, idx, out=out.actions, mode="clip")
+        np.take(self._rew, idx, out=out.rewards, mode="clip")
+        np.take(self._term, idx, out=out.terminated, mode="clip")
+        if self.multi_step:
+            if out.steps is None:
+                raise InvalidConfigError("sample_into: a multi-step buffer needs out.steps")
+            np.take(self._steps, idx, out=out.steps, mode="clip")
+
     # -- persistence (plain arrays, no pickle) -----------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:
         n = self._size
