@@ -22,6 +22,7 @@ SPLIT_SEED = 5
 def tiny_config(**changes: object) -> RunConfig:
     data: dict[str, object] = {
         "name": "tiny", "task": "2C", "grasps": 10, "seed": 3,
+        "hold": "firm",  # the hold its recorded fingerprint (test_core_move_unchanged.py) was made with
         "collect": {"grasps_per_scene": 3, "scenes_per_shard": 1, "train": 0.5, "validation": 0.25},
         "train": {"agents": ["CM", "HM"], "steps": 40, "n_envs": 1,
                   "dqn": {"learning_starts": 10, "batch_size": 8, "hidden_sizes": [16], "eval_interval": 20,

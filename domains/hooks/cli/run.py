@@ -3,13 +3,16 @@
     gam run --name default --task 3C --grasps 1500 --workers 2 --seed 0 [--backend ray [--address A]]
             [--stages collect,train,label,map,evaluate,report] [--redo STAGES] [--force]
             [--runs-dir runs] [--scale default|paper] [--plan] [--agent-seeds 3]
-            [--grip-force N] [--pad-friction MU] [--set SECTION.FIELD=VALUE ...]
+            [--hold authors|firm] [--grip-force N] [--pad-friction MU] [--set SECTION.FIELD=VALUE ...]
 
 Stages: collect TAGs -> train the CM and HM agents -> label every TAG with SLM, RandomCM and the
 agents -> fit the MAP on train scenes -> evaluate unfiltered and filtered cases on test scenes ->
 report. Every stage
 reads and writes ``RUNS_DIR/NAME/``; a finished stage is skipped, an interrupted one resumes.
 A different configuration into an existing run folder is an error unless ``--force``.
+Every episode after the grasp (training, labels, evaluation) uses the authors' hold (``--hold
+authors``, the default: drops near the GAM authors' rate); ``--hold firm`` is the gripper the TAGs
+are grasped with, the hold of every run folder made before the option (docs/hooks.md, "The gripper's hold").
 ``--config FILE`` reads a whole RunConfig JSON (e.g. a previous run's config.json) instead of
 the defaults; the flags given explicitly override it, and ``--set SECTION.FIELD=VALUE`` (repeatable,
 applied last, before validation) sets any field of the configuration: the value is JSON when it
@@ -60,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
     if args.n_seeds is not None:
         data.setdefault("evaluate", {})["n_seeds"] = args.n_seeds
         data.pop("seeds", None)
+    if args.hold is not None:
+        data["hold"] = args.hold
     if args.grip_force is not None or args.pad_friction is not None:
         from domains.hooks.sim.gripper import GripperConfig
 
@@ -87,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
               f"x {config.train.steps:,} steps x {config.train.seeds} seed(s), labels {list(config.label.policies)}, MAP "
               f"{'-'.join(map(str, config.map.mlp.hidden_sizes))} x {list(config.map.mlp.steps_grid)} steps, "
               f"evaluation {config.evaluate.n_seeds} seeds x {config.evaluate.draws or 'every test'} TAGs"
-              + (f", gripper {config.gripper.overrides()}" if config.gripper else ""))
+              + f", hold {config.hold}" + (f", gripper {config.gripper.overrides()}" if config.gripper else ""))
         print(format_cost(config, run_cost(config), n))
         c = MEASURED_COSTS
         print(f"(per-unit costs measured on a 2-core Xeon @ 2.00 GHz, idle: {c.per_tag} core-s per TAG, "
@@ -151,11 +156,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "task beside the task's own (default 2C,3C; 'none' skips it)")
     add_field_flag(p, EvaluateSection, "n_seeds", keep_default=False)
     add_field_flag(p, TrainSection, "seeds", flag="--agent-seeds", dest="agent_seeds", keep_default=False)
+    p.add_argument("--hold", default=None, choices=("authors", "firm"),
+                   help="the gripper's hold in every episode after the grasp (RunConfig.hold): authors (the "
+                        "default: 9 N per finger x pad friction 0.3, drops near the GAM authors' rate) or firm "
+                        "(20 N x 1.0, the gripper the TAGs are grasped with; every run before the choice existed)")
     p.add_argument("--grip-force", type=finite_float, default=None,
-                   help="N per finger in every episode after the grasp (default 20; RunConfig.gripper)")
+                   help="N per finger in every episode after the grasp, on top of the hold's (authors 9, firm 20; "
+                        "RunConfig.gripper)")
     p.add_argument("--pad-friction", type=finite_float, default=None,
-                   help="the pads' sliding friction in every episode after the grasp (default 1.0); the hold is "
-                        "about 2 x grip force x friction (docs/results/drops.md)")
+                   help="the pads' sliding friction in every episode after the grasp, on top of the hold's "
+                        "(authors 0.3, firm 1.0); the hold is about 2 x grip force x friction (docs/results/drops.md)")
     add_set_flag(p)
     add_executor_arguments(p, workers_default=None)  # --workers, --backend, --address
     stage = _stage_names(STAGES, comma_list(what="stage names"))

@@ -305,7 +305,7 @@ def study_agents(
             if not (d / "policy.npz").exists():
                 agent_dqn = _training(config, int(s), train_overrides)
                 train_hook_agent(run_dir, table.task, a, agent_dqn, max_actions=config.label.max_actions,
-                                 observation=config.train.observation, gripper=config.gripper, progress=progress)
+                                 observation=config.train.observation, gripper=config.episode_gripper(), progress=progress)
             problems = _agent_mismatches(d, a, config)
             if problems:
                 raise InvalidConfigError(f"the agent at {str(d)!r} was not trained in this run's episodes: "

@@ -14,7 +14,7 @@ built); a stage's *fingerprint* is the SHA-256 of that part plus its upstream st
 fingerprint (:func:`fingerprinted` gives the JSON hashed):
 
     fp(collect)  = H(task, grasps, seeds.collect, seeds.split, collect)
-    fp(train)    = H(fp(collect), seeds.train, train, gripper)
+    fp(train)    = H(fp(collect), seeds.train, train, gripper, hold)
     fp(label)    = H(fp(train), seeds.labels, label)
     fp(map)      = H(fp(label), seeds.map, map)
     fp(evaluate) = H(fp(map), seeds.evaluate, evaluate)
@@ -70,6 +70,7 @@ from domains.hooks.sim.geometry import get_task
 __all__ = [
     "FIELD_VERSIONS",
     "FINGERPRINT_VERSION",
+    "HOLD_BEFORE_FIELD",
     "LAYOUT_1_FIELDS",
     "MAP_FLAT_KEYS",
     "MAP_LEARNERS",
@@ -724,8 +725,14 @@ class RunConfig(_Section):
     evaluate: EvaluateSection = EvaluateSection()
     gripper: GripperOverrides = Field(
         default_factory=GripperOverrides, description="GripperConfig overrides of every episode after the grasp "
-        "(training, labels, evaluation; e.g. {'grip_force': 10, 'pad_friction': [0.3, 0.005, 0.0001]}): the TAGs "
-        "are collected with the default gripper, and a weaker hold acts from the first control step")
+        "(training, labels, evaluation; e.g. {'grip_force': 10, 'pad_friction': [0.3, 0.005, 0.0001]}), on top of "
+        "the hold's: the TAGs are collected with the default (firm) gripper, and a weaker hold acts from the first "
+        "control step")
+    hold: Literal["authors", "firm"] = Field(
+        default="authors", description="the named hold of every episode after the grasp (domains.hooks.sim.gripper."
+        "HOLDS): 'authors' (9 N per finger x pad friction 0.3, drops near the GAM authors' rate) or 'firm' (the "
+        "gripper's defaults, 2 x 20 N x 1.0; every run folder made before this field: a config.json without it "
+        "is read as 'firm')")
     seeds: Seeds | None = Field(default=None, description="every stage's seed; derived from seed when not given "
                                 "(filled in before validation, so a validated config always has them)")
 
@@ -782,10 +789,19 @@ class RunConfig(_Section):
             raise ValueError(f"the agents' training seeds {[seeds.train, *seeds.agents]} must be distinct")
         return self
 
+    def episode_gripper(self) -> GripperOverrides:
+        """The gripper of every episode after the grasp, as overrides of the default (firm)
+        :class:`~domains.hooks.sim.gripper.GripperConfig`: the hold's
+        (:data:`~domains.hooks.sim.gripper.HOLDS`) with ``gripper`` on top (empty for the firm
+        hold without overrides)."""
+        from domains.hooks.sim.gripper import HOLDS
+
+        return GripperOverrides(**{**HOLDS[self.hold], **self.gripper.keywords()})
+
     def gripper_items(self) -> tuple[tuple[str, Any], ...]:
-        """``gripper`` as a :class:`~domains.hooks.experiments.labels.RolloutJob` holds it
-        (:meth:`GripperOverrides.as_items`; () for the default gripper)."""
-        return self.gripper.as_items()
+        """:meth:`episode_gripper` as a :class:`~domains.hooks.experiments.labels.RolloutJob`
+        holds it (:meth:`GripperOverrides.as_items`; () for the firm hold without overrides)."""
+        return self.episode_gripper().as_items()
 
     @property
     def agent_seeds(self) -> tuple[int, ...]:
@@ -855,7 +871,8 @@ class RunConfig(_Section):
         if not isinstance(data, dict):
             raise RunError(f"run config {str(p)!r} holds a JSON {_json_kind(data)}, expected an object of "
                            f"RunConfig fields (like a run folder's config.json)")
-        return cls(**data)
+        # a run writes every field; a file without the hold predates it and meant the firm one
+        return cls(**{"hold": HOLD_BEFORE_FIELD, **data})
 
 
 # -- what each stage's results depend on (fingerprinted) -------------------------------------
@@ -881,7 +898,7 @@ def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-FINGERPRINT_VERSION = 2
+FINGERPRINT_VERSION = 3
 """The newest layout of the fingerprinted JSON (:func:`fingerprinted`). Layout 1 is the one of
 every run folder made before layouts had versions (frozen: :func:`_layout_1`); layout ``v >= 2``
 hashes ``{"fingerprint_version": v, PATH: value, ...}`` for each config path of the stage's
@@ -890,6 +907,7 @@ hashes ``{"fingerprint_version": v, PATH: value, ...}`` for each config path of 
 FIELD_VERSIONS: dict[str, tuple[int, Any]] = {
     "train.fixed": (2, {}),
     "train.affordance": (2, {}),
+    "hold": (3, "firm"),
 }
 """Fields added to the configuration after layout 1, by dotted path: (the first layout that
 hashes the field, the value every earlier layout implies: the behaviour before the field
@@ -898,6 +916,10 @@ layout implies (:func:`fingerprint_version`), so a folder made before a field ex
 fingerprints while the field keeps that value, and a config that sets it hashes at a layout that
 names it. Adding a field to a section means adding it here with the next version (and raising
 :data:`FINGERPRINT_VERSION`), or to :data:`UNHASHED_FIELDS` when it changes no result."""
+
+HOLD_BEFORE_FIELD = "firm"
+"""The hold of every configuration written before ``hold`` existed (layouts 1 and 2 imply it;
+:meth:`RunConfig.load` reads a file without the field with it)."""
 
 UNHASHED_FIELDS: frozenset[str] = frozenset({"name", "evaluate.intent_modules"})
 """Fields that change no result: in no fingerprint (the run's name; the modules a configured
@@ -1010,8 +1032,9 @@ def fingerprinted(config: RunConfig, stage: str, version: int | None = None) -> 
                                  f"configuration (layouts {least} to {FINGERPRINT_VERSION} can)")
     if version == 1:
         return _layout_1(config, stage)
+    later = _later_fields(version)
     return {"fingerprint_version": version,
-            **{path: _dump(config, path, version) for path in STAGE_INPUTS[stage].sections}}
+            **{path: _dump(config, path, version) for path in STAGE_INPUTS[stage].sections if path not in later}}
 
 
 def _layout_1(config: RunConfig, stage: str) -> dict[str, Any]:
@@ -1054,7 +1077,7 @@ def _layout_1(config: RunConfig, stage: str) -> dict[str, Any]:
 STAGE_INPUTS: dict[str, StageInputs] = {s.name: s for s in (
     StageInputs("collect", ("task", "grasps", "seeds.collect", "seeds.split", "collect"), (),
                 partial(fingerprinted, stage="collect")),
-    StageInputs("train", ("seeds.train", "seeds.agents", "train", "gripper"), ("collect",),
+    StageInputs("train", ("seeds.train", "seeds.agents", "train", "gripper", "hold"), ("collect",),
                 partial(fingerprinted, stage="train")),
     StageInputs("label", ("seeds.labels", "label"), ("train",), partial(fingerprinted, stage="label")),
     StageInputs("map", ("seeds.map", "map"), ("label",), partial(fingerprinted, stage="map")),

@@ -22,8 +22,8 @@ grip only acts from the first control step on. The same rollout seed runs every 
 the settings differ only in the gripper. Per setting: success, drop and out-of-workspace rates
 with 95 % Clopper-Pearson intervals, and the mean NGOM (m).
 
-A setting overrides the *run's* gripper (its ``config.json``'s ``gripper``, e.g. of ``gam run
---grip-force``; the default gripper for a run without one): the setting ``default`` ({}) is the
+A setting overrides the *run's* gripper (its ``config.json``'s ``hold`` with its ``gripper`` on
+top, e.g. of ``gam run --hold firm --grip-force 10``): the setting ``default`` ({}) is the
 gripper the run's labels and agents used, and ``drops.json`` records the run's overrides
 (``run_gripper``) and, under ``default_gripper``, that gripper's hold and guard.
 
@@ -204,7 +204,7 @@ def study_drops(run: str | Path, *, policy: str = "RandomCM", settings: Sequence
         raise InvalidConfigError("SLM lifts straight up and never moves sideways: study a CM policy")
     if not settings:
         raise InvalidConfigError("no gripper settings to study")
-    base = dict(config.gripper)  # the run's gripper: every setting overrides it
+    base = dict(config.episode_gripper())  # the run's gripper (its hold and overrides): every setting overrides it
     for s in settings:
         s.config(base)  # bad overrides fail before any rollout
     table = load_tags(folder / "tags")

@@ -150,7 +150,7 @@ class _Board:
 def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> list[str]:
     return agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
                             max_actions=config.label.max_actions, observation=config.train.observation,
-                            gripper=config.gripper, extra_meta={"run_fingerprint": config.fingerprint("train")})
+                            gripper=config.episode_gripper(), extra_meta={"run_fingerprint": config.fingerprint("train")})
 
 
 def _dqn_agents(config: RunConfig) -> list[str]:
@@ -297,7 +297,7 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
             train_hook_agent(root, config.task, agent.actions, DQNConfig.model_validate_json(agent.dqn_json),
                              max_actions=config.label.max_actions, observation=config.train.observation,
                              out=agent.work, progress=progress, extra_meta={"run_fingerprint": fp},
-                             gripper=config.gripper)
+                             gripper=config.episode_gripper())
             _commit(agent, config)
     try:
         staging.rmdir()  # empty unless an orphan still writes there

@@ -26,6 +26,14 @@ below zero presses a held bar with the full (bounded) grip force. Pad contacts u
 ``solref = (0.004, 1)``: with MuJoCo's default 0.02 s a 14 mm bar sinks to 7.4 mm between the
 pads; with this and armature 0.1 it closes at 14.1 mm (docs/reference.md, *Grasping measured here*).
 
+Holds. :class:`GripperConfig`'s defaults are the *firm* hold (2 x 20 N on pads of friction 1.0,
+about 40 N of pull along a held bar): the gripper the TAGs are grasped and stability-tested
+with. :data:`HOLDS` names the holds a run's episodes after the grasp may use (``gam run
+--hold``): ``"firm"`` (those defaults) and ``"authors"`` (9 N per finger on pads of friction
+0.3, about 5.4 N: the hold at which uniformly random CM actions drop the hook about as often
+as the GAM authors' CM agent did; docs/reference.md, *The gripper's hold*), the run's default
+(:data:`DEFAULT_HOLD`). :func:`hold_config` builds one.
+
 Every geom is in ``GRIPPER_GROUP`` (the top camera hides it) and every name is prefixed
 ``gripper/``.
 """
@@ -34,7 +42,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
@@ -45,11 +55,15 @@ from domains.hooks.errors import InvalidConfigError
 from domains.hooks.sim.geometry import GRIPPER_GROUP, PLATE_TOP_Z
 
 __all__ = [
+    "DEFAULT_HOLD",
+    "HOLDS",
     "PREFIX",
     "TOP_DOWN_QUAT",
     "Gripper",
     "GripperConfig",
+    "HoldName",
     "add_gripper",
+    "hold_config",
     "interpolate_poses",
 ]
 
@@ -116,6 +130,30 @@ class GripperConfig(FrozenConfig):
     def closed_width(self) -> float:
         """Fingertip distance of the empty, closed gripper (m)."""
         return 2.0 * self.pad_half_size[1]
+
+
+HoldName = Literal["authors", "firm"]
+"""A named hold (:data:`HOLDS`)."""
+
+HOLDS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    "authors": MappingProxyType({"grip_force": 9.0, "pad_friction": (0.3, 0.005, 0.0001)}),
+    "firm": MappingProxyType({}),
+})
+"""The named holds, as :class:`GripperConfig` overrides: ``"firm"`` is the config's defaults
+(2 x 20 N x 1.0 = 40 N); ``"authors"`` squeezes with 9 N per finger on pads of sliding friction
+0.3 (torsional and rolling friction as the defaults), 2 x 9 N x 0.3 = 5.4 N, the hold whose
+unfiltered CM drops are in the range the GAM authors report (docs/reference.md)."""
+
+DEFAULT_HOLD: HoldName = "authors"
+"""The hold of a run's episodes after the grasp when none is named (``RunConfig.hold``)."""
+
+
+def hold_config(hold: str, **overrides: Any) -> GripperConfig:
+    """The :class:`GripperConfig` of the named ``hold`` (:data:`HOLDS`) with ``overrides`` on
+    top; an unknown name raises :class:`InvalidConfigError` listing the holds."""
+    if hold not in HOLDS:
+        raise InvalidConfigError(f"unknown hold {hold!r}; expected one of {', '.join(sorted(HOLDS))}")
+    return GripperConfig(**{**HOLDS[hold], **overrides})
 
 
 def add_gripper(spec: mujoco.MjSpec, config: GripperConfig | None = None) -> None:

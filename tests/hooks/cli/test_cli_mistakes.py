@@ -110,6 +110,8 @@ CASES: list[Case] = [
     Case("run-grip-force-inf", (*RUN, "--grip-force", "inf"), ("--grip-force", "finite"),
          why="5: --grip-force inf accepted"),
     Case("run-grip-force-negative", (*RUN, "--grip-force", "-1"), ("grip_force = -1",)),
+    Case("run-hold-unknown", (*RUN, "--hold", "soft"), ("--hold", "'soft'", "authors", "firm")),
+    Case("run-set-hold-unknown", (*RUN, "--set", "hold=soft"), ("hold", "'soft'")),
     Case("run-agent-seeds-zero", (*RUN, "--agent-seeds", "0"), ("seeds = 0",)),
     Case("run-n-seeds-zero", (*RUN, "--n-seeds", "0"), ("n_seeds = 0",)),
     # -- gam run --set SECTION.FIELD=VALUE ------------------------------------------------------

@@ -97,7 +97,7 @@ def test_every_older_form_of_the_gripper_is_read_into_the_one_form() -> None:
     assert one.gripper_items() == (("grip_force", 10.0), ("pad_friction", (0.3, 0.005, 0.0001)))
     assert one.gripper.config() == GripperConfig(grip_force=10.0, pad_friction=(0.3, 0.005, 0.0001))
     assert dict(one.gripper) == {"grip_force": 10.0, "pad_friction": (0.3, 0.005, 0.0001)}
-    default = RunConfig(gripper=None)
+    default = RunConfig(gripper=None, hold="firm")
     assert not default.gripper and default.gripper.config() is None and default.gripper_items() == ()
     with pytest.raises(InvalidConfigError, match=r"gripper: unknown field 'grip' \(the GripperConfig fields"):
         RunConfig(gripper={"grip": 1.0})
@@ -217,14 +217,15 @@ def test_every_field_is_in_a_fingerprint_layout_or_changes_no_result() -> None:
 def test_a_field_added_later_keeps_the_older_fingerprints_at_its_implied_value(monkeypatch: pytest.MonkeyPatch) -> None:
     base = RunConfig()
     before = {s: base.fingerprint(s) for s in STAGES}
-    # as if label.chunk_rows had been added in layout 3, the older layouts implying 32 (its default)
-    monkeypatch.setitem(FIELD_VERSIONS, "label.chunk_rows", (3, 32))
-    monkeypatch.setattr(config_module, "FINGERPRINT_VERSION", 3)
+    # as if label.chunk_rows had been added in a new layout, the older layouts implying 32 (its default)
+    new = config_module.FINGERPRINT_VERSION + 1
+    monkeypatch.setitem(FIELD_VERSIONS, "label.chunk_rows", (new, 32))
+    monkeypatch.setattr(config_module, "FINGERPRINT_VERSION", new)
     assert {s: base.fingerprint(s) for s in STAGES} != before  # layout 1 no longer hashes chunk_rows ...
     assert "chunk_rows" not in fingerprinted(base, "label")["label"] and base.fingerprint_version("label") == 1
     changed = RunConfig(label={"chunk_rows": 64})
     content = fingerprinted(changed, "label")
-    assert changed.fingerprint_version("label") == 3 and content["fingerprint_version"] == 3
+    assert changed.fingerprint_version("label") == new and content["fingerprint_version"] == new
     assert content["label"]["chunk_rows"] == 64 and content["seeds.labels"] == changed.resolved_seeds.labels
     assert changed.fingerprint("train") == base.fingerprint("train")  # the stages before it are unchanged
     assert changed.fingerprint("label") != base.fingerprint("label")
@@ -235,10 +236,58 @@ def test_a_field_added_later_keeps_the_older_fingerprints_at_its_implied_value(m
     assert {s: base.fingerprint(s) for s in STAGES} == before
 
 
+# the train and label fingerprints of RunConfig() before the hold existed (commit 23ad497)
+_FIRM_DEFAULT_TRAIN = "0b8525d6b76cc6d83b8fc842fc3096fafba8f6b620b22c94fd6f46aaa384fa09"
+_FIRM_DEFAULT_LABEL = "aa371f1eecc6743c77ee4261f105fa98255b139b9d036ed17f9283c7464ca0a4"
+
+
+def test_the_default_hold_is_the_authors_and_the_firm_hold_keeps_every_older_fingerprint() -> None:
+    from typing import get_args
+
+    from domains.hooks.sim.gripper import DEFAULT_HOLD, HOLDS, hold_config
+
+    assert set(get_args(RunConfig.model_fields["hold"].annotation)) == set(HOLDS)
+    default, firm = RunConfig(), RunConfig(hold="firm")
+    assert default.hold == DEFAULT_HOLD == "authors"
+    assert default.gripper_items() == (("grip_force", 9.0), ("pad_friction", (0.3, 0.005, 0.0001)))
+    assert firm.gripper_items() == () and hold_config("firm") == GripperConfig()
+    authors = hold_config("authors")
+    assert 2 * authors.grip_force * authors.pad_friction[0] == pytest.approx(5.4)
+    assert authors.pad_friction[1:] == GripperConfig().pad_friction[1:]  # only the sliding friction changes
+    # the firm hold hashes as every folder made before the field did; the authors' at the new layout
+    assert firm.fingerprint_version("train") == 1 and default.fingerprint_version("train") == 3
+    assert (firm.fingerprint("train"), firm.fingerprint("label")) == (_FIRM_DEFAULT_TRAIN, _FIRM_DEFAULT_LABEL)
+    assert fingerprinted(default, "train")["hold"] == "authors" and "hold" not in fingerprinted(firm, "train")
+    assert default.fingerprint("collect") == firm.fingerprint("collect")  # the TAGs are grasped with the firm hold
+    for stage in ("train", "label", "map", "evaluate", "report"):
+        assert default.fingerprint(stage) != firm.fingerprint(stage)
+    # gripper overrides apply on top of the hold
+    both = RunConfig(gripper={"grip_force": 10.0})
+    assert dict(both.episode_gripper()) == {"grip_force": 10.0, "pad_friction": (0.3, 0.005, 0.0001)}
+    assert dict(RunConfig(hold="firm", gripper={"grip_force": 10.0}).episode_gripper()) == {"grip_force": 10.0}
+    with pytest.raises(InvalidConfigError, match="hold"):
+        RunConfig(hold="soft")
+    with pytest.raises(InvalidConfigError, match="unknown hold 'soft'; expected one of authors, firm"):
+        hold_config("soft")
+
+
+def test_a_config_json_without_the_hold_means_the_firm_one(tmp_path: Path) -> None:
+    data = RunConfig(hold="firm", gripper={"grip_force": 10.0}).model_dump(mode="json")
+    del data["hold"]  # as every run folder made before the field wrote it
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(data))
+    old = RunConfig.load(path)
+    assert old.hold == "firm" and old.gripper_items() == (("grip_force", 10.0),)
+    assert old.fingerprint_version("train") == 1  # so its stages keep the fingerprints status.json records
+    assert RunConfig(**data).hold == "authors"  # in code (and on the command line) the default is the authors'
+    path.write_text(json.dumps({**data, "hold": "authors"}))
+    assert RunConfig.load(path).hold == "authors"  # a file that names it keeps it
+
+
 def test_the_fixed_search_overrides_hash_at_layout_2_only_when_given() -> None:
-    base = RunConfig()
+    base = RunConfig(hold="firm")  # the authors' hold alone hashes at layout 3
     assert base.fingerprint_version("train") == 1 and "fixed" not in fingerprinted(base, "train")["train"]
-    fixed = RunConfig(train={"fixed": {"rounds": 1}})
+    fixed = RunConfig(hold="firm", train={"fixed": {"rounds": 1}})
     assert fixed.fingerprint_version("train") == 2 and fingerprinted(fixed, "train")["train"]["fixed"] == {"rounds": 1}
     assert fixed.fingerprint("collect") == base.fingerprint("collect") != "" and \
         fixed.fingerprint("train") != base.fingerprint("train")
@@ -321,6 +370,39 @@ def test_a_folder_whose_config_json_has_the_older_form_is_recognised_as_done(tmp
     assert RunConfig.load(path) == tiny_config()
     out = run_pipeline(tiny_config(), runs_dir=tmp_path, progress=False, log=lambda _: None)
     assert set(out.stages.values()) == {"skipped"}
+
+
+@pytest.mark.slow
+def test_a_folder_made_before_the_hold_stays_done_as_firm_and_is_not_taken_as_done_under_the_default(
+        tmp_path: Path) -> None:
+    import shutil
+
+    from domains.hooks.experiments.config import RunConfigMismatchError
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from domains.hooks.experiments.run_folder import RunFolder
+    from tests.hooks.tiny_run import tiny_config, tiny_run
+
+    _root, summary = tiny_run()  # the tiny run names the firm hold
+    run = tmp_path / "tiny"
+    shutil.copytree(summary.folder.root, run)
+    path = run / "config.json"
+    data = json.loads(path.read_text())
+    assert data.pop("hold") == "firm"
+    path.write_text(json.dumps(data))  # config.json as written before the field existed
+    status = RunFolder(run).read_status()
+    old = RunConfig.load(path)
+    assert old == tiny_config() and {s: status[s]["fingerprint"] for s in STAGES} == {
+        s: old.fingerprint(s) for s in STAGES}
+    out = run_pipeline(tiny_config(), runs_dir=tmp_path, progress=False, log=lambda _: None)
+    assert set(out.stages.values()) == {"skipped"}  # its meaning (the firm hold) is done
+    authors = tiny_config(hold="authors")
+    with pytest.raises(RunConfigMismatchError, match="fields differ: hold"):
+        run_pipeline(authors, runs_dir=tmp_path, progress=False, log=lambda _: None)
+    out = run_pipeline(authors, runs_dir=tmp_path, stages=["collect"], force=True, progress=False, log=lambda _: None)
+    assert out.stages == {"collect": "skipped"}  # the TAGs are the same (grasped with the firm hold) ...
+    assert json.loads(path.read_text())["hold"] == "authors"
+    for stage in ("train", "label", "map", "evaluate", "report"):  # ... nothing after them is taken as done
+        assert status[stage]["fingerprint"] != authors.fingerprint(stage)
 
 
 @pytest.mark.slow

@@ -25,7 +25,7 @@ from domains.hooks.sim.actions import (
     clamp_above_plate,
 )
 from domains.hooks.sim.geometry import PLATE_TOP_Z
-from domains.hooks.sim.gripper import Gripper, _smoothstep, interpolate_poses
+from domains.hooks.sim.gripper import Gripper, _smoothstep, hold_config, interpolate_poses
 from domains.hooks.sim.measurements import (
     DROP_WIDTH,
     UNSTABLE_WARNINGS,
@@ -35,6 +35,8 @@ from domains.hooks.sim.measurements import (
     movement,
 )
 from domains.hooks.sim.scene import quat_to_mat
+
+FIRM = hold_config("firm")  # the physics these references pin: the firm hold, named
 
 
 def _reference_drive(self: Gripper, n_steps: int, *, pos: np.ndarray | None = None, quat: np.ndarray | None = None,
@@ -105,8 +107,8 @@ def _episodes(env: HookDisentangleEnv, seeds: range, n_actions: int) -> list[tup
 
 
 def test_env_trajectory_is_bitwise_the_reference_controllers():
-    fast = HookDisentangleEnv(task="2C")
-    ref = HookDisentangleEnv(task="2C")
+    fast = HookDisentangleEnv(task="2C", gripper=FIRM)
+    ref = HookDisentangleEnv(task="2C", gripper=FIRM)
     ref.gripper.drive = types.MethodType(_reference_drive, ref.gripper)  # resets and steps use it
     try:
         a, b = _episodes(fast, range(3), 3), _episodes(ref, range(3), 3)
@@ -235,8 +237,8 @@ def _make_reference(env: HookDisentangleEnv, monkeypatch: pytest.MonkeyPatch) ->
 def test_every_reading_is_bitwise_its_array_form(task, space, observation, seeds, monkeypatch):
     """States, observations, rewards and infos of whole episodes (tangle, scripted grasp,
     actions, final lift) equal those of the array forms the faster code replaced."""
-    fast = HookDisentangleEnv(task=task, action_space=space, observation=observation)
-    ref = HookDisentangleEnv(task=task, action_space=space, observation=observation)
+    fast = HookDisentangleEnv(task=task, action_space=space, observation=observation, gripper=FIRM)
+    ref = HookDisentangleEnv(task=task, action_space=space, observation=observation, gripper=FIRM)
     try:
         a = _episodes_with_infos(fast, seeds)
         _make_reference(ref, monkeypatch)
@@ -292,7 +294,7 @@ def test_clamp_estimate_never_skips_a_raise():
     """Random orientations (unit or not, as a caller may pass them) and targets within a
     millimetre of the floor: the clamp raises exactly as the exact offset says, and the
     estimate is within 1e-15 m of it."""
-    env = HookDisentangleEnv(task="2C")
+    env = HookDisentangleEnv(task="2C", gripper=FIRM)
     try:
         env.reset(seed=0)
         gripper = env.gripper
@@ -314,7 +316,7 @@ def test_clamp_estimate_never_skips_a_raise():
 def test_stop_catches_a_non_finite_acceleration_through_its_warning():
     """The stop test reads no ``qacc``: a NaN force makes mj_step warn (and reset), and the
     warning stops the motion."""
-    env = HookDisentangleEnv(task="2C")
+    env = HookDisentangleEnv(task="2C", gripper=FIRM)
     try:
         env.reset(seed=0)
         stop = env.measure.stop_predicate(env.measure.warning_counts())
@@ -331,7 +333,7 @@ def test_stop_catches_a_non_finite_acceleration_through_its_warning():
 def test_success_on_ints_is_the_array_rule_on_random_contact_tables(monkeypatch):
     """Random contact tables (hooks 0-2, world, left, right and other gripper geoms): the
     one-pass rule decides as the array form did, and both kinds of answer occur."""
-    env = HookDisentangleEnv(task="3C")
+    env = HookDisentangleEnv(task="3C", gripper=FIRM)
     try:
         meas = env.measure
         monkeypatch.setattr(meas, "holds", lambda: True)

@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from domains.hooks.sim.gripper import hold_config
+
 RECORDED = Path(__file__).resolve().parents[1] / "data" / "env_digests.json"
 TASKS = ("2C", "3C", "4C", "3C+", "3S")
 SPACES = ("CM", "HM")
@@ -79,6 +81,7 @@ def _info(info: dict[str, Any]) -> list[tuple[str, Any]]:
 
 
 _ENVS: dict[tuple[str, str, str, str], Any] = {}
+FIRM = hold_config("firm")  # the hold the digests were recorded with, named (not the run's default hold)
 
 
 def _env(kind: str, task: str, space: str, observation: str) -> Any:
@@ -88,10 +91,11 @@ def _env(kind: str, task: str, space: str, observation: str) -> Any:
     key = (kind, task, space, observation)
     if key not in _ENVS:
         if kind == "end_to_end":
-            _ENVS[key] = EndToEndHookEnv(task=task, action_space=space)  # type: ignore[arg-type]
+            _ENVS[key] = EndToEndHookEnv(task=task, action_space=space, gripper=FIRM)  # type: ignore[arg-type]
         else:
             obs = observation if kind == "separation" else "world"
-            _ENVS[key] = HookDisentangleEnv(task=task, action_space=space, observation=obs)  # type: ignore[arg-type]
+            _ENVS[key] = HookDisentangleEnv(task=task, action_space=space, observation=obs,  # type: ignore[arg-type]
+                                            gripper=FIRM)
     return _ENVS[key]
 
 
