@@ -183,6 +183,11 @@ def test_save_and_load_give_identical_decisions(fitted, tmp_path):
     np.testing.assert_array_equal(back.predict(obs[0]), fitted.predict(obs[0]))
     assert back.meta == {"task": "fake"} and back.rule == "success" and back.name == "AffCM"
     assert AffordancePolicy.load(path, name="other").name == "other"
+    from domains.hooks.rl.baselines import make_policy
+
+    made = make_policy("AffCM", agent_path=str(path))  # how labelling and the evaluation load it
+    assert isinstance(made, AffordancePolicy) and made.name == "AffCM"
+    assert [made.act(o, rng) for o in obs[:20]] == [fitted.act(o, rng) for o in obs[:20]]
     raw = bytearray(path.read_bytes())
     raw[len(raw) // 2] ^= 0xFF
     (tmp_path / "bad.npz").write_bytes(bytes(raw))
