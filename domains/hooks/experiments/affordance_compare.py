@@ -13,6 +13,8 @@
    three times with RandomCM (evaluation seeds 0, 1, 2): success with its 95 % Clopper-Pearson
    interval, drop, NGOM, into ``OUT/test-<case>.json``.
 
+Every episode after the grasp uses the environment's default gripper (the firm hold of
+:data:`~domains.hooks.sim.gripper.HOLDS`, which ``gam train`` also uses), for every policy alike.
 Each step writes its result and is skipped when the result exists, so an interrupted comparison
 resumes at the step it was in.
 """
