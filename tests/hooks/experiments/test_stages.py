@@ -62,7 +62,8 @@ RECORDED = {  # computed with the code of commit d1398e0 (RunConfig.fingerprint 
 def _configs() -> dict[str, RunConfig]:
     return {"tiny": tiny_config(), "tiny_grip": tiny_config(gripper={"grip_force": 5.0}),
             "tiny_seeds2": tiny_config(train={**tiny_config().train.model_dump(mode="json"), "seeds": 2}),
-            "default": RunConfig(), "paper": RunConfig.at_scale("paper")}
+            # the default and paper configs as every folder made before the hold field reads them (firm)
+            "default": RunConfig(hold="firm"), "paper": RunConfig.at_scale("paper", hold="firm")}
 
 
 @pytest.mark.parametrize("name", sorted(RECORDED))
