@@ -286,9 +286,8 @@ def test_gam_train_env_id_runs_end_to_end(tmp_path, capsys):
 def test_gam_train_on_hook_tags_runs_end_to_end(tmp_path, capsys):
     import shutil
 
-    from tiny_run import tiny_run
-
     from domains.hooks.cli import main
+    from tests.hooks.tiny_run import tiny_run
 
     _root, summary = tiny_run()
     shutil.copytree(summary.folder.tags, tmp_path / "run" / "tags")
