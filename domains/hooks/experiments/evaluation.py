@@ -46,6 +46,7 @@ again, with a warning); the folder is removed when the evaluation has finished.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ from domains.hooks.experiments.results import (
 )
 from domains.hooks.rl.baselines import make_policy
 
-__all__ = ["binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
+__all__ = ["CaseCounts", "binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
            "scene_bootstrap_interval",
            "summarise_case"]
 
@@ -91,7 +92,42 @@ _ROTATION = len(MEASUREMENT_INDEX)
 """Column of NGOM's rotation part in realised outcomes (after the three measurements)."""
 
 
-def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
+@dataclass(frozen=True)
+class CaseCounts:
+    """The counts one case's figures rest on (one seed, a sum over seeds, or over agents):
+    TAGs drawn, executed and discarded, successes and drops among the executed, and the sum
+    and sum of squares of their NGOM (m) and of its rotation part (rad; None where the
+    outcomes lack it). :func:`summarise_case` turns counts into rates and intervals."""
+
+    drawn: int
+    executed: int
+    discarded: int
+    successes: int
+    drops: int
+    ngom_sum: float
+    ngom_sq_sum: float
+    ngom_rotation_sum: float | None = None
+    ngom_rotation_sq_sum: float | None = None
+
+    @classmethod
+    def total(cls, counts: Sequence[CaseCounts]) -> CaseCounts:
+        """The sum of several counts (seeds, or agents); a rotation sum is None where one of
+        them lacks it (outcomes without the rotation column)."""
+        if not counts:
+            raise InvalidConfigError("CaseCounts.total needs at least one CaseCounts")
+
+        def opt(name: str) -> float | None:
+            vals = [getattr(c, name) for c in counts]
+            return None if any(v is None for v in vals) else float(sum(vals))
+
+        return cls(drawn=sum(c.drawn for c in counts), executed=sum(c.executed for c in counts),
+                   discarded=sum(c.discarded for c in counts), successes=sum(c.successes for c in counts),
+                   drops=sum(c.drops for c in counts), ngom_sum=float(sum(c.ngom_sum for c in counts)),
+                   ngom_sq_sum=float(sum(c.ngom_sq_sum for c in counts)),
+                   ngom_rotation_sum=opt("ngom_rotation_sum"), ngom_rotation_sq_sum=opt("ngom_rotation_sq_sum"))
+
+
+def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> CaseCounts:
     """Counts of one case on one seed: ``accept`` (d,) bool over the drawn TAGs, ``outcomes``
     (d, 3) realised [success, drop, ngom] of the same TAGs (read only where accepted), or
     (d, 4) with NGOM's rotation part (radians) as a fourth column."""
@@ -99,11 +135,11 @@ def case_counts(accept: np.ndarray, outcomes: np.ndarray) -> dict[str, Any]:
     ex = np.asarray(outcomes)[accept]
     rot = ex[:, _ROTATION] if ex.shape[1] > _ROTATION else None
     success, drop, ngom = (ex[:, MEASUREMENT_INDEX[m]] for m in ("success", "drop", "ngom"))
-    return {"drawn": int(accept.size), "executed": int(accept.sum()), "discarded": int((~accept).sum()),
-            "successes": round(float(success.sum())), "drops": round(float(drop.sum())),
-            "ngom_sum": float(ngom.sum()), "ngom_sq_sum": float((ngom ** 2).sum()),
-            "ngom_rotation_sum": None if rot is None else float(rot.sum()),
-            "ngom_rotation_sq_sum": None if rot is None else float((rot ** 2).sum())}
+    return CaseCounts(drawn=int(accept.size), executed=int(accept.sum()), discarded=int((~accept).sum()),
+                      successes=round(float(success.sum())), drops=round(float(drop.sum())),
+                      ngom_sum=float(ngom.sum()), ngom_sq_sum=float((ngom ** 2).sum()),
+                      ngom_rotation_sum=None if rot is None else float(rot.sum()),
+                      ngom_rotation_sq_sum=None if rot is None else float((rot ** 2).sum()))
 
 
 def _scene_ratio_interval(scenes: np.ndarray, numerator: np.ndarray, denominator: np.ndarray, confidence: float,
@@ -133,20 +169,6 @@ def paired_scene_bootstrap(scenes: np.ndarray, diff: np.ndarray, confidence: flo
     return [100.0 * lo, 100.0 * hi]
 
 
-_COUNT_KEYS = ("drawn", "executed", "discarded", "successes", "drops", "ngom_sum", "ngom_sq_sum",
-               "ngom_rotation_sum", "ngom_rotation_sq_sum")
-
-
-def _summed(counts: list[dict[str, Any]]) -> dict[str, Any]:
-    """The sum of several :func:`case_counts` (seeds, or agents); a sum is None where one of
-    them lacks it (outcomes without the rotation column)."""
-    def total(k: str) -> Any:
-        vals = [c.get(k) for c in counts]
-        return None if any(v is None for v in vals) else sum(vals)
-
-    return {k: total(k) for k in _COUNT_KEYS}
-
-
 def _mean_and_half(total: float | None, sq_total: float | None, n: int,
                    confidence: float) -> tuple[float | None, float | None]:
     """Mean of n values from their sum and sum of squares, and the half-width of its normal
@@ -160,16 +182,16 @@ def _mean_and_half(total: float | None, sq_total: float | None, n: int,
     return mean, normal_quantile(0.5 + confidence / 2.0) * float(np.sqrt(var / n))
 
 
-def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
-                   pooled: dict[str, Any] | None = None) -> CaseFigures:
+def summarise_case(per_seed: Sequence[CaseCounts], confidence: float,
+                   pooled: CaseCounts | None = None) -> CaseFigures:
     """Pool one case's per-seed counts into rates (%), intervals and the per-seed rates
     (:class:`~domains.hooks.experiments.results.CaseFigures`).
 
     ``pooled`` (counts of :func:`case_counts`) replaces the sum over seeds as the basis of the
     pooled figures: for a deterministic policy the seeds repeat the same episodes, and the
     distinct episodes, counted once, are the evidence there is."""
-    tot: dict[str, Any] = _summed(per_seed) if pooled is None else {k: pooled.get(k) for k in _COUNT_KEYS}
-    n, d = tot["executed"], tot["drawn"]
+    tot = CaseCounts.total(per_seed) if pooled is None else pooled
+    n, d = tot.executed, tot.drawn
 
     def pct(k: int, m: int) -> float | None:
         return None if m == 0 else 100.0 * k / m
@@ -178,19 +200,19 @@ def summarise_case(per_seed: list[dict[str, Any]], confidence: float,
         lo, hi = binomial_interval(k, m, confidence)
         return Interval(None if lo is None else 100.0 * lo, None if hi is None else 100.0 * hi)
 
-    mean, half = _mean_and_half(tot["ngom_sum"], tot["ngom_sq_sum"], n, confidence)
-    rot_mean, rot_half = _mean_and_half(tot["ngom_rotation_sum"], tot["ngom_rotation_sq_sum"], n, confidence)
+    mean, half = _mean_and_half(tot.ngom_sum, tot.ngom_sq_sum, n, confidence)
+    rot_mean, rot_half = _mean_and_half(tot.ngom_rotation_sum, tot.ngom_rotation_sq_sum, n, confidence)
     return CaseFigures(
-        drawn=tot["drawn"], executed=tot["executed"], discarded=tot["discarded"], successes=tot["successes"],
-        drops=tot["drops"],
-        success_pct=pct(tot["successes"], n), success_ci=pct_ci(tot["successes"], n),
-        dropped_pct=pct(tot["drops"], n), dropped_ci=pct_ci(tot["drops"], n),
+        drawn=tot.drawn, executed=tot.executed, discarded=tot.discarded, successes=tot.successes,
+        drops=tot.drops,
+        success_pct=pct(tot.successes, n), success_ci=pct_ci(tot.successes, n),
+        dropped_pct=pct(tot.drops, n), dropped_ci=pct_ci(tot.drops, n),
         ngom_mean=mean, ngom_ci_half=half, ngom_rotation_mean=rot_mean, ngom_rotation_ci_half=rot_half,
-        discarded_pct=pct(tot["discarded"], d), discarded_ci=pct_ci(tot["discarded"], d),
-        per_seed=tuple(SeedFigures(success_pct=pct(s["successes"], s["executed"]),
-                                   dropped_pct=pct(s["drops"], s["executed"]),
-                                   ngom_mean=None if s["executed"] == 0 else s["ngom_sum"] / s["executed"],
-                                   discarded_pct=pct(s["discarded"], s["drawn"]), executed=s["executed"])
+        discarded_pct=pct(tot.discarded, d), discarded_ci=pct_ci(tot.discarded, d),
+        per_seed=tuple(SeedFigures(success_pct=pct(s.successes, s.executed),
+                                   dropped_pct=pct(s.drops, s.executed),
+                                   ngom_mean=None if s.executed == 0 else s.ngom_sum / s.executed,
+                                   discarded_pct=pct(s.discarded, s.drawn), executed=s.executed)
                        for s in per_seed),
     )
 
@@ -422,7 +444,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
                                "validation_episodes": g.n_heldout, "validation_accepted": g.n_accepted,
                                "validation_rate": _finite(g.empirical_rate),
                                "validation_lower_bound": _finite(g.bound)}
-    per_case: dict[str, list[dict[str, Any]]] = {policy: [], **{f"{policy}-{lab}": [] for lab in accepted}}
+    per_case: dict[str, list[CaseCounts]] = {policy: [], **{f"{policy}-{lab}": [] for lab in accepted}}
     draws = []
     for s in seeds:
         order = np.random.default_rng(s).permutation(test)
@@ -443,7 +465,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
             rec_rows.append(drawn)
             rec_Y.append(Y)
             rec_seed.append(np.full(drawn.size, k))
-    pooled: dict[str, dict[str, Any]] = {}
+    pooled: dict[str, CaseCounts] = {}
     if deterministic and once is not None:  # every seed repeats the same episodes: count each TAG once
         union = np.unique(np.concatenate(draws))  # (u,) distinct drawn TAG rows
         idx = np.array([pos[int(r)] for r in union])
@@ -459,10 +481,10 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     episodes = {policy: (ep_scenes, np.ones(ep_rows.size, dtype=bool), ep_success)}
     for lab, acc in accepted.items():
         episodes[f"{policy}-{lab}"] = (ep_scenes, acc[ep_idx], ep_success)
-    basis: dict[str, dict[str, Any]] = {}
+    basis: dict[str, CaseCounts] = {}
     for case_name, counts in per_case.items():
         intent = None if case_name == policy else case_name[len(policy) + 1:]
-        basis[case_name] = pooled.get(case_name) or _summed(counts)
+        basis[case_name] = pooled.get(case_name) or CaseCounts.total(counts)
         figures = summarise_case(counts, ev.confidence, pooled.get(case_name))
         guarantee = None
         if intent in guarantees:

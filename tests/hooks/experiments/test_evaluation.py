@@ -10,7 +10,12 @@ import pytest
 from affordance import AffordanceDataset
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig, parse_intent
-from domains.hooks.experiments.evaluation import binomial_interval, case_counts, summarise_case
+from domains.hooks.experiments.evaluation import (
+    CaseCounts,
+    binomial_interval,
+    case_counts,
+    summarise_case,
+)
 from domains.hooks.grasping.dataset import TAGDataset
 from tests.hooks.tiny_run import tiny_run
 
@@ -19,9 +24,15 @@ def test_case_counts_add_up():
     accept = np.array([True, False, True, True, False])
     Y = np.array([[1, 0, 0.1], [1, 0, 0.2], [0, 1, 0.3], [1, 0, 0.4], [0, 0, 9.0]], dtype=float)
     c = case_counts(accept, Y)
-    assert c["executed"] + c["discarded"] == c["drawn"] == 5
-    assert (c["executed"], c["successes"], c["drops"]) == (3, 2, 1)
-    assert c["ngom_sum"] == pytest.approx(0.8)  # the discarded rows are not read
+    assert c.executed + c.discarded == c.drawn == 5
+    assert (c.executed, c.successes, c.drops) == (3, 2, 1)
+    assert c.ngom_sum == pytest.approx(0.8)  # the discarded rows are not read
+    assert c.ngom_rotation_sum is None  # no rotation column
+    both = CaseCounts.total([c, case_counts(np.ones(5, bool), Y)])
+    assert (both.drawn, both.executed, both.successes, both.drops) == (10, 8, 5, 2)
+    assert both.ngom_sum == pytest.approx(0.8 + 10.0)
+    with pytest.raises(InvalidConfigError, match="at least one"):
+        CaseCounts.total([])
 
 
 def test_summary_pools_seeds_with_exact_intervals():
