@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
               + f", hold {config.hold}" + (f", gripper {config.gripper.overrides()}" if config.gripper else ""))
         print(format_cost(config, run_cost(config), n))
         c = MEASURED_COSTS
-        print(f"(per-unit costs measured on a 2-core Xeon @ 2.00 GHz, idle: {c.per_tag} core-s per TAG, "
+        print(f"(per-unit costs of docs/results/benchmarks.md, measured on two idle cores: {c.per_tag} core-s per TAG, "
               f"{c.per_rollout} per rollout, {1e3 * (c.per_env_step + c.per_dqn_update):.1f} ms per RL step; "
               "`gam bench scale` measures yours; nothing was run)")
         return 0
