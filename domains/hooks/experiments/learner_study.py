@@ -569,7 +569,8 @@ def plot_learner_study(result: LearnerStudyResult, path: Path) -> Path:
                     s=14, zorder=3)
     ax2.set_yticks(y, [v.name for v in rows])
     ax2.invert_yaxis()
-    ax2.set_xlabel(f"final validation success % ({result.validation_tags} TAGs; 95 % CI, dots: seeds)")
+    ax2.set_xlabel("final validation success % (95 % CI)")
+    ax2.set_title(f"{result.validation_tags} validation TAGs; dots: seeds", fontsize=9)
     ax2.grid(alpha=0.3)
     fig.suptitle(f"{result.task}, {result.actions}: learner variants, mean and range over "
                  f"{len(result.config['seeds'])} seed(s)", fontsize=10)
