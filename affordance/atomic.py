@@ -25,7 +25,7 @@ from typing import Any
 
 from affordance.errors import InvalidInputError, PersistenceError
 
-__all__ = ["write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+__all__ = ["replace_folder", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 
 _TEMP_ATTEMPTS = 100
@@ -103,3 +103,31 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"cannot write {str(path)!r} as JSON: {exc}") from None
     write_text_atomic(path, text)
+
+
+def replace_folder(work: str | os.PathLike[str], final: str | os.PathLike[str]) -> Path:
+    """Move the finished folder ``work`` to ``final`` by rename, replacing what ``final`` held.
+
+    The earlier ``final`` (a folder, or a link to one elsewhere: only the link goes) is first
+    renamed aside (``<work>.replaced``, in the same parent), so ``final`` is at every moment
+    either the earlier folder or the new one, never a mixture; the aside is removed after.
+    ``work`` and ``final`` must be on one file system (``os.replace``). Returns ``final``.
+
+    Raises:
+        PersistenceError: a rename fails; the message names both paths and the cause.
+    """
+    import shutil
+
+    work, final = Path(work), Path(final)
+    aside = work.with_name(work.name + ".replaced")
+    try:
+        if final.exists() or final.is_symlink():
+            os.replace(final, aside)
+        os.replace(work, final)
+    except OSError as exc:
+        raise PersistenceError(f"cannot move {str(work)!r} to {str(final)!r}: {exc}") from exc
+    if aside.is_symlink():
+        aside.unlink()
+    else:
+        shutil.rmtree(aside, ignore_errors=True)
+    return final

@@ -155,3 +155,26 @@ def test_a_taken_temporary_name_is_skipped(tmp_path: Path, monkeypatch: pytest.M
     write_text_atomic(tmp_path / "out.txt", "mine")
     assert (tmp_path / "out.txt").read_text() == "mine"
     assert (tmp_path / ".out.txt.aaaa.tmp").read_text() == "someone else's"
+
+
+def test_replace_folder_swaps_a_finished_folder_in_and_keeps_a_linked_target(tmp_path):
+    from affordance.atomic import replace_folder
+
+    final, work = tmp_path / "agent", tmp_path / ".staging-agent"
+    final.mkdir()
+    (final / "old.txt").write_text("old")
+    work.mkdir()
+    (work / "new.txt").write_text("new")
+    assert replace_folder(work, final) == final
+    assert sorted(p.name for p in final.iterdir()) == ["new.txt"] and not work.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["agent"]  # nothing left aside
+    elsewhere = tmp_path / "elsewhere"  # a final that is a link: the link goes, its target stays
+    elsewhere.mkdir()
+    (elsewhere / "kept.txt").write_text("kept")
+    final2, work2 = tmp_path / "linked", tmp_path / "work2"
+    final2.symlink_to(elsewhere, target_is_directory=True)
+    work2.mkdir()
+    replace_folder(work2, final2)
+    assert not final2.is_symlink() and (elsewhere / "kept.txt").read_text() == "kept"
+    with pytest.raises(PersistenceError, match="cannot move"):
+        replace_folder(tmp_path / "missing", tmp_path / "anywhere")

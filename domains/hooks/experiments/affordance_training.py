@@ -14,11 +14,11 @@ on its labels.
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 from typing import Any
 
+from affordance.atomic import replace_folder
 from domains.hooks.experiments.config import RunConfig, RunError
 
 __all__ = ["AFF_CM", "affordance_config", "affordance_mismatches", "train_affordance_policy"]
@@ -95,9 +95,4 @@ def train_affordance_policy(root: str | Path, config: RunConfig, seed: int, toke
     problems = affordance_mismatches(work, config, seed)
     if problems:
         raise RunError(f"AffCM trained in {str(work)!r} does not match the run's configuration: {'; '.join(problems)}")
-    aside = work.with_name(work.name + ".replaced")
-    if final.exists() or final.is_symlink():
-        os.replace(final, aside)
-    os.replace(work, final)
-    shutil.rmtree(aside, ignore_errors=True)
-    return final
+    return replace_folder(work, final)

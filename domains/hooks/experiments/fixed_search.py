@@ -28,7 +28,6 @@ import csv
 import hashlib
 import io
 import json
-import os
 import shutil
 import time
 from collections.abc import Sequence
@@ -38,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from affordance.atomic import write_json_atomic, write_text_atomic
+from affordance.atomic import replace_folder, write_json_atomic, write_text_atomic
 from affordance.execution import ExecutorOptions, WorkerPool
 from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.rl.fixed_sequence import (
@@ -218,10 +217,5 @@ def train_fixed_sequence(root: str | Path, config: RunConfig, seed: int, workers
     if problems:
         raise RunError(f"FixedCM searched in {str(work)!r} does not match the run's configuration: {'; '.join(problems)}")
     (work / SCORES_FILE).unlink(missing_ok=True)
-    aside = work.with_name(work.name + ".replaced")
-    if final.exists() or final.is_symlink():
-        os.replace(final, aside)
-    os.replace(work, final)
-    shutil.rmtree(aside, ignore_errors=True)
-    return final
+    return replace_folder(work, final)
 

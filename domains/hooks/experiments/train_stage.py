@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from affordance.archive import read_archive
-from affordance.atomic import write_json_atomic
+from affordance.atomic import replace_folder, write_json_atomic
 from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, imap
 from domains.hooks.errors import HookDomainError
@@ -231,11 +231,7 @@ def _commit(agent: _Agent, config: RunConfig) -> None:
                        f"configuration: {'; '.join(problems)}")
     for tmp in agent.work.glob(".*.tmp"):  # an interrupted writer's temporary (an earlier process's)
         tmp.unlink(missing_ok=True)
-    aside = agent.work.with_name(agent.work.name + ".replaced")
-    if agent.final.exists() or agent.final.is_symlink():
-        os.replace(agent.final, aside)
-    os.replace(agent.work, agent.final)
-    _remove(aside)
+    replace_folder(agent.work, agent.final)
 
 
 def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, progress: bool = True) -> None:
