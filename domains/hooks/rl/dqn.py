@@ -765,6 +765,12 @@ class DoubleDQN:
                 y = double_q_targets(rewards, s.terminated, next_online, next_target, gamma, c.target_clip)
         q = _mlp_forward(s.online_layers, s.scaled[:n], inplace=False).gather(1, s.actions).squeeze(1)
         loss = functional.huber_loss(q, y, delta=c.huber_delta)
+        self._apply(loss)
+
+    def _apply(self, loss: Any) -> None:
+        """One optimiser step on ``loss``, its value kept for the curve, and the target
+        network's update when one is due (hard copy at ``tau == 1``, else Polyak)."""
+        c = self.config
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
@@ -791,16 +797,7 @@ class DoubleDQN:
             y = double_q_targets(r, d, self.online(nx), self.target(nx), gamma, c.target_clip)
         q = self.online(o).gather(1, torch.as_tensor(b.actions)[:, None]).squeeze(1)
         loss = torch.nn.functional.huber_loss(q, y, delta=c.huber_delta)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
-        self.losses.append(float(loss.detach()))
-        self.n_updates += 1
-        if self.n_updates % c.target_update_interval == 0:
-            if c.tau == 1.0:
-                self.target.load_state_dict(self.online.state_dict())
-            else:
-                soft_update(self.target, self.online, c.tau)
+        self._apply(loss)
 
     def updates_at(self, step: int) -> int:
         """Gradient updates environment step ``step`` runs once learning has started:
