@@ -45,6 +45,7 @@ from affordance.errors import (
     InvalidInputError,
     InvalidTypeError,
     LegacyArchiveWarning,
+    PersistenceError,
 )
 from affordance.measurements import Measurement
 
@@ -343,6 +344,16 @@ def archive_format(path: str | os.PathLike[str]) -> str:
     if not isinstance(fmt, str):
         raise DatasetIntegrityError(f"{where}: the manifest names no format (got {fmt!r})")
     return fmt
+
+
+def is_archive_of(path: str | os.PathLike[str], fmt: str) -> bool:
+    """Whether ``path`` is an archive whose manifest names the format ``fmt``: False for a
+    missing, unreadable or damaged file and for any other format (a cheap look at the manifest;
+    :func:`read_archive` verifies the rest)."""
+    try:
+        return archive_format(path) == fmt
+    except (PersistenceError, OSError):
+        return False
 
 
 def read_archive(

@@ -33,7 +33,15 @@ writes version 2. ``manifest_sha256`` is reserved, as are ``arrays`` and ``archi
 
 from __future__ import annotations
 
-from affordance._persist import ARCHIVE_VERSION, manifest_digest, read_archive, write_archive
+from affordance._persist import (
+    ARCHIVE_VERSION,
+    archive_format,
+    is_archive_of,
+    manifest_digest,
+    read_archive,
+    write_archive,
+)
 from affordance.errors import LegacyArchiveWarning
 
-__all__ = ["ARCHIVE_VERSION", "LegacyArchiveWarning", "manifest_digest", "read_archive", "write_archive"]
+__all__ = ["ARCHIVE_VERSION", "LegacyArchiveWarning", "archive_format", "is_archive_of", "manifest_digest",
+           "read_archive", "write_archive"]

@@ -663,3 +663,18 @@ def test_a_domain_archive_refuses_every_edit(tmp_path: Path) -> None:
     for key in ("arrays", "archive_version", "manifest_sha256"):
         with pytest.raises(InvalidInputError, match="reserved"):
             write_archive(tmp_path / "x.npz", {**manifest, key: 1}, {})
+
+
+def test_is_archive_of_names_the_format_and_is_false_for_anything_else(tmp_path):
+    from affordance.archive import archive_format, is_archive_of, write_archive
+
+    path = tmp_path / "a.npz"
+    write_archive(path, {"format": "gam-test-format"}, {"x": np.arange(3)})
+    assert archive_format(path) == "gam-test-format"
+    assert is_archive_of(path, "gam-test-format") and not is_archive_of(path, "gam-other")
+    assert not is_archive_of(tmp_path / "missing.npz", "gam-test-format")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    assert not is_archive_of(tmp_path / "junk.npz", "gam-test-format")
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(path.read_bytes()[:40])
+    assert not is_archive_of(truncated, "gam-test-format")

@@ -256,15 +256,9 @@ class AffordancePolicy:
 def is_affordance_policy_file(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is an archive of :data:`AFFORDANCE_POLICY_FORMAT` (its manifest's format
     alone is read; :meth:`AffordancePolicy.load` verifies the rest)."""
-    import json
-    import zipfile
+    from affordance.archive import is_archive_of
 
-    try:
-        with zipfile.ZipFile(path) as z:
-            manifest = json.loads(z.read("manifest.json"))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return False
-    return isinstance(manifest, dict) and manifest.get("format") == AFFORDANCE_POLICY_FORMAT
+    return is_archive_of(path, AFFORDANCE_POLICY_FORMAT)
 
 
 # ---------------------------------------------------------------------------------- data

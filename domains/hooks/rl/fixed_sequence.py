@@ -183,15 +183,9 @@ class FixedSequence:
 
 def is_fixed_sequence_file(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is an archive of :data:`FIXED_SEQUENCE_FORMAT` (a cheap look at its manifest)."""
-    import json
-    import zipfile
+    from affordance.archive import is_archive_of
 
-    try:
-        with zipfile.ZipFile(path) as z:
-            manifest = json.loads(z.read("manifest.json"))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return False
-    return isinstance(manifest, dict) and manifest.get("format") == FIXED_SEQUENCE_FORMAT
+    return is_archive_of(path, FIXED_SEQUENCE_FORMAT)
 
 
 class FixedSearchConfig(FrozenConfig):
