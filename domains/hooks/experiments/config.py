@@ -40,6 +40,7 @@ batch 1024 and 1e4 steps (``map.mlp``), 3 evaluation seeds of 15000 drawn TAGs e
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -134,10 +135,15 @@ class _Overrides(_Section, Mapping[str, Any]):
     (``dict(overrides)``, ``overrides["grip_force"]``), as the env and learner builders take them."""
 
     _refused: ClassVar[dict[str, str]] = {}  # fields of the target set elsewhere: name -> why
+    _target: ClassVar[tuple[str, str]]  # (module, class) of the target, imported when first asked for
 
     @classmethod
-    def target(cls) -> type[FrozenConfig]:  # pragma: no cover - every subclass defines it
-        raise NotImplementedError
+    def target(cls) -> type[FrozenConfig]:
+        """The config these override (imported here, so that importing the run config does not
+        import the learner or the simulator)."""
+        module, name = cls._target
+        target: type[FrozenConfig] = getattr(importlib.import_module(module), name)
+        return target
 
     @model_validator(mode="before")
     @classmethod
@@ -197,6 +203,7 @@ class DQNOverrides(_Overrides):
     ``train.steps``, the run's seeds and ``train.n_envs``. ``target_clip: "off"`` (or null, as
     older files wrote it) trains without clipping the TD target."""
 
+    _target = ("domains.hooks.rl.dqn", "DQNConfig")
     _refused: ClassVar[dict[str, str]] = {
         "total_steps": "train.steps sets it", "seed": "the run's seeds set it", "n_envs": "train.n_envs sets it"}
 
@@ -222,12 +229,6 @@ class DQNOverrides(_Overrides):
     updates_per_step: float | None = None
     tau: float | None = None
 
-    @classmethod
-    def target(cls) -> type[FrozenConfig]:
-        from domains.hooks.rl.dqn import DQNConfig
-
-        return DQNConfig
-
     @model_validator(mode="before")
     @classmethod
     def _null_clip_is_off(cls, data: Any) -> Any:
@@ -249,6 +250,8 @@ class GripperOverrides(_Overrides):
     this one: a dict of overrides, a list of ``[field, value]`` pairs (how a rollout job holds
     them), a whole ``GripperConfig`` (the fields it changes) or null (the default gripper).
 """
+
+    _target = ("domains.hooks.sim.gripper", "GripperConfig")
 
     pad_half_size: tuple[float, float, float] | None = None
     pad_solref: tuple[float, float] | None = None
@@ -274,12 +277,6 @@ class GripperOverrides(_Overrides):
     max_rotation_lag: float | None = None
     max_force: float | None = None
     max_torque: float | None = None
-
-    @classmethod
-    def target(cls) -> type[FrozenConfig]:
-        from domains.hooks.sim.gripper import GripperConfig
-
-        return GripperConfig
 
     @model_validator(mode="before")
     @classmethod
