@@ -33,6 +33,7 @@ from pydantic import Field, field_validator, model_validator
 from affordance.execution import ExecutorOptions
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.experiments.learner_study import LearnerGrid
 
 __all__ = ["STUDIES", "AgentsStudyConfig", "CostStudyConfig", "CrossTaskStudyConfig", "DropsStudyConfig",
            "FeaturesStudyConfig", "ScaleStudyConfig", "SignalStudyConfig", "Study", "StudyConfig", "StudyRegistry",
@@ -500,8 +501,7 @@ STUDIES.register(Study("features", FeaturesStudyConfig, _features, _format_featu
                        "also gam features)", check=_check_features, target=_features_target))
 
 
-# -- gam study learner (owned by the learner session: domains/hooks/experiments/learner_study.py) --
-from domains.hooks.experiments.learner_study import LearnerGrid  # noqa: E402  (imports no study)
+# -- gam study learner (domains/hooks/experiments/learner_study.py) --
 
 
 class LearnerStudyConfig(StudyConfig, LearnerGrid):
