@@ -334,7 +334,13 @@ AGENTS = ("CM", "HM", "FixedCM", "AffCM")
 space is the name), FixedCM, the best constant CM sequence searched on the train TAGs
 (:mod:`domains.hooks.experiments.fixed_search`), and AffCM, the affordance policy over the CM
 actions trained by policy iteration (:mod:`domains.hooks.experiments.affordance_training`);
-the last two are not in the defaults."""
+AffCM is not in the defaults."""
+
+DEFAULT_FIXED_SEARCH: dict[str, Any] = {"tags": 32, "rounds": 1, "confirm_tags": 96}
+"""``train.fixed`` of a run that trains FixedCM and gives no search settings: the
+:class:`~domains.hooks.rl.fixed_sequence.FixedSearchConfig` fields the default run overrides, so
+that its search costs about ``32 * (12 + 33) + 3 * 96 = 1,728`` episodes (the 12 repeated
+sequences and one coordinate sweep on 32 train TAGs, the 3 finalists on 96 further ones)."""
 
 
 class TrainSection(_Section):
@@ -345,7 +351,7 @@ class TrainSection(_Section):
     other :class:`~domains.hooks.rl.dqn.DQNConfig` field (:class:`DQNOverrides`; the others keep
     the paper's defaults)."""
 
-    agents: tuple[str, ...] = ("CM", "HM")
+    agents: tuple[str, ...] = ("CM", "HM", "FixedCM")
     steps: int = Field(default=10_000, ge=1, description="environment steps per agent (the paper: 2e6)")
     n_envs: int = Field(default=1, ge=1, description="environment worker processes per agent (1: the agents "
                                                       "train side by side, one per executor worker)")
@@ -356,11 +362,23 @@ class TrainSection(_Section):
         default="egocentric", description="the agents' observation (HookDisentangleEnv; world: the paper's state)")
     seeds: int = Field(default=1, ge=1, description="training seeds per agent (the paper: 3); every seed's agent "
                                                      "labels, gets its own MAP and is evaluated, and the table pools them")
-    fixed: dict[str, Any] = Field(default_factory=dict, description="FixedSearchConfig overrides of the FixedCM "
-                                  "search (when agents names FixedCM; domains.hooks.rl.fixed_sequence)")
+    fixed: dict[str, Any] = Field(default_factory=lambda: dict(DEFAULT_FIXED_SEARCH), description="FixedSearchConfig "
+                                  "overrides of the FixedCM search (when agents names FixedCM; domains.hooks.rl."
+                                  "fixed_sequence); not given: DEFAULT_FIXED_SEARCH when agents names FixedCM, else {}")
     affordance: dict[str, Any] = Field(default_factory=dict, description="AffordanceTrainingConfig overrides of "
                                        "AffCM (when agents names AffCM; domains.hooks.rl.affordance_policy); its "
                                        "data budget env_actions defaults to train.steps")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_search_without_fixed_cm(cls, data: Any) -> Any:
+        """``fixed`` not given and ``agents`` given without FixedCM: no search settings ({}), as
+        every section written before FixedCM was a default agent meant (so their fingerprints
+        keep the layout they had; the field changes no result without FixedCM)."""
+        if isinstance(data, Mapping) and "fixed" not in data and "agents" in data and \
+                isinstance(data["agents"], list | tuple) and "FixedCM" not in data["agents"]:
+            return {**data, "fixed": {}}
+        return data
 
     @field_validator("agents")
     @classmethod
@@ -397,10 +415,12 @@ class TrainSection(_Section):
 
 class LabelSection(_Section):
     """Which policies label every TAG, and how many rollouts each: the baselines (SLM, RandomCM)
-    and the trained agents of the train stage (CM, HM; greedy, so one rollout)."""
+    and the policies of the train stage (the CM and HM agents, greedy, and FixedCM; each
+    deterministic, so one rollout)."""
 
-    policies: tuple[str, ...] = ("SLM", "RandomCM", "CM", "HM")
-    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 1, "CM": 1, "HM": 1})
+    policies: tuple[str, ...] = ("SLM", "RandomCM", "CM", "HM", "FixedCM")
+    rollouts: dict[str, int] = Field(default_factory=lambda: {"SLM": 1, "RandomCM": 1, "CM": 1, "HM": 1,
+                                                              "FixedCM": 1})
     slm_lift_height: float = Field(default=PAPER_SLM_LIFT_HEIGHT, gt=0.0, le=0.3, description="m; 0.10 in the authors' code")
     max_actions: int = Field(default=3, ge=1, description="N manipulation actions before the env's lift")
     chunk_rows: int = Field(default=32, ge=1, description="TAGs per resumable label chunk")
@@ -512,8 +532,10 @@ _DEFAULT_INTENTS: dict[str, tuple[str | IntentCase, ...]] = {
     # so each costs no rollout
     "CM": ("I:0.8", "I:0.9", "I:0.95", "I:0.98", "II:0.1", "II:0.2", "II:0.3", "III:0.1", "III:0.2", "III:0.3",
            "IV:0.8-0.2", "IV:0.8-0.1", "IV:0.9-0.2", "IV:0.9-0.1", "I:0.5"),
-    "RandomCM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
+    "RandomCM": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),
     "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
+    # the reference row an agent must beat, filtered as RandomCM is
+    "FixedCM": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),
 }
 
 
@@ -741,6 +763,30 @@ class RunConfig(_Section):
             raise ValueError(f"the run name must be a plain folder name (letters, digits, '_', '.', '-'; "
                              f"not '.' or '..'), got {v!r}")
         return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_cases_of_the_labelled(cls, data: Any) -> Any:
+        """``evaluate.intents`` not given: the default cases of the policies ``label.policies``
+        names (a run that labels fewer policies than the default needs no cases of its own)."""
+        if not isinstance(data, Mapping):
+            return data
+        evaluate = data.get("evaluate")
+        if isinstance(evaluate, EvaluateSection):
+            if "intents" in evaluate.model_fields_set:
+                return data
+            section = evaluate.model_dump()
+        elif evaluate is None or isinstance(evaluate, Mapping):
+            if evaluate is not None and "intents" in evaluate:
+                return data
+            section = dict(evaluate or {})
+        else:
+            return data  # the field reports it
+        policies = _given(data.get("label"), "policies", LabelSection.model_fields["policies"].default)
+        if not isinstance(policies, list | tuple) or all(p in policies for p in _DEFAULT_INTENTS):
+            return data
+        return {**data, "evaluate": {**section, "intents": {p: c for p, c in _DEFAULT_INTENTS.items()
+                                                             if p in policies}}}
 
     @model_validator(mode="before")
     @classmethod

@@ -23,6 +23,7 @@ from domains.hooks.experiments.config import (
     IntentCase,
     MapSection,
     RunConfig,
+    TrainSection,
     apply_settings,
     derive_seed,
     field_paths,
@@ -32,6 +33,7 @@ from domains.hooks.experiments.stages import STAGES
 from domains.hooks.rl.dqn import DQNConfig
 from domains.hooks.sim.config import PhysicsConfig
 from domains.hooks.sim.gripper import GripperConfig
+from tests.hooks.experiments.older_defaults import BEFORE_FIXED_DEFAULT, before_fixed_default
 
 
 @pytest.mark.parametrize(
@@ -247,8 +249,9 @@ def test_the_default_hold_is_the_authors_and_the_firm_hold_keeps_every_older_fin
     from domains.hooks.sim.gripper import DEFAULT_HOLD, HOLDS, hold_config
 
     assert set(get_args(RunConfig.model_fields["hold"].annotation)) == set(HOLDS)
-    default, firm = RunConfig(), RunConfig(hold="firm")
-    assert default.hold == DEFAULT_HOLD == "authors"
+    # the sections as they were before FixedCM was a default (its search hashes at layout 2)
+    default, firm = before_fixed_default(), before_fixed_default(hold="firm")
+    assert default.hold == DEFAULT_HOLD == "authors" and RunConfig().hold == "authors"
     assert default.gripper_items() == (("grip_force", 9.0), ("pad_friction", (0.3, 0.005, 0.0001)))
     assert firm.gripper_items() == () and hold_config("firm") == GripperConfig()
     authors = hold_config("authors")
@@ -272,7 +275,7 @@ def test_the_default_hold_is_the_authors_and_the_firm_hold_keeps_every_older_fin
 
 
 def test_a_config_json_without_the_hold_means_the_firm_one(tmp_path: Path) -> None:
-    data = RunConfig(hold="firm", gripper={"grip_force": 10.0}).model_dump(mode="json")
+    data = before_fixed_default(hold="firm", gripper={"grip_force": 10.0}).model_dump(mode="json")
     del data["hold"]  # as every run folder made before the field wrote it
     path = tmp_path / "config.json"
     path.write_text(json.dumps(data))
@@ -285,12 +288,74 @@ def test_a_config_json_without_the_hold_means_the_firm_one(tmp_path: Path) -> No
 
 
 def test_the_fixed_search_overrides_hash_at_layout_2_only_when_given() -> None:
-    base = RunConfig(hold="firm")  # the authors' hold alone hashes at layout 3
+    base = before_fixed_default(hold="firm")  # the authors' hold alone hashes at layout 3
     assert base.fingerprint_version("train") == 1 and "fixed" not in fingerprinted(base, "train")["train"]
-    fixed = RunConfig(hold="firm", train={"fixed": {"rounds": 1}})
+    fixed = before_fixed_default(hold="firm", train={"agents": ["CM", "HM"], "fixed": {"rounds": 1}})
     assert fixed.fingerprint_version("train") == 2 and fingerprinted(fixed, "train")["train"]["fixed"] == {"rounds": 1}
     assert fixed.fingerprint("collect") == base.fingerprint("collect") != "" and \
         fixed.fingerprint("train") != base.fingerprint("train")
+
+
+# the fingerprints of RunConfig() just before FixedCM became a default (commit f1cf5b8; the authors' hold)
+_BEFORE_FIXED_DEFAULT = {
+    "collect": "272b1fa851309bbab8a7d932e716a4b039c572a78c7cd586acaf19f422c6f942",
+    "train": "081368fe986d4093a7d02c4d357f85c5edae464853166df9d314ae307d192bb7",
+    "label": "0557dead28eee9a5ab986d6b55adb64bf94f4f8bcc909f85cf8635ab58331f7a",
+    "map": "3928807e871528d4df5cbd5f665aea735a92964196299765f23fa37d6b14c767",
+    "evaluate": "81f63d678270c0f46d916a86ff2bbb923430e7dc267cb3eed082bd1647a2a4b6",
+    "report": "55a754bc5c5989dd10c1487b932a75cb1247269e4a147cac00d8d6c46eff591b",
+}
+
+
+def test_fixed_cm_is_a_default_policy_filtered_as_random_cm_is() -> None:
+    from domains.hooks.experiments.fixed_search import search_config
+    from domains.hooks.rl.fixed_sequence import FixedSearchConfig
+
+    c = RunConfig()
+    assert c.train.agents == ("CM", "HM", "FixedCM") and c.label.policies == ("SLM", "RandomCM", "CM", "HM", "FixedCM")
+    assert c.label.rollouts == {"SLM": 1, "RandomCM": 1, "CM": 1, "HM": 1, "FixedCM": 1}
+    # RandomCM keeps its cases in their order, with strategy II after I:0.8; FixedCM gets the same ones
+    assert c.evaluate.intents["RandomCM"] == c.evaluate.intents["FixedCM"] == ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5")
+    assert c.evaluate.intents["CM"] == tuple(BEFORE_FIXED_DEFAULT["evaluate"]["intents"]["CM"])
+    assert c.evaluate.intents["SLM"] == tuple(BEFORE_FIXED_DEFAULT["evaluate"]["intents"]["SLM"])
+    # the search: the run's settings over FixedSearchConfig's, when FixedCM is trained and none are given
+    cfg = search_config(c)
+    assert c.train.fixed == config_module.DEFAULT_FIXED_SEARCH and cfg != FixedSearchConfig()
+    assert cfg.tags * (12 + 33 * cfg.rounds) + cfg.finalists * cfg.confirm_tags == 1_728
+    assert TrainSection(agents=("FixedCM",)).fixed == config_module.DEFAULT_FIXED_SEARCH
+    assert TrainSection(agents=("FixedCM",), fixed={}).fixed == {}  # given: kept
+    assert RunConfig(**apply_settings({}, ["train.fixed.tags=48"])).train.fixed == {
+        **config_module.DEFAULT_FIXED_SEARCH, "tags": 48}  # --set starts from the run's settings
+    # without FixedCM, no search settings (as before), and the default cases of the labelled policies alone
+    old = RunConfig(train={"agents": ["CM", "HM"]}, label={"policies": ["SLM", "RandomCM", "CM", "HM"]})
+    assert old.train.fixed == {} and sorted(old.evaluate.intents) == ["CM", "RandomCM", "SLM"]
+    assert sorted(RunConfig(train={"agents": []}, label={"policies": ["SLM"]}).evaluate.intents) == ["SLM"]
+    with pytest.raises(InvalidConfigError, match=r"evaluate\.intents names policy 'FixedCM', which label\.policies"):
+        RunConfig(label={"policies": ["SLM", "CM"]}, evaluate={"intents": {"FixedCM": ["I:0.8"]}})
+
+
+def test_a_folder_made_before_fixed_cm_was_a_default_reads_as_it_was_and_keeps_its_fingerprints(
+        tmp_path: Path) -> None:
+    old = before_fixed_default()
+    assert {s: old.fingerprint(s) for s in STAGES} == _BEFORE_FIXED_DEFAULT
+    new = RunConfig()
+    assert new.fingerprint("collect") == old.fingerprint("collect")
+    assert all(new.fingerprint(s) != old.fingerprint(s) for s in ("train", "label", "map", "evaluate", "report"))
+    # a run writes config.json whole (every section, every field), so an older folder names the older defaults
+    data = old.model_dump(mode="json")
+    assert data["train"]["agents"] == ["CM", "HM"] and data["train"]["fixed"] == {}
+    assert set(data["label"]) == set(new.label.model_dump()) and set(data["evaluate"]) == set(new.evaluate.model_dump())
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(data))
+    loaded = RunConfig.load(path)
+    assert loaded == old and {s: loaded.fingerprint(s) for s in STAGES} == _BEFORE_FIXED_DEFAULT
+    # a file from before train.fixed and the hold existed (it lacks both): the firm hold, no search settings
+    older = {**data, "train": {k: v for k, v in data["train"].items() if k not in ("fixed", "affordance")}}
+    del older["hold"]
+    path.write_text(json.dumps(older))
+    loaded = RunConfig.load(path)
+    assert loaded.train.fixed == {} and loaded.hold == "firm" and loaded.fingerprint_version("train") == 1
+    assert (loaded.fingerprint("train"), loaded.fingerprint("label")) == (_FIRM_DEFAULT_TRAIN, _FIRM_DEFAULT_LABEL)
 
 
 # -- --set SECTION.FIELD=VALUE -------------------------------------------------------------------
@@ -303,7 +368,7 @@ def test_settings_reach_any_field_and_parse_json_else_text() -> None:
     assert (c.task, c.grasps, c.map.mlp.hidden_sizes, c.map.gb.iter_grid) == ("2C", 40, (8, 8), (5,))
     assert c.train.dqn == DQNOverrides(epsilon_decay_steps=5_000, eval_interval=5_000, checkpoint_interval=2_000,
                                        learning_rate=3e-4)  # into the default overrides, not instead of them
-    assert c.label.rollouts == {"SLM": 2, "RandomCM": 1, "CM": 1, "HM": 1} and c.gripper.overrides() == {
+    assert c.label.rollouts == {"SLM": 2, "RandomCM": 1, "CM": 1, "HM": 1, "FixedCM": 1} and c.gripper.overrides() == {
         "grip_force": 10.0}
     assert list(c.evaluate.cases("CM")) == ["I:0.9", "drop<=0.1"] and c.train.observation == "world"
     assert list(c.evaluate.cases("SLM")) == ["I:0.8", "IV:0.8-0.2", "I:0.5"]  # the other policies keep theirs

@@ -13,6 +13,7 @@ from domains.hooks.experiments import config as config_module
 from domains.hooks.experiments import pipeline
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.stages import REGISTRY, STAGES, Stage, StageRecord, StageRegistry
+from tests.hooks.experiments.older_defaults import before_fixed_default
 from tests.hooks.tiny_run import tiny_config, tiny_run
 
 RECORDED = {  # computed with the code of commit d1398e0 (RunConfig.fingerprint before the registry)
@@ -62,8 +63,9 @@ RECORDED = {  # computed with the code of commit d1398e0 (RunConfig.fingerprint 
 def _configs() -> dict[str, RunConfig]:
     return {"tiny": tiny_config(), "tiny_grip": tiny_config(gripper={"grip_force": 5.0}),
             "tiny_seeds2": tiny_config(train={**tiny_config().train.model_dump(mode="json"), "seeds": 2}),
-            # the default and paper configs as every folder made before the hold field reads them (firm)
-            "default": RunConfig(hold="firm"), "paper": RunConfig.at_scale("paper", hold="firm")}
+            # the default and paper configs as every folder made before the hold field reads them (firm),
+            # with the sections they name (before FixedCM was a default policy)
+            "default": before_fixed_default(hold="firm"), "paper": before_fixed_default("paper", hold="firm")}
 
 
 @pytest.mark.parametrize("name", sorted(RECORDED))
