@@ -27,17 +27,20 @@ whose trained agents (and settings: SLM lift, N actions, MAP section and seeds) 
    fraction are reported beside the unfiltered rate;
 5. with ``repeatability_tags`` > 0, the repeatability ceiling of each policy
    (:func:`~domains.hooks.experiments.signal.repeatability`: that many held-out TAGs rolled out
-   ``perturbations`` times with the grasp perturbed by 1e-4 m / 1e-3 rad), reused from an
-   earlier ``scale.json`` with the same settings and agent weights.
+   ``perturbations`` times with the grasp perturbed by 1e-4 m / 1e-3 rad), its rollouts kept
+   by chunk in ``<out>/scale/repeatability/<policy>/`` (the core's chunk store, keyed by the
+   TAGs, the rollout settings, the agent's weights, the sigmas and the seed:
+   :func:`~domains.hooks.experiments.signal.repeatability_store`), so a killed study resumes
+   by chunk and a study run again with the same settings rolls out nothing.
 
-Writes ``<out>/scale/scale.json``, ``scale.md``, ``scale.png`` (AUC vs train TAGs, log x) and
-``test-predictions-<policy>.npz`` (:data:`PREDICTIONS_FORMAT`).
+Writes ``<out>/scale/scale.json`` (:class:`~domains.hooks.experiments.results.ScaleResults`),
+``scale.md``, ``scale.png`` (AUC vs train TAGs, log x) and ``test-predictions-<policy>.npz``
+(:data:`PREDICTIONS_FORMAT`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -62,7 +65,15 @@ from domains.hooks.experiments.map_training import (
     split_labels,
     variant_columns,
 )
-from domains.hooks.experiments.results import CaseFigures
+from domains.hooks.experiments.results import (
+    FilterCase,
+    FittedScores,
+    Interval,
+    ScaleFilters,
+    ScalePolicy,
+    ScaleResults,
+    ScaleSize,
+)
 from domains.hooks.figures import save_figure
 from domains.hooks.rl.baselines import make_policy
 
@@ -87,7 +98,7 @@ def _nested_train(train: AffordanceDataset, sizes: Sequence[int], seed: int) -> 
 
 
 def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceDataset, intents: Sequence[str],
-                  discard_budgets: Sequence[float], config: RunConfig, seed: int) -> dict[str, Any]:
+                  discard_budgets: Sequence[float], config: RunConfig, seed: int) -> dict[str, FilterCase]:
     """The filter cases on the test TAGs: unfiltered, each intent of ``intents``, and for each
     budget b of ``discard_budgets`` strategy I with its threshold set on the *validation*
     scenes to discard a fraction b of them (case ``I@discard<=b``: the b-quantile of the
@@ -105,18 +116,18 @@ def _filter_cases(pred: Any, test: AffordanceDataset, validation: AffordanceData
     Y, X, scenes = np.asarray(test.Y), np.asarray(test.X), np.asarray(test.groups)
     p_test = hook_column(pred.predict(X), "success")
     p_val = hook_column(pred.predict(np.asarray(validation.X)), "success")
-    cases: list[tuple[str, np.ndarray, dict[str, Any]]] = [("unfiltered", np.ones(len(test), dtype=bool), {})]
+    cases: list[tuple[str, np.ndarray, dict[str, float]]] = [("unfiltered", np.ones(len(test), dtype=bool), {})]
     cases += [(label, IntentFilter(pred, parse_intent(label)).accept(X), {}) for label in intents]
     for b in discard_budgets:
         t = float(np.quantile(p_val, b, method="lower"))  # b = 0: the lowest, nothing discarded
         cases.append((f"I@discard<={b:g}", p_test >= t, {"threshold": t,
                       "validation_discarded_pct": 100.0 * float(np.mean(p_val < t))}))
     out = {}
-    for name, accept, extra in cases:
-        c = summarise_case([case_counts(accept, Y)], config.evaluate.confidence).without_per_seed().to_json()
-        c["success_scene_ci"] = scene_bootstrap_interval(scenes, accept, hook_column(Y, "success"),
-                                                         config.evaluate.confidence, seed=seed)
-        out[name] = {**c, **extra}
+    for name, accept, budget in cases:
+        figures = summarise_case([case_counts(accept, Y)], config.evaluate.confidence).without_per_seed()
+        ci = scene_bootstrap_interval(scenes, accept, hook_column(Y, "success"), config.evaluate.confidence, seed=seed)
+        out[name] = FilterCase(figures, success_scene_ci=Interval.from_json(ci), threshold=budget.get("threshold"),
+                               validation_discarded_pct=budget.get("validation_discarded_pct"))
     return out
 
 
@@ -125,14 +136,13 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                 intents: Sequence[str] = ("I:0.8", "IV:0.8-0.2", "IV:0.9-0.1"),
                 discard_budgets: Sequence[float] = (0.3,), conv: bool = False, conv_max_steps: int | None = None,
                 privileged: bool = False, repeatability_tags: int = 0, perturbations: int = 6,
-                workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
+                workers: int | ExecutorOptions = 1, progress: bool = True) -> ScaleResults:
     """Label ``out``'s TAGs and fit the MAP at every size (module docstring)."""
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
     from domains.hooks.experiments.signal import (
         privileged_features,
         privileged_splits,
         repeatability,
-        reused_repeatability,
     )
 
     out, src = Path(out), Path(agents_from)
@@ -144,11 +154,6 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
                                  f"and {perturbations}")
     config = RunConfig.load(src / "config.json")
     table = load_tags(out / "tags")
-    earlier: dict[str, Any] = {}  # repeatability rollouts of an earlier study with the same settings are reused
-    try:
-        earlier = json.loads((out / "scale" / "scale.json").read_text()).get("policies", {})
-    except (OSError, ValueError, AttributeError):
-        earlier = {}
     if table.task != config.task:
         raise InvalidConfigError(f"{out / 'tags'} holds task {table.task}, the agents of {src} were trained on "
                                  f"{config.task}")
@@ -156,12 +161,8 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
     if bad:
         raise InvalidConfigError(f"policies {bad} are not among {src}'s ({list(config.label.policies)})")
     (out / "labels").mkdir(parents=True, exist_ok=True)
-    result: dict[str, Any] = {"task": table.task, "tags": len(table), "agents_from": src.name, "seed": seed,
-                              "label_seed": config.resolved_seeds.labels, "map_seed": config.resolved_seeds.map,
-                              "learners": list(config.map.learners), "conv": conv, "privileged": privileged,
-                              "policies": {}}
-    if conv:
-        result["conv_settings"] = _conv_settings(conv_max_steps)
+    conv_settings = _conv_settings(conv_max_steps) if conv else None
+    entries: dict[str, ScalePolicy] = {}
     features = privileged_features(table) if privileged else None
     for p in policies:
         job = RolloutJob(tags_path=str(out / "tags"), task=table.task, policy=p,
@@ -175,31 +176,33 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
         if features is not None:
             priv_train_all, priv_val, priv_test = privileged_splits(labels, features)
             priv_train = _nested_train(priv_train_all, sizes, seed)
-        rows: list[dict[str, Any]] = []
+        rows: list[ScaleSize] = []
         saved = {"test_rows": np.asarray(test.extras["row"]), "test_scenes": np.asarray(test.groups),
                  "test_Y": np.asarray(test.Y, dtype=np.float64)}
         for n, part in _nested_train(train, sizes, seed).items():
-            entry: dict[str, Any] = {"size": n, "n_train": len(part),
-                                     "train_scenes": int(np.unique(np.asarray(part.groups)).size)}
+            train_scenes = int(np.unique(np.asarray(part.groups)).size)
             fits = fit_variants(part, val, config.map, config.resolved_seeds.map)
-            if conv and entry["train_scenes"] >= _CONV_MIN_SCENES:
-                fits["cnn:pose+latent"] = _fit_conv(part, val, config, result["conv_settings"])
+            if conv_settings is not None and train_scenes >= _CONV_MIN_SCENES:
+                fits["cnn:pose+latent"] = _fit_conv(part, val, config, conv_settings)
+            scores: dict[str, FittedScores] = {}
             for name, (pred, sel) in fits.items():
                 Y_hat = pred.predict(variant_columns(name, test.X))
-                entry[name] = {**heldout_metrics(np.asarray(test.Y), Y_hat).to_json(), "steps": sel["steps"]}
+                scores[name] = FittedScores(heldout_metrics(np.asarray(test.Y), Y_hat), steps=sel["steps"])
                 saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
             if features is not None:
                 for learner in config.map.learners:
                     pred, sel = fit_map(priv_train[n], priv_val, config.map, config.resolved_seeds.map, learner=learner)
                     name = "privileged" if learner == "mlp" else f"{learner}:privileged"
                     Y_hat = pred.predict(np.asarray(priv_test.X))
-                    entry[name] = {**heldout_metrics(np.asarray(priv_test.Y), Y_hat).to_json(), "steps": sel["steps"]}
+                    scores[name] = FittedScores(heldout_metrics(np.asarray(priv_test.Y), Y_hat), steps=sel["steps"])
                     saved[_prediction_key(n, name)] = np.asarray(Y_hat, dtype=np.float64)
+            filters = None
             if deterministic:
                 chosen, _loss = deployed_variant(fits)
-                entry["filters"] = {"deployed": chosen, **_filter_cases(
-                    fits[chosen][0], test, val, intents, discard_budgets, config, seed)}
-            rows.append(entry)
+                filters = ScaleFilters(deployed=chosen, cases=_filter_cases(
+                    fits[chosen][0], test, val, intents, discard_budgets, config, seed))
+            rows.append(ScaleSize(size=n, n_train=len(part), train_scenes=train_scenes, variants=scores,
+                                  filters=filters))
         dest = out / "scale"
         dest.mkdir(parents=True, exist_ok=True)
         write_archive(dest / f"test-predictions-{p}.npz", {
@@ -207,22 +210,25 @@ def study_scale(out: str | Path, agents_from: str | Path, *, policies: Sequence[
             "columns": [m.name for m in labels.measurements],
             "contents": "test_rows, test_scenes, test_Y (labels) and '<size>__<variant>' (predictions), row-aligned"},
             saved)
-        result["policies"][p] = {"n_validation": len(val), "n_test": len(test),
-                                 "test_scenes": int(np.unique(np.asarray(test.groups)).size),
-                                 "success_rate_test": float(np.mean(test.column("success"))), "sizes": rows}
+        rep = None
         if repeatability_tags:
             sha = labels.metadata.get("agent_sha256")
-            wanted = {"n_tags": repeatability_tags, "k": perturbations, "sigma_position_m": 1e-4,
-                      "sigma_rotation_rad": 1e-3, "seed": seed, "agent_sha256": sha}
-            prior = earlier.get(p, {}).get("repeatability") if isinstance(earlier.get(p), dict) else None
-            rep = reused_repeatability(prior, wanted) or dataclasses.replace(
+            rep = dataclasses.replace(
                 repeatability(out, config, p, n_tags=repeatability_tags, k=perturbations, seed=seed,
-                              workers=workers, progress=progress, agents_from=src),
+                              workers=workers, progress=progress, agents_from=src, parts=dest / "repeatability"),
                 agent_sha256=None if sha is None else str(sha), records_agent=True)
-            result["policies"][p]["repeatability"] = rep.to_json()
+        entries[p] = ScalePolicy(n_validation=len(val), n_test=len(test),
+                                 test_scenes=int(np.unique(np.asarray(test.groups)).size),
+                                 success_rate_test=float(np.mean(test.column("success"))), sizes=tuple(rows),
+                                 repeatability=rep)
+    result = ScaleResults(task=table.task, tags=len(table), agents_from=src.name, seed=seed,
+                          label_seed=config.resolved_seeds.labels, map_seed=config.resolved_seeds.map,
+                          learners=tuple(config.map.learners), conv=conv, privileged=privileged, policies=entries,
+                          conv_settings=None if conv_settings is None else {
+                              k: list(v) if isinstance(v, tuple) else v for k, v in conv_settings.items()})
     dest = out / "scale"
     dest.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(dest / "scale.json", result)
+    write_json_atomic(dest / "scale.json", result.to_json())
     write_text_atomic(dest / "scale.md", format_scale(result))
     _plot(result, dest / "scale.png")
     return result
@@ -252,73 +258,63 @@ def _prediction_key(size: int, variant: str) -> str:
     return f"{size}__{variant.replace(':', '_').replace('+', '_')}"
 
 
-def _variants(result: dict[str, Any]) -> list[str]:
-    names: list[str] = []
-    for e in result["policies"].values():
-        for row in e["sizes"]:
-            names += [k for k, v in row.items() if isinstance(v, dict) and k != "filters" and k not in names]
-    return names
-
-
-def format_scale(result: dict[str, Any]) -> str:
+def format_scale(result: ScaleResults) -> str:
     """Markdown: per policy, test-scene success AUC of each variant at each train size."""
-    names = _variants(result)
-    lines = [f"# MAP test-scene success AUC vs training TAGs (task {result['task']}, {result['tags']} TAGs; "
-             f"agents of `{result['agents_from']}`)\n"]
-    for p, e in result["policies"].items():
-        lines += [f"\n**{p}** ({e['n_test']} test TAGs on {e['test_scenes']} scenes, success rate "
-                  f"{e['success_rate_test']:.2f}; {e['n_validation']} validation TAGs)\n",
+    names = result.variants()
+    lines = [f"# MAP test-scene success AUC vs training TAGs (task {result.task}, {result.tags} TAGs; "
+             f"agents of `{result.agents_from}`)\n"]
+    for p, e in result.policies.items():
+        lines += [f"\n**{p}** ({e.n_test} test TAGs on {e.test_scenes} scenes, success rate "
+                  f"{e.success_rate_test:.2f}; {e.n_validation} validation TAGs)\n",
                   "| train TAGs | train scenes | " + " | ".join(names) + " |",
                   "|---|---|" + "---|" * len(names)]
-        for row in e["sizes"]:
-            cells = ["-" if row.get(n, {}).get("success_auc") is None else f"{row[n]['success_auc']:.3f}"
-                     for n in names]
-            lines.append(f"| {row['n_train']} | {row['train_scenes']} | " + " | ".join(cells) + " |")
-        rep = e.get("repeatability")
-        if rep:
-            auc = "-" if rep["repeatability_auc"] is None else f"{rep['repeatability_auc']:.3f}"
-            lines.append(f"\nRepeatability ceiling ({rep['n_tags']} held-out TAGs, {rep['k']} rollouts each with the "
-                         f"grasp perturbed by {rep['sigma_position_m']:g} m / {rep['sigma_rotation_rad']:g} rad): "
-                         f"outcomes flip on {100 * rep['flip_fraction']:.1f} % of TAGs; leave-one-out AUC {auc}")
-        filtered = [r for r in e["sizes"] if "filters" in r]
+        for row in e.sizes:
+            cells = ["-" if (a := row.auc(n)) is None else f"{a:.3f}" for n in names]
+            lines.append(f"| {row.n_train} | {row.train_scenes} | " + " | ".join(cells) + " |")
+        rep = e.repeatability
+        if rep is not None:
+            auc = "-" if rep.repeatability_auc is None else f"{rep.repeatability_auc:.3f}"
+            lines.append(f"\nRepeatability ceiling ({rep.n_tags} held-out TAGs, {rep.k} rollouts each with the "
+                         f"grasp perturbed by {rep.sigma_position_m:g} m / {rep.sigma_rotation_rad:g} rad): "
+                         f"outcomes flip on {100 * rep.flip_fraction:.1f} % of TAGs; leave-one-out AUC {auc}")
+        filtered = [(r, r.filters) for r in e.sizes if r.filters is not None]
         if filtered:
-            cases = [k for k in filtered[0]["filters"] if k != "deployed"]
+            cases = list(filtered[0][1].cases)
             lines += [f"\n{p} on the test TAGs (labels = outcomes: a deterministic policy), filtered by the "
                       "deployable MAP of each size: success % [95 % CI] (accepted / test TAGs)\n",
                       "| train TAGs | deployed | " + " | ".join(cases) + " |", "|---|---|" + "---|" * len(cases)]
-            for r in filtered:
+            for r, filters in filtered:
                 cells = []
                 for k in cases:
-                    c = CaseFigures.from_json(r["filters"][k])  # the case's figures as evaluation's records
+                    c = filters.cases[k].figures
                     lo, hi = c.success_ci.lo, c.success_ci.hi
                     cells.append("-" if c.success_pct is None or lo is None or hi is None else
                                  f"{c.success_pct:.1f} [{lo:.1f}, {hi:.1f}] ({c.executed} / {c.drawn})")
-                lines.append(f"| {r['n_train']} | {r['filters']['deployed']} | " + " | ".join(cells) + " |")
+                lines.append(f"| {r.n_train} | {filters.deployed} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _plot(result: dict[str, Any], path: Path) -> None:
+def _plot(result: ScaleResults, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    policies = list(result["policies"])
+    policies = list(result.policies)
     fig, axes = plt.subplots(1, len(policies), figsize=(5.0 * len(policies), 4.0), dpi=110, squeeze=False)
     for ax, p in zip(axes[0], policies, strict=True):
-        rows = result["policies"][p]["sizes"]
-        for name in _variants(result):
-            xs = [r["n_train"] for r in rows if r.get(name, {}).get("success_auc") is not None]
-            ys = [r[name]["success_auc"] for r in rows if r.get(name, {}).get("success_auc") is not None]
-            ax.plot(xs, ys, "o-", ms=3, label=name)
+        rows = result.policies[p].sizes
+        for name in result.variants():
+            points = [(r.n_train, a) for r in rows if (a := r.auc(name)) is not None]
+            ax.plot([x for x, _ in points], [y for _, y in points], "o-", ms=3, label=name)
         ax.set_xscale("log")
-        sizes = [r["n_train"] for r in rows]
+        sizes = [r.n_train for r in rows]
         ax.set_xticks(sizes, [f"{n:,}" for n in sizes], minor=False, rotation=45, fontsize=8)
         ax.set_xticks([], minor=True)
         ax.set_ylim(0.4, 1.0)
         ax.set_xlabel("train TAGs")
         ax.set_ylabel("test-scene success AUC")
-        ax.set_title(f"{result['task']}, {p}")
+        ax.set_title(f"{result.task}, {p}")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -29,6 +29,13 @@ write ``"format_version"`` and :meth:`EvaluationResults.from_json` will read bot
   :class:`HeadCalibration` per head).
 - :class:`PolicyFigures`: a policy's (or one seed's) counts and rates on the held-out test TAGs
   in ``gam study agents``' ``results.json``.
+- :class:`SignalResults`: ``gam study signal``'s ``signal/signal.json``, per policy a
+  :class:`SignalPolicy` (the run's variants as :class:`VariantAUC`, the CNN as
+  :class:`ConvVariant`, the :class:`PrivilegedCeiling` of :class:`FittedScores` per learner and
+  the :class:`Repeatability` ceiling).
+- :class:`ScaleResults`: ``gam study scale``'s ``scale/scale.json``, per policy a
+  :class:`ScalePolicy` of :class:`ScaleSize` rows (each variant's :class:`FittedScores` and the
+  :class:`ScaleFilters` of :class:`FilterCase` on the test labels) and its repeatability.
 """
 
 from __future__ import annotations
@@ -42,9 +49,11 @@ from typing import Any, ClassVar
 
 from domains.hooks.errors import InvalidConfigError
 
-__all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "DeployedMap", "EvaluationResults", "Guarantee",
-           "HeadCalibration", "HeldoutScores", "Interval", "PaperFigures", "PolicyFigures", "PolicyMaps",
-           "ReportResults", "RiskCoverage", "SeedFigures", "TestCalibration", "VariantMetrics", "load_map_metrics"]
+__all__ = ["FORMAT_VERSION", "CaseFigures", "CaseResult", "ConvVariant", "DeployedMap", "EvaluationResults",
+           "FilterCase", "FittedScores", "Guarantee", "HeadCalibration", "HeldoutScores", "Interval", "PaperFigures",
+           "PolicyFigures", "PolicyMaps", "PrivilegedCeiling", "Repeatability", "ReportResults", "RiskCoverage",
+           "ScaleFilters", "ScalePolicy", "ScaleResults", "ScaleSize", "SeedFigures", "SignalPolicy", "SignalResults",
+           "TestCalibration", "VariantAUC", "VariantMetrics", "load_map_metrics"]
 
 FORMAT_VERSION = 1
 """The JSON form the records read and write (module docstring)."""
@@ -608,3 +617,381 @@ class PolicyFigures:
                    success_ci=Interval.from_json(data["success_ci"]), drops=data["drops"],
                    dropped_pct=data["dropped_pct"], dropped_ci=Interval.from_json(data["dropped_ci"]),
                    ngom_mean=data["ngom_mean"], ngom_ci_half=data["ngom_ci_half"])
+
+
+# -- the signal and scale studies (signal/signal.json, scale/scale.json) ---------------------
+_REPEATABILITY = ("policy", "n_tags", "k", "sigma_position_m", "sigma_rotation_rad", "seed", "rows",
+                  "success_rate_perturbed", "success_rate_label", "flip_fraction", "label_agreement",
+                  "mean_tag_variance", "repeatability_auc", "repeatability_auc_vs_label", "perturbed_success")
+
+
+@dataclass(frozen=True)
+class Repeatability:
+    """The repeatability ceiling of one policy
+    (:func:`~domains.hooks.experiments.signal.repeatability`): the settings (TAGs, perturbed
+    rollouts ``k`` per TAG, the perturbation's sigmas, seed, rows), the success rate perturbed
+    and of the labels, the fraction of TAGs whose outcomes flip, the agreement with the labels,
+    the mean per-TAG variance, the leave-one-out AUC and the AUC against the labels, and every
+    perturbed success (n, k). ``agent_sha256``: the labelling agent's weights, recorded by the
+    scale study (``records_agent``; its JSON then has the key)."""
+
+    policy: str
+    n_tags: int
+    k: int
+    sigma_position_m: float
+    sigma_rotation_rad: float
+    seed: int
+    rows: tuple[int, ...]
+    success_rate_perturbed: float
+    success_rate_label: float
+    flip_fraction: float
+    label_agreement: float
+    mean_tag_variance: float
+    repeatability_auc: float | None
+    repeatability_auc_vs_label: float | None
+    perturbed_success: tuple[tuple[float, ...], ...]
+    agent_sha256: str | None = None
+    records_agent: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in _REPEATABILITY}
+        out["rows"] = list(self.rows)
+        out["perturbed_success"] = [list(r) for r in self.perturbed_success]
+        if self.records_agent:
+            out["agent_sha256"] = self.agent_sha256
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Repeatability:
+        _fields("repeatability", data, _REPEATABILITY, ("agent_sha256",))
+        values = {k: data[k] for k in _REPEATABILITY}
+        try:
+            values["rows"] = tuple(int(r) for r in data["rows"])
+            values["perturbed_success"] = tuple(tuple(float(x) for x in r) for r in data["perturbed_success"])
+        except (TypeError, ValueError) as err:
+            raise InvalidConfigError(f"repeatability: rows and perturbed_success must be lists of numbers ({err})") \
+                from None
+        return cls(**values, agent_sha256=data.get("agent_sha256"), records_agent="agent_sha256" in data)
+
+
+def _scores_of(record: str, data: Mapping[str, Any], extra: Sequence[str]) -> HeldoutScores:
+    _fields(record, data, (*_SCORES, *extra))
+    return HeldoutScores.from_json(data)
+
+
+@dataclass(frozen=True)
+class FittedScores:
+    """A MAP a study fitted (a privileged learner, a variant at one train size): its scores on
+    the test scenes and the steps its length selection chose."""
+
+    scores: HeldoutScores
+    steps: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.scores.to_json(), "steps": self.steps}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> FittedScores:
+        return cls(scores=_scores_of("fitted MAP", data, ("steps",)), steps=data["steps"])
+
+
+@dataclass(frozen=True)
+class VariantAUC:
+    """A MAP variant of the run beside the signal study's ceilings: its success AUC on the test
+    and on the validation scenes (None where those TAGs are all one class)."""
+
+    success_auc: float | None
+    validation_auc: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> VariantAUC:
+        _fields("variant AUC", data, ("success_auc", "validation_auc"))
+        return cls(success_auc=data["success_auc"], validation_auc=data["validation_auc"])
+
+
+@dataclass(frozen=True)
+class ConvVariant:
+    """The signal study's CNN-encoder MAP of a policy
+    (:func:`~domains.hooks.experiments.signal.conv_variant`): its scores on the test and the
+    validation scenes, the step its early stopping chose and its settings (JSON)."""
+
+    test: HeldoutScores
+    validation: HeldoutScores
+    best_step: int
+    settings: Mapping[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.test.to_json(), "validation": self.validation.to_json(), "best_step": self.best_step,
+                "settings": dict(self.settings)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ConvVariant:
+        test = _scores_of("CNN variant", data, ("validation", "best_step", "settings"))
+        return cls(test=test, validation=HeldoutScores.from_json(data["validation"]), best_step=data["best_step"],
+                   settings=dict(data["settings"]))
+
+
+@dataclass(frozen=True)
+class PrivilegedCeiling:
+    """The privileged MAP of a policy (pose + simulator truth,
+    :func:`~domains.hooks.experiments.signal.privileged_ceiling`): its input width and, per
+    learner (``mlp``, ``gb`` ...), its test scores."""
+
+    n_features: int
+    learners: Mapping[str, FittedScores]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"n_features": self.n_features, **{k: v.to_json() for k, v in self.learners.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PrivilegedCeiling:
+        _fields("privileged MAP", data, ("n_features",), tuple(k for k in data if k != "n_features"))
+        return cls(n_features=data["n_features"],
+                   learners={k: FittedScores.from_json(v) for k, v in data.items() if k != "n_features"})
+
+    def auc(self, learner: str) -> float | None:
+        """The test success AUC of ``learner``'s privileged MAP (None if not fitted or undefined)."""
+        fitted = self.learners.get(learner)
+        return None if fitted is None else fitted.scores.success_auc
+
+
+_SIGNAL_POLICY = ("n_test", "deployed", "variants", "privileged", "repeatability")
+
+
+@dataclass(frozen=True)
+class SignalPolicy:
+    """One policy of ``gam study signal``: its test TAGs, the deployed variant, every MAP
+    variant of the run (and the CNN) by its AUCs, the CNN variant in full (None in studies older
+    than it, commit c00c8b9), the privileged ceiling and the repeatability ceiling."""
+
+    n_test: int
+    deployed: str
+    variants: Mapping[str, VariantAUC]
+    conv: ConvVariant | None
+    privileged: PrivilegedCeiling
+    repeatability: Repeatability
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"n_test": self.n_test, "deployed": self.deployed,
+                               "variants": {k: v.to_json() for k, v in self.variants.items()}}
+        if self.conv is not None:
+            out["conv"] = self.conv.to_json()
+        out["privileged"] = self.privileged.to_json()
+        out["repeatability"] = self.repeatability.to_json()
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> SignalPolicy:
+        _fields("signal policy", data, _SIGNAL_POLICY, ("conv",))
+        conv = data.get("conv")
+        return cls(n_test=data["n_test"], deployed=data["deployed"],
+                   variants={k: VariantAUC.from_json(v) for k, v in data["variants"].items()},
+                   conv=None if conv is None else ConvVariant.from_json(conv),
+                   privileged=PrivilegedCeiling.from_json(data["privileged"]),
+                   repeatability=Repeatability.from_json(data["repeatability"]))
+
+
+@dataclass(frozen=True)
+class SignalResults:
+    """``signal/signal.json`` (``gam study signal``): the run folder's name, its task and each
+    studied policy's :class:`SignalPolicy`."""
+
+    run: str
+    task: str
+    policies: Mapping[str, SignalPolicy]
+    format_version: ClassVar[int] = FORMAT_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        return {"run": self.run, "task": self.task, "policies": {p: e.to_json() for p, e in self.policies.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> SignalResults:
+        _fields("signal results", data, ("run", "task", "policies"))
+        return cls(run=data["run"], task=data["task"],
+                   policies={p: SignalPolicy.from_json(e) for p, e in data["policies"].items()})
+
+    @classmethod
+    def load(cls, path: str | Path) -> SignalResults:
+        """The results a ``signal.json`` holds."""
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+_BUDGET = ("threshold", "validation_discarded_pct")
+
+
+@dataclass(frozen=True)
+class FilterCase:
+    """One filter case of the scale study on a size's test labels: the case's figures
+    (:class:`CaseFigures` without per-seed figures), the scene-bootstrap interval of its
+    success (None in studies older than it, commit 93a9aec) and, for a discard-budget case
+    (``I@discard<=b``), the threshold set on the validation scenes and the validation fraction
+    it discarded (%)."""
+
+    figures: CaseFigures
+    success_scene_ci: Interval | None = None
+    threshold: float | None = None
+    validation_discarded_pct: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = self.figures.to_json()
+        if self.success_scene_ci is not None:
+            out["success_scene_ci"] = self.success_scene_ci.to_json()
+        for k in _BUDGET:
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> FilterCase:
+        _fields("filter case", data, tuple(k for k in CaseFigures.keys() if k not in _OPTIONAL_FIGURES),
+                (*_OPTIONAL_FIGURES, "success_scene_ci", *_BUDGET))
+        ci = data.get("success_scene_ci")
+        return cls(figures=CaseFigures.from_json(data), success_scene_ci=None if ci is None else Interval.from_json(ci),
+                   threshold=data.get("threshold"), validation_discarded_pct=data.get("validation_discarded_pct"))
+
+
+@dataclass(frozen=True)
+class ScaleFilters:
+    """The filter cases of one train size (deterministic policies only): the deployable
+    variant that filters and each case by name, in order (``unfiltered`` first)."""
+
+    deployed: str
+    cases: Mapping[str, FilterCase]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"deployed": self.deployed, **{k: c.to_json() for k, c in self.cases.items()}}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ScaleFilters:
+        _fields("scale filters", data, ("deployed",), tuple(k for k in data if k != "deployed"))
+        return cls(deployed=data["deployed"],
+                   cases={k: FilterCase.from_json(v) for k, v in data.items() if k != "deployed"})
+
+
+_SIZE_KEYS = ("size", "n_train", "train_scenes")
+
+
+@dataclass(frozen=True)
+class ScaleSize:
+    """One train size of the scale study: the size asked for, the train TAGs and scenes taken,
+    every fitted variant (``pose``, ``gb:pose+latent``, ``cnn:pose+latent``, ``privileged`` ...,
+    in fitting order) and the filter cases (None for a stochastic policy)."""
+
+    size: int
+    n_train: int
+    train_scenes: int
+    variants: Mapping[str, FittedScores]
+    filters: ScaleFilters | None = None
+
+    def auc(self, variant: str) -> float | None:
+        """The test success AUC of ``variant`` (None where not fitted or undefined)."""
+        fitted = self.variants.get(variant)
+        return None if fitted is None else fitted.scores.success_auc
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: getattr(self, k) for k in _SIZE_KEYS}
+        out.update({k: v.to_json() for k, v in self.variants.items()})
+        if self.filters is not None:
+            out["filters"] = self.filters.to_json()
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ScaleSize:
+        _fields("scale size", data, _SIZE_KEYS, tuple(k for k in data if isinstance(data[k], Mapping)))
+        filters = data.get("filters")
+        return cls(**{k: data[k] for k in _SIZE_KEYS},
+                   variants={k: FittedScores.from_json(v) for k, v in data.items()
+                             if isinstance(v, Mapping) and k != "filters"},
+                   filters=None if filters is None else ScaleFilters.from_json(filters))
+
+
+_SCALE_POLICY = ("n_validation", "n_test", "test_scenes", "success_rate_test", "sizes")
+
+
+@dataclass(frozen=True)
+class ScalePolicy:
+    """One policy of ``gam study scale``: its validation and test TAGs, test scenes, test
+    success rate, every train size and, with ``--repeatability``, its repeatability ceiling."""
+
+    n_validation: int
+    n_test: int
+    test_scenes: int
+    success_rate_test: float
+    sizes: tuple[ScaleSize, ...]
+    repeatability: Repeatability | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: getattr(self, k) for k in _SCALE_POLICY}
+        out["sizes"] = [s.to_json() for s in self.sizes]
+        if self.repeatability is not None:
+            out["repeatability"] = self.repeatability.to_json()
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ScalePolicy:
+        _fields("scale policy", data, _SCALE_POLICY, ("repeatability",))
+        rep = data.get("repeatability")
+        return cls(**{k: data[k] for k in _SCALE_POLICY if k != "sizes"},
+                   sizes=tuple(ScaleSize.from_json(s) for s in data["sizes"]),
+                   repeatability=None if rep is None else Repeatability.from_json(rep))
+
+
+_SCALE_KEYS = ("task", "tags", "agents_from", "seed", "label_seed", "map_seed", "learners", "policies")
+_SCALE_SINCE_CONV = ("conv", "privileged")  # absent in studies older than commit 659454b (neither was fitted)
+
+
+@dataclass(frozen=True)
+class ScaleResults:
+    """``scale/scale.json`` (``gam study scale``): the task, the TAGs, the run whose agents and
+    settings labelled them, the study's seed, the label and MAP seeds, the learners, whether the
+    CNN and the privileged ceiling were fitted (the CNN's settings where it was) and each
+    policy's :class:`ScalePolicy`. A study older than the CNN (commit 659454b) reads with
+    ``conv`` and ``privileged`` False."""
+
+    task: str
+    tags: int
+    agents_from: str
+    seed: int
+    label_seed: int
+    map_seed: int
+    learners: tuple[str, ...]
+    conv: bool
+    privileged: bool
+    policies: Mapping[str, ScalePolicy]
+    conv_settings: Mapping[str, Any] | None = None
+    format_version: ClassVar[int] = FORMAT_VERSION
+
+    def variants(self) -> list[str]:
+        """Every fitted variant's name, in order of first appearance over policies and sizes."""
+        names: list[str] = []
+        for e in self.policies.values():
+            for row in e.sizes:
+                names += [k for k in row.variants if k not in names]
+        return names
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: getattr(self, k) for k in _SCALE_KEYS if k != "policies"}
+        out["learners"] = list(self.learners)
+        out.update(conv=self.conv, privileged=self.privileged,
+                   policies={p: e.to_json() for p, e in self.policies.items()})
+        if self.conv_settings is not None:
+            out["conv_settings"] = dict(self.conv_settings)
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ScaleResults:
+        _fields("scale results", data, _SCALE_KEYS, (*_SCALE_SINCE_CONV, "conv_settings"))
+        settings = data.get("conv_settings")
+        return cls(**{k: data[k] for k in _SCALE_KEYS if k not in ("learners", "policies")},
+                   learners=tuple(data["learners"]), conv=bool(data.get("conv", False)),
+                   privileged=bool(data.get("privileged", False)),
+                   policies={p: ScalePolicy.from_json(e) for p, e in data["policies"].items()},
+                   conv_settings=None if settings is None else dict(settings))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ScaleResults:
+        """The results a ``scale.json`` holds."""
+        return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))

@@ -7,7 +7,8 @@ Two bounds on the success AUC of any affordance model of a policy on a run's TAG
   from its recorded post-grasp state with the grasp perturbed: the grasped hook's free joint
   moved by N(0, ``sigma_position``^2) per axis (m) and turned by a rotation vector with
   N(0, ``sigma_rotation``^2) components (rad), rollout j of row r drawn from
-  ``SeedSequence([seed, 1, r, j])`` (its rollout stream too, for a stochastic policy). Reported:
+  ``SeedSequence([seed, 1, r, j])`` (its rollout stream from ``SeedSequence([seed, 2, j])``,
+  for a stochastic policy). Reported:
   the fraction of TAGs whose k + 1 outcomes (the label's own rollout included, for a policy
   labelled once) disagree on success, the mean per-TAG success variance, and the
   **repeatability AUC**: for every rollout j, the AUC of the mean of the other k outcomes of
@@ -24,13 +25,23 @@ Two bounds on the success AUC of any affordance model of a policy on a run's TAG
   scenes beside the run's own MAP variants. An encoder of the depth image can at best recover
   this state, so this bounds any deployable input from above (up to what the learner can fit).
 
-Writes ``<run>/signal/signal.json`` and ``signal.md``.
+Writes ``<run>/signal/signal.json`` (:class:`~domains.hooks.experiments.results.SignalResults`)
+and ``signal.md``. The perturbed rollouts are kept in the core's chunk store
+(:class:`affordance.store.ChunkStore`, :func:`repeatability_store`) in
+``<run>/signal/repeatability/<policy>/``, one chunk per replicate j and ``label.chunk_rows``
+rows, keyed by what decides their outcomes: the TAG dataset's identity, the rollout settings
+(policy, SLM lift, action budget, task, gripper), the agent's weights (SHA-256), the sigmas and
+the seed, and per chunk its replicate, rows and a digest of their start states. A killed study
+resumes by chunk, a study run again rolls out nothing, a damaged chunk is rolled out again
+(with a :class:`~affordance.store.DamagedChunkWarning`), and a changed sigma or seed rolls out
+anew (another key; the chunks of other settings are pruned). ``k`` is not in the key: replicate
+j's outcomes do not depend on how many replicates there are, so a larger ``k`` rolls out only
+the new replicates.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -40,6 +51,7 @@ import numpy as np
 from affordance import AffordanceDataset
 from affordance.atomic import write_json_atomic, write_text_atomic
 from affordance.execution import ExecutorOptions, executor_for, imap
+from affordance.store import ChunkStore
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.labels import (
@@ -52,12 +64,21 @@ from domains.hooks.experiments.labels import (
 )
 from domains.hooks.experiments.map_training import fit_map, heldout_metrics, split_labels
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
-from domains.hooks.experiments.results import load_map_metrics
+from domains.hooks.experiments.results import (
+    ConvVariant,
+    FittedScores,
+    PrivilegedCeiling,
+    Repeatability,
+    SignalPolicy,
+    SignalResults,
+    VariantAUC,
+    load_map_metrics,
+)
 from domains.hooks.grasping.protocol import POSE_DIM
 from domains.hooks.grasping.split import SPLITS
 
-__all__ = ["Repeatability", "perturb_grasp", "privileged_features", "privileged_splits", "repeatability",
-           "reused_repeatability", "study_signal"]
+__all__ = ["Repeatability", "format_signal", "perturb_grasp", "privileged_features", "privileged_splits",
+           "repeatability", "repeatability_store", "study_signal"]
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -119,71 +140,30 @@ def _auc(y: np.ndarray, s: np.ndarray) -> float | None:
     return None if y.all() or not y.any() else float(roc_auc_score(y, s))
 
 
-_REPEATABILITY = ("policy", "n_tags", "k", "sigma_position_m", "sigma_rotation_rad", "seed", "rows",
-                  "success_rate_perturbed", "success_rate_label", "flip_fraction", "label_agreement",
-                  "mean_tag_variance", "repeatability_auc", "repeatability_auc_vs_label", "perturbed_success")
+def repeatability_store(table: TAGTable, job: RolloutJob, sigma_position: float, sigma_rotation: float, seed: int,
+                       root: Path) -> ChunkStore:
+    """The chunk store of :func:`repeatability`'s perturbed outcomes of ``job`` in ``root``
+    (module docstring): keyed by the TAG dataset's identity, the rollout settings, the agent's
+    weights, the sigmas and the seed."""
+    from domains.hooks.experiments.labels import _agent_digest, _settings_key, tags_identity
 
-
-@dataclasses.dataclass(frozen=True)
-class Repeatability:
-    """The repeatability ceiling of one policy (:func:`repeatability`): the settings (TAGs,
-    perturbed rollouts ``k`` per TAG, the perturbation's sigmas, seed, rows), the success rate
-    perturbed and of the labels, the fraction of TAGs whose outcomes flip, the agreement with
-    the labels, the mean per-TAG variance, the leave-one-out AUC and the AUC against the
-    labels, and every perturbed success (n, k). ``agent_sha256``: the labelling agent's
-    weights, recorded by the scale study (``records_agent``; its JSON then has the key)."""
-
-    policy: str
-    n_tags: int
-    k: int
-    sigma_position_m: float
-    sigma_rotation_rad: float
-    seed: int
-    rows: tuple[int, ...]
-    success_rate_perturbed: float
-    success_rate_label: float
-    flip_fraction: float
-    label_agreement: float
-    mean_tag_variance: float
-    repeatability_auc: float | None
-    repeatability_auc_vs_label: float | None
-    perturbed_success: tuple[tuple[float, ...], ...]
-    agent_sha256: str | None = None
-    records_agent: bool = False
-
-    def to_json(self) -> dict[str, Any]:
-        out = {k: getattr(self, k) for k in _REPEATABILITY}
-        out["rows"] = list(self.rows)
-        out["perturbed_success"] = [list(r) for r in self.perturbed_success]
-        if self.records_agent:
-            out["agent_sha256"] = self.agent_sha256
-        return out
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Repeatability:
-        missing = [k for k in _REPEATABILITY if k not in data]
-        if missing:
-            raise InvalidConfigError(f"repeatability: missing keys {missing}")
-        values = {k: data[k] for k in _REPEATABILITY}
-        values["rows"] = tuple(data["rows"])
-        values["perturbed_success"] = tuple(tuple(r) for r in data["perturbed_success"])
-        return cls(**values, agent_sha256=data.get("agent_sha256"), records_agent="agent_sha256" in data)
-
-    def settings(self) -> dict[str, Any]:
-        """What decides its rollouts (compared by :func:`reused_repeatability`)."""
-        out: dict[str, Any] = {"n_tags": self.n_tags, "k": self.k, "sigma_position_m": self.sigma_position_m,
-                               "sigma_rotation_rad": self.sigma_rotation_rad, "seed": self.seed}
-        if self.records_agent:
-            out["agent_sha256"] = self.agent_sha256
-        return out
+    return ChunkStore(root, {"what": "repeatability: one rollout per TAG row from the grasp perturbed; "
+                                     "[success, drop, ngom]", "tags": tags_identity(table.path),
+                             **_settings_key(job, table.task, _agent_digest(job)),
+                             "sigma_position_m": float(sigma_position), "sigma_rotation_rad": float(sigma_rotation),
+                             "perturbation_seed": int(seed)})
 
 
 def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int = 200, k: int = 6,
                   sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
                   workers: int | ExecutorOptions = 1, progress: bool = True,
-                  agents_from: Path | None = None) -> Repeatability:
+                  agents_from: Path | None = None, parts: Path | None = None) -> Repeatability:
     """The repeatability ceiling of ``policy`` on run folder ``folder`` (module docstring): its
-    TAGs and labels; the agent of ``config`` from ``agents_from`` (default ``folder``)."""
+    TAGs and labels; the agent of ``config`` from ``agents_from`` (default ``folder``). The
+    perturbed outcomes are kept by chunk in ``parts/<policy>/`` (default
+    ``folder/signal/repeatability``; :func:`repeatability_store`); only the chunks not finished
+    there under this key are rolled out, and the folder keeps only this key's chunks."""
+    from domains.hooks.experiments.evaluation import _chunk_identity
     from domains.hooks.experiments.pipeline import RunFolder, agent_policy_path
 
     if k < 2:
@@ -197,18 +177,25 @@ def repeatability(folder: Path, config: RunConfig, policy: str, *, n_tags: int =
                      n_rollouts=1, seed=0,
                      agent_path=agent_policy_path(RunFolder(agents_from or folder), config, policy),
                      gripper=config.gripper_items())
-    task = _PerturbedTask(RolloutTask.of(job))
+    store = repeatability_store(table, job, sigma_position, sigma_rotation, seed,
+                                (parts or folder / "signal" / "repeatability") / policy)
     step = config.label.chunk_rows
-    items = [(job, rows[i:i + step], j, (sigma_position, sigma_rotation), seed)
-             for j in range(k) for i in range(0, rows.size, step)]
+    chunks = [(j, rows[i:i + step]) for j in range(k) for i in range(0, rows.size, step)]
+    ids = [{**_chunk_identity(table, r), "replicate": j} for j, r in chunks]
+    todo = [c for c in range(len(chunks)) if store.get(ids[c]) is None]  # a damaged chunk warns and is redone
+    items = [(job, chunks[c][1], chunks[c][0], (sigma_position, sigma_rotation), seed) for c in todo]
+    if items:
+        for idx, (r, Yc, _s, _f) in imap(_PerturbedTask(RolloutTask.of(job)), items, executor_for(workers),
+                                          weight=lambda it: len(it[1]), progress=progress, unit="rollout",
+                                          desc=f"repeatability {policy} ({len(todo)}/{len(chunks)} chunks)"):
+            store.put(ids[todo[idx]], {"row": np.asarray(r, np.int64), "outcomes": np.asarray(Yc, np.float64)})
+    store.retain(ids)  # the chunks of other settings go
     Y = np.zeros((rows.size, k, 3))
-    pos = {int(r): i for i, r in enumerate(rows)}
-    for idx, (r, Yc, _s, _f) in imap(task, items, executor_for(workers), weight=lambda it: len(it[1]),
-                                      progress=progress, desc=f"repeatability {policy} ({k} perturbations)",
-                                      unit="rollout"):
-        j = items[idx][2]
-        for a, row in enumerate(r):
-            Y[pos[int(row)], j] = Yc[a]
+    for j in range(k):
+        got = store.aligned([ids[c] for c in range(len(chunks)) if chunks[c][0] == j])
+        if not np.array_equal(got["row"], rows):
+            raise InvalidConfigError(f"the repeatability chunks in {str(store.root)!r} do not cover the rows drawn")
+        Y[:, j] = got["outcomes"]
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     lab = {int(r): i for i, r in enumerate(labels.extras["row"])}
     success = MEASUREMENT_INDEX["success"]
@@ -268,16 +255,16 @@ def privileged_splits(labels: AffordanceDataset, features: np.ndarray
     return train, val, test
 
 
-def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> dict[str, Any]:
+def privileged_ceiling(folder: Path, config: RunConfig, policy: str, features: np.ndarray) -> PrivilegedCeiling:
     """The privileged MAP of ``policy``: pose + ``features`` (rows of the TAG table), each learner."""
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     train, val, test = privileged_splits(labels, features)
-    out: dict[str, Any] = {"n_features": int(np.asarray(test.X).shape[1])}
+    learners = {}
     for learner in config.map.learners:
         pred, selection = fit_map(train, val, config.map, config.resolved_seeds.map, learner=learner)
-        out[learner] = {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))).to_json(),
-                        "steps": selection["steps"]}
-    return out
+        learners[learner] = FittedScores(heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
+                                         steps=selection["steps"])
+    return PrivilegedCeiling(n_features=int(np.asarray(test.X).shape[1]), learners=learners)
 
 
 CONV_SETTINGS: dict[str, Any] = {"image_shape": (16, 16), "channels": (8, 16), "hidden_sizes": (64,),
@@ -312,25 +299,26 @@ def fit_conv(train: AffordanceDataset, seed: int, settings: Mapping[str, Any] = 
         X, np.asarray(train.Y), groups=np.asarray(train.groups))
 
 
-def conv_variant(folder: Path, config: RunConfig, policy: str) -> dict[str, Any]:
+def conv_variant(folder: Path, config: RunConfig, policy: str) -> ConvVariant:
     """The CNN-encoder MAP of ``policy``: fitted on the train scenes with the core's early
     stopping on a quarter of them (grouped by scene; the MLP's length grid would cost four CNN
     fits), scored on the validation and test scenes like the map stage's variants."""
     labels = AffordanceDataset.load(folder / "labels" / f"{policy}.npz")
     train, val, test = (split_labels(labels, s) for s in SPLITS)
     pred = fit_conv(train, config.resolved_seeds.map)
-    return {**heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))).to_json(),
-            "validation": heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))).to_json(),
-            "best_step": pred.best_step_, "settings": {k: list(v) if isinstance(v, tuple) else v
-                                                        for k, v in CONV_SETTINGS.items()}}
+    return ConvVariant(test=heldout_metrics(np.asarray(test.Y), pred.predict(np.asarray(test.X))),
+                       validation=heldout_metrics(np.asarray(val.Y), pred.predict(np.asarray(val.X))),
+                       best_step=int(pred.best_step_),
+                       settings={k: list(v) if isinstance(v, tuple) else v for k, v in CONV_SETTINGS.items()})
 
 
 def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_tags: int = 200, k: int = 6,
                  sigma_position: float = 1e-4, sigma_rotation: float = 1e-3, seed: int = 0,
-                 workers: int | ExecutorOptions = 1, progress: bool = True) -> dict[str, Any]:
+                 workers: int | ExecutorOptions = 1, progress: bool = True) -> SignalResults:
     """Both ceilings for every policy of ``policies`` (default: the run's labelled policies) on
     run folder ``run``, beside the run's MAP variants (``maps/metrics.json``); writes
-    ``run/signal/signal.json`` and ``signal.md``."""
+    ``run/signal/signal.json`` and ``signal.md`` (the repeatability rollouts resume by chunk
+    from ``run/signal/repeatability/``, module docstring)."""
     folder = Path(run)
     config = RunConfig.load(folder / "config.json")
     metrics = load_map_metrics(folder / "maps" / "metrics.json")
@@ -340,75 +328,53 @@ def study_signal(run: str | Path, *, policies: Sequence[str] | None = None, n_ta
         raise InvalidConfigError(f"policies {bad} were not labelled in {folder} (it has {list(config.label.policies)})")
     table = load_tags(folder / "tags")
     features = privileged_features(table)
-    result: dict[str, Any] = {"run": folder.name, "task": config.task, "policies": {}}
-    earlier = {}  # repeatability rollouts of an earlier study with the same settings are reused
-    if (folder / "signal" / "signal.json").exists():
-        try:
-            earlier = json.loads((folder / "signal" / "signal.json").read_text()).get("policies", {})
-        except (OSError, ValueError):
-            earlier = {}
-    wanted = {"n_tags": n_tags, "k": k, "sigma_position_m": sigma_position, "sigma_rotation_rad": sigma_rotation,
-              "seed": seed}
+    out = folder / "signal"
+    entries: dict[str, SignalPolicy] = {}
     for p in policies:
-        variants = {name: {"success_auc": v.test.success_auc, "validation_auc": v.validation.success_auc}
+        variants = {name: VariantAUC(success_auc=v.test.success_auc, validation_auc=v.validation.success_auc)
                     for name, v in {"constant": metrics[p].constant, **metrics[p].variants}.items()}
         conv = conv_variant(folder, config, p)
-        variants["conv:pose+latent"] = {"success_auc": conv["success_auc"],
-                                        "validation_auc": conv["validation"]["success_auc"]}
-        result["policies"][p] = {
-            "n_test": metrics[p].n_test, "deployed": metrics[p].deployed.variant, "variants": variants,
-            "conv": conv,
-            "privileged": privileged_ceiling(folder, config, p, features),
-            "repeatability": (reused_repeatability(earlier.get(p, {}).get("repeatability"), wanted) or repeatability(
-                folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position, sigma_rotation=sigma_rotation,
-                seed=seed, workers=workers, progress=progress)).to_json(),
-        }
-    out = folder / "signal"
+        variants["conv:pose+latent"] = VariantAUC(success_auc=conv.test.success_auc,
+                                                  validation_auc=conv.validation.success_auc)
+        entries[p] = SignalPolicy(
+            n_test=metrics[p].n_test, deployed=metrics[p].deployed.variant, variants=variants, conv=conv,
+            privileged=privileged_ceiling(folder, config, p, features),
+            repeatability=repeatability(folder, config, p, n_tags=n_tags, k=k, sigma_position=sigma_position,
+                                        sigma_rotation=sigma_rotation, seed=seed, workers=workers,
+                                        progress=progress, parts=out / "repeatability"))
+    result = SignalResults(run=folder.name, task=config.task, policies=entries)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "signal.json", result)
+    write_json_atomic(out / "signal.json", result.to_json())
     write_text_atomic(out / "signal.md", format_signal(result))
     return result
 
 
-def reused_repeatability(rep: Any, wanted: Mapping[str, Any]) -> Repeatability | None:
-    """The repeatability an earlier study recorded (``rep``: its JSON, or anything else) when it
-    was measured with the settings ``wanted`` (``n_tags`` asked for, ``k``, the sigmas, the
-    seed, and where recorded the agent's weights); None when it was not, or does not read."""
-    if not isinstance(rep, Mapping):
-        return None
-    try:
-        earlier = Repeatability.from_json(rep)
-    except (InvalidConfigError, TypeError):
-        return None
-    return earlier if earlier.settings() == dict(wanted) else None
-
-
-def format_signal(result: dict[str, Any]) -> str:
+def format_signal(result: SignalResults) -> str:
     """Markdown: per policy, the test-scene success AUC of each MAP variant beside both ceilings."""
     def f(x: float | None) -> str:
         return "-" if x is None else f"{x:.3f}"
 
     names: list[str] = []
-    for e in result["policies"].values():
-        names += [n for n in e["variants"] if n not in names and n != "constant"]
+    for e in result.policies.values():
+        names += [n for n in e.variants if n not in names and n != "constant"]
     first = ["pose", "gb:pose", "pose+latent", "gb:pose+latent", "conv:pose+latent"]
     names.sort(key=lambda n: (first.index(n) if n in first else len(first), n))
-    lines = [f"# Affordance signal on `{result['run']}` (task {result['task']})\n",
+    lines = [f"# Affordance signal on `{result.run}` (task {result.task})\n",
              "Test-scene success AUC against the labels (rate >= 0.5) of each MAP variant, beside the "
              "privileged MAP (pose + every hook's keypoints and quaternion in the tip frame) and the "
              "repeatability estimate (perturbed rollouts of held-out TAGs; a low estimate of the ceiling).\n",
              "| policy | test TAGs | " + " | ".join(names) + " | privileged mlp | privileged gb | "
              "repeatability AUC | outcome flips | label agreement |",
              "|---|---|" + "---|" * (len(names) + 5)]
-    for p, e in result["policies"].items():
-        rep, priv = e["repeatability"], e["privileged"]
-        lines.append(f"| {p} | {e['n_test']} | " + " | ".join(f(e["variants"].get(n, {}).get("success_auc"))
-                                                              for n in names)
-                     + f" | {f(priv.get('mlp', {}).get('success_auc'))} | {f(priv.get('gb', {}).get('success_auc'))}"
-                     f" | {f(rep['repeatability_auc'])} | {rep['flip_fraction']:.1%} | {rep['label_agreement']:.1%} |")
-    p0 = next(iter(result["policies"].values()))["repeatability"]
-    lines.append(f"\nRepeatability: {p0['n_tags']} held-out TAGs x {p0['k']} rollouts with the grasped hook "
-                 f"moved by N(0, ({p0['sigma_position_m']:g} m)^2) per axis and turned by "
-                 f"N(0, ({p0['sigma_rotation_rad']:g} rad)^2) per axis; 'outcome flips' is the fraction of "
+    for p, e in result.policies.items():
+        rep, priv = e.repeatability, e.privileged
+        aucs = [None if n not in e.variants else e.variants[n].success_auc for n in names]
+        lines.append(f"| {p} | {e.n_test} | " + " | ".join(f(a) for a in aucs)
+                     + f" | {f(priv.auc('mlp'))} | {f(priv.auc('gb'))}"
+                     f" | {f(rep.repeatability_auc)} | {rep.flip_fraction:.1%} | {rep.label_agreement:.1%} |")
+    p0 = next(iter(result.policies.values())).repeatability
+    lines.append(f"\nRepeatability: {p0.n_tags} held-out TAGs x {p0.k} rollouts with the grasped hook "
+                 f"moved by N(0, ({p0.sigma_position_m:g} m)^2) per axis and turned by "
+                 f"N(0, ({p0.sigma_rotation_rad:g} rad)^2) per axis; 'outcome flips' is the fraction of "
                  "TAGs whose outcomes disagree on success.\n")
     return "\n".join(lines)
