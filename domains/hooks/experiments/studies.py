@@ -525,3 +525,64 @@ def _format_learner(result: Any) -> str:
 STUDIES.register(Study("learner", LearnerStudyConfig, _learner, _format_learner, "learner",
                        "double-DQN learner variants (n-step, learning rate, updates per step, target update) x "
                        "training seeds on the run's train TAGs: greedy validation success against steps"))
+
+
+# -- gam study headroom (domains/hooks/experiments/headroom.py) --
+
+
+class HeadroomStudyConfig(StudyConfig):
+    """``gam study headroom``: how much the CM actions can matter, from constant sequences,
+    RandomCM draws and the CM agent rolled out from the same held-out TAGs
+    (:func:`~domains.hooks.experiments.headroom.study_headroom`)."""
+
+    split: str = Field(default="test", description="the TAG rows: test, validation or held-out (both)")
+    tags: Count | None = Field(default=None, description="TAGs drawn from the split with --seed (all when not given)")
+    random_sequences: Count = Field(default=12, description="RandomCM episodes per TAG")
+    agent: str = Field(default="run", description="the CM agent rolled greedy: 'run' (the run's agents/CM-s<train "
+                       "seed>, if any), 'none', or a policy.npz")
+    seed: Seed = Field(default=0, description="seed of the TAG draw, the RandomCM draws and the scene bootstrap")
+    confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(default=0.95, description="the intervals' level")
+    output: str | None = Field(default=None, description="the folder written (RUN/headroom when not given)")
+
+    @field_validator("split")
+    @classmethod
+    def _split(cls, v: str) -> str:
+        from domains.hooks.experiments.headroom import SPLIT_CHOICES
+
+        if v not in SPLIT_CHOICES:
+            raise ValueError(f"split must be one of {', '.join(SPLIT_CHOICES)}, got {v!r}")
+        return v
+
+
+def _check_headroom(run: Path, c: HeadroomStudyConfig) -> None:
+    _has_tags(run, c)
+    if not (run / "config.json").is_file():
+        raise InvalidConfigError(f"--run {str(run)!r} has no config.json (the study reads the run's episode from it)")
+    if c.output is not None and Path(c.output).resolve() == run.resolve():
+        raise InvalidConfigError(f"--output {c.output!r} is the run folder itself; give a folder of its own")
+    if c.agent not in ("run", "none") and not Path(c.agent).is_file():
+        raise InvalidConfigError(f"--agent {c.agent!r}: no such file (a CM agent's policy.npz, 'run' or 'none')")
+
+
+def _headroom(run: Path, c: HeadroomStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.headroom import study_headroom
+
+    return study_headroom(run, split=c.split, n_tags=c.tags, random_sequences=c.random_sequences, agent=c.agent,
+                          seed=c.seed, confidence=c.confidence, output=_headroom_target(run, c), workers=workers,
+                          progress=progress)
+
+
+def _format_headroom(result: Any) -> str:
+    from domains.hooks.experiments.headroom import format_headroom
+
+    return format_headroom(result)
+
+
+def _headroom_target(run: Path, c: HeadroomStudyConfig) -> Path:
+    return Path(c.output) if c.output is not None else run / "headroom"
+
+
+STUDIES.register(Study("headroom", HeadroomStudyConfig, _headroom, _format_headroom, ".",
+                       "how much the CM actions can matter: the 12 constant sequences, RandomCM draws and the CM "
+                       "agent from the same held-out TAGs; per-TAG oracles, where the grasp decides, variance shares",
+                       check=_check_headroom, target=_headroom_target))
