@@ -10,6 +10,9 @@ stage      count x cost
 =========  =====================================================================
 collect    ``grasps`` stable TAGs x ``per_tag``
 train      DQN agents x ``train.steps`` x (``per_env_step`` + ``per_dqn_update``)
+           + FixedCM's search per seed: its episodes (:func:`fixed_search_episodes`) x ``per_rollout``
+           + AffCM per seed: ``env_actions`` x ``per_env_step`` + ``rounds`` x validation TAGs
+           x ``per_rollout`` (each round's policy scored on the validation TAGs)
 label      ``grasps`` x sum of the policies' rollouts per TAG x ``per_rollout``
 map        policies x 2 inputs (pose+latent, pose) x sum(``map.steps_grid``) x ``per_map_step``
            scaled by the network's flops and batch against the paper's 268-512-512-256 at 1024
@@ -19,6 +22,8 @@ evaluate   seeds x TAGs drawn per seed (every test TAG when ``draws`` is None) x
 
 The critical path is one agent's steps, which are sequential (one update per step): the
 train stage cannot take less wall time than that, however many workers the other stages get.
+The train stage runs FixedCM's search first, on every worker, and AffCM's policy iteration in
+one process, before the DQN agents (:mod:`.train_stage`); the wall time counts them so.
 
 :data:`MEASURED_COSTS` are ``gam bench``'s figures recorded in docs/results/benchmarks.md (with
 the machine and the commands that measured them); ``gam bench scale`` measures them again on
@@ -38,8 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "RunCost", "StudiedCost", "UnitCosts", "format_cost",
-           "run_cost", "study_cost"]
+__all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "RunCost", "StudiedCost", "UnitCosts",
+           "fixed_search_episodes", "format_cost", "run_cost", "study_cost"]
 
 
 @dataclass(frozen=True)
@@ -76,27 +81,59 @@ def _map_flop_per_sample(n_features: int, hidden: tuple[int, ...], n_heads: int 
 @dataclass(frozen=True)
 class RunCost:
     """What :func:`run_cost` estimates: core-hours per stage, their total, the critical path
-    (one agent's sequential training, wall hours) and the per-unit costs used."""
+    (one agent's sequential training, wall hours), the per-unit costs used, and the train
+    stage's core-hours per kind of policy (``train_parts``: "DQN", "FixedCM", "AffCM", those
+    the configuration trains)."""
 
     core_hours: Mapping[str, float]
     total_core_hours: float
     agent_hours: float
     costs: UnitCosts
+    train_parts: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {"core_hours": dict(self.core_hours), "total_core_hours": self.total_core_hours,
-                "agent_hours": self.agent_hours, "costs": dataclasses.asdict(self.costs)}
+                "agent_hours": self.agent_hours, "costs": dataclasses.asdict(self.costs),
+                "train_parts": dict(self.train_parts)}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunCost:
         return cls(core_hours=dict(data["core_hours"]), total_core_hours=data["total_core_hours"],
-                   agent_hours=data["agent_hours"], costs=UnitCosts(**data["costs"]))
+                   agent_hours=data["agent_hours"], costs=UnitCosts(**data["costs"]),
+                   train_parts=dict(data.get("train_parts", {})))  # older cost.json files lack the parts
 
 
 def _dqn_agents(config: Any) -> list[str]:
-    """The agents the train stage trains by double DQN (CM, HM); FixedCM's sequence search is
-    not priced here."""
+    """The agents the train stage trains by double DQN (CM, HM); FixedCM and AffCM are priced
+    by what they roll out (:func:`fixed_search_episodes`, AffCM's ``env_actions``)."""
     return [a for a in config.train.agents if a in ("CM", "HM")]
+
+
+def fixed_search_episodes(config: Any) -> int:
+    """The episodes one FixedCM search of ``config`` rolls out at most
+    (:class:`~domains.hooks.rl.fixed_sequence.FixedSearchConfig`'s bound, ``tags * (12 + 11 N
+    rounds) + finalists * confirm_tags`` for N = ``label.max_actions`` actions, fewer when a round
+    changes nothing), with the screening and confirmation rows capped by the train TAGs
+    (``grasps`` x ``collect.train``, the expected count)."""
+    from domains.hooks.rl.fixed_sequence import FixedSearchConfig
+
+    cfg = FixedSearchConfig(**dict(config.train.fixed))
+    n_train = int(config.grasps * config.collect.train)
+    screen = min(cfg.tags, n_train)
+    confirm = min(cfg.confirm_tags, max(0, n_train - screen))
+    per_round = 11 * config.label.max_actions
+    return screen * (12 + per_round * cfg.rounds) + cfg.finalists * confirm
+
+
+def _affcm_seconds(config: Any, costs: UnitCosts, n_validation: float) -> float:
+    """Core-seconds of one AffCM policy iteration: its ``env_actions`` of data at
+    ``per_env_step``, and at most ``rounds`` scorings of the validation TAGs
+    (``validation_tags``, 0: every one) at ``per_rollout``."""
+    from domains.hooks.experiments.affordance_training import affordance_config
+
+    a = affordance_config(config, 0)
+    scored = a.validation_tags or n_validation
+    return a.env_actions * costs.per_env_step + a.rounds * scored * costs.per_rollout
 
 
 def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 268) -> RunCost:
@@ -109,12 +146,17 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
     n_test = c.grasps * test_fraction
     instances = c.instances()  # every baseline, every training seed of every agent
     n_agents = len(_dqn_agents(c)) * c.train.seeds
+    parts = {"DQN": n_agents * c.train.steps * (costs.per_env_step + costs.per_dqn_update)} if n_agents else {}
+    if "FixedCM" in c.train.agents:
+        parts["FixedCM"] = c.train.seeds * fixed_search_episodes(c) * costs.per_rollout
+    if "AffCM" in c.train.agents:
+        parts["AffCM"] = c.train.seeds * _affcm_seconds(c, costs, c.grasps * c.collect.validation)
     map_scale = (c.map.mlp.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.mlp.hidden_sizes))
                                                  / PAPER_MAP_FLOP_PER_SAMPLE)
     per_agent_step = costs.per_env_step + costs.per_dqn_update
     seconds = {
         "collect": c.grasps * costs.per_tag,
-        "train": n_agents * c.train.steps * per_agent_step,
+        "train": sum(parts.values()),
         "label": c.grasps * sum(c.label.rollouts[i.policy] for i in instances) * costs.per_rollout,
         "map": len(instances) * 2 * sum(c.map.mlp.steps_grid) * costs.per_map_step * map_scale,
         "evaluate": (c.evaluate.n_seeds * (c.evaluate.draws if c.evaluate.draws is not None else n_test)
@@ -126,20 +168,25 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
     step_wall = costs.agent_step_wall if c.train.n_envs >= 2 else per_agent_step
     agent_wall_h = c.train.steps * step_wall / 3600
     return RunCost(core_hours=core_hours, total_core_hours=sum(core_hours.values()),
-                   agent_hours=agent_wall_h if _dqn_agents(c) else 0.0, costs=costs)
+                   agent_hours=agent_wall_h if _dqn_agents(c) else 0.0, costs=costs,
+                   train_parts={k: v / 3600 for k, v in parts.items()})
 
 
 def format_cost(config: Any, cost: RunCost, workers: int) -> str:
     """A plain-text table of :func:`run_cost` and the wall time on ``workers`` one-core workers
-    (the stages but training spread perfectly; training at most one agent per worker)."""
+    (the stages but training spread perfectly; training at most one agent per worker, after
+    FixedCM's search on every worker and AffCM in one process)."""
     lines = [f"{'stage':<10}{'core-hours':>14}{'wall on ' + str(workers) + ' workers':>22}"]
     total_wall = 0.0
+    parts = dict(cost.train_parts)
     for stage, h in cost.core_hours.items():
-        if stage == "train" and _dqn_agents(config):
-            # agents side by side, n_envs workers each; more agents than that run in waves
-            n_agents = len(_dqn_agents(config)) * config.train.seeds
-            waves = math.ceil(n_agents / max(1, workers // config.train.n_envs))
-            wall = cost.agent_hours * waves
+        if stage == "train" and parts:
+            wall = parts.get("FixedCM", 0.0) / workers + parts.get("AffCM", 0.0)
+            if _dqn_agents(config):
+                # agents side by side, n_envs workers each; more agents than that run in waves
+                n_agents = len(_dqn_agents(config)) * config.train.seeds
+                waves = math.ceil(n_agents / max(1, workers // config.train.n_envs))
+                wall += cost.agent_hours * waves
         else:
             wall = h / workers
         total_wall += wall
@@ -147,6 +194,15 @@ def format_cost(config: Any, cost: RunCost, workers: int) -> str:
     lines.append(f"{'total':<10}{cost.total_core_hours:14,.1f}{_hours(total_wall):>22}")
     lines.append(f"critical path: one agent's {config.train.steps:,} sequential steps take "
                  f"{_hours(cost.agent_hours)} (train.n_envs = {config.train.n_envs})")
+    seeds = f" x {config.train.seeds} seeds" if config.train.seeds > 1 else ""
+    if "FixedCM" in parts:
+        lines.append(f"train includes the FixedCM search: {fixed_search_episodes(config):,} episodes{seeds} at "
+                     f"most, {parts['FixedCM']:,.2f} core-hours")
+    if "AffCM" in parts:
+        from domains.hooks.experiments.affordance_training import affordance_config
+
+        lines.append(f"train includes AffCM: {affordance_config(config, 0).env_actions:,} env actions{seeds} and "
+                     f"its rounds' validation episodes, {parts['AffCM']:,.2f} core-hours")
     return "\n".join(lines)
 
 

@@ -75,3 +75,43 @@ def test_agent_seeds_multiply_the_agents_stages_and_the_flags_reach_the_config(
     assert "x 3 seed(s)" in out and "'grip_force': 10.0" in out and "'pad_friction': [0.3, 0.005, 0.0001]" in out
     assert main(["run", "--agent-seeds", "0", "--plan"]) != 0
     assert "seeds" in capsys.readouterr().err
+
+
+def test_fixedcm_is_priced_by_its_search_episodes_and_affcm_by_its_data_budget_not_as_dqn_steps(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from domains.hooks.experiments.cost import RunCost, fixed_search_episodes, format_cost
+
+    def only(agent: str, steps: int, grasps: int = 1000, **train: object) -> RunConfig:
+        return RunConfig(grasps=grasps, train={"agents": [agent], "steps": steps, **train},
+                         label={"policies": ["SLM", agent], "rollouts": {"SLM": 1, agent: 1}},
+                         evaluate={"intents": {"SLM": ["I:0.8"]}, "draws": 50, "n_seeds": 1})
+
+    fixed = only("FixedCM", 100, fixed={"tags": 10, "rounds": 2, "finalists": 3, "confirm_tags": 20})
+    assert fixed_search_episodes(fixed) == 10 * (12 + 33 * 2) + 3 * 20  # 3 actions: 3 x 11 new per round
+    h = run_cost(fixed, COSTS)
+    assert h.core_hours["train"] == pytest.approx(840 * 0.5 / 3600) and set(h.train_parts) == {"FixedCM"}
+    assert run_cost(only("FixedCM", 10**6, fixed=dict(fixed.train.fixed)), COSTS).core_hours["train"] == \
+        pytest.approx(h.core_hours["train"])  # train.steps is no FixedCM cost
+    # the rows are train TAGs: 30 x 0.6 = 18 of them, 10 screening and 8 confirming
+    assert fixed_search_episodes(only("FixedCM", 100, grasps=30, fixed=dict(fixed.train.fixed))) == 10 * 78 + 3 * 8
+    seeds3 = only("FixedCM", 100, fixed=dict(fixed.train.fixed), seeds=3)
+    assert run_cost(seeds3, COSTS).core_hours["train"] == pytest.approx(3 * h.core_hours["train"])
+    # the search runs on every worker before the agents; AffCM in one process
+    assert "FixedCM search: 840 episodes" in format_cost(fixed, h, 4)
+    aff = only("AffCM", 100, affordance={"env_actions": 5000, "rounds": 2, "validation_tags": 40})
+    a = run_cost(aff, COSTS)
+    assert a.core_hours["train"] == pytest.approx((5000 * 0.03 + 2 * 40 * 0.5) / 3600) and set(a.train_parts) == {"AffCM"}
+    every = only("AffCM", 2000, affordance={"rounds": 1})  # env_actions: train.steps; every validation TAG
+    assert run_cost(every, COSTS).core_hours["train"] == pytest.approx((2000 * 0.03 + 1000 * 0.2 * 0.5) / 3600)
+    assert RunCost.from_json(a.to_json()) == a
+    older = {k: v for k, v in a.to_json().items() if k != "train_parts"}  # a cost.json written before the parts
+    assert RunCost.from_json(older).train_parts == {}
+    # the default run: two DQN agents, and the search beside them
+    default = RunConfig()
+    d = run_cost(default, COSTS)
+    dqn = 2 * default.train.steps * (0.03 + 0.01)
+    assert d.core_hours["train"] == pytest.approx((dqn + fixed_search_episodes(default) * 0.5) / 3600)
+    from domains.hooks.cli import main
+
+    assert main(["run", "--plan", "--workers", "2"]) == 0
+    assert "FixedCM search: 1,728 episodes" in capsys.readouterr().out
