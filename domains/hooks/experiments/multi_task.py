@@ -36,6 +36,7 @@ from affordance.execution import ExecutorOptions
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.config import RunConfig
 from domains.hooks.experiments.pipeline import RunSummary, run_pipeline
+from domains.hooks.experiments.report import beside_random_cm
 from domains.hooks.experiments.results import CaseResult, Interval, ReportResults
 from domains.hooks.figures import save_figure
 from domains.hooks.sim.geometry import TASKS
@@ -118,7 +119,9 @@ def _cell(c: CaseResult | None, key: str, ci: str | None) -> str:
     return f"{v:.1f}" if iv.lo is None or iv.hi is None else f"{v:.1f} [{iv.lo:.1f}, {iv.hi:.1f}]"
 
 
-_BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM")
+_BAR_CASES = ("SLM", "HM", "CM", "CM-I:0.8", "CM-IV:0.8-0.2", "RandomCM", "FixedCM")
+"""The cases of ``bars.png``, where a run has them: the paper's headline rows, then the two
+reference rows (random CM actions, and FixedCM, the best constant sequence of them)."""
 
 
 def _summary_figures(out: Path, results: dict[str, ReportResults], table: Table,
@@ -228,7 +231,8 @@ def _paper_rows(results: dict[str, ReportResults], table: Table) -> str:
     tasks = list(results)
     out = ["\n## The paper's rows: ours (held-out test scenes) / the paper's (in-sample)\n",
            "Success and dropped with the 95 % Clopper-Pearson interval of ours; then the episodes (n) "
-           "ours rests on. RandomCM, the guarantee cases and the rest of the grid follow below.\n"]
+           "ours rests on. The reference rows (RandomCM, and FixedCM beside it where the runs have it), the "
+           "guarantee cases and the rest of the grid follow below.\n"]
     for metric, key, ci, paper_key, fmt in (("success %", "success_pct", "success_ci", "success_pct", "{:.1f}"),
                                             ("dropped %", "dropped_pct", "dropped_ci", "dropped_pct", "{:.1f}"),
                                             ("NGOM (ours m; paper m + quaternion)", "ngom_mean", None, "ngom", "{:.3f}"),
@@ -280,7 +284,7 @@ def write_task_summary(out: Path, folders: dict[str, Path], cross: CrossTaskResu
     evaluations = {t: r.evaluation for t, r in results.items()}
     cases: list[str] = []
     for ev in evaluations.values():
-        for c in ev.cases:
+        for c in beside_random_cm(ev.cases):  # FixedCM's rows after RandomCM's
             if c.name not in cases:
                 cases.append(c.name)
     table: Table = {}

@@ -49,7 +49,7 @@ from domains.hooks.figures import save_figure
 if TYPE_CHECKING:
     from domains.hooks.experiments.run_folder import RunFolder
 
-__all__ = ["PAPER_RESULTS", "calibration_on_test", "format_table", "risk_coverage", "write_report"]
+__all__ = ["PAPER_RESULTS", "beside_random_cm", "calibration_on_test", "format_table", "risk_coverage", "write_report"]
 
 _TASKS = ("2C", "3C", "4C", "3C+", "3S")
 _PAPER_ROWS = {  # case: (success %, dropped %, NGOM, discarded %) per task, docs/reference.md, *Paper results*
@@ -93,9 +93,21 @@ def _mean_pm(mean: float | None, half: float | None) -> str:
     return _f(mean, 3) + ("" if mean is None or half is None else f" +- {half:.3f}")
 
 
+def beside_random_cm(cases: Sequence[CaseResult]) -> list[CaseResult]:
+    """``cases`` with FixedCM's moved to follow RandomCM's, so the two reference rows (random
+    CM actions, the best constant sequence of them) stand together; the rest keep their order."""
+    fixed = [c for c in cases if c.policy == "FixedCM"]
+    rest = [c for c in cases if c.policy != "FixedCM"]
+    after = [i for i, c in enumerate(rest) if c.policy == "RandomCM"]
+    if not fixed or not after:
+        return list(cases)
+    return [*rest[:after[-1] + 1], *fixed, *rest[after[-1] + 1:]]
+
+
 def format_table(cases: Sequence[CaseResult]) -> str:
     """The evaluation table (markdown) in the paper's layout, with intervals at the
-    evaluation's ``confidence``."""
+    evaluation's ``confidence``; FixedCM's rows follow RandomCM's (:func:`beside_random_cm`)."""
+    cases = beside_random_cm(cases)
     lines = ["| case | success % [CI] | success, scene bootstrap CI | dropped % [CI] | NGOM (m) | "
              "NGOM rotation (rad) | discarded % | executed / drawn |", "|---|---|---|---|---|---|---|---|"]
     for c in cases:
@@ -456,7 +468,10 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
         f"{100 * results.confidence:.0f} % normal interval); "
         "discarded is % of drawn TAGs the filter rejected. CM and HM are the double-DQN agents of this run "
         f"({config.train.steps} environment steps each, {config.train.steps / 2e6:.1%} of the paper's 2e6), "
-        "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper.\n",
+        "greedy; RandomCM (uniform random CM actions) is a reference row, not in the paper"
+        + ("; so is FixedCM beside it, the best constant sequence of CM actions searched on the train scenes' TAGs "
+           "(below), which an agent must beat to have learned anything worth filtering.\n"
+           if "FixedCM" in config.label.policies else ".\n"),
         *([] if results.agent_cases is None else [
             f"Each agent was trained with {len(results.agent_seeds or ())} seeds {list(results.agent_seeds or ())}, "
             "as in the "

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
+from domains.hooks.experiments.multi_task import write_task_summary
 from domains.hooks.experiments.pipeline import run_pipeline
 from tests.hooks.tiny_run import tiny_config, tiny_run
 
@@ -64,3 +65,13 @@ def test_adding_fixedcm_changes_no_other_policys_agents_labels_maps_or_evaluatio
     assert {n for n in cases_b if n not in cases_a} == {"FixedCM", "FixedCM-I:0.5", "FixedCM-G:0.8", "FixedCM-G:0.9"}
     for name, case in cases_a.items():  # every figure of every other case, as the report reads them
         assert cases_b[name] == case, f"case {name} differs with FixedCM in the run"
+    # the tables show the two reference rows together: FixedCM's cases right after RandomCM's
+    rows = [line.split(" | ")[0].lstrip("| ") for line in (b / "report" / "table.md").read_text().splitlines()[2:]]
+    random_cm = [r for r in rows if r.split(" ")[0].split("-")[0] == "RandomCM"]
+    fixed_cm = [r for r in rows if r.split(" ")[0].split("-")[0] == "FixedCM"]
+    first = rows.index(random_cm[0])
+    assert rows[first:first + len(random_cm) + len(fixed_cm)] == random_cm + fixed_cm and len(fixed_cm) == 4
+    assert "so is FixedCM beside it" in (b / "report" / "report.md").read_text()
+    summary = write_task_summary(tmp_path / "summary", {"2C": b})
+    names = list(summary.cases)
+    assert names.index("FixedCM") == names.index("RandomCM") + len(random_cm)
