@@ -16,7 +16,13 @@ episode (restore the scene and the recorded grasp, play the actions, the env's l
 * ``k`` RandomCM episodes (:class:`~domains.hooks.experiments.labels.RolloutTask`, policy
   RandomCM, one rollout per row, draw ``j`` seeded by ``SeedSequence([seed, 1, j])``);
 * optionally one greedy episode of a trained CM agent (the run's ``agents/CM-s<train seed>``
-  or a ``policy.npz`` given).
+  or a ``policy.npz`` given);
+* the 12 constants again from ``perturbations`` perturbed grasps of each TAG (the grasped hook
+  moved and turned by ``sigma_position`` m / ``sigma_rotation`` rad per axis, replicate ``j``
+  of row ``r`` drawn as ``gam study signal`` draws it:
+  :class:`~domains.hooks.experiments.signal._PerturbedTask`, the same perturbed grasp for every
+  constant), to tell an oracle that exploits a TAG's robust preference for an action from one
+  that picks whichever sequence happens to succeed from that exact state.
 
 The physics is deterministic, so each (TAG, sequence) has one outcome. Per measurement
 (success; drop) it reports, each with a percentile interval from resampling whole scenes
@@ -33,6 +39,10 @@ The physics is deterministic, so each (TAG, sequence) has one outcome. Per measu
   what a policy that sees the TAG and picks one of the 12 constants perfectly would get: a lower
   bound on the ceiling of any policy that sees the TAG. For drops the oracle counts a TAG as
   dropped only if every sequence drops it;
+* from the perturbed grasps: the % of (TAG, constant) success outcomes that flip, the oracle
+  over the constants there, and the *recorded grasp's oracle picks* scored there (per TAG the
+  mean over the constants that succeeded from the recorded grasp, all 12 where none did): what
+  a policy that knew every outcome of the recorded grasp would get from a grasp a hair away;
 * the *spread*: the fraction of TAGs where every sequence of a set fails (0), every one
   succeeds (1) -- there the grasp decides -- and the rest (mixed);
 * the *variance shares*: for the constants (a full TAG x action table without replication) the
@@ -47,8 +57,9 @@ once in ``<output>/parts/`` by the core's :class:`~affordance.store.ChunkStore`,
 TAG dataset's identity, the episode's settings and the chunk's sequence, seed and inputs, so a
 killed study resumes with the missing chunks alone. Writes ``<output>/`` (default
 ``<run>/headroom/``): ``headroom.json`` (:class:`HeadroomResults`), ``headroom.md``,
-``headroom.png`` and ``episodes.csv`` (every episode: row, scene, set, sequence, success, drop,
-NGOM), from which every figure can be recomputed.
+``headroom.png`` and ``episodes.csv`` (every episode: row, scene, set, sequence, seed, success,
+drop, NGOM), from which every figure can be recomputed; ``sequences/`` holds the constants'
+sequence files the perturbed rollouts play.
 """
 
 from __future__ import annotations
@@ -190,8 +201,10 @@ class Share:
 @dataclass(frozen=True)
 class HeadroomResults:
     """``headroom.json``: what was rolled out (run, task, hold and gripper, split, rows and their
-    scenes, seeds, the agent) and the figures (:class:`SequenceRow`, :class:`Spread`,
-    :class:`Share`); ``episodes_rolled`` and ``seconds`` are of the call that wrote it."""
+    scenes, seeds, the agent, the perturbed replicates and their sigmas (m, rad)) and the figures
+    (:class:`SequenceRow`, :class:`Spread`, :class:`Share`, the % of the constants' success
+    outcomes a perturbed grasp flips); ``episodes_rolled`` and ``seconds`` are of the call that
+    wrote it."""
 
     run: str
     task: str
@@ -211,6 +224,9 @@ class HeadroomResults:
     rows_table: tuple[SequenceRow, ...]
     spreads: tuple[Spread, ...]
     shares: tuple[Share, ...]
+    perturbations: int
+    sigmas: tuple[float, float]
+    flips: Estimate | None
     episodes: int
     episodes_rolled: int
     seconds: float
@@ -222,7 +238,9 @@ class HeadroomResults:
                 "random_sequences": self.random_sequences, "random_seeds": list(self.random_seeds),
                 "agent": self.agent, "agent_sha256": self.agent_sha256, "confidence": self.confidence,
                 "table": [r.to_json() for r in self.rows_table], "spreads": [s.to_json() for s in self.spreads],
-                "shares": [s.to_json() for s in self.shares], "episodes": self.episodes,
+                "shares": [s.to_json() for s in self.shares], "perturbations": self.perturbations,
+                "sigmas": list(self.sigmas), "flips": None if self.flips is None else self.flips.to_json(),
+                "episodes": self.episodes,
                 "episodes_rolled": self.episodes_rolled, "seconds": self.seconds}
 
     @classmethod
@@ -234,7 +252,9 @@ class HeadroomResults:
                    agent=data["agent"], agent_sha256=data["agent_sha256"], confidence=data["confidence"],
                    rows_table=tuple(SequenceRow.from_json(r) for r in data["table"]),
                    spreads=tuple(Spread.from_json(s) for s in data["spreads"]),
-                   shares=tuple(Share.from_json(s) for s in data["shares"]), episodes=data["episodes"],
+                   shares=tuple(Share.from_json(s) for s in data["shares"]), perturbations=data["perturbations"],
+                   sigmas=(data["sigmas"][0], data["sigmas"][1]),
+                   flips=None if data["flips"] is None else Estimate.from_json(data["flips"]), episodes=data["episodes"],
                    episodes_rolled=data["episodes_rolled"], seconds=data["seconds"])
 
     @classmethod
@@ -256,7 +276,8 @@ class HeadroomResults:
 class Outcomes:
     """Every episode of the study, aligned with ``rows``: ``constant`` (t, 12, 3), ``random``
     (t, k, 3), ``agent`` (t, 3) or None; the last axis is success, drop, NGOM (m); ``length``: the
-    episode's actions (each constant sequence plays its action that often)."""
+    episode's actions (each constant sequence plays its action that often); ``perturbed``
+    (t, 12, p, 3) or None: the constants from ``p`` perturbed grasps of each TAG."""
 
     rows: np.ndarray
     scenes: np.ndarray
@@ -264,6 +285,7 @@ class Outcomes:
     random: np.ndarray
     agent: np.ndarray | None
     length: int
+    perturbed: np.ndarray | None = None
 
 
 def draw_rows(table: TAGTable, split: str, n_tags: int | None, seed: int) -> np.ndarray:
@@ -312,9 +334,11 @@ def _store(table: TAGTable, config: RunConfig, root: Path) -> ChunkStore:
 
 def headroom_outcomes(run: Path, config: RunConfig, table: TAGTable, rows: np.ndarray, seeds: Sequence[int],
                       agent_path: str | None, parts: Path, workers: int | ExecutorOptions, progress: bool,
-                      seed: int) -> tuple[Outcomes, int]:
+                      seed: int, perturbations: int = 0, sigmas: tuple[float, float] = (1e-4, 1e-3)
+                      ) -> tuple[Outcomes, int]:
     """Every episode of the study (resumed from the chunk store ``parts``) and the number rolled
-    out by this call."""
+    out by this call; the constants' sequence files of the perturbed rollouts go to
+    ``parts/../sequences``."""
     from domains.hooks.rl.fixed_sequence import cm_action_names
 
     store = _store(table, config, parts)
@@ -376,11 +400,40 @@ def headroom_outcomes(run: Path, config: RunConfig, table: TAGTable, rows: np.nd
             raise RunError(f"the headroom chunks of {what} do not cover the drawn rows")
         return np.asarray(got["outcomes"], dtype=np.float64)
 
+    # (d) the constants again from perturbed grasps (the signal study's perturbation and task)
+    pert_what = [[{"sequence": [a] * length, "perturbed": j, "sigmas": list(sigmas), "seed": int(seed)}
+                  for j in range(perturbations)] for a in range(n_actions)]
+    todo_p = [(a, p, j) for a in range(n_actions) for p in range(perturbations) for j in range(len(chunks))
+              if store.get(ident(pert_what[a][p], j)) is None]
+    if todo_p:
+        from domains.hooks.experiments.signal import _PerturbedTask
+        from domains.hooks.rl.fixed_sequence import FixedSequence
+        from domains.hooks.rl.hook_training import gripper_json
+
+        files = parts.parent / "sequences"
+        files.mkdir(parents=True, exist_ok=True)
+        seq_jobs = []
+        for a in range(n_actions):
+            path = FixedSequence([a] * length, meta={"gripper": gripper_json(gripper)}).save(files / f"const-{a}.npz")
+            seq_jobs.append(RolloutJob(tags_path=str(table.path), task=config.task, policy="FixedCM",
+                                       slm_lift_height=config.label.slm_lift_height, max_actions=length,
+                                       n_rollouts=1, seed=int(seed), agent_path=str(path), gripper=gripper))
+        p_items = [(seq_jobs[a], chunks[j], p, sigmas, int(seed)) for a, p, j in todo_p]
+        for i, (r, Y, _std, _flags) in imap(_PerturbedTask(RolloutTask.of(seq_jobs[0])), p_items,
+                                            executor_for(workers), weight=lambda it: len(it[1]), progress=progress,
+                                            desc=f"constants from perturbed grasps ({len(todo_p)} chunks)",
+                                            unit="episode"):
+            a, p, j = todo_p[i]
+            store.put(ident(pert_what[a][p], j), {"row": np.asarray(r, dtype=np.int64), "outcomes": np.asarray(Y)})
+            rolled += int(np.asarray(r).size)
+
     constant = np.stack([gather(w) for w in const_what], axis=1)  # (t, 12, 3)
     random = np.stack([gather(w) for _job, w in jobs[:len(seeds)]], axis=1)  # (t, k, 3)
     agent = gather(jobs[-1][1]) if agent_path is not None else None
+    perturbed = (np.stack([np.stack([gather(w) for w in ws], axis=1) for ws in pert_what], axis=1)
+                 if perturbations else None)  # (t, 12, p, 3)
     return Outcomes(rows=rows, scenes=table.scene_ids[rows].astype(np.int64), constant=constant, random=random,
-                    agent=agent, length=length), rolled
+                    agent=agent, length=length, perturbed=perturbed), rolled
 
 
 # -- the figures ---------------------------------------------------------------------------
@@ -479,9 +532,11 @@ def _best_constant(success: np.ndarray, drop: np.ndarray, tags: np.ndarray) -> i
     return int(min(range(success.shape[1]), key=lambda a: (-s[a], d[a], a)))
 
 
-def headroom_figures(out: Outcomes, confidence: float, seed: int) -> tuple[tuple[SequenceRow, ...],
-                                                                          tuple[Spread, ...], tuple[Share, ...]]:
-    """The table, spreads and variance shares of the episodes ``out`` (module docstring)."""
+def headroom_figures(out: Outcomes, confidence: float, seed: int) -> tuple[
+        tuple[SequenceRow, ...], tuple[Spread, ...], tuple[Share, ...], Estimate | None]:
+    """The table, spreads, variance shares and (with perturbed rollouts) the % of the
+    constants' success outcomes a perturbed grasp flips, of the episodes ``out`` (module
+    docstring)."""
     from domains.hooks.rl.fixed_sequence import cm_action_names
 
     sc = out.scenes
@@ -526,6 +581,18 @@ def headroom_figures(out: Outcomes, confidence: float, seed: int) -> tuple[tuple
         if label == f"{k} random" and k < const["success"].shape[1]:  # the constants' oracle at the same count
             add(f"oracle over {k} of the 12 constant sequences (mean over subsets)", "oracle",
                 subset_oracle(const["success"], k, any_one=True), subset_oracle(const["drop"], k, any_one=False))
+    flips = None
+    if out.perturbed is not None:
+        ps, pd = out.perturbed[..., si], out.perturbed[..., di]  # (t, 12, p)
+        picks = const["success"] >= 0.5  # the recorded grasp's succeeding constants (all 12 where none)
+        picks[~picks.any(axis=1)] = True
+        w = picks[:, :, None] * np.ones(ps.shape[2])
+        add("oracle over the 12 constant sequences, from perturbed grasps", "oracle", ps.max(axis=1).mean(axis=1),
+            pd.min(axis=1).mean(axis=1))
+        add("the recorded grasp's oracle picks, from perturbed grasps", "oracle",
+            (ps * w).sum(axis=(1, 2)) / w.sum(axis=(1, 2)), (pd * w).sum(axis=(1, 2)) / w.sum(axis=(1, 2)))
+        flipped = (ps >= 0.5) != (const["success"] >= 0.5)[:, :, None]
+        flips = _pct_interval(sc, flipped.mean(axis=(1, 2)), confidence, seed)
     spreads: list[Spread] = []
     shares: list[Share] = []
     for stream, (label, ys) in enumerate(sets.items()):
@@ -537,7 +604,7 @@ def headroom_figures(out: Outcomes, confidence: float, seed: int) -> tuple[tuple
         shares.append(Share("12 constant", m, tag, action, rest))
         tag_r, rest_r = _bootstrapped(random_effects_share, rand[m], sc, confidence, seed, 200 + _MEASURES.index(m))
         shares.append(Share(f"{k} random", m, tag_r, None, rest_r))
-    return tuple(rows), tuple(spreads), tuple(shares)
+    return tuple(rows), tuple(spreads), tuple(shares), flips
 
 
 # -- the study -----------------------------------------------------------------------------
@@ -563,11 +630,16 @@ def _episodes_csv(out: Outcomes, seeds: Sequence[int]) -> str:
             emit(t, "random", f"draw {j}", s, out.random[t, j])
         if out.agent is not None:
             emit(t, "agent", "CM", "", out.agent[t])
+        if out.perturbed is not None:
+            for a, n in enumerate(names):
+                for p in range(out.perturbed.shape[2]):
+                    emit(t, "perturbed", f"{n} p{p}", "", out.perturbed[t, a, p])
     return buf.getvalue()
 
 
 def study_headroom(run: str | Path, *, split: str = "test", n_tags: int | None = None, random_sequences: int = 12,
                    agent: str = "run", seed: int = 0, confidence: float = 0.95, output: str | Path | None = None,
+                   perturbations: int = 1, sigma_position: float = 1e-4, sigma_rotation: float = 1e-3,
                    workers: int | ExecutorOptions = 1, progress: bool = True) -> HeadroomResults:
     """Roll the constant sequences, ``random_sequences`` RandomCM draws and the agent out from
     the held-out TAGs of the run folder ``run`` (module docstring); writes ``output`` (default
@@ -577,6 +649,9 @@ def study_headroom(run: str | Path, *, split: str = "test", n_tags: int | None =
         raise InvalidConfigError(f"--run {str(folder)!r} is not a run folder with TAGs and a config.json")
     if isinstance(random_sequences, bool) or int(random_sequences) < 1:
         raise InvalidConfigError(f"random_sequences must be >= 1, got {random_sequences!r}")
+    if isinstance(perturbations, bool) or int(perturbations) < 0 or min(sigma_position, sigma_rotation) < 0.0:
+        raise InvalidConfigError(f"perturbations must be >= 0 and the sigmas >= 0, got {perturbations!r}, "
+                                 f"{sigma_position!r}, {sigma_rotation!r}")
     if not 0.0 < float(confidence) < 1.0:
         raise InvalidConfigError(f"confidence must be in (0, 1), got {confidence!r}")
     config = RunConfig.load(folder / "config.json")
@@ -588,19 +663,22 @@ def study_headroom(run: str | Path, *, split: str = "test", n_tags: int | None =
     agent_path = resolve_agent(folder, config, agent)
     seeds = random_seeds(seed, int(random_sequences))
     t0 = time.perf_counter()
+    sigmas = (float(sigma_position), float(sigma_rotation))
     out, rolled = headroom_outcomes(folder, config, table, rows, seeds, agent_path, dest / "parts", workers,
-                                    progress, seed)
-    table_rows, spreads, shares = headroom_figures(out, float(confidence), seed)
+                                    progress, seed, int(perturbations), sigmas)
+    table_rows, spreads, shares, flips = headroom_figures(out, float(confidence), seed)
     from domains.hooks.rl.hook_training import gripper_json
 
-    episodes = int(out.constant[..., 0].size + out.random[..., 0].size + (0 if out.agent is None else out.rows.size))
+    episodes = int(out.constant[..., 0].size + out.random[..., 0].size + (0 if out.agent is None else out.rows.size)
+                   + (0 if out.perturbed is None else out.perturbed[..., 0].size))
     result = HeadroomResults(
         run=folder.name, task=config.task, hold=config.hold, gripper=gripper_json(config.gripper_items()),
         max_actions=config.label.max_actions, split=split, n_tags=int(rows.size),
         n_scenes=int(np.unique(out.scenes).size), rows=tuple(int(r) for r in rows), seed=int(seed),
         random_sequences=int(random_sequences), random_seeds=seeds,
         agent=agent_path, agent_sha256=None if agent_path is None else sha256_file(agent_path),
-        confidence=float(confidence), rows_table=table_rows, spreads=spreads, shares=shares, episodes=episodes,
+        confidence=float(confidence), rows_table=table_rows, spreads=spreads, shares=shares,
+        perturbations=int(perturbations), sigmas=sigmas, flips=flips, episodes=episodes,
         episodes_rolled=rolled, seconds=round(time.perf_counter() - t0, 3))
     dest.mkdir(parents=True, exist_ok=True)
     write_text_atomic(dest / EPISODES_FILE, _episodes_csv(out, seeds))
@@ -625,6 +703,11 @@ def format_headroom(result: HeadroomResults) -> str:
     for r in result.rows_table:
         lines.append(f"| {r.name} | {r.success.cell()} | {r.success_vs_random.cell()} | {r.drop.cell()} | "
                      f"{r.drop_vs_random.cell()} |")
+    if result.flips is not None:
+        lines += ["", f"From {result.perturbations} perturbed grasp(s) per TAG (the grasped hook moved by "
+                  f"N(0, {result.sigmas[0]:g} m) per axis and turned by N(0, {result.sigmas[1]:g} rad) per axis, "
+                  f"as `gam study signal` does), the 12 constants' success flips in {result.flips.cell()} % of "
+                  "(TAG, sequence) pairs; the rows 'from perturbed grasps' above score the oracle there."]
     lines += ["", "Where the grasp decides: % of TAGs where every sequence of the set gives 0 (success: every one "
               "fails; drop: none drops), every one gives 1, and mixed.", "",
               "| sequences | measure | all 0 % | all 1 % | mixed % |", "|---|---|---|---|---|"]

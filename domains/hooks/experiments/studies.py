@@ -542,6 +542,10 @@ class HeadroomStudyConfig(StudyConfig):
                        "seed>, if any), 'none', or a policy.npz")
     seed: Seed = Field(default=0, description="seed of the TAG draw, the RandomCM draws and the scene bootstrap")
     confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(default=0.95, description="the intervals' level")
+    perturbations: Annotated[int, Field(ge=0)] = Field(default=1, description="perturbed grasps per TAG from which "
+                                                       "the 12 constants are rolled again (0: none)")
+    sigma_position: float = Field(default=1e-4, ge=0.0, description="grasp perturbation, m per axis")
+    sigma_rotation: float = Field(default=1e-3, ge=0.0, description="grasp perturbation, rad per axis")
     output: str | None = Field(default=None, description="the folder written (RUN/headroom when not given)")
 
     @field_validator("split")
@@ -568,8 +572,9 @@ def _headroom(run: Path, c: HeadroomStudyConfig, workers: ExecutorOptions, progr
     from domains.hooks.experiments.headroom import study_headroom
 
     return study_headroom(run, split=c.split, n_tags=c.tags, random_sequences=c.random_sequences, agent=c.agent,
-                          seed=c.seed, confidence=c.confidence, output=_headroom_target(run, c), workers=workers,
-                          progress=progress)
+                          seed=c.seed, confidence=c.confidence, output=_headroom_target(run, c),
+                          perturbations=c.perturbations, sigma_position=c.sigma_position,
+                          sigma_rotation=c.sigma_rotation, workers=workers, progress=progress)
 
 
 def _format_headroom(result: Any) -> str:

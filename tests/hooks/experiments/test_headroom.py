@@ -53,7 +53,8 @@ def test_the_figures_are_those_of_the_saved_episodes(studied: tuple[Path, Path, 
     names = cm_action_names()
     ep = _episodes(out)
     assert len(ep["constant"]) == 12 * len(rows) and len(ep["random"]) == K * len(rows)
-    assert len(ep["agent"]) == len(rows) and res.episodes == (12 + K + 1) * len(rows)
+    assert len(ep["agent"]) == len(rows) and len(ep["perturbed"]) == 12 * len(rows)
+    assert res.episodes == (12 + K + 1 + 12) * len(rows)
     C = np.array([[ep["constant"][(r, n)]["success"] for n in names] for r in rows])  # (t, 12)
     R = np.array([[ep["random"][(r, f"draw {j}")]["success"] for j in range(K)] for r in rows])  # (t, k)
     A = np.array([ep["agent"][(r, "CM")]["success"] for r in rows])
@@ -94,6 +95,14 @@ def test_the_figures_are_those_of_the_saved_episodes(studied: tuple[Path, Path, 
     total = ((C - C.mean()) ** 2).sum()
     if total > 0:
         assert share.tag.value == pytest.approx(100 * 12 * ((C.mean(axis=1) - C.mean()) ** 2).sum() / total)
+    # from the perturbed grasps: the flips, and the recorded grasp's succeeding constants scored there
+    P = np.array([[ep["perturbed"][(r, f"{n} p0")]["success"] for n in names] for r in rows])  # (t, 12)
+    assert res.flips is not None and res.flips.value == pytest.approx(100 * np.mean(P != C))
+    picks = np.where(C.max(axis=1, keepdims=True) > 0, C, 1.0)
+    assert value("the recorded grasp's oracle picks, from perturbed grasps") == pytest.approx(
+        100 * np.mean((P * picks).sum(axis=1) / picks.sum(axis=1)))
+    assert value("oracle over the 12 constant sequences, from perturbed grasps") == pytest.approx(
+        100 * P.max(axis=1).mean())
     # the agent is deterministic and labelled once: its episodes are the run's labels of these rows
     labels = AffordanceDataset.load(run / "labels" / "CM.npz")
     at = {int(r): i for i, r in enumerate(labels.extras["row"])}
@@ -109,7 +118,7 @@ def test_a_rerun_rolls_out_only_the_missing_chunks(studied: tuple[Path, Path, He
     again = tmp_path / "out"
     shutil.copytree(out, again)
     parts = sorted((again / "parts").glob("part-*.npz"))
-    assert len(parts) == (12 + K + 1) * 2  # 6 held-out TAGs in chunks of 4 rows: two chunks per sequence
+    assert len(parts) == (12 + K + 1 + 12) * 2  # 6 held-out TAGs in chunks of 4 rows: two chunks per sequence
     gone = parts[::7]
     lost = sum(int(read_archive(p, expected_format=CHUNK_FORMAT, supported_versions=(1,))[1]["row"].size) for p in gone)
     for p in gone:
@@ -127,6 +136,7 @@ def test_a_rerun_rolls_out_only_the_missing_chunks(studied: tuple[Path, Path, He
     (["--split", "train"], "split must be one of test, validation, held-out"),
     (["--random-sequences", "0"], "--random-sequences 0"),
     (["--confidence", "1.5"], "--confidence 1.5"),
+    (["--perturbations", "-1"], "--perturbations -1"),
     (["--agent", "nowhere/policy.npz"], "--agent 'nowhere/policy.npz': no such file"),
 ])
 def test_a_bad_flag_is_one_line_and_writes_nothing(argv: list[str], says: str, tmp_path: Path,
