@@ -1,12 +1,16 @@
 """``gam train``: double DQN on a hook task (from recorded TAGs) or on any gymnasium env.
 
-    gam train --task 3C --actions cm --steps 30000 --seed 0 --out runs/NAME [--n-envs 2]
+    gam train --task 3C --actions cm --steps 30000 --seed 0 --out runs/NAME [--n-envs 2] [--hold authors|firm]
     gam train --task 2C --actions cm --end-to-end --steps 30000 --seed 0 --out runs/NAME
     gam train --env-id CartPole-v1 --steps 50000 --seed 0 --out DIR
 
 The hook form starts its episodes from the TAGs in ``runs/NAME/tags`` (train scenes; written by
 ``gam collect --out runs/NAME`` or ``gam run``), evaluates on the validation scenes and writes
-``runs/NAME/agents/<ACTIONS>-s<SEED>/``. ``--end-to-end`` trains the paper's end-to-end
+``runs/NAME/agents/<ACTIONS>-s<SEED>/``. Its episodes after the grasp use the authors' hold
+(``--hold authors``, the default, as ``gam run``'s: drops near the GAM authors' rate) or the firm
+one the TAGs are grasped with (``--hold firm``, every agent trained before the option); the hold
+is recorded in the agent's meta (``hold``, with the gripper's overrides), and a folder is resumed
+only with the hold it started with. ``--end-to-end`` trains the paper's end-to-end
 variant instead (grasp and separate: starts from the settled train scenes with the gripper
 open above the plate, CM/HM plus open/close, N = 30, ``--grasp-reward`` c per held step) into
 ``runs/NAME/agents/E2E-<ACTIONS>-s<SEED>/``. The ``--env-id`` form takes any registered id with a
@@ -70,6 +74,40 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
     return DQNConfig.from_preset(args.preset, **data)
 
 
+def _hold_of(meta: dict[str, Any]) -> str:
+    """The hold an agent's meta records: its ``hold``, else (agents trained before the option)
+    the firm one when it names no gripper overrides, else the overrides themselves."""
+    if "hold" in meta:
+        return str(meta["hold"])
+    return "firm" if not meta.get("gripper") else f"the gripper overrides {meta['gripper']}"
+
+
+def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:
+    """Why the agent folder ``--out`` would resume with another hold than ``--hold`` (None when
+    there is no checkpoint to resume, or it has this hold)."""
+    import json
+
+    from domains.hooks.rl.hook_training import agent_dir, gripper_json
+    from domains.hooks.sim.gripper import HOLDS
+
+    folder = agent_dir(args.out, args.actions, config.seed)
+    if not (folder / "checkpoint.npz").is_file() or not (folder / "config.json").is_file():
+        return None
+    try:
+        meta = json.loads((folder / "config.json").read_text(encoding="utf-8")).get("meta", {})
+    except (OSError, ValueError, AttributeError):
+        return None  # the learner's own checks report a damaged folder
+    if not isinstance(meta, dict):
+        return None
+    trained = _hold_of(meta)
+    if trained == args.hold and (meta.get("gripper") or {}) == gripper_json(HOLDS[args.hold]):
+        return None
+    named = trained in HOLDS
+    return (f"gam train: {folder} was started with {'the ' + trained + ' hold' if named else trained} and this "
+            f"command asks the {args.hold} hold; {'resume it with --hold ' + trained + ' or train' if named else 'train'}"
+            " into another --out")
+
+
 def _train(args: argparse.Namespace) -> int:
     import gymnasium
 
@@ -86,6 +124,14 @@ def _train(args: argparse.Namespace) -> int:
     if args.task is not None and args.actions is None:
         print("gam train: --task needs --actions cm or hm", file=sys.stderr)
         return 2
+    if args.hold is not None and (args.task is None or args.end_to_end):
+        print("gam train: --hold is the hold after a recorded grasp (--task without --end-to-end; the end-to-end "
+              "variant grasps with the default gripper)", file=sys.stderr)
+        return 2
+    if args.task is not None and not args.end_to_end:
+        from domains.hooks.sim.gripper import DEFAULT_HOLD
+
+        args.hold = args.hold or DEFAULT_HOLD
     if args.task is not None:
         from domains.hooks.sim.geometry import get_task
 
@@ -97,6 +143,10 @@ def _train(args: argparse.Namespace) -> int:
             print(f"gam train: unknown gymnasium id {args.env_id!r}: {_one_line(str(err))}", file=sys.stderr)
             return 2
     with hold_run_folder(args.out, "train"):  # every value checked above: now the folder is written
+        refused = _resumed_hold(args, config) if args.hold is not None else None
+        if refused is not None:
+            print(refused, file=sys.stderr)
+            return 2
         result = _train_in(args, config)
     last = result.curve[-1] if result.curve else {}
     summary = ", ".join(f"{k} {v:.3f}" for k, v in last.items() if k not in ("step", "episodes") and v is not None)
@@ -118,9 +168,12 @@ def _train_in(args: argparse.Namespace, config: Any) -> Any:
         if args.end_to_end:
             result = _train_end_to_end(args, config)
         else:
+            from domains.hooks.sim.gripper import HOLDS
+
             result = train_hook_agent(args.out, args.task, args.actions, config,
                                       max_actions=3 if args.max_actions is None else args.max_actions,
-                                      progress=not args.no_progress,
+                                      progress=not args.no_progress, gripper=dict(HOLDS[args.hold]),
+                                      extra_meta={"hold": args.hold},
                                       **({} if args.observation is None else {"observation": args.observation}))
     else:
         from domains.hooks.rl.dqn import train_dqn
@@ -162,6 +215,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="hook agents' observation (HookDisentangleEnv checks it): egocentric (the default: "
                         "grasped hook first, keypoints relative to the tip) or world (the paper's state "
                         "with a one-hot)")
+    p.add_argument("--hold", default=None, choices=("authors", "firm"),
+                   help="the gripper's hold in every episode after the grasp (--task): authors (the default, as "
+                        "gam run's: 9 N per finger x pad friction 0.3, drops near the GAM authors' rate) or firm "
+                        "(20 N x 1.0, the gripper the TAGs are grasped with; every agent trained before the option)")
     p.add_argument("--hidden-sizes", default=None, type=comma_list(int, minimum=1, what="layer widths"), help="Q network layers, e.g. 256,256,256 (default)")
     p.add_argument("--preset", default="default", choices=sorted(PRESETS),
                    help="named DQNConfig values the flags apply over: default (the class's) or paper "
