@@ -1,54 +1,42 @@
 """DESIGN.md section 3's snippet, run as written on real data: labels rolled out in the hook simulator.
 
-The snippet's lines below are verbatim; only X and Y come from a small ``gam run`` (collect and
-label stages: 2C, about 60 stable TAGs, the straight-lift baseline) instead of random numbers.
+The snippet's lines below are verbatim; only X and Y come from a small ``gam run`` (the tiny run
+shared by the pipeline tests: 2C, its straight-lift baseline's labels of every TAG) instead of
+random numbers.
 """
 
 from __future__ import annotations
-
-import shutil
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from affordance import AffordanceDataset
-from domains.hooks.experiments.pipeline import run_pipeline
-from tests.hooks.tiny_run import tiny_config
+from tests.hooks.tiny_run import tiny_run
 
 
 @pytest.mark.slow
 def test_design_snippet_runs_on_hook_labels() -> None:
-    root = Path(tempfile.mkdtemp(prefix="gam-design-snippet-"))
-    try:
-        config = tiny_config(name="snippet", grasps=60, train={"agents": []},  # the SLM labels need no agent
-                             label={"policies": ["SLM"], "rollouts": {"SLM": 1}, "chunk_rows": 16},
-                             evaluate={"n_seeds": 1, "intents": {"SLM": ["I:0.5"]}})
-        run_pipeline(config, runs_dir=root, stages=("collect", "train", "label"), workers=1,
-                     progress=False, log=lambda _: None)
-        labels = AffordanceDataset.load(root / "snippet" / "labels" / "SLM.npz")
-        X, Y = np.array(labels.X), np.array(labels.Y)
-        assert X.shape[0] >= 60 and X.shape[1] == 12 + 512 and Y.shape == (X.shape[0], 3)
+    _root, summary = tiny_run()
+    labels = AffordanceDataset.load(summary.folder.labels / "SLM.npz")
+    X, Y = np.array(labels.X), np.array(labels.Y)
+    assert X.shape[0] >= 10 and X.shape[1] == 12 + 512 and Y.shape == (X.shape[0], 3)
 
-        # --- DESIGN.md section 3, verbatim ---
-        from affordance import Measurement, MLPAffordancePredictor
-        from affordance.filters import IntentFilter
-        from affordance.intents import AllOf, AtLeast, AtMost
+    # --- DESIGN.md section 3, verbatim ---
+    from affordance import Measurement, MLPAffordancePredictor
+    from affordance.filters import IntentFilter
+    from affordance.intents import AllOf, AtLeast, AtMost
 
-        ms = [Measurement(name="success", kind="probability"),
-              Measurement(name="drop", kind="probability"),
-              Measurement(name="ngom", kind="value", unit="m")]
-        pred = MLPAffordancePredictor(measurements=ms, random_state=0).fit(X, Y)  # X (n, d), Y (n, 3)
-        Y_hat = pred.predict(X)                                                     # (n, 3)
-        intent = AllOf([AtLeast("success", 0.8), AtMost("ngom", 0.2)])             # strategy IV
-        mask = IntentFilter(pred, intent).accept(X)                                 # (n,) bool
-        # --- end of the snippet ---
+    ms = [Measurement(name="success", kind="probability"),
+          Measurement(name="drop", kind="probability"),
+          Measurement(name="ngom", kind="value", unit="m")]
+    pred = MLPAffordancePredictor(measurements=ms, random_state=0).fit(X, Y)  # X (n, d), Y (n, 3)
+    Y_hat = pred.predict(X)                                                     # (n, 3)
+    intent = AllOf([AtLeast("success", 0.8), AtMost("ngom", 0.2)])             # strategy IV
+    mask = IntentFilter(pred, intent).accept(X)                                 # (n,) bool
+    # --- end of the snippet ---
 
-        assert [m.name for m in labels.measurements] == [m.name for m in ms]
-        assert Y_hat.shape == Y.shape and np.isfinite(Y_hat).all()
-        assert mask.dtype == bool and mask.shape == (X.shape[0],)
-        expected = (Y_hat[:, 0] >= 0.8) & (Y_hat[:, 2] <= 0.2)  # the paper's rule, epsilon = 0
-        np.testing.assert_array_equal(mask, expected)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
+    assert [m.name for m in labels.measurements] == [m.name for m in ms]
+    assert Y_hat.shape == Y.shape and np.isfinite(Y_hat).all()
+    assert mask.dtype == bool and mask.shape == (X.shape[0],)
+    expected = (Y_hat[:, 0] >= 0.8) & (Y_hat[:, 2] <= 0.2)  # the paper's rule, epsilon = 0
+    np.testing.assert_array_equal(mask, expected)
