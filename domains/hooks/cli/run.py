@@ -5,9 +5,10 @@
             [--runs-dir runs] [--scale default|paper] [--plan] [--agent-seeds 3]
             [--hold authors|firm] [--grip-force N] [--pad-friction MU] [--set SECTION.FIELD=VALUE ...]
 
-Stages: collect TAGs -> train the CM and HM agents -> label every TAG with SLM, RandomCM and the
-agents -> fit the MAP on train scenes -> evaluate unfiltered and filtered cases on test scenes ->
-report. Every stage
+Stages: collect TAGs -> train the CM and HM agents, and search FixedCM (the best constant sequence
+of three CM actions on the train TAGs) -> label every TAG with SLM, RandomCM, the agents and
+FixedCM -> fit the MAP on train scenes -> evaluate unfiltered and filtered cases on test scenes
+(FixedCM, the reference row beside RandomCM, filtered as it is) -> report. Every stage
 reads and writes ``RUNS_DIR/NAME/``; a finished stage is skipped, an interrupted one resumes.
 A different configuration into an existing run folder is an error unless ``--force``.
 Every episode after the grasp (training, labels, evaluation) uses the authors' hold (``--hold
