@@ -344,7 +344,9 @@ sequences and one coordinate sweep on 32 train TAGs, the 3 finalists on 96 furth
 
 
 class TrainSection(_Section):
-    """The double-DQN agents trained on the train scenes' TAGs (:mod:`domains.hooks.rl.dqn`).
+    """The policies the train stage makes from the train scenes' TAGs: the double-DQN agents
+    (:mod:`domains.hooks.rl.dqn`; CM and HM by default), FixedCM's search (by default, with
+    ``fixed``'s settings) and AffCM (when named, with ``affordance``'s).
 
     The embedded default is a laptop budget, 1e4 steps per agent (0.5 % of the paper's 2e6),
     sized so that the whole default run fits 30 minutes on two cores. ``dqn`` overrides any
