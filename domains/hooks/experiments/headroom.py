@@ -706,7 +706,7 @@ def format_headroom(result: HeadroomResults) -> str:
     if result.flips is not None:
         lines += ["", f"From {result.perturbations} perturbed grasp(s) per TAG (the grasped hook moved by "
                   f"N(0, {result.sigmas[0]:g} m) per axis and turned by N(0, {result.sigmas[1]:g} rad) per axis, "
-                  f"as `gam study signal` does), the 12 constants' success flips in {result.flips.cell()} % of "
+                  f"the perturbation of `gam study signal`), the 12 constants' success flips in {result.flips.cell()} % of "
                   "(TAG, sequence) pairs; the rows 'from perturbed grasps' above score the oracle there."]
     lines += ["", "Where the grasp decides: % of TAGs where every sequence of the set gives 0 (success: every one "
               "fails; drop: none drops), every one gives 1, and mixed.", "",
