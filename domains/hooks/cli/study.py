@@ -9,6 +9,7 @@
     gam study cost --run runs/NAME [--workers 64] [--per-rollout 0.2]
     gam study features --run runs/OLD --out runs/NEW [--context-cells 16 ...]   (also gam features)
     gam study learner --run runs/NAME [--variants default,n3,soft] [--seeds 0,1,2] [--steps 10000]
+    gam study headroom --run runs/NAME [--split test] [--random-sequences 12] [--agent run] [--output DIR]
 
 Each study is registered in :data:`domains.hooks.experiments.studies.STUDIES` with a typed
 configuration; its flags are generated from that configuration (``gam study <name> --help``
@@ -58,6 +59,10 @@ features``); writes ``runs/NEW/`` (tags, labels, agents, config.json).
 
 ``learner``: double-DQN learner variants x training seeds on the run's train TAGs, scored on its
 validation TAGs (:mod:`domains.hooks.experiments.learner_study`); writes ``runs/NAME/learner/``.
+
+``headroom``: how much the CM actions can matter: the 12 constant sequences, RandomCM draws and
+the CM agent rolled out from the same held-out TAGs, with per-TAG oracles, where the grasp
+decides and variance shares (:mod:`domains.hooks.experiments.headroom`); writes ``--output``.
 """
 
 from __future__ import annotations
