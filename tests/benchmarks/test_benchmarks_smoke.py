@@ -1,5 +1,5 @@
-"""Every benchmark runs (tiny ``--smoke`` sizes), alone and in the suite, so none can rot.
-Nothing here is about speed: the figures of a smoke run mean nothing."""
+"""Every benchmark runs (tiny ``--smoke`` sizes) in the suite, so none can rot; one named alone
+runs alone. Nothing here is about speed: the figures of a smoke run mean nothing."""
 
 from __future__ import annotations
 
@@ -10,14 +10,9 @@ from domains.hooks.cli import main
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(BENCHMARKS))
-def test_each_benchmark_runs_in_smoke_mode(name, capsys):
-    assert main(["bench", name, "--smoke"]) == 0
-    assert capsys.readouterr().out.strip()
-
-
-@pytest.mark.slow
 def test_the_suite_prints_one_table_with_every_benchmark(capsys, monkeypatch):
+    """Every benchmark runs once, in the suite: a benchmark that raises is a FAILED row and a
+    non-zero exit (the test below), so the exit status 0 says each one ran."""
     import domains.hooks.benchmarks as suite
 
     calls: list[str] = []
@@ -30,6 +25,7 @@ def test_the_suite_prints_one_table_with_every_benchmark(capsys, monkeypatch):
     table = out[out.index("bench  "):]
     for name in BENCHMARKS:
         assert f"\n{name} " in table
+    assert "FAILED" not in out
     for figure in ("env.step (gymnasium.make) / bare mj_step replay", "collection, 2 local workers / 1",
                    "MAP scoring (predict", "one filtering decision over 10 TAGs"):
         assert figure in table
@@ -49,6 +45,16 @@ def test_table_marks_missed_targets():
     assert lines[2].split()[-1] == "yes" and lines[3].split()[-1] == "NO" and lines[4].split()[2] == "-"
 
 
+def test_a_benchmark_named_alone_runs_alone(capsys, monkeypatch):
+    import domains.hooks.benchmarks as suite
+
+    calls: list[str] = []
+    real = suite.load
+    monkeypatch.setattr(suite, "load", lambda n: calls.append(n) or real(n))
+    assert main(["bench", "intents", "--smoke"]) == 0
+    assert calls == ["intents"] and "IntentFilter.accept" in capsys.readouterr().out  # its own report
+
+
 def test_run_suite_runs_only_the_names_given(monkeypatch):
     import domains.hooks.benchmarks as suite
 
@@ -66,7 +72,7 @@ def test_a_failing_benchmark_is_a_failed_row_and_a_nonzero_exit(monkeypatch, cap
     import domains.hooks.benchmarks as suite
 
     broken = types.SimpleNamespace(summary=lambda smoke: 1 / 0)
-    monkeypatch.setattr(suite, "BENCHMARKS", {"rl": "domains.hooks.benchmarks.rl", "broken": "x"})
+    monkeypatch.setattr(suite, "BENCHMARKS", {"intents": "domains.hooks.benchmarks.intents", "broken": "x"})
     real = suite.load
     monkeypatch.setattr(suite, "load", lambda n: broken if n == "broken" else real(n))
     assert main(["bench", "--smoke"]) == 1
