@@ -11,13 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from affordance import AffordanceDataset, load_predictor
+from tests.hooks.archive_digests import archive_arrays
 from tests.hooks.tiny_run import tiny_run
 
 RECORDED = Path(__file__).resolve().parents[1] / "data" / "tiny_run_fingerprint.json"
@@ -30,13 +30,7 @@ def _digest(a: Any) -> str:
 
 def _archive_arrays(path: Path) -> dict[str, str]:
     """Each array of an archive by its digest (not the file's bytes: the manifest may change form)."""
-    out = {}
-    with zipfile.ZipFile(path) as zf:
-        for name in sorted(zf.namelist()):
-            if name.endswith(".npy"):
-                with zf.open(name) as fh:
-                    out[name] = _digest(np.lib.format.read_array(fh, allow_pickle=False))
-    return out
+    return archive_arrays(path, _digest)
 
 
 def fingerprint(folder: Any) -> dict[str, Any]:

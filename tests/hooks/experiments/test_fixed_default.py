@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -16,19 +15,18 @@ import pytest
 from affordance import AffordanceDataset
 from domains.hooks.experiments.multi_task import write_task_summary
 from domains.hooks.experiments.pipeline import run_pipeline
+from tests.hooks.archive_digests import archive_arrays
 from tests.hooks.tiny_run import tiny_config, tiny_run
 
 
+def _layout_and_bytes(a: np.ndarray) -> str:
+    """The SHA-256 of an array's bytes, its dtype and shape included."""
+    return hashlib.sha256(f"{a.dtype}{a.shape}".encode() + np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
 def _arrays(path: Path) -> dict[str, str]:
-    """Each array of an archive by the SHA-256 of its bytes (dtype and shape included)."""
-    out = {}
-    with zipfile.ZipFile(path) as zf:
-        for name in sorted(zf.namelist()):
-            if name.endswith(".npy"):
-                with zf.open(name) as fh:
-                    a = np.lib.format.read_array(fh, allow_pickle=False)
-                out[name] = hashlib.sha256(f"{a.dtype}{a.shape}".encode() + np.ascontiguousarray(a).tobytes()).hexdigest()
-    return out
+    """Each array of an archive by :func:`_layout_and_bytes`."""
+    return archive_arrays(path, _layout_and_bytes)
 
 
 def _with_fixed_cm() -> Any:
