@@ -279,7 +279,7 @@ class HookDisentangleEnv(gymnasium.Env):
         scene: SceneConfig | None = None,
         max_start_attempts: int | None = None,
         render_size: tuple[int, int] | None = None,
-        observation: Literal["world", "egocentric"] | None = None,
+        observation: str | None = None,
     ) -> None:
         cfg = env_config(config, task_name=self._task_name, task=task, action_space=action_space,
                          max_actions=max_actions, physics=physics, sigma=sigma, r_success=r_success, r_fail=r_fail,

@@ -13,6 +13,8 @@ without one, such as end to end). Every observation is float32, finite and clipp
   first, then the others in index order (so no one-hot), each hook's keypoints relative to the
   tip position (world axes: CM and HM translate along them), its quaternion, then the tip pose
   and the finger width. Needs a grasped hook.
+* ``"egocentric-sweep"``: the egocentric observation, then, per action, 10 features of a
+  kinematic sweep of the grasped hook along the action (:mod:`domains.hooks.rl.sweep`).
 
 :func:`register_observation` adds a builder (a class taking ``(physics, with_grasp)``).
 """
@@ -113,8 +115,15 @@ class EgocentricObservation(WorldObservation):
         super().__init__(physics, with_grasp)
 
 
+def _egocentric_sweep(physics: HookPhysics, with_grasp: bool) -> ObservationBuilder:
+    from domains.hooks.rl.sweep import EgocentricSweepObservation  # it builds on this module
+
+    return EgocentricSweepObservation(physics, with_grasp)
+
+
 ObservationFactory = Callable[[HookPhysics, bool], ObservationBuilder]
-OBSERVATIONS: dict[str, ObservationFactory] = {"world": WorldObservation, "egocentric": EgocentricObservation}
+OBSERVATIONS: dict[str, ObservationFactory] = {"world": WorldObservation, "egocentric": EgocentricObservation,
+                                               "egocentric-sweep": _egocentric_sweep}
 """The registered observation builders by name (``EnvConfig.observation``)."""
 
 
