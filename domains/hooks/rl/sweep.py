@@ -185,29 +185,29 @@ class ActionSweep:
         return out
 
 
-class EgocentricSweepObservation(EgocentricObservation):
+class EgocentricSweepObservation:
     """The egocentric observation, then every action's 10 sweep features (module docstring),
-    action-major: ``obs[base + 10 a + f]`` is feature f of action a."""
+    action-major: ``obs[base_size + 10 a + f]`` is feature f of action a."""
 
     def __init__(self, physics: HookPhysics, with_grasp: bool) -> None:
-        super().__init__(physics, with_grasp)
+        self.base = EgocentricObservation(physics, with_grasp)
         self.sweeper = ActionSweep(physics)
-        self.base_size = int(self.low.size)
+        self.base_size = int(self.base.low.size)
         a = self.sweeper.n_actions
         n_poses = self.sweeper.repeats * self.sweeper.substeps + (self.sweeper.substeps if self.sweeper.lift > 0 else 0)
         lo = np.zeros(len(FEATURES))
         hi = np.array([PEN_BOUND, PEN_BOUND * n_poses, 1.0, PEN_BOUND, PEN_BOUND, PEN_BOUND, PEN_BOUND,
                        CLEAR_CAP, PEN_BOUND, PEN_BOUND * n_poses])
         lo[FEATURES.index("clear_final")] = -PEN_BOUND
-        self.low = np.concatenate([self.low, np.tile(lo, a)]).astype(np.float32)
-        self.high = np.concatenate([self.high, np.tile(hi, a)]).astype(np.float32)
+        self.low = np.concatenate([self.base.low, np.tile(lo, a)]).astype(np.float32)
+        self.high = np.concatenate([self.base.high, np.tile(hi, a)]).astype(np.float32)
 
     def __call__(self, grasped: int | None) -> np.ndarray:
-        base = super().__call__(grasped)
-        assert grasped is not None
+        base = self.base(grasped)
+        if grasped is None:
+            raise InvalidConfigError("observation 'egocentric-sweep' needs a grasped hook")
         extra = self.sweeper.sweep(grasped).astype(np.float32).ravel()
         obs = np.concatenate([base, extra])
         if not np.isfinite(obs).all():
             obs = np.nan_to_num(obs, nan=0.0, posinf=PEN_BOUND, neginf=-PEN_BOUND)
         return np.minimum(np.maximum(obs, self.low, out=obs), self.high, out=obs)
-
