@@ -56,6 +56,7 @@ from pydantic import (
     SerializerFunctionWrapHandler,
     TypeAdapter,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_serializer,
     model_validator,
@@ -614,14 +615,19 @@ class EvaluateSection(_Section):
     guarantee_confidence: float = Field(default=0.9, gt=0.0, lt=1.0, description="1 - delta of the guarantee mode")
     guarantee_min_accepted: int = Field(default=30, ge=1, description="validation TAGs the first threshold "
                                         "tested must accept (affordance.calibration.choose_threshold)")
+    drop_guarantees: tuple[float, ...] = Field(default=(), description="drop-guarantee mode (strategy II with "
+                                               "a guarantee): for each target t, a case <policy>-GD:<t> keeping "
+                                               "the TAGs whose P(drop) is at most a threshold chosen on validation "
+                                               "scenes so that drops among the kept are <= t with confidence "
+                                               "guarantee_confidence; none by default")
     intent_modules: tuple[str, ...] = Field(default=(), description="modules a configured intent's JSON may "
                                             "import to define its class (its \"module\"); changes no result")
 
-    @field_validator("guarantees")
+    @field_validator("guarantees", "drop_guarantees")
     @classmethod
-    def _rates(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+    def _rates(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
         if len(set(v)) != len(v) or any(not 0.0 < t < 1.0 for t in v):
-            raise ValueError(f"guarantees must be distinct rates in (0, 1), got {list(v)}")
+            raise ValueError(f"{info.field_name} must be distinct rates in (0, 1), got {list(v)}")
         return v
 
     @model_validator(mode="before")
@@ -943,7 +949,7 @@ def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-FINGERPRINT_VERSION = 3
+FINGERPRINT_VERSION = 4
 """The newest layout of the fingerprinted JSON (:func:`fingerprinted`). Layout 1 is the one of
 every run folder made before layouts had versions (frozen: :func:`_layout_1`); layout ``v >= 2``
 hashes ``{"fingerprint_version": v, PATH: value, ...}`` for each config path of the stage's
@@ -953,6 +959,7 @@ FIELD_VERSIONS: dict[str, tuple[int, Any]] = {
     "train.fixed": (2, {}),
     "train.affordance": (2, {}),
     "hold": (3, "firm"),
+    "evaluate.drop_guarantees": (4, ()),
 }
 """Fields added to the configuration after layout 1, by dotted path: (the first layout that
 hashes the field, the value every earlier layout implies: the behaviour before the field

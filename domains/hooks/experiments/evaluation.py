@@ -22,6 +22,23 @@ among the accepted is >= t with probability ``guarantee_confidence``
 validation evidence and whether the realised test success met t. No threshold passing means the
 case accepts nothing.
 
+Drop-guarantee mode (strategy II with a guarantee; none by default): for each target t of
+``evaluate.drop_guarantees`` a case ``<policy>-GD:<t>`` keeps the TAGs whose predicted P(drop)
+is at most a threshold chosen on the VALIDATION scenes' labels by
+:func:`~affordance.calibration.choose_threshold` with ``direction="at_most"``, so that the drop
+rate among the kept is <= t with probability ``guarantee_confidence``
+(:func:`drop_guaranteed_threshold`). The paper's strategy II discards TAGs whose P(drop) exceeds
+a fixed 0.1-0.3; a badly calibrated or rare drop head never gets there, while this threshold
+reads only the ranking the head gives and the validation outcomes. A TAG is one state with one
+candidate here (the grasp filter executes each kept TAG), so the row-level test is the
+state-level one (:func:`affordance.calibration.calibrate` is for rules choosing among several
+candidates per state). The sequence starts at the fewest kept TAGs at which a drop rate of t / 2
+would pass (:func:`auto_min_kept`, at least ``guarantee_min_accepted``): fewer cannot pass unless
+almost none drop, and a failed first test ends the sequence. No threshold passing means the case
+discards every TAG. The case's ``guarantee`` entry also holds the paired comparison on the test
+scenes: the kept episodes' drop rate minus every drawn episode's, with a scene-bootstrap interval
+(:func:`paired_scene_rate_difference`: both rates on the same resampled scenes).
+
 Reported per case, pooled over seeds (``pooled_over``: "seeds"), except that a deterministic
 policy's seeds repeat the same episodes, so its figures count each distinct drawn TAG once
 ("distinct TAGs"; its ``outcomes-<p>.npz`` holds those episodes once): TAGs drawn, executed (n),
@@ -78,9 +95,9 @@ from domains.hooks.experiments.results import (
 )
 from domains.hooks.rl.baselines import make_policy
 
-__all__ = ["CaseCounts", "binomial_interval", "case_counts", "evaluate_policies", "normal_quantile", "paired_scene_bootstrap",
-           "scene_bootstrap_interval",
-           "summarise_case"]
+__all__ = ["CaseCounts", "auto_min_kept", "binomial_interval", "case_counts", "drop_guaranteed_threshold",
+           "evaluate_policies", "normal_quantile", "paired_scene_bootstrap", "paired_scene_rate_difference",
+           "scene_bootstrap_interval", "summarise_case"]
 
 
 PARTS = "outcomes.parts"
@@ -167,6 +184,34 @@ def paired_scene_bootstrap(scenes: np.ndarray, diff: np.ndarray, confidence: flo
                                  f"{scenes.shape} and {diff.shape}")
     lo, hi = paired_cluster_bootstrap(scenes, diff, confidence, n_boot, seed)
     return [100.0 * lo, 100.0 * hi]
+
+
+def paired_scene_rate_difference(scenes: np.ndarray, accept: np.ndarray, outcome: np.ndarray, confidence: float,
+                                 n_boot: int = 2000, seed: int = 0) -> tuple[float | None, list[float | None]]:
+    """A filter's effect on a rate, paired by scene: the rate of ``outcome`` among the accepted
+    episodes minus its rate among all of them (points), and a percentile interval at
+    ``confidence`` from resampling whole scenes with replacement, both rates computed on the same
+    resample (resamples that accept nothing are skipped). The accepted episodes are a subset of
+    all, so the two rates share their episodes: comparing their separate intervals ignores that
+    pairing. (t,) inputs; (None, [None, None]) when nothing is accepted."""
+    scenes = np.asarray(scenes)
+    accept, outcome = np.asarray(accept, dtype=bool), np.asarray(outcome, dtype=float)
+    if scenes.ndim != 1 or scenes.size == 0 or accept.shape != scenes.shape or outcome.shape != scenes.shape:
+        raise InvalidConfigError(f"paired_scene_rate_difference needs equal, non-empty (t,) arrays, got "
+                                 f"{scenes.shape}, {accept.shape} and {outcome.shape}")
+    if not accept.any():
+        return None, [None, None]
+    point = 100.0 * (float(outcome[accept].mean()) - float(outcome.mean()))
+    ids, inv = np.unique(scenes, return_inverse=True)
+    per = [np.bincount(inv, weights=w, minlength=ids.size) for w in (outcome * accept, accept.astype(float), outcome,
+                                                                     np.ones(scenes.size))]  # (G,) each
+    rng = np.random.default_rng(np.random.SeedSequence([seed, ids.size, 1]))
+    draw = rng.integers(0, ids.size, size=(n_boot, ids.size))  # (B, G) scene indices
+    k_acc, n_acc, k_all, n_all = (w[draw].sum(axis=1) for w in per)  # (B,) each
+    ok = n_acc > 0
+    diffs = k_acc[ok] / n_acc[ok] - k_all[ok] / n_all[ok]
+    lo, hi = np.quantile(diffs, [0.5 - confidence / 2.0, 0.5 + confidence / 2.0])
+    return point, [100.0 * float(lo), 100.0 * float(hi)]
 
 
 def _mean_and_half(total: float | None, sq_total: float | None, n: int,
@@ -315,6 +360,55 @@ def guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, co
                             thresholds=np.linspace(0.0, 1.0, 1001), min_accepted=min(min_accepted, scores.size))
 
 
+def auto_min_kept(target: float, confidence: float) -> int:
+    """The fewest kept TAGs n at which a drop rate of ``target`` / 2 passes the at-most test:
+    ``clopper_pearson_upper(floor(n target / 2), n, confidence) <= target`` (at least 10). The
+    drop guarantee's fixed sequence starts there (it depends on target and confidence only, not
+    on outcomes, so the guarantee is unchanged): e.g. 194 for target 0.02 at confidence 0.9,
+    where even 0 drops among 113 kept TAGs cannot pass."""
+    from affordance.calibration import clopper_pearson_upper
+
+    if not 0.0 < target < 1.0 or not 0.0 < confidence < 1.0:
+        raise InvalidConfigError(f"auto_min_kept needs a target and a confidence in (0, 1), got {target!r} and "
+                                 f"{confidence!r}")
+    for upper in (1_000, 20_000, 400_000):  # scanned at once, a wider range only when needed
+        n = np.arange(10, upper + 1)  # (N,) candidate counts
+        passes = clopper_pearson_upper(np.floor(n * target / 2.0), n, confidence) <= target
+        if passes.any():
+            return int(n[np.argmax(passes)])
+    return 400_000
+
+
+def drop_guaranteed_threshold(labels: AffordanceDataset, pred: Any, target: float, confidence: float,
+                              rollouts: int, min_accepted: int) -> Any:
+    """The drop-guarantee mode's threshold on the MAP's P(drop): chosen on the VALIDATION
+    scenes' labelled TAGs by :func:`affordance.calibration.choose_threshold` (``direction=
+    "at_most"``, its default grid of score quantiles, tested from the lowest P(drop) upwards) so
+    that the drop rate among the kept TAGs (P(drop) <= threshold) is <= ``target`` with
+    probability ``confidence``. A TAG labelled with r rollouts counts as r episodes (its drop
+    rate times r drops), all with the TAG's score. The sequence starts at the first threshold
+    keeping ``max(min_accepted, auto_min_kept(target, confidence))`` episodes (or all of them,
+    if fewer). Returns the core's ThresholdResult (threshold None: nothing passed, keep nothing).
+
+    As for :func:`guaranteed_threshold`, the validation scenes chose the MAP's training length
+    and learner, so they are not wholly unseen by the predictor; the test scenes report the
+    realised rate honestly."""
+    from affordance.calibration import choose_threshold
+    from domains.hooks.grasping.split import SPLITS
+
+    val = np.flatnonzero(np.asarray(labels.extras["split"]) == SPLITS.index("validation"))
+    if val.size == 0:
+        raise RunError("the drop-guarantee mode needs labelled validation TAGs; collect more grasps")
+    drop = MEASUREMENT_INDEX["drop"]
+    score = pred.predict(np.array(labels.X[val]))[:, drop]  # (v,) P(drop)
+    drops = np.rint(labels.column("drop")[val] * rollouts).astype(int)  # drops per TAG
+    scores = np.repeat(score, rollouts)
+    outcomes = (np.arange(rollouts)[None, :] < drops[:, None]).astype(float).reshape(-1)
+    start = max(min_accepted, auto_min_kept(target, confidence))
+    return choose_threshold(scores, outcomes, target, confidence=confidence, direction="at_most",
+                            min_accepted=min(start, scores.size))
+
+
 def pooled_guarantee_bound(agents: Sequence[Guarantee], confidence: float) -> dict[str, Any]:
     """The validation figures of a guarantee case pooled over agents, each filtered by its own
     threshold (``agents``: each one's ``guarantee`` entry).
@@ -335,6 +429,31 @@ def pooled_guarantee_bound(agents: Sequence[Guarantee], confidence: float) -> di
             "validation_lower_bound": min(g.validation_lower_bound for g in accepting
                                           if g.validation_lower_bound is not None),
             "joint_confidence": round(max(0.0, 1.0 - len(accepting) * (1.0 - confidence)), 12)}
+
+
+def pooled_drop_guarantee_bound(agents: Sequence[Guarantee], confidence: float) -> dict[str, Any]:
+    """The validation figures of a drop-guarantee case pooled over agents, each filtered by its
+    own threshold: ``validation_rate`` the drop rate of every kept validation episode of every
+    agent, ``validation_upper_bound`` the largest bound of the agents that keep anything (when
+    every agent's bound holds, any mix of their kept episodes drops at most that often: jointly
+    with probability ``joint_confidence`` = 1 - k (1 - confidence), the union bound over the k
+    agents), the mirror of :func:`pooled_guarantee_bound`. None when no agent keeps anything."""
+    keeping = [g for g in agents if g.validation_accepted and g.validation_upper_bound is not None]
+    if not keeping:
+        return {"validation_rate": None, "validation_upper_bound": None, "joint_confidence": None}
+    kept = sum(g.validation_accepted for g in keeping)
+    drops = sum((g.validation_rate or 0.0) * g.validation_accepted for g in keeping)
+    return {"validation_rate": drops / kept,
+            "validation_upper_bound": max(g.validation_upper_bound for g in keeping
+                                          if g.validation_upper_bound is not None),
+            "joint_confidence": round(max(0.0, 1.0 - len(keeping) * (1.0 - confidence)), 12)}
+
+
+def _met(measurement: str, figures: Any, target: float) -> bool | None:
+    """Whether a guarantee case's realised test rate met its target (None: nothing executed)."""
+    if measurement == "drop":
+        return None if figures.dropped_pct is None else figures.dropped_pct <= 100.0 * target
+    return None if figures.success_pct is None else figures.success_pct >= 100.0 * target
 
 
 def evaluate_policies(table: TAGTable, labels: dict[str, AffordanceDataset], maps: dict[str, Any],
@@ -392,12 +511,27 @@ def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], conf
         name = first.name
         basis = [d[1][name] for d in done]  # counts each agent's figures rest on
         summary = summarise_case(basis, confidence)  # their sum, each agent as one "seed"
-        eps = [d[2][name] for d in done]  # (scenes, accept, success) per agent
+        eps = [d[2][name] for d in done]  # (scenes, accept, success, drop) per agent
         sc = np.concatenate([e[0] for e in eps])
         acc = np.concatenate([e[1] for e in eps])
         suc = np.concatenate([e[2] for e in eps])
         guarantee = None
-        if first.guarantee is not None:
+        if first.guarantee is not None and first.guarantee.measurement == "drop":
+            gs = [d[0][j].guarantee for d in done]
+            bound = pooled_drop_guarantee_bound(gs, first.guarantee.confidence)
+            drop = np.concatenate([e[3] for e in eps])
+            diff, diff_ci = paired_scene_rate_difference(sc, acc, drop, confidence)
+            guarantee = Guarantee(
+                target=first.guarantee.target, confidence=first.guarantee.confidence,
+                threshold=tuple(g.threshold for g in gs),
+                validation_episodes=sum(g.validation_episodes for g in gs),
+                validation_accepted=sum(g.validation_accepted for g in gs),
+                validation_rate=bound["validation_rate"], validation_lower_bound=None,
+                joint_confidence=bound["joint_confidence"], pooled=True,
+                met_on_test=_met("drop", summary, first.guarantee.target), measurement="drop",
+                validation_upper_bound=bound["validation_upper_bound"], test_difference_pct=diff,
+                test_difference_ci_scenes=Interval(*diff_ci))
+        elif first.guarantee is not None:
             gs = [d[0][j].guarantee for d in done]
             bound = pooled_guarantee_bound(gs, first.guarantee.confidence)
             guarantee = Guarantee(
@@ -407,8 +541,7 @@ def _pooled_over_agents(policy: str, instances: list[Any], done: list[Any], conf
                 validation_accepted=sum(g.validation_accepted for g in gs),
                 validation_rate=bound["validation_rate"], validation_lower_bound=bound["validation_lower_bound"],
                 joint_confidence=bound["joint_confidence"], pooled=True,
-                met_on_test=None if summary.success_pct is None
-                else summary.success_pct >= 100.0 * first.guarantee.target)
+                met_on_test=_met("success", summary, first.guarantee.target))
         pooled.append(CaseResult(
             name=name, policy=policy, intent=first.intent, paper_threshold=first.paper_threshold,
             pooled_over="agent seeds", agents=tuple(i.name for i in instances), figures=summary.without_per_seed(),
@@ -422,7 +555,7 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
                        progress: bool, agent: str | None, extra: dict[str, Any]) -> tuple[Any, Any, Any]:
     """Every case of one policy instance ``name`` (of ``policy``; its labels, MAP and agent):
     returns (cases, the counts each case's figures rest on, per case the episodes its scene
-    interval resamples as (scene ids, accepted, success) arrays)."""
+    interval resamples as (scene ids, accepted, success, drop) arrays)."""
     ev = config.evaluate
     parts = out / PARTS
     cases: list[CaseResult] = []
@@ -444,6 +577,15 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
                                "validation_episodes": g.n_heldout, "validation_accepted": g.n_accepted,
                                "validation_rate": _finite(g.empirical_rate),
                                "validation_lower_bound": _finite(g.bound)}
+        for t in ev.drop_guarantees:  # strategy II with a guarantee on the drop rate of the kept
+            g = drop_guaranteed_threshold(labels, pred, t, ev.guarantee_confidence,
+                                          config.label.rollouts[policy], ev.guarantee_min_accepted)
+            lab = f"GD:{t:g}"
+            accepted[lab] = g.accept(P[:, MEASUREMENT_INDEX["drop"]])
+            guarantees[lab] = {"target": t, "confidence": ev.guarantee_confidence, "threshold": g.threshold,
+                               "validation_episodes": g.n_heldout, "validation_accepted": g.n_accepted,
+                               "validation_rate": _finite(g.empirical_rate), "validation_lower_bound": None,
+                               "measurement": "drop", "validation_upper_bound": _finite(g.bound)}
     per_case: dict[str, list[CaseCounts]] = {policy: [], **{f"{policy}-{lab}": [] for lab in accepted}}
     draws = []
     for s in seeds:
@@ -476,11 +618,12 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
     # the cluster bootstrap over test scenes of every case, on the episodes its figures count
     ep_rows = np.concatenate(rec_rows)
     ep_success = np.concatenate(rec_Y)[:, MEASUREMENT_INDEX["success"]]
+    ep_drop = np.concatenate(rec_Y)[:, MEASUREMENT_INDEX["drop"]]
     ep_idx = np.array([pos[int(r)] for r in ep_rows])
     ep_scenes = table.scene_ids[ep_rows]
-    episodes = {policy: (ep_scenes, np.ones(ep_rows.size, dtype=bool), ep_success)}
+    episodes = {policy: (ep_scenes, np.ones(ep_rows.size, dtype=bool), ep_success, ep_drop)}
     for lab, acc in accepted.items():
-        episodes[f"{policy}-{lab}"] = (ep_scenes, acc[ep_idx], ep_success)
+        episodes[f"{policy}-{lab}"] = (ep_scenes, acc[ep_idx], ep_success, ep_drop)
     basis: dict[str, CaseCounts] = {}
     for case_name, counts in per_case.items():
         intent = None if case_name == policy else case_name[len(policy) + 1:]
@@ -489,13 +632,18 @@ def _evaluate_instance(table: TAGTable, labels: Any, pred: Any, config: RunConfi
         guarantee = None
         if intent in guarantees:
             g = guarantees[intent]
-            guarantee = Guarantee(**g, met_on_test=None if figures.success_pct is None
-                                  else figures.success_pct >= 100.0 * g["target"])
+            measurement = g.get("measurement", "success")
+            more: dict[str, Any] = {}
+            if measurement == "drop":  # the kept episodes' drop rate against every drawn one's, paired by scene
+                sc, acc, _, drop = episodes[case_name]
+                diff, diff_ci = paired_scene_rate_difference(sc, acc, drop, ev.confidence)
+                more = {"test_difference_pct": diff, "test_difference_ci_scenes": Interval(*diff_ci)}
+            guarantee = Guarantee(**g, **more, met_on_test=_met(measurement, figures, g["target"]))
         cases.append(CaseResult(
             name=case_name, policy=policy, intent=intent,
             paper_threshold=(intent is None or intent in PAPER_INTENTS) and guarantee is None,
             pooled_over="distinct TAGs" if case_name in pooled else "seeds", figures=figures,
-            success_ci_scenes=Interval(*scene_bootstrap_interval(*episodes[case_name], ev.confidence)),
+            success_ci_scenes=Interval(*scene_bootstrap_interval(*episodes[case_name][:3], ev.confidence)),
             guarantee=guarantee))
     rows = ep_rows
     Yr = np.concatenate(rec_Y)

@@ -35,6 +35,7 @@ from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import (
     CaseResult,
     EvaluationResults,
+    Guarantee,
     HeadCalibration,
     Interval,
     PaperFigures,
@@ -122,8 +123,39 @@ def format_table(cases: Sequence[CaseResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _thresholds(g: Guarantee) -> str:
+    if isinstance(g.threshold, tuple):  # pooled over agent seeds: each agent's own threshold
+        return ", ".join("none passed" if t is None else f"{t:.3g}" for t in g.threshold)
+    return "none passed" if g.threshold is None else f"{g.threshold:.3g}"
+
+
+def _drop_guarantee_table(cases: Sequence[CaseResult]) -> str:
+    """The drop-guarantee cases (``<policy>-GD:<t>``) beside their policy's unfiltered drops."""
+    rows = [c for c in cases if c.guarantee is not None and c.guarantee.measurement == "drop"]
+    plain = {(c.policy, c.agent): c for c in cases if c.intent is None}
+    lines = ["| case | target | confidence | threshold on P(drop) | validation: kept / episodes, drops %, upper "
+             "bound | test: dropped % [CI] | unfiltered dropped % [CI] | kept - unfiltered (points) [scene "
+             "bootstrap] | success % [CI] | discarded % | met on test |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in rows:
+        g, f = c.guarantee, c.figures
+        assert g is not None
+        base = plain.get((c.policy, c.agent))
+        met = {True: "yes", False: "NO", None: "(nothing kept)"}[g.met_on_test]
+        conf = f"{g.confidence:g}" + ("" if g.joint_confidence is None else f" each, {g.joint_confidence:g} jointly")
+        rate = None if g.validation_rate is None else 100.0 * g.validation_rate
+        ci = g.test_difference_ci_scenes
+        diff = "-" if g.test_difference_pct is None else (
+            f"{g.test_difference_pct:+.1f}" + ("" if ci is None or ci.lo is None else f" [{ci.lo:+.1f}, {ci.hi:+.1f}]"))
+        unf = "-" if base is None else f"{_f(base.figures.dropped_pct)}{_ci(base.figures.dropped_ci)}"
+        lines.append(f"| {c.name} | {g.target:g} | {conf} | {_thresholds(g)} | {g.validation_accepted} / "
+                     f"{g.validation_episodes}, {_f(rate)}, {_f(g.validation_upper_bound, 3)} | "
+                     f"{_f(f.dropped_pct)}{_ci(f.dropped_ci)} | {unf} | {diff} | {_f(f.success_pct)}"
+                     f"{_ci(f.success_ci)} | {_f(f.discarded_pct)} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
 def _guarantee_table(cases: Sequence[CaseResult]) -> str:
-    rows = [c for c in cases if c.guarantee is not None]
+    rows = [c for c in cases if c.guarantee is not None and c.guarantee.measurement == "success"]
     if not rows:
         return "(no guarantee case)\n"
     lines = ["| case | target | confidence | threshold on P(success) | validation: accepted / episodes, "
@@ -494,6 +526,14 @@ def write_report(folder: RunFolder, config: RunConfig) -> Path:
         "scenes' labels by fixed-sequence Clopper-Pearson testing (affordance.calibration.choose_threshold); "
         "the test scenes then show whether the realised success met the target.\n",
         _guarantee_table(results.cases),
+        *([] if not any(c.guarantee is not None and c.guarantee.measurement == "drop" for c in results.cases) else [
+            "## Drop-guarantee mode: strategy II with drops <= target with confidence, chosen on validation scenes\n",
+            "Each case keeps the TAGs whose predicted P(drop) is at most a threshold chosen on the validation scenes' "
+            "labels by fixed-sequence Clopper-Pearson testing (affordance.calibration.choose_threshold, "
+            "direction at_most), and discards the rest; the test scenes then show the realised drop rate of the "
+            "kept, and its difference from the unfiltered policy's on the same episodes, with a percentile "
+            "interval from resampling whole test scenes (both rates on each resample).\n",
+            _drop_guarantee_table(results.cases)]),
         "## Agents (double DQN, train scenes; the last greedy evaluation on validation scenes)\n",
         _agents_table(folder, config) if [a for a in config.train.agents if a != "FixedCM"] else "(no agent trained)\n",
         *([] if "FixedCM" not in config.train.agents else [

@@ -173,7 +173,16 @@ class Guarantee:
     P(success) chosen on validation scenes (pooled over agent seeds: each agent's), its
     validation evidence, and whether the realised test success met the target.
     ``joint_confidence`` is the pooled case's (the union bound over its agents); ``pooled``
-    says whether the case is pooled (its JSON then has ``joint_confidence``, possibly null)."""
+    says whether the case is pooled (its JSON then has ``joint_confidence``, possibly null).
+
+    A drop-guarantee case (``<policy>-GD:<t>``, ``measurement`` "drop") keeps the TAGs whose
+    P(drop) is at most its threshold: ``validation_rate`` is the drop rate of the kept
+    validation episodes, ``validation_upper_bound`` its Clopper-Pearson upper bound (<= the
+    target when a threshold passed; ``validation_lower_bound`` is None), ``met_on_test`` whether
+    the realised test drop rate is <= the target, and ``test_difference_pct`` /
+    ``test_difference_ci_scenes`` the kept episodes' drop rate minus every drawn episode's
+    (points), with its paired scene-bootstrap interval. Its JSON has these four keys; a
+    success guarantee's JSON is version 1's, without them."""
 
     target: float
     confidence: float
@@ -185,25 +194,41 @@ class Guarantee:
     met_on_test: bool | None
     joint_confidence: float | None = None
     pooled: bool = False
+    measurement: str = "success"
+    validation_upper_bound: float | None = None
+    test_difference_pct: float | None = None
+    test_difference_ci_scenes: Interval | None = None
+
+    _DROP_KEYS: ClassVar[tuple[str, ...]] = ("measurement", "validation_upper_bound", "test_difference_pct",
+                                             "test_difference_ci_scenes")
 
     def to_json(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("pooled",
-                                                                                                  "joint_confidence")}
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name not in ("pooled", "joint_confidence", *self._DROP_KEYS)}
         if isinstance(self.threshold, tuple):
             out["threshold"] = list(self.threshold)
         if self.pooled:
             out["joint_confidence"] = self.joint_confidence
+        if self.measurement != "success":
+            out.update({k: getattr(self, k) for k in self._DROP_KEYS})
+            ci = self.test_difference_ci_scenes
+            out["test_difference_ci_scenes"] = None if ci is None else ci.to_json()
         return out
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Guarantee:
         required = ("target", "confidence", "threshold", "validation_episodes", "validation_accepted",
                     "validation_rate", "validation_lower_bound", "met_on_test")
-        _fields("guarantee", data, required, ("joint_confidence",))
+        _fields("guarantee", data, required, ("joint_confidence", *cls._DROP_KEYS))
         thr = data["threshold"]
+        ci = data.get("test_difference_ci_scenes")
         return cls(**{k: data[k] for k in required if k != "threshold"},
                    threshold=tuple(thr) if isinstance(thr, list) else thr,
-                   joint_confidence=data.get("joint_confidence"), pooled="joint_confidence" in data)
+                   joint_confidence=data.get("joint_confidence"), pooled="joint_confidence" in data,
+                   measurement=data.get("measurement", "success"),
+                   validation_upper_bound=data.get("validation_upper_bound"),
+                   test_difference_pct=data.get("test_difference_pct"),
+                   test_difference_ci_scenes=None if ci is None else Interval.from_json(ci))
 
 
 _CASE_KEYS = ("name", "policy", "intent", "paper_threshold", "pooled_over")
