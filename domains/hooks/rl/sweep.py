@@ -33,6 +33,8 @@ features to the egocentric observation.
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 
@@ -59,10 +61,21 @@ def _quat_mat(q: np.ndarray) -> np.ndarray:
     return m.reshape(3, 3)
 
 
-def _mat_quat(r: np.ndarray) -> np.ndarray:
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).reshape(9))
-    return q
+def _quats_mats(q: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of unit quaternions (n, 4) (w, x, y, z)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)], axis=1)
+
+
+def _mats_quats(r: np.ndarray) -> np.ndarray:
+    """(n, 4) unit quaternions (w >= 0) of rotation matrices (n, 3, 3) (``mju_mat2Quat`` each)."""
+    out = np.empty((r.shape[0], 4))
+    for i, mat in enumerate(r):
+        mujoco.mju_mat2Quat(out[i], np.ascontiguousarray(mat).reshape(9))
+    return out
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
@@ -97,8 +110,15 @@ class ActionSweep:
         self.physics = physics
         self.repeats, self.substeps, self.lift = int(repeats), int(substeps), height
         scene, grip = physics.scene, physics.gripper
-        self.model = scene.model
+        # a scratch copy of the model whose collision bits let only the moving set (the gripper
+        # and the grasped hook: contype 1, conaffinity 2) meet the rest (contype 2, conaffinity
+        # 1): the pairs the features read, without the rest's contacts among themselves
+        self.model = copy.copy(scene.model)
+        if not (np.all(self.model.geom_contype == 1) and np.all(self.model.geom_conaffinity == 1)):
+            raise InvalidConfigError("ActionSweep expects every geom of the scene to collide with every other "
+                                     "(contype = conaffinity = 1)")
         self.scratch = mujoco.MjData(self.model)
+        self._bits_for: int | None = None
         self._gripper_geoms = np.asarray(grip.geom_ids, dtype=np.intp)
         self._plate = int(scene.plate_geom_id)
         self._fromto = np.zeros(6)
@@ -115,7 +135,8 @@ class ActionSweep:
         p, q = p0.copy(), q0.copy()
         for _ in range(self.repeats):
             p1, q1 = acts.target(action, p, q)
-            poses += [(p + s * (p1 - p), _slerp(q, q1, s)) for s in self._fractions]
+            turn = not np.array_equal(q, q1)
+            poses += [(p + s * (p1 - p), _slerp(q, q1, s) if turn else q) for s in self._fractions]
             p, q = p1, q1
         if self.lift > 0.0:
             up = np.array([0.0, 0.0, self.lift])
@@ -127,61 +148,70 @@ class ActionSweep:
         is read, never written."""
         scene, grip = self.physics.scene, self.physics.gripper
         n = scene.n_hooks
-        if int(grasped) != grasped or not 0 <= grasped < n:
+        if isinstance(grasped, bool) or int(grasped) != grasped or not 0 <= grasped < n:
             raise InvalidConfigError(f"grasped hook must be an index in 0..{n - 1}, got {grasped!r}")
         g = int(grasped)
         m, d, src = self.model, self.scratch, scene.data
         moving = np.zeros(m.ngeom, dtype=bool)
         moving[self._gripper_geoms] = True
         moving[scene.hook_geom_ids[g]] = True
+        if self._bits_for != g:
+            m.geom_contype[:] = np.where(moving, 1, 2)
+            m.geom_conaffinity[:] = np.where(moving, 2, 1)
+            self._bits_for = g
         other = (scene.hook_of_geom >= 0) & (scene.hook_of_geom != g)
-        other_ids = np.flatnonzero(other)
-        moving_ids = np.flatnonzero(moving)
+        other_ids = [int(i) for i in np.flatnonzero(other)]
+        moving_ids = [int(i) for i in np.flatnonzero(moving)]
         qpos0 = src.qpos.copy()
         p0 = src.mocap_pos[grip.mocap_id].copy()
         q0 = src.mocap_quat[grip.mocap_id].copy()
-        r0t = _quat_mat(q0).T
         ga, ha = grip.free_qpos, int(scene.hook_qpos_adr[g])
-        gp0, gr0 = qpos0[ga:ga + 3].copy(), _quat_mat(qpos0[ga + 3:ga + 7])
-        hp0, hr0 = qpos0[ha:ha + 3].copy(), _quat_mat(qpos0[ha + 3:ha + 7])
+        # every pose of every action's path, then the gripper's and the hook's free-joint qpos at
+        # each: the rigid motion x -> R (x - p0) + p_t with R = R_t R_0^T
+        paths = [self._path(a, p0, q0) for a in range(self.n_actions)]
+        n_poses = len(paths[0])
+        tip_pos = np.array([p for path in paths for p, _ in path])  # (A * P, 3)
+        rel = _quats_mats(np.array([q for path in paths for _, q in path])) @ _quat_mat(q0).T  # (A * P, 3, 3)
+        rows = []
+        for adr in (ga, ha):
+            pos0, rot0 = qpos0[adr:adr + 3], _quat_mat(qpos0[adr + 3:adr + 7])
+            rows.append(np.concatenate([rel @ (pos0 - p0) + tip_pos, _mats_quats(rel @ rot0)], axis=1))
+        gripper_rows, hook_rows = rows
+        d.qpos[:] = qpos0
         d.mocap_pos[:] = src.mocap_pos
         d.mocap_quat[:] = src.mocap_quat
+        pen = np.zeros(len(tip_pos))
+        plate = np.zeros(len(tip_pos))
+        contact = d.contact
+        clear = np.full(self.n_actions, CLEAR_CAP)
         k_moves = self.repeats * self.substeps
-        out = np.zeros((self.n_actions, len(FEATURES)))
-        for a in range(self.n_actions):
-            poses = self._path(a, p0, q0)
-            pen = np.zeros(len(poses))
-            plate = np.zeros(len(poses))
-            for j, (pt, qt) in enumerate(poses):
-                rot = _quat_mat(qt) @ r0t
-                d.qpos[:] = qpos0
-                d.qpos[ga:ga + 3] = rot @ (gp0 - p0) + pt
-                d.qpos[ga + 3:ga + 7] = _mat_quat(rot @ gr0)
-                d.qpos[ha:ha + 3] = rot @ (hp0 - p0) + pt
-                d.qpos[ha + 3:ha + 7] = _mat_quat(rot @ hr0)
-                mujoco.mj_kinematics(m, d)
-                mujoco.mj_collision(m, d)
-                if d.ncon == 0:
-                    continue
-                geoms = d.contact.geom[:d.ncon]
-                depth = np.maximum(-d.contact.dist[:d.ncon], 0.0)
-                m1, m2 = moving[geoms[:, 0]], moving[geoms[:, 1]]
-                cross = m1 != m2
-                partner = np.where(m1, geoms[:, 1], geoms[:, 0])
-                hook_hit = cross & other[partner]
-                plate_hit = cross & (partner == self._plate)
-                if hook_hit.any():
-                    pen[j] = float(depth[hook_hit].max())
-                if plate_hit.any():
-                    plate[j] = float(depth[plate_hit].max())
-            clear = CLEAR_CAP
-            for gm in moving_ids:
-                for go in other_ids:
-                    clear = min(clear, float(mujoco.mj_geomDistance(m, d, int(gm), int(go), CLEAR_CAP, self._fromto)))
-            lift_part = pen[k_moves:]
-            out[a] = (pen.max(), pen.sum(), float((pen > 0.0).mean()), pen[:self.substeps].max(),
-                      pen[:k_moves].max(), lift_part.max() if lift_part.size else 0.0, pen[-1], clear,
-                      plate.max(), plate.sum())
+        for j in range(len(tip_pos)):
+            d.qpos[ga:ga + 7] = gripper_rows[j]
+            d.qpos[ha:ha + 7] = hook_rows[j]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            nc = d.ncon
+            if nc:
+                geoms = contact.geom[:nc]
+                depth = np.maximum(-contact.dist[:nc], 0.0)
+                partner = np.where(moving[geoms[:, 0]], geoms[:, 1], geoms[:, 0])  # every pair is a cross pair
+                hit = other[partner]
+                if hit.any():
+                    pen[j] = depth[hit].max()
+                hit = partner == self._plate
+                if hit.any():
+                    plate[j] = depth[hit].max()
+            if j % n_poses == n_poses - 1:  # a path's last pose: its final clearance
+                cleared = CLEAR_CAP
+                for gm in moving_ids:
+                    for go in other_ids:
+                        cleared = min(cleared, mujoco.mj_geomDistance(m, d, gm, go, CLEAR_CAP, self._fromto))
+                clear[j // n_poses] = cleared
+        pa, pl = pen.reshape(self.n_actions, n_poses), plate.reshape(self.n_actions, n_poses)
+        s_ = self.substeps
+        lift_part = pa[:, k_moves:] if n_poses > k_moves else np.zeros((self.n_actions, 1))
+        out = np.stack([pa.max(1), pa.sum(1), (pa > 0.0).mean(1), pa[:, :s_].max(1), pa[:, :k_moves].max(1),
+                        lift_part.max(1), pa[:, -1], clear, pl.max(1), pl.sum(1)], axis=1)
         return out
 
 
