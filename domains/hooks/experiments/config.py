@@ -330,12 +330,14 @@ class CollectSection(CollectOptions):
         return SplitConfig.leaving_test(self.train, self.validation, seed)
 
 
-AGENTS = ("CM", "HM", "FixedCM", "AffCM")
+AGENTS = ("CM", "HM", "FixedCM", "AffCM", "AffSeq")
 """Policies the train stage makes and a run can label with: the double-DQN agents (their action
 space is the name), FixedCM, the best constant CM sequence searched on the train TAGs
-(:mod:`domains.hooks.experiments.fixed_search`), and AffCM, the affordance policy over the CM
-actions trained by policy iteration (:mod:`domains.hooks.experiments.affordance_training`);
-AffCM is not in the defaults."""
+(:mod:`domains.hooks.experiments.fixed_search`), AffCM, the affordance policy over the CM
+actions trained by policy iteration (:mod:`domains.hooks.experiments.affordance_training`), and
+AffSeq, the affordance over the 12 constant CM sequences
+(:mod:`domains.hooks.experiments.sequence_affordance_training`); AffCM and AffSeq are not in
+the defaults."""
 
 DEFAULT_FIXED_SEARCH: dict[str, Any] = {"tags": 32, "rounds": 1, "confirm_tags": 96}
 """``train.fixed`` of a run that trains FixedCM and gives no search settings: the
@@ -539,6 +541,7 @@ _DEFAULT_INTENTS: dict[str, tuple[str | IntentCase, ...]] = {
     "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
     # the reference row an agent must beat, filtered as RandomCM is
     "FixedCM": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),
+    "AffSeq": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),  # when labelled (not by default)
 }
 
 

@@ -13,6 +13,9 @@ train      DQN agents x ``train.steps`` x (``per_env_step`` + ``per_dqn_update``
            + FixedCM's search per seed: its episodes (:func:`fixed_search_episodes`) x ``per_rollout``
            + AffCM per seed: ``env_actions`` x ``per_env_step`` + ``rounds`` x validation TAGs
            x ``per_rollout`` (each round's policy scored on the validation TAGs)
+           + AffSeq per seed: 12 constant-sequence episodes from each of its K train TAGs
+           (:func:`~domains.hooks.experiments.sequence_affordance_training.sequence_tags`)
+           x ``per_rollout``
 label      ``grasps`` x sum of the policies' rollouts per TAG x ``per_rollout``
 map        policies x 2 inputs (pose+latent, pose) x sum(``map.steps_grid``) x ``per_map_step``
            scaled by the network's flops and batch against the paper's 268-512-512-256 at 1024
@@ -44,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["MEASURED_COSTS", "PAPER_MAP_FLOP_PER_SAMPLE", "RunCost", "StudiedCost", "UnitCosts",
-           "fixed_search_episodes", "format_cost", "run_cost", "study_cost"]
+           "affseq_episodes", "fixed_search_episodes", "format_cost", "run_cost", "study_cost"]
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,14 @@ def fixed_search_episodes(config: Any) -> int:
     return screen * (12 + per_round * cfg.rounds) + cfg.finalists * confirm
 
 
+def affseq_episodes(config: Any) -> int:
+    """The episodes one AffSeq training of ``config`` rolls out: 12 per drawn train TAG (K, at
+    most the expected train TAGs ``grasps`` x ``collect.train``)."""
+    from domains.hooks.experiments.sequence_affordance_training import sequence_tags
+
+    return 12 * min(sequence_tags(config), max(2, int(config.grasps * config.collect.train)))
+
+
 def _affcm_seconds(config: Any, costs: UnitCosts, n_validation: float) -> float:
     """Core-seconds of one AffCM policy iteration: its ``env_actions`` of data at
     ``per_env_step``, and at most ``rounds`` scorings of the validation TAGs
@@ -151,6 +162,8 @@ def run_cost(config: Any, costs: UnitCosts = MEASURED_COSTS, n_features: int = 2
         parts["FixedCM"] = c.train.seeds * fixed_search_episodes(c) * costs.per_rollout
     if "AffCM" in c.train.agents:
         parts["AffCM"] = c.train.seeds * _affcm_seconds(c, costs, c.grasps * c.collect.validation)
+    if "AffSeq" in c.train.agents:
+        parts["AffSeq"] = c.train.seeds * affseq_episodes(c) * costs.per_rollout
     map_scale = (c.map.mlp.batch_size / 1024) * (_map_flop_per_sample(n_features, tuple(c.map.mlp.hidden_sizes))
                                                  / PAPER_MAP_FLOP_PER_SAMPLE)
     per_agent_step = costs.per_env_step + costs.per_dqn_update
@@ -181,7 +194,7 @@ def format_cost(config: Any, cost: RunCost, workers: int) -> str:
     parts = dict(cost.train_parts)
     for stage, h in cost.core_hours.items():
         if stage == "train" and parts:
-            wall = parts.get("FixedCM", 0.0) / workers + parts.get("AffCM", 0.0)
+            wall = parts.get("FixedCM", 0.0) / workers + parts.get("AffCM", 0.0) + parts.get("AffSeq", 0.0) / workers
             if _dqn_agents(config):
                 # agents side by side, n_envs workers each; more agents than that run in waves
                 n_agents = len(_dqn_agents(config)) * config.train.seeds
@@ -203,6 +216,9 @@ def format_cost(config: Any, cost: RunCost, workers: int) -> str:
 
         lines.append(f"train includes AffCM: {affordance_config(config, 0).env_actions:,} env actions{seeds} and "
                      f"its rounds' validation episodes, {parts['AffCM']:,.2f} core-hours")
+    if "AffSeq" in parts:
+        lines.append(f"train includes AffSeq: {affseq_episodes(config):,} constant-sequence episodes{seeds}, "
+                     f"{parts['AffSeq']:,.2f} core-hours")
     return "\n".join(lines)
 
 

@@ -21,7 +21,9 @@ already holds this configuration's finished agent is not trained again.
 FixedCM (``train.agents`` naming it): its "training" is the fixed-sequence search on the train
 TAGs (:mod:`domains.hooks.experiments.fixed_search`), run first, for each training seed, in a
 staging folder of its own and committed the same way. AffCM (the affordance policy over the CM
-actions) is trained by policy iteration likewise (:mod:`domains.hooks.experiments.affordance_training`).
+actions) is trained by policy iteration likewise (:mod:`domains.hooks.experiments.affordance_training`),
+and AffSeq (the affordance over the 12 constant sequences) from the constants rolled out on
+the train TAGs (:mod:`domains.hooks.experiments.sequence_affordance_training`).
 
 Progress: each worker rewrites ``progress.json`` in its folder about once a second (a
 :class:`~domains.hooks.rl.dqn.TrainProgress`); the parent's bar sums the agents' steps and
@@ -50,6 +52,7 @@ from domains.hooks.experiments.config import RunConfig, RunError
 from domains.hooks.rl.dqn import TrainProgress
 from domains.hooks.rl.fixed_sequence import FIXED_CM, fixed_sequence_dir
 from domains.hooks.rl.hook_training import agent_dir, agent_mismatches
+from domains.hooks.rl.sequence_affordance import AFF_SEQ
 
 __all__ = ["STAGING", "TrainAgentTask", "train_agents", "train_mismatches"]
 
@@ -155,8 +158,9 @@ def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> lis
 
 def _dqn_agents(config: RunConfig) -> list[str]:
     """The double-DQN agents of ``config.train.agents`` (all but FixedCM, which is searched, and
-    AffCM, trained by policy iteration: :mod:`domains.hooks.experiments.affordance_training`)."""
-    return [a for a in config.train.agents if a not in (FIXED_CM, AFF_CM)]
+    AffCM, trained by policy iteration: :mod:`domains.hooks.experiments.affordance_training`, and
+    AffSeq: :mod:`domains.hooks.experiments.sequence_affordance_training`)."""
+    return [a for a in config.train.agents if a not in (FIXED_CM, AFF_CM, AFF_SEQ)]
 
 
 def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
@@ -171,6 +175,11 @@ def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
     fixed += ([p for seed in config.agent_seeds
                for p in affordance_mismatches(agent_dir(root, AFF_CM, seed), config, seed)]
               if AFF_CM in config.train.agents else [])
+    if AFF_SEQ in config.train.agents:
+        from domains.hooks.experiments.sequence_affordance_training import sequence_mismatches
+
+        fixed += [p for seed in config.agent_seeds
+                  for p in sequence_mismatches(agent_dir(root, AFF_SEQ, seed), config, seed)]
     return fixed + [p for a in _dqn_agents(config) for seed in config.agent_seeds
                     for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
 
@@ -263,6 +272,18 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
             final = agent_dir(root, AFF_CM, seed)
             if affordance_mismatches(final, config, seed):
                 train_affordance_policy(root, config, seed, token, log=print if progress else None)
+            for stale in staging.glob(f"{final.name}.*"):
+                _remove(stale)
+    if AFF_SEQ in config.train.agents:  # 12 constant sequences from train.steps // 36 train TAGs
+        from domains.hooks.experiments.sequence_affordance_training import (
+            sequence_mismatches,
+            train_sequence_affordance,
+        )
+
+        for seed in config.agent_seeds:
+            final = agent_dir(root, AFF_SEQ, seed)
+            if sequence_mismatches(final, config, seed):
+                train_sequence_affordance(root, config, seed, workers, token, progress)
             for stale in staging.glob(f"{final.name}.*"):
                 _remove(stale)
     agents: list[_Agent] = []

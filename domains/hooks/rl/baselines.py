@@ -101,16 +101,23 @@ def make_baseline(name: str, *, slm_lift_height: float = PAPER_SLM_LIFT_HEIGHT) 
 
 def load_trained_policy(path: str, name: str | None = None) -> Any:
     """The policy a train stage's file holds: a :class:`~domains.hooks.rl.fixed_sequence.FixedSequence`
-    (FixedCM), an :class:`~domains.hooks.rl.affordance_policy.AffordancePolicy` (AffCM) or a
+    (FixedCM), an :class:`~domains.hooks.rl.affordance_policy.AffordancePolicy` (AffCM), a
+    :class:`~domains.hooks.rl.sequence_affordance.SequenceAffordancePolicy` (AffSeq) or a
     :class:`~domains.hooks.rl.agent.DQNPolicy`, told apart by the file's format; ``name`` renames
     it. All have ``meta`` (``actions``, ``observation``, ``gripper``) and ``n_actions``."""
     from domains.hooks.rl.affordance_policy import AffordancePolicy, is_affordance_policy_file
     from domains.hooks.rl.fixed_sequence import FixedSequence, is_fixed_sequence_file
+    from domains.hooks.rl.sequence_affordance import (
+        SequenceAffordancePolicy,
+        is_sequence_affordance_file,
+    )
 
     if is_fixed_sequence_file(path):
         return FixedSequence.load(path, name=name)
     if is_affordance_policy_file(path):
         return AffordancePolicy.load(path, name=name)
+    if is_sequence_affordance_file(path):
+        return SequenceAffordancePolicy.load(path, name=name)
     from domains.hooks.rl.agent import DQNPolicy
 
     return DQNPolicy.load(path, name=name)
