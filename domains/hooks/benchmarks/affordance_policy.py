@@ -9,6 +9,12 @@ decision (target: under 1 ms, issue 24) and what the policy adds to the forward 
 (``--learner gb``: a gradient-boosting MAP of 100 iterations instead). Best of
 ``--repeats`` batches of ``--decisions`` decisions each, per rule. Prints figures; asserts
 nothing about timing.
+
+The same figures for AffSeq (:class:`~domains.hooks.rl.sequence_affordance.SequenceAffordancePolicy`):
+its decision at an episode's first step over the 12 constant sequences, with its default
+gradient-boosting MAP fitted on seeded synthetic rows of the task's ``egocentric-sweep`` size
+(280 TAGs x 12 sequences), on distinct observations (the sweep itself is the observation's
+cost, not the decision's).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main", "measure", "summary"]
+__all__ = ["main", "measure", "measure_sequence", "summary"]
 
 TARGET_MS = 1.0
 
@@ -50,6 +56,33 @@ def _policy(task: str, rule: str, learner: str = "mlp", rows: int = 600) -> tupl
     config = AffordanceTrainingConfig(max_epochs=2, rule=rule, learner=learner, gb_max_iter=100)
     pred, shift, scale = fit_step_model(data, config, n_actions, seed=0, measurements=HOOK_MEASUREMENTS)
     return AffordancePolicy(pred, shift, scale, n_actions=n_actions, rule=rule), obs
+
+
+def _sequence_policy(task: str, tags: int = 280) -> tuple[Any, np.ndarray]:
+    from domains.hooks.experiments.measurements import HOOK_MEASUREMENTS
+    from domains.hooks.rl.env import HookDisentangleEnv
+    from domains.hooks.rl.sequence_affordance import SequenceAffordanceConfig, fit_sequence_model
+
+    env = HookDisentangleEnv(task=task, action_space="CM", observation="egocentric-sweep")
+    base, d = int(env._observe.base_size), int(env.observation_space.shape[0])  # type: ignore[attr-defined,index]
+    env.close()
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(tags, d))
+    Y = np.stack([rng.random((tags, 12)) < 0.6, rng.random((tags, 12)) < 0.05, rng.random((tags, 12)) * 0.05],
+                 axis=2).astype(float)
+    policy = fit_sequence_model(obs, Y, SequenceAffordanceConfig(), base_size=base, measurements=HOOK_MEASUREMENTS)
+    return policy, obs.astype(np.float32)
+
+
+def measure_sequence(task: str = "2C", decisions: int = 500, repeats: int = 5) -> dict[str, float]:
+    """AffSeq's ``decision_ms`` (one first-step decision, distinct observations),
+    ``forward_ms`` (the MAP's full ``predict`` of the 12 rows) and their ratio."""
+    policy, obs = _sequence_policy(task)
+    n = min(decisions, len(obs))
+    X = [policy.features(o) for o in obs[:n]]
+    t_act = _best_per_call(lambda i: policy.choose(obs[i % n]), n, repeats)
+    t_fwd = _best_per_call(lambda i: policy.predictor.predict(X[i % n]), n, repeats)
+    return {"decision_ms": t_act * 1e3, "forward_ms": t_fwd * 1e3, "ratio": t_act / t_fwd}
 
 
 def _best_per_call(fn: Callable[[int], object], calls: int, repeats: int) -> float:
@@ -109,4 +142,8 @@ def main(argv: list[str]) -> int:
     for rule, m in res.items():
         ok = "yes" if m["decision_ms"] < TARGET_MS else "no"
         print(f"{rule:<10}{m['decision_ms']:>15.3f}{m['forward_ms']:>20.3f}{m['ratio']:>8.2f}{ok:>8}")
+    m = measure_sequence(args.task, args.decisions, args.repeats)
+    ok = "yes" if m["decision_ms"] < TARGET_MS else "no"
+    print("AffSeq (gb MAP, 100 iterations, first-step decision over the 12 constant sequences):")
+    print(f"{'affseq':<10}{m['decision_ms']:>15.3f}{m['forward_ms']:>20.3f}{m['ratio']:>8.2f}{ok:>8}")
     return 0

@@ -117,6 +117,37 @@ def candidate_features(observations: np.ndarray, shift: np.ndarray, scale: np.nd
     return X.reshape(n * n_actions, width)
 
 
+class _DecisionView:
+    """The MAP's ``success`` and ``drop`` columns, which are all the rule reads, predicted once per
+    state: the rule asks for the same rows twice (its margin and its tie-break), and a
+    gradient-boosting MAP's fitted ``trees_`` let the view skip the NGOM model."""
+
+    def __init__(self, predictor: AffordancePredictor) -> None:
+        from affordance import GradientBoostingAffordancePredictor
+
+        names = [m.name for m in predictor.measurements]
+        self._cols = [names.index("success"), names.index("drop")]
+        self.measurements = tuple(predictor.measurements[c] for c in self._cols)
+        self._predictor = predictor
+        trees = getattr(predictor, "trees_", None) if isinstance(predictor, GradientBoostingAffordancePredictor) else None
+        self._trees = None if trees is None else [trees[c] for c in self._cols]
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        last = self._last
+        if last is not None and last[0].shape == X.shape and np.array_equal(last[0], X):
+            return last[1].copy()
+        if self._trees is not None:  # both probabilities: the predictor's own expit of its raw sums
+            from scipy.special import expit
+
+            Y = np.column_stack([expit(t.raw_predict(X)) for t in self._trees])
+        else:
+            Y = np.asarray(self._predictor.predict(X), dtype=np.float64)[:, self._cols]
+        self._last = (X.copy(), Y)
+        return Y.copy()
+
+
 class SequenceAffordancePolicy:
     """The best of ``n_actions`` constant sequences under a MAP, chosen once per episode and
     repeated (module docstring).
@@ -167,7 +198,8 @@ class SequenceAffordancePolicy:
         self.tie_delta = float(tie_delta)
         self._name = str(name)
         self.meta = dict(meta or {})
-        self._rule: DecisionRule = IntentThenBest(predictor, NearBest("success", self.tie_delta), by="drop",
+        self._view = _DecisionView(predictor)
+        self._rule: DecisionRule = IntentThenBest(self._view, NearBest("success", self.tie_delta), by="drop",
                                                   sense="min", fallback="best")
         self._action: int | None = None
         self._t = 0

@@ -69,6 +69,14 @@ def test_the_policy_picks_the_known_best_constant_and_repeats_it(fitted):
     assert seen == [a for a in picks[:4] for _ in range(3)]
 
 
+def test_the_decision_is_the_best_predicted_success_then_the_least_predicted_drop_of_the_full_map(fitted):
+    obs, _, _ = _fake(np.random.default_rng(8), 40)
+    for o in obs:
+        Y = fitted.predictor.predict(fitted.features(o))  # all three measurements, one predict
+        assert fitted.choose(o) == int(np.lexsort((np.arange(A), Y[:, 1], -Y[:, 0]))[0])
+        np.testing.assert_array_equal(fitted.predict(o), Y)
+
+
 def test_the_candidate_rows_hold_each_actions_sweep_block_and_one_hot():
     rng = np.random.default_rng(3)
     obs = rng.normal(size=(2, D)).astype(np.float32)
