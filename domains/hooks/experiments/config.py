@@ -541,8 +541,14 @@ _DEFAULT_INTENTS: dict[str, tuple[str | IntentCase, ...]] = {
     "SLM": ("I:0.8", "IV:0.8-0.2", "I:0.5"),
     # the reference row an agent must beat, filtered as RandomCM is
     "FixedCM": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),
-    "AffSeq": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),  # when labelled (not by default)
 }
+
+_LABELLED_INTENTS: dict[str, tuple[str | IntentCase, ...]] = {
+    "AffSeq": ("I:0.8", "II:0.1", "IV:0.8-0.2", "I:0.5"),  # filtered as FixedCM is
+}
+"""The default cases of policies not labelled by default: a run whose ``label.policies`` names
+one and whose ``evaluate.intents`` is not given gets them (not in the field's default, so
+``--set evaluate.intents.CM=...`` on the defaults names no unlabelled policy)."""
 
 
 def parse_intent(entry: str | Mapping[str, Any] | IntentCase, allow_import: bool | Sequence[str] = False) -> Any:
@@ -794,9 +800,11 @@ class RunConfig(_Section):
         else:
             return data  # the field reports it
         policies = _given(data.get("label"), "policies", LabelSection.model_fields["policies"].default)
-        if not isinstance(policies, list | tuple) or all(p in policies for p in _DEFAULT_INTENTS):
+        if not isinstance(policies, list | tuple) or (all(p in policies for p in _DEFAULT_INTENTS)
+                                                      and not any(p in policies for p in _LABELLED_INTENTS)):
             return data
-        return {**data, "evaluate": {**section, "intents": {p: c for p, c in _DEFAULT_INTENTS.items()
+        return {**data, "evaluate": {**section, "intents": {p: c for p, c in {**_DEFAULT_INTENTS,
+                                                                               **_LABELLED_INTENTS}.items()
                                                              if p in policies}}}
 
     @model_validator(mode="before")
