@@ -214,7 +214,7 @@ class RolloutTask:
         from domains.hooks.rl.hook_training import gripper_config
 
         env = HookDisentangleEnv(task=self.task, action_space=self.action_space,  # type: ignore[arg-type]
-                                 max_actions=self.max_actions, observation=self.observation,  # type: ignore[arg-type]
+                                 max_actions=self.max_actions, observation=self.observation,
                                  gripper=gripper_config(dict(self.gripper)))
         return HookRolloutSimulator(env), load_tags(self.tags_path)
 

@@ -550,7 +550,7 @@ def train_affordance_agent(run_dir: str | Path, task: str, config: AffordanceTra
         raise InvalidConfigError(f"the TAGs in {str(tags)!r} are not of task {task!r}")
     grip = dict(gripper or {})
     env = HookDisentangleEnv(task=task, action_space="CM", max_actions=max_actions,
-                             observation=observation, gripper=gripper_config(grip))  # type: ignore[arg-type]
+                             observation=observation, gripper=gripper_config(grip))
     meta = {"task": task, "actions": "CM", "max_actions": max_actions, "observation": observation,
             "policy_name": "AffCM", **({"gripper": gripper_json(grip)} if grip else {}),
             "steps": config.env_actions, "seed": config.seed, "affordance_config": config.model_dump(mode="json"),

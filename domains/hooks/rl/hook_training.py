@@ -91,7 +91,7 @@ def make_hook_env(task: str, actions: str, tags_path: str, split: str, max_actio
     :class:`~domains.hooks.sim.gripper.GripperConfig` overrides (None: the default gripper)."""
     return HookDisentangleEnv(task=task, action_space=actions.upper(),  # type: ignore[arg-type]
                               max_actions=max_actions, initial_states=load_starts(tags_path, split),
-                              observation=observation, gripper=gripper_config(gripper))  # type: ignore[arg-type]
+                              observation=observation, gripper=gripper_config(gripper))
 
 
 def gripper_config(overrides: Mapping[str, Any] | None) -> GripperConfig | None:
@@ -182,7 +182,7 @@ def train_hook_agent(
                                   grip)
     starts = load_starts(tags, "train")
     probe = HookDisentangleEnv(task=task, action_space=actions, max_actions=max_actions,  # type: ignore[arg-type]
-                               initial_states=starts, observation=observation,  # type: ignore[arg-type]
+                               initial_states=starts, observation=observation,
                                gripper=gripper_config(grip))
     try:
         scaling = start_scaling(probe, starts)
