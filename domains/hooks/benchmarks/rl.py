@@ -10,7 +10,11 @@ same network, interleaved call by call in one loop; the learner's time per trans
 greedy action plus the updates of one step) against the environment's, measured in
 interleaved blocks of the same process (random actions through the same vector env, then the
 learner's work for as many steps); and short real training runs (1 and 2 workers) whose
-learner share and rate project the wall time of 1e5 steps and of the paper's 2e6.
+learner share and rate project the wall time of 1e5 steps and of the paper's 2e6. The same
+update timing runs for the Q network shared over the actions (``DQNConfig.action_features``
+= 10, on the task's ``egocentric-sweep`` observation size, 167 numbers on 3C): its update and
+its floor, which trains the taken actions' rows alone as its update does (the update also
+evaluates all B x 12 rows of the next states unless every transition terminates).
 
 The replay the updates read holds episodes of the task's ``max_actions`` steps, each ending in
 a termination (the hook task's episodes: a drop, a lift after the last action), stored
@@ -113,7 +117,8 @@ def _state_bytes(learner: Any) -> list[bytes]:
     return [*out, np.asarray(learner.losses, np.float64).tobytes()]
 
 
-def _update_times(obs_dim: int, calls: int, episode_length: int, dqn: dict[str, Any]) -> dict[str, float]:
+def _update_times(obs_dim: int, calls: int, episode_length: int, dqn: dict[str, Any],
+                  action_features: int = 0) -> dict[str, float]:
     """Per-call medians (CPU ms and wall ms) of the double-DQN update, its reference form, the
     bare floor and a greedy action of one observation, called in turn ``calls`` times each
     (one torch thread), and whether update and reference stayed bitwise equal.
@@ -124,7 +129,8 @@ def _update_times(obs_dim: int, calls: int, episode_length: int, dqn: dict[str, 
     reference is :meth:`DoubleDQN._update_reference` on an identical second learner. The floor
     is the least any update must do: one forward pass of a fixed batch through a same-sized
     network, the loss against fixed targets, backward and Adam (torch's defaults, as the
-    learner's)."""
+    learner's). ``action_features`` > 0: the network shared over the actions, whose floor's
+    forward pass computes the taken actions' rows (``q_taken``)."""
     import torch
 
     from domains.hooks.rl.dqn import ObservationScaling, make_q_network
@@ -132,9 +138,11 @@ def _update_times(obs_dim: int, calls: int, episode_length: int, dqn: dict[str, 
     old = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        if action_features:
+            dqn = {**dqn, "action_features": action_features}
         learner = _learner(obs_dim, 5_000, episode_length, **dqn)
         reference = _learner(obs_dim, 5_000, episode_length, **dqn)
-        net = make_q_network(obs_dim, 12, (256, 256, 256), ObservationScaling.identity(obs_dim))
+        net = make_q_network(obs_dim, 12, (256, 256, 256), ObservationScaling.identity(obs_dim), action_features)
         opt = torch.optim.Adam(net.parameters(), lr=1e-4)
         g = torch.Generator().manual_seed(0)
         o, y = torch.randn(128, obs_dim, generator=g), torch.randn(128, generator=g)
@@ -142,7 +150,7 @@ def _update_times(obs_dim: int, calls: int, episode_length: int, dqn: dict[str, 
         one = torch.randn(1, obs_dim, generator=g)
 
         def floor() -> None:
-            q = net(o).gather(1, a[:, None]).squeeze(1)
+            q = net.q_taken(o, a) if action_features else net(o).gather(1, a[:, None]).squeeze(1)
             loss = torch.nn.functional.huber_loss(q, y)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -260,7 +268,13 @@ def measure(task: str = "3C", steps: int = 400, calls: int = 200, train_steps: i
     probe = _make_env(task, starts)
     obs_dim, length = int(probe.observation_space.shape[0]), int(probe.max_actions)
     probe.close()
+    from domains.hooks.rl.env import HookDisentangleEnv
+
+    sweep_env: Any = HookDisentangleEnv(task=task, observation="egocentric-sweep")  # its size only
+    sweep_dim = int(sweep_env.observation_space.shape[0])
+    sweep_env.close()
     t = _update_times(obs_dim, calls, length, dqn)
+    pa = _update_times(sweep_dim, calls, length, dqn, action_features=10)
     share = _learner_vs_env(factory, obs_dim, length, dqn, rounds, round_steps)
     train, share_1 = _training_rate(task, starts, train_steps, 1, dqn)
     train_2, _ = _training_rate(task, starts, train_steps, 2, dqn)
@@ -273,6 +287,10 @@ def measure(task: str = "3C", steps: int = 400, calls: int = 200, train_steps: i
            "update_over_floor_wall": t["update_wall"] / t["floor_wall"],
            "reference_over_floor_wall": t["reference_wall"] / t["floor_wall"],
            "bitwise": t["bitwise"], "updates_per_s": 1.0 / t["update_cpu"],
+           "sweep_obs_dim": float(sweep_dim), "pa_update_ms": 1e3 * pa["update_cpu"],
+           "pa_floor_ms": 1e3 * pa["floor_cpu"], "pa_act_ms": 1e3 * pa["act_cpu"],
+           "pa_update_over_floor": pa["update_cpu"] / pa["floor_cpu"],
+           "pa_update_over_floor_wall": pa["update_wall"] / pa["floor_wall"], "pa_bitwise": pa["bitwise"],
            "env_ms": 1e3 * share["env_cpu"], "env_wall_ms": 1e3 * share["env_wall"],
            "learner_over_env": share["update_cpu"] / share["env_cpu"],
            "reference_learner_over_env": share["reference_cpu"] / share["env_cpu"],
@@ -307,6 +325,12 @@ def summary(smoke: bool, task: str = "3C", n_step: int | None = None,
         info("rl", "reference update / floor", m["reference_over_floor"], "x",
              note=f"wall {m['reference_over_floor_wall']:.2f}"),
         info("rl", "update and reference bitwise equal (1 = yes)", m["bitwise"]),
+        info("rl", "shared per-action Q update (action_features 10), CPU", m["pa_update_ms"], "ms",
+             note=f"obs {m['sweep_obs_dim']:.0f} (egocentric-sweep), 12 actions, batch 128, 3x256; {setting}; "
+                  f"greedy action {m['pa_act_ms']:.2f} ms; bitwise equal to its reference: {m['pa_bitwise']:.0f}"),
+        info("rl", "its floor (taken rows forward+backward+Adam), CPU", m["pa_floor_ms"], "ms"),
+        info("rl", "shared per-action update / its floor", m["pa_update_over_floor"], "x",
+             note=f"CPU medians; wall {m['pa_update_over_floor_wall']:.2f}"),
         at_most("rl", "learner / env time per transition (1 worker)", m["learner_over_env"], 0.2, "x",
                 note=f"{setting} + a greedy action, interleaved blocks, CPU; wall {m['learner_over_env_wall']:.3f}; "
                      f"env {m['env_ms']:.1f} ms CPU / {m['env_wall_ms']:.1f} ms wall per action"),

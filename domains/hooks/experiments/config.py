@@ -229,6 +229,7 @@ class DQNOverrides(_Overrides):
     n_step: int | None = None
     updates_per_step: float | None = None
     tau: float | None = None
+    action_features: int | None = None
 
     @model_validator(mode="before")
     @classmethod

@@ -7,7 +7,9 @@ written before the spec was recorded is read by its state-dict names (``mlp.0``,
 action ``argmax_a Q(observation, a)`` (ties to the lowest index); the generator is not read, so
 the policy is deterministic and one rollout per TAG labels it. The forward pass runs in numpy
 (float32, the same affine observation scaling and ReLU layers as the torch network), so labelling
-workers need no torch threads; it equals the torch network's output to float32 rounding.
+workers need no torch threads; it equals the torch network's output to float32 rounding. A
+network shared over the actions (spec kind ``"per-action-mlp"``) is evaluated on the rows
+[scaled base, scaled block a, one_hot(a)] of every action, as the torch network is.
 """
 
 from __future__ import annotations
@@ -40,14 +42,26 @@ class DQNPolicy:
 
     def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], shift: np.ndarray, scale: np.ndarray,
                  name: str = "DQN", meta: Mapping[str, Any] | None = None,
-                 training_config: Mapping[str, Any] | None = None) -> None:
+                 training_config: Mapping[str, Any] | None = None, spec: NetworkSpec | None = None) -> None:
         if not weights:
             raise InvalidConfigError("DQNPolicy needs at least one layer")
         self._layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in weights]
         self._shift = np.asarray(shift, np.float32)
         self._scale = np.asarray(scale, np.float32)
-        self.obs_dim = int(self._layers[0][0].shape[1])
-        self.n_actions = int(self._layers[-1][0].shape[0])
+        self.spec = spec if spec is not None and spec.kind != "mlp" else None
+        """The shared network's spec (kind ``"per-action-mlp"``); None for a plain MLP."""
+        if self.spec is not None:
+            shapes = [w.shape for w, _ in self._layers]
+            if shapes != self.spec.shapes or self._shift.shape != (self.spec.obs_dim,):
+                raise InvalidConfigError(f"DQNPolicy: layers {shapes} and scaling {self._shift.shape} do not "
+                                         f"fit the network spec (layers {self.spec.shapes}, obs_dim {self.spec.obs_dim})")
+            self.obs_dim, self.n_actions = self.spec.obs_dim, self.spec.n_actions
+            b, k = self.spec.base_size, self.spec.action_features
+            self._eye = np.eye(self.n_actions, dtype=np.float32)
+            self._split = (b, k)
+        else:
+            self.obs_dim = int(self._layers[0][0].shape[1])
+            self.n_actions = int(self._layers[-1][0].shape[0])
         self._name = str(name)
         self.meta = dict(meta or {})
         self.training_config = None if training_config is None else dict(training_config)
@@ -98,7 +112,8 @@ class DQNPolicy:
         label = name or str(meta.get("policy_name", "DQN"))
         trained = manifest.get("dqn_config" if prefix == "q." else "config")
         return cls(layers, shift, scale, name=label, meta=meta,
-                   training_config=trained if isinstance(trained, dict) else None)
+                   training_config=trained if isinstance(trained, dict) else None,
+                   spec=NetworkSpec.from_json(network) if network is not None else None)
 
     @staticmethod
     def _spec_layers(path: Path, spec: NetworkSpec, arrays: Mapping[str, np.ndarray],
@@ -124,16 +139,25 @@ class DQNPolicy:
         if x.shape[1] != self.obs_dim:
             raise InvalidConfigError(f"DQNPolicy expects observations of {self.obs_dim} numbers, got {x.shape[1]}")
         h = (x - self._shift) / self._scale
+        if self.spec is not None:  # the shared network: one row per (state, action)
+            base, k = self._split
+            n, a = h.shape[0], self.n_actions
+            rows = np.concatenate([np.broadcast_to(h[:, None, :base], (n, a, base)),
+                                   h[:, base:].reshape(n, a, k), np.broadcast_to(self._eye, (n, a, a))], axis=2)
+            h = rows.reshape(n * a, base + k + a)
         last = len(self._layers) - 1
         for i, (w, b) in enumerate(self._layers):
             h = h @ w.T + b
             if i < last:
                 h = np.maximum(h, 0.0)
+        if self.spec is not None:
+            h = h.reshape(-1, self.n_actions)
         return h[0] if single else h
 
     def act(self, observation: Any, rng: np.random.Generator) -> int:
         return int(np.argmax(self.q_values(observation)))
 
     def __repr__(self) -> str:
+        kind = "" if self.spec is None else f", kind={self.spec.kind!r}, action_features={self.spec.action_features}"
         return (f"DQNPolicy(name={self._name!r}, obs_dim={self.obs_dim}, hidden={list(self.hidden_sizes)}, "
-                f"n_actions={self.n_actions})")
+                f"n_actions={self.n_actions}{kind})")

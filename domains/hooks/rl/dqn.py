@@ -20,6 +20,15 @@ bootstraps from the final observation with gamma^m. The clip of the target to [-
 paper's. (The authors' code used the min of two networks instead, and never decayed epsilon:
 docs/reference.md, "defects of the authors' code".)
 
+**The network.** ``action_features = 0`` (the default): an MLP from the observation to the
+n_actions Q values. ``action_features = k > 0``: the observation ends with n_actions blocks of
+k numbers, one per action (action-major, e.g. the ``egocentric-sweep`` observation's sweep
+features), and one MLP shared over the actions gives Q(s, a) = MLP([scaled base, scaled block
+a, one_hot(a)]) (:func:`make_per_action_q_network`): what the network learns about a block's
+meaning it learns from every action's transitions. Its updates evaluate the rows they need: the
+taken action's for the trained value, every action's of s' for the online network's choice,
+and the chosen action's for the target network's value.
+
 **The loop.** ``n_envs`` copies of the environment step together (gymnasium's
 ``SyncVectorEnv`` for one, ``AsyncVectorEnv`` worker processes for more, both in the
 same-step autoreset mode); every transition counts as one environment step t. Per round: the
@@ -103,6 +112,7 @@ __all__ = [
     "TrainResult",
     "double_q_targets",
     "linear_schedule",
+    "make_per_action_q_network",
     "make_q_network",
     "soft_update",
     "train_dqn",
@@ -145,6 +155,10 @@ class DQNConfig(FrozenConfig):
     tau: float = Field(1.0, gt=0.0, le=1.0,
                        description="target update theta- <- tau theta + (1 - tau) theta- every "
                                    "target_update_interval updates (1: a hard copy)")
+    action_features: int = Field(0, ge=0,
+                                 description="0: the Q network is an MLP obs -> n_actions; k > 0: the observation "
+                                             "ends with n_actions blocks of k numbers (action-major) and one MLP "
+                                             "shared over the actions maps [base, block a, one_hot(a)] -> Q(s, a)")
 
     @model_validator(mode="after")
     def _check(self) -> DQNConfig:
@@ -224,10 +238,17 @@ class ObservationScaling:
         return cls(obs.mean(axis=0).astype(np.float32), np.maximum(obs.std(axis=0), floor).astype(np.float32))
 
 
-def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], scaling: ObservationScaling) -> Any:
-    """``torch.nn.Module``: (B, obs_dim) -> (B, n_actions) Q values, ReLU MLP, scaling as buffers."""
+def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], scaling: ObservationScaling,
+                   action_features: int = 0) -> Any:
+    """``torch.nn.Module``: (B, obs_dim) -> (B, n_actions) Q values, ReLU MLP, scaling as buffers.
+
+    ``action_features`` k > 0: the network shared over the actions
+    (:func:`make_per_action_q_network`)."""
     import torch
     from torch import nn
+
+    if action_features:
+        return make_per_action_q_network(obs_dim, n_actions, hidden_sizes, scaling, action_features)
 
     class QNetwork(nn.Module):
         shift: torch.Tensor  # buffers (register_buffer)
@@ -251,6 +272,78 @@ def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], sc
     return QNetwork()
 
 
+def make_per_action_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int],
+                              scaling: ObservationScaling, action_features: int) -> Any:
+    """``torch.nn.Module``: (B, obs_dim) -> (B, n_actions) Q values of one ReLU MLP shared over
+    the actions, ``Q(s, a) = MLP([scaled base, scaled block a, one_hot(a)])`` with one output
+    (:class:`NetworkSpec` kind ``"per-action-mlp"``): the observation is ``base`` numbers
+    followed by ``n_actions`` blocks of ``action_features`` (action-major). The B x n_actions
+    rows go through the layers as one batch; the first layer is applied in its three parts
+    (the base's product once per state, the block's and the one-hot's per row), which is the
+    same linear map as on the concatenated rows. ``q_taken(obs, actions)`` computes the rows of
+    the given actions alone (what a gradient update trains)."""
+    import torch
+    from torch import nn
+
+    spec = NetworkSpec.for_observation(obs_dim, n_actions, tuple(hidden_sizes), action_features)
+
+    class PerActionQNetwork(nn.Module):
+        shift: torch.Tensor  # buffers (register_buffer)
+        scale: torch.Tensor
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.spec = spec
+            self.register_buffer("shift", torch.as_tensor(scaling.shift, dtype=torch.float32))
+            self.register_buffer("scale", torch.as_tensor(scaling.scale, dtype=torch.float32))
+            layers: list[nn.Module] = []
+            width = spec.input_size
+            for h in hidden_sizes:
+                layers += [nn.Linear(width, h), nn.ReLU()]
+                width = h
+            layers.append(nn.Linear(width, 1))
+            self.mlp = nn.Sequential(*layers)
+
+        def _layers(self) -> list[tuple[Any, Any]]:
+            return [(m.weight, m.bias) for m in self.mlp if isinstance(m, nn.Linear)]
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return _per_action_forward(spec, self._layers(), (obs - self.shift) / self.scale, inplace=False)
+
+        def q_taken(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+            """(B,) Q(s_i, a_i) of observations (B, obs_dim) and actions (B,)."""
+            return _per_action_forward(spec, self._layers(), (obs - self.shift) / self.scale, inplace=False,
+                                       actions=actions)
+
+    return PerActionQNetwork()
+
+
+def _per_action_forward(spec: NetworkSpec, layers: Sequence[tuple[Any, Any]], x: Any, inplace: bool,
+                        actions: Any = None) -> Any:
+    """The shared network on scaled observations ``x`` (B, obs_dim): (B, n_actions) Q values,
+    or (B,) those of ``actions`` (B,) when given. The first layer's weight is split into its
+    base, block and one-hot columns; ``inplace`` as in :func:`_mlp_forward`."""
+    import torch
+    from torch.nn import functional
+
+    b, k, n_a = spec.base_size, spec.action_features, spec.n_actions
+    rows = x.shape[0]
+    w, bias = layers[0]
+    h_base = functional.linear(x[:, :b], w[:, :b], bias)  # (B, H): once per state
+    blocks = x[:, b:].reshape(rows, n_a, k)
+    w_block, w_action = w[:, b:b + k], w[:, b + k:]
+    if actions is None:
+        h = functional.linear(blocks, w_block) + h_base[:, None, :] + w_action.t()[None]  # (B, A, H)
+        h = h.reshape(rows * n_a, -1)
+    else:
+        idx = actions.reshape(-1)
+        picked = blocks[torch.arange(rows), idx]  # (B, k)
+        h = functional.linear(picked, w_block) + h_base + w_action.t()[idx]
+    if len(layers) > 1:
+        h = _mlp_forward(layers[1:], torch.relu_(h) if inplace else torch.relu(h), inplace)
+    return h.reshape(rows, n_a) if actions is None else h.reshape(rows)
+
+
 def _init_network(net: Any, generator: Any) -> None:
     """Kaiming-uniform weights like ``nn.Linear``'s default, drawn from ``generator``."""
     import torch
@@ -269,10 +362,17 @@ def double_q_targets(rewards: Any, terminated: Any, next_q_online: Any, next_q_t
                      gamma: Any, clip: tuple[float, float] | None) -> Any:
     """The double-Q target (module docstring): (B,) from (B,), (B,), (B, A), (B, A) tensors;
     ``gamma`` is the discount (a float) or each row's gamma^m (a (B,) tensor, n-step returns)."""
-    import torch
-
     best = next_q_online.argmax(dim=1, keepdim=True)  # (B, 1): the online network chooses
     value = next_q_target.gather(1, best).squeeze(1)  # (B,): the target network values
+    return _bootstrapped(rewards, terminated, value, gamma, clip)
+
+
+def _bootstrapped(rewards: Any, terminated: Any, value: Any, gamma: Any, clip: tuple[float, float] | None) -> Any:
+    """``clip(R + gamma (1 - terminated) value)``: the target from the target network's value of
+    the chosen next action (:func:`double_q_targets`; the shared network computes that value's
+    row alone)."""
+    import torch
+
     y = rewards + gamma * (1.0 - terminated) * value
     if clip is not None:
         y = torch.clamp(y, clip[0], clip[1])
@@ -466,11 +566,13 @@ def _load_optimizer(opt: Any, meta: Mapping[str, Any], arrays: Mapping[str, np.n
 
 
 def save_policy(path: Path, net: Any, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int],
-                meta: Mapping[str, Any], config: DQNConfig | None = None) -> Path:
+                meta: Mapping[str, Any], config: DQNConfig | None = None, action_features: int = 0) -> Path:
     """The greedy policy alone (network + scaling): what :class:`DQNPolicy` loads; the manifest
-    records the network (:class:`NetworkSpec`, ``network``) and ``config`` (the training run's,
-    recorded as ``dqn_config``), which lets a reader check which run made it."""
-    spec = NetworkSpec(int(obs_dim), int(n_actions), tuple(int(h) for h in hidden_sizes))
+    records the network (:class:`NetworkSpec`, ``network``; ``action_features`` > 0: the shared
+    per-action network) and ``config`` (the training run's, recorded as ``dqn_config``), which
+    lets a reader check which run made it."""
+    spec = NetworkSpec.for_observation(int(obs_dim), int(n_actions), tuple(int(h) for h in hidden_sizes),
+                                       int(action_features))
     manifest = {"format": POLICY_FORMAT, "format_version": _VERSION, "obs_dim": obs_dim,
                 "n_actions": n_actions, "hidden_sizes": list(hidden_sizes), "network": spec.to_json(),
                 "meta": dict(meta), **({"dqn_config": config.model_dump(mode="json")} if config is not None else {})}
@@ -612,6 +714,17 @@ class _UpdateScratch:
             return [(m.weight, m.bias) for m in mods[0::2]]
 
         self.online_layers, self.target_layers = layers(learner.online), layers(learner.target)
+        self.spec = learner.spec
+        self.shared = learner.spec is not None and learner.spec.kind == "per-action-mlp"
+
+    def forward(self, layers: Sequence[tuple[Any, Any]], x: Any, inplace: bool, actions: Any = None) -> Any:
+        """The Q network's values on scaled observations: (B, n_actions), or (B,) of ``actions``
+        (the taken actions' values, computed alone by the shared network)."""
+        if self.shared:
+            assert self.spec is not None
+            return _per_action_forward(self.spec, layers, x, inplace, actions)
+        q = _mlp_forward(layers, x, inplace)
+        return q if actions is None else q.gather(1, actions).squeeze(1)
 
     def fits(self, learner: DoubleDQN) -> bool:
         """Whether this scratch is the learner's now (same networks, batch, observation size)."""
@@ -659,14 +772,19 @@ class DoubleDQN:
         import torch
 
         c = self.config
-        self.spec = NetworkSpec(obs_dim, n_actions, tuple(c.hidden_sizes))
+        if c.action_features and obs_dim < n_actions * c.action_features:
+            raise InvalidConfigError(
+                f"action_features {c.action_features} needs observations ending with {n_actions} blocks of "
+                f"{c.action_features} ({n_actions * c.action_features} numbers), but the environment's have "
+                f"{obs_dim} (train with a per-action observation such as 'egocentric-sweep', or action_features 0)")
+        self.spec = NetworkSpec.for_observation(obs_dim, n_actions, tuple(c.hidden_sizes), c.action_features)
         if self.scaling is None:
             self.scaling = (ObservationScaling.from_box(space) if space is not None
                             else ObservationScaling.identity(obs_dim))
         gen = torch.Generator().manual_seed(int(np.random.SeedSequence([c.seed, _SEED_INIT]).generate_state(1)[0]))
-        self.online = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling)
+        self.online = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling, c.action_features)
         _init_network(self.online, gen)
-        self.target = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling)
+        self.target = make_q_network(obs_dim, n_actions, c.hidden_sizes, self.scaling, c.action_features)
         self.target.load_state_dict(self.online.state_dict())
         self.opt = torch.optim.Adam(self.online.parameters(), lr=c.learning_rate)
         self.rng = np.random.default_rng(np.random.SeedSequence([c.seed, _SEED_RNG]))
@@ -756,14 +874,18 @@ class DoubleDQN:
             steps = s.batch.steps
             gamma: Any = c.gamma if steps is None else torch.from_numpy(np.power(c.gamma, steps).astype(np.float32))
             with torch.no_grad():
-                if torch.equal(target.shift, online.shift) and torch.equal(target.scale, online.scale):
-                    next_target = _mlp_forward(s.target_layers, s.scaled[n:], inplace=True)
-                else:  # never in a run (the target's buffers are the online's), kept exact anyway
-                    next_target = _mlp_forward(s.target_layers, (s.obs[n:] - target.shift) / target.scale,
-                                               inplace=True)
-                next_online = _mlp_forward(s.online_layers, s.scaled[n:], inplace=True)
-                y = double_q_targets(rewards, s.terminated, next_online, next_target, gamma, c.target_clip)
-        q = _mlp_forward(s.online_layers, s.scaled[:n], inplace=False).gather(1, s.actions).squeeze(1)
+                same = torch.equal(target.shift, online.shift) and torch.equal(target.scale, online.scale)
+                # (the target's buffers are always the online's in a run; kept exact anyway)
+                target_in = s.scaled[n:] if same else (s.obs[n:] - target.shift) / target.scale
+                if s.shared:  # the online network chooses over all rows, the target values the chosen rows
+                    best = s.forward(s.online_layers, s.scaled[n:], inplace=True).argmax(dim=1, keepdim=True)
+                    value = s.forward(s.target_layers, target_in, inplace=True, actions=best)
+                    y = _bootstrapped(rewards, s.terminated, value, gamma, c.target_clip)
+                else:
+                    next_target = s.forward(s.target_layers, target_in, inplace=True)
+                    next_online = s.forward(s.online_layers, s.scaled[n:], inplace=True)
+                    y = double_q_targets(rewards, s.terminated, next_online, next_target, gamma, c.target_clip)
+        q = s.forward(s.online_layers, s.scaled[:n], inplace=False, actions=s.actions)
         loss = functional.huber_loss(q, y, delta=c.huber_delta)
         self._apply(loss)
 
@@ -793,9 +915,16 @@ class DoubleDQN:
         o, nx = torch.as_tensor(b.obs), torch.as_tensor(b.next_obs)
         r, d = torch.as_tensor(b.rewards), torch.as_tensor(b.terminated)
         gamma: Any = c.gamma if b.steps is None else torch.as_tensor(np.power(c.gamma, b.steps).astype(np.float32))
-        with torch.no_grad():
-            y = double_q_targets(r, d, self.online(nx), self.target(nx), gamma, c.target_clip)
-        q = self.online(o).gather(1, torch.as_tensor(b.actions)[:, None]).squeeze(1)
+        taken = torch.as_tensor(b.actions)[:, None]
+        if self.spec is not None and self.spec.kind == "per-action-mlp":  # the rows needed alone
+            with torch.no_grad():
+                best = self.online(nx).argmax(dim=1, keepdim=True)
+                y = _bootstrapped(r, d, self.target.q_taken(nx, best), gamma, c.target_clip)
+            q = self.online.q_taken(o, taken)
+        else:
+            with torch.no_grad():
+                y = double_q_targets(r, d, self.online(nx), self.target(nx), gamma, c.target_clip)
+            q = self.online(o).gather(1, taken).squeeze(1)
         loss = torch.nn.functional.huber_loss(q, y, delta=c.huber_delta)
         self._apply(loss)
 
@@ -956,7 +1085,7 @@ class DoubleDQN:
             bar.close()
             assert self.spec is not None
             save_policy(out / "policy.npz", self.online, self.spec.obs_dim, self.spec.n_actions, config.hidden_sizes,
-                        {**meta, "steps": self.step, "seed": config.seed}, config)
+                        {**meta, "steps": self.step, "seed": config.seed}, config, self.spec.action_features)
             rows = list(self.curve)
             if not rows or rows[-1]["step"] != float(self.step):
                 # the final evaluation: its row is in curve.csv and the result, not in the
@@ -984,7 +1113,7 @@ class DoubleDQN:
         state = {k: v.detach().cpu().numpy() for k, v in self.online.state_dict().items()}
         layers = [(state[w], state[b]) for w, b in self.spec.layers]
         return DQNPolicy(layers, state["shift"], state["scale"], name=name or str(self.meta.get("policy_name", "DQN")),
-                         meta=self.meta, training_config=self.config.model_dump(mode="json"))
+                         meta=self.meta, training_config=self.config.model_dump(mode="json"), spec=self.spec)
 
 
 def train_dqn(
