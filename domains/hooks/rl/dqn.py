@@ -778,6 +778,15 @@ class DoubleDQN:
                 f"{c.action_features} ({n_actions * c.action_features} numbers), but the environment's have "
                 f"{obs_dim} (train with a per-action observation such as 'egocentric-sweep', or action_features 0)")
         self.spec = NetworkSpec.for_observation(obs_dim, n_actions, tuple(c.hidden_sizes), c.action_features)
+        if c.action_features and space is not None:
+            k, base = c.action_features, self.spec.base_size
+            for name, bound in (("low", space.low), ("high", space.high)):
+                blocks = np.asarray(bound, np.float64).ravel()[base:].reshape(n_actions, k)
+                if not np.array_equal(blocks, np.broadcast_to(blocks[0], blocks.shape), equal_nan=True):
+                    raise InvalidConfigError(
+                        f"action_features {k}: the observation's last {n_actions} x {k} numbers are not per-action "
+                        f"blocks of the same features (their {name} bounds differ from block to block); the shared "
+                        "network needs an observation such as 'egocentric-sweep'")
         if self.scaling is None:
             self.scaling = (ObservationScaling.from_box(space) if space is not None
                             else ObservationScaling.identity(obs_dim))

@@ -4,7 +4,7 @@
 What is checked: a block reaches only its own action's value; the first layer applied in its
 three parts equals the MLP on the concatenated rows; the policy file records the kind and its
 sizes and the numpy policy computes the torch network's values; the fast update equals the
-reference update bit for bit; a killed-and-resumed run equals an uninterrupted one; the learner
+reference update bit for bit; a resumed run equals an uninterrupted one; the learner
 solves a chain whose advancing action is told per action in its observation; bad settings are
 typed errors."""
 
@@ -146,6 +146,20 @@ def test_bad_settings_are_typed_errors(tmp_path):
     # the chain's observation (5 numbers) cannot hold 2 blocks of 3
     with pytest.raises(InvalidConfigError, match="action_features 3"):
         train_dqn(Chain, DQNConfig(total_steps=5, action_features=3, hidden_sizes=(8,)), tmp_path / "x",
+                  progress=False)
+
+
+class _ChainOddBounds(Chain):
+    """The chain with bounds that differ number by number: no per-action blocks."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.observation_space = gymnasium.spaces.Box(0.0, np.arange(1.0, 6.0, dtype=np.float32), (5,), np.float32)
+
+
+def test_an_observation_without_per_action_blocks_is_refused(tmp_path):
+    with pytest.raises(InvalidConfigError, match="not per-action blocks"):
+        train_dqn(_ChainOddBounds, DQNConfig(total_steps=5, action_features=2, hidden_sizes=(8,)), tmp_path / "x",
                   progress=False)
 
 
