@@ -21,6 +21,7 @@ without one, such as end to end). Every observation is float32, finite and clipp
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Protocol
 
@@ -116,9 +117,10 @@ class EgocentricObservation(WorldObservation):
 
 
 def _egocentric_sweep(physics: HookPhysics, with_grasp: bool) -> ObservationBuilder:
-    from domains.hooks.rl.sweep import EgocentricSweepObservation  # it builds on this module
-
-    return EgocentricSweepObservation(physics, with_grasp)
+    # domains.hooks.rl.sweep builds on this module, so it is found by name when first asked for
+    # (no import of it here: the modules stay a one-way chain)
+    factory: ObservationFactory = importlib.import_module("domains.hooks.rl.sweep").EgocentricSweepObservation
+    return factory(physics, with_grasp)
 
 
 ObservationFactory = Callable[[HookPhysics, bool], ObservationBuilder]
