@@ -236,7 +236,8 @@ def train_sequence_affordance(root: str | Path, config: RunConfig, seed: int, wo
             "env_actions_at_most": n_episodes * config.label.max_actions,
             "title": f"affordance over the constant sequences, {config.task}, CM actions, seed {seed}"}
     policy = fit_sequence_model(obs, Y, cfg, base_size=_base_size(config.task, config.label.max_actions),
-                                measurements=HOOK_MEASUREMENTS, max_actions=config.label.max_actions, meta=meta)
+                                measurements=HOOK_MEASUREMENTS, max_actions=config.label.max_actions, meta=meta,
+                                groups=table.scene_ids[rows])
     fit_s = time.perf_counter() - t1
     policy.save(work / "policy.npz")
     tmp = work / f".data.npz.{os.getpid()}.tmp"

@@ -65,6 +65,7 @@ __all__ = [
     "SequenceAffordanceConfig",
     "SequenceAffordancePolicy",
     "candidate_features",
+    "choose_features",
     "fit_sequence_model",
     "is_sequence_affordance_file",
 ]
@@ -295,10 +296,15 @@ def is_sequence_affordance_file(path: str | os.PathLike[str]) -> bool:
 
 # ---------------------------------------------------------------------------------- training
 class SequenceAffordanceConfig(FrozenConfig):
-    """How AffSeq's MAP is fitted (the core's gradient boosting, one model per measurement)."""
+    """How AffSeq's MAP is fitted (the core's gradient boosting, one model per measurement).
+    ``features="auto"`` chooses between the :data:`FEATURE_SETS` on the training TAGs alone
+    (:func:`choose_features`)."""
 
-    features: FeatureSet = Field(default="sweep", description="the candidate rows' inputs beside the one-hot "
-                                 "action (FEATURE_SETS)")
+    features: Literal["sweep", "sweep+obs", "auto"] = Field(
+        default="auto", description="the candidate rows' inputs beside the one-hot action (FEATURE_SETS), or "
+        "auto: the one whose picks succeed more often on held-out training TAGs (scene-grouped folds)")
+    cv_folds: int = Field(default=5, ge=2, description="auto: scene-grouped folds of the training TAGs")
+    cv_draws: int = Field(default=3, ge=1, description="auto: fold draws (seeded), the scores averaged")
     gb_max_iter: int = Field(default=100, ge=1, description="boosting iterations")
     gb_learning_rate: float = Field(default=0.05, gt=0.0)
     gb_max_leaf_nodes: int = Field(default=15, ge=2)
@@ -309,14 +315,53 @@ class SequenceAffordanceConfig(FrozenConfig):
     seed: int = Field(default=0, ge=0)
 
 
+def choose_features(observations: np.ndarray, Y: np.ndarray, groups: np.ndarray, config: SequenceAffordanceConfig,
+                    *, base_size: int, measurements: Sequence[Measurement], n_sweep: int = 10
+                    ) -> tuple[str, dict[str, float]]:
+    """``(features, scores)``: for each of :data:`FEATURE_SETS`, the mean success (the recorded
+    outcome in ``Y``) of the constant a policy fitted on the other folds picks for each held-out
+    training TAG, over ``config.cv_draws`` seeded draws of ``config.cv_folds`` folds of whole
+    scenes (``groups`` (K,)); the set with the higher score ("sweep", the smaller input, on a
+    tie). Fewer scenes than folds, or fewer than 10 TAGs: ``("sweep", {})`` (nothing to compare on)."""
+    obs, y, g = np.asarray(observations, dtype=np.float64), np.asarray(Y, dtype=np.float64), np.asarray(groups)
+    scenes = np.unique(g)
+    if obs.shape[0] < 10 or scenes.size < config.cv_folds:
+        return "sweep", {}
+    success = measurements.index(next(m for m in measurements if m.name == "success"))
+    scores: dict[str, float] = {}
+    for feats in FEATURE_SETS:
+        sub = config.model_copy(update={"features": feats})
+        got = []
+        for draw in range(config.cv_draws):
+            perm = np.random.default_rng(np.random.SeedSequence([int(config.seed), 24, 5, draw])).permutation(scenes)
+            for fold in np.array_split(perm, config.cv_folds):
+                held = np.isin(g, fold)
+                policy = fit_sequence_model(obs[~held], y[~held], sub, base_size=base_size, measurements=measurements,
+                                            n_sweep=n_sweep)
+                got += [y[i, policy.choose(obs[i]), success] for i in np.flatnonzero(held)]
+        scores[feats] = float(np.mean(got))
+    return ("sweep+obs" if scores["sweep+obs"] > scores["sweep"] else "sweep"), scores
+
+
 def fit_sequence_model(observations: np.ndarray, Y: np.ndarray, config: SequenceAffordanceConfig, *,
                        base_size: int, measurements: Sequence[Measurement], max_actions: int = 3, n_sweep: int = 10,
-                       name: str = AFF_SEQ, meta: Mapping[str, Any] | None = None) -> SequenceAffordancePolicy:
+                       name: str = AFF_SEQ, meta: Mapping[str, Any] | None = None,
+                       groups: np.ndarray | None = None) -> SequenceAffordancePolicy:
     """The policy fitted on ``observations`` (K, D) (each TAG's first observation) and ``Y``
     (K, n_actions, m): the measurements (columns ``measurements``) of each constant sequence
-    from each TAG. No early stopping: ``config.gb_max_iter`` iterations on every row."""
+    from each TAG. No early stopping: ``config.gb_max_iter`` iterations on every row. With
+    ``config.features == "auto"`` the feature set is :func:`choose_features`'s on ``groups``
+    (each TAG's scene; required), recorded in the meta as ``feature_selection``."""
     from affordance import GradientBoostingAffordancePredictor
 
+    if config.features == "auto":
+        if groups is None:
+            raise InvalidConfigError("AffSeq's features='auto' needs each TAG's scene (groups) to choose on")
+        chosen, scores = choose_features(observations, Y, groups, config, base_size=base_size,
+                                         measurements=measurements, n_sweep=n_sweep)
+        config = config.model_copy(update={"features": chosen})
+        meta = {**dict(meta or {}), "feature_selection": {"chosen": chosen, "scores": scores,
+                                                          "folds": config.cv_folds, "draws": config.cv_draws}}
     obs = np.asarray(observations, dtype=np.float64)
     y = np.asarray(Y, dtype=np.float64)
     if obs.ndim != 2 or y.ndim != 3 or y.shape[0] != obs.shape[0] or y.shape[2] != len(measurements):

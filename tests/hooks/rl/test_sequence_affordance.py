@@ -48,7 +48,7 @@ def _fake(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray, np.
 @pytest.fixture(scope="module")
 def fitted() -> SequenceAffordancePolicy:
     obs, Y, _ = _fake(np.random.default_rng(0), 150)
-    return fit_sequence_model(obs, Y, SequenceAffordanceConfig(seed=0, gb_max_iter=40), base_size=BASE, measurements=HOOK_MEASUREMENTS,
+    return fit_sequence_model(obs, Y, SequenceAffordanceConfig(seed=0, gb_max_iter=40, features="sweep"), base_size=BASE, measurements=HOOK_MEASUREMENTS,
                               meta={"task": "fake"})
 
 
@@ -162,4 +162,30 @@ def test_it_is_a_deterministic_baseline_policy_of_the_core(fitted):
     X = candidate_features(obs, fitted._shift, fitted._scale, base_size=BASE, n_actions=A, n_sweep=F)
     assert check_predictor(fitted.predictor, X, Y.reshape(-1, 3), skip=("save_load",))
     with pytest.raises(InvalidConfigError, match="too few TAGs"):
-        fit_sequence_model(obs[:1], Y[:1], SequenceAffordanceConfig(), base_size=BASE, measurements=HOOK_MEASUREMENTS)
+        fit_sequence_model(obs[:1], Y[:1], SequenceAffordanceConfig(features="sweep"), base_size=BASE,
+                           measurements=HOOK_MEASUREMENTS)
+    with pytest.raises(InvalidConfigError, match="needs each TAG's scene"):
+        fit_sequence_model(obs, Y, SequenceAffordanceConfig(), base_size=BASE, measurements=HOOK_MEASUREMENTS)
+
+
+def test_auto_features_take_the_base_observation_only_where_held_out_training_tags_gain_from_it():
+    rng = np.random.default_rng(9)
+    k = 90
+    cfg = SequenceAffordanceConfig(seed=0, gb_max_iter=20, cv_folds=3, cv_draws=1)
+    groups = np.arange(k) // 3
+    # the best constant is told by the base observation (3 where obs[0] > 0, else 9); the sweep is noise
+    obs = rng.normal(size=(k, D))
+    best = np.where(obs[:, 0] > 0, 3, 9)
+    Y = np.zeros((k, A, 3))
+    Y[np.arange(k), best, 0] = 1.0
+    policy = fit_sequence_model(obs, Y, cfg, base_size=BASE, measurements=HOOK_MEASUREMENTS, groups=groups)
+    selection = policy.meta["feature_selection"]
+    assert policy.features_kind == "sweep+obs" == selection["chosen"]
+    assert selection["scores"]["sweep+obs"] > 0.9 > 0.6 > selection["scores"]["sweep"]
+    # told by the sweep: the smaller input is kept
+    obs2, Y2, _ = _fake(np.random.default_rng(10), k)
+    assert fit_sequence_model(obs2, Y2, cfg, base_size=BASE, measurements=HOOK_MEASUREMENTS,
+                              groups=groups).features_kind == "sweep"
+    # too few TAGs or scenes to compare on: the sweep alone, no scores
+    few = fit_sequence_model(obs[:6], Y[:6], cfg, base_size=BASE, measurements=HOOK_MEASUREMENTS, groups=groups[:6])
+    assert few.features_kind == "sweep" and few.meta["feature_selection"]["scores"] == {}
