@@ -13,7 +13,7 @@ nothing about timing.
 The same figures for AffSeq (:class:`~domains.hooks.rl.sequence_affordance.SequenceAffordancePolicy`):
 its decision at an episode's first step over the 12 constant sequences, with its default
 gradient-boosting MAP fitted on seeded synthetic rows of the task's ``egocentric-sweep`` size
-(280 TAGs x 12 sequences), on distinct observations (the sweep itself is the observation's
+(280 TAGs x 12 sequences, the larger ``sweep+obs`` rows), on distinct observations (the sweep itself is the observation's
 cost, not the decision's).
 """
 
@@ -70,7 +70,8 @@ def _sequence_policy(task: str, tags: int = 280) -> tuple[Any, np.ndarray]:
     obs = rng.normal(size=(tags, d))
     Y = np.stack([rng.random((tags, 12)) < 0.6, rng.random((tags, 12)) < 0.05, rng.random((tags, 12)) * 0.05],
                  axis=2).astype(float)
-    policy = fit_sequence_model(obs, Y, SequenceAffordanceConfig(), base_size=base, measurements=HOOK_MEASUREMENTS)
+    policy = fit_sequence_model(obs, Y, SequenceAffordanceConfig(features="sweep+obs"), base_size=base,
+                                measurements=HOOK_MEASUREMENTS)
     return policy, obs.astype(np.float32)
 
 

@@ -15,7 +15,9 @@ it needs no base policy's continuation: each training row is one rolled-out cons
   ``(obs - shift) / scale`` with the training observations' mean and standard deviation),
   preceded by the scaled base observation when ``features == "sweep+obs"``, so one batched
   ``predict`` scores all 12. The sweep block of action a is what moving along a would run
-  into, so the same columns mean the same thing for every action.
+  into, so the same columns mean the same thing for every action. Training with
+  ``features="auto"`` (the default) takes the set whose picks succeed more often on held-out
+  training TAGs (:func:`choose_features`: scene-grouped folds; "sweep" on a tie).
 * **The decision rule**: the core's :class:`~affordance.selection.IntentThenBest` under
   :class:`~affordance.intents.NearBest` ``("success", tie_delta)``, broken by the least
   predicted drop, falling back to the best by success: with ``tie_delta = 0`` this is the best
