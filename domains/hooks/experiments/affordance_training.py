@@ -51,24 +51,10 @@ def affordance_mismatches(folder: Path, config: RunConfig, seed: int) -> list[st
     ``seed`` ([] when it is this configuration's): a missing or unreadable ``policy.npz``,
     another train fingerprint, seed, task, episode length, observation, gripper or training
     configuration."""
-    from affordance.errors import AffordanceError
-    from domains.hooks.errors import HookDomainError
+    from domains.hooks.experiments.run_folder import policy_meta_mismatches
     from domains.hooks.rl.affordance_policy import AffordancePolicy
 
-    path = Path(folder) / "policy.npz"
-    if not path.is_file():
-        return [f"{Path(folder).name}: no policy.npz"]
-    try:
-        policy = AffordancePolicy.load(path)
-    except (OSError, ValueError, AffordanceError, HookDomainError) as err:
-        return [f"{Path(folder).name}: policy.npz does not load: {err}"]
-    want = _meta(config, seed)
-    problems = [f"{Path(folder).name}: {k} is {policy.meta.get(k)!r}, the run's is {v!r}"
-                for k, v in want.items() if policy.meta.get(k) != v]
-    if "gripper" not in want and policy.meta.get("gripper"):
-        problems.append(f"{Path(folder).name}: trained with the gripper overrides {policy.meta['gripper']}, "
-                        "the run uses the default gripper")
-    return problems
+    return policy_meta_mismatches(folder, AffordancePolicy.load, _meta(config, seed))
 
 
 def train_affordance_policy(root: str | Path, config: RunConfig, seed: int, token: str,

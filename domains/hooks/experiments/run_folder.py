@@ -1,5 +1,6 @@
 """The run folder of ``gam run`` (:class:`RunFolder`, its paths and ``status.json``) and where a
-trained agent's policy lies in it (:func:`agent_policy_path`).
+trained agent's policy lies in it (:func:`agent_policy_path`); what in a trained policy's folder
+differs from what the run asks of it (:func:`policy_meta_mismatches`).
 
 Below the stages (:mod:`domains.hooks.experiments.stages`) and the pipeline
 (:mod:`domains.hooks.experiments.pipeline`, which re-exports both names), so that the stage
@@ -10,13 +11,14 @@ pipeline's module docstring.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from domains.hooks.experiments.config import RunConfig, RunError
 
-__all__ = ["RunFolder", "agent_policy_path"]
+__all__ = ["RunFolder", "agent_policy_path", "policy_meta_mismatches"]
 
 
 @dataclass(frozen=True)
@@ -93,3 +95,25 @@ def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str, seed_in
     if not 0 <= seed_index < len(seeds):
         raise RunError(f"agent {policy} has training seeds 0..{len(seeds) - 1}, not {seed_index}")
     return str(folder.agent(policy, seeds[seed_index]) / "policy.npz")
+
+
+def policy_meta_mismatches(folder: str | Path, load: Callable[[Path], Any], want: Mapping[str, Any]) -> list[str]:
+    """What in the agent folder ``folder`` differs from ``want`` ([] when nothing does): a missing
+    ``policy.npz``, one ``load`` (a policy class's reader) cannot read, a meta entry of the loaded
+    policy other than ``want``'s, or gripper overrides in a policy when the run has none."""
+    from affordance.errors import AffordanceError
+    from domains.hooks.errors import HookDomainError
+
+    name = Path(folder).name
+    path = Path(folder) / "policy.npz"
+    if not path.is_file():
+        return [f"{name}: no policy.npz"]
+    try:
+        policy = load(path)
+    except (OSError, ValueError, AffordanceError, HookDomainError) as err:
+        return [f"{name}: policy.npz does not load: {err}"]
+    meta = policy.meta
+    problems = [f"{name}: {k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items() if meta.get(k) != v]
+    if "gripper" not in want and meta.get("gripper"):
+        problems.append(f"{name}: trained with the gripper overrides {meta['gripper']}, the run uses the default gripper")
+    return problems

@@ -73,24 +73,10 @@ def sequence_mismatches(folder: Path, config: RunConfig, seed: int) -> list[str]
     """What in the AffSeq folder ``folder`` differs from what ``config`` asks of training seed
     ``seed`` ([] when it is this configuration's): a missing or unreadable ``policy.npz``,
     another train fingerprint, seed, task, episode length, K, gripper or MAP settings."""
-    from affordance.errors import AffordanceError
-    from domains.hooks.errors import HookDomainError
+    from domains.hooks.experiments.run_folder import policy_meta_mismatches
     from domains.hooks.rl.sequence_affordance import SequenceAffordancePolicy
 
-    path = Path(folder) / "policy.npz"
-    if not path.is_file():
-        return [f"{Path(folder).name}: no policy.npz"]
-    try:
-        policy = SequenceAffordancePolicy.load(path)
-    except (OSError, ValueError, AffordanceError, HookDomainError) as err:
-        return [f"{Path(folder).name}: policy.npz does not load: {err}"]
-    want = _meta(config, seed)
-    problems = [f"{Path(folder).name}: {k} is {policy.meta.get(k)!r}, the run's is {v!r}"
-                for k, v in want.items() if policy.meta.get(k) != v]
-    if "gripper" not in want and policy.meta.get("gripper"):
-        problems.append(f"{Path(folder).name}: trained with the gripper overrides {policy.meta['gripper']}, "
-                        "the run uses the default gripper")
-    return problems
+    return policy_meta_mismatches(folder, SequenceAffordancePolicy.load, _meta(config, seed))
 
 
 @dataclass(frozen=True)
