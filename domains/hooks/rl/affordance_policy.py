@@ -79,6 +79,8 @@ __all__ = [
     "fit_policy_iteration",
     "fit_step_model",
     "is_affordance_policy_file",
+    "predictor_blob",
+    "predictor_from_blob",
     "record_episode",
     "step_data",
     "train_affordance_agent",
@@ -135,6 +137,22 @@ def observation_scaling(observations: np.ndarray) -> tuple[np.ndarray, np.ndarra
         raise InvalidConfigError(f"observation_scaling needs observations (n >= 1, d), got shape {obs.shape}")
     std = obs.std(axis=0)
     return obs.mean(axis=0).astype(np.float32), np.where(std < 1e-6, 1.0, std).astype(np.float32)
+
+
+def predictor_blob(predictor: AffordancePredictor) -> np.ndarray:
+    """The predictor's own archive as uint8 bytes, to embed in a policy's archive."""
+    with tempfile.TemporaryDirectory(prefix="gam-policy-") as tmp:
+        inner = Path(tmp) / "predictor.npz"
+        predictor.save(inner)  # type: ignore[attr-defined]
+        return np.frombuffer(inner.read_bytes(), dtype=np.uint8).copy()
+
+
+def predictor_from_blob(blob: np.ndarray) -> AffordancePredictor:
+    """The predictor :func:`predictor_blob` embedded (its checksums verified by ``load_predictor``)."""
+    with tempfile.TemporaryDirectory(prefix="gam-policy-") as tmp:
+        inner = Path(tmp) / "predictor.npz"
+        inner.write_bytes(np.asarray(blob, dtype=np.uint8).tobytes())
+        return load_predictor(inner)
 
 
 class AffordancePolicy:
@@ -220,10 +238,7 @@ class AffordancePolicy:
     # ------------------------------------------------------------------------------ the file
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the policy to one archive at ``path`` (atomic; module docstring)."""
-        with tempfile.TemporaryDirectory(prefix="gam-affpolicy-") as tmp:
-            inner = Path(tmp) / "predictor.npz"
-            self.predictor.save(inner)  # type: ignore[attr-defined]
-            blob = np.frombuffer(inner.read_bytes(), dtype=np.uint8).copy()
+        blob = predictor_blob(self.predictor)
         manifest = {"format": AFFORDANCE_POLICY_FORMAT, "format_version": AFFORDANCE_POLICY_VERSION,
                     "policy_name": self._name, "n_actions": self.n_actions, "rule": self.rule, "delta": self.delta,
                     "meta": self.meta}
@@ -238,10 +253,7 @@ class AffordancePolicy:
             blob, shift, scale = arrays["predictor"], arrays["shift"], arrays["scale"]
         except KeyError as err:
             raise InvalidConfigError(f"{str(path)!r} lacks the array {err.args[0]!r} of an affordance policy") from None
-        with tempfile.TemporaryDirectory(prefix="gam-affpolicy-") as tmp:
-            inner = Path(tmp) / "predictor.npz"
-            inner.write_bytes(np.asarray(blob, dtype=np.uint8).tobytes())
-            predictor = load_predictor(inner)
+        predictor = predictor_from_blob(blob)
         meta = manifest.get("meta", {})
         return cls(predictor, shift, scale, n_actions=int(manifest.get("n_actions", 12)),
                    rule=str(manifest.get("rule", "success")), delta=float(manifest.get("delta", 0.05)),

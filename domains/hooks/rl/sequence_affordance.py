@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -51,7 +50,6 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from affordance import load_predictor
 from affordance.archive import read_archive, write_archive
 from affordance.intents import NearBest
 from affordance.measurements import Measurement
@@ -59,6 +57,7 @@ from affordance.predictors import AffordancePredictor
 from affordance.selection import DecisionRule, IntentThenBest
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
+from domains.hooks.rl.affordance_policy import predictor_blob, predictor_from_blob
 
 __all__ = [
     "AFF_SEQ",
@@ -254,10 +253,7 @@ class SequenceAffordancePolicy:
     # ------------------------------------------------------------------------------ the file
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the policy to one archive at ``path`` (atomic; module docstring)."""
-        with tempfile.TemporaryDirectory(prefix="gam-affseq-") as tmp:
-            inner = Path(tmp) / "predictor.npz"
-            self.predictor.save(inner)  # type: ignore[attr-defined]
-            blob = np.frombuffer(inner.read_bytes(), dtype=np.uint8).copy()
+        blob = predictor_blob(self.predictor)
         manifest = {"format": SEQUENCE_AFFORDANCE_FORMAT, "format_version": SEQUENCE_AFFORDANCE_VERSION,
                     "policy_name": self._name, "base_size": self.base_size, "n_actions": self.n_actions,
                     "n_sweep": self.n_sweep, "max_actions": self.max_actions, "features": self.features_kind,
@@ -275,10 +271,7 @@ class SequenceAffordancePolicy:
             features, tie = str(manifest["features"]), float(manifest["tie_delta"])
         except KeyError as err:
             raise InvalidConfigError(f"{str(path)!r} lacks {err.args[0]!r} of an AffSeq policy") from None
-        with tempfile.TemporaryDirectory(prefix="gam-affseq-") as tmp:
-            inner = Path(tmp) / "predictor.npz"
-            inner.write_bytes(np.asarray(blob, dtype=np.uint8).tobytes())
-            predictor = load_predictor(inner)
+        predictor = predictor_from_blob(blob)
         meta = manifest.get("meta", {})
         return cls(predictor, shift, scale, **layout, features=features, tie_delta=tie,
                    name=name or str(manifest.get("policy_name", AFF_SEQ)), meta=meta if isinstance(meta, dict) else {})
