@@ -15,11 +15,12 @@ on its labels.
 from __future__ import annotations
 
 import shutil
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from affordance.atomic import replace_folder
-from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.experiments.config import RunConfig, RunError, agent_identity_problems
 
 __all__ = ["AFF_CM", "affordance_config", "affordance_mismatches", "train_affordance_policy"]
 
@@ -40,8 +41,7 @@ def _meta(config: RunConfig, seed: int) -> dict[str, Any]:
     from domains.hooks.rl.hook_training import gripper_json
 
     grip = gripper_json(config.gripper_items())
-    return {"actions": "CM", "observation": config.train.observation, "run_fingerprint": config.fingerprint("train"),
-            "seed": int(seed), "task": config.task, "max_actions": config.label.max_actions,
+    return {"actions": "CM", "observation": config.train.observation, "seed": int(seed), "task": config.task, "max_actions": config.label.max_actions,
             "affordance_config": affordance_config(config, seed).model_dump(mode="json"),
             **({"gripper": grip} if grip else {})}
 
@@ -54,7 +54,8 @@ def affordance_mismatches(folder: Path, config: RunConfig, seed: int) -> list[st
     from domains.hooks.experiments.run_folder import policy_meta_mismatches
     from domains.hooks.rl.affordance_policy import AffordancePolicy
 
-    return policy_meta_mismatches(folder, AffordancePolicy.load, _meta(config, seed))
+    return policy_meta_mismatches(folder, AffordancePolicy.load, _meta(config, seed),
+                                  identity=partial(agent_identity_problems, config=config, policy=AFF_CM, seed=seed))
 
 
 def train_affordance_policy(root: str | Path, config: RunConfig, seed: int, token: str,
@@ -76,7 +77,7 @@ def train_affordance_policy(root: str | Path, config: RunConfig, seed: int, toke
     meta = _meta(config, seed)
     train_affordance_agent(root, config.task, affordance_config(config, seed), work, measurements=HOOK_MEASUREMENTS,
                            max_actions=config.label.max_actions, observation=config.train.observation,
-                           gripper=meta.get("gripper"), extra_meta={"run_fingerprint": meta["run_fingerprint"]},
+                           gripper=meta.get("gripper"), extra_meta=config.agent_identity(AFF_CM, seed),
                            log=log)
     problems = affordance_mismatches(work, config, seed)
     if problems:

@@ -96,6 +96,7 @@ __all__ = [
     "Seeds",
     "StageInputs",
     "TrainSection",
+    "agent_identity_problems",
     "apply_settings",
     "derive_seed",
     "field_paths",
@@ -905,6 +906,31 @@ class RunConfig(_Section):
         """The layout ``stage``'s fingerprint hashes (:func:`fingerprint_version`)."""
         return fingerprint_version(self, stage)
 
+    def agent_fingerprint(self, policy: str, seed: int) -> str:
+        """SHA-256 of what one policy the train stage makes depends on: the collection
+        (``fp(collect)``), the policy's name (``CM``, ``HM``, ``FixedCM``, ``AffCM``, ``AffSeq``)
+        and training seed, the ``train`` section but for ``train.agents`` and ``train.seeds``
+        (which policies and how many seeds the run trains), and the episode's gripper (hold and
+        overrides, :meth:`gripper_items`). Adding an agent or a training seed to a run therefore
+        leaves every trained policy's fingerprint as it was, and the train stage keeps them
+        (issue 24); changing its steps, learner, observation or gripper, or the collection,
+        trains it again. The ``train`` section is hashed at the train stage's layout
+        (:func:`fingerprint_version`), so a field added later holds its implied value unhashed."""
+        train = _dump(self, "train", self.fingerprint_version("train"))
+        for field in ("agents", "seeds"):
+            train.pop(field, None)
+        train["dqn"] = _as_json(self.train.dqn.keywords())
+        section = {"policy": str(policy), "seed": int(seed), "train": train,
+                   "gripper": _as_json([list(item) for item in self.gripper_items()])}
+        return stage_fingerprint("agent", self.fingerprint("collect"), section)
+
+    def agent_identity(self, policy: str, seed: int) -> dict[str, str]:
+        """The identity a trained policy's meta records: its :meth:`agent_fingerprint` (what
+        :func:`agent_identity_problems` checks) and, for the reader, the train stage's
+        fingerprint of the run that made it (``run_fingerprint``; not checked when the agent
+        fingerprint is there, since it changes with ``train.seeds``)."""
+        return {"agent_fingerprint": self.agent_fingerprint(policy, seed), "run_fingerprint": self.fingerprint("train")}
+
     def comparable(self) -> dict[str, Any]:
         """The config without the fields that change no result (the run's name,
         ``evaluate.intent_modules``)."""
@@ -959,6 +985,28 @@ def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -
     ``upstream`` the fingerprint of the stage it needs ("" for none)."""
     blob = json.dumps({"stage": stage, "upstream": upstream, **section_json}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def agent_identity_problems(name: str, meta: Mapping[str, Any], config: RunConfig, policy: str,
+                            seed: int) -> list[str]:
+    """Why the trained policy ``name`` whose meta is ``meta`` is not ``config``'s policy
+    ``policy`` of training seed ``seed`` by fingerprint ([] when it is): its recorded
+    ``agent_fingerprint`` (:meth:`RunConfig.agent_fingerprint`) differs; or, for a policy made
+    before agents had fingerprints of their own, which records the train stage's fingerprint
+    alone, that ``run_fingerprint`` differs from this configuration's (such a folder stays valid
+    until the run's train section changes in any way, its seeds included); or it records
+    neither."""
+    if "agent_fingerprint" in meta:
+        want = config.agent_fingerprint(policy, seed)
+        return [] if meta["agent_fingerprint"] == want else [
+            f"{name}: agent_fingerprint is {meta['agent_fingerprint']!r}, the run's is {want!r} (another "
+            f"collection, training seed, train setting or gripper)"]
+    if "run_fingerprint" in meta:
+        want = config.fingerprint("train")
+        return [] if meta["run_fingerprint"] == want else [
+            f"{name}: run_fingerprint is {meta['run_fingerprint']!r}, the run's is {want!r} (made before "
+            f"agents had fingerprints of their own: any change of the train stage, its seeds included)"]
+    return [f"{name}: records no agent_fingerprint or run_fingerprint"]
 
 
 FINGERPRINT_VERSION = 4

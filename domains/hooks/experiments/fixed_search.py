@@ -39,8 +39,9 @@ import numpy as np
 
 from affordance.atomic import replace_folder, write_json_atomic, write_text_atomic
 from affordance.execution import ExecutorOptions, WorkerPool
-from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.experiments.config import RunConfig, RunError, agent_identity_problems
 from domains.hooks.rl.fixed_sequence import (
+    FIXED_CM,
     FixedSearchConfig,
     FixedSequence,
     FixedSequenceError,
@@ -143,7 +144,7 @@ def _meta(config: RunConfig, seed: int, result: SearchResult | None = None) -> d
     from domains.hooks.rl.hook_training import gripper_json
 
     return {"actions": "CM", "observation": "world", "gripper": gripper_json(config.gripper_items()),
-            "run_fingerprint": config.fingerprint("train"), "seed": int(seed), "task": config.task,
+            "seed": int(seed), "task": config.task,
             "max_actions": config.label.max_actions, "search_config": search_config(config).model_dump(mode="json"),
             **({} if result is None else {"search": result.summary()})}
 
@@ -162,6 +163,7 @@ def fixed_mismatches(folder: Path, config: RunConfig, seed: int) -> list[str]:
     want = _meta(config, seed)
     problems = [f"{Path(folder).name}: {k} is {policy.meta.get(k)!r}, the run's is {v!r}"
                 for k, v in want.items() if policy.meta.get(k) != v]
+    problems += agent_identity_problems(Path(folder).name, policy.meta, config, FIXED_CM, seed)
     if len(policy.sequence) != config.label.max_actions:
         problems.append(f"{Path(folder).name}: its sequence has {len(policy.sequence)} actions, an episode "
                         f"{config.label.max_actions}")
@@ -189,7 +191,8 @@ def train_fixed_sequence(root: str | Path, config: RunConfig, seed: int, workers
     staging = root / "agents" / ".staging"
     work = staging / f"{final.name}.{token}"
     cfg = search_config(config)
-    key = {"run_fingerprint": config.fingerprint("train"), "seed": int(seed), "max_actions": config.label.max_actions}
+    key = {"agent_fingerprint": config.agent_fingerprint(FIXED_CM, seed), "seed": int(seed),
+           "max_actions": config.label.max_actions}
     work.mkdir(parents=True, exist_ok=True)
     for old in sorted(staging.glob(f"{final.name}.*")):  # an interrupted search's scores, then its folder
         if old == work:
@@ -208,7 +211,8 @@ def train_fixed_sequence(root: str | Path, config: RunConfig, seed: int, workers
         result = search_sequence(scorer, train_rows, length=config.label.max_actions, n_actions=12, config=cfg,
                                  seed=int(seed), names=cm_action_names())
     seconds = time.perf_counter() - t0
-    FixedSequence(result.sequence, meta=_meta(config, seed, result)).save(work / "policy.npz")
+    FixedSequence(result.sequence, meta={**_meta(config, seed, result), **config.agent_identity(FIXED_CM, seed)}
+                  ).save(work / "policy.npz")
     write_text_atomic(work / "search.csv", _table_csv(result))
     write_json_atomic(work / "search.json", {**result.summary(), "screen_rows": list(result.screen_rows),
                                              "confirm_rows": list(result.confirm_rows), "train_tags": int(train_rows.size),

@@ -97,10 +97,13 @@ def agent_policy_path(folder: RunFolder, config: RunConfig, policy: str, seed_in
     return str(folder.agent(policy, seeds[seed_index]) / "policy.npz")
 
 
-def policy_meta_mismatches(folder: str | Path, load: Callable[[Path], Any], want: Mapping[str, Any]) -> list[str]:
+def policy_meta_mismatches(folder: str | Path, load: Callable[[Path], Any], want: Mapping[str, Any],
+                           identity: Callable[[str, Mapping[str, Any]], list[str]] | None = None) -> list[str]:
     """What in the agent folder ``folder`` differs from ``want`` ([] when nothing does): a missing
     ``policy.npz``, one ``load`` (a policy class's reader) cannot read, a meta entry of the loaded
-    policy other than ``want``'s, or gripper overrides in a policy when the run has none."""
+    policy other than ``want``'s, gripper overrides in a policy when the run has none, and what
+    ``identity`` (called with the folder's name and the policy's meta, e.g. a partial of
+    :func:`~domains.hooks.experiments.config.agent_identity_problems`) finds."""
     from affordance.errors import AffordanceError
     from domains.hooks.errors import HookDomainError
 
@@ -116,4 +119,4 @@ def policy_meta_mismatches(folder: str | Path, load: Callable[[Path], Any], want
     problems = [f"{name}: {k} is {meta.get(k)!r}, the run's is {v!r}" for k, v in want.items() if meta.get(k) != v]
     if "gripper" not in want and meta.get("gripper"):
         problems.append(f"{name}: trained with the gripper overrides {meta['gripper']}, the run uses the default gripper")
-    return problems
+    return problems + (identity(name, meta) if identity is not None else [])

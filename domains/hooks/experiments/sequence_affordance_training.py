@@ -33,6 +33,7 @@ import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ import numpy as np
 
 from affordance.atomic import replace_folder, write_json_atomic
 from affordance.execution import ExecutorOptions, WorkerPool
-from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.experiments.config import RunConfig, RunError, agent_identity_problems
 from domains.hooks.rl.sequence_affordance import AFF_SEQ, OBSERVATION, SequenceAffordanceConfig
 
 __all__ = ["AFF_SEQ", "SequenceTagTask", "sequence_config", "sequence_mismatches", "sequence_tags",
@@ -63,8 +64,7 @@ def _meta(config: RunConfig, seed: int) -> dict[str, Any]:
     from domains.hooks.rl.hook_training import gripper_json
 
     grip = gripper_json(config.gripper_items())
-    return {"actions": "CM", "observation": OBSERVATION, "run_fingerprint": config.fingerprint("train"),
-            "seed": int(seed), "task": config.task, "max_actions": config.label.max_actions,
+    return {"actions": "CM", "observation": OBSERVATION, "seed": int(seed), "task": config.task, "max_actions": config.label.max_actions,
             "tags_drawn": sequence_tags(config), "sequence_config": sequence_config(config, seed).model_dump(mode="json"),
             **({"gripper": grip} if grip else {})}
 
@@ -76,7 +76,8 @@ def sequence_mismatches(folder: Path, config: RunConfig, seed: int) -> list[str]
     from domains.hooks.experiments.run_folder import policy_meta_mismatches
     from domains.hooks.rl.sequence_affordance import SequenceAffordancePolicy
 
-    return policy_meta_mismatches(folder, SequenceAffordancePolicy.load, _meta(config, seed))
+    return policy_meta_mismatches(folder, SequenceAffordancePolicy.load, _meta(config, seed),
+                                  identity=partial(agent_identity_problems, config=config, policy=AFF_SEQ, seed=seed))
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,8 @@ def train_sequence_affordance(root: str | Path, config: RunConfig, seed: int, wo
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 24, 3]))
     rows = np.sort(rng.permutation(train_rows)[:k]).astype(np.int64)
     cfg = sequence_config(config, seed)
-    key = {"run_fingerprint": config.fingerprint("train"), "seed": int(seed), "max_actions": config.label.max_actions,
+    key = {"agent_fingerprint": config.agent_fingerprint(AFF_SEQ, seed), "seed": int(seed),
+           "max_actions": config.label.max_actions,
            "rows": [int(r) for r in rows]}
     chunks = [rows[i:i + cfg.chunk_tags] for i in range(0, rows.size, cfg.chunk_tags)]
     done = _load_parts(parts, key, len(chunks))
@@ -218,7 +220,7 @@ def train_sequence_affordance(root: str | Path, config: RunConfig, seed: int, wo
         raise RunError(f"AffSeq's saved parts in {str(parts)!r} hold other rows than drawn")
     n_episodes = int(Y.shape[0] * Y.shape[1])
     t1 = time.perf_counter()
-    meta = {**_meta(config, seed), "tags": int(rows.size), "episodes": n_episodes,
+    meta = {**_meta(config, seed), **config.agent_identity(AFF_SEQ, seed), "tags": int(rows.size), "episodes": n_episodes,
             "env_actions_at_most": n_episodes * config.label.max_actions,
             "title": f"affordance over the constant sequences, {config.task}, CM actions, seed {seed}"}
     policy = fit_sequence_model(obs, Y, cfg, base_size=_base_size(config.task, config.label.max_actions),

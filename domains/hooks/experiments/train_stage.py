@@ -11,8 +11,14 @@ are renames on one file system). A stale process of an earlier invocation (an or
 of a killed ``gam run``) writes only into its own token's folder, whose path no later
 invocation commits from, so it can never overwrite what a later invocation committed.
 
+Identity: every policy the stage makes records its own fingerprint
+(:meth:`~domains.hooks.experiments.config.RunConfig.agent_fingerprint`: the collection, its
+name and seed, the train settings but ``train.agents`` and ``train.seeds``, the gripper), so a
+run that adds a training seed or an agent trains only the new ones; the others, and their
+labels (keyed by the agent's weights, :mod:`domains.hooks.experiments.labels`), are kept.
+
 Resume: before training, the agent's most advanced checkpoint of this configuration (the
-train fingerprint recorded in its meta, the same :class:`~domains.hooks.rl.dqn.DQNConfig`
+agent fingerprint recorded in its meta, the same :class:`~domains.hooks.rl.dqn.DQNConfig`
 but for the total) among the agent's final folder and its staging folders is moved into this
 invocation's folder, and training continues from it (bitwise the same as uninterrupted,
 :mod:`domains.hooks.rl.dqn`); the other folders are deleted. An agent whose final folder
@@ -48,7 +54,7 @@ from affordance.errors import AffordanceError
 from affordance.execution import ExecutorOptions, imap
 from domains.hooks.errors import HookDomainError
 from domains.hooks.experiments.affordance_training import AFF_CM, affordance_mismatches
-from domains.hooks.experiments.config import RunConfig, RunError
+from domains.hooks.experiments.config import RunConfig, RunError, agent_identity_problems
 from domains.hooks.rl.dqn import TrainProgress
 from domains.hooks.rl.fixed_sequence import FIXED_CM, fixed_sequence_dir
 from domains.hooks.rl.hook_training import agent_dir, agent_mismatches
@@ -71,6 +77,7 @@ class _Agent:
     dqn_json: str
     final: Path
     work: Path
+    identity_json: str  # RunConfig.agent_identity: what its meta records
 
 
 @dataclass(frozen=True)
@@ -84,7 +91,6 @@ class TrainAgentTask:
     run_dir: str
     task: str
     max_actions: int
-    fingerprint: str
     observation: str
     gripper: tuple[tuple[str, Any], ...] = ()
     item_timeout: ClassVar[float | None] = None  # an agent trains for hours: no executor time limit
@@ -92,18 +98,18 @@ class TrainAgentTask:
     def setup(self) -> None:
         return None
 
-    def run(self, state: None, item: tuple[str, str, str]) -> tuple[int, float]:
+    def run(self, state: None, item: tuple[str, str, str, str]) -> tuple[int, float]:
         from domains.hooks.rl.dqn import DQNConfig
         from domains.hooks.rl.hook_training import train_hook_agent
 
-        agent, config_json, out = item
+        agent, config_json, out, identity_json = item
 
         def report(p: TrainProgress) -> None:  # read by the parent's bar (_Board)
             write_json_atomic(Path(out) / PROGRESS_FILE, dataclasses.asdict(p))
 
         result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
                                   max_actions=self.max_actions, observation=self.observation, out=out,
-                                  progress=False, extra_meta={"run_fingerprint": self.fingerprint},
+                                  progress=False, extra_meta=json.loads(identity_json),
                                   gripper=dict(self.gripper), report=report)
         return result.steps, result.seconds
 
@@ -151,9 +157,19 @@ class _Board:
 
 
 def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> list[str]:
-    return agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
-                            max_actions=config.label.max_actions, observation=config.train.observation,
-                            gripper=config.episode_gripper(), extra_meta={"run_fingerprint": config.fingerprint("train")})
+    """What differs between the agent in ``folder`` and ``config``'s agent ``actions`` of seed
+    ``seed``: its recorded learner, steps, task, observation and gripper
+    (:func:`~domains.hooks.rl.hook_training.agent_mismatches`), then its fingerprint
+    (:func:`~domains.hooks.experiments.config.agent_identity_problems`)."""
+    from domains.hooks.rl.agent import DQNPolicy
+
+    problems = agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
+                                max_actions=config.label.max_actions, observation=config.train.observation,
+                                gripper=config.episode_gripper())
+    if problems:
+        return problems
+    meta = DQNPolicy.load(Path(folder) / "policy.npz").meta  # it loaded a moment ago
+    return agent_identity_problems(Path(folder).name, meta, config, actions, seed)
 
 
 def _dqn_agents(config: RunConfig) -> list[str]:
@@ -165,7 +181,7 @@ def _dqn_agents(config: RunConfig) -> list[str]:
 
 def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
     """What in the run folder ``root``'s agents differs from what ``config`` asks (each agent's
-    recorded configuration, step count, task, actions, observation, gripper and train
+    recorded configuration, step count, task, actions, observation, gripper and agent
     fingerprint; FixedCM's search, :func:`~domains.hooks.experiments.fixed_search.fixed_mismatches`):
     ``[]`` when every agent is this configuration's."""
     from domains.hooks.experiments.fixed_search import fixed_mismatches
@@ -184,9 +200,10 @@ def train_mismatches(root: str | Path, config: RunConfig) -> list[str]:
                     for p in _mismatches(agent_dir(root, a, seed), a, seed, config)]
 
 
-def _checkpoint_step(folder: Path, fingerprint: str, dqn: Any) -> int | None:
-    """The step of ``folder``'s checkpoint when it is one of this configuration's run (and
-    loads), else None."""
+def _checkpoint_step(folder: Path, agent: _Agent, config: RunConfig, dqn: Any) -> int | None:
+    """The step of ``folder``'s checkpoint when it is one of this configuration's agent (its
+    fingerprint, :func:`~domains.hooks.experiments.config.agent_identity_problems`, and learner
+    but for the total steps) and loads, else None."""
     from domains.hooks.rl.dqn import CHECKPOINT_FORMAT, DQNConfig
 
     path = folder / "checkpoint.npz"
@@ -194,7 +211,7 @@ def _checkpoint_step(folder: Path, fingerprint: str, dqn: Any) -> int | None:
         return None
     try:
         manifest, _ = read_archive(path, expected_format=CHECKPOINT_FORMAT, supported_versions=(1,))
-        same = (manifest["meta"].get("run_fingerprint") == fingerprint
+        same = (not agent_identity_problems(folder.name, manifest["meta"], config, agent.actions, agent.seed)
                 and DQNConfig(**manifest["config"]).without_total() == dqn.without_total())
         step = int(manifest["step"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError, AffordanceError, HookDomainError):
@@ -211,14 +228,14 @@ def _remove(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)
 
 
-def _stage_folder(agent: _Agent, fingerprint: str, dqn: Any) -> None:
+def _stage_folder(agent: _Agent, config: RunConfig, dqn: Any) -> None:
     """Move the agent's most advanced checkpoint of this configuration into ``agent.work``
     (none: a fresh start) and delete its other folders."""
     staging = agent.work.parent
     candidates = [agent.final, *sorted(p for p in staging.glob(f"{agent.final.name}.*") if p != agent.work)]
     best, best_step = None, -1
     for folder in candidates:
-        step = _checkpoint_step(folder, fingerprint, dqn)
+        step = _checkpoint_step(folder, agent, config, dqn)
         if step is not None and step > best_step:
             best, best_step = folder, step
     if best is not None and best.is_symlink():  # resume in a copy: never write through a link
@@ -253,7 +270,6 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
     from domains.hooks.rl.hook_training import train_hook_agent
 
     root = Path(root)
-    fp = config.fingerprint("train")
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
     staging = root / "agents" / STAGING
     if FIXED_CM in config.train.agents:  # the search: minutes, before the agents' hours
@@ -291,16 +307,17 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
         for seed in config.agent_seeds:
             final = agent_dir(root, a, seed)
             dqn = config.train.dqn_config(seed)
-            agent = _Agent(a, seed, dqn.model_dump_json(), final, staging / f"{final.name}.{token}")
+            agent = _Agent(a, seed, dqn.model_dump_json(), final, staging / f"{final.name}.{token}",
+                           json.dumps(config.agent_identity(a, seed)))
             if not _mismatches(final, a, seed, config):  # this configuration's agent, finished earlier
                 for stale in staging.glob(f"{final.name}.*"):
                     _remove(stale)
                 continue
-            _stage_folder(agent, fp, dqn)
+            _stage_folder(agent, config, dqn)
             agents.append(agent)
-    items = [(a.actions, a.dqn_json, str(a.work)) for a in agents]
+    items = [(a.actions, a.dqn_json, str(a.work), a.identity_json) for a in agents]
     if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
-        task = TrainAgentTask(str(root), config.task, config.label.max_actions, fp, config.train.observation,
+        task = TrainAgentTask(str(root), config.task, config.label.max_actions, config.train.observation,
                               config.gripper_items())
         options = dataclasses.replace(workers, workers=min(workers.workers, len(items)))
         board = _Board(agents, [config.train.steps] * len(agents), progress)
@@ -313,7 +330,7 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
         for agent in agents:
             train_hook_agent(root, config.task, agent.actions, DQNConfig.model_validate_json(agent.dqn_json),
                              max_actions=config.label.max_actions, observation=config.train.observation,
-                             out=agent.work, progress=progress, extra_meta={"run_fingerprint": fp},
+                             out=agent.work, progress=progress, extra_meta=json.loads(agent.identity_json),
                              gripper=config.episode_gripper())
             _commit(agent, config)
     try:
