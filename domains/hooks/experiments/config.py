@@ -987,15 +987,31 @@ def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def _fewer_seed_fingerprints(config: RunConfig, seed: int) -> set[str]:
+    """The train fingerprints of ``config`` with its first n training seeds, for each n below
+    ``train.seeds`` whose seeds include ``seed``: a run that had only those seeds trained that
+    agent exactly as ``config`` would (the seeds are its first n)."""
+    seeds = config.agent_seeds
+    if seed not in seeds:
+        return set()
+    data = config.model_dump(mode="json")
+    out = set()
+    for n in range(seeds.index(seed) + 1, len(seeds)):
+        fewer = {**data, "train": {**data["train"], "seeds": n}, "seeds": {**data["seeds"], "agents": list(seeds[1:n])}}
+        out.add(RunConfig(**fewer).fingerprint("train"))
+    return out
+
+
 def agent_identity_problems(name: str, meta: Mapping[str, Any], config: RunConfig, policy: str,
                             seed: int) -> list[str]:
     """Why the trained policy ``name`` whose meta is ``meta`` is not ``config``'s policy
     ``policy`` of training seed ``seed`` by fingerprint ([] when it is): its recorded
     ``agent_fingerprint`` (:meth:`RunConfig.agent_fingerprint`) differs; or, for a policy made
     before agents had fingerprints of their own, which records the train stage's fingerprint
-    alone, that ``run_fingerprint`` differs from this configuration's (such a folder stays valid
-    until the run's train section changes in any way, its seeds included); or it records
-    neither."""
+    alone, that ``run_fingerprint`` is neither this configuration's nor that of this
+    configuration with fewer training seeds (its first n, ``seed`` among them: so a one-seed run
+    made before grows to three seeds keeping its agents; any other change of the train section
+    trains them again); or it records neither."""
     if "agent_fingerprint" in meta:
         want = config.agent_fingerprint(policy, seed)
         return [] if meta["agent_fingerprint"] == want else [
@@ -1003,9 +1019,10 @@ def agent_identity_problems(name: str, meta: Mapping[str, Any], config: RunConfi
             f"collection, training seed, train setting or gripper)"]
     if "run_fingerprint" in meta:
         want = config.fingerprint("train")
-        return [] if meta["run_fingerprint"] == want else [
-            f"{name}: run_fingerprint is {meta['run_fingerprint']!r}, the run's is {want!r} (made before "
-            f"agents had fingerprints of their own: any change of the train stage, its seeds included)"]
+        if meta["run_fingerprint"] == want or meta["run_fingerprint"] in _fewer_seed_fingerprints(config, seed):
+            return []
+        return [f"{name}: run_fingerprint is {meta['run_fingerprint']!r}, the run's is {want!r} (made before "
+                f"agents had fingerprints of their own: any change of the train section but more seeds)"]
     return [f"{name}: records no agent_fingerprint or run_fingerprint"]
 
 

@@ -60,7 +60,10 @@ def test_identity_problems_read_the_agent_fingerprint_then_the_legacy_run_finger
     assert "agent_fingerprint" in agent_identity_problems("CM-s7", new, config, "CM", 8)[0]
     legacy = {"run_fingerprint": config.fingerprint("train")}  # an agent made before this change
     assert agent_identity_problems("CM-s7", legacy, config, "CM", 7) == []
-    problem = agent_identity_problems("CM-s7", legacy, more_seeds, "CM", 7)
+    # the one-seed run grown to two seeds keeps its first seed's agent, not as the second seed's
+    assert agent_identity_problems("CM-s7", legacy, more_seeds, "CM", 7) == []
+    assert agent_identity_problems("CM-s7", legacy, more_seeds, "CM", more_seeds.agent_seeds[1]) != []
+    problem = agent_identity_problems("CM-s7", legacy, _with_train(steps=41), "CM", 7)
     assert problem and "before agents had fingerprints" in problem[0]
     assert "records no" in agent_identity_problems("CM-s7", {}, config, "CM", 7)[0]
 
@@ -93,7 +96,8 @@ def test_adding_a_training_seed_trains_and_labels_only_the_new_agents(tmp_path):
 
 def test_a_legacy_agent_folder_is_kept_until_the_train_section_changes(tmp_path):
     """An agent whose meta has only the train stage's fingerprint (every folder made before this
-    change) matches while that fingerprint is the run's, and not once a seed is added."""
+    change) matches while that fingerprint is the run's or the run's with fewer seeds, and not
+    once a train setting changes."""
     from affordance.archive import read_archive, write_archive
     from domains.hooks.experiments.train_stage import train_mismatches
     from domains.hooks.rl.dqn_files import POLICY_FORMAT
@@ -112,5 +116,7 @@ def test_a_legacy_agent_folder_is_kept_until_the_train_section_changes(tmp_path)
             manifest.pop(reserved, None)
         write_archive(path, manifest, arrays)
     assert train_mismatches(root, config) == []
-    problems = train_mismatches(root, _with_train(seeds=2))
-    assert any("before agents had fingerprints" in p for p in problems), problems
+    grown = train_mismatches(root, _with_train(seeds=2))  # only the new seed's agents are missing
+    assert grown and all(f"-s{_with_train(seeds=2).agent_seeds[1]}" in p for p in grown), grown
+    problems = train_mismatches(root, tiny_config(grasps=12))  # another collection: the fingerprint alone tells
+    assert problems and all("before agents had fingerprints" in p for p in problems), problems
