@@ -177,35 +177,58 @@ class TreeEnsemble:
         if not np.isfinite(self.fields["value"][leaf]).all() or np.isnan(self.fields["num_threshold"][inner]).any():
             raise InvalidInputError("leaf values must be finite and thresholds not NaN")
 
+    def _walk(self) -> tuple[Any, ...]:
+        """The arrays a walk reads, made once per ensemble: global child indices with every leaf
+        its own child (so a walk can take a fixed number of steps with no mask), the split
+        feature (0 at leaves), threshold, NaN direction, leaf value and the deepest leaf's depth."""
+        cached = getattr(self, "_walk_cache", None)
+        if cached is not None:
+            return cached
+        f = self.fields
+        n_nodes = int(self.offsets[-1])
+        base = np.repeat(self.offsets[:-1], np.diff(self.offsets))
+        own = np.arange(n_nodes, dtype=np.int64)
+        is_leaf = f["is_leaf"].astype(bool)
+        left = np.where(is_leaf, own, f["left"].astype(np.int64) + base)
+        right = np.where(is_leaf, own, f["right"].astype(np.int64) + base)
+        feat = np.where(is_leaf, 0, f["feature_idx"]).astype(np.intp)
+        steps = int(f["depth"][is_leaf].max()) if n_nodes else 0
+        cached = (left, right, feat, f["num_threshold"], f["missing_go_to_left"].astype(bool), f["value"],
+                  self.offsets[:-1].astype(np.int64), steps)
+        self._walk_cache = cached
+        return cached
+
     def raw_predict(self, X: np.ndarray) -> np.ndarray:
         """z(x) = baseline + sum_t f_t(x) for rows of finite ``X`` (n, d): ``(n,)`` float64,
-        trees added one after another in fit order (as scikit-learn does)."""
+        trees added one after another in fit order (as scikit-learn does).
+
+        The walk moves every (tree, row) pair one level per step, ``depth`` steps in all (a pair
+        at a leaf stays there: leaves are their own children), so a small batch, such as a
+        policy's 12 candidate rows, costs a few array operations per level and no Python loop
+        over trees. The sum is one reduction down the (1 + T, n) stack of the baseline and the
+        trees' leaf values, which adds them in that order, as the sequential loop does."""
         n = X.shape[0]
-        out = np.full(n, self.baseline, dtype=np.float64)
         if self.n_trees == 0 or n == 0:
-            return out
-        f = self.fields
-        left = f["left"].astype(np.int64) + np.repeat(self.offsets[:-1], np.diff(self.offsets))  # global
-        right = f["right"].astype(np.int64) + np.repeat(self.offsets[:-1], np.diff(self.offsets))
-        is_leaf = f["is_leaf"].astype(bool)
-        feat = np.where(is_leaf, 0, f["feature_idx"])
-        thr, go_left_nan, value = f["num_threshold"], f["missing_go_to_left"].astype(bool), f["value"]
-        starts = self.offsets[:-1]  # (T,)
+            return np.full(n, self.baseline, dtype=np.float64)
+        left, right, feat, thr, go_left_nan, value, starts, steps = self._walk()
+        out = np.empty(n, dtype=np.float64)
         for lo in range(0, n, _PREDICT_CHUNK):
             Xc = X[lo:lo + _PREDICT_CHUNK]
-            rows = np.broadcast_to(np.arange(Xc.shape[0]), (self.n_trees, Xc.shape[0]))
-            node = np.repeat(starts[:, None], Xc.shape[0], axis=1)  # (T, c) current node per tree/row
-            active = ~is_leaf[node]
-            while active.any():
-                nd = node[active]
-                x = Xc[rows[active], feat[nd]]
-                go_left = np.where(np.isnan(x), go_left_nan[nd], x <= thr[nd])
-                node[active] = np.where(go_left, left[nd], right[nd])
-                active[active] = ~is_leaf[node[active]]
-            leaf_values = value[node]  # (T, c)
-            acc = out[lo:lo + _PREDICT_CHUNK]
-            for t in range(self.n_trees):  # the same order of float additions as scikit-learn
-                acc += leaf_values[t]
+            c = Xc.shape[0]
+            flat = Xc.reshape(-1)
+            row_base = (np.arange(c, dtype=np.intp) * Xc.shape[1])[None, :]  # (1, c) offset of each row
+            node = np.repeat(starts[:, None], c, axis=1)  # (T, c) current node per tree/row
+            nan = bool(np.isnan(flat).any())
+            for _ in range(steps):
+                x = flat[row_base + feat[node]]
+                go_left = x <= thr[node]
+                if nan:
+                    go_left = np.where(np.isnan(x), go_left_nan[node], go_left)
+                node = np.where(go_left, left[node], right[node])
+            stack = np.empty((self.n_trees + 1, c), dtype=np.float64)
+            stack[0] = self.baseline
+            stack[1:] = value[node]
+            out[lo:lo + c] = np.add.reduce(stack, axis=0)
         return out
 
     def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
