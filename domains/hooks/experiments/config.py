@@ -987,18 +987,30 @@ def stage_fingerprint(stage: str, upstream: str, section_json: dict[str, Any]) -
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def _fewer_seed_fingerprints(config: RunConfig, seed: int) -> set[str]:
-    """The train fingerprints of ``config`` with its first n training seeds, for each n below
-    ``train.seeds`` whose seeds include ``seed``: a run that had only those seeds trained that
-    agent exactly as ``config`` would (the seeds are its first n)."""
+def _earlier_train_fingerprints(config: RunConfig, policy: str, seed: int) -> set[str]:
+    """The train fingerprints of the runs that would have trained ``policy`` of seed ``seed``
+    exactly as ``config`` does: ``config`` with its first n training seeds (``seed`` among them)
+    and any set of agents with ``policy`` among them, listed in the run's order or in
+    :data:`AGENTS`' (the default's). A run made before agents had fingerprints of their own and
+    changed since by its seeds or agents only has one of these."""
+    from itertools import combinations
+
     seeds = config.agent_seeds
-    if seed not in seeds:
+    if seed not in seeds or policy not in config.train.agents:
         return set()
-    data = config.model_dump(mode="json")
+    lists = set()
+    for order in (tuple(config.train.agents), tuple(AGENTS)):  # the run's order, the canonical one
+        others = [a for a in order if a != policy]
+        for k in range(len(others) + 1):
+            for chosen in combinations(others, k):
+                lists.add(tuple(a for a in order if a == policy or a in chosen))
     out = set()
-    for n in range(seeds.index(seed) + 1, len(seeds)):
-        fewer = {**data, "train": {**data["train"], "seeds": n}, "seeds": {**data["seeds"], "agents": list(seeds[1:n])}}
-        out.add(RunConfig(**fewer).fingerprint("train"))
+    for n in range(seeds.index(seed) + 1, len(seeds) + 1):
+        for agents in sorted(lists):
+            fewer = config.model_copy(update={
+                "train": config.train.model_copy(update={"agents": agents, "seeds": n}),
+                "seeds": config.resolved_seeds.model_copy(update={"agents": tuple(seeds[1:n])})})
+            out.add(fewer.fingerprint("train"))
     return out
 
 
@@ -1009,9 +1021,9 @@ def agent_identity_problems(name: str, meta: Mapping[str, Any], config: RunConfi
     ``agent_fingerprint`` (:meth:`RunConfig.agent_fingerprint`) differs; or, for a policy made
     before agents had fingerprints of their own, which records the train stage's fingerprint
     alone, that ``run_fingerprint`` is neither this configuration's nor that of this
-    configuration with fewer training seeds (its first n, ``seed`` among them: so a one-seed run
-    made before grows to three seeds keeping its agents; any other change of the train section
-    trains them again); or it records neither."""
+    configuration with fewer training seeds or agents (:func:`_earlier_train_fingerprints`: so a
+    one-seed run made before grows to three seeds and another agent keeping its agents; any
+    other change of the train section trains them again); or it records neither."""
     if "agent_fingerprint" in meta:
         want = config.agent_fingerprint(policy, seed)
         return [] if meta["agent_fingerprint"] == want else [
@@ -1019,10 +1031,11 @@ def agent_identity_problems(name: str, meta: Mapping[str, Any], config: RunConfi
             f"collection, training seed, train setting or gripper)"]
     if "run_fingerprint" in meta:
         want = config.fingerprint("train")
-        if meta["run_fingerprint"] == want or meta["run_fingerprint"] in _fewer_seed_fingerprints(config, seed):
+        if meta["run_fingerprint"] == want or meta["run_fingerprint"] in _earlier_train_fingerprints(config, policy,
+                                                                                                    seed):
             return []
         return [f"{name}: run_fingerprint is {meta['run_fingerprint']!r}, the run's is {want!r} (made before "
-                f"agents had fingerprints of their own: any change of the train section but more seeds)"]
+                f"agents had fingerprints of their own: any change of the train section but more seeds or agents)"]
     return [f"{name}: records no agent_fingerprint or run_fingerprint"]
 
 
