@@ -63,6 +63,9 @@ def test_identity_problems_read_the_agent_fingerprint_then_the_legacy_run_finger
     # the one-seed run grown to two seeds keeps its first seed's agent, not as the second seed's
     assert agent_identity_problems("CM-s7", legacy, more_seeds, "CM", 7) == []
     assert agent_identity_problems("CM-s7", legacy, more_seeds, "CM", more_seeds.agent_seeds[1]) != []
+    # ... and when the run trains other agents beside it (HM dropped, FixedCM added)
+    assert agent_identity_problems("CM-s7", legacy, _with_train(agents=["CM"], seeds=2), "CM", 7) == []
+    assert agent_identity_problems("CM-s7", legacy, _with_train(agents=["CM", "FixedCM"]), "CM", 7) == []
     problem = agent_identity_problems("CM-s7", legacy, _with_train(steps=41), "CM", 7)
     assert problem and "before agents had fingerprints" in problem[0]
     assert "records no" in agent_identity_problems("CM-s7", {}, config, "CM", 7)[0]
