@@ -97,6 +97,7 @@ def test_adding_a_training_seed_trains_and_labels_only_the_new_agents(tmp_path):
     assert {"CM.1.npz", "HM.1.npz"} <= {p.name for p in (root / "labels").glob("*.npz")}
 
 
+@pytest.mark.slow
 def test_a_legacy_agent_folder_is_kept_until_the_train_section_changes(tmp_path):
     """An agent whose meta has only the train stage's fingerprint (every folder made before this
     change) matches while that fingerprint is the run's or the run's with fewer seeds, and not
