@@ -10,6 +10,7 @@
     gam study features --run runs/OLD --out runs/NEW [--context-cells 16 ...]   (also gam features)
     gam study learner --run runs/NAME [--variants default,n3,soft] [--seeds 0,1,2] [--steps 10000]
     gam study headroom --run runs/NAME [--split test] [--random-sequences 12] [--agent run] [--output DIR]
+    gam study compare --run runs/NAME [--policies AffSeq,CM] [--references RandomCM,FixedCM]
 
 Each study is registered in :data:`domains.hooks.experiments.studies.STUDIES` with a typed
 configuration; its flags are generated from that configuration (``gam study <name> --help``
@@ -63,6 +64,14 @@ validation TAGs (:mod:`domains.hooks.experiments.learner_study`); writes ``runs/
 ``headroom``: how much the CM actions can matter: the 12 constant sequences, RandomCM draws and
 the CM agent rolled out from the same held-out TAGs, with per-TAG oracles, where the grasp
 decides and variance shares (:mod:`domains.hooks.experiments.headroom`); writes ``--output``.
+
+``compare``: which policy beats which on the same held-out test TAGs of a finished run, from its
+evaluation outputs alone (nothing rolled out): per training seed and pooled, success and dropped
+% with Clopper-Pearson intervals; per pair against each reference (and two compared policies at
+the same training-seed index) the paired difference over the TAGs both executed with a
+scene-bootstrap interval, whether it clears 0 and whether the two intervals are disjoint
+(:mod:`domains.hooks.experiments.compare`); writes ``runs/NAME/compare/`` (compare.json,
+compare.md).
 """
 
 from __future__ import annotations
@@ -180,7 +189,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("study", help="experiments beyond the pipeline (agents on held-out test TAGs; "
                        "the affordance signal's ceilings; the MAP against data; drops under other grippers; "
-                       "tables across tasks; what a run costs; recomputed features)",
+                       "tables across tasks; what a run costs; recomputed features; which policy beats which)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     studies = p.add_subparsers(dest="study", metavar="STUDY", required=True,
                                help=f"which study: {', '.join(STUDIES.names)}")

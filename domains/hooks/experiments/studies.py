@@ -17,6 +17,12 @@ and the agents' training (``train.steps`` ...) are the run's, not defaults; a st
 left out (None) means the run's value. The studies across tasks (``tasks``, ``cross-task``)
 take the folder ``RUNS_DIR/NAME`` of a multi-task run (``gam run --task all``), whose task
 folders ``RUNS_DIR/NAME-TASK`` sit beside it, and read each task's configuration.
+
+The studies: ``agents``, ``signal``, ``scale``, ``drops``, ``tasks``, ``cross-task``, ``cost``,
+``features``, ``learner``, ``headroom`` and ``compare`` (which policy beats which on the same
+held-out test TAGs of a finished run, from its evaluation outputs alone:
+:mod:`domains.hooks.experiments.compare`; ``gam study compare --run runs/NAME [--policies
+AffSeq,CM] [--references RandomCM,FixedCM]``).
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.experiments.learner_study import LearnerGrid
 
-__all__ = ["STUDIES", "AgentsStudyConfig", "CostStudyConfig", "CrossTaskStudyConfig", "DropsStudyConfig",
+__all__ = ["STUDIES", "AgentsStudyConfig", "CompareStudyConfig", "CostStudyConfig", "CrossTaskStudyConfig", "DropsStudyConfig",
            "FeaturesStudyConfig", "ScaleStudyConfig", "SignalStudyConfig", "Study", "StudyConfig", "StudyRegistry",
            "TasksStudyConfig", "task_folders"]
 
@@ -591,3 +597,68 @@ STUDIES.register(Study("headroom", HeadroomStudyConfig, _headroom, _format_headr
                        "how much the CM actions can matter: the 12 constant sequences, RandomCM draws and the CM "
                        "agent from the same held-out TAGs; per-TAG oracles, where the grasp decides, variance shares",
                        check=_check_headroom, target=_headroom_target))
+
+
+# -- gam study compare (domains/hooks/experiments/compare.py) --
+
+
+class CompareStudyConfig(StudyConfig):
+    """``gam study compare``: which policy beats which on the same held-out test TAGs of a
+    finished run, from its evaluation outputs alone: per instance success and drop % with
+    Clopper-Pearson intervals, per pair the scene-bootstrap paired difference
+    (:func:`~domains.hooks.experiments.compare.study_compare`)."""
+
+    policies: tuple[str, ...] | None = Field(default=None, min_length=1, description="the policies compared, each "
+                                             "training seed and pooled (default: every agent-type policy of the "
+                                             "run's label.policies that is not a reference)")
+    references: tuple[str, ...] | None = Field(default=None, min_length=1, description="the policies each is "
+                                               "compared against (default: RandomCM and FixedCM where the run has "
+                                               "their outcomes)")
+    measurement: str = Field(default="success", description="what is compared: success or drop")
+    bootstrap_seed: Seed = Field(default=0, description="seed of the scene bootstrap of the paired differences")
+    resamples: Count = Field(default=2000, description="scene-bootstrap resamples")
+    confidence: Annotated[float, Field(gt=0.0, lt=1.0)] | None = Field(default=None, description="level of every "
+                                                                        "interval (default: the run's evaluation's)")
+
+    @field_validator("measurement")
+    @classmethod
+    def _measurement(cls, v: str) -> str:
+        from domains.hooks.experiments.compare import COMPARE_MEASUREMENTS
+
+        if v not in COMPARE_MEASUREMENTS:
+            raise ValueError(f"measurement must be one of {', '.join(COMPARE_MEASUREMENTS)}, got {v!r}")
+        return v
+
+
+def _check_compare(run: Path, c: CompareStudyConfig) -> None:
+    from domains.hooks.experiments.compare import outcome_instances, resolve_policies
+    from domains.hooks.experiments.config import RunConfig
+
+    if not (run / "config.json").is_file():
+        raise InvalidConfigError(f"--run {str(run)!r} is not a run folder (no {run}/config.json)")
+    if not (run / "evaluation" / "results.json").is_file():
+        raise InvalidConfigError(f"--run {str(run)!r} has no evaluation outputs (no {run}/evaluation/results.json; "
+                                 "finish the run's evaluate stage with gam run)")
+    outcome_instances(run)  # at least one evaluation/outcomes-<instance>.npz
+    label = None if c.policies is not None else RunConfig.load(run / "config.json").label.policies
+    resolve_policies(run, c.policies, c.references, label)  # every name known, before anything is written
+
+
+def _compare(run: Path, c: CompareStudyConfig, workers: ExecutorOptions, progress: bool) -> Any:
+    from domains.hooks.experiments.compare import study_compare
+
+    return study_compare(run, policies=c.policies, references=c.references, measurement=c.measurement,
+                         confidence=c.confidence, resamples=c.resamples, bootstrap_seed=c.bootstrap_seed)
+
+
+def _format_compare(result: Any) -> str:
+    from domains.hooks.experiments.compare import format_compare
+
+    return format_compare(result)
+
+
+STUDIES.register(Study("compare", CompareStudyConfig, _compare, _format_compare, "compare",
+                       "which policy beats which on the same held-out test TAGs of a finished run: per training "
+                       "seed and pooled, success and drop % with Clopper-Pearson intervals, and paired "
+                       "scene-bootstrap differences against the references (from the evaluation outputs alone)",
+                       check=_check_compare))
