@@ -77,7 +77,7 @@ class _Agent:
     dqn_json: str
     final: Path
     work: Path
-    identity_json: str  # RunConfig.agent_identity: what its meta records
+    identity: dict[str, str]  # RunConfig.agent_identity: what its meta records
 
 
 @dataclass(frozen=True)
@@ -98,18 +98,18 @@ class TrainAgentTask:
     def setup(self) -> None:
         return None
 
-    def run(self, state: None, item: tuple[str, str, str, str]) -> tuple[int, float]:
+    def run(self, state: None, item: tuple[str, str, str, dict[str, str]]) -> tuple[int, float]:
         from domains.hooks.rl.dqn import DQNConfig
         from domains.hooks.rl.hook_training import train_hook_agent
 
-        agent, config_json, out, identity_json = item
+        agent, config_json, out, identity = item
 
         def report(p: TrainProgress) -> None:  # read by the parent's bar (_Board)
             write_json_atomic(Path(out) / PROGRESS_FILE, dataclasses.asdict(p))
 
         result = train_hook_agent(self.run_dir, self.task, agent, DQNConfig.model_validate_json(config_json),
                                   max_actions=self.max_actions, observation=self.observation, out=out,
-                                  progress=False, extra_meta=json.loads(identity_json),
+                                  progress=False, extra_meta=identity,
                                   gripper=dict(self.gripper), report=report)
         return result.steps, result.seconds
 
@@ -161,15 +161,11 @@ def _mismatches(folder: Path, actions: str, seed: int, config: RunConfig) -> lis
     ``seed``: its recorded learner, steps, task, observation and gripper
     (:func:`~domains.hooks.rl.hook_training.agent_mismatches`), then its fingerprint
     (:func:`~domains.hooks.experiments.config.agent_identity_problems`)."""
-    from domains.hooks.rl.agent import DQNPolicy
-
-    problems = agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
-                                max_actions=config.label.max_actions, observation=config.train.observation,
-                                gripper=config.episode_gripper())
-    if problems:
-        return problems
-    meta = DQNPolicy.load(Path(folder) / "policy.npz").meta  # it loaded a moment ago
-    return agent_identity_problems(Path(folder).name, meta, config, actions, seed)
+    return agent_mismatches(folder, config.task, actions, config.train.dqn_config(seed),
+                            max_actions=config.label.max_actions, observation=config.train.observation,
+                            gripper=config.episode_gripper(),
+                            meta_check=lambda meta: agent_identity_problems(Path(folder).name, meta, config,
+                                                                            actions, seed))
 
 
 def _dqn_agents(config: RunConfig) -> list[str]:
@@ -308,14 +304,14 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
             final = agent_dir(root, a, seed)
             dqn = config.train.dqn_config(seed)
             agent = _Agent(a, seed, dqn.model_dump_json(), final, staging / f"{final.name}.{token}",
-                           json.dumps(config.agent_identity(a, seed)))
+                           config.agent_identity(a, seed))
             if not _mismatches(final, a, seed, config):  # this configuration's agent, finished earlier
                 for stale in staging.glob(f"{final.name}.*"):
                     _remove(stale)
                 continue
             _stage_folder(agent, config, dqn)
             agents.append(agent)
-    items = [(a.actions, a.dqn_json, str(a.work), a.identity_json) for a in agents]
+    items = [(a.actions, a.dqn_json, str(a.work), a.identity) for a in agents]
     if config.train.n_envs == 1 and workers.workers > 1 and len(items) > 1:
         task = TrainAgentTask(str(root), config.task, config.label.max_actions, config.train.observation,
                               config.gripper_items())
@@ -330,7 +326,7 @@ def train_agents(root: str | Path, config: RunConfig, workers: ExecutorOptions, 
         for agent in agents:
             train_hook_agent(root, config.task, agent.actions, DQNConfig.model_validate_json(agent.dqn_json),
                              max_actions=config.label.max_actions, observation=config.train.observation,
-                             out=agent.work, progress=progress, extra_meta=json.loads(agent.identity_json),
+                             out=agent.work, progress=progress, extra_meta=agent.identity,
                              gripper=config.episode_gripper())
             _commit(agent, config)
     try:

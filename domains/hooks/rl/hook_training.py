@@ -207,6 +207,7 @@ def agent_mismatches(
     observation: str = DEFAULT_OBSERVATION,
     gripper: Mapping[str, Any] | None = None,
     extra_meta: Mapping[str, Any] | None = None,
+    meta_check: Callable[[Mapping[str, Any]], list[str]] | None = None,
 ) -> list[str]:
     """What differs between the agent in ``folder`` (its ``policy.npz``) and the one
     :func:`train_hook_agent` writes with these arguments: ``[]`` when it is that agent.
@@ -217,7 +218,9 @@ def agent_mismatches(
     ``max_actions``, observation, gripper overrides and each ``extra_meta`` entry (e.g. the
     run's fingerprint). A missing or damaged file is one entry saying so. A policy written
     before the configuration was recorded is judged by the rest (a run's fingerprint in
-    ``extra_meta`` covers the configuration)."""
+    ``extra_meta`` covers the configuration). ``meta_check``, when given, is called with the
+    policy's meta once the rest matches, and its problems are added (e.g. a fingerprint rule
+    that is not one equality)."""
     from affordance.errors import AffordanceError
     from domains.hooks.errors import HookDomainError
     from domains.hooks.rl.agent import DQNPolicy
@@ -246,6 +249,8 @@ def agent_mismatches(
     for k, v in expected.items():
         if policy.meta.get(k) != v:
             problems.append(f"{k} is {policy.meta.get(k)!r}, expected {v!r}")
+    if not problems and meta_check is not None:
+        return meta_check(policy.meta)
     return [f"{str(path)!r}: {p}" for p in problems]
 
 

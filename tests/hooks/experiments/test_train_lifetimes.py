@@ -340,8 +340,8 @@ def test_the_train_bar_sums_the_agents_and_shows_each(tmp_path):
     final folder once committed): the steps are summed, each agent gets its line."""
     from domains.hooks.experiments.train_stage import PROGRESS_FILE, _Agent, _Board
 
-    cm = _Agent("CM", 7, "{}", tmp_path / "CM-s7", tmp_path / "staging" / "CM-s7.1-x", "{}")
-    hm = _Agent("HM", 7, "{}", tmp_path / "HM-s7", tmp_path / "staging" / "HM-s7.1-x", "{}")
+    cm = _Agent("CM", 7, "{}", tmp_path / "CM-s7", tmp_path / "staging" / "CM-s7.1-x", {})
+    hm = _Agent("HM", 7, "{}", tmp_path / "HM-s7", tmp_path / "staging" / "HM-s7.1-x", {})
     for folder, step, success in ((cm.work, 100, 0.25), (hm.final, 400, None)):
         folder.mkdir(parents=True)
         (folder / PROGRESS_FILE).write_text(json.dumps(
