@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -48,6 +48,13 @@ __all__ = ["STUDIES", "AgentsStudyConfig", "CompareStudyConfig", "CostStudyConfi
 Seed = Annotated[int, Field(ge=0)]
 Count = Annotated[int, Field(ge=1)]
 Positive = Annotated[float, Field(gt=0.0)]
+
+
+def _one_of(field: str, value: str, choices: Sequence[str]) -> str:
+    """``value`` when it is one of ``choices``; else the ValueError pydantic reports for ``field``."""
+    if value not in choices:
+        raise ValueError(f"{field} must be one of {', '.join(choices)}, got {value!r}")
+    return value
 
 
 class StudyConfig(FrozenConfig):
@@ -559,9 +566,7 @@ class HeadroomStudyConfig(StudyConfig):
     def _split(cls, v: str) -> str:
         from domains.hooks.experiments.headroom import SPLIT_CHOICES
 
-        if v not in SPLIT_CHOICES:
-            raise ValueError(f"split must be one of {', '.join(SPLIT_CHOICES)}, got {v!r}")
-        return v
+        return _one_of("split", v, SPLIT_CHOICES)
 
 
 def _check_headroom(run: Path, c: HeadroomStudyConfig) -> None:
@@ -625,9 +630,7 @@ class CompareStudyConfig(StudyConfig):
     def _measurement(cls, v: str) -> str:
         from domains.hooks.experiments.compare import COMPARE_MEASUREMENTS
 
-        if v not in COMPARE_MEASUREMENTS:
-            raise ValueError(f"measurement must be one of {', '.join(COMPARE_MEASUREMENTS)}, got {v!r}")
-        return v
+        return _one_of("measurement", v, COMPARE_MEASUREMENTS)
 
 
 def _check_compare(run: Path, c: CompareStudyConfig) -> None:
