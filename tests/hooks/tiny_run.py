@@ -38,6 +38,17 @@ def tiny_config(**changes: object) -> RunConfig:
     return RunConfig(**data)
 
 
+def tiny_config_with_fixed_cm() -> RunConfig:
+    """The tiny configuration with FixedCM trained (a 3-row search), labelled and evaluated beside the others."""
+    base = tiny_config().model_dump(mode="json")
+    return tiny_config(
+        train={**base["train"], "agents": ["CM", "HM", "FixedCM"],
+               "fixed": {"tags": 3, "rounds": 0, "finalists": 1, "confirm_tags": 0}},
+        label={**base["label"], "policies": [*base["label"]["policies"], "FixedCM"],
+               "rollouts": {**base["label"]["rollouts"], "FixedCM": 1}},
+        evaluate={**base["evaluate"], "intents": {**base["evaluate"]["intents"], "FixedCM": ["I:0.5"]}})
+
+
 @functools.lru_cache(maxsize=1)
 def tiny_run() -> tuple[Path, RunSummary]:
     root = Path(tempfile.mkdtemp(prefix="gam-tiny-run-"))

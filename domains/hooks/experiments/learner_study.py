@@ -31,8 +31,9 @@ Clopper-Pearson interval, each seed's rate, and the difference from the ``refere
 *paired by TAG* (per TAG the mean over seeds of this variant's success minus the reference's),
 with an interval from resampling whole validation scenes. The curve's mean over seeds and its
 band (the range over seeds) are drawn per variant. The reference policies (``baselines``: SLM
-once, RandomCM ``baseline_rollouts`` times per TAG) are scored on the same validation TAGs, with
-the same paired difference, cached in ``learner/baselines/<name>.npz``.
+once, RandomCM ``baseline_rollouts`` times per TAG, and the run's best constant sequence FixedCM
+once, by default where the run has searched it) are scored on the same validation TAGs, with the
+same paired difference, cached in ``learner/baselines/<name>.npz``.
 
 Output ``runs/NAME/learner/``: ``results.json`` (:class:`LearnerStudyResult`, read back by
 :func:`load_learner_study`), ``table.md`` and ``curves.png`` (success against steps, mean and
@@ -76,8 +77,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the
 run's agent configuration (``default``: none, what ``gam run`` trains)."""
 
-BASELINES = ("SLM", "RandomCM")
-"""The reference policies the study can score beside the variants, on the same validation TAGs."""
+BASELINES = ("SLM", "RandomCM", "FixedCM")
+"""The reference policies the study can score beside the variants, on the same validation TAGs
+(``FixedCM``: the run's best constant sequence of its first training seed,
+``agents/FixedCM-s<seed>/policy.npz``, which ``gam run`` searches on the train TAGs)."""
 
 _STUDY_FIELDS = frozenset({"total_steps", "seed", "n_envs", "eval_interval", "eval_episodes", "eval_seed",
                            "checkpoint_interval", "torch_threads"})
@@ -139,8 +142,9 @@ class LearnerGrid(FrozenConfig):
                                           "(None: every one)")
     actions: str = Field(default="CM", description="the agents' action space (CM or HM)")
     reference: str = Field(default="default", description="the variant the others are compared with")
-    baselines: tuple[str, ...] = Field(default=BASELINES, description="reference policies scored on the same "
-                                       "validation TAGs (SLM, RandomCM)")
+    baselines: tuple[str, ...] | None = Field(default=None, description="reference policies scored on the same "
+                                              "validation TAGs, among SLM, RandomCM, FixedCM (default: SLM, "
+                                              "RandomCM, and FixedCM where the run has searched it)")
     baseline_rollouts: Count = Field(default=3, description="rollouts per validation TAG of RandomCM (SLM: one)")
     seed: Seed = Field(default=0, description="seed of the validation TAG draw and the scene bootstrap")
 
@@ -158,8 +162,8 @@ class LearnerGrid(FrozenConfig):
 
     @field_validator("baselines")
     @classmethod
-    def _baselines(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        if any(b not in BASELINES for b in v) or len(set(v)) != len(v):
+    def _baselines(cls, v: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        if v is not None and (any(b not in BASELINES for b in v) or len(set(v)) != len(v)):
             raise ValueError(f"baselines are distinct names among {', '.join(BASELINES)}, got {list(v)}")
         return v
 
@@ -380,6 +384,22 @@ def _validation_outcomes(path: Path, job: Any, rows: np.ndarray, workers: Any, p
     return out
 
 
+def _reference_policies(folder: Path, settings: Any, names: tuple[str, ...] | None) -> list[tuple[str, str | None]]:
+    """``(name, policy file or None)`` of each reference policy the study scores: ``names``, or by
+    default SLM, RandomCM and FixedCM when the run has its first training seed's sequence. FixedCM
+    asked for in a run without that sequence raises :class:`InvalidConfigError`."""
+    from domains.hooks.rl.fixed_sequence import fixed_sequence_dir
+
+    fixed = fixed_sequence_dir(folder, settings.agent_seeds[0]) / "policy.npz"
+    if names is None:
+        names = BASELINES if fixed.is_file() else tuple(b for b in BASELINES if b != "FixedCM")
+    elif "FixedCM" in names and not fixed.is_file():
+        raise InvalidConfigError(
+            f"baseline FixedCM: the run has no searched sequence of its first training seed ({fixed} is missing; "
+            "`gam run --stages collect,train` with FixedCM in train.agents searches it)")
+    return [(n, str(fixed) if n == "FixedCM" else None) for n in names]
+
+
 def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers: Any = 1,
                   progress: bool = True, confidence: float = 0.95) -> LearnerStudyResult:
     """Train every (variant, seed) cell of ``config`` on run folder ``run``'s train TAGs (each
@@ -468,11 +488,11 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             success_ci=(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)),
             dropped_pct=100.0 * sum(x.validation_drops for x in mine) / n, difference=diff, difference_ci=diff_ci))
     baselines = []
-    for name in c.baselines:
-        reps = 1 if name == "SLM" else c.baseline_rollouts
+    for name, agent_path in _reference_policies(folder, settings, c.baselines):
+        reps = c.baseline_rollouts if name == "RandomCM" else 1  # SLM and FixedCM are deterministic
         job = RolloutJob(tags_path=str(table.path), task=table.task, policy=name,
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
-                         n_rollouts=reps, seed=c.seed, gripper=settings.gripper_items())
+                         n_rollouts=reps, seed=c.seed, agent_path=agent_path, gripper=settings.gripper_items())
         Y = _validation_outcomes(dest / "baselines" / f"{name}.npz", job, val, workers, progress)
         k = round(float(Y[:, MEASUREMENT_INDEX["success"]].sum()) * reps)
         n = int(val.size) * reps

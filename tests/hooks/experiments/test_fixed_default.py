@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from affordance import AffordanceDataset
 from domains.hooks.experiments.multi_task import write_task_summary
 from domains.hooks.experiments.pipeline import run_pipeline
 from tests.hooks.archive_digests import archive_arrays
-from tests.hooks.tiny_run import tiny_config, tiny_run
+from tests.hooks.tiny_run import tiny_config_with_fixed_cm, tiny_run
 
 
 def _layout_and_bytes(a: np.ndarray) -> str:
@@ -29,20 +28,10 @@ def _arrays(path: Path) -> dict[str, str]:
     return archive_arrays(path, _layout_and_bytes)
 
 
-def _with_fixed_cm() -> Any:
-    base = tiny_config().model_dump(mode="json")
-    return tiny_config(
-        train={**base["train"], "agents": ["CM", "HM", "FixedCM"],
-               "fixed": {"tags": 3, "rounds": 0, "finalists": 1, "confirm_tags": 0}},
-        label={**base["label"], "policies": [*base["label"]["policies"], "FixedCM"],
-               "rollouts": {**base["label"]["rollouts"], "FixedCM": 1}},
-        evaluate={**base["evaluate"], "intents": {**base["evaluate"]["intents"], "FixedCM": ["I:0.5"]}})
-
-
 @pytest.mark.slow
 def test_adding_fixedcm_changes_no_other_policys_agents_labels_maps_or_evaluation(tmp_path: Path) -> None:
     _root, without = tiny_run()
-    config = _with_fixed_cm()
+    config = tiny_config_with_fixed_cm()
     assert config.resolved_seeds == without.config.resolved_seeds  # the same seeds: only the policy list differs
     done = run_pipeline(config, runs_dir=tmp_path, workers=1, progress=False, log=lambda _: None)
     a, b = Path(without.folder.root), Path(done.folder.root)

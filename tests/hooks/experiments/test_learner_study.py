@@ -127,3 +127,43 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     calls = json.loads(cell_json.read_text())["calls"]
     assert [(k["from"], k["to"]) for k in calls] == [(0, steps), (steps, steps + 15)]
     assert longer.variants[0].cells[0].curve[-1][0] == float(steps + 15)
+
+
+@pytest.mark.slow
+def test_the_runs_best_fixed_sequence_is_a_reference_beside_randomcm(tmp_path: Path) -> None:
+    """FixedCM (issue 24's reference row) is scored on the study's validation TAGs when the run has
+    searched it: by default, or when asked; asked for in a run without it, the study says which file
+    is missing. Its outcomes are fresh rollouts of the run's sequence, so they equal the run's own
+    FixedCM labels of those TAGs (the policy is deterministic)."""
+    from affordance import AffordanceDataset
+    from domains.hooks.experiments.labels import load_tags
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from tests.hooks.tiny_run import tiny_config_with_fixed_cm, tiny_run
+
+    _root, summary = tiny_run()
+    plain = tmp_path / "plain"
+    shutil.copytree(summary.folder.root, plain)
+    steps = json.loads((plain / "config.json").read_text())["train"]["steps"]
+    seed = int(next((plain / "agents").glob("CM-s*")).name.split("-s")[1])
+    grid = LearnerStudyConfig(variants=("default",), seeds=(seed,), steps=steps, eval_interval=15, eval_episodes=3)
+    with pytest.raises(InvalidConfigError, match=r"baseline FixedCM: .*FixedCM-s\d+/policy.npz is missing"):
+        study_learner(plain, grid.model_copy(update={"baselines": ("SLM", "FixedCM")}), progress=False)
+    assert [b.name for b in study_learner(plain, grid, progress=False).baselines] == ["SLM", "RandomCM"]
+
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")  # the same run, grown by FixedCM (only it is new)
+    done = run_pipeline(tiny_config_with_fixed_cm(), runs_dir=tmp_path, stages=["collect", "train", "label"],
+                        force=True, workers=1, progress=False, log=lambda _: None)
+    run = Path(done.folder.root)
+    res = study_learner(run, grid, progress=False)
+    assert [b.name for b in res.baselines] == ["SLM", "RandomCM", "FixedCM"]
+    fixed = res.baselines[2]
+    val = load_tags(run / "tags").rows_of("validation")
+    labels = AffordanceDataset.load(run / "labels" / "FixedCM.npz")
+    at = {int(r): i for i, r in enumerate(labels.extras["row"])}
+    expected = np.asarray(labels.Y)[[at[int(r)] for r in val]]  # success, drop, NGOM per validation TAG
+    _m, arrays = read_archive(run / "learner" / "baselines" / "FixedCM.npz",
+                              expected_format="gam-learner-study-validation", supported_versions=(1,))
+    np.testing.assert_array_equal(arrays["rows"], val)
+    np.testing.assert_allclose(arrays["outcomes"], expected, rtol=0, atol=1e-12)  # NGOM too: the same episodes
+    assert fixed.rollouts == 1 and fixed.episodes == val.size and fixed.successes == round(expected[:, 0].sum())
+    assert "| FixedCM (reference policy, 1 rollout(s) per TAG) |" in (run / "learner" / "table.md").read_text()
