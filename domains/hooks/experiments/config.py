@@ -230,6 +230,7 @@ class DQNOverrides(_Overrides):
     n_step: int | None = None
     updates_per_step: float | None = None
     tau: float | None = None
+    explore_hold: float | None = None
     action_features: int | None = None
 
     @model_validator(mode="before")

@@ -72,6 +72,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "soft": {"tau": 0.005, "target_update_interval": 1},
     "n3-lr5e-4": {"n_step": 3, "learning_rate": 5e-4},
     "n3-soft": {"n_step": 3, "tau": 0.005, "target_update_interval": 1},
+    "hold": {"explore_hold": 1.0},  # temporally extended exploration: an exploratory action held to the end
+    "n3-hold": {"n_step": 3, "explore_hold": 1.0},
     "paper": {},  # the paper's hyperparameters, its 5e4-step epsilon schedule included (variant_overrides)
 }
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the

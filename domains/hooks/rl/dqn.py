@@ -36,7 +36,13 @@ actions are chosen, then the gradient updates of those n steps run (with worker 
 they run while the workers step: the learner overlaps the environments), then the n new
 transitions are stored; so an update sees the transitions stored before its round. Action selection
 is epsilon-greedy with epsilon falling linearly from ``epsilon_start`` to ``epsilon_end`` over
-``epsilon_decay_steps``; before ``learning_starts`` actions are uniform. Once ``learning_starts``
+``epsilon_decay_steps``; before ``learning_starts`` actions are uniform. With ``explore_hold``
+p > 0, exploration is temporally extended (after Dabney, Ostrovski & Barreto 2021, "Temporally-
+extended epsilon-greedy exploration", whose durations are drawn; here the duration is the rest
+of the episode): an exploratory action taken while no action is held is, with probability p,
+held, i.e. repeated at every later step of that episode whatever the greedy action is, so a
+short episode explores whole constant sequences (the hook task's 3-action episodes: the 12
+repeated CM actions). The default 0 is plain epsilon-greedy, and draws nothing more. Once ``learning_starts``
 transitions are stored, environment step t runs ``floor(t u) - floor((t - 1) u)`` gradient
 updates with u = ``updates_per_step / train_frequency`` (exact fractions; the default one per
 step). Every ``target_update_interval`` updates the target network moves to
@@ -56,8 +62,8 @@ same configuration are bitwise identical (one torch thread by default).
 ``checkpoint.npz`` is written atomically in the core's checksummed, pickle-free archive:
 networks, Adam state, the replay buffer, the generator state, the learning curve so far, all
 the state its next rows read (the losses since the last evaluation, the recent training
-returns, the update, episode and per-copy return counters, the n-step transitions not yet
-stored), and per environment copy the index of the running episode and the actions taken in
+returns, the update, episode and per-copy return counters, each copy's held exploratory
+action, the n-step transitions not yet stored), and per environment copy the index of the running episode and the actions taken in
 it. A resumed run rebuilds the environments and *replays* each running episode (reset with its
 seed, then its actions), checks that the observation equals the recorded one, and continues: a
 run killed and resumed ends bitwise equal to an uninterrupted one (networks, optimiser, replay,
@@ -155,6 +161,9 @@ class DQNConfig(FrozenConfig):
     tau: float = Field(1.0, gt=0.0, le=1.0,
                        description="target update theta- <- tau theta + (1 - tau) theta- every "
                                    "target_update_interval updates (1: a hard copy)")
+    explore_hold: float = Field(0.0, ge=0.0, le=1.0,
+                                description="probability that an exploratory action, taken while none is held, is "
+                                            "repeated for the rest of its episode (0: plain epsilon-greedy)")
     action_features: int = Field(0, ge=0,
                                  description="0: the Q network is an MLP obs -> n_actions; k > 0: the observation "
                                              "ends with n_actions blocks of k numbers (action-major) and one MLP "
@@ -804,6 +813,7 @@ class DoubleDQN:
         self.recent_returns: list[float] = []
         self.losses: list[float] = []
         self.ep_return = np.zeros(c.n_envs)
+        self.held = np.full(c.n_envs, -1, np.int64)  # per copy: the exploratory action held, -1 for none
 
     def _restore(self, envs: Any, ckpt_path: Path) -> np.ndarray:
         """Load ``ckpt_path`` into the built state, replay the running episodes; their observations."""
@@ -823,6 +833,7 @@ class DoubleDQN:
         # curve row averages the losses after the resume only)
         self.losses = [float(v) for v in arrays.get("losses", ())]
         self.ep_return = np.asarray(manifest["episode_return"], np.float64)
+        self.held = np.asarray(manifest.get("held_actions", [-1] * self.config.n_envs), np.int64)
         positions = {i: (int(e), [int(a) for a in acts]) for i, (e, acts) in enumerate(manifest["positions"])}
         obs = np.stack(envs.call("replay", positions)).astype(np.float32)
         if not np.array_equal(obs, arrays["obs"]):
@@ -839,7 +850,8 @@ class DoubleDQN:
                     "config": self.config.model_dump(mode="json"), "meta": self.meta, "step": self.step,
                     "updates": self.n_updates, "episodes": self.episodes, "rng": self.rng.bit_generator.state,
                     "curve": self.curve, "recent_returns": self.recent_returns[-100:],
-                    "episode_return": self.ep_return.tolist(), "optimizer": opt_meta,
+                    "episode_return": self.ep_return.tolist(), "held_actions": self.held.tolist(),
+                    "optimizer": opt_meta,
                     "positions": [[int(e), list(a)] for e, a in positions],
                     "obs_dim": self.spec.obs_dim, "n_actions": self.spec.n_actions, "network": self.spec.to_json()}
         arrays = {**_tensors_to_arrays("online", self.online.state_dict()),
@@ -1053,6 +1065,11 @@ class DoubleDQN:
                 with torch.no_grad():
                     greedy_actions = self.online(torch.as_tensor(obs)).argmax(dim=1).numpy()
                 actions = np.where(explore, random_actions, greedy_actions)
+                if config.explore_hold > 0.0:  # temporally extended: hold a new exploratory action
+                    holding = self.held >= 0
+                    start = explore & ~holding & (self.rng.random(n) < config.explore_hold)
+                    actions = np.where(holding, self.held, actions)
+                    self.held = np.where(start, actions, self.held)
                 # -- the environments step in their workers while the learner updates (overlap);
                 #    the updates of these n steps see the transitions stored before them
                 if overlap:
@@ -1079,6 +1096,7 @@ class DoubleDQN:
                     if done:
                         self.recent_returns = [*self.recent_returns[-99:], float(self.ep_return[i])]
                         self.ep_return[i] = 0.0
+                        self.held[i] = -1
                         self.episodes += 1
                 obs = next_obs
                 bar.update(n)

@@ -451,10 +451,12 @@ def test_n_step_learns_the_chain_faster_than_one_step(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_options_resume_bitwise(tmp_path):
-    """n-step (pending steps in the checkpoint), soft targets and fractional updates per step:
-    a run continued from 500 to 1000 steps equals one run of 1000."""
-    kw = dict(n_step=3, tau=0.1, target_update_interval=5, updates_per_step=0.5)
+@pytest.mark.parametrize("hold", [0.0, 0.5])
+def test_the_options_resume_bitwise(tmp_path, hold):
+    """n-step (pending steps in the checkpoint), soft targets, fractional updates per step and
+    held exploration (the held actions in the checkpoint): a run continued from 520 to 1000 steps
+    equals one run of 1000."""
+    kw = dict(n_step=3, tau=0.1, target_update_interval=5, updates_per_step=0.5, explore_hold=hold)
     train_chain(tmp_path / "long", total_steps=1000, **kw)
     train_chain(tmp_path / "two", total_steps=520, **kw)
     assert len(_policy_arrays(tmp_path / "two" / "checkpoint.npz")["nstep.obs.npy"]) > 0
@@ -592,3 +594,31 @@ def test_an_agent_recorded_before_the_new_options_still_matches():
                 if k not in ("n_step", "updates_per_step", "tau")}
     assert _filled(recorded) == DQNConfig(seed=3).model_dump(mode="json")
     assert _filled({**recorded, "learning_rate": 5e-4})["learning_rate"] == 5e-4
+
+
+def _runs(actions: np.ndarray) -> list[tuple[int, int]]:
+    """(action, length) of each run of equal consecutive actions."""
+    edges = np.flatnonzero(np.diff(actions)) + 1
+    return [(int(seg[0]), len(seg)) for seg in np.split(actions, edges)]
+
+
+@pytest.mark.slow
+def test_held_exploration_repeats_an_exploratory_action_to_the_episodes_end(tmp_path):
+    """explore_hold 1 in the uniform warm-up: every chain episode is one action repeated, so the
+    replay holds runs of 'right' in whole 4-step episodes (start to goal) and of 'left' in whole
+    20-step ones (to the time limit); plain epsilon-greedy draws every step afresh."""
+    train_chain(tmp_path / "held", total_steps=800, learning_starts=800, explore_hold=1.0)
+    held = _policy_arrays(tmp_path / "held" / "checkpoint.npz")["replay.actions.npy"]
+    runs = _runs(np.asarray(held))[:-1]  # the last episode may be cut by the end of the run
+    assert len(runs) > 10 and {a for a, _ in runs} == {0, 1}
+    assert all(length % (4 if a == 1 else 20) == 0 for a, length in runs), runs
+    train_chain(tmp_path / "plain", total_steps=800, learning_starts=800)
+    plain = _runs(np.asarray(_policy_arrays(tmp_path / "plain" / "checkpoint.npz")["replay.actions.npy"]))[:-1]
+    assert not all(length % (4 if a == 1 else 20) == 0 for a, length in plain)
+
+
+def test_held_exploration_is_a_checked_option():
+    assert DQNConfig().explore_hold == 0.0 and DQNConfig(explore_hold=0.5).explore_hold == 0.5
+    for bad in (-0.1, 1.5):
+        with pytest.raises(InvalidConfigError, match="explore_hold"):
+            DQNConfig(explore_hold=bad)
