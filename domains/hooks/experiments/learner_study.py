@@ -573,7 +573,7 @@ def plot_learner_study(result: LearnerStudyResult, path: Path) -> Path:
         if len(v.cells) > 1:
             ax.fill_between(steps, lo, hi, color=colours(i % 10), alpha=0.15)
     for j, b in enumerate(result.baselines):
-        ax.axhline(b.success_pct / 100.0, color="0.4", ls=("--", ":")[j % 2], lw=1,
+        ax.axhline(b.success_pct / 100.0, color="0.4", ls=("--", ":", "-.")[j % 3], lw=1,
                    label=f"{b.name} (final validation)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"greedy success ({result.config['eval_episodes']} validation episodes)")
