@@ -48,13 +48,16 @@ import json
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar
 
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from domains.hooks.config import FrozenConfig
 from domains.hooks.errors import InvalidConfigError
+
+if TYPE_CHECKING:
+    from domains.hooks.experiments.config import RunConfig
 
 __all__ = ["BASELINES", "VARIANTS", "BaselineResult", "CellResult", "LearnerGrid", "LearnerStudyResult", "VariantResult",
            "format_learner_study", "load_learner_study", "study_learner", "variant_overrides"]
@@ -147,7 +150,7 @@ class LearnerGrid(FrozenConfig):
     baselines: tuple[str, ...] | None = Field(default=None, description="reference policies scored on the same "
                                               "validation TAGs, among SLM, RandomCM, FixedCM (default: SLM, "
                                               "RandomCM, and FixedCM where the run has searched it)")
-    baseline_rollouts: Count = Field(default=3, description="rollouts per validation TAG of RandomCM (SLM: one)")
+    baseline_rollouts: Count = Field(default=3, description="rollouts per validation TAG of RandomCM (SLM, FixedCM: one)")
     seed: Seed = Field(default=0, description="seed of the validation TAG draw and the scene bootstrap")
 
     @field_validator("variants")
@@ -386,7 +389,8 @@ def _validation_outcomes(path: Path, job: Any, rows: np.ndarray, workers: Any, p
     return out
 
 
-def _reference_policies(folder: Path, settings: Any, names: tuple[str, ...] | None) -> list[tuple[str, str | None]]:
+def _reference_policies(folder: Path, settings: RunConfig,
+                        names: tuple[str, ...] | None) -> list[tuple[str, str | None]]:
     """``(name, policy file or None)`` of each reference policy the study scores: ``names``, or by
     default SLM, RandomCM and FixedCM when the run has its first training seed's sequence. FixedCM
     asked for in a run without that sequence raises :class:`InvalidConfigError`."""

@@ -42,8 +42,8 @@ extended epsilon-greedy exploration", whose durations are drawn; here the durati
 of the episode): an exploratory action taken while no action is held is, with probability p,
 held, i.e. repeated at every later step of that episode whatever the greedy action is, so a
 short episode explores whole constant sequences (the hook task's 3-action episodes: the 12
-repeated CM actions). The default 0 is plain epsilon-greedy, and draws nothing more. Once ``learning_starts``
-transitions are stored, environment step t runs ``floor(t u) - floor((t - 1) u)`` gradient
+repeated CM actions). The default 0 is plain epsilon-greedy, and draws nothing more. Once
+``learning_starts`` transitions are stored, environment step t runs ``floor(t u) - floor((t - 1) u)`` gradient
 updates with u = ``updates_per_step / train_frequency`` (exact fractions; the default one per
 step). Every ``target_update_interval`` updates the target network moves to
 ``tau theta + (1 - tau) theta^-`` (``tau = 1``, the default: a hard copy). Every
@@ -63,8 +63,8 @@ same configuration are bitwise identical (one torch thread by default).
 networks, Adam state, the replay buffer, the generator state, the learning curve so far, all
 the state its next rows read (the losses since the last evaluation, the recent training
 returns, the update, episode and per-copy return counters, each copy's held exploratory
-action, the n-step transitions not yet stored), and per environment copy the index of the running episode and the actions taken in
-it. A resumed run rebuilds the environments and *replays* each running episode (reset with its
+action, the n-step transitions not yet stored), and per environment copy the index of the
+running episode and the actions taken in it. A resumed run rebuilds the environments and *replays* each running episode (reset with its
 seed, then its actions), checks that the observation equals the recorded one, and continues: a
 run killed and resumed ends bitwise equal to an uninterrupted one (networks, optimiser, replay,
 and ``curve.csv`` byte for byte). Asking an existing folder for more steps continues it (the
