@@ -75,6 +75,7 @@ from affordance.errors import (
     NotFittedError,
     ShapeError,
 )
+from affordance.losses import ScoreByKind
 from affordance.measurements import Measurement, check_measurement_names
 
 __all__ = [
@@ -286,7 +287,7 @@ def _key(m: Measurement) -> tuple[str, str, tuple[float, float]]:
     return (m.name, m.kind, m.resolved_bounds)
 
 
-class GradientBoostingAffordancePredictor(BaseEstimator):
+class GradientBoostingAffordancePredictor(ScoreByKind, BaseEstimator):
     """Histogram gradient boosting, one model per measurement, scikit-learn conventions.
 
     Args:

@@ -33,6 +33,7 @@ from affordance.errors import (
     NotFittedError,
     ShapeError,
 )
+from affordance.losses import ScoreByKind
 from affordance.measurements import Measurement
 from affordance.mlp import MLPAffordancePredictor
 
@@ -57,7 +58,7 @@ ENSEMBLE_FORMAT_VERSION = 1
 _MANIFEST_KEYS = ("n_members", "bootstrap", "random_state", "member_seeds", "base_params", "members")
 
 
-class EnsembleAffordancePredictor(BaseEstimator):
+class EnsembleAffordancePredictor(ScoreByKind, BaseEstimator):
     """Ensemble of members cloned from ``base`` (a deep ensemble when it is a network).
 
     Args:

@@ -64,6 +64,7 @@ from affordance.errors import (
     NotFittedError,
     ShapeError,
 )
+from affordance.losses import ScoreByKind
 from affordance.measurements import Measurement, check_measurement_names
 
 __all__ = ["PREDICTOR_FORMAT", "MAPNetwork", "MLPAffordancePredictor", "check_device", "check_features"]
@@ -184,7 +185,7 @@ def _check_normalisation(ms: Sequence[Measurement], mean: np.ndarray, scale: np.
             )
 
 
-class MLPAffordancePredictor(BaseEstimator):
+class MLPAffordancePredictor(ScoreByKind, BaseEstimator):
     """The MAP network as a scikit-learn style estimator with one head per measurement.
 
     Args:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -35,79 +35,34 @@ import numpy as np
 from affordance._validation import check_int
 from affordance.data import AffordanceDataset
 from affordance.errors import InvalidInputError, MeasurementMismatchError, NonFiniteError
+from affordance.losses import (
+    KindLoss,
+    ScoreByKind,
+    _aligned_predictions,
+    binary_cross_entropy,
+    kind_score,
+)
 from affordance.measurements import Measurement
 
 __all__ = [
     "Candidate",
     "CandidateFit",
     "KindLoss",
+    "ScoreByKind",
     "Selected",
     "binary_cross_entropy",
     "default_candidates",
     "fit_candidate",
+    "kind_score",
     "lowest_loss",
     "select_learner",
 ]
-
-_EPS = 1e-6  # BCE clips predictions to [eps, 1 - eps]: a confident miss costs ~13.8 nats, not inf
 
 Metric = Callable[[AffordanceDataset, np.ndarray], float]
 """``metric(validation, Y_hat) -> loss``: ``Y_hat`` (n, m) in the column order of
 ``validation.measurements``; lower is better."""
 
 
-def binary_cross_entropy(y: Any, p: Any) -> float:
-    """BCE of rates ``y`` (n,) under predicted probabilities ``p`` (n,), in nats (p clipped)."""
-    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
-    y = np.asarray(y, dtype=np.float64)
-    return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log(1.0 - p)))
-
-
-@dataclass(frozen=True)
-class KindLoss:
-    """The validation loss by measurement kind (module docstring), read by name.
-
-    Args:
-        value_scales: divisor of each value measurement's mean absolute error, by name
-            (:meth:`fitted_to` takes them from the training rows).
-        names: the measurements summed (all of the validation set's when None).
-    """
-
-    value_scales: Mapping[str, float] = field(default_factory=dict)
-    names: tuple[str, ...] | None = None
-
-    @classmethod
-    def fitted_to(cls, train: AffordanceDataset, names: Sequence[str] | None = None) -> KindLoss:
-        """The loss with each value measurement scaled by its training standard deviation."""
-        scales = {m.name: float(np.std(train.column(m.name))) or 1.0
-                  for m in train.measurements if not m.is_probability}
-        return cls(value_scales=scales, names=None if names is None else tuple(names))
-
-    def terms(self, validation: AffordanceDataset, Y_hat: np.ndarray) -> dict[str, float]:
-        """Each summed measurement's term, by name: BCE, or MAE over its scale."""
-        by_name = {m.name: j for j, m in enumerate(validation.measurements)}
-        names = validation.measurement_names if self.names is None else list(self.names)
-        out: dict[str, float] = {}
-        for name in names:
-            if name not in by_name:
-                raise MeasurementMismatchError(
-                    f"the loss reads measurement {name!r}; the validation rows have {validation.measurement_names}")
-            m: Measurement = validation.measurements[by_name[name]]
-            y, y_hat = validation.column(name), Y_hat[:, by_name[name]]
-            if m.is_probability:
-                out[name] = binary_cross_entropy(y, y_hat)
-            else:
-                if name not in self.value_scales:
-                    raise InvalidInputError(f"KindLoss has no scale for value measurement {name!r}; "
-                                            f"it has {sorted(self.value_scales)} (use KindLoss.fitted_to(train))")
-                out[name] = float(np.mean(np.abs(y - y_hat))) / self.value_scales[name]
-        return out
-
-    def __call__(self, validation: AffordanceDataset, Y_hat: np.ndarray) -> float:
-        loss = 0.0
-        for term in self.terms(validation, Y_hat).values():  # in measurement order
-            loss += term
-        return loss
 
 
 @dataclass(frozen=True)
@@ -199,21 +154,6 @@ class Selected:
         scores = {name: f.loss for name, f in fits.items()}
         name = lowest_loss(scores)
         return cls(fits[name].predictor, name, scores[name], scores, dict(fits))
-
-
-def _aligned_predictions(predictor: Any, X: np.ndarray, validation: AffordanceDataset, name: str) -> np.ndarray:
-    """``predictor.predict(X)`` with its columns in ``validation``'s measurement order (by name)."""
-    raw = np.asarray(predictor.predict(X), dtype=np.float64)
-    have = [m.name for m in getattr(predictor, "measurements", validation.measurements)]
-    missing = [n for n in validation.measurement_names if n not in have]
-    if missing:
-        raise MeasurementMismatchError(f"candidate {name!r} predicts {have}, not {missing} of the validation rows")
-    if raw.ndim != 2 or raw.shape != (X.shape[0], len(have)):
-        raise MeasurementMismatchError(f"candidate {name!r} predicted shape {raw.shape}, expected "
-                                       f"({X.shape[0]}, {len(have)})")
-    if have == validation.measurement_names:
-        return raw
-    return raw[:, [have.index(n) for n in validation.measurement_names]]
 
 
 def fit_candidate(candidate: Candidate, train: AffordanceDataset, validation: AffordanceDataset,
