@@ -214,7 +214,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--observation", default=None,
                    help="hook agents' observation (HookDisentangleEnv checks it): egocentric (the default: "
                         "grasped hook first, keypoints relative to the tip), world (the paper's state "
-                        "with a one-hot) or egocentric-sweep (egocentric plus each action's kinematic sweep)")
+                        "with a one-hot), egocentric-sweep (egocentric plus each action's kinematic sweep) or egocentric-step "
+                        "(egocentric plus the fraction of the episode's actions taken)")
     p.add_argument("--hold", default=None, choices=("authors", "firm"),
                    help="the gripper's hold in every episode after the grasp (--task): authors (the default, as "
                         "gam run's: 9 N per finger x pad friction 0.3, drops near the GAM authors' rate) or firm "

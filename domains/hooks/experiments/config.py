@@ -366,8 +366,9 @@ class TrainSection(_Section):
     dqn: DQNOverrides = Field(default_factory=lambda: DQNOverrides(
         epsilon_decay_steps=5_000, eval_interval=5_000, checkpoint_interval=2_000),
         description="DQNConfig fields that differ from the learner's defaults")
-    observation: Literal["egocentric", "world", "egocentric-sweep"] = Field(
-        default="egocentric", description="the agents' observation (HookDisentangleEnv; world: the paper's state)")
+    observation: Literal["egocentric", "world", "egocentric-sweep", "egocentric-step"] = Field(
+        default="egocentric", description="the agents' observation (HookDisentangleEnv; world: the paper's state; "
+                                          "egocentric-step: egocentric and the fraction of the actions taken)")
     seeds: int = Field(default=1, ge=1, description="training seeds per agent (the paper: 3); every seed's agent "
                                                      "labels, gets its own MAP and is evaluated, and the table pools them")
     fixed: dict[str, Any] = Field(default_factory=lambda: dict(DEFAULT_FIXED_SEARCH), description="FixedSearchConfig "

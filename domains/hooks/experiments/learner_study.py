@@ -77,10 +77,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "n3-soft": {"n_step": 3, "tau": 0.005, "target_update_interval": 1},
     "hold": {"explore_hold": 1.0},  # temporally extended exploration: an exploratory action held to the end
     "n3-hold": {"n_step": 3, "explore_hold": 1.0},
+    "step": {"observation": "egocentric-step"},  # the observation also tells the fraction of actions taken
+    "n3-step": {"n_step": 3, "observation": "egocentric-step"},
     "paper": {},  # the paper's hyperparameters, its 5e4-step epsilon schedule included (variant_overrides)
 }
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the
-run's agent configuration (``default``: none, what ``gam run`` trains)."""
+run's agent configuration (``default``: none, what ``gam run`` trains), and optionally
+``observation``, the agents' observation in place of the run's (a registered name,
+:data:`~domains.hooks.rl.observations.OBSERVATIONS`)."""
 
 BASELINES = ("SLM", "RandomCM", "FixedCM")
 """The reference policies the study can score beside the variants, on the same validation TAGs
@@ -103,10 +107,12 @@ def _parse_value(text: str) -> Any:
 
 def variant_overrides(name: str) -> dict[str, Any]:
     """The DQNConfig overrides of variant ``name``: a registered name (:data:`VARIANTS`) or
-    ``field=value[+field=value...]`` (values as JSON: ``n_step=3+learning_rate=5e-4``); a field
-    that is not a DQNConfig field, or one the study sets itself (steps, seed, evaluation),
-    raises :class:`InvalidConfigError`."""
+    ``field=value[+field=value...]`` (values as JSON: ``n_step=3+learning_rate=5e-4``), where
+    ``observation=NAME`` replaces the run's observation; a field that is not a DQNConfig field,
+    one the study sets itself (steps, seed, evaluation), or an unknown observation raises
+    :class:`InvalidConfigError`."""
     from domains.hooks.rl.dqn import PAPER_HYPERPARAMETERS, DQNConfig
+    from domains.hooks.rl.observations import OBSERVATIONS
 
     if name == "paper":
         return {k: list(v) if isinstance(v, tuple) else v for k, v in PAPER_HYPERPARAMETERS.items()}
@@ -120,8 +126,14 @@ def variant_overrides(name: str) -> dict[str, Any]:
         key, sep, value = part.partition("=")
         if not sep or not key or not value:
             raise InvalidConfigError(f"learner variant {name!r}: {part!r} is not field=value")
+        if key == "observation":
+            if value not in OBSERVATIONS:
+                raise InvalidConfigError(f"learner variant {name!r}: observation {value!r} is not one of "
+                                         f"{', '.join(OBSERVATIONS)}")
+            out[key] = value
+            continue
         if key not in DQNConfig.model_fields:
-            raise InvalidConfigError(f"learner variant {name!r}: {key!r} is not a DQNConfig field")
+            raise InvalidConfigError(f"learner variant {name!r}: {key!r} is not a DQNConfig field or observation")
         if key in _STUDY_FIELDS:
             raise InvalidConfigError(f"learner variant {name!r}: {key!r} is set by the study itself")
         out[key] = _parse_value(value)
@@ -313,35 +325,34 @@ def load_learner_study(path: str | Path) -> LearnerStudyResult:
 # -- training one cell (a WorkerTask: cells train side by side with --workers) ------------------
 @dataclasses.dataclass(frozen=True)
 class LearnerCellTask:
-    """Trains (or resumes, or finds finished) one cell: item ``(config_json, folder)``; returns
-    the cell's training seconds of this call (0.0 when it was finished already)."""
+    """Trains (or resumes, or finds finished) one cell: item ``(config_json, folder, observation)``;
+    returns the cell's training seconds of this call (0.0 when it was finished already)."""
 
     run_dir: str
     task: str
     actions: str
     max_actions: int
-    observation: str
     gripper: tuple[tuple[str, Any], ...] = ()
     item_timeout: ClassVar[float | None] = None  # a cell trains for many minutes: no executor limit
 
     def setup(self) -> None:
         return None
 
-    def run(self, state: None, item: tuple[str, str]) -> float:
+    def run(self, state: None, item: tuple[str, str, str]) -> float:
         from affordance.atomic import write_json_atomic
         from domains.hooks.rl.dqn import DQNConfig
         from domains.hooks.rl.hook_training import agent_mismatches, train_hook_agent
 
-        config_json, out = item
+        config_json, out, observation = item
         config = DQNConfig.model_validate_json(config_json)
         folder = Path(out)
         grip = dict(self.gripper)
         if (folder / "curve.csv").exists() and not agent_mismatches(
                 folder, self.task, self.actions, config, max_actions=self.max_actions,
-                observation=self.observation, gripper=grip):
+                observation=observation, gripper=grip):
             return 0.0
         result = train_hook_agent(self.run_dir, self.task, self.actions, config, max_actions=self.max_actions,
-                                  observation=self.observation, out=folder, progress=False, gripper=grip)
+                                  observation=observation, out=folder, progress=False, gripper=grip)
         info_path = folder / "cell.json"
         before: dict[str, Any] = (json.loads(info_path.read_text()) if info_path.exists()
                                   else {"seconds": 0.0, "calls": []})
@@ -438,16 +449,18 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
     base_dqn = DQNConfig(**base).model_dump(mode="json")
     dest = folder / "learner"
     cells: list[tuple[str, int, DQNConfig, Path]] = []
+    observations: list[str] = []
     for seed in c.seeds:  # seed-major: a budget cut short still has every variant at the first seeds
         for name in c.variants:
+            overrides = variant_overrides(name)
+            observations.append(str(overrides.pop("observation", settings.train.observation)))
             try:
-                dqn = DQNConfig(**{**base, **variant_overrides(name), "seed": seed})
+                dqn = DQNConfig(**{**base, **overrides, "seed": seed})
             except InvalidConfigError as err:
                 raise InvalidConfigError(f"learner variant {name!r}: {err}") from None
             cells.append((name, seed, dqn, dest / "cells" / _cell_name(name, seed)))
-    task = LearnerCellTask(str(folder), table.task, c.actions, settings.label.max_actions, settings.train.observation,
-                           settings.gripper_items())
-    items = [(dqn.model_dump_json(), str(path)) for _, _, dqn, path in cells]
+    task = LearnerCellTask(str(folder), table.task, c.actions, settings.label.max_actions, settings.gripper_items())
+    items = [(dqn.model_dump_json(), str(path), obs) for (_, _, dqn, path), obs in zip(cells, observations, strict=True)]
     for _ in imap(task, items, executor_for(workers), weight=lambda _it: float(c.steps), progress=progress,
                   desc="learner cells", unit="cell"):
         pass

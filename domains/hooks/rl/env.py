@@ -124,6 +124,11 @@ class SeparationTask:
         return self._grasped
 
     @property
+    def actions_taken(self) -> int:
+        """The actions taken so far in this episode (0 after a reset)."""
+        return self._t
+
+    @property
     def baseline(self) -> tuple[int, ...]:
         return self._baseline
 
@@ -294,6 +299,9 @@ class HookDisentangleEnv(gymnasium.Env):
         self.episode_task: EpisodeTask = make_task(config.task.name, self.physics, config.task, config.starts,
                                                    initial_states)
         self._observe = make_observation(config.observation, self.physics, self.episode_task.with_grasp)
+        bind = getattr(self._observe, "bind_task", None)
+        if bind is not None:  # a builder that reads the episode's progress (e.g. "egocentric-step")
+            bind(self.episode_task)
         self.observation_space = gymnasium.spaces.Box(self._observe.low, self._observe.high, dtype=np.float32)
         self.action_space = gymnasium.spaces.Discrete(len(self.episode_task.action_names))
         self.render_mode = config.render_mode
@@ -379,6 +387,12 @@ class HookDisentangleEnv(gymnasium.Env):
         new_task = type(task)(**{**task.model_dump(), "max_actions": value})  # validated
         self.config = EnvConfig(**{**dict(self.config), "task": new_task})
         self.episode_task.max_actions = new_task.max_actions
+
+    @property
+    def unscaled_columns(self) -> tuple[int, ...]:
+        """Observation columns a learner must not standardise by their spread at the starts (where
+        they are constant): the step fraction of ``"egocentric-step"``; empty for the others."""
+        return tuple(getattr(self._observe, "unscaled_columns", ()))
 
     @property
     def _obs_low(self) -> np.ndarray:

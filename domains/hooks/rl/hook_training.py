@@ -133,10 +133,18 @@ def hook_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, float]
 
 
 def start_scaling(env: HookDisentangleEnv, starts: Sequence[GraspStart], limit: int = 2000) -> ObservationScaling:
-    """Mean and std of the observations at (up to ``limit``, evenly spaced) training starts."""
+    """Mean and std of the observations at (up to ``limit``, evenly spaced) training starts; the
+    env's ``unscaled_columns`` (constant at the starts, e.g. the step fraction) pass as they are
+    (shift 0, scale 1)."""
     idx = np.unique(np.linspace(0, len(starts) - 1, min(limit, len(starts))).astype(int))
     obs = np.stack([env.reset(options={"start": starts[i]})[0] for i in idx])
-    return ObservationScaling.from_samples(obs)
+    scaling = ObservationScaling.from_samples(obs)
+    fixed = list(getattr(env, "unscaled_columns", ()))
+    if not fixed:
+        return scaling
+    shift, scale = scaling.shift.copy(), scaling.scale.copy()
+    shift[fixed], scale[fixed] = 0.0, 1.0
+    return ObservationScaling(shift, scale)
 
 
 def _checked_inputs(run_dir: str | Path, task: str, actions: str) -> tuple[str, Path]:

@@ -15,6 +15,11 @@ without one, such as end to end). Every observation is float32, finite and clipp
   and the finger width. Needs a grasped hook.
 * ``"egocentric-sweep"``: the egocentric observation, then, per action, 10 features of a
   kinematic sweep of the grasped hook along the action (:mod:`domains.hooks.rl.sweep`).
+* ``"egocentric-step"``: the egocentric observation, then the fraction of the episode's
+  actions already taken, t / N (0 at the start, 1 - 1/N before the last action). The episode
+  lifts after its N-th action whatever the state, so the value of an action depends on how many
+  actions remain; without t two decision points with the same poses share one value (the
+  "time limits" argument of Pardo et al., ICML 2018, for a horizon that is part of the task).
 
 :func:`register_observation` adds a builder (a class taking ``(physics, with_grasp)``).
 """
@@ -30,8 +35,8 @@ import numpy as np
 from domains.hooks.errors import InvalidConfigError
 from domains.hooks.rl.physics import HookPhysics
 
-__all__ = ["OBSERVATIONS", "EgocentricObservation", "ObservationBuilder", "WorldObservation",
-           "make_observation", "register_observation"]
+__all__ = ["OBSERVATIONS", "EgocentricObservation", "EgocentricStepObservation", "ObservationBuilder",
+           "WorldObservation", "make_observation", "register_observation"]
 
 POS_BOUND = 2.0  # observation bound on positions (m); the table is 0.8 m wide
 WIDTH_BOUND = 0.1
@@ -116,6 +121,38 @@ class EgocentricObservation(WorldObservation):
         super().__init__(physics, with_grasp)
 
 
+class _EpisodeProgress(Protocol):
+    max_actions: int
+
+    @property
+    def actions_taken(self) -> int: ...
+
+
+class EgocentricStepObservation:
+    """The egocentric observation and the step fraction t / N (module docstring). The
+    environment binds its task (``bind_task``); the last column is in ``unscaled_columns``, since
+    at the training starts it is always 0 and has no spread to standardise by."""
+
+    def __init__(self, physics: HookPhysics, with_grasp: bool) -> None:
+        self.base = EgocentricObservation(physics, with_grasp)
+        self.low = np.append(self.base.low, np.float32(0.0))
+        self.high = np.append(self.base.high, np.float32(1.0))
+        self.unscaled_columns = (int(self.base.low.size),)
+        self._task: _EpisodeProgress | None = None
+
+    def bind_task(self, task: _EpisodeProgress) -> None:
+        if not hasattr(task, "actions_taken"):
+            raise InvalidConfigError(f"observation 'egocentric-step' reads the episode's actions taken; task "
+                                     f"{type(task).__name__} does not count them")
+        self._task = task
+
+    def __call__(self, grasped: int | None) -> np.ndarray:
+        if self._task is None:
+            raise InvalidConfigError("observation 'egocentric-step' has no task bound (HookDisentangleEnv binds it)")
+        fraction = min(1.0, self._task.actions_taken / max(1, int(self._task.max_actions)))
+        return np.append(self.base(grasped), np.float32(fraction))
+
+
 def _egocentric_sweep(physics: HookPhysics, with_grasp: bool) -> ObservationBuilder:
     # domains.hooks.rl.sweep builds on this module, so it is found by name when first asked for
     # (no import of it here: the modules stay a one-way chain)
@@ -125,7 +162,8 @@ def _egocentric_sweep(physics: HookPhysics, with_grasp: bool) -> ObservationBuil
 
 ObservationFactory = Callable[[HookPhysics, bool], ObservationBuilder]
 OBSERVATIONS: dict[str, ObservationFactory] = {"world": WorldObservation, "egocentric": EgocentricObservation,
-                                               "egocentric-sweep": _egocentric_sweep}
+                                               "egocentric-sweep": _egocentric_sweep,
+                                               "egocentric-step": EgocentricStepObservation}
 """The registered observation builders by name (``EnvConfig.observation``)."""
 
 

@@ -26,11 +26,15 @@ def test_variants_are_named_or_spelled_out_and_the_study_keeps_its_own_fields() 
     assert variant_overrides("n3") == {"n_step": 3}
     assert variant_overrides("soft") == {"tau": 0.005, "target_update_interval": 1}
     assert variant_overrides("n_step=2+learning_rate=5e-4") == {"n_step": 2, "learning_rate": 5e-4}
+    assert variant_overrides("n3-step") == {"n_step": 3, "observation": "egocentric-step"}
+    assert variant_overrides("observation=world+n_step=2") == {"observation": "world", "n_step": 2}
+    with pytest.raises(InvalidConfigError, match="observation 'tip' is not one of"):
+        variant_overrides("observation=tip")
     paper = variant_overrides("paper")
     assert paper["epsilon_decay_steps"] == 50_000 and paper["hidden_sizes"] == [256, 256, 256]
     with pytest.raises(InvalidConfigError, match="unknown learner variant 'n4'"):
         variant_overrides("n4")
-    with pytest.raises(InvalidConfigError, match="'n_steps' is not a DQNConfig field"):
+    with pytest.raises(InvalidConfigError, match="'n_steps' is not a DQNConfig field or observation"):
         variant_overrides("n_steps=3")
     with pytest.raises(InvalidConfigError, match="'seed' is set by the study itself"):
         variant_overrides("seed=3")
@@ -61,7 +65,7 @@ def test_a_bad_variant_flag_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
 
 @pytest.mark.slow
 def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags(tmp_path: Path) -> None:
-    from domains.hooks.experiments.labels import load_tags
+    from domains.hooks.experiments.labels import agent_observation, load_tags
     from domains.hooks.rl.agent import DQNPolicy
     from tests.hooks.tiny_run import tiny_run
 
@@ -71,7 +75,7 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     agent = next((run / "agents").glob("CM-s*"))
     seed = int(agent.name.split("-s")[1])
     steps = json.loads((run / "config.json").read_text())["train"]["steps"]
-    c = LearnerStudyConfig(variants=("default", "n_step=3+updates_per_step=2"), seeds=(seed,), steps=steps,
+    c = LearnerStudyConfig(variants=("default", "n_step=3+observation=egocentric-step"), seeds=(seed,), steps=steps,
                            eval_interval=15, eval_episodes=3, baselines=("SLM",))
     res = study_learner(run, c, progress=False)
 
@@ -81,8 +85,11 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     for (w1, b1), (w2, b2) in zip(mine._layers, theirs._layers, strict=True):
         np.testing.assert_array_equal(w1, w2)
         np.testing.assert_array_equal(b1, b2)
-    other = DQNPolicy.load(run / "learner" / "cells" / f"n_step=3+updates_per_step=2-s{seed}" / "policy.npz")
-    assert not np.array_equal(other._layers[0][0], mine._layers[0][0])
+    other_path = run / "learner" / "cells" / f"n_step=3+observation=egocentric-step-s{seed}" / "policy.npz"
+    other = DQNPolicy.load(other_path)
+    # a variant's observation replaces the run's: the policy records it, so its rollouts build that env
+    assert agent_observation(str(other_path)) == "egocentric-step" != agent_observation(str(agent / "policy.npz"))
+    assert other._layers[0][0].shape[1] == mine._layers[0][0].shape[1] + 1
 
     # every cell's curve ends with the final evaluation; the final scores are every validation TAG's
     val = load_tags(run / "tags").rows_of("validation")
@@ -115,7 +122,7 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     # the files: the typed record reads back equal, the table names each variant, the figure is drawn
     assert load_learner_study(run) == res == LearnerStudyResult.from_json(res.to_json())
     table = (run / "learner" / "table.md").read_text()
-    assert "| default |" in table and "| n_step=3+updates_per_step=2 |" in table
+    assert "| default |" in table and "| n_step=3+observation=egocentric-step |" in table
     assert (run / "learner" / "curves.png").read_bytes()[:4] == b"\x89PNG"
 
     # a rerun trains nothing; more steps continue every cell from its checkpoint

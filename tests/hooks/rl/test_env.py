@@ -215,6 +215,38 @@ def test_egocentric_observation_is_the_world_one_seen_from_the_tip():
         HookDisentangleEnv("2C", observation="tip")
 
 
+def test_the_step_observation_is_the_egocentric_one_and_the_fraction_of_actions_taken():
+    """Same start, same actions: ``egocentric-step`` is the egocentric observation followed by
+    t / N at every decision point (and 1 at the end); that column is left unscaled by the
+    start scaling, whose other columns are the egocentric ones; gymnasium's checker passes."""
+    from domains.hooks.rl.hook_training import start_scaling
+
+    ego = HookDisentangleEnv("3C", max_actions=3, observation="egocentric")
+    step = HookDisentangleEnv("3C", max_actions=3, observation="egocentric-step")
+    apart(ego.scene, ego.gripper)
+    grasp = scripted_grasp(ego.scene, ego.gripper, 1)
+    assert grasp is not None
+    start = GraspStart(grasp.state, 1, "scripted")
+    d = ego.observation_space.shape[0]
+    assert step.observation_space.shape == (d + 1,) and step.unscaled_columns == (d,) and ego.unscaled_columns == ()
+    e, _ = ego.reset(options={"start": start})
+    s, _ = step.reset(options={"start": start})
+    fractions = [float(s[-1])]
+    np.testing.assert_array_equal(s[:-1], e)
+    for action in (CM.index("+z"), CM.index("-rx"), CM.index("+ry")):
+        e, _, e_done, *_ = ego.step(action)
+        s, _, s_done, *_ = step.step(action)
+        assert step.observation_space.contains(s) and e_done == s_done
+        np.testing.assert_array_equal(s[:-1], e)
+        fractions.append(float(s[-1]))
+    assert fractions == pytest.approx([0.0, 1 / 3, 2 / 3, 1.0]) and s_done
+    a, b = start_scaling(ego, [start]), start_scaling(step, [start])
+    np.testing.assert_array_equal(b.shift[:-1], a.shift)
+    np.testing.assert_array_equal(b.scale[:-1], a.scale)
+    assert (b.shift[-1], b.scale[-1]) == (0.0, 1.0)  # a std floor of 1e-3 would turn t = 1/3 into 333
+    check_env(HookDisentangleEnv("2C", observation="egocentric-step"), skip_render_check=True)
+
+
 def test_a_second_automatic_reset_is_still_unstable():
     """MuJoCo's automatic reset after a bad acceleration zeroes every warning counter and then
     counts its own: the second one in an env's life must not pass as stable physics."""
