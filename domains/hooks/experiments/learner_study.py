@@ -79,6 +79,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "n3-hold": {"n_step": 3, "explore_hold": 1.0},
     "step": {"observation": "egocentric-step"},  # the observation also tells the fraction of actions taken
     "n3-step": {"n_step": 3, "observation": "egocentric-step"},
+    "h64": {"hidden_sizes": [64, 64]},  # a smaller Q network: fewer ways to fit the starts' noise
     "paper": {},  # the paper's hyperparameters, its 5e4-step epsilon schedule included (variant_overrides)
 }
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the
