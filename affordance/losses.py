@@ -24,11 +24,12 @@ __all__ = ["KindLoss", "ScoreByKind", "binary_cross_entropy", "kind_score"]
 _EPS = 1e-6  # BCE clips predictions to [eps, 1 - eps]: a confident miss costs ~13.8 nats, not inf
 
 
-def binary_cross_entropy(y: Any, p: Any) -> float:
-    """BCE of rates ``y`` (n,) under predicted probabilities ``p`` (n,), in nats (p clipped)."""
+def binary_cross_entropy(y: Any, p: Any, weights: Any = None) -> float:
+    """BCE of rates ``y`` (n,) under predicted probabilities ``p`` (n,), in nats (p clipped);
+    the weighted mean with ``weights`` (n,), the plain mean without."""
     p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
     y = np.asarray(y, dtype=np.float64)
-    return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log(1.0 - p)))
+    return float(-np.average(y * np.log(p) + (1.0 - y) * np.log(1.0 - p), weights=weights))
 
 
 @dataclass(frozen=True)
@@ -133,8 +134,7 @@ def kind_score(predictor: Any, X: Any, Y: Any = None, sample_weight: Any = None)
     for j, m in enumerate(ms):
         y, y_hat = Ya[:, j], Y_hat[:, j]
         if m.is_probability:
-            p = np.clip(y_hat, _EPS, 1.0 - _EPS)
-            loss += float(-np.average(y * np.log(p) + (1.0 - y) * np.log(1.0 - p), weights=w))
+            loss += binary_cross_entropy(y, y_hat, w)
         else:
             mean = np.average(y, weights=w)
             sd = float(np.sqrt(np.average((y - mean) ** 2, weights=w))) or 1.0

@@ -449,25 +449,24 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             "checkpoint_interval": 1_000}  # fixed: a cell continued to more steps keeps its configuration
     base_dqn = DQNConfig(**base).model_dump(mode="json")
     dest = folder / "learner"
-    cells: list[tuple[str, int, DQNConfig, Path]] = []
-    observations: list[str] = []
+    cells: list[tuple[str, int, DQNConfig, Path, str]] = []  # ..., the cell's observation
     for seed in c.seeds:  # seed-major: a budget cut short still has every variant at the first seeds
         for name in c.variants:
             overrides = variant_overrides(name)
-            observations.append(str(overrides.pop("observation", settings.train.observation)))
+            observation = str(overrides.pop("observation", settings.train.observation))
             try:
                 dqn = DQNConfig(**{**base, **overrides, "seed": seed})
             except InvalidConfigError as err:
                 raise InvalidConfigError(f"learner variant {name!r}: {err}") from None
-            cells.append((name, seed, dqn, dest / "cells" / _cell_name(name, seed)))
+            cells.append((name, seed, dqn, dest / "cells" / _cell_name(name, seed), observation))
     task = LearnerCellTask(str(folder), table.task, c.actions, settings.label.max_actions, settings.gripper_items())
-    items = [(dqn.model_dump_json(), str(path), obs) for (_, _, dqn, path), obs in zip(cells, observations, strict=True)]
+    items = [(dqn.model_dump_json(), str(path), obs) for _, _, dqn, path, obs in cells]
     for _ in imap(task, items, executor_for(workers), weight=lambda _it: float(c.steps), progress=progress,
                   desc="learner cells", unit="cell"):
         pass
     outcomes: dict[tuple[str, int], np.ndarray] = {}
     results: dict[tuple[str, int], CellResult] = {}
-    for name, seed, dqn, path in cells:
+    for name, seed, dqn, path, _obs in cells:
         job = RolloutJob(tags_path=str(table.path), task=table.task, policy=c.actions,
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
                          n_rollouts=1, seed=c.seed, agent_path=str(path / "policy.npz"),

@@ -241,10 +241,17 @@ class ObservationScaling:
         return cls(shift.astype(np.float32), scale.astype(np.float32))
 
     @classmethod
-    def from_samples(cls, obs: np.ndarray, floor: float = 1e-3) -> ObservationScaling:
-        """Mean and standard deviation of sample observations (n, d), std floored at ``floor``."""
+    def from_samples(cls, obs: np.ndarray, floor: float = 1e-3,
+                     unscaled: Sequence[int] = ()) -> ObservationScaling:
+        """Mean and standard deviation of sample observations (n, d), std floored at ``floor``;
+        the columns ``unscaled`` (constant in the samples though not in use, e.g. a step counter
+        sampled at episode starts) pass as they are: shift 0, scale 1."""
         obs = np.asarray(obs, np.float64)
-        return cls(obs.mean(axis=0).astype(np.float32), np.maximum(obs.std(axis=0), floor).astype(np.float32))
+        shift = obs.mean(axis=0).astype(np.float32)
+        scale = np.maximum(obs.std(axis=0), floor).astype(np.float32)
+        if len(unscaled):
+            shift[list(unscaled)], scale[list(unscaled)] = 0.0, 1.0
+        return cls(shift, scale)
 
 
 def make_q_network(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int], scaling: ObservationScaling,

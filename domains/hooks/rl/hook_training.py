@@ -138,13 +138,7 @@ def start_scaling(env: HookDisentangleEnv, starts: Sequence[GraspStart], limit: 
     (shift 0, scale 1)."""
     idx = np.unique(np.linspace(0, len(starts) - 1, min(limit, len(starts))).astype(int))
     obs = np.stack([env.reset(options={"start": starts[i]})[0] for i in idx])
-    scaling = ObservationScaling.from_samples(obs)
-    fixed = list(getattr(env, "unscaled_columns", ()))
-    if not fixed:
-        return scaling
-    shift, scale = scaling.shift.copy(), scaling.scale.copy()
-    shift[fixed], scale[fixed] = 0.0, 1.0
-    return ObservationScaling(shift, scale)
+    return ObservationScaling.from_samples(obs, unscaled=env.unscaled_columns)
 
 
 def _checked_inputs(run_dir: str | Path, task: str, actions: str) -> tuple[str, Path]:
