@@ -158,6 +158,9 @@ class LearnerGrid(FrozenConfig):
     eval_episodes: Count = Field(default=50, description="validation episodes per curve evaluation")
     validation_tags: Count | None = Field(default=None, description="validation TAGs of the final evaluation "
                                           "(None: every one)")
+    train_tags: Count | None = Field(default=None, description="also score every final policy and reference on "
+                                     "this many train TAGs, the starts the cells trained from (None: not scored); "
+                                     "train minus validation is the generalization gap")
     actions: str = Field(default="CM", description="the agents' action space (CM or HM)")
     reference: str = Field(default="default", description="the variant the others are compared with")
     baselines: tuple[str, ...] | None = Field(default=None, description="reference policies scored on the same "
@@ -217,6 +220,8 @@ class CellResult:
     validation_episodes: int
     validation_successes: int
     validation_drops: int
+    train_episodes: int = 0  # the final policy once from each of the study's train TAGs (0: not scored)
+    train_successes: int = 0
 
     @property
     def validation_success(self) -> float:
@@ -226,7 +231,8 @@ class CellResult:
 @dataclasses.dataclass(frozen=True)
 class VariantResult:
     """A variant over its seeds: its overrides, the pooled final validation success (%) with its
-    interval, the paired difference from the reference (points, None for the reference itself)."""
+    interval, the paired difference from the reference (points, None for the reference itself);
+    with ``train_tags``, the same on the train TAGs (``train_*``, None without them)."""
 
     name: str
     overrides: Mapping[str, Any]
@@ -236,6 +242,10 @@ class VariantResult:
     dropped_pct: float
     difference: float | None
     difference_ci: tuple[float, float] | None
+    train_success_pct: float | None = None
+    train_success_ci: tuple[float, float] | None = None
+    train_difference: float | None = None
+    train_difference_ci: tuple[float, float] | None = None
 
     def curve_band(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(steps, mean, low, high) of the curve's success over the seeds, at the steps every
@@ -248,7 +258,8 @@ class VariantResult:
 @dataclasses.dataclass(frozen=True)
 class BaselineResult:
     """A reference policy on the validation TAGs: its episodes (TAGs x rollouts), success (%)
-    with its interval, drops, and its difference from the reference variant paired by TAG."""
+    with its interval, drops, and its difference from the reference variant paired by TAG; with
+    ``train_tags``, its success and difference on the train TAGs (``train_*``, None without them)."""
 
     name: str
     rollouts: int
@@ -259,13 +270,18 @@ class BaselineResult:
     dropped_pct: float
     difference: float
     difference_ci: tuple[float, float]
+    train_success_pct: float | None = None
+    train_success_ci: tuple[float, float] | None = None
+    train_difference: float | None = None
+    train_difference_ci: tuple[float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class LearnerStudyResult:
     """The study (module docstring): the run, task and action space, the study's configuration,
     the base agent configuration every variant starts from, the validation TAG count, one
-    :class:`VariantResult` per variant, one :class:`BaselineResult` per reference policy."""
+    :class:`VariantResult` per variant, one :class:`BaselineResult` per reference policy, and
+    the train TAGs scored (``train_tags``, 0: none) with their scenes."""
 
     run: str
     task: str
@@ -276,6 +292,8 @@ class LearnerStudyResult:
     validation_scenes: int
     variants: tuple[VariantResult, ...]
     baselines: tuple[BaselineResult, ...] = ()
+    train_tags: int = 0
+    train_scenes: int = 0
 
     def variant(self, name: str) -> VariantResult:
         for v in self.variants:
@@ -296,14 +314,18 @@ class LearnerStudyResult:
             return CellResult(**{**c, "curve": tuple((float(s), None if v is None else float(v), float(r))
                                                      for s, v, r in c["curve"])})
 
+        def pair(x: Any) -> tuple[float, float] | None:
+            return None if x is None else (float(x[0]), float(x[1]))
+
+        def intervals(r: Mapping[str, Any]) -> dict[str, Any]:
+            return {k: pair(r.get(k)) for k in ("success_ci", "difference_ci", "train_success_ci",
+                                                 "train_difference_ci") if k in r}
+
         def variant(v: Mapping[str, Any]) -> VariantResult:
-            return VariantResult(**{**v, "cells": tuple(cell(c) for c in v["cells"]),
-                                    "success_ci": tuple(v["success_ci"]),
-                                    "difference_ci": None if v["difference_ci"] is None else tuple(v["difference_ci"])})
+            return VariantResult(**{**v, "cells": tuple(cell(c) for c in v["cells"]), **intervals(v)})
 
         def baseline(b: Mapping[str, Any]) -> BaselineResult:
-            return BaselineResult(**{**b, "success_ci": tuple(b["success_ci"]),
-                                     "difference_ci": tuple(b["difference_ci"])})
+            return BaselineResult(**{**b, **intervals(b)})
 
         fields = {f.name for f in dataclasses.fields(cls)}
         return cls(**{**{k: v for k, v in data.items() if k in fields},
@@ -444,6 +466,12 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
     if c.validation_tags is not None and c.validation_tags < val.size:
         rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
         val = np.sort(rng.choice(val, size=c.validation_tags, replace=False))
+    train = np.zeros(0, np.int64)  # the train TAGs scored beside the validation ones (train_tags)
+    if c.train_tags is not None:
+        train = table.rows_of("train")
+        if c.train_tags < train.size:
+            rng = np.random.default_rng(np.random.SeedSequence([c.seed, 11]))
+            train = np.sort(rng.choice(train, size=c.train_tags, replace=False))
     base = {**settings.train.dqn_config(0).model_dump(), "total_steps": c.steps, "n_envs": 1,
             "eval_interval": c.eval_interval, "eval_episodes": c.eval_episodes,
             "checkpoint_interval": 1_000}  # fixed: a cell continued to more steps keeps its configuration
@@ -465,6 +493,7 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
                   desc="learner cells", unit="cell"):
         pass
     outcomes: dict[tuple[str, int], np.ndarray] = {}
+    train_outcomes: dict[tuple[str, int], np.ndarray] = {}
     results: dict[tuple[str, int], CellResult] = {}
     for name, seed, dqn, path, _obs in cells:
         job = RolloutJob(tags_path=str(table.path), task=table.task, policy=c.actions,
@@ -473,6 +502,11 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
                          gripper=settings.gripper_items())
         Y = _validation_outcomes(path / "validation.npz", job, val, workers, progress)
         outcomes[(name, seed)] = Y
+        train_success = 0
+        if train.size:
+            T = _validation_outcomes(path / "train.npz", job, train, workers, progress)
+            train_outcomes[(name, seed)] = T
+            train_success = round(float(T[:, MEASUREMENT_INDEX["success"]].sum()))
         rows = read_curve(path / "curve.csv")
         info_path = path / "cell.json"
         seconds = float(json.loads(info_path.read_text())["seconds"]) if info_path.exists() else 0.0
@@ -482,13 +516,30 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             variant=name, seed=seed, folder=str(path.relative_to(folder)), steps=int(dqn.total_steps),
             seconds=seconds, curve=tuple((r["step"], r.get("success"), r["return"]) for r in rows),
             validation_episodes=int(val.size), validation_successes=round(float(success.sum())),
-            validation_drops=round(float(drop.sum())))
+            validation_drops=round(float(drop.sum())), train_episodes=int(train.size), train_successes=train_success)
     scenes = table.scene_ids[val]
+    train_scenes = table.scene_ids[train]
 
-    def per_tag(name: str) -> np.ndarray:  # mean success over the variant's seeds, per validation TAG
-        return np.mean([outcomes[(name, s)][:, MEASUREMENT_INDEX["success"]] for s in c.seeds], axis=0)
+    def per_tag(name: str, of: dict[tuple[str, int], np.ndarray] = outcomes) -> np.ndarray:
+        """The mean success over the variant's seeds, per validation TAG (per train TAG with
+        ``of=train_outcomes``)."""
+        return np.mean([of[(name, s)][:, MEASUREMENT_INDEX["success"]] for s in c.seeds], axis=0)
+
+    def on_train(k: int, n: int, d: np.ndarray | None) -> dict[str, Any]:
+        """The ``train_*`` fields of a result: k successes of n train episodes, and the paired
+        difference ``d`` per train TAG (None for the reference itself)."""
+        if not train.size:
+            return {}
+        lo, hi = binomial_interval(k, n, confidence)
+        out: dict[str, Any] = {"train_success_pct": 100.0 * k / n,
+                               "train_success_ci": (100.0 * (lo or 0.0), 100.0 * (hi or 0.0))}
+        if d is not None:
+            b = paired_scene_bootstrap(train_scenes, d, confidence, seed=c.seed)
+            out |= {"train_difference": 100.0 * float(d.mean()), "train_difference_ci": (float(b[0]), float(b[1]))}
+        return out
 
     ref = per_tag(c.reference)
+    train_ref = per_tag(c.reference, train_outcomes) if train.size else None
     variants = []
     for name in c.variants:
         mine = tuple(results[(name, s)] for s in c.seeds)
@@ -502,10 +553,13 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             diff = 100.0 * float(d.mean())
             b = paired_scene_bootstrap(scenes, d, confidence, seed=c.seed)
             diff_ci = (float(b[0]), float(b[1]))
+        train_d = (per_tag(name, train_outcomes) - train_ref
+                   if train_ref is not None and name != c.reference else None)
         variants.append(VariantResult(
             name=name, overrides=variant_overrides(name), cells=mine, success_pct=100.0 * k / n,
             success_ci=(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)),
-            dropped_pct=100.0 * sum(x.validation_drops for x in mine) / n, difference=diff, difference_ci=diff_ci))
+            dropped_pct=100.0 * sum(x.validation_drops for x in mine) / n, difference=diff, difference_ci=diff_ci,
+            **on_train(sum(x.train_successes for x in mine), sum(x.train_episodes for x in mine), train_d)))
     baselines = []
     for name, agent_path in _reference_policies(folder, settings, c.baselines):
         reps = c.baseline_rollouts if name == "RandomCM" else 1  # SLM and FixedCM are deterministic
@@ -518,15 +572,21 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
         lo, hi = binomial_interval(k, n, confidence)
         d = Y[:, MEASUREMENT_INDEX["success"]] - ref
         b = paired_scene_bootstrap(scenes, d, confidence, seed=c.seed)
+        extra: dict[str, Any] = {}
+        if train_ref is not None:
+            T = _validation_outcomes(dest / "baselines" / f"{name}-train.npz", job, train, workers, progress)
+            ts = T[:, MEASUREMENT_INDEX["success"]]
+            extra = on_train(round(float(ts.sum()) * reps), int(train.size) * reps, ts - train_ref)
         baselines.append(BaselineResult(
             name=name, rollouts=reps, episodes=n, successes=k, success_pct=100.0 * k / n,
             success_ci=(100.0 * (lo or 0.0), 100.0 * (hi or 0.0)),
             dropped_pct=100.0 * float(Y[:, MEASUREMENT_INDEX["drop"]].mean()), difference=100.0 * float(d.mean()),
-            difference_ci=(float(b[0]), float(b[1]))))
+            difference_ci=(float(b[0]), float(b[1])), **extra))
     result = LearnerStudyResult(run=folder.name, task=table.task, actions=c.actions, config=c.model_dump(mode="json"),
                                 base_dqn=base_dqn, validation_tags=int(val.size),
                                 validation_scenes=int(np.unique(scenes).size), variants=tuple(variants),
-                                baselines=tuple(baselines))
+                                baselines=tuple(baselines), train_tags=int(train.size),
+                                train_scenes=int(np.unique(train_scenes).size))
     dest.mkdir(parents=True, exist_ok=True)
     write_json_atomic(dest / "results.json", result.to_json())
     write_text_atomic(dest / "table.md", format_learner_study(result))
@@ -567,6 +627,22 @@ def format_learner_study(result: LearnerStudyResult) -> str:
                      f"{b.success_pct:.1f} [{b.success_ci[0]:.1f}, {b.success_ci[1]:.1f}] | — | "
                      f"{b.difference:+.1f} [{b.difference_ci[0]:+.1f}, {b.difference_ci[1]:+.1f}] | "
                      f"{b.dropped_pct:.1f} | — |")
+    if result.train_tags:
+        lines += ["", f"On {result.train_tags} train TAGs ({result.train_scenes} scenes), the starts the cells trained "
+                  "from: the same final policies and references once from each (RandomCM as above), the difference "
+                  f"from `{ref}` paired by TAG with its interval from resampling train scenes. Train minus "
+                  "validation success is the generalization gap.", "",
+                  "| policy | train success % [95 % CI] | validation success % | train minus validation (points) "
+                  f"| minus `{ref}` on train TAGs (points) [95 % CI] |", "|---|---|---|---|---|"]
+        rows: list[VariantResult | BaselineResult] = [*result.variants, *result.baselines]
+        for r in rows:
+            if r.train_success_pct is None or r.train_success_ci is None:
+                continue
+            d_txt = ("—" if r.train_difference is None or r.train_difference_ci is None else
+                     f"{r.train_difference:+.1f} [{r.train_difference_ci[0]:+.1f}, {r.train_difference_ci[1]:+.1f}]")
+            lines.append(f"| {r.name} | {r.train_success_pct:.1f} [{r.train_success_ci[0]:.1f}, "
+                         f"{r.train_success_ci[1]:.1f}] | {r.success_pct:.1f} | "
+                         f"{r.train_success_pct - r.success_pct:+.1f} | {d_txt} |")
     lines += ["", "Base configuration of every variant (the run's agents, with the study's steps and evaluations):",
               "", "```json", json.dumps(result.base_dqn, sort_keys=True), "```"]
     return "\n".join(lines) + "\n"

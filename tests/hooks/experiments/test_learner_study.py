@@ -75,8 +75,10 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     agent = next((run / "agents").glob("CM-s*"))
     seed = int(agent.name.split("-s")[1])
     steps = json.loads((run / "config.json").read_text())["train"]["steps"]
+    tags = load_tags(run / "tags")
+    n_train = tags.rows_of("train").size - 2  # a draw of the train TAGs, not all of them
     c = LearnerStudyConfig(variants=("default", "n_step=3+observation=egocentric-step"), seeds=(seed,), steps=steps,
-                           eval_interval=15, eval_episodes=3, baselines=("SLM",))
+                           eval_interval=15, eval_episodes=3, baselines=("SLM",), train_tags=n_train)
     res = study_learner(run, c, progress=False)
 
     # the default cell trains the network of the run's own agent: evaluations change no training
@@ -119,10 +121,31 @@ def test_a_tiny_grid_trains_resumes_and_scores_every_cell_on_the_validation_tags
     assert base.name == "SLM" and base.episodes == val.size and base.successes == round(slm.sum())
     assert base.difference == pytest.approx(100.0 * float(np.mean(slm - per_tag["default"])))
 
+    # with train_tags, the same policies are scored on a draw of the train TAGs: the cells' own starts
+    train_rows = {}
+    for v in res.variants:
+        (cell,) = v.cells
+        _m, arrays = read_archive(run / cell.folder / "train.npz", expected_format="gam-learner-study-validation",
+                                 supported_versions=(1,))
+        train_rows[v.name], train_tag = arrays["rows"], arrays["outcomes"][:, 0]
+        per_tag[v.name + "/train"] = train_tag
+        assert cell.train_episodes == n_train and cell.train_successes == round(train_tag.sum())
+        assert v.train_success_pct == pytest.approx(100.0 * train_tag.mean())
+    drawn = train_rows["default"]
+    np.testing.assert_array_equal(drawn, train_rows[alt.name])
+    assert drawn.size == n_train == res.train_tags and set(drawn.tolist()) < set(tags.rows_of("train").tolist())
+    assert res.train_scenes == np.unique(tags.scene_ids[drawn]).size
+    assert ref.train_difference is None and alt.train_difference == pytest.approx(
+        100.0 * float(np.mean(per_tag[alt.name + "/train"] - per_tag["default/train"])))
+    slm_train = np.asarray(labels.Y)[[at[int(r)] for r in drawn], 0]  # SLM's labels of those train TAGs
+    assert base.train_success_pct == pytest.approx(100.0 * slm_train.mean())
+    assert base.train_difference == pytest.approx(100.0 * float(np.mean(slm_train - per_tag["default/train"])))
+
     # the files: the typed record reads back equal, the table names each variant, the figure is drawn
     assert load_learner_study(run) == res == LearnerStudyResult.from_json(res.to_json())
     table = (run / "learner" / "table.md").read_text()
     assert "| default |" in table and "| n_step=3+observation=egocentric-step |" in table
+    assert f"On {n_train} train TAGs" in table and "| SLM | " in table
     assert (run / "learner" / "curves.png").read_bytes()[:4] == b"\x89PNG"
 
     # a rerun trains nothing; more steps continue every cell from its checkpoint
