@@ -23,6 +23,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
+# The same arithmetic on every x86-64 test machine. Several tests compare whole runs bit for bit
+# (with each other, or with a recording): numpy, OpenBLAS, torch and Mesa's llvmpipe pick wider
+# SIMD kernels on a CPU with AVX-512 at run time, and those sum in another order, so the last bit
+# of a mean or a rendered pixel moves (measured: 6 failures on an AVX-512 machine, every one
+# gone under these four settings but the MuJoCo episodes of test_env_digests, which keeps one
+# recording per platform). They select the AVX2 paths, which every recording was made with;
+# on a CPU without AVX-512 they change nothing. Set before any test module imports numpy; a
+# user's own setting wins.
+for _variable, _value in (("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR"),
+                          ("OPENBLAS_CORETYPE", "Haswell"), ("ATEN_CPU_CAPABILITY", "avx2"),
+                          ("LP_NATIVE_VECTOR_WIDTH", "256")):
+    os.environ.setdefault(_variable, _value)
+
 from hypothesis import settings  # noqa: E402 (after the environment above)
 
 settings.register_profile("ci", derandomize=True, database=None, deadline=None)

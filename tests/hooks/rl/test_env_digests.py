@@ -17,6 +17,15 @@ The fast test checks one episode of each kind; the whole set is ``slow`` (a few 
 To remake the file after a change that is meant to alter trajectories, run
 ``python -m tests.hooks.rl.test_env_digests tests/hooks/data/env_digests.json`` and say why in
 the commit.
+
+Contact-rich episodes are chaotic in the last bit, and MuJoCo's arithmetic is not the same on
+every CPU: on an x86-64 CPU with AVX-512 22 of the 174 episodes of the slow test came out
+different from the recording, with numpy, OpenBLAS, torch and llvmpipe held to their AVX2
+paths (``tests/conftest.py``). So the recording is per platform (:func:`platform_key`):
+``env_digests.json`` was made on x86-64 without AVX-512, ``env_digests-x86_64-avx512.json`` on
+an AVX-512 machine (AMD EPYC, 2026-12-21) by the code of commit 5878fe5, whose environment code
+is 0c0087e's in behaviour (the first file's test passed on it in CI). A platform with no
+recording skips, naming the command that makes one; ``GAM_DIGEST_PLATFORM`` overrides the key.
 """
 
 from __future__ import annotations
@@ -34,7 +43,35 @@ import pytest
 
 from domains.hooks.sim.gripper import hold_config
 
-RECORDED = Path(__file__).resolve().parents[1] / "data" / "env_digests.json"
+DATA = Path(__file__).resolve().parents[1] / "data"
+RECORDINGS = {"x86_64": DATA / "env_digests.json", "x86_64-avx512": DATA / "env_digests-x86_64-avx512.json"}
+
+
+def platform_key() -> str:
+    """The recording this machine's episodes compare with: the machine's architecture, with
+    ``-avx512`` on an x86-64 CPU that has AVX-512F (``GAM_DIGEST_PLATFORM`` overrides it)."""
+    import platform
+
+    if os.environ.get("GAM_DIGEST_PLATFORM"):
+        return os.environ["GAM_DIGEST_PLATFORM"]
+    machine = platform.machine().lower()
+    if machine in ("x86_64", "amd64"):
+        try:
+            flags = Path("/proc/cpuinfo").read_text().split()
+        except OSError:
+            flags = []
+        return "x86_64-avx512" if "avx512f" in flags else "x86_64"
+    return machine
+
+
+def _recorded() -> dict[str, str]:
+    key = platform_key()
+    path = RECORDINGS.get(key, DATA / f"env_digests-{key}.json")
+    if not path.exists():
+        pytest.skip(f"no episode recording for platform {key!r} (recorded: {', '.join(sorted(RECORDINGS))}); "
+                    f"make one with python -m tests.hooks.rl.test_env_digests tests/hooks/data/env_digests-{key}.json "
+                    "on a commit whose trajectories are the recorded ones")
+    return json.loads(path.read_text())
 TASKS = ("2C", "3C", "4C", "3C+", "3S")
 SPACES = ("CM", "HM")
 
@@ -135,7 +172,7 @@ def episode_digest(case: tuple[str, str, str, str, int]) -> str:
 
 
 def _check(cases: list[tuple[str, str, str, str, int]]) -> None:
-    recorded = json.loads(RECORDED.read_text())
+    recorded = _recorded()
     differ = [_key(c) for c in cases if episode_digest(c) != recorded[_key(c)]]
     assert not differ, f"{len(differ)} of {len(cases)} episodes differ from the recording: {differ[:10]}"
 
