@@ -8,7 +8,6 @@ freely and remembers failures in ``.hypothesis/``.
 from __future__ import annotations
 
 import os
-import platform
 
 # Headless rendering for every test, whichever module imports MuJoCo first (a test process
 # that imported MuJoCo under GLFW without a display aborts when a test renders; under
@@ -24,22 +23,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 for _variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-# The same arithmetic on every x86-64 test machine. Several tests compare whole runs bit for bit
-# (with each other, or with a recording): numpy, OpenBLAS, torch and Mesa's llvmpipe pick wider
-# SIMD kernels on a CPU with AVX-512 at run time, and those sum in another order, so the last bit
-# of a mean or a rendered pixel moves (measured: 6 failures on an AVX-512 machine, every one
-# gone under these four settings but the MuJoCo episodes of test_env_digests, which keeps one
-# recording per platform). They select the AVX2 paths, those of the machines the recordings were
-# made on; on a CPU without AVX-512 they change nothing. Set before any test module imports numpy; a
-# user's own setting wins.
-# numpy 2 names the AVX-512 dispatch targets X86_V4, AVX512_ICL and AVX512_SPR; numpy 1.26 (the
-# floors of .ci/run) AVX512F ... AVX512_SPR; each ignores the names it does not know.
-_NUMPY_AVX512 = "X86_V4 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
-if platform.machine().lower() in ("x86_64", "amd64"):
-    for _variable, _value in (("NPY_DISABLE_CPU_FEATURES", _NUMPY_AVX512),
-                              ("OPENBLAS_CORETYPE", "Haswell"), ("ATEN_CPU_CAPABILITY", "avx2"),
-                              ("LP_NATIVE_VECTOR_WIDTH", "256")):
-        os.environ.setdefault(_variable, _value)
+# numpy, OpenBLAS, torch and llvmpipe on their AVX2 paths, so that bitwise tests hold on AVX-512 CPUs
+# too (tests/simd_paths.py); before any test module imports numpy.
+from tests.simd_paths import pin_avx2_paths  # noqa: E402
+
+pin_avx2_paths()
 
 from hypothesis import settings  # noqa: E402 (after the environment above)
 

@@ -21,7 +21,7 @@ the commit.
 Contact-rich episodes are chaotic in the last bit, and MuJoCo's arithmetic is not the same on
 every CPU: on an x86-64 CPU with AVX-512 22 of the 174 episodes of the slow test came out
 different from the recording, with numpy, OpenBLAS, torch and llvmpipe held to their AVX2
-paths (``tests/conftest.py``). So the recording is per platform (:func:`platform_key`):
+paths (``tests/simd_paths.py``). So the recording is per platform (:func:`platform_key`):
 ``env_digests.json`` was made on x86-64 without AVX-512, ``env_digests-x86_64-avx512.json`` on
 an AVX-512 machine (AMD EPYC, 2026-12-21) by the code of commit 5878fe5, whose environment code
 is 0c0087e's in behaviour (the first file's test passed on it in CI). A platform with no
@@ -33,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -42,36 +43,37 @@ import numpy as np
 import pytest
 
 from domains.hooks.sim.gripper import hold_config
+from tests.simd_paths import AVX2_PATHS, has_avx512, is_x86_64, pin_avx2_paths
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-RECORDINGS = {"x86_64": DATA / "env_digests.json", "x86_64-avx512": DATA / "env_digests-x86_64-avx512.json"}
 
 
 def platform_key() -> str:
     """The recording this machine's episodes compare with: the machine's architecture, with
     ``-avx512`` on an x86-64 CPU that has AVX-512F (``GAM_DIGEST_PLATFORM`` overrides it)."""
-    import platform
-
     if os.environ.get("GAM_DIGEST_PLATFORM"):
         return os.environ["GAM_DIGEST_PLATFORM"]
-    machine = platform.machine().lower()
-    if machine in ("x86_64", "amd64"):
-        try:
-            flags = Path("/proc/cpuinfo").read_text().split()
-        except OSError:
-            flags = []
-        return "x86_64-avx512" if "avx512f" in flags else "x86_64"
-    return machine
+    if is_x86_64():
+        return "x86_64-avx512" if has_avx512() else "x86_64"
+    return platform.machine().lower()
+
+
+def recording(key: str) -> Path:
+    """The digest file of platform ``key`` (``env_digests.json`` is x86-64's without AVX-512)."""
+    return DATA / ("env_digests.json" if key == "x86_64" else f"env_digests-{key}.json")
 
 
 def _recorded() -> dict[str, str]:
     key = platform_key()
-    path = RECORDINGS.get(key, DATA / f"env_digests-{key}.json")
+    path = recording(key)
     if not path.exists():
-        pytest.skip(f"no episode recording for platform {key!r} (recorded: {', '.join(sorted(RECORDINGS))}); "
-                    f"make one with python -m tests.hooks.rl.test_env_digests tests/hooks/data/env_digests-{key}.json "
+        known = ", ".join(sorted(p.name for p in DATA.glob("env_digests*.json")))
+        pytest.skip(f"no episode recording for platform {key!r} (recorded: {known}); make one with "
+                    f"python -m tests.hooks.rl.test_env_digests {path.relative_to(DATA.parents[2])} "
                     "on a commit whose trajectories are the recorded ones")
     return json.loads(path.read_text())
+
+
 TASKS = ("2C", "3C", "4C", "3C+", "3S")
 SPACES = ("CM", "HM")
 
@@ -195,6 +197,10 @@ def test_a_third_of_the_recorded_episodes_is_unchanged():
 
 
 if __name__ == "__main__":
+    env = dict(os.environ)
+    pin_avx2_paths(env)
+    if any(env.get(k) != os.environ.get(k) for k in AVX2_PATHS):  # numpy is loaded: again, with the tests' paths
+        os.execve(sys.executable, [sys.executable, "-m", "tests.hooks.rl.test_env_digests", *sys.argv[1:]], env)
     out = {_key(c): episode_digest(c) for c in _cases()}
     Path(sys.argv[1]).write_text(json.dumps(out, indent=0, sort_keys=True) + "\n")
     print(f"{len(out)} episodes recorded in {sys.argv[1]}")
