@@ -389,7 +389,7 @@ def _cell_name(variant: str, seed: int) -> str:
     return f"{variant}-s{int(seed)}"
 
 
-def _validation_outcomes(path: Path, job: Any, rows: np.ndarray, workers: Any, progress: bool) -> np.ndarray:
+def _cached_outcomes(path: Path, job: Any, rows: np.ndarray, workers: Any, progress: bool) -> np.ndarray:
     """(len(rows), 3) [success, drop, ngom], the mean over ``job``'s rollouts from each of
     ``rows``, cached in the file ``path`` (keyed by the job, its policy file and the rows)."""
     from affordance.archive import read_archive, write_archive
@@ -500,11 +500,11 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
                          n_rollouts=1, seed=c.seed, agent_path=str(path / "policy.npz"),
                          gripper=settings.gripper_items())
-        Y = _validation_outcomes(path / "validation.npz", job, val, workers, progress)
+        Y = _cached_outcomes(path / "validation.npz", job, val, workers, progress)
         outcomes[(name, seed)] = Y
         train_success = 0
         if train.size:
-            T = _validation_outcomes(path / "train.npz", job, train, workers, progress)
+            T = _cached_outcomes(path / "train.npz", job, train, workers, progress)
             train_outcomes[(name, seed)] = T
             train_success = round(float(T[:, MEASUREMENT_INDEX["success"]].sum()))
         rows = read_curve(path / "curve.csv")
@@ -566,7 +566,7 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
         job = RolloutJob(tags_path=str(table.path), task=table.task, policy=name,
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
                          n_rollouts=reps, seed=c.seed, agent_path=agent_path, gripper=settings.gripper_items())
-        Y = _validation_outcomes(dest / "baselines" / f"{name}.npz", job, val, workers, progress)
+        Y = _cached_outcomes(dest / "baselines" / f"{name}.npz", job, val, workers, progress)
         k = round(float(Y[:, MEASUREMENT_INDEX["success"]].sum()) * reps)
         n = int(val.size) * reps
         lo, hi = binomial_interval(k, n, confidence)
@@ -574,7 +574,7 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
         b = paired_scene_bootstrap(scenes, d, confidence, seed=c.seed)
         extra: dict[str, Any] = {}
         if train_ref is not None:
-            T = _validation_outcomes(dest / "baselines" / f"{name}-train.npz", job, train, workers, progress)
+            T = _cached_outcomes(dest / "baselines" / f"{name}-train.npz", job, train, workers, progress)
             ts = T[:, MEASUREMENT_INDEX["success"]]
             extra = on_train(round(float(ts.sum()) * reps), int(train.size) * reps, ts - train_ref)
         baselines.append(BaselineResult(
