@@ -80,12 +80,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "step": {"observation": "egocentric-step"},  # the observation also tells the fraction of actions taken
     "n3-step": {"n_step": 3, "observation": "egocentric-step"},
     "h64": {"hidden_sizes": [64, 64]},  # a smaller Q network: fewer ways to fit the starts' noise
+    "scenes0.25": {"train_scenes": 0.25},  # a quarter of the train scenes: does the count of distinct starts matter?
+    "scenes0.5": {"train_scenes": 0.5},
     "paper": {},  # the paper's hyperparameters, its 5e4-step epsilon schedule included (variant_overrides)
 }
 """Named learner variants: :class:`~domains.hooks.rl.dqn.DQNConfig` overrides on top of the
 run's agent configuration (``default``: none, what ``gam run`` trains), and optionally
 ``observation``, the agents' observation in place of the run's (a registered name,
-:data:`~domains.hooks.rl.observations.OBSERVATIONS`)."""
+:data:`~domains.hooks.rl.observations.OBSERVATIONS`), and ``train_scenes``, the fraction of the
+run's train scenes whose TAGs the cell trains from (a seeded subset per training seed,
+:func:`~domains.hooks.rl.hook_training.scene_subset`; absent: every train scene)."""
 
 BASELINES = ("SLM", "RandomCM", "FixedCM")
 """The reference policies the study can score beside the variants, on the same validation TAGs
@@ -109,9 +113,10 @@ def _parse_value(text: str) -> Any:
 def variant_overrides(name: str) -> dict[str, Any]:
     """The DQNConfig overrides of variant ``name``: a registered name (:data:`VARIANTS`) or
     ``field=value[+field=value...]`` (values as JSON: ``n_step=3+learning_rate=5e-4``), where
-    ``observation=NAME`` replaces the run's observation; a field that is not a DQNConfig field,
-    one the study sets itself (steps, seed, evaluation), or an unknown observation raises
-    :class:`InvalidConfigError`."""
+    ``observation=NAME`` replaces the run's observation and ``train_scenes=F`` trains from a
+    fraction F in (0, 1] of the train scenes; a field that is not a DQNConfig field, one the
+    study sets itself (steps, seed, evaluation), an unknown observation or a fraction outside
+    (0, 1] raises :class:`InvalidConfigError`."""
     from domains.hooks.rl.dqn import PAPER_HYPERPARAMETERS, DQNConfig
     from domains.hooks.rl.observations import OBSERVATIONS
 
@@ -133,8 +138,16 @@ def variant_overrides(name: str) -> dict[str, Any]:
                                          f"{', '.join(OBSERVATIONS)}")
             out[key] = value
             continue
+        if key == "train_scenes":
+            fraction = _parse_value(value)
+            if isinstance(fraction, bool) or not isinstance(fraction, int | float) or not 0.0 < fraction <= 1.0:
+                raise InvalidConfigError(f"learner variant {name!r}: train_scenes is a fraction in (0, 1], "
+                                         f"got {value!r}")
+            out[key] = float(fraction)
+            continue
         if key not in DQNConfig.model_fields:
-            raise InvalidConfigError(f"learner variant {name!r}: {key!r} is not a DQNConfig field or observation")
+            raise InvalidConfigError(f"learner variant {name!r}: {key!r} is not a DQNConfig field, observation "
+                                     "or train_scenes")
         if key in _STUDY_FIELDS:
             raise InvalidConfigError(f"learner variant {name!r}: {key!r} is set by the study itself")
         out[key] = _parse_value(value)
@@ -348,8 +361,9 @@ def load_learner_study(path: str | Path) -> LearnerStudyResult:
 # -- training one cell (a WorkerTask: cells train side by side with --workers) ------------------
 @dataclasses.dataclass(frozen=True)
 class LearnerCellTask:
-    """Trains (or resumes, or finds finished) one cell: item ``(config_json, folder, observation)``;
-    returns the cell's training seconds of this call (0.0 when it was finished already)."""
+    """Trains (or resumes, or finds finished) one cell: item ``(config_json, folder, observation,
+    train_scenes)`` (the last None: every train scene); returns the cell's training seconds of
+    this call (0.0 when it was finished already)."""
 
     run_dir: str
     task: str
@@ -361,21 +375,22 @@ class LearnerCellTask:
     def setup(self) -> None:
         return None
 
-    def run(self, state: None, item: tuple[str, str, str]) -> float:
+    def run(self, state: None, item: tuple[str, str, str, float | None]) -> float:
         from affordance.atomic import write_json_atomic
         from domains.hooks.rl.dqn import DQNConfig
         from domains.hooks.rl.hook_training import agent_mismatches, train_hook_agent
 
-        config_json, out, observation = item
+        config_json, out, observation, scenes = item
         config = DQNConfig.model_validate_json(config_json)
         folder = Path(out)
         grip = dict(self.gripper)
         if (folder / "curve.csv").exists() and not agent_mismatches(
                 folder, self.task, self.actions, config, max_actions=self.max_actions,
-                observation=observation, gripper=grip):
+                observation=observation, gripper=grip, train_scenes=scenes):
             return 0.0
         result = train_hook_agent(self.run_dir, self.task, self.actions, config, max_actions=self.max_actions,
-                                  observation=observation, out=folder, progress=False, gripper=grip)
+                                  observation=observation, out=folder, progress=False, gripper=grip,
+                                  train_scenes=scenes)
         info_path = folder / "cell.json"
         before: dict[str, Any] = (json.loads(info_path.read_text()) if info_path.exists()
                                   else {"seconds": 0.0, "calls": []})
@@ -477,25 +492,26 @@ def study_learner(run: str | Path, config: LearnerGrid | None = None, *, workers
             "checkpoint_interval": 1_000}  # fixed: a cell continued to more steps keeps its configuration
     base_dqn = DQNConfig(**base).model_dump(mode="json")
     dest = folder / "learner"
-    cells: list[tuple[str, int, DQNConfig, Path, str]] = []  # ..., the cell's observation
+    cells: list[tuple[str, int, DQNConfig, Path, str, float | None]] = []  # ..., observation, train_scenes
     for seed in c.seeds:  # seed-major: a budget cut short still has every variant at the first seeds
         for name in c.variants:
             overrides = variant_overrides(name)
             observation = str(overrides.pop("observation", settings.train.observation))
+            fraction = overrides.pop("train_scenes", None)
             try:
                 dqn = DQNConfig(**{**base, **overrides, "seed": seed})
             except InvalidConfigError as err:
                 raise InvalidConfigError(f"learner variant {name!r}: {err}") from None
-            cells.append((name, seed, dqn, dest / "cells" / _cell_name(name, seed), observation))
+            cells.append((name, seed, dqn, dest / "cells" / _cell_name(name, seed), observation, fraction))
     task = LearnerCellTask(str(folder), table.task, c.actions, settings.label.max_actions, settings.gripper_items())
-    items = [(dqn.model_dump_json(), str(path), obs) for _, _, dqn, path, obs in cells]
+    items = [(dqn.model_dump_json(), str(path), obs, frac) for _, _, dqn, path, obs, frac in cells]
     for _ in imap(task, items, executor_for(workers), weight=lambda _it: float(c.steps), progress=progress,
                   desc="learner cells", unit="cell"):
         pass
     outcomes: dict[tuple[str, int], np.ndarray] = {}
     train_outcomes: dict[tuple[str, int], np.ndarray] = {}
     results: dict[tuple[str, int], CellResult] = {}
-    for name, seed, dqn, path, _obs in cells:
+    for name, seed, dqn, path, _obs, _scenes in cells:
         job = RolloutJob(tags_path=str(table.path), task=table.task, policy=c.actions,
                          slm_lift_height=settings.label.slm_lift_height, max_actions=settings.label.max_actions,
                          n_rollouts=1, seed=c.seed, agent_path=str(path / "policy.npz"),
@@ -631,7 +647,10 @@ def format_learner_study(result: LearnerStudyResult) -> str:
         lines += ["", f"On {result.train_tags} train TAGs ({result.train_scenes} scenes), the starts the cells trained "
                   "from: the same final policies and references once from each (RandomCM as above), the difference "
                   f"from `{ref}` paired by TAG with its interval from resampling train scenes. Train minus "
-                  "validation success is the generalization gap.", "",
+                  "validation success is the generalization gap."
+                  + (" A variant with `train_scenes` trained from part of these scenes only, so its train figure "
+                     "mixes starts it saw and starts it did not." if any("train_scenes" in v.overrides
+                                                                         for v in result.variants) else ""), "",
                   "| policy | train success % [95 % CI] | validation success % | train minus validation (points) "
                   f"| minus `{ref}` on train TAGs (points) [95 % CI] |", "|---|---|---|---|---|"]
         rows: list[VariantResult | BaselineResult] = [*result.variants, *result.baselines]

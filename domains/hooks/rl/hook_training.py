@@ -59,6 +59,7 @@ __all__ = [
     "load_starts",
     "make_end_to_end_env",
     "make_hook_env",
+    "scene_subset",
     "train_end_to_end_agent",
     "train_hook_agent",
 ]
@@ -72,25 +73,52 @@ def agent_dir(run_dir: str | Path, actions: str, seed: int) -> Path:
     return Path(run_dir) / "agents" / f"{actions.upper()}-s{int(seed)}"
 
 
-def load_starts(tags_path: str | Path, split: str) -> tuple[GraspStart, ...]:
-    """Every TAG of ``split`` as an episode start (post-grasp state, grasped hook, row meta)."""
+def load_starts(tags_path: str | Path, split: str,
+                scenes: Sequence[int] | None = None) -> tuple[GraspStart, ...]:
+    """Every TAG of ``split`` as an episode start (post-grasp state, grasped hook, row meta);
+    ``scenes``: only the TAGs of these scene ids (None: every scene of the split; an id that is
+    not a ``split`` scene with TAGs raises :class:`InvalidConfigError`)."""
     ds = TAGDataset.open(tags_path)
     part = ds.split(split)
     states, hooks = part.states(), part.column("hook")
-    scenes = part.scene_ids
+    ids = np.asarray(part.scene_ids, np.int64)
     if len(hooks) == 0:
         raise InvalidConfigError(f"the TAG dataset {str(tags_path)!r} has no {split} TAGs")
-    return tuple(GraspStart(states[i], int(hooks[i]), "tag", {"scene_id": int(scenes[i])})
-                 for i in range(len(hooks)))
+    rows = np.arange(len(hooks))
+    if scenes is not None:
+        want = np.asarray(sorted({int(s) for s in scenes}), np.int64)
+        missing = np.setdiff1d(want, ids)
+        if want.size == 0 or missing.size:
+            raise InvalidConfigError(f"scenes {missing.tolist() or '[]'} have no {split} TAGs in {str(tags_path)!r}")
+        rows = np.flatnonzero(np.isin(ids, want))
+    return tuple(GraspStart(states[i], int(hooks[i]), "tag", {"scene_id": int(ids[i])}) for i in rows)
+
+
+def scene_subset(tags_path: str | Path, fraction: float, seed: int, split: str = "train") -> tuple[int, ...]:
+    """The scene ids of a seeded ``fraction`` of ``split``'s scenes that have TAGs (at least one
+    scene): the first ``ceil(fraction * n)`` of a permutation drawn from
+    ``SeedSequence([seed, 13])``, so for one seed a smaller fraction's scenes are part of a
+    larger one's. Sorted. ``fraction`` outside (0, 1] raises :class:`InvalidConfigError`. This is
+    how a learner trains on fewer distinct scenes (``train_hook_agent(train_scenes=...)``)."""
+    if not 0.0 < float(fraction) <= 1.0:
+        raise InvalidConfigError(f"train_scenes is a fraction in (0, 1], got {fraction!r}")
+    ids = np.unique(np.asarray(TAGDataset.open(tags_path).split(split).scene_ids, np.int64))
+    if ids.size == 0:
+        raise InvalidConfigError(f"the TAG dataset {str(tags_path)!r} has no {split} TAGs")
+    order = np.random.default_rng(np.random.SeedSequence([int(seed), 13])).permutation(ids)
+    keep = max(1, int(np.ceil(float(fraction) * ids.size - 1e-9)))
+    return tuple(int(s) for s in np.sort(order[:keep]))
 
 
 def make_hook_env(task: str, actions: str, tags_path: str, split: str, max_actions: int = 3,
-                  observation: str = "world", gripper: Mapping[str, Any] | None = None) -> HookDisentangleEnv:
+                  observation: str = "world", gripper: Mapping[str, Any] | None = None,
+                  scenes: Sequence[int] | None = None) -> HookDisentangleEnv:
     """A :class:`HookDisentangleEnv` whose episodes start from ``split``'s TAGs (picklable via
     ``functools.partial``, so it can be built inside a worker process); ``gripper``:
-    :class:`~domains.hooks.sim.gripper.GripperConfig` overrides (None: the default gripper)."""
+    :class:`~domains.hooks.sim.gripper.GripperConfig` overrides (None: the default gripper);
+    ``scenes``: only those scenes' TAGs (:func:`load_starts`)."""
     return HookDisentangleEnv(task=task, action_space=actions.upper(),  # type: ignore[arg-type]
-                              max_actions=max_actions, initial_states=load_starts(tags_path, split),
+                              max_actions=max_actions, initial_states=load_starts(tags_path, split, scenes),
                               observation=observation, gripper=gripper_config(gripper))
 
 
@@ -170,19 +198,25 @@ def train_hook_agent(
     gripper: Mapping[str, Any] | None = None,
     report: Callable[[TrainProgress], None] | None = None,
     callbacks: Sequence[Callback] = (),
+    train_scenes: float | None = None,
 ) -> TrainResult:
     """Train a CM or HM agent on the TAGs of ``run_dir/tags`` (train scenes), evaluating on the
     validation scenes; writes :func:`agent_dir` (or ``out``). ``observation`` is the env's
     (:data:`~domains.hooks.rl.env.OBSERVATIONS`), recorded in the policy's meta so that rollouts
     build the same one. ``gripper``: GripperConfig overrides of the episodes (the TAGs' recorded
     post-grasp states are restored as they are; the overrides act from the first control step),
-    recorded in the meta when given. ``report`` and ``callbacks``: :func:`~domains.hooks.rl.dqn.train_dqn`'s."""
+    recorded in the meta when given. ``train_scenes``: train from the TAGs of only this fraction
+    of the train scenes (:func:`scene_subset` with the training seed; None: every train scene),
+    recorded in the meta with the scene count when given. ``report`` and ``callbacks``:
+    :func:`~domains.hooks.rl.dqn.train_dqn`'s."""
     actions, tags = _checked_inputs(run_dir, task, actions)
     grip = dict(gripper or {})
-    make_train = functools.partial(make_hook_env, task, actions, str(tags), "train", max_actions, observation, grip)
+    subset = None if train_scenes is None else scene_subset(tags, train_scenes, config.seed)
+    make_train = functools.partial(make_hook_env, task, actions, str(tags), "train", max_actions, observation, grip,
+                                   subset)
     make_eval = functools.partial(make_hook_env, task, actions, str(tags), "validation", max_actions, observation,
                                   grip)
-    starts = load_starts(tags, "train")
+    starts = load_starts(tags, "train", subset)
     probe = HookDisentangleEnv(task=task, action_space=actions, max_actions=max_actions,  # type: ignore[arg-type]
                                initial_states=starts, observation=observation,
                                gripper=gripper_config(grip))
@@ -192,6 +226,8 @@ def train_hook_agent(
         probe.close()
     meta = {"task": task, "actions": actions, "max_actions": max_actions, "observation": observation,
             "policy_name": actions, **({"gripper": gripper_json(grip)} if grip else {}),
+            **({"train_scenes": float(train_scenes), "train_scene_count": len(subset or ()),
+                "train_start_count": len(starts)} if train_scenes is not None else {}),
             "tags": str(tags), "title": f"double DQN, {task}, {actions} actions, seed {config.seed}",
             **(extra_meta or {})}
     return train_dqn(make_train, config, out or agent_dir(run_dir, actions, config.seed), make_eval_env=make_eval,
@@ -210,6 +246,7 @@ def agent_mismatches(
     gripper: Mapping[str, Any] | None = None,
     extra_meta: Mapping[str, Any] | None = None,
     meta_check: Callable[[Mapping[str, Any]], list[str]] | None = None,
+    train_scenes: float | None = None,
 ) -> list[str]:
     """What differs between the agent in ``folder`` (its ``policy.npz``) and the one
     :func:`train_hook_agent` writes with these arguments: ``[]`` when it is that agent.
@@ -217,7 +254,8 @@ def agent_mismatches(
     Compared: the training configuration the policy records (every
     :class:`~domains.hooks.rl.dqn.DQNConfig` field: learning rate, hidden sizes, seed, total
     steps ...), the network's hidden sizes, the step count it reached, the task, action space,
-    ``max_actions``, observation, gripper overrides and each ``extra_meta`` entry (e.g. the
+    ``max_actions``, observation, gripper overrides, the fraction of train scenes it trained
+    from (``train_scenes``) and each ``extra_meta`` entry (e.g. the
     run's fingerprint). A missing or damaged file is one entry saying so. A policy written
     before the configuration was recorded is judged by the rest (a run's fingerprint in
     ``extra_meta`` covers the configuration). ``meta_check``, when given, is called with the
@@ -247,7 +285,7 @@ def agent_mismatches(
     grip = dict(gripper or {})
     expected = {"task": task, "actions": actions.upper(), "max_actions": max_actions, "observation": observation,
                 "steps": config.total_steps, "seed": config.seed, "gripper": gripper_json(grip) if grip else None,
-                **(extra_meta or {})}
+                "train_scenes": None if train_scenes is None else float(train_scenes), **(extra_meta or {})}
     for k, v in expected.items():
         if policy.meta.get(k) != v:
             problems.append(f"{k} is {policy.meta.get(k)!r}, expected {v!r}")

@@ -34,7 +34,7 @@ def test_variants_are_named_or_spelled_out_and_the_study_keeps_its_own_fields() 
     assert paper["epsilon_decay_steps"] == 50_000 and paper["hidden_sizes"] == [256, 256, 256]
     with pytest.raises(InvalidConfigError, match="unknown learner variant 'n4'"):
         variant_overrides("n4")
-    with pytest.raises(InvalidConfigError, match="'n_steps' is not a DQNConfig field or observation"):
+    with pytest.raises(InvalidConfigError, match="'n_steps' is not a DQNConfig field, observation or train_scenes"):
         variant_overrides("n_steps=3")
     with pytest.raises(InvalidConfigError, match="'seed' is set by the study itself"):
         variant_overrides("seed=3")
