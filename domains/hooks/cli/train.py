@@ -83,8 +83,8 @@ def _hold_of(meta: dict[str, Any]) -> str:
 
 
 def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:
-    """Why the agent folder ``--out`` would resume with another hold than ``--hold`` (None when
-    there is no checkpoint to resume, or it has this hold)."""
+    """Why the agent folder ``--out`` would resume with another hold than ``--hold``, or another
+    ``--train-scenes`` (None when there is no checkpoint to resume, or it has both)."""
     import json
 
     from domains.hooks.rl.hook_training import agent_dir, gripper_json
@@ -100,6 +100,11 @@ def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:
     if not isinstance(meta, dict):
         return None
     trained = _hold_of(meta)
+    if meta.get("train_scenes") != args.train_scenes:
+        def part(f: Any) -> str:
+            return "every train scene" if f is None else f"--train-scenes {f}"
+        return (f"gam train: {folder} was started from {part(meta.get('train_scenes'))} and this command asks "
+                f"{part(args.train_scenes)}; resume it with the same or train into another --out")
     if trained == args.hold and (meta.get("gripper") or {}) == gripper_json(HOLDS[args.hold]):
         return None
     named = trained in HOLDS
@@ -127,6 +132,13 @@ def _train(args: argparse.Namespace) -> int:
     if args.hold is not None and (args.task is None or args.end_to_end):
         print("gam train: --hold is the hold after a recorded grasp (--task without --end-to-end; the end-to-end "
               "variant grasps with the default gripper)", file=sys.stderr)
+        return 2
+    if args.train_scenes is not None and (args.task is None or args.end_to_end):
+        print("gam train: --train-scenes is a fraction of the train scenes' TAGs (--task without --end-to-end)",
+              file=sys.stderr)
+        return 2
+    if args.train_scenes is not None and not 0.0 < args.train_scenes <= 1.0:
+        print(f"gam train: --train-scenes is a fraction in (0, 1], got {args.train_scenes}", file=sys.stderr)
         return 2
     if args.task is not None and not args.end_to_end:
         from domains.hooks.sim.gripper import DEFAULT_HOLD
@@ -173,7 +185,7 @@ def _train_in(args: argparse.Namespace, config: Any) -> Any:
             result = train_hook_agent(args.out, args.task, args.actions, config,
                                       max_actions=3 if args.max_actions is None else args.max_actions,
                                       progress=not args.no_progress, gripper=dict(HOLDS[args.hold]),
-                                      extra_meta={"hold": args.hold},
+                                      extra_meta={"hold": args.hold}, train_scenes=args.train_scenes,
                                       **({} if args.observation is None else {"observation": args.observation}))
     else:
         from domains.hooks.rl.dqn import train_dqn
@@ -220,6 +232,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the gripper's hold in every episode after the grasp (--task): authors (the default, as "
                         "gam run's: 9 N per finger x pad friction 0.3, drops near the GAM authors' rate) or firm "
                         "(20 N x 1.0, the gripper the TAGs are grasped with; every agent trained before the option)")
+    p.add_argument("--train-scenes", type=finite_float, default=None,
+                   help="train from the TAGs of this fraction of the train scenes only, in (0, 1] (--task; a "
+                        "seeded draw of scenes per --seed, recorded in the agent's meta; default: every train scene)")
     p.add_argument("--hidden-sizes", default=None, type=comma_list(int, minimum=1, what="layer widths"), help="Q network layers, e.g. 256,256,256 (default)")
     p.add_argument("--preset", default="default", choices=sorted(PRESETS),
                    help="named DQNConfig values the flags apply over: default (the class's) or paper "
