@@ -9,6 +9,10 @@ agent row pools its training seeds: success % of all (seed, TAG) episodes with a
 Clopper-Pearson interval, plus each seed's own rate. The agents are trained first when their
 folder ``runs/NAME/agents/<A>-s<seed>/policy.npz`` is missing (:func:`train_hook_agent`, train
 scenes only; their curves use validation scenes), so test scenes are seen only here.
+``FixedCM`` among the agents is the run's best constant sequence of each training seed
+(``agents/FixedCM-s<seed>/``, issue 24's reference row), searched first on the train TAGs when
+missing (:func:`~domains.hooks.experiments.fixed_search.train_fixed_sequence`, the train stage's
+search); every DQN agent is then also compared with it, paired by TAG.
 
 Every episode is the run's: the settings come from the run folder's ``config.json`` (its
 :class:`~domains.hooks.experiments.config.RunConfig`: ``label.max_actions``,
@@ -55,6 +59,7 @@ from domains.hooks.experiments.labels import RolloutJob, load_tags, run_rollouts
 from domains.hooks.experiments.measurements import MEASUREMENT_INDEX
 from domains.hooks.experiments.results import Interval, PolicyFigures
 from domains.hooks.figures import save_figure
+from domains.hooks.rl.fixed_sequence import FIXED_CM
 from domains.hooks.rl.hook_training import gripper_json
 from domains.hooks.rl.learning_curve import plot_seed_curves, read_curve
 
@@ -142,6 +147,29 @@ def _outcomes(job: RolloutJob, rows: np.ndarray, workers: int | ExecutorOptions,
     if not np.array_equal(got["row"], np.asarray(rows, np.int64)):
         raise InvalidConfigError(f"the outcome chunks in {str(cache)!r} do not cover the rows asked for")
     return got["outcomes"]
+
+
+def _fixed_sequence(run_dir: Path, config: RunConfig, seed: int, workers: int | ExecutorOptions,
+                    progress: bool) -> tuple[Path, dict[str, Any]]:
+    """The run's FixedCM of training seed ``seed`` (its folder and what the study records of it),
+    searched on the train TAGs first when the folder is missing; one of another configuration
+    (another gripper, episode length, search or fingerprint) raises :class:`InvalidConfigError`."""
+    import os
+    import secrets
+
+    from domains.hooks.experiments.fixed_search import fixed_mismatches, train_fixed_sequence
+    from domains.hooks.rl.fixed_sequence import FixedSequence, fixed_sequence_dir
+
+    d = fixed_sequence_dir(run_dir, seed)
+    if not (d / "policy.npz").exists():
+        options = workers if isinstance(workers, ExecutorOptions) else ExecutorOptions(workers=workers)
+        train_fixed_sequence(run_dir, config, seed, options, f"{os.getpid()}-{secrets.token_hex(4)}", progress)
+    problems = fixed_mismatches(d, config, seed)
+    if problems:
+        raise InvalidConfigError(f"the FixedCM sequence at {str(d)!r} is not this run's search: {'; '.join(problems)} "
+                                 "(delete it to search one with the run's settings)")
+    policy = FixedSequence.load(d / "policy.npz")
+    return d, {"sequence": list(policy.action_names), "searched_on": "train TAGs"}
 
 
 def _training(config: RunConfig, seed: int, overrides: Mapping[str, Any] | None) -> Any:
@@ -301,6 +329,14 @@ def study_agents(
         per_seed: list[tuple[int, PolicyFigures]] = []
         Ys = []
         for s in seeds:
+            if a == FIXED_CM:
+                d, record = _fixed_sequence(run_dir, config, int(s), workers, progress)
+                trained[f"{a}-s{s}"] = record
+                Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
+                              workers, progress, cache=cache / f"{a}-s{s}")
+                Ys.append(Y)
+                per_seed.append((int(s), _summary(Y, 1, confidence)))
+                continue
             d = agent_dir(run_dir, a, s)
             if not (d / "policy.npz").exists():
                 agent_dqn = _training(config, int(s), train_overrides)
@@ -323,7 +359,7 @@ def study_agents(
     scenes = table.scene_ids[test]
     paired = []
     for a in agents:
-        for b in ("RandomCM", "SLM"):
+        for b in ("RandomCM", "SLM", *((FIXED_CM,) if FIXED_CM in agents and a != FIXED_CM else ())):
             diff = success[a] - success[b]
             lo, hi = paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)
             paired.append(PairedDifference(policy=a, baseline=b, difference_pts=100.0 * float(diff.mean()),
@@ -344,7 +380,7 @@ def study_agents(
     write_text_atomic(out / "table.md", format_agents_table(results))
     _figure(results, out / "policies.png")
     curves = {f"{a} seed {s}": read_curve(agent_dir(run_dir, a, s) / "curve.csv") for a in agents for s in seeds
-              if (agent_dir(run_dir, a, s) / "curve.csv").exists()}
+              if a != FIXED_CM and (agent_dir(run_dir, a, s) / "curve.csv").exists()}
     if curves:
         plot_seed_curves(curves, out / "curves.png", title=f"{table.task}: double DQN, greedy on validation scenes")
     return results

@@ -65,7 +65,9 @@ class AgentsStudyConfig(StudyConfig):
     """``gam study agents``: the policies on the held-out test TAGs
     (:func:`~domains.hooks.experiments.agents_study.study_agents`)."""
 
-    agents: tuple[str, ...] = Field(default=("CM", "HM"), min_length=1, description="trained agents to compare")
+    agents: tuple[str, ...] = Field(default=("CM", "HM"), min_length=1,
+                                    description="trained policies to compare: CM and HM agents, and FixedCM (the "
+                                                "best constant sequence, searched on the train TAGs)")
     seeds: tuple[Seed, ...] = Field(default=(0, 1, 2), min_length=1, description="training seeds of each agent")
     steps: Count | None = Field(default=None, description="training steps of a missing agent (default: the "
                                 "run's train.steps)")
@@ -81,10 +83,14 @@ class AgentsStudyConfig(StudyConfig):
     @field_validator("agents")
     @classmethod
     def _upper(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [a for a in v if a.upper() not in ("CM", "HM")]
+        names = {"CM": "CM", "HM": "HM", "FIXEDCM": "FixedCM"}
+        bad = [a for a in v if a.upper() not in names]
         if bad:
-            raise ValueError(f"agents are CM and HM, got {list(v)}")
-        return tuple(a.upper() for a in v)
+            raise ValueError(f"agents are CM, HM and FixedCM, got {list(v)}")
+        out = tuple(names[a.upper()] for a in v)
+        if len(set(out)) != len(out):
+            raise ValueError(f"agents must be distinct, got {list(v)}")
+        return out
 
 
 class SignalStudyConfig(StudyConfig):

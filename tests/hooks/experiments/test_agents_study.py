@@ -128,3 +128,41 @@ def test_an_agent_trained_with_another_grip_is_refused_not_measured(tmp_path: Pa
     run = grip_run(tmp_path, 5.0, keep_agents=True)  # the tiny run's agents hold the default grip
     with pytest.raises(InvalidConfigError, match=r"CM-s7.*gripper is None, the run's is \{'grip_force': 5.0\}"):
         study_agents(run, agents=["CM"], seeds=[7], random_rollouts=1, workers=1, progress=False)
+
+
+@pytest.mark.slow
+def test_fixedcm_is_studied_beside_the_agents_and_searched_when_missing(tmp_path: Path) -> None:
+    """FixedCM (issue 24's reference row) among the studied policies: its test outcomes are the
+    run's own FixedCM labels of those TAGs (a deterministic policy), each DQN agent is paired with
+    it, and a run without its sequence gets the same one searched on the train TAGs."""
+    from domains.hooks.experiments.pipeline import run_pipeline
+    from domains.hooks.experiments.studies import AgentsStudyConfig
+    from domains.hooks.rl.fixed_sequence import FixedSequence, fixed_sequence_dir
+    from tests.hooks.tiny_run import tiny_config_with_fixed_cm
+
+    _root, summary = tiny_run()
+    shutil.copytree(summary.folder.root, tmp_path / "tiny")  # the tiny run, grown by FixedCM
+    done = run_pipeline(tiny_config_with_fixed_cm(), runs_dir=tmp_path, stages=["collect", "train", "label"],
+                        force=True, workers=1, progress=False, log=lambda _: None)
+    run = Path(done.folder.root)
+    assert AgentsStudyConfig(agents=("cm", "fixedcm")).agents == ("CM", "FixedCM")
+    results = study_agents(run, agents=["CM", "FixedCM"], seeds=[7], random_rollouts=1, workers=1, progress=False)
+    labels = AffordanceDataset.load(run / "labels" / "FixedCM.npz")
+    at = {int(r): i for i, r in enumerate(labels.extras["row"])}
+    expected = labels.column("success")[[at[r] for r in results.test_rows]]
+    fixed = results.policies["FixedCM"]
+    assert fixed.figures.episodes == results.n_test_tags and fixed.figures.successes == round(float(expected.sum()))
+    np.testing.assert_array_equal(results.per_tag_success["FixedCM"], expected)
+    sequence = FixedSequence.load(fixed_sequence_dir(run, 7) / "policy.npz").action_names
+    assert results.agents["FixedCM-s7"]["sequence"] == list(sequence)
+    pairs = {(p.policy, p.baseline): p for p in results.paired}
+    assert set(pairs) == {("CM", "RandomCM"), ("CM", "SLM"), ("CM", "FixedCM"),
+                          ("FixedCM", "RandomCM"), ("FixedCM", "SLM")}
+    assert pairs[("CM", "FixedCM")].difference_pts == pytest.approx(
+        100.0 * np.mean(np.subtract(results.per_tag_success["CM"], expected)))
+    assert "| FixedCM (seeds 7 pooled) |" in (run / "study-agents" / "table.md").read_text()
+
+    shutil.rmtree(fixed_sequence_dir(run, 7))  # missing: searched again on the train TAGs, the same sequence
+    again = study_agents(run, agents=["FixedCM"], seeds=[7], random_rollouts=1, workers=1, progress=False)
+    assert FixedSequence.load(fixed_sequence_dir(run, 7) / "policy.npz").action_names == sequence
+    assert again.policies["FixedCM"].figures == fixed.figures
