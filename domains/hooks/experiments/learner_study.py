@@ -164,7 +164,8 @@ class LearnerGrid(FrozenConfig):
     :class:`~domains.hooks.experiments.studies.LearnerStudyConfig` is this grid)."""
 
     variants: tuple[str, ...] = Field(default=("default", "n3", "lr5e-4", "upd2", "soft"), min_length=1,
-                                      description="learner variants (registered names or field=value+field=value)")
+                                      description="learner variants (registered names or field=value+field=value; "
+                                                  "observation=NAME and train_scenes=F as well as DQNConfig fields)")
     seeds: tuple[Seed, ...] = Field(default=(0, 1, 2), min_length=1, description="training seeds of every variant")
     steps: Count = Field(default=10_000, description="environment steps per cell")
     eval_interval: Count = Field(default=2_000, description="steps between the curve's greedy evaluations")
