@@ -28,7 +28,10 @@ settings used are in ``results.json`` (``settings``).
 Beside the separate intervals, each agent is compared with each baseline *paired by TAG*: the
 mean over test TAGs of (the agent's success over its seeds minus the baseline's over its
 rollouts), with a 95 % interval from resampling whole test scenes (TAGs of one tangle share
-their fate, so the TAG-level Clopper-Pearson intervals are too narrow for a comparison).
+their fate, so the TAG-level Clopper-Pearson intervals are too narrow for a comparison). With
+several training seeds, each seed is also compared on its own, with RandomCM and with FixedCM
+of the same seed (``seed`` on the pair; ``per_tag_success`` then holds ``<policy>-s<seed>``
+too), and every pair records whether the two Clopper-Pearson intervals are disjoint.
 
 Output ``runs/NAME/study-agents/``: ``results.json`` (config, per policy and seed the counts and
 rates, the paired differences, the test rows and scenes and every policy's per-TAG success
@@ -226,21 +229,32 @@ class StudiedPolicy:
 @dataclass(frozen=True)
 class PairedDifference:
     """An agent against a baseline, paired by test TAG: the mean success difference (points)
-    and its scene-bootstrap interval."""
+    and its scene-bootstrap interval; ``seed``: that training seed of the agent alone (against
+    FixedCM: FixedCM of the same seed), None for the seeds pooled; ``intervals_disjoint``:
+    whether the two success Clopper-Pearson intervals do not overlap (None: not recorded)."""
 
     policy: str
     baseline: str
     difference_pts: float
     scene_bootstrap_ci: Interval
+    seed: int | None = None
+    intervals_disjoint: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"policy": self.policy, "baseline": self.baseline, "difference_pts": self.difference_pts,
-                "scene_bootstrap_ci": self.scene_bootstrap_ci.to_json()}
+                "scene_bootstrap_ci": self.scene_bootstrap_ci.to_json(), "seed": self.seed,
+                "intervals_disjoint": self.intervals_disjoint}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> PairedDifference:
         return cls(policy=data["policy"], baseline=data["baseline"], difference_pts=data["difference_pts"],
-                   scene_bootstrap_ci=Interval.from_json(data["scene_bootstrap_ci"]))
+                   scene_bootstrap_ci=Interval.from_json(data["scene_bootstrap_ci"]), seed=data.get("seed"),
+                   intervals_disjoint=data.get("intervals_disjoint"))
+
+
+def _disjoint(a: Interval, b: Interval) -> bool:
+    """Whether two intervals (percent) do not overlap."""
+    return (a.lo or 0.0) > (b.hi or 0.0) or (b.lo or 0.0) > (a.hi or 0.0)
 
 
 @dataclass(frozen=True)
@@ -325,6 +339,7 @@ def study_agents(
         policies[name] = StudiedPolicy(kind="baseline", figures=_summary(Y, reps, confidence))
         success[name] = Y[:, MEASUREMENT_INDEX["success"]]
     trained: dict[str, Any] = {}
+    by_seed: dict[tuple[str, int], np.ndarray] = {}  # (policy, seed): per test TAG success of that seed
     for a in agents:
         per_seed: list[tuple[int, PolicyFigures]] = []
         Ys = []
@@ -336,6 +351,7 @@ def study_agents(
                               workers, progress, cache=cache / f"{a}-s{s}")
                 Ys.append(Y)
                 per_seed.append((int(s), _summary(Y, 1, confidence)))
+                by_seed[(a, int(s))] = Y[:, MEASUREMENT_INDEX["success"]]
                 continue
             d = agent_dir(run_dir, a, s)
             if not (d / "policy.npz").exists():
@@ -353,17 +369,31 @@ def study_agents(
                           workers, progress, cache=cache / f"{a}-s{s}")
             Ys.append(Y)
             per_seed.append((int(s), _summary(Y, 1, confidence)))
+            by_seed[(a, int(s))] = Y[:, MEASUREMENT_INDEX["success"]]
         policies[a] = StudiedPolicy(kind="agent", figures=_summary(np.concatenate(Ys), 1, confidence),
                                     per_seed=tuple(per_seed))
         success[a] = np.mean([Y[:, MEASUREMENT_INDEX["success"]] for Y in Ys], axis=0)
     scenes = table.scene_ids[test]
     paired = []
+    def pair(a: str, b: str, diff: np.ndarray, fa: PolicyFigures, fb: PolicyFigures,
+             seed: int | None = None) -> PairedDifference:
+        lo, hi = paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)
+        return PairedDifference(policy=a, baseline=b, difference_pts=100.0 * float(diff.mean()),
+                                scene_bootstrap_ci=Interval(lo, hi), seed=seed,
+                                intervals_disjoint=_disjoint(fa.success_ci, fb.success_ci))
+
     for a in agents:
         for b in ("RandomCM", "SLM", *((FIXED_CM,) if FIXED_CM in agents and a != FIXED_CM else ())):
-            diff = success[a] - success[b]
-            lo, hi = paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)
-            paired.append(PairedDifference(policy=a, baseline=b, difference_pts=100.0 * float(diff.mean()),
-                                           scene_bootstrap_ci=Interval(lo, hi)))
+            paired.append(pair(a, b, success[a] - success[b], policies[a].figures, policies[b].figures))
+    if len(seeds) > 1:  # each training seed on its own: against RandomCM, and FixedCM of the same seed
+        for a in agents:
+            mine = dict(policies[a].per_seed)
+            for s in map(int, seeds):
+                paired.append(pair(a, "RandomCM", by_seed[(a, s)] - success["RandomCM"], mine[s],
+                                   policies["RandomCM"].figures, s))
+                if FIXED_CM in agents and a != FIXED_CM:
+                    paired.append(pair(a, FIXED_CM, by_seed[(a, s)] - by_seed[(FIXED_CM, s)], mine[s],
+                                       dict(policies[FIXED_CM].per_seed)[s], s))
     results = AgentsStudyResults(
         task=table.task, n_test_tags=int(test.size), n_test_scenes=int(np.unique(scenes).size),
         seeds=tuple(map(int, seeds)), random_rollouts=random_rollouts, rollout_seed=rollout_seed,
@@ -374,7 +404,9 @@ def study_agents(
                             "gripper": gripper_json(config.gripper_items()),
                             "observation": config.train.observation},
         policies=policies, paired=tuple(paired), agents=trained, test_rows=tuple(test.tolist()),
-        test_scenes=tuple(scenes.tolist()), per_tag_success={name: tuple(v.tolist()) for name, v in success.items()})
+        test_scenes=tuple(scenes.tolist()),
+        per_tag_success={**{name: tuple(v.tolist()) for name, v in success.items()},
+                         **({f"{a}-s{s}": tuple(v.tolist()) for (a, s), v in by_seed.items()} if len(seeds) > 1 else {})})
     out = run_dir / "study-agents"
     write_json_atomic(out / "results.json", results.to_json())
     write_text_atomic(out / "table.md", format_agents_table(results))
@@ -404,12 +436,16 @@ def format_agents_table(results: AgentsStudyResults) -> str:
         for seed, f in r.per_seed:
             lines.append(row(f"&nbsp;&nbsp;{name} seed {seed}", f))
     if results.paired:
-        lines += ["", "Paired by test TAG (the agent's success over its seeds minus the baseline's over its "
-                  "rollouts), whole test scenes resampled 2,000 times:", "",
-                  "| agent - baseline | success difference (points) | scene-bootstrap CI |", "|---|---|---|"]
+        lines += ["", "Paired by test TAG (the agent's success over its seeds, or one seed's, minus the baseline's "
+                  "over its rollouts; against FixedCM per seed, FixedCM of the same seed), whole test scenes "
+                  "resampled 2,000 times; \"CP\": whether the two Clopper-Pearson intervals above are disjoint:", "",
+                  "| agent - baseline | seed | success difference (points) | scene-bootstrap CI | CP |",
+                  "|---|---|---|---|---|"]
         for p in results.paired:
             lo, hi = p.scene_bootstrap_ci.lo or 0.0, p.scene_bootstrap_ci.hi or 0.0
-            lines.append(f"| {p.policy} - {p.baseline} | {p.difference_pts:+.1f} | [{lo:+.1f}, {hi:+.1f}] |")
+            cp = {True: "disjoint", False: "overlap", None: ""}[p.intervals_disjoint]
+            lines.append(f"| {p.policy} - {p.baseline} | {'pooled' if p.seed is None else p.seed} | "
+                         f"{p.difference_pts:+.1f} | [{lo:+.1f}, {hi:+.1f}] | {cp} |")
     return "\n".join(lines) + "\n"
 
 

@@ -166,3 +166,21 @@ def test_fixedcm_is_studied_beside_the_agents_and_searched_when_missing(tmp_path
     again = study_agents(run, agents=["FixedCM"], seeds=[7], random_rollouts=1, workers=1, progress=False)
     assert FixedSequence.load(fixed_sequence_dir(run, 7) / "policy.npz").action_names == sequence
     assert again.policies["FixedCM"].figures == fixed.figures
+
+    # two training seeds: each seed is also paired on its own, with RandomCM and with FixedCM of that seed
+    two = study_agents(run, agents=["CM", "FixedCM"], seeds=[7, 8], random_rollouts=1, workers=1, progress=False)
+    per_tag = two.per_tag_success
+    assert two.policies["CM"].figures.episodes == 2 * two.n_test_tags
+    seeded = {(p.policy, p.baseline, p.seed): p for p in two.paired if p.seed is not None}
+    assert set(seeded) == {(a, b, s) for s in (7, 8) for a, b in
+                           (("CM", "RandomCM"), ("CM", "FixedCM"), ("FixedCM", "RandomCM"))}
+    for s in (7, 8):
+        p = seeded[("CM", "FixedCM", s)]
+        assert p.difference_pts == pytest.approx(100.0 * np.mean(np.subtract(per_tag[f"CM-s{s}"],
+                                                                              per_tag[f"FixedCM-s{s}"])))
+        mine, theirs = dict(two.policies["CM"].per_seed)[s], dict(two.policies["FixedCM"].per_seed)[s]
+        assert p.intervals_disjoint == (mine.success_ci.lo > theirs.success_ci.hi
+                                        or theirs.success_ci.lo > mine.success_ci.hi)
+    np.testing.assert_allclose(np.mean([per_tag["CM-s7"], per_tag["CM-s8"]], axis=0), per_tag["CM"])
+    assert AgentsStudyResults.load(run / "study-agents" / "results.json") == two
+    assert "| CM - FixedCM | 8 |" in (run / "study-agents" / "table.md").read_text()
