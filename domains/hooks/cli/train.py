@@ -75,11 +75,19 @@ def _config(args: argparse.Namespace, names: list[str]) -> Any:
 
 
 def _hold_of(meta: dict[str, Any]) -> str:
-    """The hold an agent's meta records: its ``hold``, else (agents trained before the option)
-    the firm one when it names no gripper overrides, else the overrides themselves."""
+    """The hold an agent's meta records: its ``hold``, else the named hold whose gripper
+    overrides it records (an agent of ``gam run``'s train stage, which records the overrides
+    only), else (agents trained before the option) the firm one when it names no gripper
+    overrides, else the overrides themselves."""
+    from domains.hooks.rl.hook_training import gripper_json
+    from domains.hooks.sim.gripper import HOLDS
+
     if "hold" in meta:
         return str(meta["hold"])
-    return "firm" if not meta.get("gripper") else f"the gripper overrides {meta['gripper']}"
+    if not meta.get("gripper"):
+        return "firm"
+    named = [name for name, overrides in HOLDS.items() if overrides and gripper_json(overrides) == meta["gripper"]]
+    return named[0] if named else f"the gripper overrides {meta['gripper']}"
 
 
 def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:

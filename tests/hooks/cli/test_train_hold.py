@@ -60,6 +60,14 @@ def test_gam_train_holds_as_the_authors_by_default_records_it_and_resumes_only_w
     assert main([*base, "--seed", "1"]) == 2 and "--hold firm" in _one_error_line(capsys)
     assert main([*base, "--seed", "1", "--hold", "firm"]) == 0  # finished: resumes at the end
     assert "resumed at 12" in capsys.readouterr().out
+    # an agent of gam run's train stage records the authors' hold as its gripper overrides only:
+    # it is the authors' hold, so gam train continues it
+    config = run / "agents" / "CM-s0" / "config.json"
+    data = json.loads(config.read_text())
+    del data["meta"]["hold"]
+    config.write_text(json.dumps(data))
+    assert main([*base, "--seed", "0"]) == 0 and "resumed at 12" in capsys.readouterr().out
+    assert main([*base, "--seed", "0", "--hold", "firm"]) == 2 and "--hold authors" in _one_error_line(capsys)
 
 
 def test_hold_is_refused_where_no_recorded_grasp_is_held(capsys: pytest.CaptureFixture[str]) -> None:
