@@ -1,5 +1,6 @@
 """``gam train --hold``: the hook agents train with the authors' hold by default (as ``gam run``'s
-episodes do), record it in their meta, and a folder resumes only with the hold it started with."""
+episodes do), record it in their meta, and a folder resumes only with the hold it started with;
+the same for ``--train-scenes``, the fraction of the train scenes it trains from."""
 
 from __future__ import annotations
 
@@ -24,15 +25,20 @@ def _one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
     return err
 
 
+def _tiny_train(tmp_path: Path) -> tuple[Path, list[str]]:
+    """A folder holding the tiny run's TAGs, and the ``gam train`` arguments of a tiny CM agent there."""
+    _root, summary = tiny_run()
+    run = tmp_path / "run"
+    shutil.copytree(summary.folder.tags, run / "tags")
+    return run, ["train", "--task", "2C", "--actions", "cm", "--out", str(run), *_TINY]
+
+
 @pytest.mark.slow
 def test_gam_train_holds_as_the_authors_by_default_records_it_and_resumes_only_with_it(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from domains.hooks.experiments.labels import RolloutJob, rollout_chunk
 
-    _root, summary = tiny_run()
-    run = tmp_path / "run"
-    shutil.copytree(summary.folder.tags, run / "tags")
-    base = ["train", "--task", "2C", "--actions", "cm", "--out", str(run), *_TINY]
+    run, base = _tiny_train(tmp_path)
     assert main([*base, "--seed", "0"]) == 0
     authors = DQNPolicy.load(run / "agents" / "CM-s0" / "policy.npz")
     assert authors.meta["hold"] == "authors"
@@ -76,3 +82,19 @@ def test_hold_is_refused_where_no_recorded_grasp_is_held(capsys: pytest.CaptureF
     assert main(["train", "--task", "2C", "--actions", "cm", "--end-to-end", "--steps", "10", "--out", "o",
                  "--hold", "authors"]) == 2
     assert "--end-to-end" in _one_error_line(capsys)
+
+
+@pytest.mark.slow
+def test_gam_train_records_its_fraction_of_scenes_and_resumes_only_with_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run, base = _tiny_train(tmp_path)
+    base = [*base, "--seed", "0"]
+    assert main([*base, "--train-scenes", "0.5"]) == 0
+    policy = DQNPolicy.load(run / "agents" / "CM-s0" / "policy.npz")
+    assert policy.meta["train_scenes"] == 0.5 and policy.meta["train_scene_count"] == 1
+    capsys.readouterr()
+    assert main(base) == 2  # the folder started from half the scenes: not resumed from every one
+    line = _one_error_line(capsys)
+    assert "was started from --train-scenes 0.5" in line and "asks every train scene" in line
+    assert main([*base, "--train-scenes", "0.5"]) == 0 and "resumed at 12" in capsys.readouterr().out
+

@@ -124,28 +124,3 @@ def test_gam_train_refuses_a_fraction_of_scenes_it_cannot_use(capsys: pytest.Cap
         assert main(["train", *argv, *extra, "--steps", "10", "--out", "o"]) == 2
         err = capsys.readouterr().err.strip()
         assert says in err and "\n" not in err and "Traceback" not in err
-
-
-@pytest.mark.slow
-def test_gam_train_records_its_fraction_of_scenes_and_resumes_only_with_it(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    import shutil
-
-    from domains.hooks.cli import main
-    from domains.hooks.rl.agent import DQNPolicy
-    from tests.hooks.tiny_run import tiny_run
-
-    _root, summary = tiny_run()
-    run = tmp_path / "run"
-    shutil.copytree(summary.folder.tags, run / "tags")
-    base = ["train", "--task", "2C", "--actions", "cm", "--out", str(run), "--seed", "0", "--steps", "12",
-            "--learning-starts", "4", "--batch-size", "4", "--eval-interval", "12", "--eval-episodes", "1",
-            "--checkpoint-interval", "12", "--hidden-sizes", "8", "--no-progress"]
-    assert main([*base, "--train-scenes", "0.5"]) == 0
-    policy = DQNPolicy.load(run / "agents" / "CM-s0" / "policy.npz")
-    assert policy.meta["train_scenes"] == 0.5 and policy.meta["train_scene_count"] == 1
-    capsys.readouterr()
-    assert main(base) == 2  # the folder started from half the scenes: not resumed from every one
-    err = capsys.readouterr().err.strip()
-    assert "was started from --train-scenes 0.5" in err and "asks every train scene" in err and "\n" not in err
-    assert main([*base, "--train-scenes", "0.5"]) == 0 and "resumed at 12" in capsys.readouterr().out
