@@ -90,7 +90,11 @@ def _hold_of(meta: dict[str, Any]) -> str:
     return named[0] if named else f"the gripper overrides {meta['gripper']}"
 
 
-def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:
+def _scenes_text(fraction: float | None) -> str:
+    return "every train scene" if fraction is None else f"--train-scenes {fraction}"
+
+
+def _resume_conflict(args: argparse.Namespace, config: Any) -> str | None:
     """Why the agent folder ``--out`` would resume with another hold than ``--hold``, or another
     ``--train-scenes`` (None when there is no checkpoint to resume, or it has both)."""
     import json
@@ -107,12 +111,10 @@ def _resumed_hold(args: argparse.Namespace, config: Any) -> str | None:
         return None  # the learner's own checks report a damaged folder
     if not isinstance(meta, dict):
         return None
-    trained = _hold_of(meta)
     if meta.get("train_scenes") != args.train_scenes:
-        def part(f: Any) -> str:
-            return "every train scene" if f is None else f"--train-scenes {f}"
-        return (f"gam train: {folder} was started from {part(meta.get('train_scenes'))} and this command asks "
-                f"{part(args.train_scenes)}; resume it with the same or train into another --out")
+        return (f"gam train: {folder} was started from {_scenes_text(meta.get('train_scenes'))} and this command "
+                f"asks {_scenes_text(args.train_scenes)}; resume it with the same or train into another --out")
+    trained = _hold_of(meta)
     if trained == args.hold and (meta.get("gripper") or {}) == gripper_json(HOLDS[args.hold]):
         return None
     named = trained in HOLDS
@@ -145,9 +147,15 @@ def _train(args: argparse.Namespace) -> int:
         print("gam train: --train-scenes is a fraction of the train scenes' TAGs (--task without --end-to-end)",
               file=sys.stderr)
         return 2
-    if args.train_scenes is not None and not 0.0 < args.train_scenes <= 1.0:
-        print(f"gam train: --train-scenes is a fraction in (0, 1], got {args.train_scenes}", file=sys.stderr)
-        return 2
+    if args.train_scenes is not None:
+        from domains.hooks.errors import InvalidConfigError
+        from domains.hooks.rl.hook_training import train_scenes_fraction
+
+        try:
+            train_scenes_fraction(args.train_scenes)
+        except InvalidConfigError as err:
+            print(f"gam train: --train-scenes: {err}", file=sys.stderr)
+            return 2
     if args.task is not None and not args.end_to_end:
         from domains.hooks.sim.gripper import DEFAULT_HOLD
 
@@ -163,7 +171,7 @@ def _train(args: argparse.Namespace) -> int:
             print(f"gam train: unknown gymnasium id {args.env_id!r}: {_one_line(str(err))}", file=sys.stderr)
             return 2
     with hold_run_folder(args.out, "train"):  # every value checked above: now the folder is written
-        refused = _resumed_hold(args, config) if args.hold is not None else None
+        refused = _resume_conflict(args, config) if args.hold is not None else None
         if refused is not None:
             print(refused, file=sys.stderr)
             return 2

@@ -175,6 +175,27 @@ def _fixed_sequence(run_dir: Path, config: RunConfig, seed: int, workers: int | 
     return d, {"sequence": list(policy.action_names), "searched_on": "train TAGs"}
 
 
+def _dqn_agent(run_dir: Path, task: str, config: RunConfig, actions: str, seed: int,
+               train_overrides: Mapping[str, Any] | None, progress: bool) -> tuple[Path, dict[str, Any]]:
+    """The run's ``actions`` agent of training seed ``seed`` (its folder and what the study
+    records of it), trained first with the run's settings when its folder is missing; one
+    trained in other episodes (task, actions, max actions, gripper) raises :class:`InvalidConfigError`."""
+    from domains.hooks.rl.hook_training import agent_dir, train_hook_agent
+
+    d = agent_dir(run_dir, actions, seed)
+    if not (d / "policy.npz").exists():
+        agent_dqn = _training(config, seed, train_overrides)
+        train_hook_agent(run_dir, task, actions, agent_dqn, max_actions=config.label.max_actions,
+                         observation=config.train.observation, gripper=config.episode_gripper(), progress=progress)
+    problems = _agent_mismatches(d, actions, config)
+    if problems:
+        raise InvalidConfigError(f"the agent at {str(d)!r} was not trained in this run's episodes: "
+                                 f"{'; '.join(problems)} (delete it to train one with the run's settings)")
+    meta = json.loads((d / "config.json").read_text())
+    return d, {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"],
+               "observation": meta["meta"].get("observation", "world")}
+
+
 def _training(config: RunConfig, seed: int, overrides: Mapping[str, Any] | None) -> Any:
     """The DQN configuration a missing agent of ``seed`` is trained with: the run's train
     section with ``overrides`` (DQNConfig fields) replaced; a field DQNConfig does not have, or
@@ -320,7 +341,7 @@ def study_agents(
     ``train_overrides`` replaced (``total_steps``, ``n_envs``, ``epsilon_decay_steps`` ...),
     execute every policy on every test TAG under the run's settings, write ``study-agents/``
     (module doc)."""
-    from domains.hooks.rl.hook_training import agent_dir, train_hook_agent
+    from domains.hooks.rl.hook_training import agent_dir
 
     run_dir = Path(run_dir)
     table = load_tags(run_dir / "tags")
@@ -343,38 +364,20 @@ def study_agents(
     for a in agents:
         per_seed: list[tuple[int, PolicyFigures]] = []
         Ys = []
-        for s in seeds:
-            if a == FIXED_CM:
-                d, record = _fixed_sequence(run_dir, config, int(s), workers, progress)
-                trained[f"{a}-s{s}"] = record
-                Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
-                              workers, progress, cache=cache / f"{a}-s{s}")
-                Ys.append(Y)
-                per_seed.append((int(s), _summary(Y, 1, confidence)))
-                by_seed[(a, int(s))] = Y[:, MEASUREMENT_INDEX["success"]]
-                continue
-            d = agent_dir(run_dir, a, s)
-            if not (d / "policy.npz").exists():
-                agent_dqn = _training(config, int(s), train_overrides)
-                train_hook_agent(run_dir, table.task, a, agent_dqn, max_actions=config.label.max_actions,
-                                 observation=config.train.observation, gripper=config.episode_gripper(), progress=progress)
-            problems = _agent_mismatches(d, a, config)
-            if problems:
-                raise InvalidConfigError(f"the agent at {str(d)!r} was not trained in this run's episodes: "
-                                         f"{'; '.join(problems)} (delete it to train one with the run's settings)")
-            meta = json.loads((d / "config.json").read_text())
-            trained[f"{a}-s{s}"] = {"steps": meta["dqn"]["total_steps"], "config": meta["dqn"],
-                                    "observation": meta["meta"].get("observation", "world")}
+        for s in map(int, seeds):
+            d, trained[f"{a}-s{s}"] = (_fixed_sequence(run_dir, config, s, workers, progress) if a == FIXED_CM else
+                                       _dqn_agent(run_dir, table.task, config, a, s, train_overrides, progress))
             Y = _outcomes(_rollout_job(table.path, config, a, 1, rollout_seed, str(d / "policy.npz")), test,
                           workers, progress, cache=cache / f"{a}-s{s}")
             Ys.append(Y)
-            per_seed.append((int(s), _summary(Y, 1, confidence)))
-            by_seed[(a, int(s))] = Y[:, MEASUREMENT_INDEX["success"]]
+            per_seed.append((s, _summary(Y, 1, confidence)))
+            by_seed[(a, s)] = Y[:, MEASUREMENT_INDEX["success"]]
         policies[a] = StudiedPolicy(kind="agent", figures=_summary(np.concatenate(Ys), 1, confidence),
                                     per_seed=tuple(per_seed))
         success[a] = np.mean([Y[:, MEASUREMENT_INDEX["success"]] for Y in Ys], axis=0)
     scenes = table.scene_ids[test]
     paired = []
+
     def pair(a: str, b: str, diff: np.ndarray, fa: PolicyFigures, fb: PolicyFigures,
              seed: int | None = None) -> PairedDifference:
         lo, hi = paired_scene_bootstrap(scenes, diff, confidence, seed=rollout_seed)
@@ -386,14 +389,14 @@ def study_agents(
         for b in ("RandomCM", "SLM", *((FIXED_CM,) if FIXED_CM in agents and a != FIXED_CM else ())):
             paired.append(pair(a, b, success[a] - success[b], policies[a].figures, policies[b].figures))
     if len(seeds) > 1:  # each training seed on its own: against RandomCM, and FixedCM of the same seed
+        fixed = dict(policies[FIXED_CM].per_seed) if FIXED_CM in agents else {}
         for a in agents:
             mine = dict(policies[a].per_seed)
             for s in map(int, seeds):
                 paired.append(pair(a, "RandomCM", by_seed[(a, s)] - success["RandomCM"], mine[s],
                                    policies["RandomCM"].figures, s))
-                if FIXED_CM in agents and a != FIXED_CM:
-                    paired.append(pair(a, FIXED_CM, by_seed[(a, s)] - by_seed[(FIXED_CM, s)], mine[s],
-                                       dict(policies[FIXED_CM].per_seed)[s], s))
+                if fixed and a != FIXED_CM:
+                    paired.append(pair(a, FIXED_CM, by_seed[(a, s)] - by_seed[(FIXED_CM, s)], mine[s], fixed[s], s))
     results = AgentsStudyResults(
         task=table.task, n_test_tags=int(test.size), n_test_scenes=int(np.unique(scenes).size),
         seeds=tuple(map(int, seeds)), random_rollouts=random_rollouts, rollout_seed=rollout_seed,

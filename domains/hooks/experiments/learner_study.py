@@ -118,6 +118,7 @@ def variant_overrides(name: str) -> dict[str, Any]:
     study sets itself (steps, seed, evaluation), an unknown observation or a fraction outside
     (0, 1] raises :class:`InvalidConfigError`."""
     from domains.hooks.rl.dqn import PAPER_HYPERPARAMETERS, DQNConfig
+    from domains.hooks.rl.hook_training import train_scenes_fraction
     from domains.hooks.rl.observations import OBSERVATIONS
 
     if name == "paper":
@@ -139,11 +140,10 @@ def variant_overrides(name: str) -> dict[str, Any]:
             out[key] = value
             continue
         if key == "train_scenes":
-            fraction = _parse_value(value)
-            if isinstance(fraction, bool) or not isinstance(fraction, int | float) or not 0.0 < fraction <= 1.0:
-                raise InvalidConfigError(f"learner variant {name!r}: train_scenes is a fraction in (0, 1], "
-                                         f"got {value!r}")
-            out[key] = float(fraction)
+            try:
+                out[key] = train_scenes_fraction(_parse_value(value))
+            except InvalidConfigError as err:
+                raise InvalidConfigError(f"learner variant {name!r}: {err}") from None
             continue
         if key not in DQNConfig.model_fields:
             raise InvalidConfigError(f"learner variant {name!r}: {key!r} is not a DQNConfig field, observation "

@@ -62,6 +62,7 @@ __all__ = [
     "scene_subset",
     "train_end_to_end_agent",
     "train_hook_agent",
+    "train_scenes_fraction",
 ]
 
 ACTION_SPACES = ("CM", "HM")
@@ -94,19 +95,26 @@ def load_starts(tags_path: str | Path, split: str,
     return tuple(GraspStart(states[i], int(hooks[i]), "tag", {"scene_id": int(ids[i])}) for i in rows)
 
 
+def train_scenes_fraction(value: Any) -> float:
+    """``value`` as a fraction of the train scenes (a number in (0, 1]); anything else raises
+    :class:`InvalidConfigError` naming it. The one check of ``train_scenes`` wherever it is given."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < float(value) <= 1.0:
+        raise InvalidConfigError(f"train_scenes is a fraction in (0, 1], got {value!r}")
+    return float(value)
+
+
 def scene_subset(tags_path: str | Path, fraction: float, seed: int, split: str = "train") -> tuple[int, ...]:
     """The scene ids of a seeded ``fraction`` of ``split``'s scenes that have TAGs (at least one
     scene): the first ``ceil(fraction * n)`` of a permutation drawn from
     ``SeedSequence([seed, 13])``, so for one seed a smaller fraction's scenes are part of a
     larger one's. Sorted. ``fraction`` outside (0, 1] raises :class:`InvalidConfigError`. This is
     how a learner trains on fewer distinct scenes (``train_hook_agent(train_scenes=...)``)."""
-    if not 0.0 < float(fraction) <= 1.0:
-        raise InvalidConfigError(f"train_scenes is a fraction in (0, 1], got {fraction!r}")
+    fraction = train_scenes_fraction(fraction)
     ids = np.unique(np.asarray(TAGDataset.open(tags_path).split(split).scene_ids, np.int64))
     if ids.size == 0:
         raise InvalidConfigError(f"the TAG dataset {str(tags_path)!r} has no {split} TAGs")
     order = np.random.default_rng(np.random.SeedSequence([int(seed), 13])).permutation(ids)
-    keep = max(1, int(np.ceil(float(fraction) * ids.size - 1e-9)))
+    keep = max(1, int(np.ceil(fraction * ids.size - 1e-9)))
     return tuple(int(s) for s in np.sort(order[:keep]))
 
 
